@@ -1,0 +1,89 @@
+cmake_minimum_required(VERSION 3.16)
+project(bayes_stereo CXX)
+
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release)
+endif()
+
+find_package(Torch REQUIRED)
+find_package(OpenCV 4 REQUIRED COMPONENTS core imgproc imgcodecs calib3d)
+find_package(Eigen3 REQUIRED)
+find_package(nlohmann_json REQUIRED)
+find_package(Threads REQUIRED)
+
+# ---------------------------------------------------------------------------------------------
+# ROS: catkin package declaration (the ROS layer section below adds messages/cfg/targets)
+# ---------------------------------------------------------------------------------------------
+find_package(catkin REQUIRED COMPONENTS
+  roscpp nodelet image_transport cv_bridge sensor_msgs stereo_msgs message_filters
+  image_geometry diagnostic_updater dynamic_reconfigure rosbag std_msgs message_generation)
+
+# ROS_LAYER_MESSAGES (messages and dynamic_reconfigure are declared here, before catkin_package)
+include(cmake/ros_messages.cmake OPTIONAL)
+
+catkin_package(
+  INCLUDE_DIRS include
+  LIBRARIES bayes_stereo_core
+  CATKIN_DEPENDS roscpp nodelet image_transport cv_bridge sensor_msgs stereo_msgs message_filters
+                 image_geometry diagnostic_updater dynamic_reconfigure std_msgs message_runtime)
+
+set(BAYES_WARNINGS -Wall -Wextra -Wpedantic)
+
+# ---------------------------------------------------------------------------------------------
+# Core: ROS-free (no catkin include directories: a #include <ros/...> here must fail)
+# ---------------------------------------------------------------------------------------------
+file(GLOB CORE_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/core/*.cpp)
+add_library(bayes_stereo_core SHARED ${CORE_SOURCES})
+target_include_directories(bayes_stereo_core PUBLIC
+  $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include> ${OpenCV_INCLUDE_DIRS})
+target_link_libraries(bayes_stereo_core PUBLIC ${TORCH_LIBRARIES} ${OpenCV_LIBS} Eigen3::Eigen
+  nlohmann_json::nlohmann_json Threads::Threads)
+target_compile_options(bayes_stereo_core PRIVATE ${BAYES_WARNINGS})
+# torch/torch.h costs ~30 s per file here: compile it once.
+target_precompile_headers(bayes_stereo_core PRIVATE <torch/torch.h>)
+set_target_properties(bayes_stereo_core PROPERTIES
+  LIBRARY_OUTPUT_DIRECTORY ${CATKIN_DEVEL_PREFIX}/${CATKIN_PACKAGE_LIB_DESTINATION})
+
+# Tools: one CLI per src/tools/*.cpp, linked only to the core. Installed as `rosrun bayes_stereo X`.
+file(GLOB TOOL_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/tools/*.cpp)
+foreach(src ${TOOL_SOURCES})
+  get_filename_component(name ${src} NAME_WE)
+  add_executable(bayes_stereo_${name} ${src})
+  target_link_libraries(bayes_stereo_${name} bayes_stereo_core)
+  target_compile_options(bayes_stereo_${name} PRIVATE ${BAYES_WARNINGS})
+  target_precompile_headers(bayes_stereo_${name} REUSE_FROM bayes_stereo_core)
+  target_compile_options(bayes_stereo_${name} PRIVATE -fPIC)  # same flags as the PCH
+  set_target_properties(bayes_stereo_${name} PROPERTIES OUTPUT_NAME ${name}
+    RUNTIME_OUTPUT_DIRECTORY ${CATKIN_DEVEL_PREFIX}/${CATKIN_PACKAGE_BIN_DESTINATION})
+  install(TARGETS bayes_stereo_${name} RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
+endforeach()
+
+# ---------------------------------------------------------------------------------------------
+# ROS layer (thin: converts messages and calls the core)
+# ---------------------------------------------------------------------------------------------
+include(cmake/ros_layer.cmake OPTIONAL)
+
+# ---------------------------------------------------------------------------------------------
+# Tests: test/core/*_test.cpp form one gtest binary (no roscore)
+# ---------------------------------------------------------------------------------------------
+find_package(GTest REQUIRED)
+file(GLOB CORE_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/test/core/*_test.cpp)
+if(CORE_TEST_SOURCES)
+  add_executable(bayes_stereo_core_tests ${CORE_TEST_SOURCES})
+  target_link_libraries(bayes_stereo_core_tests bayes_stereo_core GTest::gtest GTest::gtest_main)
+  target_compile_options(bayes_stereo_core_tests PRIVATE ${BAYES_WARNINGS})
+  target_precompile_headers(bayes_stereo_core_tests REUSE_FROM bayes_stereo_core)
+  target_compile_options(bayes_stereo_core_tests PRIVATE -fPIC)  # same flags as the PCH
+  target_compile_definitions(bayes_stereo_core_tests PRIVATE
+    BAYES_STEREO_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}"
+    BAYES_STEREO_TOOL_DIR="${CATKIN_DEVEL_PREFIX}/${CATKIN_PACKAGE_BIN_DESTINATION}")
+  set_target_properties(bayes_stereo_core_tests PROPERTIES
+    RUNTIME_OUTPUT_DIRECTORY ${CATKIN_DEVEL_PREFIX}/${CATKIN_PACKAGE_BIN_DESTINATION})
+endif()
+
+install(TARGETS bayes_stereo_core LIBRARY DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION})
+install(DIRECTORY include/ DESTINATION ${CATKIN_GLOBAL_INCLUDE_DESTINATION})
+install(DIRECTORY config launch models rviz DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION}
+  OPTIONAL)

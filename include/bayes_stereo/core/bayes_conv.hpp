@@ -1,0 +1,52 @@
+#pragma once
+
+#include <torch/torch.h>
+
+namespace bayes_stereo::core {
+
+/// \brief How Bayesian layers produce their weights in one forward. Independent of train/eval.
+enum class SampleMode {
+  kMean,     ///< W = mu (deterministic; also what deterministic layers always do)
+  kSampled,  ///< W = mu + sigma * eps, one eps per layer per forward (inference, Eq. 1/2)
+  kFlipout,  ///< Flipout (Wen et al. 2018): shared eps, per-example random signs (training)
+};
+
+/// \brief Per-forward sampling state. The generator is owned by the caller; one per thread.
+struct SampleContext {
+  SampleMode mode = SampleMode::kMean;
+  at::Generator generator;  ///< undefined -> LibTorch's default generator
+  /// Flipout only: the batch is this many stacked copies of one set of examples (the two views
+  /// of the shared feature tower), which must share their random signs.
+  int64_t flipout_repeat = 1;
+};
+
+/// \brief Conv layer (2D or 3D, square kernel, no bias: a BatchNorm follows) whose weights are
+/// either plain (`weight`) or Bayesian: W ~ N(mu, softplus(rho)^2) (`weight_mu`, `weight_rho`).
+/// Parameter names are the checkpoint format and frozen.
+class BayesConvImpl : public torch::nn::Module {
+ public:
+  BayesConvImpl(int dims, int64_t in, int64_t out, int64_t kernel, int64_t stride, bool bayesian,
+                double posterior_sigma_init);
+  /// input [B,C,H,W] (dims 2) or [B,C,D,H,W] (dims 3).
+  torch::Tensor forward(const torch::Tensor& input, SampleContext& ctx);
+  /// Closed-form KL(q || N(0, prior_sigma^2)) summed over the weights (0 when not Bayesian).
+  torch::Tensor kl(double prior_sigma) const;
+  /// Posterior std softplus(rho) (or zeros when not Bayesian), same shape as the weights.
+  torch::Tensor sigma() const;
+  /// The weights a forward in `ctx` would use (kMean / kSampled).
+  torch::Tensor weightFor(SampleContext& ctx) const;
+  bool bayesian() const { return bayesian_; }
+  int64_t numWeights() const { return mu_.numel(); }
+
+ private:
+  int dims_;
+  int64_t stride_, padding_;
+  bool bayesian_;
+  torch::Tensor mu_, rho_;  // rho_ undefined when not Bayesian
+};
+TORCH_MODULE(BayesConv);
+
+/// \brief Closed-form KL(N(mu, sigma^2) || N(0, prior^2)), summed (tensors of one shape).
+torch::Tensor gaussianKl(const torch::Tensor& mu, const torch::Tensor& sigma, double prior);
+
+}  // namespace bayes_stereo::core

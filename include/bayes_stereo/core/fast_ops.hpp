@@ -1,0 +1,32 @@
+#pragma once
+
+#include <torch/torch.h>
+
+namespace bayes_stereo::core {
+
+/// \brief Routes convolutions through oneDNN (at::mkldnn_convolution, with autograd) on CPU.
+///
+/// LibTorch 1.13 sends few batch-1 3D convs to oneDNN and has none for transposed convs; its
+/// native fallback is 6-10x slower here. Disabled: plain at::convolution (the reference).
+/// Process-wide; default enabled. Not meant to be flipped while a forward runs.
+void setFastOpsEnabled(bool enabled);
+bool fastOpsEnabled();
+
+/// \brief N-d convolution (input [B,C,H,W] or [B,C,D,H,W], weight [O,C,k...]), zero padding.
+torch::Tensor convNd(const torch::Tensor& input, const torch::Tensor& weight, int64_t stride,
+                     int64_t padding);
+
+/// \brief 3D transposed conv, kernel 3, stride 2, padding 1, output_padding 1 (output 2x input).
+/// weight [C_in, C_out, 3, 3, 3] as torch's conv_transpose3d. The fast path is a 2x2x2 conv to
+/// 8*C_out channels (one per output phase) followed by a 3D pixel shuffle.
+torch::Tensor convTranspose3dS2(const torch::Tensor& input, const torch::Tensor& weight);
+
+/// \brief [B, C*8, D, H, W] -> [B, C, 2D, 2H, 2W]; channel c*8 + (a*4 + b*2 + e) goes to phase
+/// (a, b, e) along (D, H, W).
+torch::Tensor pixelShuffle3d(const torch::Tensor& input);
+
+/// \brief Soft-argmin along dim 1 of a cost volume [B, D, H, W]: sum_d d * softmax(-cost)_d.
+/// Returns [B, H, W] in volume levels (0..D-1).
+torch::Tensor softArgmin(const torch::Tensor& cost);
+
+}  // namespace bayes_stereo::core

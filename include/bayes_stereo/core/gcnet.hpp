@@ -1,0 +1,76 @@
+#pragma once
+
+#include <torch/torch.h>
+
+#include "bayes_stereo/core/bayes_conv.hpp"
+#include "bayes_stereo/core/model_options.hpp"
+
+namespace bayes_stereo::core {
+
+/// \brief Output of one GC-Net forward at the (padded) input resolution.
+struct GcNetOutput {
+  torch::Tensor disparity;  ///< [B,H,W], px
+  torch::Tensor log_var;    ///< [B,H,W], s = log sigma^2 (px^2); undefined for gcnet
+};
+
+/// \brief Shared-weight residual 2D feature extractor (one tower for both views).
+class FeatureTowerImpl : public torch::nn::Module {
+ public:
+  explicit FeatureTowerImpl(const ModelOptions& o);
+  /// image [B,3,H,W] -> features [B,F,H/s,W/s] with s = cost_volume_scale.
+  torch::Tensor forward(const torch::Tensor& image, SampleContext& ctx);
+
+ private:
+  std::vector<BayesConv> down_;
+  std::vector<torch::nn::BatchNorm2d> down_bn_;
+  std::vector<BayesConv> res_;
+  std::vector<torch::nn::BatchNorm2d> res_bn_;
+  BayesConv out_{nullptr};
+};
+TORCH_MODULE(FeatureTower);
+
+/// \brief Deterministic 3D transposed conv (kernel 3, stride 2), Glorot-initialised.
+class Deconv3dImpl : public torch::nn::Module {
+ public:
+  Deconv3dImpl(int64_t in, int64_t out);
+  torch::Tensor forward(const torch::Tensor& x);
+
+ private:
+  torch::Tensor weight_;  // [in, out, 3, 3, 3]
+};
+TORCH_MODULE(Deconv3d);
+
+/// \brief (Probabilistic) GC-Net: features, concatenation cost volume, 3D encoder-decoder with
+/// skips, soft-argmin, optional log-variance volume. Module names are the checkpoint format.
+///
+/// forward() only reads the parameters in eval mode, so one instance may be shared by threads
+/// that each pass their own SampleContext (under torch::NoGradGuard / InferenceMode).
+class GcNetImpl : public torch::nn::Module {
+ public:
+  explicit GcNetImpl(const ModelOptions& options);
+  /// left, right [B,3,H,W], normalised, H and W multiples of options().sizeMultiple().
+  GcNetOutput forward(const torch::Tensor& left, const torch::Tensor& right, SampleContext& ctx);
+  /// Sum of the closed-form KL of every Bayesian layer (0 for deterministic variants).
+  torch::Tensor kl() const;
+  /// Number of weights in Bayesian layers (each has a mean and a std).
+  int64_t numBayesianWeights() const;
+  const ModelOptions& options() const { return options_; }
+  /// [B,2F,D/s,H/s,W/s] concatenation cost volume: level d pairs left x with right x - d.
+  static torch::Tensor costVolume(const torch::Tensor& fl, const torch::Tensor& fr, int64_t levels);
+
+ private:
+  torch::Tensor conv3(BayesConv& c, torch::nn::BatchNorm3d& bn, const torch::Tensor& x,
+                      SampleContext& ctx);
+
+  ModelOptions options_;
+  FeatureTower tower_{nullptr};
+  std::vector<BayesConv> conv_;  // per level: [down (l>0)], a, b
+  std::vector<torch::nn::BatchNorm3d> bn_;
+  std::vector<Deconv3d> deconv_;
+  std::vector<torch::nn::BatchNorm3d> deconv_bn_;
+  Deconv3d head_{nullptr};
+  std::vector<BayesConv> bayes_layers_;
+};
+TORCH_MODULE(GcNet);
+
+}  // namespace bayes_stereo::core

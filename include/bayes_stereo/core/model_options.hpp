@@ -1,0 +1,61 @@
+#pragma once
+
+#include <cstdint>
+#include <string>
+
+namespace bayes_stereo::core {
+
+/// \brief The three networks of the paper's comparison.
+enum class Variant {
+  kGcNet,           ///< deterministic GC-Net, L1 loss, no uncertainty
+  kGcNetAleatoric,  ///< GC-Net with a second (log-variance) output volume: aleatoric only
+  kProbabilistic,   ///< aleatoric head + every 2D/3D conv Bayesian: aleatoric and epistemic
+};
+
+/// \brief "gcnet", "gcnet_aleatoric" or "probabilistic".
+std::string variantName(Variant v);
+/// \brief Inverse of variantName(); throws ConfigError naming the unknown string.
+Variant parseVariant(const std::string& name);
+
+/// \brief Architecture of a (probabilistic) GC-Net. Plain data; validate() before use.
+///
+/// The structure is always the paper's: shared-weight residual 2D feature extractor, concatenation
+/// cost volume, 3D encoder-decoder with skips, soft-argmin. The knobs size it.
+struct ModelOptions {
+  Variant variant = Variant::kProbabilistic;
+  std::string preset = "fast";  ///< label only ("paper", "fast", "custom", ...)
+  int features = 16;            ///< F: 2D feature channels (paper 32)
+  int volume_features = 16;     ///< 3D channels at the cost-volume level; 2x below, 4x deepest
+  int residual_blocks = 4;      ///< 2D residual blocks of two 3x3 convs each (paper 8)
+  int cost_volume_scale = 4;    ///< cost volume at 1/scale resolution: 2 (paper) or 4
+  int max_disparity = 96;       ///< D in full-resolution px; the volume has D/scale levels
+  int hourglass_levels = 3;     ///< stride-2 levels of the 3D encoder (paper 4), 1..4
+  double prior_sigma = 0.1;     ///< std of the N(0, s^2) weight prior (probabilistic only)
+  double posterior_sigma_init = 1e-3;  ///< initial std of every weight posterior
+
+  /// Throws ConfigError naming the field and the value when anything is out of range.
+  void validate() const;
+  /// Input height and width are padded internally to a multiple of this (px).
+  int sizeMultiple() const;
+  /// Resolution divisor of the output volume (1 for the paper, 2 when the volume is at 1/4).
+  int headScale() const { return cost_volume_scale / 2; }
+  bool hasAleatoric() const { return variant != Variant::kGcNet; }
+  bool isBayesian() const { return variant == Variant::kProbabilistic; }
+
+  /// The paper's GC-Net: F=32, 8 residual blocks, 1/2-resolution volume over D/2 of D=192, 4 levels.
+  static ModelOptions paper(Variant v);
+  /// Our 2-core CPU design (docs/design.md): F=16, 1/4-resolution volume, D=96, 3 levels.
+  static ModelOptions fast(Variant v);
+  /// A tiny network for tests (F=4, D=16); same structure.
+  static ModelOptions tiny(Variant v);
+  /// "paper", "fast" or "tiny"; throws ConfigError otherwise.
+  static ModelOptions fromPreset(const std::string& name, Variant v);
+
+  /// Stable text form (JSON) stored in checkpoints; fromJson() validates.
+  std::string toJson() const;
+  static ModelOptions fromJson(const std::string& json);
+  bool operator==(const ModelOptions& o) const;
+  bool operator!=(const ModelOptions& o) const { return !(*this == o); }
+};
+
+}  // namespace bayes_stereo::core

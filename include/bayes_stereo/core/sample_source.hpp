@@ -1,0 +1,28 @@
+#pragma once
+
+#include <cstdint>
+
+#include <opencv2/core.hpp>
+
+namespace bayes_stereo::core {
+
+/// \brief Something that yields Monte-Carlo predictions for one prepared stereo pair.
+///
+/// The estimator calls prepare() from one thread, then predict() concurrently from its workers.
+/// A network implements it (StereoModel); tests use stubs with known per-sample outputs.
+class SampleSource {
+ public:
+  virtual ~SampleSource() = default;
+  /// Prepares the pair (CV_8UC1/3/4, same size, already scaled). Not thread-safe.
+  virtual void prepare(const cv::Mat& left, const cv::Mat& right) = 0;
+  /// Prediction number `sample_index`: disparity (px) and aleatoric variance (px^2), both CV_32FC1
+  /// at the prepared size. Must depend only on (prepared pair, seed), never on the calling thread.
+  /// Thread-safe between prepare() calls.
+  virtual void predict(std::uint64_t seed, cv::Mat& disparity, cv::Mat& variance) const = 0;
+  /// False when every prediction is the same (deterministic networks): the estimator runs one.
+  virtual bool stochastic() const = 0;
+  /// Called once on each worker thread when it starts (sets the per-thread intra-op thread count).
+  virtual void initWorkerThread(int threads) const { (void)threads; }
+};
+
+}  // namespace bayes_stereo::core

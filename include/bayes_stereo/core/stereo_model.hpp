@@ -1,0 +1,54 @@
+#pragma once
+
+#include <memory>
+#include <optional>
+#include <string>
+
+#include "bayes_stereo/core/model_options.hpp"
+#include "bayes_stereo/core/sample_source.hpp"
+
+namespace bayes_stereo::core {
+
+/// \brief Provenance stored in a checkpoint beside the options.
+struct CheckpointMeta {
+  int format_version = 1;
+  std::string name;           ///< model name (file stem, or "random:<variant>:<preset>")
+  bool random_weights = false;  ///< true for untrained models
+  std::string training;       ///< free text: command, steps, data, date
+  long long steps = 0;        ///< optimiser steps the weights have seen
+};
+
+/// \brief A (probabilistic) GC-Net ready for inference, as a SampleSource. LibTorch stays behind
+/// this header, so the ROS layer can include it cheaply.
+///
+/// prepare() is not thread-safe; predict() is (the network is shared read-only by the workers).
+class StereoModel : public SampleSource {
+ public:
+  /// Loads `spec`: a checkpoint path, or "random:<variant>:<preset>[:seed]" for untrained weights.
+  /// With `expected`, the checkpoint's options must equal it. Throws ModelLoadError naming the
+  /// file and the problem (missing, truncated, garbage, mismatch); ConfigError for a bad spec.
+  static std::shared_ptr<StereoModel> load(const std::string& spec,
+                                           const std::optional<ModelOptions>& expected = {});
+  ~StereoModel() override;
+
+  const ModelOptions& options() const;
+  const CheckpointMeta& meta() const;
+
+  void prepare(const cv::Mat& left, const cv::Mat& right) override;
+  void predict(std::uint64_t seed, cv::Mat& disparity, cv::Mat& variance) const override;
+  bool stochastic() const override;
+  void initWorkerThread(int threads) const override;
+
+  struct Impl;  // defined in stereo_model.cpp; public for the training tools' use
+  explicit StereoModel(std::unique_ptr<Impl> impl);
+  Impl& impl() { return *impl_; }
+
+ private:
+  std::unique_ptr<Impl> impl_;
+};
+
+/// \brief Process-wide CPU runtime settings (allocator tuning against the per-forward page-fault
+/// storm). Idempotent; StereoModel::load() calls it. Returns true if it changed anything.
+bool configureCpuRuntime();
+
+}  // namespace bayes_stereo::core

@@ -1,0 +1,95 @@
+#include "bayes_stereo/core/fast_ops.hpp"
+
+#include <gtest/gtest.h>
+
+namespace bayes_stereo::core {
+namespace {
+
+// Runs `f` with the oneDNN path on and off and returns both results.
+template <typename Fn>
+std::pair<torch::Tensor, torch::Tensor> bothPaths(Fn f) {
+  setFastOpsEnabled(true);
+  auto fast = f();
+  setFastOpsEnabled(false);
+  auto ref = f();
+  setFastOpsEnabled(true);
+  return {fast, ref};
+}
+
+TEST(FastOps, Conv3dMatchesReference) {
+  torch::manual_seed(1);
+  auto x = torch::randn({1, 6, 8, 12, 16});
+  auto w = torch::randn({5, 6, 3, 3, 3});
+  for (int stride : {1, 2}) {
+    auto [fast, ref] = bothPaths([&] { return convNd(x, w, stride, 1); });
+    auto lib = torch::conv3d(x, w, {}, stride, 1);
+    ASSERT_EQ(fast.sizes(), lib.sizes());
+    EXPECT_LT((fast - lib).abs().max().item<float>(), 1e-4) << "stride " << stride;
+    EXPECT_LT((ref - lib).abs().max().item<float>(), 1e-4);
+  }
+}
+
+TEST(FastOps, Conv2dMatchesReference) {
+  torch::manual_seed(2);
+  auto x = torch::randn({2, 3, 17, 22});
+  auto w = torch::randn({4, 3, 5, 5});
+  auto [fast, ref] = bothPaths([&] { return convNd(x, w, 2, 2); });
+  auto lib = torch::conv2d(x, w, {}, 2, 2);
+  ASSERT_EQ(fast.sizes(), lib.sizes());
+  EXPECT_LT((fast - lib).abs().max().item<float>(), 1e-4);
+}
+
+TEST(FastOps, TransposedConvMatchesReference) {
+  torch::manual_seed(3);
+  auto x = torch::randn({1, 6, 3, 5, 4});
+  auto w = torch::randn({6, 4, 3, 3, 3});
+  auto lib = torch::conv_transpose3d(x, w, {}, 2, 1, 1);
+  auto [fast, ref] = bothPaths([&] { return convTranspose3dS2(x, w); });
+  ASSERT_EQ(fast.sizes(), lib.sizes());
+  EXPECT_EQ(fast.size(2), 6);
+  EXPECT_LT((fast - lib).abs().max().item<float>(), 1e-4);
+  EXPECT_LT((ref - lib).abs().max().item<float>(), 1e-4);
+}
+
+TEST(FastOps, TransposedConvGradientsMatchReference) {
+  torch::manual_seed(4);
+  auto x = torch::randn({1, 3, 2, 3, 4}, torch::requires_grad());
+  auto w = torch::randn({3, 2, 3, 3, 3}, torch::requires_grad());
+  auto g = torch::randn({1, 2, 4, 6, 8});
+  (convTranspose3dS2(x, w) * g).sum().backward();
+  auto gx = x.grad().clone(), gw = w.grad().clone();
+  x.grad().zero_();
+  w.grad().zero_();
+  (torch::conv_transpose3d(x, w, {}, 2, 1, 1) * g).sum().backward();
+  EXPECT_LT((gx - x.grad()).abs().max().item<float>(), 1e-4);
+  EXPECT_LT((gw - w.grad()).abs().max().item<float>(), 1e-4);
+}
+
+TEST(FastOps, PixelShuffle3dPlacesPhases) {
+  // Channel c*8 + (a*4 + b*2 + e) holds the value for output (2d+a, 2h+b, 2w+e).
+  auto x = torch::arange(8, torch::kFloat).view({1, 8, 1, 1, 1});
+  auto y = pixelShuffle3d(x);
+  ASSERT_EQ(y.sizes(), (std::vector<int64_t>{1, 1, 2, 2, 2}));
+  for (int a = 0; a < 2; ++a)
+    for (int b = 0; b < 2; ++b)
+      for (int e = 0; e < 2; ++e)
+        EXPECT_EQ(y[0][0][a][b][e].item<float>(), a * 4 + b * 2 + e);
+}
+
+TEST(FastOps, SoftArgminOfOneHotCostReturnsItsIndex) {
+  for (int k : {0, 3, 7}) {
+    auto cost = torch::zeros({1, 8, 2, 3});
+    cost.select(1, k).fill_(-100.0);  // lowest cost at level k
+    auto d = softArgmin(cost);
+    EXPECT_NEAR(d.min().item<float>(), k, 1e-4);
+    EXPECT_NEAR(d.max().item<float>(), k, 1e-4);
+  }
+  // Two equal minima average to their midpoint.
+  auto cost = torch::zeros({1, 8, 1, 1});
+  cost[0][2].fill_(-100.0);
+  cost[0][6].fill_(-100.0);
+  EXPECT_NEAR(softArgmin(cost).item<float>(), 4.0, 1e-4);
+}
+
+}  // namespace
+}  // namespace bayes_stereo::core
