@@ -1,0 +1,60 @@
+#!/usr/bin/env bash
+# Builds bayes_stereo and runs every test: the core gtests (no roscore) and the rostests.
+# Prints a summary and exits non-zero on any failure.
+set -uo pipefail
+ROOT="$(cd "$(dirname "$0")/.." && pwd)"
+cd "$ROOT"
+export PATH="/usr/bin:$PATH"  # pyenv's python3 must not shadow Debian's for catkin/rostest
+./scripts/setup.sh || { echo "setup failed"; exit 1; }
+./scripts/build.sh || { echo "build failed"; exit 1; }
+WS="${BAYES_STEREO_WS:-$ROOT/build/ws}"
+BIN="$WS/devel/lib/bayes_stereo"
+LOGDIR="$WS/test_logs"
+mkdir -p "$LOGDIR"
+passed=0
+failed=0
+failures=()
+
+run() {  # name, command...
+  local name="$1"
+  shift
+  local t0=$SECONDS
+  if "$@" >"$LOGDIR/$name.log" 2>&1; then
+    passed=$((passed + 1))
+    echo "PASS $name ($((SECONDS - t0)) s)"
+  else
+    failed=$((failed + 1))
+    failures+=("$name")
+    echo "FAIL $name ($((SECONDS - t0)) s) -- log: $LOGDIR/$name.log"
+    tail -40 "$LOGDIR/$name.log"
+  fi
+}
+
+# Core gtests: each test is its own line in the log; count them individually.
+if "$BIN/bayes_stereo_core_tests" --gtest_brief=1 >"$LOGDIR/core_tests.log" 2>&1; then core_ok=1; else core_ok=0; fi
+core_pass=$(grep -c '^\[       OK \]' "$LOGDIR/core_tests.log" || true)
+core_fail=$(grep -c '^\[  FAILED  \] [A-Za-z_0-9]*\.[A-Za-z_0-9]* (' "$LOGDIR/core_tests.log" || true)
+grep -E '^\[  FAILED  \]|Failure|error' "$LOGDIR/core_tests.log" | head -40
+summary=$(grep -E '^\[  PASSED  \]|^\[==========\]' "$LOGDIR/core_tests.log" | tail -2)
+echo "core gtests: $summary"
+if [ "$core_ok" -eq 1 ]; then
+  passed=$((passed + 1))
+else
+  failed=$((failed + 1))
+  failures+=("core_tests")
+fi
+
+# rostests (each starts its own roscore on a private port)
+if compgen -G "test/ros/*.test" >/dev/null; then
+  # shellcheck disable=SC1091
+  source "$WS/devel/setup.bash"
+  for t in test/ros/*.test; do
+    run "rostest_$(basename "$t" .test)" rostest --text bayes_stereo "$(basename "$t")"
+  done
+fi
+
+echo
+# Individual tests: every core gtest plus every rostest file.
+echo "suites: ${passed} passed, ${failed} failed (core gtests ${core_pass} passed, ${core_fail} failed)"
+echo "tests: $((core_pass + passed - core_ok)) passed, $((core_fail + failed - 1 + core_ok)) failed"
+[ "$failed" -eq 0 ] || { echo "failed: ${failures[*]}"; exit 1; }
