@@ -43,6 +43,8 @@ target_link_libraries(bayes_stereo_core PUBLIC ${TORCH_LIBRARIES} ${OpenCV_LIBS}
 target_compile_options(bayes_stereo_core PRIVATE ${BAYES_WARNINGS})
 # torch/torch.h costs ~30 s per file here: compile it once.
 target_precompile_headers(bayes_stereo_core PRIVATE <torch/torch.h>)
+# No <target>_EXPORTS define, so tools and tests can reuse the PCH (flags must match).
+set_target_properties(bayes_stereo_core PROPERTIES DEFINE_SYMBOL "")
 set_target_properties(bayes_stereo_core PROPERTIES
   LIBRARY_OUTPUT_DIRECTORY ${CATKIN_DEVEL_PREFIX}/${CATKIN_PACKAGE_LIB_DESTINATION})
 

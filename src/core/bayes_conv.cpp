@@ -68,8 +68,7 @@ torch::Tensor BayesConvImpl::forward(const torch::Tensor& x, SampleContext& ctx)
 torch::Tensor gaussianKl(const torch::Tensor& mu, const torch::Tensor& sigma, double prior) {
   // KL(N(m, s^2) || N(0, p^2)) = log(p/s) + (s^2 + m^2) / (2 p^2) - 1/2
   const double p2 = prior * prior;
-  return (std::log(prior) - torch::log(sigma) + (sigma * sigma + mu * mu) / (2.0 * p2) - 0.5)
-      .sum();
+  return (std::log(prior) - torch::log(sigma) + (sigma * sigma + mu * mu) / (2.0 * p2) - 0.5).sum();
 }
 
 torch::Tensor BayesConvImpl::kl(double prior_sigma) const {

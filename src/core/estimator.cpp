@@ -110,7 +110,8 @@ void StereoEstimator::workerLoop(int /*worker_index*/) {
   std::uint64_t seen_job = 0;
   std::unique_lock<std::mutex> lock(mutex_);
   while (true) {
-    work_cv_.wait(lock, [&] { return stop_ || (job_id_ != seen_job && next_sample_ < job_samples_); });
+    work_cv_.wait(lock,
+                  [&] { return stop_ || (job_id_ != seen_job && next_sample_ < job_samples_); });
     if (stop_) return;
     const int index = next_sample_++;
     if (next_sample_ >= job_samples_) seen_job = job_id_;

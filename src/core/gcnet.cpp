@@ -15,17 +15,17 @@ FeatureTowerImpl::FeatureTowerImpl(const ModelOptions& o) {
   int64_t in = 3;
   for (int scale = 1, i = 0; scale < o.cost_volume_scale; scale *= 2, ++i) {
     const int64_t k = i == 0 ? 5 : 3;
-    down_.push_back(register_module("down" + std::to_string(i),
-                                    BayesConv(2, in, o.features, k, 2, bayes, s0)));
-    down_bn_.push_back(register_module("down" + std::to_string(i) + "_bn",
-                                       torch::nn::BatchNorm2d(o.features)));
+    down_.push_back(
+        register_module("down" + std::to_string(i), BayesConv(2, in, o.features, k, 2, bayes, s0)));
+    down_bn_.push_back(
+        register_module("down" + std::to_string(i) + "_bn", torch::nn::BatchNorm2d(o.features)));
     in = o.features;
   }
   for (int i = 0; i < 2 * o.residual_blocks; ++i) {
     res_.push_back(register_module("res" + std::to_string(i),
                                    BayesConv(2, o.features, o.features, 3, 1, bayes, s0)));
-    res_bn_.push_back(register_module("res" + std::to_string(i) + "_bn",
-                                      torch::nn::BatchNorm2d(o.features)));
+    res_bn_.push_back(
+        register_module("res" + std::to_string(i) + "_bn", torch::nn::BatchNorm2d(o.features)));
   }
   out_ = register_module("out", BayesConv(2, o.features, o.features, 3, 1, bayes, s0));
 }
@@ -48,7 +48,9 @@ Deconv3dImpl::Deconv3dImpl(int64_t in, int64_t out) {
   weight_ = register_parameter("weight", torch::empty({in, out, 3, 3, 3}).uniform_(-bound, bound));
 }
 
-torch::Tensor Deconv3dImpl::forward(const torch::Tensor& x) { return convTranspose3dS2(x, weight_); }
+torch::Tensor Deconv3dImpl::forward(const torch::Tensor& x) {
+  return convTranspose3dS2(x, weight_);
+}
 
 GcNetImpl::GcNetImpl(const ModelOptions& options) : options_(options) {
   options_.validate();
@@ -106,8 +108,8 @@ GcNetOutput GcNetImpl::forward(const torch::Tensor& left, const torch::Tensor& r
               "GcNet: left/right must be [B,3,H,W] of one shape, got ", left.sizes(), " and ",
               right.sizes());
   const int64_t m = options_.sizeMultiple();
-  TORCH_CHECK(left.size(2) % m == 0 && left.size(3) % m == 0, "GcNet: H and W must be multiples of ",
-              m, ", got ", left.size(2), "x", left.size(3));
+  TORCH_CHECK(left.size(2) % m == 0 && left.size(3) % m == 0,
+              "GcNet: H and W must be multiples of ", m, ", got ", left.size(2), "x", left.size(3));
   const int L = options_.hourglass_levels;
   const int64_t levels = options_.max_disparity / options_.cost_volume_scale;
 
@@ -149,10 +151,9 @@ GcNetOutput GcNetImpl::forward(const torch::Tensor& left, const torch::Tensor& r
   if (hs > 1) {
     const auto size = std::vector<int64_t>{left.size(2), left.size(3)};
     auto up = [&](const torch::Tensor& t) {
-      return F::interpolate(t.unsqueeze(1), F::InterpolateFuncOptions()
-                                                .size(size)
-                                                .mode(torch::kBilinear)
-                                                .align_corners(false))
+      return F::interpolate(
+                 t.unsqueeze(1),
+                 F::InterpolateFuncOptions().size(size).mode(torch::kBilinear).align_corners(false))
           .squeeze(1);
     };
     res.disparity = up(res.disparity);

@@ -7,6 +7,7 @@
 #include <mutex>
 #include <nlohmann/json.hpp>
 #include <opencv2/imgproc.hpp>
+#include <sstream>
 
 #include "bayes_stereo/core/checkpoint.hpp"
 #include "bayes_stereo/core/error.hpp"
@@ -92,8 +93,8 @@ LoadedNetwork loadCheckpoint(const std::string& path, const std::optional<ModelO
   try {
     out.net->load(ar);
   } catch (const std::exception& e) {
-    throw ModelLoadError("model file '" + path + "' does not match its metadata: " +
-                         std::string(e.what()).substr(0, 300));
+    throw ModelLoadError("model file '" + path +
+                         "' does not match its metadata: " + std::string(e.what()).substr(0, 300));
   }
   out.net->eval();
   return out;
@@ -109,12 +110,32 @@ LoadedNetwork randomNetwork(const std::string& spec) {
     if (p == std::string::npos) break;
     start = p + 1;
   }
-  if (parts.size() < 3 || parts.size() > 4 || parts[0] != "random")
-    throw ConfigError("model spec '" + spec + "': expected random:<variant>:<preset>[:seed]");
+  if (parts.size() < 3 || parts.size() > 5 || parts[0] != "random")
+    throw ConfigError("model spec '" + spec +
+                      "': expected random:<variant>:<preset>[:seed[:key=value,...]]");
   LoadedNetwork out;
   out.options = ModelOptions::fromPreset(parts[2], parseVariant(parts[1]));
+  if (parts.size() == 5) {
+    // Architecture overrides, e.g. features=12,volume_features=8 (for design sweeps).
+    auto j = nlohmann::json::parse(out.options.toJson());
+    std::stringstream ss(parts[4]);
+    std::string kv;
+    while (std::getline(ss, kv, ',')) {
+      const auto eq = kv.find('=');
+      if (eq == std::string::npos || !j.contains(kv.substr(0, eq)) || kv.substr(0, eq) == "variant")
+        throw ConfigError("model spec '" + spec + "': bad override '" + kv + "'");
+      const std::string key = kv.substr(0, eq), val = kv.substr(eq + 1);
+      if (key == "preset")
+        j[key] = val;
+      else if (j[key].is_number_integer())
+        j[key] = std::stoi(val);
+      else
+        j[key] = std::stod(val);
+    }
+    out.options = ModelOptions::fromJson(j.dump());
+  }
   std::uint64_t seed = 0;
-  if (parts.size() == 4) {
+  if (parts.size() >= 4) {
     try {
       seed = std::stoull(parts[3]);
     } catch (const std::exception&) {

@@ -72,8 +72,23 @@ TEST(FastOps, PixelShuffle3dPlacesPhases) {
   ASSERT_EQ(y.sizes(), (std::vector<int64_t>{1, 1, 2, 2, 2}));
   for (int a = 0; a < 2; ++a)
     for (int b = 0; b < 2; ++b)
-      for (int e = 0; e < 2; ++e)
-        EXPECT_EQ(y[0][0][a][b][e].item<float>(), a * 4 + b * 2 + e);
+      for (int e = 0; e < 2; ++e) EXPECT_EQ(y[0][0][a][b][e].item<float>(), a * 4 + b * 2 + e);
+}
+
+TEST(FastOps, PixelShuffle3dMatchesPermuteAndHasGradient) {
+  torch::manual_seed(5);
+  auto x = torch::randn({2, 16, 3, 4, 5}, torch::requires_grad());
+  auto ref =
+      x.view({2, 2, 2, 2, 2, 3, 4, 5}).permute({0, 1, 5, 2, 6, 3, 7, 4}).reshape({2, 2, 6, 8, 10});
+  auto y = pixelShuffle3d(x);
+  ASSERT_EQ(y.sizes(), ref.sizes());
+  EXPECT_EQ((y - ref).abs().max().item<float>(), 0.0f);
+  auto g = torch::randn_like(y);
+  (y * g).sum().backward();
+  auto gx = x.grad().clone();
+  x.grad().zero_();
+  (ref * g).sum().backward();
+  EXPECT_EQ((gx - x.grad()).abs().max().item<float>(), 0.0f);
 }
 
 TEST(FastOps, SoftArgminOfOneHotCostReturnsItsIndex) {

@@ -4,10 +4,9 @@
 #include <cstdint>
 #include <memory>
 #include <mutex>
+#include <opencv2/core.hpp>
 #include <thread>
 #include <vector>
-
-#include <opencv2/core.hpp>
 
 #include "bayes_stereo/core/sample_source.hpp"
 

@@ -25,7 +25,7 @@ struct ModelOptions {
   Variant variant = Variant::kProbabilistic;
   std::string preset = "fast";  ///< label only ("paper", "fast", "custom", ...)
   int features = 16;            ///< F: 2D feature channels (paper 32)
-  int volume_features = 16;     ///< 3D channels at the cost-volume level; 2x below, 4x deepest
+  int volume_features = 8;      ///< V: 3D channels at the cost-volume level; 2V below, 4V deepest
   int residual_blocks = 4;      ///< 2D residual blocks of two 3x3 convs each (paper 8)
   int cost_volume_scale = 4;    ///< cost volume at 1/scale resolution: 2 (paper) or 4
   int max_disparity = 96;       ///< D in full-resolution px; the volume has D/scale levels
@@ -42,9 +42,11 @@ struct ModelOptions {
   bool hasAleatoric() const { return variant != Variant::kGcNet; }
   bool isBayesian() const { return variant == Variant::kProbabilistic; }
 
-  /// The paper's GC-Net: F=32, 8 residual blocks, 1/2-resolution volume over D/2 of D=192, 4 levels.
+  /// The paper's GC-Net: F=32, 8 residual blocks, 1/2-resolution volume over D/2 of D=192, 4
+  /// levels.
   static ModelOptions paper(Variant v);
-  /// Our 2-core CPU design (docs/design.md): F=16, 1/4-resolution volume, D=96, 3 levels.
+  /// Our 2-core CPU design (docs/design.md): F=16, V=8, 4 residual blocks, 1/4-resolution volume
+  /// over D/4 of D=96, 3 levels, soft-argmin at 1/2 resolution.
   static ModelOptions fast(Variant v);
   /// A tiny network for tests (F=4, D=16); same structure.
   static ModelOptions tiny(Variant v);

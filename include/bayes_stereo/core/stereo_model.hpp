@@ -12,10 +12,10 @@ namespace bayes_stereo::core {
 /// \brief Provenance stored in a checkpoint beside the options.
 struct CheckpointMeta {
   int format_version = 1;
-  std::string name;           ///< model name (file stem, or "random:<variant>:<preset>")
+  std::string name;             ///< model name (file stem, or "random:<variant>:<preset>")
   bool random_weights = false;  ///< true for untrained models
-  std::string training;       ///< free text: command, steps, data, date
-  long long steps = 0;        ///< optimiser steps the weights have seen
+  std::string training;         ///< free text: command, steps, data, date
+  long long steps = 0;          ///< optimiser steps the weights have seen
 };
 
 /// \brief A (probabilistic) GC-Net ready for inference, as a SampleSource. LibTorch stays behind

@@ -1,0 +1,240 @@
+#include "bayes_stereo/core/training_session.hpp"
+
+#include <chrono>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <iomanip>
+#include <iostream>
+#include <nlohmann/json.hpp>
+#include <sstream>
+#include <vector>
+
+#include "bayes_stereo/core/checkpoint.hpp"
+#include "bayes_stereo/core/error.hpp"
+#include "bayes_stereo/core/synthetic_generator.hpp"
+
+namespace bayes_stereo::core {
+
+namespace fs = std::filesystem;
+using Clock = std::chrono::steady_clock;
+
+void TrainRunOptions::validate() const {
+  model.validate();
+  train.validate();
+  if (out_dir.empty()) throw ConfigError("TrainRunOptions.out_dir is empty");
+  if (steps < 1)
+    throw ConfigError("TrainRunOptions.steps = " + std::to_string(steps) + ": must be >= 1");
+  if (val_every < 0 || val_count < 0)
+    throw ConfigError("TrainRunOptions.val_every/val_count must be >= 0");
+  if (log_every < 1)
+    throw ConfigError("TrainRunOptions.log_every = " + std::to_string(log_every) +
+                      ": must be >= 1");
+  if (!(checkpoint_minutes > 0.0))
+    throw ConfigError("TrainRunOptions.checkpoint_minutes must be > 0");
+  if (train.crop_width % model.sizeMultiple() || train.crop_height % model.sizeMultiple())
+    throw ConfigError("TrainOptions.crop " + std::to_string(train.crop_width) + "x" +
+                      std::to_string(train.crop_height) + " must be a multiple of " +
+                      std::to_string(model.sizeMultiple()) + " for this architecture");
+}
+
+namespace {
+
+struct Batch {
+  torch::Tensor left, right, gt, mask;
+};
+
+Batch toBatch(const StereoSample& s, const ModelOptions& m) {
+  Batch b;
+  b.left = imageToTensor(s.left, m.sizeMultiple());
+  b.right = imageToTensor(s.right, m.sizeMultiple());
+  b.gt = torch::from_blob(const_cast<float*>(s.disparity.ptr<float>()),
+                          {1, s.disparity.rows, s.disparity.cols}, torch::kFloat)
+             .clone();
+  // Supervise every pixel with a disparity inside the network's range (as FlyingThings3D
+  // training does: occluded pixels included).
+  b.mask = ((b.gt > 0) & (b.gt < static_cast<float>(m.max_disparity))).to(torch::kFloat);
+  return b;
+}
+
+// Keeps the CSV logs consistent with the checkpoint: rows past `step` came from a run that was
+// stopped before its next checkpoint and will be recomputed identically.
+void truncateLog(const fs::path& path, long long step) {
+  if (!fs::exists(path)) return;
+  std::ifstream in(path);
+  std::vector<std::string> keep;
+  std::string line;
+  while (std::getline(in, line)) {
+    if (keep.empty()) {
+      keep.push_back(line);  // header
+      continue;
+    }
+    if (std::stoll(line.substr(0, line.find(','))) <= step) keep.push_back(line);
+  }
+  in.close();
+  std::ofstream out(path, std::ios::trunc);
+  for (const auto& l : keep) out << l << "\n";
+}
+
+std::string isoNow() {
+  const auto t = std::time(nullptr);
+  char buf[32];
+  std::strftime(buf, sizeof(buf), "%Y-%m-%dT%H:%M:%SZ", std::gmtime(&t));
+  return buf;
+}
+
+}  // namespace
+
+long long runTraining(const TrainRunOptions& o, const std::atomic<bool>* stop) {
+  o.validate();
+  fs::create_directories(o.out_dir);
+  const fs::path dir(o.out_dir);
+  const fs::path ckpt = dir / "checkpoint.pt", optim = dir / "optimizer.pt",
+                 state = dir / "state.json", log_path = dir / "train_log.csv",
+                 val_path = dir / "val_log.csv";
+
+  GcNet net{nullptr};
+  long long step = 0;
+  double elapsed_before = 0.0;
+  std::string history;
+  if (o.resume && fs::exists(ckpt)) {
+    auto loaded = loadCheckpoint(ckpt.string(), o.model);
+    net = loaded.net;
+    step = loaded.meta.steps;
+    std::ifstream sin(state);
+    if (sin) {
+      const auto j = nlohmann::json::parse(sin);
+      elapsed_before = j.value("elapsed_s", 0.0);
+      history = j.value("history", std::string());
+    }
+  } else {
+    if (o.resume) std::cerr << "train: no checkpoint in " << o.out_dir << ", starting fresh\n";
+    torch::manual_seed(o.train.seed);
+    net = GcNet(o.model);
+    fs::remove(log_path);
+    fs::remove(val_path);
+  }
+  Trainer trainer(net, o.train);
+  trainer.setSteps(step);
+  if (o.resume && fs::exists(optim) && step > 0) trainer.loadOptimizer(optim.string());
+  truncateLog(log_path, step);
+  truncateLog(val_path, step);
+  history += (history.empty() ? "" : "; ") + isoNow() + ": " + o.command + " (from step " +
+             std::to_string(step) + ")";
+
+  SyntheticOptions so;
+  so.width = o.train.crop_width;
+  so.height = o.train.crop_height;
+  so.max_disparity = static_cast<float>(o.model.max_disparity) * 0.95f;
+  SyntheticGenerator gen(so);
+  SyntheticOptions vo = so;
+  vo.photometric_augmentation = false;
+  SyntheticGenerator val_gen(vo);
+
+  const bool new_log = !fs::exists(log_path);
+  std::ofstream log(log_path, std::ios::app);
+  if (new_log) log << "step,loss,data_loss,kl,epe,ms_per_step,elapsed_s\n";
+  const bool new_val = !fs::exists(val_path);
+  std::ofstream vlog(val_path, std::ios::app);
+  if (new_val) vlog << "step,val_epe,val_data_loss,val_bad3\n";
+
+  auto save = [&](double elapsed) {
+    CheckpointMeta meta;
+    meta.name = dir.filename().string();
+    meta.steps = trainer.steps();
+    meta.training = "synthetic FlyingThings-style generator (train split seeds 0.." +
+                    std::to_string(trainer.steps() - 1) + "), " + history;
+    saveCheckpoint(ckpt.string(), net, meta);
+    trainer.saveOptimizer(optim.string() + ".tmp");
+    fs::rename(optim.string() + ".tmp", optim);
+    nlohmann::json j;
+    j["step"] = trainer.steps();
+    j["elapsed_s"] = elapsed;
+    j["history"] = history;
+    j["model"] = nlohmann::json::parse(o.model.toJson());
+    j["kl_denominator"] = o.train.klDenominator();
+    j["learning_rate"] = o.train.learning_rate;
+    std::ofstream(state) << j.dump(2) << "\n";
+    log.flush();
+    vlog.flush();
+  };
+
+  auto validate = [&]() {
+    double epe = 0, dl = 0, bad = 0;
+    for (int i = 0; i < o.val_count; ++i) {
+      auto b = toBatch(val_gen.generate(splitSeed(Split::kVal, i)), o.model);
+      auto st = trainer.evaluate(b.left, b.right, b.gt, b.mask);
+      epe += st.epe;
+      dl += st.data_loss;
+      torch::NoGradGuard ng;
+      SampleContext ctx;
+      net->eval();
+      auto out = net->forward(b.left, b.right, ctx);
+      net->train();
+      bad +=
+          (((out.disparity - b.gt).abs() > 3.0).to(torch::kFloat) * b.mask).sum().item<double>() /
+          std::max(1.0, b.mask.sum().item<double>());
+    }
+    const double n = std::max(1, o.val_count);
+    vlog << trainer.steps() << "," << epe / n << "," << dl / n << "," << bad / n << "\n";
+    vlog.flush();
+    return epe / n;
+  };
+
+  const auto t_start = Clock::now();
+  auto last_ckpt = t_start;
+  double acc_loss = 0, acc_data = 0, acc_kl = 0, acc_epe = 0;
+  int acc_n = 0;
+  const long long first = step;
+  double last_val = -1;
+  while (trainer.steps() < o.steps && !(stop && stop->load())) {
+    const auto t0 = Clock::now();
+    auto b =
+        toBatch(gen.generate(splitSeed(Split::kTrain, static_cast<std::uint64_t>(trainer.steps()))),
+                o.model);
+    auto st = trainer.step(b.left, b.right, b.gt, b.mask);
+    const double ms = std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+    acc_loss += st.loss;
+    acc_data += st.data_loss;
+    acc_kl += st.kl;
+    acc_epe += st.epe;
+    ++acc_n;
+    const long long s = trainer.steps();
+    const double elapsed =
+        elapsed_before + std::chrono::duration<double>(Clock::now() - t_start).count();
+    if (s % o.log_every == 0 || s == o.steps) {
+      const double run_s = std::chrono::duration<double>(Clock::now() - t_start).count();
+      const double rate = (s - first) / std::max(1e-9, run_s);
+      log << s << "," << acc_loss / acc_n << "," << acc_data / acc_n << "," << acc_kl / acc_n << ","
+          << acc_epe / acc_n << "," << ms << "," << elapsed << "\n";
+      std::ostringstream line;
+      const int width = 24;
+      const int filled = static_cast<int>(width * static_cast<double>(s) / o.steps);
+      line << "[" << std::string(filled, '#') << std::string(width - filled, '.') << "] " << s
+           << "/" << o.steps << std::fixed << std::setprecision(3) << " loss " << acc_loss / acc_n
+           << " kl " << acc_kl / acc_n << " epe " << std::setprecision(2) << acc_epe / acc_n
+           << " px | " << rate << " steps/s (" << static_cast<long long>(rate * 3600) << "/h) ETA "
+           << static_cast<long long>((o.steps - s) / std::max(rate, 1e-9) / 60) << " min";
+      if (last_val >= 0) line << " | val epe " << last_val;
+      if (o.progress_bar)
+        std::cerr << "\r" << line.str() << "   " << std::flush;
+      else
+        std::cout << line.str() << std::endl;
+      acc_loss = acc_data = acc_kl = acc_epe = 0;
+      acc_n = 0;
+    }
+    if (o.val_every > 0 && o.val_count > 0 && s % o.val_every == 0) last_val = validate();
+    if (std::chrono::duration<double>(Clock::now() - last_ckpt).count() >
+        60.0 * o.checkpoint_minutes) {
+      save(elapsed);
+      last_ckpt = Clock::now();
+    }
+  }
+  const double elapsed =
+      elapsed_before + std::chrono::duration<double>(Clock::now() - t_start).count();
+  save(elapsed);
+  if (o.progress_bar) std::cerr << "\n";
+  return trainer.steps();
+}
+
+}  // namespace bayes_stereo::core

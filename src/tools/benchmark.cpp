@@ -1,0 +1,284 @@
+// benchmark: times one forward and T-sample frames of a model at several sizes and worker
+// counts, with OpenCV StereoSGBM on the same input as the anchor, plus peak RSS and training
+// steps. Writes a Markdown table (docs/benchmarks.md by default with --write).
+#include <sys/resource.h>
+#include <sys/utsname.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cstdio>
+#include <fstream>
+#include <iomanip>
+#include <iostream>
+#include <memory>
+#include <opencv2/calib3d.hpp>
+#include <opencv2/imgproc.hpp>
+#include <sstream>
+#include <thread>
+
+#include "bayes_stereo/core/checkpoint.hpp"
+#include "bayes_stereo/core/cli_args.hpp"
+#include "bayes_stereo/core/error.hpp"
+#include "bayes_stereo/core/estimator.hpp"
+#include "bayes_stereo/core/stereo_model.hpp"
+#include "bayes_stereo/core/trainer.hpp"
+
+using namespace bayes_stereo::core;
+using Clock = std::chrono::steady_clock;
+
+namespace {
+
+double msSince(Clock::time_point t0) {
+  return std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+}
+
+long peakRssMiB() {
+  rusage ru{};
+  getrusage(RUSAGE_SELF, &ru);
+  return ru.ru_maxrss / 1024;
+}
+
+// A textured pair: left is multi-scale noise, right is left shifted by `shift` px (x_r = x_l - d).
+std::pair<cv::Mat, cv::Mat> texturedPair(cv::Size size, int shift, std::uint64_t seed) {
+  cv::RNG rng(seed);
+  cv::Mat acc = cv::Mat::zeros(size.height, size.width + shift, CV_32F);
+  for (int s : {1, 4, 16}) {
+    cv::Mat n((size.height + s - 1) / s, (size.width + shift + s - 1) / s, CV_32F);
+    rng.fill(n, cv::RNG::UNIFORM, 0.0, 1.0);
+    cv::resize(n, n, acc.size(), 0, 0, cv::INTER_CUBIC);
+    acc += n;
+  }
+  cv::Mat u8;
+  acc.convertTo(u8, CV_8U, 255.0 / 3.0);
+  cv::Mat left = u8(cv::Rect(shift, 0, size.width, size.height)).clone();
+  cv::Mat right = u8(cv::Rect(0, 0, size.width, size.height)).clone();
+  cv::cvtColor(left, left, cv::COLOR_GRAY2BGR);
+  cv::cvtColor(right, right, cv::COLOR_GRAY2BGR);
+  return {left, right};
+}
+
+struct Timing {
+  double median = 0, min = 0;
+};
+
+template <typename Fn>
+Timing timeIt(int repeats, Fn fn) {
+  std::vector<double> t;
+  for (int i = 0; i < repeats; ++i) {
+    const auto t0 = Clock::now();
+    fn();
+    t.push_back(msSince(t0));
+  }
+  std::sort(t.begin(), t.end());
+  return {t[t.size() / 2], t.front()};
+}
+
+cv::Size parseSize(const std::string& s) {
+  int w = 0, h = 0;
+  char x = 0;
+  std::istringstream in(s);
+  if (!(in >> w >> x >> h) || x != 'x' || w < 16 || h < 16)
+    throw ConfigError("size '" + s + "': expected WxH, e.g. 320x240");
+  return {w, h};
+}
+
+std::vector<std::string> split(const std::string& s) {
+  std::vector<std::string> out;
+  std::stringstream ss(s);
+  std::string item;
+  while (std::getline(ss, item, ',')) out.push_back(item);
+  return out;
+}
+
+std::string cpuModel() {
+  std::ifstream in("/proc/cpuinfo");
+  std::string line;
+  while (std::getline(in, line))
+    if (line.rfind("model name", 0) == 0) return line.substr(line.find(':') + 2);
+  return "unknown CPU";
+}
+
+void usage() {
+  std::cout
+      << "benchmark [--model M] [--sizes 256x128,320x240,640x480] [--samples 1,8,50]\n"
+         "          [--workers 1,2] [--threads-per-worker N] [--repeats 3]\n"
+         "          [--train-steps N] [--no-rss] [--write docs/benchmarks.md]\n"
+         "  M: checkpoint path or random:<variant>:<preset> (default random:probabilistic:fast)\n";
+}
+
+int rssProbe(const std::string& model, cv::Size size, int samples, int workers, int tpw) {
+  auto m = StereoModel::load(model);
+  SamplerOptions so;
+  so.num_samples = samples;
+  so.num_workers = workers;
+  so.threads_per_worker = tpw;
+  StereoEstimator est(m, so);
+  auto [l, r] = texturedPair(size, 8, 1);
+  est.estimate(l, r);
+  est.estimate(l, r);
+  std::cout << peakRssMiB() << std::endl;
+  return 0;
+}
+
+long runRssProbe(const std::string& model, cv::Size size, int samples, int workers, int tpw) {
+  std::ostringstream cmd;
+  cmd << "'/proc/" << getpid() << "/exe'";
+  std::string exe;
+  {
+    char buf[4096];
+    const ssize_t n = readlink("/proc/self/exe", buf, sizeof(buf) - 1);
+    exe = n > 0 ? std::string(buf, n) : "benchmark";
+  }
+  std::ostringstream c;
+  c << "'" << exe << "' --rss-probe --model '" << model << "' --sizes " << size.width << "x"
+    << size.height << " --samples " << samples << " --workers " << workers
+    << " --threads-per-worker " << tpw;
+  FILE* p = popen(c.str().c_str(), "r");
+  if (!p) return -1;
+  long v = -1;
+  if (fscanf(p, "%ld", &v) != 1) v = -1;
+  pclose(p);
+  return v;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  try {
+    for (int i = 1; i < argc; ++i)
+      if (std::string(argv[i]) == "--help") {
+        usage();
+        return 0;
+      }
+    CliArgs args(argc, argv,
+                 {"--model", "--sizes", "--samples", "--workers", "--threads-per-worker",
+                  "--repeats", "--train-steps", "--write"},
+                 {"--no-rss", "--rss-probe"});
+    const std::string model_spec = args.str("--model", "random:probabilistic:fast");
+    const int cores = std::max(1u, std::thread::hardware_concurrency());
+    std::vector<cv::Size> sizes;
+    for (const auto& s : split(args.str("--sizes", "256x128,320x240,640x480")))
+      sizes.push_back(parseSize(s));
+    const auto samples = args.integers("--samples", {1, 8, 50});
+    const auto workers = args.integers("--workers", {1, 2});
+    const int tpw_flag = static_cast<int>(args.integer("--threads-per-worker", 0));
+    const int repeats = static_cast<int>(args.integer("--repeats", 3));
+    if (args.has("--rss-probe"))
+      return rssProbe(model_spec, sizes.at(0), samples.at(0), workers.at(0), std::max(1, tpw_flag));
+
+    auto model = StereoModel::load(model_spec);
+    const auto& opt = model->options();
+    std::ostringstream md;
+    utsname un{};
+    uname(&un);
+    md << "# Benchmarks\n\n";
+    md << "Made by `benchmark";
+    for (int i = 1; i < argc; ++i) md << " " << argv[i];
+    md << "` on " << cpuModel() << ", " << cores << " cores, " << un.sysname << " " << un.release
+       << ". Model `" << model_spec << "` (variant " << variantName(opt.variant) << ", preset "
+       << opt.preset << ", D=" << opt.max_disparity << ", F=" << opt.features << ", volume at 1/"
+       << opt.cost_volume_scale << ").\n\n";
+    md << "Times in ms (median and min of " << repeats
+       << " runs after one warm-up). A frame = T Monte-Carlo samples, every 2D/3D conv weight "
+          "re-sampled per sample.\n\n";
+    md << "| size | what | W x threads | median ms | min ms | ms/sample | SGBM median ms | ratio "
+          "to "
+          "SGBM |\n|---|---|---|---|---|---|---|---|\n";
+    std::cout << std::fixed << std::setprecision(1);
+
+    for (const auto& size : sizes) {
+      auto [left, right] = texturedPair(size, 12, 7);
+      // Anchor: OpenCV SGBM 3-way, blockSize 5, same disparity range, same input.
+      const int nd = ((opt.max_disparity + 15) / 16) * 16;
+      auto sgbm = cv::StereoSGBM::create(0, nd, 5, 8 * 3 * 25, 32 * 3 * 25, 1, 63, 10, 100, 32,
+                                         cv::StereoSGBM::MODE_SGBM_3WAY);
+      cv::Mat sgbm_out;
+      sgbm->compute(left, right, sgbm_out);
+      const Timing ts = timeIt(repeats, [&] { sgbm->compute(left, right, sgbm_out); });
+      md << "| " << size.width << "x" << size.height << " | SGBM 3-way (anchor) | 1 x 1 | "
+         << ts.median << " | " << ts.min << " | - | " << ts.median << " | 1.0 |\n";
+      std::cout << size.width << "x" << size.height << " SGBM " << ts.median << " ms\n";
+
+      // One forward (one sample) on the calling thread with all cores.
+      at::set_num_threads(cores);
+      model->prepare(left, right);
+      cv::Mat d, v;
+      model->predict(1, d, v);
+      const Timing tf = timeIt(repeats, [&] { model->predict(2, d, v); });
+      md << "| " << size.width << "x" << size.height << " | one forward | 1 x " << cores << " | "
+         << tf.median << " | " << tf.min << " | " << tf.median << " | " << ts.median << " | "
+         << tf.median / ts.median << " |\n";
+      std::cout << size.width << "x" << size.height << " forward " << tf.median << " ms\n";
+
+      for (int w : workers) {
+        const int tpw = tpw_flag > 0 ? tpw_flag : std::max(1, cores / w);
+        SamplerOptions so;
+        so.num_workers = w;
+        so.threads_per_worker = tpw;
+        StereoEstimator est(model, so);
+        for (int t : samples) {
+          est.setNumSamples(t);
+          est.estimate(left, right);
+          const int reps = t >= 50 ? 1 : repeats;
+          int run = 0;
+          const Timing tt = timeIt(reps, [&] { run = est.estimate(left, right).samples; });
+          md << "| " << size.width << "x" << size.height << " | frame T=" << t << " (" << run
+             << " run) | " << w << " x " << tpw << " | " << tt.median << " | " << tt.min << " | "
+             << tt.median / run << " | " << ts.median << " | " << tt.median / ts.median << " |\n";
+          std::cout << size.width << "x" << size.height << " T=" << t << " W=" << w << "x" << tpw
+                    << " " << tt.median << " ms (" << tt.median / run << " ms/sample)\n";
+        }
+      }
+    }
+
+    const int train_steps = static_cast<int>(args.integer("--train-steps", 0));
+    if (train_steps > 0) {
+      at::set_num_threads(cores);
+      torch::manual_seed(0);
+      TrainOptions to;
+      Trainer trainer(GcNet(opt), to);
+      auto [l, r] = texturedPair({to.crop_width, to.crop_height}, 12, 3);
+      auto lt = imageToTensor(l, opt.sizeMultiple());
+      auto rt = imageToTensor(r, opt.sizeMultiple());
+      auto gt = torch::full({1, to.crop_height, to.crop_width}, 12.0f);
+      auto mask = torch::ones_like(gt);
+      trainer.step(lt, rt, gt, mask);
+      const Timing tt = timeIt(train_steps, [&] { trainer.step(lt, rt, gt, mask); });
+      md << "\nTraining step (forward + backward + RMSProp, " << to.crop_width << "x"
+         << to.crop_height << ", batch 1, " << (opt.isBayesian() ? "Flipout" : "deterministic")
+         << ", " << cores << " threads): median " << tt.median << " ms, min " << tt.min
+         << " ms over " << train_steps << " steps = " << static_cast<int>(3.6e6 / tt.median)
+         << " steps/hour.\n";
+      std::cout << "train step " << tt.median << " ms (" << static_cast<int>(3.6e6 / tt.median)
+                << " steps/h)\n";
+    }
+
+    if (!args.has("--no-rss")) {
+      const cv::Size big(640, 480);
+      const int w = workers.back();
+      const int tpw = tpw_flag > 0 ? tpw_flag : std::max(1, cores / w);
+      const long r2 = runRssProbe(model_spec, big, 2, w, tpw);
+      const long r50 = runRssProbe(model_spec, big, 50, w, tpw);
+      md << "\nPeak RSS at 640x480 (separate processes, W=" << w << "): T=2 " << r2 << " MiB, T=50 "
+         << r50 << " MiB (" << std::setprecision(1) << (r2 > 0 ? 100.0 * (r50 - r2) / r2 : 0.0)
+         << "% more).\n";
+      std::cout << "peak RSS 640x480: T=2 " << r2 << " MiB, T=50 " << r50 << " MiB\n";
+    }
+    std::cout << "peak RSS of this run: " << peakRssMiB() << " MiB\n";
+    if (args.has("--write")) {
+      std::ofstream out(args.str("--write"));
+      out << md.str();
+      std::cout << "wrote " << args.str("--write") << "\n";
+    } else {
+      std::cout << "\n" << md.str();
+    }
+    return 0;
+  } catch (const ConfigError& e) {
+    std::cerr << "benchmark: " << e.what() << "\n";
+    return 2;
+  } catch (const Error& e) {
+    std::cerr << "benchmark: " << e.what() << "\n";
+    return 2;
+  }
+}

@@ -1,0 +1,137 @@
+// infer: disparity + aleatoric/epistemic variance of one rectified pair, written to a folder.
+#include <filesystem>
+#include <fstream>
+#include <iostream>
+#include <nlohmann/json.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <thread>
+
+#include "bayes_stereo/core/cli_args.hpp"
+#include "bayes_stereo/core/colormap.hpp"
+#include "bayes_stereo/core/error.hpp"
+#include "bayes_stereo/core/estimator.hpp"
+#include "bayes_stereo/core/pfm_io.hpp"
+#include "bayes_stereo/core/stereo_model.hpp"
+
+using namespace bayes_stereo::core;
+namespace fs = std::filesystem;
+
+namespace {
+void usage() {
+  std::cout
+      << "infer --left L --right R --model M --out DIR [--samples 8] [--seed 0]\n"
+         "      [--workers 2] [--threads-per-worker N] [--scale 1.0]\n"
+         "  M: a checkpoint (models/*.pt) or random:<variant>:<preset> (untrained weights)\n"
+         "  writes disparity.pfm, aleatoric_variance.pfm, epistemic_variance.pfm,\n"
+         "  variance.pfm, disparity.png, aleatoric_std.png, epistemic_std.png, summary.json\n";
+}
+
+cv::Mat readImage(const std::string& path, const char* which) {
+  if (!fs::is_regular_file(path))
+    throw InputError(std::string(which) + " image '" + path + "' does not exist");
+  cv::Mat img = cv::imread(path, cv::IMREAD_COLOR);
+  if (img.empty())
+    throw InputError(std::string(which) + " image '" + path + "' cannot be read as an image");
+  return img;
+}
+
+cv::Mat sqrtOf(const cv::Mat& v) {
+  cv::Mat s;
+  cv::sqrt(cv::max(v, 0.0), s);
+  return s;
+}
+}  // namespace
+
+int main(int argc, char** argv) {
+  for (int i = 1; i < argc; ++i)
+    if (std::string(argv[i]) == "--help") {
+      usage();
+      return 0;
+    }
+  try {
+    CliArgs a(argc, argv,
+              {"--left", "--right", "--model", "--samples", "--seed", "--workers",
+               "--threads-per-worker", "--scale", "--out"},
+              {});
+    const std::string left_path = a.str("--left"), right_path = a.str("--right");
+    const std::string model_spec = a.str("--model"), out_dir = a.str("--out");
+    const int cores = std::max(1u, std::thread::hardware_concurrency());
+    SamplerOptions so;
+    so.num_samples = static_cast<int>(a.integer("--samples", 8));
+    so.seed = static_cast<std::uint64_t>(a.integer("--seed", 0));
+    so.num_workers = static_cast<int>(a.integer("--workers", std::min(2, cores)));
+    so.threads_per_worker =
+        static_cast<int>(a.integer("--threads-per-worker", std::max(1, cores / so.num_workers)));
+    so.input_scale = a.real("--scale", 1.0);
+    so.validate();
+    const cv::Mat left = readImage(left_path, "left"), right = readImage(right_path, "right");
+    if (left.size() != right.size())
+      throw InputError("left image '" + left_path + "' is " + std::to_string(left.cols) + "x" +
+                       std::to_string(left.rows) + " but right image '" + right_path + "' is " +
+                       std::to_string(right.cols) + "x" + std::to_string(right.rows));
+
+    auto model = StereoModel::load(model_spec);
+    StereoEstimator est(model, so);
+    const StereoEstimate r = est.estimate(left, right);
+
+    fs::create_directories(out_dir);
+    const fs::path d(out_dir);
+    writePfm((d / "disparity.pfm").string(), r.disparity);
+    writePfm((d / "aleatoric_variance.pfm").string(), r.aleatoric_variance);
+    writePfm((d / "epistemic_variance.pfm").string(), r.epistemic_variance);
+    writePfm((d / "variance.pfm").string(), r.variance);
+    const cv::Mat sa = sqrtOf(r.aleatoric_variance), se = sqrtOf(r.epistemic_variance);
+    const auto& mo = model->options();
+    cv::imwrite((d / "disparity.png").string(),
+                colorizeWithBar(r.disparity, 0.0, upperPercentile(r.disparity, 99.5), "px"));
+    cv::imwrite((d / "aleatoric_std.png").string(),
+                colorizeWithBar(sa, 0.0, upperPercentile(sa, 99.0), "px"));
+    cv::imwrite((d / "epistemic_std.png").string(),
+                colorizeWithBar(se, 0.0, std::max(1e-3, upperPercentile(se, 99.0)), "px"));
+
+    nlohmann::json j;
+    j["model"] = model_spec;
+    j["model_name"] = model->meta().name;
+    j["random_weights"] = model->meta().random_weights;
+    if (model->meta().random_weights)
+      j["warning"] = "UNTRAINED MODEL: random weights, outputs are not meaningful";
+    j["training"] = model->meta().training;
+    j["training_steps"] = model->meta().steps;
+    j["variant"] = variantName(mo.variant);
+    j["preset"] = mo.preset;
+    j["max_disparity_px"] = mo.max_disparity;
+    j["samples_requested"] = so.num_samples;
+    j["samples_run"] = r.samples;
+    j["workers"] = so.num_workers;
+    j["threads_per_worker"] = so.threads_per_worker;
+    j["seed"] = so.seed;
+    j["input_scale"] = so.input_scale;
+    j["width"] = left.cols;
+    j["height"] = left.rows;
+    j["total_ms"] = r.total_ms;
+    j["ms_per_sample"] = r.ms_per_sample;
+    j["mean_disparity_px"] = cv::mean(r.disparity)[0];
+    j["mean_sigma_aleatoric_px"] = cv::mean(sa)[0];
+    j["mean_sigma_epistemic_px"] = cv::mean(se)[0];
+    std::ofstream((d / "summary.json").string()) << j.dump(2) << "\n";
+    std::cout << "infer: " << left.cols << "x" << left.rows << ", T=" << r.samples << ", "
+              << r.total_ms << " ms (" << r.ms_per_sample << " ms/sample), mean sigma_ale "
+              << j["mean_sigma_aleatoric_px"].get<double>() << " px, sigma_epi "
+              << j["mean_sigma_epistemic_px"].get<double>() << " px"
+              << (model->meta().random_weights ? "  [UNTRAINED random weights]" : "") << " -> "
+              << out_dir << "\n";
+    return 0;
+  } catch (const ConfigError& e) {
+    std::cerr << "infer: " << e.what() << "\n";
+    return 2;
+  } catch (const InputError& e) {
+    std::cerr << "infer: " << e.what() << "\n";
+    return 2;
+  } catch (const ModelLoadError& e) {
+    std::cerr << "infer: " << e.what() << "\n";
+    return 2;
+  } catch (const std::exception& e) {
+    std::cerr << "infer: unexpected error: " << e.what() << "\n";
+    return 1;
+  }
+}

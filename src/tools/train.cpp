@@ -1,0 +1,79 @@
+// train: trains a (probabilistic) GC-Net on the synthetic generator with the paper's recipe.
+#include <ATen/Parallel.h>
+
+#include <csignal>
+#include <iostream>
+#include <thread>
+
+#include "bayes_stereo/core/cli_args.hpp"
+#include "bayes_stereo/core/error.hpp"
+#include "bayes_stereo/core/training_session.hpp"
+
+using namespace bayes_stereo::core;
+
+namespace {
+std::atomic<bool> g_stop{false};
+void onSignal(int) { g_stop.store(true); }
+
+void usage() {
+  std::cout
+      << "train --variant gcnet|gcnet_aleatoric|probabilistic --preset fast|paper|tiny --out DIR\n"
+         "      [--steps 20000] [--resume] [--seed 0] [--lr 1e-3] [--crop 256x128]\n"
+         "      [--planned-examples N (KL / (N x crop pixels); default = --steps)]\n"
+         "      [--val-every 1000] [--val-count 20] [--checkpoint-minutes 5] [--log-every 50]\n"
+         "      [--threads N] [--no-progress]\n"
+         "Ctrl-C writes a checkpoint and exits; --resume continues bit for bit.\n";
+}
+}  // namespace
+
+int main(int argc, char** argv) {
+  for (int i = 1; i < argc; ++i)
+    if (std::string(argv[i]) == "--help") {
+      usage();
+      return 0;
+    }
+  TrainRunOptions o;
+  try {
+    CliArgs a(argc, argv,
+              {"--variant", "--preset", "--out", "--steps", "--seed", "--lr", "--crop",
+               "--planned-examples", "--val-every", "--val-count", "--checkpoint-minutes",
+               "--log-every", "--threads"},
+              {"--resume", "--no-progress"});
+    o.model = ModelOptions::fromPreset(a.str("--preset"), parseVariant(a.str("--variant")));
+    o.out_dir = a.str("--out");
+    o.steps = a.integer("--steps", 20000);
+    o.resume = a.has("--resume");
+    o.train.seed = static_cast<std::uint64_t>(a.integer("--seed", 0));
+    o.train.learning_rate = a.real("--lr", 1e-3);
+    const std::string crop = a.str("--crop", "256x128");
+    const auto x = crop.find('x');
+    if (x == std::string::npos) throw ConfigError("--crop " + crop + ": expected WxH");
+    o.train.crop_width = std::stoi(crop.substr(0, x));
+    o.train.crop_height = std::stoi(crop.substr(x + 1));
+    o.train.planned_examples = a.integer("--planned-examples", o.steps);
+    o.val_every = static_cast<int>(a.integer("--val-every", 1000));
+    o.val_count = static_cast<int>(a.integer("--val-count", 20));
+    o.checkpoint_minutes = a.real("--checkpoint-minutes", 5.0);
+    o.log_every = static_cast<int>(a.integer("--log-every", 50));
+    o.progress_bar = !a.has("--no-progress");
+    const int threads =
+        static_cast<int>(a.integer("--threads", std::max(1u, std::thread::hardware_concurrency())));
+    if (threads < 1) throw ConfigError("--threads must be >= 1");
+    at::set_num_threads(threads);  // LibTorch alone sees one core here
+    for (int i = 0; i < argc; ++i) o.command += (i ? " " : "") + std::string(argv[i]);
+    o.validate();
+  } catch (const std::exception& e) {
+    std::cerr << "train: " << e.what() << "\n";
+    return 2;
+  }
+  std::signal(SIGINT, onSignal);
+  std::signal(SIGTERM, onSignal);
+  try {
+    const long long done = runTraining(o, &g_stop);
+    std::cout << "train: " << done << " steps, checkpoint in " << o.out_dir << "/checkpoint.pt\n";
+    return 0;
+  } catch (const std::exception& e) {
+    std::cerr << "train: " << e.what() << "\n";
+    return 1;
+  }
+}
