@@ -1,0 +1,32 @@
+# Defaults of the bayes_stereo/disparity nodelet and bayes_stereo_node (private parameters).
+# Loaded by the launch files; NodeOptions in include/bayes_stereo/node_options.hpp mirrors them
+# (a test keeps the two equal). Every value is validated at start: a bad one is a fatal error.
+
+# Checkpoint path (absolute, or relative to the package), or random:<variant>:<preset>[:seed]
+# for untrained weights (e.g. random:probabilistic:tiny in tests).
+model: models/fast_probabilistic.pt
+
+# Sampling (dynamic_reconfigure: num_samples).
+num_samples: 8          # T >= 1 Monte-Carlo predictions per frame (1 is used for deterministic models)
+num_workers: 2          # W >= 1 threads sharing one frame's T samples
+threads_per_worker: 1   # intra-op threads of each worker
+seed: 0                 # base seed of the per-sample random streams (>= 0)
+
+# Input, as stereo_image_proc (image transport: ~image_transport, default raw).
+approximate_sync: false
+queue_size: 5           # synchroniser queue (messages)
+max_pending: 1          # frames waiting for the worker; a newer frame replaces the oldest waiting one
+input_scale: 1.0        # (0, 1]: the pair is scaled by this before the network (outputs stay full size)
+max_input_pixels: 307200  # budget (px); larger pairs are scaled further to fit (0 = no budget)
+
+# Outputs (dynamic_reconfigure: max_sigma, viz_*).
+max_sigma: 2.0          # px: disparity_confident marks pixels whose sigma exceeds this invalid
+viz_auto_range: false   # viz/*: per-frame range instead of the fixed ones below
+viz_disparity_min: 0.0  # px
+viz_disparity_max: 0.0  # px; 0 = the model's max disparity
+viz_aleatoric_std_max: 4.0  # px
+viz_epistemic_std_max: 2.0  # px
+
+# Diagnostics and logging.
+diagnostic_period: 1.0  # s between /diagnostics updates (wall clock)
+error_throttle: 5.0     # s: the same input problem is logged at most once per this period

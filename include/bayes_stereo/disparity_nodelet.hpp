@@ -1,0 +1,151 @@
+#pragma once
+
+#include <bayes_stereo/BayesStereoConfig.h>
+#include <diagnostic_updater/diagnostic_updater.h>
+#include <dynamic_reconfigure/server.h>
+#include <image_transport/image_transport.h>
+#include <image_transport/subscriber_filter.h>
+#include <message_filters/subscriber.h>
+#include <message_filters/sync_policies/approximate_time.h>
+#include <message_filters/sync_policies/exact_time.h>
+#include <message_filters/synchronizer.h>
+#include <nodelet/nodelet.h>
+#include <ros/ros.h>
+#include <sensor_msgs/CameraInfo.h>
+#include <sensor_msgs/Image.h>
+
+#include <atomic>
+#include <boost/thread/recursive_mutex.hpp>
+#include <chrono>
+#include <deque>
+#include <map>
+#include <memory>
+#include <mutex>
+#include <set>
+#include <string>
+#include <thread>
+
+#include "bayes_stereo/bounded_queue.hpp"
+#include "bayes_stereo/core/estimator.hpp"
+#include "bayes_stereo/core/stereo_model.hpp"
+#include "bayes_stereo/frame_counters.hpp"
+#include "bayes_stereo/node_options.hpp"
+#include "bayes_stereo/stereo_converter.hpp"
+
+namespace bayes_stereo {
+
+/// \brief `bayes_stereo/disparity`: synchronised rectified stereo in; mean disparity, aleatoric
+/// and epistemic variance (px^2), a bundled DisparityUncertainty, a confident disparity, an
+/// organised cloud with sigma_d / sigma_z and colour-mapped views out.
+///
+/// Topics are relative to the node's namespace, as stereo_image_proc: inputs `left/image_rect`,
+/// `right/image_rect` (image_transport, ~image_transport hint), `left/camera_info`,
+/// `right/camera_info`; outputs `disparity`, `aleatoric_variance`, `epistemic_variance`,
+/// `variance`, `disparity_uncertainty`, `disparity_confident`, `points2`, `viz/disparity`,
+/// `viz/aleatoric_std`, `viz/epistemic_std`. Inputs are subscribed only while an output has a
+/// subscriber. Parameters: NodeOptions (config/default.yaml); dynamic_reconfigure: RuntimeOptions.
+///
+/// Threading: the synchroniser callback (nodelet callback queue) converts and validates, then
+/// pushes onto a bounded queue (max_pending; a newer frame replaces the oldest waiting one). One
+/// worker thread runs the core estimator (num_workers x threads_per_worker threads) and publishes,
+/// so frames are published in arrival order. No exception leaves a callback: a bad frame is logged
+/// (throttled per distinct problem) and counted as dropped with its reason.
+class DisparityNodelet : public nodelet::Nodelet {
+ public:
+  DisparityNodelet();
+  /// Stops the subscriptions and the worker (the frame being processed finishes), counts queued
+  /// frames as dropped (shutdown) and logs the final counters.
+  ~DisparityNodelet() override;
+
+ private:
+  using Image = sensor_msgs::Image;
+  using CameraInfo = sensor_msgs::CameraInfo;
+  using ExactPolicy =
+      message_filters::sync_policies::ExactTime<Image, CameraInfo, Image, CameraInfo>;
+  using ApproximatePolicy =
+      message_filters::sync_policies::ApproximateTime<Image, CameraInfo, Image, CameraInfo>;
+  using Clock = std::chrono::steady_clock;
+
+  /// One validated, converted pair waiting for the worker.
+  struct Frame {
+    std_msgs::Header header;  ///< the left image's
+    cv::Mat left, right;      ///< CV_8UC1/3/4 as StereoConverter::toCoreImage gives them
+    StereoGeometry geometry;
+    Clock::time_point received;
+  };
+
+  void onInit() override;
+  void init();  // throws core::Error / std::exception; onInit turns it into a fatal message
+  void connectCb();
+  bool anySubscribers() const;
+  void imageCb(const sensor_msgs::ImageConstPtr& l_image,
+               const sensor_msgs::CameraInfoConstPtr& l_info,
+               const sensor_msgs::ImageConstPtr& r_image,
+               const sensor_msgs::CameraInfoConstPtr& r_info);
+  /// ExactTime gave up on an incomplete set (a message lost in transport or a stamp mismatch).
+  void dropCb(const sensor_msgs::ImageConstPtr& l_image,
+              const sensor_msgs::CameraInfoConstPtr& l_info,
+              const sensor_msgs::ImageConstPtr& r_image,
+              const sensor_msgs::CameraInfoConstPtr& r_info);
+  /// True the first time a frame stamp is seen (bounded memory): ExactTime may drop several partial
+  /// sets of one stamp, which is still one frame for the counters.
+  bool firstSight(const ros::Time& stamp);
+  void workerLoop();
+  void process(Frame& frame);
+  void publish(const Frame& frame, const core::StereoEstimate& estimate, const RuntimeOptions& rt,
+               double scale, double queue_ms);
+  void configCb(BayesStereoConfig& config, uint32_t level);
+  void diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat);
+  void logDropped(DropReason reason, const std::string& what);
+
+  NodeOptions options_;  // immutable after init() except runtime (see runtime_)
+  std::shared_ptr<core::StereoModel> model_;
+  std::unique_ptr<core::StereoEstimator> estimator_;  // worker thread only
+  double estimator_scale_ = 0.0;                      // worker thread only
+  std::string model_name_;
+
+  std::mutex runtime_mutex_;
+  RuntimeOptions runtime_;  // guarded by runtime_mutex_; read by the worker at each frame
+
+  FrameCounters counters_;
+  std::unique_ptr<BoundedQueue<Frame>> queue_;
+  std::thread worker_;
+
+  // Wiring. connect_mutex_ guards the subscribe/unsubscribe state and the publishers' creation.
+  std::mutex connect_mutex_;
+  std::atomic<bool> subscribed_{false};  // written under connect_mutex_, read anywhere
+  std::shared_ptr<image_transport::ImageTransport> it_;
+  image_transport::SubscriberFilter sub_l_image_, sub_r_image_;
+  message_filters::Subscriber<CameraInfo> sub_l_info_, sub_r_info_;
+  std::shared_ptr<message_filters::Synchronizer<ExactPolicy>> exact_sync_;
+  std::shared_ptr<message_filters::Synchronizer<ApproximatePolicy>> approximate_sync_;
+  ros::Publisher pub_disparity_, pub_confident_, pub_bundle_, pub_points_;
+  image_transport::Publisher pub_aleatoric_, pub_epistemic_, pub_variance_;
+  image_transport::Publisher pub_viz_disparity_, pub_viz_aleatoric_, pub_viz_epistemic_;
+
+  boost::recursive_mutex reconfigure_mutex_;  // the server's; updateConfig() locks it itself
+  std::shared_ptr<dynamic_reconfigure::Server<BayesStereoConfig>> reconfigure_;
+  std::shared_ptr<diagnostic_updater::Updater> updater_;
+  ros::WallTimer diagnostic_timer_;
+
+  // Statistics for diagnostics (guarded by stats_mutex_).
+  std::mutex stats_mutex_;
+  struct Window {
+    double latency_sum_ms = 0, latency_max_ms = 0, inference_sum_ms = 0;
+    std::uint64_t frames = 0;
+  } window_, total_;
+  FrameCounters::Snapshot last_snapshot_;
+  Clock::time_point last_diagnose_;
+  double last_input_rate_ = 0, last_output_rate_ = 0;
+  int last_samples_ = 0;
+
+  std::mutex seen_mutex_;
+  std::deque<ros::Time> seen_order_;  // guarded by seen_mutex_, with seen_
+  std::set<ros::Time> seen_;
+
+  // Throttled error logging, one entry per distinct problem (guarded by log_mutex_).
+  std::mutex log_mutex_;
+  std::map<std::string, Clock::time_point> last_logged_;
+};
+
+}  // namespace bayes_stereo

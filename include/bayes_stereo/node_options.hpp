@@ -1,0 +1,66 @@
+#pragma once
+
+#include <cstdint>
+#include <string>
+
+#include "bayes_stereo/core/estimator.hpp"
+
+namespace ros {
+class NodeHandle;
+}  // namespace ros
+
+namespace bayes_stereo {
+
+/// \brief The parameters that dynamic_reconfigure may change while running (applied from the next
+/// frame). Plain data; part of NodeOptions.
+struct RuntimeOptions {
+  int num_samples = 8;                 ///< T >= 1 Monte-Carlo samples per frame
+  double max_sigma = 2.0;              ///< px: disparity_confident drops pixels with sigma above
+  bool viz_auto_range = false;         ///< viz/*: per-frame range instead of the fixed ones
+  double viz_disparity_min = 0.0;      ///< px, >= 0
+  double viz_disparity_max = 0.0;      ///< px, > min; 0 = the model's max disparity
+  double viz_aleatoric_std_max = 4.0;  ///< px, > 0
+  double viz_epistemic_std_max = 2.0;  ///< px, > 0
+
+  /// Throws core::ConfigError naming the parameter and the value.
+  void validate() const;
+  bool operator==(const RuntimeOptions& o) const;
+};
+
+/// \brief Every parameter of the disparity nodelet / bayes_stereo_node (private namespace).
+///
+/// Defaults equal config/default.yaml (a unit test keeps them equal). Plain data, no ROS types:
+/// fill it with loadNodeOptions() or by hand, then validate().
+struct NodeOptions {
+  std::string model = "models/fast_probabilistic.pt";  ///< path (absolute or package-relative) or
+                                                       ///< random:<variant>:<preset>[:seed]
+  int num_workers = 2;             ///< W >= 1 threads sharing one frame's samples
+  int threads_per_worker = 1;      ///< intra-op threads per worker, >= 1
+  int seed = 0;                    ///< base seed of the sample streams, >= 0
+  bool approximate_sync = false;   ///< ApproximateTime instead of ExactTime synchronisation
+  int queue_size = 5;              ///< synchroniser queue, messages, >= 1
+  int max_pending = 1;             ///< frames waiting for the worker, >= 1 (newest replaces oldest)
+  double input_scale = 1.0;        ///< (0, 1]: pair scale before the network
+  int max_input_pixels = 307200;   ///< px budget; larger pairs are scaled down to fit (0 = none)
+  double diagnostic_period = 1.0;  ///< s between diagnostics updates, > 0
+  double error_throttle = 5.0;     ///< s: one log per distinct input problem per period, >= 0
+  RuntimeOptions runtime;          ///< the dynamic_reconfigure part
+
+  /// Throws core::ConfigError naming the first bad parameter and its value.
+  void validate() const;
+  /// The core sampler options these imply (input_scale is decided per frame size, see scaleFor()).
+  core::SamplerOptions samplerOptions() const;
+  /// Scale the pair of `width` x `height` px gets: min(input_scale, sqrt(budget / pixels)).
+  double scaleFor(int width, int height) const;
+};
+
+/// \brief Reads NodeOptions from `private_nh` (absent parameters keep their defaults), then
+/// validates. Throws core::ConfigError for a parameter of the wrong type or value. Warns (does
+/// not fail) about unknown parameters in the namespace, which are usually typos.
+NodeOptions loadNodeOptions(const ros::NodeHandle& private_nh);
+
+/// \brief `model` made loadable: "random:..." and absolute paths unchanged, a relative path
+/// resolved against the bayes_stereo package directory (ros::package::getPath).
+std::string resolveModelSpec(const std::string& model);
+
+}  // namespace bayes_stereo

@@ -1,0 +1,111 @@
+#pragma once
+
+#include <sensor_msgs/CameraInfo.h>
+#include <sensor_msgs/Image.h>
+#include <sensor_msgs/PointCloud2.h>
+#include <std_msgs/Header.h>
+#include <stereo_msgs/DisparityImage.h>
+
+#include <opencv2/core.hpp>
+#include <string>
+
+#include "bayes_stereo/core/error.hpp"
+#include "bayes_stereo/frame_counters.hpp"
+
+namespace bayes_stereo {
+
+/// \brief An input message the node cannot process; carries the DropReason it is counted under.
+/// The message names the problem and the offending value.
+class InputRejected : public core::InputError {
+ public:
+  InputRejected(DropReason reason, const std::string& what)
+      : core::InputError(what), reason_(reason) {}
+  DropReason reason() const { return reason_; }
+
+ private:
+  DropReason reason_;
+};
+
+/// \brief Rectified stereo geometry from a camera_info pair (P matrices), px and m.
+struct StereoGeometry {
+  double fx = 0, fy = 0;  ///< left focal lengths, px
+  double cx = 0, cy = 0;  ///< left principal point, px
+  double cx_right = 0;    ///< right principal point x, px
+  double baseline = 0;    ///< T = -Tx_right / fx_right, world units (m)
+  /// cx - cx_right, px: subtracted from x_l - x_r to give the DisparityImage's d (verged rigs).
+  double cxOffset() const { return cx - cx_right; }
+};
+
+/// \brief Where a frame's disparity is meaningful and how it is encoded, px.
+struct DisparityRange {
+  float min_disparity = 0;  ///< smallest searched DisparityImage d (= -cxOffset())
+  float max_disparity = 0;  ///< largest searched d (= D / input_scale - cxOffset())
+  float delta_d = 0;        ///< reported increment (the estimate is continuous)
+  cv::Rect valid_window;    ///< columns whose whole search range lies inside the right image
+  float invalidValue() const { return min_disparity - 1.0f; }  ///< marks invalid pixels
+};
+
+/// \brief The one place where ROS messages become OpenCV / core types and back. Stateless; every
+/// function is thread-safe. Functions returning messages copy the pixel data (no sharing).
+class StereoConverter {
+ public:
+  /// Encodings accepted as input: mono8, mono16, bgr8, rgb8, bgra8, rgba8.
+  static bool isSupportedEncoding(const std::string& encoding);
+
+  /// \brief Converts an input image to what the core takes: CV_8UC1 (mono8, mono16 >> 8),
+  /// CV_8UC3 BGR (bgr8, rgb8) or CV_8UC4 BGRA (bgra8, rgba8). Always a deep copy.
+  /// Throws InputRejected (kEmptyImage, kMalformedImage, kEncoding) naming `side` and the value.
+  static cv::Mat toCoreImage(const sensor_msgs::Image& msg, const std::string& side);
+
+  /// \brief Checks that `info` describes `image` and is usable: same size, no NaN/Inf in K, R, P,
+  /// P non-zero (rectified: fx, fy > 0). Throws InputRejected(kCameraInfo) naming `side`.
+  static void checkCameraInfo(const sensor_msgs::CameraInfo& info, const sensor_msgs::Image& image,
+                              const std::string& side);
+
+  /// \brief Geometry of a checked pair. Throws InputRejected(kCameraInfo) for a right P without a
+  /// baseline (Tx = 0) or different left/right fx.
+  static StereoGeometry geometry(const sensor_msgs::CameraInfo& left,
+                                 const sensor_msgs::CameraInfo& right);
+
+  /// \brief Range and valid window of a `size` frame for a model searching `max_disparity_px`
+  /// (network px) on a pair scaled by `input_scale`.
+  static DisparityRange disparityRange(const cv::Size& size, const StereoGeometry& g,
+                                       int max_disparity_px, double input_scale);
+
+  /// \brief CV_32FC1 -> sensor_msgs/Image 32FC1 with `header`.
+  static sensor_msgs::ImagePtr toImage(const cv::Mat& f32, const std_msgs::Header& header);
+
+  /// \brief Mean disparity (x_l - x_r, CV_32FC1, px) -> DisparityImage: d adjusted by cxOffset(),
+  /// f, T, range, delta_d and valid window filled. Non-finite pixels get range.invalidValue().
+  static stereo_msgs::DisparityImagePtr toDisparity(const cv::Mat& disparity,
+                                                    const std_msgs::Header& header,
+                                                    const StereoGeometry& g,
+                                                    const DisparityRange& range);
+
+  /// \brief Copy of `disparity` (a DisparityImage) with every pixel whose total sigma
+  /// sqrt(variance) exceeds `max_sigma` px set to the invalid value.
+  static stereo_msgs::DisparityImagePtr confident(const stereo_msgs::DisparityImage& disparity,
+                                                  const cv::Mat& variance, double max_sigma,
+                                                  const DisparityRange& range);
+
+  /// \brief Organised cloud (width x height of the image): x, y, z (m), rgb (packed float, from
+  /// `left`, CV_8UC1/3/4), sigma_d (px, sqrt of `variance`), sigma_z = z^2 / (f T) sigma_d (m).
+  /// NaN where the DisparityImage d is invalid (< min_disparity, non-finite, <= 0) or outside
+  /// the valid window.
+  static sensor_msgs::PointCloud2Ptr toPointCloud(const stereo_msgs::DisparityImage& disparity,
+                                                  const cv::Mat& variance, const cv::Mat& left,
+                                                  const StereoGeometry& g,
+                                                  const DisparityRange& range);
+
+  /// \brief Colour-mapped bgr8 image of `values` (CV_32FC1) over [lo, hi] (lo < hi), black where
+  /// `valid` (CV_8UC1, optional) is 0 or the value is not finite. `colormap` is a cv::COLORMAP_*.
+  static sensor_msgs::ImagePtr colorize(const cv::Mat& values, double lo, double hi,
+                                        const cv::Mat& valid, int colormap,
+                                        const std_msgs::Header& header);
+
+  /// \brief The finite range [lo, hi] of `values` where `valid` (optional) is set; hi > lo always
+  /// (a constant or empty image gives [v, v + 1]).
+  static void autoRange(const cv::Mat& values, const cv::Mat& valid, double& lo, double& hi);
+};
+
+}  // namespace bayes_stereo

@@ -1,0 +1,32 @@
+# Disparity with its uncertainty under one header (the left image's), for consumers that need
+# the mean and both variances of the same frame together. Published on `disparity_uncertainty`.
+Header header
+
+# Mean disparity over the T Monte-Carlo samples, px, with f, T, search range and valid window
+# (same content as the `disparity` topic).
+stereo_msgs/DisparityImage disparity
+
+# 32FC1, px^2, same size as disparity.image: mean predicted (aleatoric) variance and variance of
+# the T predictions (epistemic). Their sum is the total predictive variance.
+sensor_msgs/Image aleatoric_variance
+sensor_msgs/Image epistemic_variance
+
+# Sampling: T requested and predictions actually run (1 for a deterministic model).
+uint32 num_samples_requested
+uint32 num_samples
+
+# The model: its name (checkpoint stem or random:<variant>:<preset>) and whether its weights are
+# untrained (random initialisation).
+string model_name
+bool random_weights
+
+# Factor the pair was scaled by before the network (1 = full resolution); outputs are always at the
+# input resolution.
+float32 input_scale
+
+# Timings, ms: core estimate() wall time, its per-sample share, time the frame waited in the queue,
+# and header stamp to publish (ros::Time, so sim time when use_sim_time is set).
+float64 inference_ms
+float64 ms_per_sample
+float64 queue_ms
+float64 latency_ms

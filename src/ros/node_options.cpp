@@ -1,0 +1,207 @@
+#include "bayes_stereo/node_options.hpp"
+
+#include <ros/console.h>
+#include <ros/node_handle.h>
+#include <ros/package.h>
+
+#include <algorithm>
+#include <cmath>
+#include <set>
+#include <sstream>
+
+#include "bayes_stereo/core/error.hpp"
+
+namespace bayes_stereo {
+
+namespace {
+
+std::string num(double v) {
+  std::ostringstream s;
+  s << v;
+  return s.str();
+}
+
+void require(bool ok, const std::string& field, const std::string& value, const char* rule) {
+  if (!ok) throw core::ConfigError("parameter ~" + field + " = " + value + ": " + rule);
+}
+
+}  // namespace
+
+void RuntimeOptions::validate() const {
+  require(num_samples >= 1 && num_samples <= 1024, "num_samples", std::to_string(num_samples),
+          "must be in [1, 1024]");
+  require(std::isfinite(max_sigma) && max_sigma > 0.0, "max_sigma", num(max_sigma),
+          "must be > 0 px");
+  require(std::isfinite(viz_disparity_min) && viz_disparity_min >= 0.0, "viz_disparity_min",
+          num(viz_disparity_min), "must be >= 0 px");
+  require(std::isfinite(viz_disparity_max) &&
+              (viz_disparity_max == 0.0 || viz_disparity_max > viz_disparity_min),
+          "viz_disparity_max", num(viz_disparity_max),
+          "must be 0 (the model's range) or > viz_disparity_min");
+  require(std::isfinite(viz_aleatoric_std_max) && viz_aleatoric_std_max > 0.0,
+          "viz_aleatoric_std_max", num(viz_aleatoric_std_max), "must be > 0 px");
+  require(std::isfinite(viz_epistemic_std_max) && viz_epistemic_std_max > 0.0,
+          "viz_epistemic_std_max", num(viz_epistemic_std_max), "must be > 0 px");
+}
+
+bool RuntimeOptions::operator==(const RuntimeOptions& o) const {
+  return num_samples == o.num_samples && max_sigma == o.max_sigma &&
+         viz_auto_range == o.viz_auto_range && viz_disparity_min == o.viz_disparity_min &&
+         viz_disparity_max == o.viz_disparity_max &&
+         viz_aleatoric_std_max == o.viz_aleatoric_std_max &&
+         viz_epistemic_std_max == o.viz_epistemic_std_max;
+}
+
+void NodeOptions::validate() const {
+  require(!model.empty(), "model", "''", "must name a checkpoint or random:<variant>:<preset>");
+  require(num_workers >= 1 && num_workers <= 64, "num_workers", std::to_string(num_workers),
+          "must be in [1, 64]");
+  require(threads_per_worker >= 1 && threads_per_worker <= 64, "threads_per_worker",
+          std::to_string(threads_per_worker), "must be in [1, 64]");
+  require(seed >= 0, "seed", std::to_string(seed), "must be >= 0");
+  require(queue_size >= 1 && queue_size <= 1000, "queue_size", std::to_string(queue_size),
+          "must be in [1, 1000]");
+  require(max_pending >= 1 && max_pending <= 100, "max_pending", std::to_string(max_pending),
+          "must be in [1, 100]");
+  require(std::isfinite(input_scale) && input_scale > 0.0 && input_scale <= 1.0, "input_scale",
+          num(input_scale), "must be in (0, 1]");
+  require(max_input_pixels == 0 || max_input_pixels >= 1024, "max_input_pixels",
+          std::to_string(max_input_pixels), "must be 0 (no budget) or >= 1024 px");
+  require(std::isfinite(diagnostic_period) && diagnostic_period > 0.0, "diagnostic_period",
+          num(diagnostic_period), "must be > 0 s");
+  require(std::isfinite(error_throttle) && error_throttle >= 0.0, "error_throttle",
+          num(error_throttle), "must be >= 0 s");
+  runtime.validate();
+  samplerOptions().validate();
+}
+
+core::SamplerOptions NodeOptions::samplerOptions() const {
+  core::SamplerOptions s;
+  s.num_samples = runtime.num_samples;
+  s.num_workers = num_workers;
+  s.threads_per_worker = threads_per_worker;
+  s.seed = static_cast<std::uint64_t>(seed);
+  s.input_scale = input_scale;
+  return s;
+}
+
+double NodeOptions::scaleFor(int width, int height) const {
+  double scale = input_scale;
+  const double pixels = static_cast<double>(width) * height;
+  if (max_input_pixels > 0 && pixels * scale * scale > max_input_pixels)
+    scale = std::sqrt(max_input_pixels / pixels);
+  return std::min(1.0, scale);
+}
+
+namespace {
+
+const char* typeName(XmlRpc::XmlRpcValue::Type t) {
+  switch (t) {
+    case XmlRpc::XmlRpcValue::TypeBoolean:
+      return "bool";
+    case XmlRpc::XmlRpcValue::TypeInt:
+      return "int";
+    case XmlRpc::XmlRpcValue::TypeDouble:
+      return "double";
+    case XmlRpc::XmlRpcValue::TypeString:
+      return "string";
+    case XmlRpc::XmlRpcValue::TypeArray:
+      return "list";
+    case XmlRpc::XmlRpcValue::TypeStruct:
+      return "dict";
+    default:
+      return "other";
+  }
+}
+
+class Reader {
+ public:
+  explicit Reader(const ros::NodeHandle& nh) : nh_(nh) {}
+
+  template <typename T>
+  void read(const std::string& name, T& value) {
+    known_.insert(name);
+    XmlRpc::XmlRpcValue v;
+    if (!nh_.getParam(name, v)) return;
+    using Type = XmlRpc::XmlRpcValue::Type;
+    const Type t = v.getType();
+    if constexpr (std::is_same_v<T, bool>) {
+      if (t != Type::TypeBoolean) fail(name, t, "bool");
+      value = static_cast<bool>(v);
+    } else if constexpr (std::is_same_v<T, int>) {
+      if (t != Type::TypeInt) fail(name, t, "int");
+      value = static_cast<int>(v);
+    } else if constexpr (std::is_same_v<T, double>) {
+      // An integer written for a double (max_sigma: 3) is exact; accept it.
+      if (t == Type::TypeInt)
+        value = static_cast<int>(v);
+      else if (t == Type::TypeDouble)
+        value = static_cast<double>(v);
+      else
+        fail(name, t, "double");
+    } else {
+      if (t != Type::TypeString) fail(name, t, "string");
+      value = static_cast<std::string>(v);
+    }
+  }
+
+  /// Names in the namespace that nobody reads (typos, stale launch files).
+  std::vector<std::string> unknown() const {
+    // Written by image_transport, dynamic_reconfigure and nodelet themselves.
+    static const std::set<std::string> others = {"image_transport", "num_worker_threads"};
+    std::vector<std::string> out;
+    XmlRpc::XmlRpcValue all;
+    if (!nh_.getParam("", all) || all.getType() != XmlRpc::XmlRpcValue::TypeStruct) return out;
+    for (auto it = all.begin(); it != all.end(); ++it)
+      if (!known_.count(it->first) && !others.count(it->first) &&
+          it->second.getType() != XmlRpc::XmlRpcValue::TypeStruct)
+        out.push_back(it->first);
+    return out;
+  }
+
+ private:
+  [[noreturn]] void fail(const std::string& name, XmlRpc::XmlRpcValue::Type t, const char* want) {
+    throw core::ConfigError("parameter " + nh_.resolveName(name) + " has type " + typeName(t) +
+                            ", expected " + want);
+  }
+  const ros::NodeHandle& nh_;
+  std::set<std::string> known_;
+};
+
+}  // namespace
+
+NodeOptions loadNodeOptions(const ros::NodeHandle& nh) {
+  NodeOptions o;
+  Reader r(nh);
+  r.read("model", o.model);
+  r.read("num_samples", o.runtime.num_samples);
+  r.read("num_workers", o.num_workers);
+  r.read("threads_per_worker", o.threads_per_worker);
+  r.read("seed", o.seed);
+  r.read("approximate_sync", o.approximate_sync);
+  r.read("queue_size", o.queue_size);
+  r.read("max_pending", o.max_pending);
+  r.read("input_scale", o.input_scale);
+  r.read("max_input_pixels", o.max_input_pixels);
+  r.read("diagnostic_period", o.diagnostic_period);
+  r.read("error_throttle", o.error_throttle);
+  r.read("max_sigma", o.runtime.max_sigma);
+  r.read("viz_auto_range", o.runtime.viz_auto_range);
+  r.read("viz_disparity_min", o.runtime.viz_disparity_min);
+  r.read("viz_disparity_max", o.runtime.viz_disparity_max);
+  r.read("viz_aleatoric_std_max", o.runtime.viz_aleatoric_std_max);
+  r.read("viz_epistemic_std_max", o.runtime.viz_epistemic_std_max);
+  for (const auto& name : r.unknown())
+    ROS_WARN("bayes_stereo: unknown parameter %s (ignored; a typo?)", nh.resolveName(name).c_str());
+  o.validate();
+  return o;
+}
+
+std::string resolveModelSpec(const std::string& model) {
+  if (model.rfind("random:", 0) == 0 || model.empty() || model[0] == '/') return model;
+  const std::string pkg = ros::package::getPath("bayes_stereo");
+  if (pkg.empty()) return model;  // not in a ROS environment: relative to the working directory
+  return pkg + "/" + model;
+}
+
+}  // namespace bayes_stereo
