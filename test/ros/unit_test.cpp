@@ -1,0 +1,377 @@
+// Plain gtests of the ROS layer's non-wiring parts (no master needed; run through
+// test/ros/unit.test so scripts/test.sh picks them up): NodeOptions, the converter's encoding
+// matrix and camera_info checks, the message builders' formulas, the bounded queue, the counters.
+#include <gtest/gtest.h>
+#include <sensor_msgs/image_encodings.h>
+
+#include <cmath>
+#include <fstream>
+#include <map>
+#include <opencv2/imgproc.hpp>
+#include <sstream>
+
+#include "bayes_stereo/bounded_queue.hpp"
+#include "bayes_stereo/frame_counters.hpp"
+#include "bayes_stereo/node_options.hpp"
+#include "bayes_stereo/stereo_converter.hpp"
+
+using namespace bayes_stereo;
+
+namespace {
+
+sensor_msgs::Image image(const std::string& encoding, int w, int h, int bytes_per_pixel,
+                         uint8_t fill = 0) {
+  sensor_msgs::Image m;
+  m.encoding = encoding;
+  m.width = w;
+  m.height = h;
+  m.step = w * bytes_per_pixel;
+  m.data.assign(static_cast<size_t>(m.step) * h, fill);
+  return m;
+}
+
+DropReason reasonOf(const sensor_msgs::Image& m, std::string* what = nullptr) {
+  try {
+    StereoConverter::toCoreImage(m, "left");
+  } catch (const InputRejected& e) {
+    if (what) *what = e.what();
+    return e.reason();
+  }
+  return DropReason::kCount;
+}
+
+sensor_msgs::CameraInfo info(int w, int h, double fx, double cx, double cy, double tx) {
+  sensor_msgs::CameraInfo i;
+  i.width = w;
+  i.height = h;
+  i.K = {fx, 0, cx, 0, fx, cy, 0, 0, 1};
+  i.R = {1, 0, 0, 0, 1, 0, 0, 0, 1};
+  i.P = {fx, 0, cx, tx, 0, fx, cy, 0, 0, 0, 1, 0};
+  i.D.assign(5, 0.0);
+  return i;
+}
+
+std::string rejection(const std::function<void()>& f, DropReason* reason = nullptr) {
+  try {
+    f();
+  } catch (const InputRejected& e) {
+    if (reason) *reason = e.reason();
+    return e.what();
+  }
+  return "";
+}
+
+std::string configError(NodeOptions o) {
+  try {
+    o.validate();
+  } catch (const core::ConfigError& e) {
+    return e.what();
+  }
+  return "";
+}
+
+}  // namespace
+
+TEST(NodeOptions, DefaultsValidate) { EXPECT_NO_THROW(NodeOptions().validate()); }
+
+TEST(NodeOptions, DefaultsEqualConfigDefaultYaml) {
+  std::ifstream in(std::string(BAYES_STEREO_SOURCE_DIR) + "/config/default.yaml");
+  ASSERT_TRUE(in);
+  std::map<std::string, std::string> yaml;
+  std::string line;
+  while (std::getline(in, line)) {
+    line = line.substr(0, line.find('#'));
+    const auto colon = line.find(':');
+    if (colon == std::string::npos) continue;
+    std::istringstream v(line.substr(colon + 1));
+    std::string value;
+    v >> value;
+    yaml[line.substr(0, colon)] = value;
+  }
+  const NodeOptions o;
+  auto num = [&](const std::string& k) { return std::stod(yaml.at(k)); };
+  EXPECT_EQ(yaml.at("model"), o.model);
+  EXPECT_EQ(num("num_samples"), o.runtime.num_samples);
+  EXPECT_EQ(num("num_workers"), o.num_workers);
+  EXPECT_EQ(num("threads_per_worker"), o.threads_per_worker);
+  EXPECT_EQ(num("seed"), o.seed);
+  EXPECT_EQ(yaml.at("approximate_sync") == "true", o.approximate_sync);
+  EXPECT_EQ(num("queue_size"), o.queue_size);
+  EXPECT_EQ(num("max_pending"), o.max_pending);
+  EXPECT_EQ(num("input_scale"), o.input_scale);
+  EXPECT_EQ(num("max_input_pixels"), o.max_input_pixels);
+  EXPECT_EQ(num("max_sigma"), o.runtime.max_sigma);
+  EXPECT_EQ(yaml.at("viz_auto_range") == "true", o.runtime.viz_auto_range);
+  EXPECT_EQ(num("viz_disparity_min"), o.runtime.viz_disparity_min);
+  EXPECT_EQ(num("viz_disparity_max"), o.runtime.viz_disparity_max);
+  EXPECT_EQ(num("viz_aleatoric_std_max"), o.runtime.viz_aleatoric_std_max);
+  EXPECT_EQ(num("viz_epistemic_std_max"), o.runtime.viz_epistemic_std_max);
+  EXPECT_EQ(num("diagnostic_period"), o.diagnostic_period);
+  EXPECT_EQ(num("error_throttle"), o.error_throttle);
+  EXPECT_EQ(yaml.size(), 18u) << "a key of default.yaml is not checked here";
+}
+
+TEST(NodeOptions, EveryBadValueNamesTheParameter) {
+  auto bad = [](const std::function<void(NodeOptions&)>& f) {
+    NodeOptions o;
+    f(o);
+    return configError(o);
+  };
+  EXPECT_NE(bad([](auto& o) { o.runtime.num_samples = 0; }).find("~num_samples = 0"),
+            std::string::npos);
+  EXPECT_NE(bad([](auto& o) { o.num_workers = 65; }).find("~num_workers = 65"), std::string::npos);
+  EXPECT_NE(bad([](auto& o) { o.threads_per_worker = 0; }).find("~threads_per_worker"),
+            std::string::npos);
+  EXPECT_NE(bad([](auto& o) { o.seed = -1; }).find("~seed = -1"), std::string::npos);
+  EXPECT_NE(bad([](auto& o) { o.queue_size = 0; }).find("~queue_size"), std::string::npos);
+  EXPECT_NE(bad([](auto& o) { o.max_pending = 0; }).find("~max_pending = 0"), std::string::npos);
+  EXPECT_NE(bad([](auto& o) { o.input_scale = 0.0; }).find("~input_scale = 0"), std::string::npos);
+  EXPECT_NE(bad([](auto& o) { o.max_input_pixels = 10; }).find("~max_input_pixels = 10"),
+            std::string::npos);
+  EXPECT_NE(bad([](auto& o) { o.runtime.max_sigma = NAN; }).find("~max_sigma"), std::string::npos);
+  EXPECT_NE(
+      bad([](auto& o) { o.runtime.viz_aleatoric_std_max = 0; }).find("~viz_aleatoric_std_max"),
+      std::string::npos);
+  EXPECT_NE(bad([](auto& o) { o.model = ""; }).find("~model"), std::string::npos);
+  EXPECT_NE(bad([](auto& o) { o.diagnostic_period = 0; }).find("~diagnostic_period"),
+            std::string::npos);
+}
+
+TEST(NodeOptions, ScaleKeepsThePixelBudget) {
+  NodeOptions o;
+  o.max_input_pixels = 320 * 240;
+  EXPECT_DOUBLE_EQ(o.scaleFor(320, 240), 1.0);
+  EXPECT_DOUBLE_EQ(o.scaleFor(640, 480), 0.5);
+  o.input_scale = 0.25;
+  EXPECT_DOUBLE_EQ(o.scaleFor(640, 480), 0.25);
+  o.input_scale = 1.0;
+  o.max_input_pixels = 0;
+  EXPECT_DOUBLE_EQ(o.scaleFor(4000, 3000), 1.0);
+}
+
+TEST(Converter, EncodingMatrix) {
+  namespace enc = sensor_msgs::image_encodings;
+  // mono8
+  auto m8 = image(enc::MONO8, 4, 2, 1, 77);
+  cv::Mat out = StereoConverter::toCoreImage(m8, "left");
+  EXPECT_EQ(out.type(), CV_8UC1);
+  EXPECT_EQ(out.at<uint8_t>(1, 3), 77);
+  EXPECT_NE(out.data, m8.data.data()) << "must copy";
+  // mono16, little and big endian: 0x1234 -> 0x12
+  for (bool big : {false, true}) {
+    auto m16 = image(enc::MONO16, 4, 2, 2);
+    m16.is_bigendian = big;
+    for (size_t i = 0; i < m16.data.size(); i += 2) {
+      m16.data[i] = big ? 0x12 : 0x34;
+      m16.data[i + 1] = big ? 0x34 : 0x12;
+    }
+    out = StereoConverter::toCoreImage(m16, "left");
+    EXPECT_EQ(out.type(), CV_8UC1);
+    EXPECT_EQ(out.at<uint8_t>(0, 0), 0x12) << "big endian " << big;
+  }
+  // bgr8 / rgb8 -> BGR; bgra8 / rgba8 -> BGRA
+  auto px = [](const std::string& e, int c) {
+    auto m = image(e, 2, 2, c);
+    for (size_t i = 0; i < m.data.size(); i += c) {
+      m.data[i] = 10;
+      m.data[i + 1] = 20;
+      m.data[i + 2] = 30;
+      if (c == 4) m.data[i + 3] = 40;
+    }
+    return StereoConverter::toCoreImage(m, "left");
+  };
+  out = px(enc::BGR8, 3);
+  EXPECT_EQ(out.type(), CV_8UC3);
+  EXPECT_EQ(out.at<cv::Vec3b>(1, 1), cv::Vec3b(10, 20, 30));
+  out = px(enc::RGB8, 3);
+  EXPECT_EQ(out.at<cv::Vec3b>(1, 1), cv::Vec3b(30, 20, 10));
+  out = px(enc::BGRA8, 4);
+  EXPECT_EQ(out.type(), CV_8UC4);
+  EXPECT_EQ(out.at<cv::Vec4b>(1, 1), cv::Vec4b(10, 20, 30, 40));
+  out = px(enc::RGBA8, 4);
+  EXPECT_EQ(out.at<cv::Vec4b>(1, 1), cv::Vec4b(30, 20, 10, 40));
+  // Padded rows (step > width * channels) are honoured.
+  auto padded = image(enc::MONO8, 3, 2, 1);
+  padded.step = 5;
+  padded.data.assign(10, 0);
+  padded.data[5 + 2] = 99;
+  EXPECT_EQ(StereoConverter::toCoreImage(padded, "left").at<uint8_t>(1, 2), 99);
+}
+
+TEST(Converter, RejectsWithReasonAndName) {
+  namespace enc = sensor_msgs::image_encodings;
+  std::string what;
+  for (const char* e : {"32FC1", "bayer_rggb8", "yuv422", "16UC3", "mono32"}) {
+    EXPECT_EQ(reasonOf(image(e, 4, 2, 4), &what), DropReason::kEncoding) << e;
+    EXPECT_NE(what.find(e), std::string::npos) << what;
+  }
+  EXPECT_EQ(reasonOf(image(enc::MONO8, 0, 0, 1), &what), DropReason::kEmptyImage);
+  EXPECT_NE(what.find("left image is empty"), std::string::npos);
+  auto short_data = image(enc::BGR8, 4, 2, 3);
+  short_data.data.resize(5);
+  EXPECT_EQ(reasonOf(short_data, &what), DropReason::kMalformedImage);
+  auto short_step = image(enc::BGR8, 4, 2, 3);
+  short_step.step = 4;
+  EXPECT_EQ(reasonOf(short_step), DropReason::kMalformedImage);
+}
+
+TEST(Converter, CameraInfoChecks) {
+  auto img = image("mono8", 64, 32, 1);
+  DropReason r = DropReason::kCount;
+  EXPECT_EQ(rejection([&] {
+              StereoConverter::checkCameraInfo(info(64, 32, 50, 32, 16, 0), img, "left");
+            }),
+            "");
+  std::string what = rejection(
+      [&] { StereoConverter::checkCameraInfo(info(128, 64, 50, 32, 16, 0), img, "left"); }, &r);
+  EXPECT_EQ(r, DropReason::kCameraInfo);
+  EXPECT_NE(what.find("camera_info is for 128x64 but the image is 64x32"), std::string::npos)
+      << what;
+  auto zero = info(64, 32, 50, 32, 16, 0);
+  zero.P.fill(0.0);
+  what = rejection([&] { StereoConverter::checkCameraInfo(zero, img, "right"); });
+  EXPECT_NE(what.find("right camera_info is not rectified"), std::string::npos) << what;
+  auto nan = info(64, 32, 50, 32, 16, 0);
+  nan.K[4] = NAN;
+  what = rejection([&] { StereoConverter::checkCameraInfo(nan, img, "left"); });
+  EXPECT_NE(what.find("NaN"), std::string::npos) << what;
+  // Geometry: T = -Tx / fx; no baseline or different fx is rejected.
+  const auto g =
+      StereoConverter::geometry(info(64, 32, 50, 32, 16, 0), info(64, 32, 50, 30, 16, -5));
+  EXPECT_DOUBLE_EQ(g.baseline, 0.1);
+  EXPECT_DOUBLE_EQ(g.cxOffset(), 2.0);
+  EXPECT_NE(rejection([&] {
+              StereoConverter::geometry(info(64, 32, 50, 32, 16, 0), info(64, 32, 50, 32, 16, 0));
+            }).find("no baseline"),
+            std::string::npos);
+  EXPECT_NE(rejection([&] {
+              StereoConverter::geometry(info(64, 32, 50, 32, 16, 0), info(64, 32, 60, 32, 16, -6));
+            }).find("different fx"),
+            std::string::npos);
+}
+
+TEST(Converter, DisparityRangeAndValidWindow) {
+  StereoGeometry g;
+  g.fx = 50;
+  g.baseline = 0.1;
+  auto r = StereoConverter::disparityRange({64, 32}, g, 16, 1.0);
+  EXPECT_EQ(r.valid_window, cv::Rect(16, 0, 48, 32));
+  EXPECT_FLOAT_EQ(r.min_disparity, 0.0f);
+  EXPECT_FLOAT_EQ(r.max_disparity, 16.0f);
+  EXPECT_LT(r.invalidValue(), r.min_disparity);
+  r = StereoConverter::disparityRange({64, 32}, g, 16, 0.5);  // network at half size: D = 32 px
+  EXPECT_FLOAT_EQ(r.max_disparity, 32.0f);
+  EXPECT_EQ(r.valid_window, cv::Rect(32, 0, 32, 32));
+  r = StereoConverter::disparityRange({64, 32}, g, 96, 1.0);  // range wider than the image
+  EXPECT_EQ(r.valid_window.width, 0);
+  EXPECT_LE(r.valid_window.x + r.valid_window.width, 64);
+  g.cx = 33;
+  g.cx_right = 31;  // verged: d = x_l - x_r - 2
+  r = StereoConverter::disparityRange({64, 32}, g, 16, 1.0);
+  EXPECT_FLOAT_EQ(r.min_disparity, -2.0f);
+  EXPECT_FLOAT_EQ(r.max_disparity, 14.0f);
+}
+
+TEST(Converter, DisparityPointCloudAndConfidentByHand) {
+  // fx = 100 px, T = 0.1 m, d = 10 px everywhere -> Z = fT/d = 1 m; var = 4 px^2 -> sigma_d = 2 px,
+  // sigma_z = Z^2 / (fT) sigma_d = 1 / 10 * 2 = 0.2 m; at u = cx + 10: X = 10 * 1 / 100 = 0.1 m.
+  StereoGeometry g;
+  g.fx = g.fy = 100;
+  g.cx = 4;
+  g.cy = 2;
+  g.cx_right = 4;
+  g.baseline = 0.1;
+  const cv::Size size(24, 5);
+  const auto range = StereoConverter::disparityRange(size, g, 8, 1.0);
+  cv::Mat disp(size, CV_32FC1, cv::Scalar(10.0f)), var(size, CV_32FC1, cv::Scalar(4.0f));
+  disp.at<float>(3, 20) = NAN;
+  var.at<float>(2, 12) = 9.0f;  // sigma 3 > max_sigma 2.5
+  std_msgs::Header h;
+  h.frame_id = "f";
+  const auto d = StereoConverter::toDisparity(disp, h, g, range);
+  EXPECT_EQ(d->header.frame_id, "f");
+  EXPECT_FLOAT_EQ(d->f, 100.0f);
+  EXPECT_FLOAT_EQ(d->T, 0.1f);
+  const cv::Mat dm(size, CV_32FC1, d->image.data.data());
+  EXPECT_FLOAT_EQ(dm.at<float>(0, 0), 10.0f);
+  EXPECT_LT(dm.at<float>(3, 20), d->min_disparity) << "NaN becomes the invalid value";
+
+  const auto c = StereoConverter::confident(*d, var, 2.5, range);
+  const cv::Mat cm(size, CV_32FC1, c->image.data.data());
+  EXPECT_LT(cm.at<float>(2, 12), c->min_disparity);
+  EXPECT_FLOAT_EQ(cm.at<float>(2, 11), 10.0f);
+
+  cv::Mat left(size, CV_8UC3, cv::Scalar(1, 2, 3));  // B, G, R
+  const auto pc = StereoConverter::toPointCloud(*d, var, left, g, range);
+  ASSERT_EQ(pc->point_step, 24u);
+  auto at = [&](int x, int y, int field) {
+    float v;
+    std::memcpy(&v, &pc->data[y * pc->row_step + x * pc->point_step + field * 4], 4);
+    return v;
+  };
+  EXPECT_NEAR(at(14, 2, 0), 0.1, 1e-6);  // X
+  EXPECT_NEAR(at(14, 2, 1), 0.0, 1e-6);  // Y (v = cy)
+  EXPECT_NEAR(at(14, 2, 2), 1.0, 1e-6);  // Z
+  EXPECT_NEAR(at(14, 2, 4), 2.0, 1e-6);  // sigma_d
+  EXPECT_NEAR(at(14, 2, 5), 0.2, 1e-6);  // sigma_z
+  float rgb = at(14, 2, 3);
+  uint32_t packed;
+  std::memcpy(&packed, &rgb, 4);
+  EXPECT_EQ(packed, (3u << 16) | (2u << 8) | 1u);
+  EXPECT_TRUE(std::isnan(at(2, 2, 2))) << "outside the valid window (x < 8)";
+  EXPECT_TRUE(std::isnan(at(20, 3, 2))) << "invalid disparity";
+}
+
+TEST(Converter, ColorizeAndAutoRange) {
+  cv::Mat v = (cv::Mat_<float>(1, 4) << 0.0f, 1.0f, 2.0f, NAN);
+  cv::Mat valid = (cv::Mat_<uint8_t>(1, 4) << 255, 255, 0, 255);
+  double lo, hi;
+  StereoConverter::autoRange(v, valid, lo, hi);
+  EXPECT_EQ(lo, 0.0);
+  EXPECT_EQ(hi, 1.0);
+  const auto m =
+      StereoConverter::colorize(v, lo, hi, valid, cv::COLORMAP_TURBO, std_msgs::Header());
+  EXPECT_EQ(m->encoding, "bgr8");
+  EXPECT_EQ(m->width, 4u);
+  EXPECT_EQ(m->data[2 * 3] + m->data[2 * 3 + 1] + m->data[2 * 3 + 2], 0) << "masked pixel black";
+  EXPECT_EQ(m->data[3 * 3] + m->data[3 * 3 + 1] + m->data[3 * 3 + 2], 0) << "NaN pixel black";
+}
+
+TEST(BoundedQueue, NewestReplacesOldestAndCloseReturnsTheRest) {
+  BoundedQueue<int> q(2);
+  EXPECT_FALSE(q.push(1));
+  EXPECT_FALSE(q.push(2));
+  auto evicted = q.push(3);
+  ASSERT_TRUE(evicted);
+  EXPECT_EQ(*evicted, 1);
+  EXPECT_EQ(*q.pop(), 2);
+  const auto rest = q.close();
+  EXPECT_EQ(rest, std::vector<int>{3});
+  bool accepted = true;
+  q.push(4, &accepted);
+  EXPECT_FALSE(accepted);
+  EXPECT_FALSE(q.pop()) << "closed and empty";
+}
+
+TEST(FrameCounters, AddUp) {
+  FrameCounters c;
+  c.received();
+  c.received();
+  c.received();
+  c.dropped(DropReason::kReplaced);
+  c.processed();
+  c.rejected(DropReason::kEncoding);
+  auto s = c.snapshot();
+  EXPECT_EQ(s.received, 4u);
+  EXPECT_EQ(s.processed, 1u);
+  EXPECT_EQ(s.pending, 1u);
+  EXPECT_EQ(s.droppedTotal(), 2u);
+  EXPECT_EQ(s.received, s.processed + s.droppedTotal() + s.pending);
+  EXPECT_EQ(s.toString(),
+            "received 4, processed 1, dropped 2 (replaced 1, unsupported_encoding 1), pending 1");
+}
+
+int main(int argc, char** argv) {
+  testing::InitGoogleTest(&argc, argv);
+  return RUN_ALL_TESTS();
+}
