@@ -1,0 +1,177 @@
+// Evaluation metrics: error table, sparsification, SGBM baseline helpers (issue 3).
+#include "bayes_stereo/core/metrics.hpp"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <random>
+
+#include "bayes_stereo/core/error.hpp"
+
+namespace bayes_stereo::core {
+namespace {
+
+// 2x3 map. GT = 10 everywhere except one unknown (mask 0) pixel; errors 0, 0.5, 2, 4, 6.
+class TinyMap : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    gt_ = cv::Mat(2, 3, CV_32FC1, cv::Scalar(10.0f));
+    disp_ = (cv::Mat_<float>(2, 3) << 10.0f, 10.5f, 8.0f, 14.0f, 16.0f, 99.0f);
+    mask_ = (cv::Mat_<uchar>(2, 3) << 255, 255, 255, 255, 255, 0);
+    ale_ = (cv::Mat_<float>(2, 3) << 1.0f, 4.0f, 9.0f, 16.0f, 25.0f, 100.0f);  // sigma 1..5
+    epi_ = (cv::Mat_<float>(2, 3) << 0.0f, 0.0f, 16.0f, 0.0f, 0.0f, 0.0f);
+  }
+  cv::Mat gt_, disp_, mask_, ale_, epi_;
+};
+
+TEST_F(TinyMap, BadKMaeRmseAndSigmasMatchHandComputedValues) {
+  ErrorAccumulator acc;
+  acc.add(disp_, gt_, mask_, cv::Mat(), ale_, epi_);
+  const ErrorStats s = acc.stats();
+  EXPECT_EQ(s.pixels, 5);
+  EXPECT_EQ(s.mask_pixels, 5);
+  EXPECT_DOUBLE_EQ(s.density(), 1.0);
+  EXPECT_NEAR(s.bad1, 60.0, 1e-9);  // 2, 4, 6
+  EXPECT_NEAR(s.bad3, 40.0, 1e-9);  // 4, 6
+  EXPECT_NEAR(s.bad5, 20.0, 1e-9);  // 6
+  EXPECT_NEAR(s.mae, (0 + 0.5 + 2 + 4 + 6) / 5.0, 1e-6);
+  EXPECT_NEAR(s.rmse, std::sqrt((0 + 0.25 + 4 + 16 + 36) / 5.0), 1e-6);
+  EXPECT_NEAR(s.mean_sigma_aleatoric, 3.0, 1e-6);              // (1+2+3+4+5)/5
+  EXPECT_NEAR(s.mean_sigma_epistemic, 4.0 / 5.0, 1e-6);        // one pixel with sigma 4
+  EXPECT_NEAR(acc.sigmaCombined()[2], std::sqrt(25.0), 1e-6);  // sqrt(9 + 16)
+}
+
+TEST_F(TinyMap, InvalidPredictionsCountInTheMaskButNotInTheErrors) {
+  const cv::Mat valid = (cv::Mat_<uchar>(2, 3) << 255, 255, 255, 0, 0, 255);
+  ErrorAccumulator acc;
+  acc.add(disp_, gt_, mask_, valid);
+  const ErrorStats s = acc.stats();
+  EXPECT_EQ(s.pixels, 3);
+  EXPECT_EQ(s.mask_pixels, 5);
+  EXPECT_NEAR(s.density(), 0.6, 1e-12);
+  EXPECT_NEAR(s.bad1, 100.0 / 3.0, 1e-9);
+  EXPECT_NEAR(s.bad3, 0.0, 1e-12);
+  EXPECT_DOUBLE_EQ(s.mean_sigma_aleatoric, 0.0);  // no variance given
+}
+
+TEST_F(TinyMap, PoolsPixelsOfSeveralPairs) {
+  ErrorAccumulator acc;
+  acc.add(disp_, gt_, mask_);
+  acc.add(gt_, gt_, mask_);  // a perfect pair
+  EXPECT_EQ(acc.stats().pixels, 10);
+  EXPECT_NEAR(acc.stats().bad3, 20.0, 1e-9);
+}
+
+TEST_F(TinyMap, SizeOrTypeMismatchThrowsInputError) {
+  ErrorAccumulator acc;
+  EXPECT_THROW(acc.add(disp_(cv::Rect(0, 0, 2, 2)).clone(), gt_, mask_), InputError);
+  cv::Mat m32;
+  mask_.convertTo(m32, CV_32F);
+  EXPECT_THROW(acc.add(disp_, gt_, m32), InputError);
+}
+
+// Errors: a fraction eps = 0.3 of 10000 pixels are > 3 px.
+std::vector<float> errorsWithRate(int n, double eps, std::mt19937_64& rng) {
+  std::vector<float> e(n);
+  std::uniform_real_distribution<float> good(0.0f, 2.9f), bad(3.1f, 20.0f);
+  for (int i = 0; i < n; ++i) e[i] = i < eps * n ? bad(rng) : good(rng);
+  std::shuffle(e.begin(), e.end(), rng);
+  return e;
+}
+
+TEST(Sparsification, PerfectSigmaReachesTheClosedFormOptimum) {
+  std::mt19937_64 rng(7);
+  const std::vector<float> e = errorsWithRate(10000, 0.3, rng);
+  const double opt = 0.3 + 0.7 * std::log(0.7);  // 0.05033
+  EXPECT_NEAR(optimalBadAuc(0.3), opt, 1e-12);
+  // sigma = error orders pixels exactly like the oracle. Tolerance: discretisation at 100 steps.
+  const SparsificationCurve c = sparsify(e, e, SparsifyMetric::kBad3, 100);
+  EXPECT_NEAR(c.auc, opt, 2e-3);
+  EXPECT_NEAR(oracleSparsify(e, SparsifyMetric::kBad3).auc, opt, 2e-3);
+  ASSERT_EQ(c.density.size(), 100u);
+  EXPECT_DOUBLE_EQ(c.density.front(), 1.0);
+  EXPECT_NEAR(c.value.front(), 0.3, 1e-12);  // nothing removed: the overall rate
+  EXPECT_DOUBLE_EQ(c.value.back(), 0.0);     // the 1 % most certain are all good
+}
+
+TEST(Sparsification, RandomAndConstantSigmaGiveTheOverallRate) {
+  std::mt19937_64 rng(11);
+  const std::vector<float> e = errorsWithRate(20000, 0.25, rng);
+  std::vector<float> random_sigma(e.size()), constant(e.size(), 1.0f);
+  std::uniform_real_distribution<float> u(0.0f, 1.0f);
+  for (float& s : random_sigma) s = u(rng);
+  // Tolerance: the rate of random subsets of >= 200 pixels; the AUC averages 100 of them.
+  EXPECT_NEAR(sparsify(e, random_sigma, SparsifyMetric::kBad3).auc, 0.25, 0.02);
+  EXPECT_NEAR(sparsify(e, constant, SparsifyMetric::kBad3).auc, 0.25, 0.02);
+}
+
+TEST(Sparsification, MaeCurveOfOracleIsMonotoneAndAnticorrelatedSigmaIsWorse) {
+  const std::vector<float> e = {0.f, 1.f, 2.f, 3.f, 4.f, 5.f, 6.f, 7.f, 8.f, 9.f};
+  const SparsificationCurve o = oracleSparsify(e, SparsifyMetric::kMae, 10);
+  EXPECT_NEAR(o.value.front(), 4.5, 1e-12);
+  EXPECT_NEAR(o.value.back(), 0.0, 1e-12);  // density 0.1: the smallest error only
+  for (size_t i = 1; i < o.value.size(); ++i) EXPECT_LE(o.value[i], o.value[i - 1]);
+  std::vector<float> inverse(e.rbegin(), e.rend());  // most certain = largest error
+  const SparsificationCurve w = sparsify(e, inverse, SparsifyMetric::kMae, 10);
+  EXPECT_NEAR(w.value.back(), 9.0, 1e-12);
+  EXPECT_GT(w.auc, o.auc);
+}
+
+TEST(Sparsification, BadRateAtDensityKeepsTheMostCertainPixels) {
+  const std::vector<float> e = {5.f, 0.f, 4.f, 1.f};
+  const std::vector<float> s = {0.9f, 0.1f, 0.2f, 0.3f};  // keep order: 0, 4, 1, 5
+  EXPECT_DOUBLE_EQ(badRateAtDensity(e, s, 0.5), 0.5);
+  EXPECT_DOUBLE_EQ(badRateAtDensity(e, s, 0.25), 0.0);
+  EXPECT_DOUBLE_EQ(badRateAtDensity(e, s, 1.0), 0.5);
+}
+
+TEST(Sparsification, BadArgumentsThrow) {
+  EXPECT_THROW(sparsify({}, {}, SparsifyMetric::kBad3), InputError);
+  EXPECT_THROW(sparsify({1.f}, {1.f, 2.f}, SparsifyMetric::kBad3), InputError);
+  EXPECT_THROW(sparsify({1.f}, {1.f}, SparsifyMetric::kBad3, 0), ConfigError);
+  EXPECT_THROW(optimalBadAuc(1.5), ConfigError);
+  EXPECT_THROW(badRateAtDensity({1.f}, {1.f}, 0.0), ConfigError);
+  EXPECT_DOUBLE_EQ(optimalBadAuc(0.0), 0.0);
+  EXPECT_DOUBLE_EQ(optimalBadAuc(1.0), 1.0);
+}
+
+TEST(Sgbm, FillFromLeftCopiesTheLeftNeighbourAndTheFirstValidAtRowStart) {
+  const cv::Mat d = (cv::Mat_<float>(3, 5) << 0, 2, 0, 0, 5,  //
+                     7, 0, 8, 0, 0,                           //
+                     1, 1, 1, 1, 1);
+  const cv::Mat v = (cv::Mat_<uchar>(3, 5) << 0, 255, 0, 0, 255,  //
+                     255, 0, 255, 0, 0,                           //
+                     0, 0, 0, 0, 0);
+  const cv::Mat f = fillFromLeft(d, v);
+  const cv::Mat expected = (cv::Mat_<float>(3, 5) << 2, 2, 2, 2, 5,  //
+                            7, 7, 8, 8, 8,                           //
+                            0, 0, 0, 0, 0);
+  EXPECT_EQ(cv::norm(f, expected, cv::NORM_INF), 0.0);
+  EXPECT_THROW(fillFromLeft(d, v(cv::Rect(0, 0, 4, 3)).clone()), InputError);
+}
+
+TEST(Sgbm, RecoversAConstantShiftOfATexture) {
+  cv::Mat big(48, 112, CV_8UC3);
+  cv::RNG rng(3);
+  rng.fill(big, cv::RNG::UNIFORM, 0, 255);
+  // left(x) = big(x), right(x) = big(x + 8): x_right = x_left - 8.
+  const cv::Mat left = big(cv::Rect(0, 0, 104, 48)).clone(), right = big(cv::Rect(8, 0, 104, 48));
+  SgbmOptions o;
+  o.num_disparities = 16;
+  const SgbmResult r = runSgbm(left, right.clone(), o);
+  ASSERT_EQ(r.disparity.size(), left.size());
+  EXPECT_GT(r.ms, 0.0);
+  // Columns x < numDisparities have no full search range: invalid.
+  EXPECT_EQ(r.valid.at<uchar>(20, 2), 0);
+  int good = 0, valid = 0;
+  for (int y = 5; y < 43; ++y)
+    for (int x = 24; x < 100; ++x)
+      if (r.valid.at<uchar>(y, x)) ++valid, good += std::abs(r.disparity.at<float>(y, x) - 8) < 1;
+  EXPECT_GT(valid, 0.9 * 38 * 76);
+  EXPECT_GT(good, 0.95 * valid);
+  o.num_disparities = 20;
+  EXPECT_THROW(runSgbm(left, right.clone(), o), ConfigError);
+}
+
+}  // namespace
+}  // namespace bayes_stereo::core
