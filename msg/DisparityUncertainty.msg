@@ -25,8 +25,10 @@ bool random_weights
 float32 input_scale
 
 # Timings, ms: core estimate() wall time, its per-sample share, time the frame waited in the queue,
-# and header stamp to publish (ros::Time, so sim time when use_sim_time is set).
+# arrival at the node (synchroniser callback) to publish (steady wall clock), and header stamp to
+# publish (ros::Time, so sim time when use_sim_time is set).
 float64 inference_ms
 float64 ms_per_sample
 float64 queue_ms
+float64 node_latency_ms
 float64 latency_ms

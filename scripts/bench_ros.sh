@@ -1,9 +1,12 @@
 #!/usr/bin/env bash
 # ROS overhead benchmark (not a test): the core estimator alone (bench_core) next to
-# bayes_stereo_node fed from a bag, same input size, model, T and workers, in the same run.
+# bayes_stereo_node fed from a bag (wall clock, no sim time), same input size, model, T and
+# workers, in the same run.
 #   saturated: the bag runs at 2x the core's rate (max_pending 1 drops the surplus): output rate
-#   paced:     the bag runs at 0.5x the core's rate: stamp-to-publish latency
-# ROS overhead = 1 - node rate / core rate, and node latency / core time - 1 (target <= 10%).
+#   paced:     the bag runs at 0.5x the core's rate: latency from arrival at the node to publish
+# The machine is shared, so the core's speed drifts between runs: the overhead is computed against
+# the core time the node measured for the same frames (inference_ms of each bundle), and also
+# shown against bench_core. Target: ROS overhead <= 10%.
 #   scripts/bench_ros.sh [--model SPEC] [--size 320x240] [--samples 8] [--workers 2] [--frames 30]
 set -euo pipefail
 ROOT="$(cd "$(dirname "$0")/.." && pwd)"
@@ -24,8 +27,10 @@ done
 WS="${BAYES_STEREO_WS:-$ROOT/build/ws}"
 export BAYES_STEREO_WS="$WS"
 ./scripts/build.sh
+set +u  # the catkin / ROS env hooks read unset variables
 # shellcheck disable=SC1091
 source "$WS/devel/setup.bash"
+set -u
 BIN="$WS/devel/lib/bayes_stereo"
 if [ -z "$MODEL" ]; then
   if [ -f "$ROOT/models/fast_probabilistic.pt" ]; then MODEL="$ROOT/models/fast_probabilistic.pt"
@@ -51,7 +56,6 @@ export ROS_MASTER_URI="http://localhost:$PORT" ROS_LOG_DIR="$TMP/log"
 roscore -p "$PORT" >"$TMP/roscore.log" 2>&1 &
 PIDS+=($!)
 for _ in $(seq 100); do rosparam list >/dev/null 2>&1 && break; sleep 0.2; done
-rosparam set /use_sim_time true
 rosparam load "$ROOT/config/default.yaml" /stereo/bayes_stereo
 rosparam set /stereo/bayes_stereo/model "$MODEL"
 rosparam set /stereo/bayes_stereo/num_samples "$SAMPLES"
@@ -65,12 +69,12 @@ run() {  # name, bag rate (Hz)
   "$BIN/make_bag" --out "$TMP/$name.bag" --rate "$rate" --size "$SIZE" --synthetic "$FRAMES" >/dev/null
   rosbag record -O "$TMP/$name.rec.bag" /stereo/disparity_uncertainty __name:=rec_$name >"$TMP/$name.rec.log" 2>&1 &
   local rec=$!
-  rosbag play --clock --hz=1000 --wait-for-subscribers -q "$TMP/$name.bag"
+  rosbag play --wait-for-subscribers -q "$TMP/$name.bag"
   sleep "$(awk -v ms="$CORE_MS" 'BEGIN { printf "%.1f", 2 * ms / 1000 + 1 }')"
   kill -INT "$rec"; wait "$rec" || true
   "$BIN/demo_report" --input "$TMP/$name.bag" --recorded "$TMP/$name.rec.bag" --out "$TMP" --panels 0 \
     >"$TMP/$name.txt"
-  grep -E "outputs recorded|output rate|latency|core inference" "$TMP/$name.txt" | sed "s/^/  $name: /"
+  grep -E "outputs recorded|output rate|node latency|core inference" "$TMP/$name.txt" | sed "s/^/  $name: /"
 }
 echo "saturated run: bag at 2x the core rate, $FRAMES frames"
 run saturated "$(awk -v hz="$CORE_HZ" 'BEGIN { printf "%.4f", 2 * hz }')"
@@ -80,12 +84,18 @@ kill -INT "$NODE_PID"; wait "$NODE_PID" || true
 grep -o 'received [0-9]*, processed .*' "$TMP/node.log" | tail -1 | sed 's/^/node counters: /'
 
 RATE="$(sed -n 's/.*output rate: \([0-9.]*\).*/\1/p' "$TMP/saturated.txt")"
-LAT="$(sed -n 's/.*median \([0-9.]*\) ms.*/\1/p' "$TMP/paced.txt" | head -1)"
-awk -v core_ms="$CORE_MS" -v rate="$RATE" -v lat="$LAT" -v size="$SIZE" -v t="$SAMPLES" -v w="$WORKERS" 'BEGIN {
-  core_hz = 1000 / core_ms
-  printf "\n%-44s %10s %10s\n", "bench_ros (" size ", T=" t ", W=" w ")", "rate Hz", "ms/frame"
-  printf "%-44s %10.3f %10.1f\n", "core estimator (bench_core median)", core_hz, core_ms
-  printf "%-44s %10.3f %10s\n", "node, saturated (output rate)", rate, "-"
-  printf "%-44s %10s %10.1f\n", "node, paced (stamp-to-publish latency median)", "-", lat
-  printf "ROS overhead: rate %.1f%%, latency %.1f%% (target <= 10%%)\n", 100 * (1 - rate / core_hz), 100 * (lat / core_ms - 1)
+SAT_INF="$(sed -n 's/.*core inference in the node: mean \([0-9.]*\) ms.*/\1/p' "$TMP/saturated.txt")"
+LAT="$(sed -n 's/.*arrival->publish (wall): mean [0-9.]* ms, median \([0-9.]*\) ms.*/\1/p' "$TMP/paced.txt")"
+PACED_INF="$(sed -n 's/.*core inference in the node: mean [0-9.]* ms\/frame, median \([0-9.]*\) ms.*/\1/p' "$TMP/paced.txt")"
+awk -v core_ms="$CORE_MS" -v rate="$RATE" -v sat_inf="$SAT_INF" -v lat="$LAT" -v paced_inf="$PACED_INF" \
+    -v size="$SIZE" -v t="$SAMPLES" -v w="$WORKERS" 'BEGIN {
+  printf "\n%-52s %9s %9s\n", "bench_ros (" size ", T=" t ", W=" w ")", "Hz", "ms/frame"
+  printf "%-52s %9.3f %9.1f\n", "core alone (bench_core, median)", 1000 / core_ms, core_ms
+  printf "%-52s %9.3f %9.1f\n", "node saturated: output rate | core time in node", rate, sat_inf
+  printf "%-52s %9s %9.1f\n", "node paced: arrival->publish latency (median)", "-", lat
+  printf "%-52s %9s %9.1f\n", "node paced: core time in node (median)", "-", paced_inf
+  printf "ROS overhead vs the core time in the node: rate %.1f%%, latency %.1f%% (target <= 10%%)\n",
+    100 * (1 - rate * sat_inf / 1000), 100 * (lat / paced_inf - 1)
+  printf "node vs bench_core (drifts with the shared machine load): rate %.1f%%, latency %.1f%%\n",
+    100 * (1 - rate * core_ms / 1000), 100 * (lat / core_ms - 1)
 }'

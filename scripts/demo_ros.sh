@@ -27,8 +27,10 @@ WS="${BAYES_STEREO_WS:-$ROOT/build/ws}"
 export BAYES_STEREO_WS="$WS"
 ./scripts/setup.sh
 ./scripts/build.sh
+set +u  # the catkin / ROS env hooks read unset variables
 # shellcheck disable=SC1091
 source "$WS/devel/setup.bash"
+set -u
 BIN="$WS/devel/lib/bayes_stereo"
 
 NOTE=""

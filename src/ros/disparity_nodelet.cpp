@@ -433,6 +433,7 @@ void DisparityNodelet::publish(const Frame& frame, const core::StereoEstimate& e
     b->inference_ms = e.total_ms;
     b->ms_per_sample = e.ms_per_sample;
     b->queue_ms = queue_ms;
+    b->node_latency_ms = msSince(frame.received);
     b->latency_ms = latency_ms;
     pub_bundle_.publish(b);
   }

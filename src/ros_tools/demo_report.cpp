@@ -136,9 +136,10 @@ int main(int argc, char** argv) {
       std::cerr << "demo_report: no " << ns << "/disparity_uncertainty in " << recorded << "\n";
       return 1;
     }
-    std::vector<double> latency, inference, sigma_a, sigma_e;
+    std::vector<double> latency, node_latency, inference, sigma_a, sigma_e;
     for (const auto& b : bundles) {
       latency.push_back(b.latency_ms);
+      node_latency.push_back(b.node_latency_ms);
       inference.push_back(b.inference_ms);
       const cv::Rect win(b.disparity.valid_window.x_offset, b.disparity.valid_window.y_offset,
                          b.disparity.valid_window.width, b.disparity.valid_window.height);
@@ -265,7 +266,10 @@ int main(int argc, char** argv) {
     txt << "output rate: " << rate << " Hz (recorder receive times)\n";
     txt << "latency stamp->publish: mean " << meanOf(latency) << " ms, median "
         << percentile(latency, 0.5) << " ms, max " << percentile(latency, 1.0) << " ms\n";
-    txt << "core inference: mean " << meanOf(inference) << " ms/frame\n";
+    txt << "node latency arrival->publish (wall): mean " << meanOf(node_latency) << " ms, median "
+        << percentile(node_latency, 0.5) << " ms\n";
+    txt << "core inference in the node: mean " << meanOf(inference) << " ms/frame, median "
+        << percentile(inference, 0.5) << " ms\n";
     txt << "mean aleatoric sigma: " << meanOf(sigma_a)
         << " px, mean epistemic sigma: " << meanOf(sigma_e) << " px (valid window)\n";
     txt << "panels: " << written << " (left | disparity | aleatoric sigma | epistemic sigma)\n";
@@ -282,7 +286,9 @@ int main(int argc, char** argv) {
        << "  \"latency_ms_mean\": " << meanOf(latency) << ",\n"
        << "  \"latency_ms_median\": " << percentile(latency, 0.5) << ",\n"
        << "  \"latency_ms_max\": " << percentile(latency, 1.0) << ",\n"
+       << "  \"node_latency_ms_median\": " << percentile(node_latency, 0.5) << ",\n"
        << "  \"inference_ms_mean\": " << meanOf(inference) << ",\n"
+       << "  \"inference_ms_median\": " << percentile(inference, 0.5) << ",\n"
        << "  \"aleatoric_sigma_px_mean\": " << meanOf(sigma_a) << ",\n"
        << "  \"epistemic_sigma_px_mean\": " << meanOf(sigma_e) << "\n}\n";
     std::ofstream(out_dir + "/summary.txt") << txt.str();
