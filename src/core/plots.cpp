@@ -58,15 +58,32 @@ void verticalText(cv::Mat& img, const std::string& s, int x, int cy) {
   rot(cv::Rect(0, 0, r.width, r.height)).copyTo(img(r));
 }
 
-void dashedLine(cv::Mat& img, cv::Point2d a, cv::Point2d b, const cv::Scalar& c, int thickness) {
-  const double len = std::hypot(b.x - a.x, b.y - a.y);
-  const int n = std::max(1, static_cast<int>(len / 6.0));
-  for (int i = 0; i < n; i += 2) {
-    const cv::Point2d p = a + (b - a) * (static_cast<double>(i) / n);
-    const cv::Point2d q = a + (b - a) * (std::min(i + 1.0, static_cast<double>(n)) / n);
-    cv::line(img, cv::Point(cvRound(p.x), cvRound(p.y)), cv::Point(cvRound(q.x), cvRound(q.y)), c,
-             thickness, cv::LINE_AA);
+// Dashes of 6 px on, 6 px off along the whole polyline (the phase carries over vertices, so a
+// curve of many short segments still reads as dashed).
+void dashedPolyline(cv::Mat& img, const std::vector<cv::Point2d>& p, const cv::Scalar& c,
+                    int thickness) {
+  constexpr double kDash = 6.0;
+  double phase = 0.0;  // arc length travelled, px
+  for (size_t i = 0; i + 1 < p.size(); ++i) {
+    const double len = std::hypot(p[i + 1].x - p[i].x, p[i + 1].y - p[i].y);
+    double t = 0.0;
+    while (t < len) {
+      const double in_period = std::fmod(phase + t, 2 * kDash);
+      const double step = std::min(len - t, (in_period < kDash ? kDash : 2 * kDash) - in_period);
+      if (in_period < kDash) {
+        const cv::Point2d a = p[i] + (p[i + 1] - p[i]) * (t / len);
+        const cv::Point2d b = p[i] + (p[i + 1] - p[i]) * ((t + step) / len);
+        cv::line(img, cv::Point(cvRound(a.x), cvRound(a.y)), cv::Point(cvRound(b.x), cvRound(b.y)),
+                 c, thickness, cv::LINE_AA);
+      }
+      t += std::max(step, 1e-6);
+    }
+    phase += len;
   }
+}
+
+void dashedLine(cv::Mat& img, cv::Point2d a, cv::Point2d b, const cv::Scalar& c, int thickness) {
+  dashedPolyline(img, {a, b}, c, thickness);
 }
 
 // Maps data coordinates into a plot rectangle.
@@ -155,35 +172,44 @@ cv::Mat linePlot(const std::vector<PlotSeries>& series, const PlotAxes& axes) {
     std::vector<cv::Point2d> p;
     for (size_t i = 0; i < s.x.size(); ++i)
       if (std::isfinite(s.y[i])) p.push_back(f.map(tx(s.x[i]), s.y[i]));
-    for (size_t i = 0; i + 1 < p.size(); ++i) {
-      if (s.dashed)
-        dashedLine(img, p[i], p[i + 1], s.color, 2);
-      else
-        cv::line(img, cv::Point(cvRound(p[i].x), cvRound(p[i].y)),
-                 cv::Point(cvRound(p[i + 1].x), cvRound(p[i + 1].y)), s.color, 2, cv::LINE_AA);
+    if (s.dashed) dashedPolyline(img, p, s.color, 2);
+    for (size_t i = 0; !s.dashed && i + 1 < p.size(); ++i) {
+      cv::line(img, cv::Point(cvRound(p[i].x), cvRound(p[i].y)),
+               cv::Point(cvRound(p[i + 1].x), cvRound(p[i + 1].y)), s.color, 2, cv::LINE_AA);
     }
     if (p.size() <= 20)
       for (const auto& q : p)
         cv::circle(img, cv::Point(cvRound(q.x), cvRound(q.y)), 3, s.color, -1, cv::LINE_AA);
   }
   drawFrameLabels(img, f, axes);
-  // Legend in the top corner (left or right) that covers fewer data points.
+  // Legend in the corner that covers the fewest data points.
   int lw = 0;
   for (const auto& s : series) lw = std::max(lw, textWidth(s.label));
   const int lh = 18 * static_cast<int>(series.size()) + 8;
   lw += 44;
-  const cv::Rect right(f.area.x + f.area.width - lw - 6, f.area.y + 6, lw, lh),
-      left(f.area.x + 6, f.area.y + 6, lw, lh);
-  auto covered = [&](const cv::Rect& r) {
+  const int xr = f.area.x + f.area.width - lw - 6, yb = f.area.y + f.area.height - lh - 6;
+  const cv::Rect corners[4] = {{xr, f.area.y + 6, lw, lh},
+                               {f.area.x + 6, f.area.y + 6, lw, lh},
+                               {xr, yb, lw, lh},
+                               {f.area.x + 6, yb, lw, lh}};
+  auto covered = [&](const cv::Rect& r) {  // samples along every segment, not just vertices
     int n = 0;
     for (const auto& s : series)
       for (size_t i = 0; i < s.x.size(); ++i) {
-        const cv::Point2d q = f.map(tx(s.x[i]), s.y[i]);
-        n += r.contains(cv::Point(cvRound(q.x), cvRound(q.y)));
+        const size_t j = std::min(i + 1, s.x.size() - 1);
+        for (int k = 0; k < 8; ++k) {
+          const double t = k / 8.0;
+          const cv::Point2d q =
+              f.map(tx(s.x[i]) * (1 - t) + tx(s.x[j]) * t, s.y[i] * (1 - t) + s.y[j] * t);
+          n += r.contains(cv::Point(cvRound(q.x), cvRound(q.y)));
+        }
       }
     return n;
   };
-  const cv::Rect box = covered(left) < covered(right) ? left : right;
+  cv::Rect box = corners[0];
+  int best = covered(box);
+  for (const cv::Rect& r : corners)
+    if (const int c = covered(r); c < best) best = c, box = r;
   cv::rectangle(img, box, kWhite, -1);
   cv::rectangle(img, box, cv::Scalar(150, 150, 150), 1);
   for (size_t i = 0; i < series.size(); ++i) {

@@ -1,0 +1,477 @@
+// evaluate: error table (paper Table 1), uncertainty quality and plots of one or more models
+// against an SGBM baseline computed in the same run, on a dataset with ground truth (issue 3).
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <iostream>
+#include <nlohmann/json.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <sstream>
+#include <thread>
+
+#include "bayes_stereo/core/cli_args.hpp"
+#include "bayes_stereo/core/colormap.hpp"
+#include "bayes_stereo/core/dataset.hpp"
+#include "bayes_stereo/core/error.hpp"
+#include "bayes_stereo/core/estimator.hpp"
+#include "bayes_stereo/core/metrics.hpp"
+#include "bayes_stereo/core/plots.hpp"
+#include "bayes_stereo/core/stereo_model.hpp"
+
+using namespace bayes_stereo::core;
+namespace fs = std::filesystem;
+
+namespace {
+void usage() {
+  std::cout
+      << "evaluate --dataset KIND --root DIR --model M [--model M2 ...] --out DIR\n"
+         "         [--samples 8] [--scale S] [--max-disparity D] [--seed 0] [--limit N]\n"
+         "         [--panels 4] [--panel-width 900] [--steps 100] [--workers W] "
+         "[--threads-per-worker N]\n"
+         "         [--convergence] [--convergence-samples 1,2,4,8,16] [--convergence-repeats 3]\n"
+         "  KIND: middlebury2014 middlebury2001 kitti2012 kitti2015 sceneflow synthetic\n"
+         "  M: a checkpoint (*.pt) or random:<variant>:<preset> (untrained weights)\n"
+         "  S: input scale before the network and SGBM (default per dataset: 1.0 for\n"
+         "     middlebury2001 and synthetic, 0.5 for the others)\n"
+         "  D: evaluate only GT < D px (default: the smallest model range / S)\n"
+         "  writes table.md, table.csv, summary.json, hist_*.png, sparsification_*.png,\n"
+         "  panel_*.png (first --panels pairs) and, with --convergence, convergence_*.png\n";
+}
+
+double defaultScale(const std::string& kind) {
+  return kind == "middlebury2001" || kind == "synthetic" ? 1.0 : 0.5;
+}
+
+std::string fileSafe(std::string s) {
+  for (char& c : s)
+    if (!std::isalnum(static_cast<unsigned char>(c)) && c != '-' && c != '_' && c != '.') c = '_';
+  return s;
+}
+
+std::string modelLabel(const std::string& spec) {
+  if (spec.rfind("random:", 0) == 0) return fileSafe(spec);
+  const fs::path p(spec);
+  std::string stem = p.stem().string();
+  if (stem == "checkpoint" && p.has_parent_path()) stem = p.parent_path().filename().string();
+  return fileSafe(stem);
+}
+
+std::string f2(double v, int digits = 2) {
+  char buf[32];
+  std::snprintf(buf, sizeof(buf), "%.*f", digits, v);
+  return buf;
+}
+
+// PNG at the strongest compression: the plots go into the repository (docs/results).
+void writePng(const fs::path& path, const cv::Mat& img) {
+  if (!cv::imwrite(path.string(), img, {cv::IMWRITE_PNG_COMPRESSION, 9}))
+    throw InputError("cannot write '" + path.string() + "'");
+}
+
+cv::Mat sqrtOf(const cv::Mat& v) {
+  cv::Mat s;
+  cv::sqrt(cv::max(v, 0.0), s);
+  return s;
+}
+
+struct ModelRun {
+  std::string spec, label;
+  std::shared_ptr<StereoModel> model;
+  std::unique_ptr<StereoEstimator> estimator;
+  ErrorAccumulator acc;
+  double ms_sum = 0.0;
+  int pairs = 0;
+  int samples_run = 0;
+};
+
+double percentile(std::vector<float> v, double p) {
+  if (v.empty()) return 0.0;
+  const size_t k = std::min(v.size() - 1, static_cast<size_t>(p / 100.0 * v.size()));
+  std::nth_element(v.begin(), v.begin() + k, v.end());
+  return v[k];
+}
+
+nlohmann::json statsJson(const ErrorStats& s, double ms) {
+  return {{"pixels", s.pixels},
+          {"density", s.density()},
+          {"bad1_percent", s.bad1},
+          {"bad3_percent", s.bad3},
+          {"bad5_percent", s.bad5},
+          {"mae_px", s.mae},
+          {"rmse_px", s.rmse},
+          {"mean_sigma_aleatoric_px", s.mean_sigma_aleatoric},
+          {"mean_sigma_epistemic_px", s.mean_sigma_epistemic},
+          {"ms_per_pair", ms}};
+}
+
+std::string mdRow(const std::string& name, const ErrorStats& s, double ms, bool sigmas) {
+  std::ostringstream o;
+  o << "| " << name << " | " << f2(s.bad1) << " | " << f2(s.bad3) << " | " << f2(s.bad5) << " | "
+    << f2(s.mae) << " | " << f2(s.rmse) << " | "
+    << (sigmas ? f2(s.mean_sigma_aleatoric) : std::string("-")) << " | "
+    << (sigmas ? f2(s.mean_sigma_epistemic) : std::string("-")) << " | "
+    << f2(100.0 * s.density(), 1) << " | " << f2(ms, 0) << " |\n";
+  return o.str();
+}
+
+std::string csvRow(const std::string& name, const std::string& kind, const ErrorStats& s, double ms,
+                   const std::string& uncertainty) {
+  std::ostringstream o;
+  o << name << "," << kind << "," << s.bad1 << "," << s.bad3 << "," << s.bad5 << "," << s.mae << ","
+    << s.rmse << "," << s.mean_sigma_aleatoric << "," << s.mean_sigma_epistemic << ","
+    << s.density() << "," << ms << "," << uncertainty << "\n";
+  return o.str();
+}
+
+// Std (px) over `repeats` estimates of one pair with T samples each, mean over GT pixels, for the
+// disparity and the combined sigma (the paper's Fig. 5).
+std::pair<double, double> repeatStd(const std::shared_ptr<StereoModel>& model, SamplerOptions so,
+                                    int t, int repeats, const DatasetSample& s,
+                                    const cv::Mat& mask) {
+  so.num_samples = t;
+  cv::Mat sum_d, sq_d, sum_s, sq_s;
+  for (int r = 0; r < repeats; ++r) {
+    so.seed = 1000003ULL * (r + 1) + static_cast<std::uint64_t>(t);
+    StereoEstimator est(model, so);
+    const StereoEstimate e = est.estimate(s.left, s.right);
+    cv::Mat d, sg;
+    e.disparity.convertTo(d, CV_64F);
+    sqrtOf(e.variance).convertTo(sg, CV_64F);
+    if (r == 0) {
+      sum_d = d.clone(), sq_d = d.mul(d), sum_s = sg.clone(), sq_s = sg.mul(sg);
+    } else {
+      sum_d += d, sq_d += d.mul(d), sum_s += sg, sq_s += sg.mul(sg);
+    }
+  }
+  auto meanStd = [&](const cv::Mat& sum, const cv::Mat& sq) {
+    cv::Mat var = sq / repeats - (sum / repeats).mul(sum / repeats);
+    var = cv::max(var * (repeats / std::max(1.0, repeats - 1.0)), 0.0);  // unbiased
+    cv::Mat sd;
+    cv::sqrt(var, sd);
+    return cv::mean(sd, mask)[0];
+  };
+  return {meanStd(sum_d, sq_d), meanStd(sum_s, sq_s)};
+}
+}  // namespace
+
+int main(int argc, char** argv) {
+  for (int i = 1; i < argc; ++i)
+    if (std::string(argv[i]) == "--help") {
+      usage();
+      return 0;
+    }
+  try {
+    CliArgs a(argc, argv,
+              {"--dataset", "--root", "--model", "--samples", "--scale", "--max-disparity", "--out",
+               "--seed", "--limit", "--panels", "--panel-width", "--steps", "--workers",
+               "--threads-per-worker", "--convergence-samples", "--convergence-repeats"},
+              {"--convergence"});
+    const std::string kind = a.str("--dataset"), root = a.str("--root"), out_dir = a.str("--out");
+    const std::vector<std::string> specs = a.all("--model");
+    if (specs.empty()) throw ConfigError("--model is required (one or more)");
+    const int cores = std::max(1u, std::thread::hardware_concurrency());
+    SamplerOptions so;
+    so.num_samples = static_cast<int>(a.integer("--samples", 8));
+    so.seed = static_cast<std::uint64_t>(a.integer("--seed", 0));
+    so.num_workers = static_cast<int>(a.integer("--workers", std::min(2, cores)));
+    so.threads_per_worker =
+        static_cast<int>(a.integer("--threads-per-worker", std::max(1, cores / so.num_workers)));
+    so.input_scale = a.real("--scale", defaultScale(kind));
+    so.validate();
+    const long long limit = a.integer("--limit", 0);
+    const long long panels = a.integer("--panels", 4);
+    const int steps = static_cast<int>(a.integer("--steps", 100));
+    const int panel_width = static_cast<int>(a.integer("--panel-width", 900));
+    if (panel_width < 200)
+      throw ConfigError("--panel-width must be >= 200 px, got " + std::to_string(panel_width));
+    if (limit < 0)
+      throw ConfigError("--limit must be >= 0 (0 = all pairs), got " + std::to_string(limit));
+    if (panels < 0) throw ConfigError("--panels must be >= 0, got " + std::to_string(panels));
+    if (steps < 1) throw ConfigError("--steps must be >= 1, got " + std::to_string(steps));
+    const bool convergence = a.has("--convergence");
+    const std::vector<int> conv_t = a.integers("--convergence-samples", {1, 2, 4, 8, 16});
+    const int conv_repeats = static_cast<int>(a.integer("--convergence-repeats", 3));
+    for (int t : conv_t)
+      if (t < 1) throw ConfigError("--convergence-samples must be >= 1, got " + std::to_string(t));
+    if (conv_repeats < 2)
+      throw ConfigError("--convergence-repeats must be >= 2, got " + std::to_string(conv_repeats));
+
+    const auto dataset = openDataset(kind, root);
+    std::vector<ModelRun> runs;
+    int min_range = 1 << 30;
+    for (const auto& spec : specs) {
+      ModelRun r;
+      r.spec = spec;
+      r.model = StereoModel::load(spec);
+      r.label = modelLabel(spec);
+      for (const auto& o : runs)
+        if (o.label == r.label) r.label += "_" + std::to_string(runs.size());
+      r.estimator = std::make_unique<StereoEstimator>(r.model, so);
+      min_range = std::min(min_range, r.model->options().max_disparity);
+      runs.push_back(std::move(r));
+    }
+    const double max_disp = a.real("--max-disparity", min_range / so.input_scale);
+    if (!(max_disp > 0))
+      throw ConfigError("--max-disparity must be > 0 px, got " + std::to_string(max_disp));
+    SgbmOptions sgbm_opt;
+    sgbm_opt.num_disparities = (min_range + 15) / 16 * 16;
+    sgbm_opt.scale = so.input_scale;
+    sgbm_opt.validate();
+
+    fs::create_directories(out_dir);
+    const fs::path out(out_dir);
+    const size_t n = limit > 0 ? std::min<size_t>(dataset->size(), limit) : dataset->size();
+    ErrorAccumulator sgbm_dense, sgbm_valid;
+    double sgbm_ms = 0.0;
+    int masked_pairs = 0;
+    long long gt_pixels = 0, range_pixels = 0;
+    std::vector<std::string> panel_files;
+    DatasetSample conv_sample;
+    cv::Mat conv_mask;
+    for (size_t i = 0; i < n; ++i) {
+      DatasetSample s = dataset->load(i);
+      cv::Mat mask = s.valid.clone();
+      if (!s.nonoccluded.empty()) {
+        mask &= s.nonoccluded;
+        ++masked_pairs;
+      }
+      gt_pixels += cv::countNonZero(mask);
+      mask &= (s.disparity > 0.0f) & (s.disparity < static_cast<float>(max_disp));
+      range_pixels += cv::countNonZero(mask);
+      const SgbmResult sg = runSgbm(s.left, s.right, sgbm_opt);
+      sgbm_ms += sg.ms;
+      sgbm_dense.add(fillFromLeft(sg.disparity, sg.valid), s.disparity, mask);
+      sgbm_valid.add(sg.disparity, s.disparity, mask, sg.valid);
+      for (auto& r : runs) {
+        const StereoEstimate e = r.estimator->estimate(s.left, s.right);
+        r.acc.add(e.disparity, s.disparity, mask, cv::Mat(), e.aleatoric_variance,
+                  e.epistemic_variance);
+        r.ms_sum += e.total_ms;
+        r.samples_run = e.samples;
+        ++r.pairs;
+        if (static_cast<long long>(i) < panels) {
+          cv::Mat err;
+          cv::absdiff(e.disparity, s.disparity, err);
+          const std::string file = "panel_" + r.label + "_" + fileSafe(s.name) + ".png";
+          writePng(out / file,
+                   qualitativePanel(s.left, err, mask, sqrtOf(e.aleatoric_variance),
+                                    sqrtOf(e.variance), r.label + " on " + s.name, panel_width));
+          panel_files.push_back(file);
+        }
+      }
+      if (i == 0) conv_sample = s, conv_mask = mask;
+      std::cerr << "evaluate: " << (i + 1) << "/" << n << " " << s.name << "\n";
+    }
+
+    // Tables and uncertainty quality.
+    const ErrorStats sd = sgbm_dense.stats(), sv = sgbm_valid.stats();
+    const double sgbm_density = sv.density();
+    std::string mask_text;
+    if (masked_pairs == static_cast<int>(n))
+      mask_text = "non-occluded GT pixels (every pair has an occlusion mask)";
+    else if (masked_pairs == 0)
+      mask_text = "all GT pixels (the set has no occlusion mask)";
+    else
+      mask_text = "non-occluded GT pixels for the " + std::to_string(masked_pairs) + " of " +
+                  std::to_string(n) + " pairs with an occlusion mask, all GT pixels elsewhere";
+    nlohmann::json j;
+    j["dataset"] = kind;
+    j["root"] = root;
+    j["pairs"] = n;
+    j["scale"] = so.input_scale;
+    j["max_disparity_px"] = max_disp;
+    j["samples"] = so.num_samples;
+    j["seed"] = so.seed;
+    j["mask"] = mask_text;
+    j["gt_pixels"] = gt_pixels;
+    j["evaluated_pixels"] = range_pixels;
+    j["sgbm"] = {{"num_disparities", sgbm_opt.num_disparities},
+                 {"block_size", sgbm_opt.block_size},
+                 {"dense", statsJson(sd, sgbm_ms / n)},
+                 {"valid_only", statsJson(sv, sgbm_ms / n)}};
+
+    std::ostringstream md, csv, unc;
+    csv << "method,row,bad1_percent,bad3_percent,bad5_percent,mae_px,rmse_px,"
+           "mean_sigma_aleatoric_px,mean_sigma_epistemic_px,density,ms_per_pair,"
+           "auc_combined,auc_aleatoric,auc_epistemic,auc_random,auc_optimum,ratio_combined,"
+           "ratio_aleatoric,bad3_at_sgbm_density_percent\n";
+    md << "# evaluate: " << kind << " (" << n << " pairs)\n\n"
+       << "- root: `" << root << "`\n"
+       << "- input scale " << so.input_scale << " (network and SGBM); evaluated: GT < "
+       << f2(max_disp, 1) << " px, " << mask_text << "; " << range_pixels << " of " << gt_pixels
+       << " GT pixels (" << f2(100.0 * range_pixels / std::max(1LL, gt_pixels), 1)
+       << "%) are in range\n"
+       << "- T = " << so.num_samples << " samples, seed " << so.seed
+       << "; errors pooled over all pixels of all pairs (not per-image means)\n"
+       << "- SGBM: OpenCV StereoSGBM MODE_SGBM_3WAY, blockSize 5, numDisparities "
+       << sgbm_opt.num_disparities << ", P1 = 600, P2 = 2400, run in this evaluation\n";
+    for (const auto& r : runs) {
+      const auto& m = r.model->meta();
+      md << "- model `" << r.label << "`: " << variantName(r.model->options().variant) << ", "
+         << r.model->options().preset << " preset, range " << r.model->options().max_disparity
+         << " px, " << m.steps << " training steps"
+         << (m.random_weights ? " (**UNTRAINED random weights**)" : "") << ", T run "
+         << r.samples_run << "\n";
+    }
+    md << "\n## Disparity error (Table 1)\n\n"
+       << "| method | >1 px % | >3 px % | >5 px % | MAE px | RMSE px | mean aleatoric sigma px | "
+          "mean epistemic sigma px | density % | ms/pair |\n"
+       << "|---|---|---|---|---|---|---|---|---|---|\n";
+    unc << "\n## Uncertainty quality (sparsification of the >3 px error)\n\n"
+        << "AUC: area under the >3 px rate (fraction) vs kept density, pixels removed by "
+           "decreasing sigma; random order = the overall rate; optimum = eps + (1 - eps) ln(1 - "
+           "eps). Ratio = AUC / optimum (1 is perfect). Last columns: the >3 px rate of the "
+        << f2(100.0 * sgbm_density, 1)
+        << "% most certain pixels (SGBM's valid density) vs SGBM valid-only.\n\n"
+        << "| model | AUC combined | AUC aleatoric | AUC epistemic | AUC random | AUC optimum | "
+           "ratio combined | ratio aleatoric | >3 px % at SGBM density | SGBM valid-only >3 px % "
+           "|\n|---|---|---|---|---|---|---|---|---|---|\n";
+    std::vector<std::string> notes;
+    for (auto& r : runs) {
+      const ErrorStats st = r.acc.stats();
+      const double ms = r.pairs > 0 ? r.ms_sum / r.pairs : 0.0;
+      md << mdRow("`" + r.label + "`", st, ms, true);
+      nlohmann::json mj = statsJson(st, ms);
+      mj["spec"] = r.spec;
+      mj["variant"] = variantName(r.model->options().variant);
+      mj["training_steps"] = r.model->meta().steps;
+      mj["random_weights"] = r.model->meta().random_weights;
+      std::string ucsv = ",,,,,,,";
+      if (st.pixels > 0) {
+        const auto& e = r.acc.absErrors();
+        const double eps = st.bad3 / 100.0;
+        const auto cc = sparsify(e, r.acc.sigmaCombined(), SparsifyMetric::kBad3, steps, so.seed);
+        const auto ca = sparsify(e, r.acc.sigmaAleatoric(), SparsifyMetric::kBad3, steps, so.seed);
+        const auto ce = sparsify(e, r.acc.sigmaEpistemic(), SparsifyMetric::kBad3, steps, so.seed);
+        const double opt = optimalBadAuc(eps);
+        const double at_sgbm = sgbm_density > 0 ? badRateAtDensity(e, r.acc.sigmaCombined(),
+                                                                   sgbm_density, 3.0, so.seed)
+                                                : 0.0;
+        auto ratio = [&](double auc) { return opt > 0 ? auc / opt : 0.0; };
+        unc << "| `" << r.label << "` | " << f2(cc.auc, 4) << " | " << f2(ca.auc, 4) << " | "
+            << f2(ce.auc, 4) << " | " << f2(eps, 4) << " | " << f2(opt, 4) << " | "
+            << f2(ratio(cc.auc)) << " | " << f2(ratio(ca.auc)) << " | " << f2(100.0 * at_sgbm)
+            << " | " << f2(sv.bad3) << " |\n";
+        ucsv = std::to_string(cc.auc) + "," + std::to_string(ca.auc) + "," +
+               std::to_string(ce.auc) + "," + std::to_string(eps) + "," + std::to_string(opt) +
+               "," + std::to_string(ratio(cc.auc)) + "," + std::to_string(ratio(ca.auc)) + "," +
+               std::to_string(100.0 * at_sgbm);
+        mj["auc_combined"] = cc.auc;
+        mj["auc_aleatoric"] = ca.auc;
+        mj["auc_epistemic"] = ce.auc;
+        mj["auc_random"] = eps;
+        mj["auc_optimum"] = opt;
+        mj["ratio_combined"] = ratio(cc.auc);
+        mj["ratio_aleatoric"] = ratio(ca.auc);
+        mj["bad3_at_sgbm_density_percent"] = 100.0 * at_sgbm;
+        if (!r.model->options().isBayesian())
+          notes.push_back("`" + r.label +
+                          "` is deterministic: its epistemic sigma is 0, so its epistemic-only "
+                          "order is random (ties are broken randomly) and that AUC equals the "
+                          "random one up to sampling noise.");
+        if (!r.model->options().hasAleatoric())
+          notes.push_back("`" + r.label +
+                          "` predicts no aleatoric variance: its aleatoric and combined sigma are "
+                          "0 and those AUCs are random-order too.");
+
+        // Fig. 4: MAE vs density for each sigma and the oracle.
+        std::vector<PlotSeries> series;
+        const std::pair<const char*, const std::vector<float>*> sig[] = {
+            {"combined sigma", &r.acc.sigmaCombined()},
+            {"aleatoric sigma", &r.acc.sigmaAleatoric()},
+            {"epistemic sigma", &r.acc.sigmaEpistemic()}};
+        int ci = 0;
+        for (const auto& [name, v] : sig) {
+          const auto c = sparsify(e, *v, SparsifyMetric::kMae, steps, so.seed);
+          series.push_back({name, c.density, c.value, plotColor(ci++), false});
+        }
+        const auto oc = oracleSparsify(e, SparsifyMetric::kMae, steps);
+        series.push_back({"oracle (by true error)", oc.density, oc.value, plotColor(3), true});
+        series.push_back({"random order", {0.0, 1.0}, {st.mae, st.mae}, plotColor(7), true});
+        const std::string sp = "sparsification_" + r.label + ".png";
+        writePng(out / sp, linePlot(series, PlotAxes{"Sparsification: " + r.label + " on " + kind,
+                                                     "density (fraction of pixels kept)",
+                                                     "MAE of kept pixels (px)",
+                                                     false,
+                                                     {560, 380}}));
+        // Fig. 3: error vs combined sigma.
+        const double ms_hi = std::max(0.5, percentile(r.acc.sigmaCombined(), 99.5));
+        const double me_hi = std::max(2.0, percentile(e, 99.0));
+        const std::string hp = "hist_" + r.label + ".png";
+        writePng(out / hp,
+                 errorSigmaHistogram(e, r.acc.sigmaCombined(), ms_hi, me_hi,
+                                     "Error vs combined sigma: " + r.label, 60, {520, 440}));
+        mj["plots"] = {sp, hp};
+      }
+      csv << csvRow(r.label, "dense", st, ms, ucsv);
+      j["models"][r.label] = mj;
+    }
+    md << mdRow("SGBM (dense, invalid filled from the left)", sd, sgbm_ms / n, false)
+       << mdRow("SGBM (valid only, density " + f2(100.0 * sgbm_density, 1) + "%)", sv, sgbm_ms / n,
+                false);
+    csv << csvRow("SGBM", "dense_filled", sd, sgbm_ms / n, ",,,,,,,")
+        << csvRow("SGBM", "valid_only", sv, sgbm_ms / n, ",,,,,,,");
+    md << "\nDensity: share of the evaluated pixels with a disparity (the network is dense).\n"
+       << unc.str();
+    for (const auto& note : notes) md << "\n" << note << "\n";
+
+    // Fig. 5: std of repeated estimates against T.
+    if (convergence && n > 0) {
+      md << "\n## Convergence (std of " << conv_repeats << " repeated estimates of `"
+         << conv_sample.name << "` against T, mean over evaluated pixels)\n\n"
+         << "| model | T | std of disparity px | std of combined sigma px |\n|---|---|---|---|\n";
+      for (auto& r : runs) {
+        if (!r.model->stochastic()) continue;
+        PlotSeries sd_series{"std of disparity", {}, {}, plotColor(0), false};
+        PlotSeries ss_series{"std of combined sigma", {}, {}, plotColor(1), false};
+        for (int t : conv_t) {
+          const auto [s_d, s_s] = repeatStd(r.model, so, t, conv_repeats, conv_sample, conv_mask);
+          sd_series.x.push_back(t), sd_series.y.push_back(s_d);
+          ss_series.x.push_back(t), ss_series.y.push_back(s_s);
+          md << "| `" << r.label << "` | " << t << " | " << f2(s_d, 4) << " | " << f2(s_s, 4)
+             << " |\n";
+          j["models"][r.label]["convergence"].push_back(
+              {{"samples", t}, {"std_disparity_px", s_d}, {"std_sigma_px", s_s}});
+          std::cerr << "evaluate: convergence " << r.label << " T=" << t << "\n";
+        }
+        const std::string cp = "convergence_" + r.label + ".png";
+        writePng(out / cp, linePlot({sd_series, ss_series},
+                                    PlotAxes{"Convergence: " + r.label + " on " + conv_sample.name,
+                                             "T (Monte-Carlo samples, log scale)",
+                                             "std over repeats (px)",
+                                             true,
+                                             {560, 380}}));
+      }
+    }
+    md << "\n## Plots\n\n";
+    for (const auto& r : runs)
+      if (j["models"][r.label].contains("plots"))
+        for (const auto& p : j["models"][r.label]["plots"])
+          md << "![](" << p.get<std::string>() << ")\n";
+    for (const auto& p : panel_files) md << "![](" << p << ")\n";
+    std::ofstream((out / "table.md").string()) << md.str();
+    std::ofstream((out / "table.csv").string()) << csv.str();
+    std::ofstream((out / "summary.json").string()) << j.dump(2) << "\n";
+    std::cout << "evaluate: " << kind << ", " << n << " pairs, SGBM dense >3 px " << f2(sd.bad3)
+              << "%, valid-only " << f2(sv.bad3) << "% at " << f2(100 * sgbm_density, 1)
+              << "% density";
+    for (const auto& r : runs)
+      std::cout << "; " << r.label << " >3 px " << f2(r.acc.stats().bad3) << "%";
+    std::cout << " -> " << out_dir << "\n";
+    return 0;
+  } catch (const ConfigError& e) {
+    std::cerr << "evaluate: " << e.what() << "\n";
+    return 2;
+  } catch (const InputError& e) {
+    std::cerr << "evaluate: " << e.what() << "\n";
+    return 2;
+  } catch (const ModelLoadError& e) {
+    std::cerr << "evaluate: " << e.what() << "\n";
+    return 2;
+  } catch (const std::exception& e) {
+    std::cerr << "evaluate: unexpected error: " << e.what() << "\n";
+    return 1;
+  }
+}
