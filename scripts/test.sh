@@ -19,7 +19,8 @@ run() {  # name, command...
   local name="$1"
   shift
   local t0=$SECONDS
-  if "$@" >"$LOGDIR/$name.log" 2>&1; then
+  # rostest --text can exit 0 although the gtest inside it failed: read the log as well
+  if "$@" >"$LOGDIR/$name.log" 2>&1 && ! grep -qE '^\[  FAILED  \]|^FAILURE' "$LOGDIR/$name.log"; then
     passed=$((passed + 1))
     echo "PASS $name ($((SECONDS - t0)) s)"
   else
@@ -46,6 +47,8 @@ fi
 
 # rostests (each starts its own roscore on a private port)
 if compgen -G "test/ros/*.test" >/dev/null; then
+  # catkin's profile hooks read unset variables (ROS_DISTRO, ROS_MASTER_URI): not under set -u
+  set +u
   # shellcheck disable=SC1091
   source "$WS/devel/setup.bash"
   for t in test/ros/*.test; do

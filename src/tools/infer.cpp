@@ -1,4 +1,5 @@
 // infer: disparity + aleatoric/epistemic variance of one rectified pair, written to a folder.
+#include <cmath>
 #include <filesystem>
 #include <fstream>
 #include <iostream>
@@ -51,7 +52,7 @@ int main(int argc, char** argv) {
   try {
     CliArgs a(argc, argv,
               {"--left", "--right", "--model", "--samples", "--seed", "--workers",
-               "--threads-per-worker", "--scale", "--out"},
+               "--threads-per-worker", "--scale", "--out", "--gt", "--gt-scale"},
               {});
     const std::string left_path = a.str("--left"), right_path = a.str("--right");
     const std::string model_spec = a.str("--model"), out_dir = a.str("--out");
@@ -113,6 +114,33 @@ int main(int argc, char** argv) {
     j["mean_disparity_px"] = cv::mean(r.disparity)[0];
     j["mean_sigma_aleatoric_px"] = cv::mean(sa)[0];
     j["mean_sigma_epistemic_px"] = cv::mean(se)[0];
+    if (a.has("--gt")) {
+      // Error against ground truth (px at the input resolution), over pixels with GT.
+      const std::string gt_path = a.str("--gt");
+      cv::Mat gt = gt_path.size() > 4 && gt_path.substr(gt_path.size() - 4) == ".pfm"
+                       ? readPfm(gt_path)
+                       : cv::imread(gt_path, cv::IMREAD_UNCHANGED);
+      if (gt.empty()) throw InputError("ground truth '" + gt_path + "' cannot be read");
+      if (gt.size() != left.size())
+        throw InputError("ground truth '" + gt_path + "' is not the size of the left image");
+      gt.convertTo(gt, CV_32F, 1.0 / a.real("--gt-scale", 1.0));
+      double abs_sum = 0, n = 0, bad1 = 0, bad3 = 0;
+      for (int y = 0; y < gt.rows; ++y)
+        for (int x = 0; x < gt.cols; ++x) {
+          const float g = gt.at<float>(y, x);
+          if (!(g > 0.0f) || !std::isfinite(g)) continue;
+          const double e = std::abs(r.disparity.at<float>(y, x) - g);
+          abs_sum += e;
+          bad1 += e > 1.0;
+          bad3 += e > 3.0;
+          ++n;
+        }
+      j["gt"] = gt_path;
+      j["gt_pixels"] = n;
+      j["mae_px"] = n > 0 ? abs_sum / n : 0.0;
+      j["bad1_percent"] = n > 0 ? 100.0 * bad1 / n : 0.0;
+      j["bad3_percent"] = n > 0 ? 100.0 * bad3 / n : 0.0;
+    }
     std::ofstream((d / "summary.json").string()) << j.dump(2) << "\n";
     std::cout << "infer: " << left.cols << "x" << left.rows << ", T=" << r.samples << ", "
               << r.total_ms << " ms (" << r.ms_per_sample << " ms/sample), mean sigma_ale "
@@ -120,6 +148,10 @@ int main(int argc, char** argv) {
               << j["mean_sigma_epistemic_px"].get<double>() << " px"
               << (model->meta().random_weights ? "  [UNTRAINED random weights]" : "") << " -> "
               << out_dir << "\n";
+    if (j.contains("mae_px"))
+      std::cout << "infer: vs ground truth (" << j["gt_pixels"].get<double>() << " px): MAE "
+                << j["mae_px"].get<double>() << " px, >1 px " << j["bad1_percent"].get<double>()
+                << "%, >3 px " << j["bad3_percent"].get<double>() << "%\n";
     return 0;
   } catch (const ConfigError& e) {
     std::cerr << "infer: " << e.what() << "\n";

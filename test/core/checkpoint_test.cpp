@@ -56,7 +56,9 @@ void expectSameOutputs(GcNet& a, GcNet& b, bool sampled) {
   cb.generator = at::make_generator<at::CPUGeneratorImpl>(5);
   auto oa = a->forward(l, r, ca), ob = b->forward(l, r, cb);
   EXPECT_TRUE(torch::equal(oa.disparity, ob.disparity));
-  if (oa.log_var.defined()) EXPECT_TRUE(torch::equal(oa.log_var, ob.log_var));
+  if (oa.log_var.defined()) {
+    EXPECT_TRUE(torch::equal(oa.log_var, ob.log_var));
+  }
 }
 
 TEST_F(CheckpointTest, RoundTripGivesIdenticalOutputsAndMetadata) {

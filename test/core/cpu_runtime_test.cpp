@@ -1,0 +1,37 @@
+// The CPU speed-ups are built in, not left to the user's environment.
+#include <gtest/gtest.h>
+#include <malloc.h>
+#include <torch/torch.h>
+
+#include <thread>
+
+#include "bayes_stereo/core/stereo_model.hpp"
+
+namespace bayes_stereo::core {
+namespace {
+
+TEST(CpuRuntime, LargeTensorsStayInTheHeapInsteadOfFreshMmaps) {
+  configureCpuRuntime();
+  // With glibc's defaults a 64 MiB block is mmapped (and unmapped on free: a page-fault storm
+  // per forward). After configureCpuRuntime() it comes from the heap: no new mmapped block.
+  const auto before = mallinfo2().hblks;
+  {
+    auto t = torch::empty({16 * 1024 * 1024}, torch::kFloat);  // 64 MiB
+    t.fill_(1.0f);
+    EXPECT_EQ(mallinfo2().hblks, before);
+  }
+}
+
+TEST(CpuRuntime, WorkerThreadsGetTheirOwnIntraOpThreadCount) {
+  auto model = StereoModel::load("random:gcnet:tiny");
+  int seen = 0;
+  std::thread t([&] {
+    model->initWorkerThread(3);
+    seen = at::get_num_threads();
+  });
+  t.join();
+  EXPECT_EQ(seen, 3);
+}
+
+}  // namespace
+}  // namespace bayes_stereo::core
