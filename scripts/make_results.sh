@@ -89,6 +89,7 @@ L.append("")
 mb = S["middlebury2001"]
 prob = [k for k, m in any_models.items() if m["variant"] == "probabilistic"]
 det = [k for k, m in any_models.items() if m["variant"] == "gcnet"]
+notes = []
 L += ["## Targets (issue 3), as measured here\n", "| target | measured | met |", "|---|---|---|"]
 def row(t, v, ok): L.append("| %s | %s | %s |" % (t, v, "yes" if ok else "**no**"))
 for p in prob:
@@ -102,10 +103,19 @@ for p in prob:
         "%.2f%% vs %.2f%%" % (m["bad3_at_sgbm_density_percent"], sv["bad3_percent"]),
         m["bad3_at_sgbm_density_percent"] < sv["bad3_percent"])
     row("Middlebury: `%s` combined-sigma AUC better than aleatoric-only" % p,
-        "%.4f vs %.4f" % (m["auc_combined"], m["auc_aleatoric"]),
+        "%.5f vs %.5f" % (m["auc_combined"], m["auc_aleatoric"]),
         m["auc_combined"] < m["auc_aleatoric"])
     row("Middlebury: `%s` combined-sigma AUC within 1.5x of optimum" % p,
-        "ratio %.2f" % m["ratio_combined"], m["ratio_combined"] <= 1.5)
+        "ratio %.2f (AUC %.4f, optimum %.4f)" % (m["ratio_combined"], m["auc_combined"],
+                                                  m["auc_optimum"]),
+        m["ratio_combined"] <= 1.5)
+    row("(context) Middlebury: `%s` combined-sigma AUC better than random order" % p,
+        "%.4f vs %.4f" % (m["auc_combined"], m["auc_random"]),
+        m["auc_combined"] < m["auc_random"])
+    if m["bad3_percent"] > 50:
+        notes.append("With a >3 px rate of %.0f%%, the optimum AUC eps + (1 - eps) ln(1 - eps) "
+                     "lies close to the random-order AUC, so a ratio under 1.5 says little here: "
+                     "compare the AUC with random order (the context row)." % m["bad3_percent"])
     real = {s: S[s]["models"][p]["mean_sigma_epistemic_px"] for s in
             ["middlebury2001", "kitti2012", "flyingthings3d"]}
     syn = S["synthetic_test"]["models"][p]["mean_sigma_epistemic_px"]
@@ -118,6 +128,7 @@ for p in prob:
             "MAE %.2f vs %.2f, RMSE %.2f vs %.2f px" % (m["mae_px"], md["mae_px"], m["rmse_px"],
                                                       md["rmse_px"]),
             m["mae_px"] <= md["mae_px"] and m["rmse_px"] <= md["rmse_px"])
+for n in notes: L.append("\n" + n)
 L.append("\n(Real sets for the epistemic target: Middlebury and KITTI; FlyingThings3D is listed "
          "but is synthetic, the training domain of the paper.)\n")
 for s in sets:
