@@ -29,6 +29,11 @@ bool configureCpuRuntime() {
     changed = mallopt(M_MMAP_THRESHOLD, 1 << 30) == 1;
     changed = (mallopt(M_TRIM_THRESHOLD, 1 << 30) == 1) && changed;
     changed = (mallopt(M_TOP_PAD, 64 << 20) == 1) && changed;
+    // Worker threads otherwise get their own arenas, whose heaps are capped at 64 MiB: larger
+    // activations (the paper preset's volumes are ~200 MB) are then mmapped on every forward
+    // regardless of the threshold. Measured: paper preset, 256x128, one sample on a 1-thread
+    // worker 10.3 s -> 2.1 s with one arena.
+    changed = (mallopt(M_ARENA_MAX, 1) == 1) && changed;
   });
   return changed;
 }
