@@ -24,7 +24,7 @@ while [ $# -gt 0 ]; do
     *) echo "usage: $0 [--model SPEC] [--size WxH] [--samples T] [--workers W] [--frames N]" >&2; exit 2 ;;
   esac
 done
-WS="${BAYES_STEREO_WS:-$ROOT/build/ws}"
+WS="${BAYES_STEREO_WS:-$ROOT/build/.ws}"
 export BAYES_STEREO_WS="$WS"
 ./scripts/build.sh
 set +u  # the catkin / ROS env hooks read unset variables

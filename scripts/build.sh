@@ -1,9 +1,11 @@
 #!/usr/bin/env bash
-# Builds the package in an ignored catkin workspace: build/ws (the repo is linked into src/).
+# Builds the package in an ignored catkin workspace: build/.ws (the repo is linked into src/).
 set -euo pipefail
 ROOT="$(cd "$(dirname "$0")/.." && pwd)"
 export PATH="/usr/bin:$PATH"  # catkin's python must be Debian's, not a pyenv shim
-WS="${BAYES_STEREO_WS:-$ROOT/build/ws}"  # one workspace per concurrent builder
+# Hidden folder: roslaunch/rostest walk the package folder (following links) to find resources;
+# a visible workspace that links back to the repo would be an endless loop for them.
+WS="${BAYES_STEREO_WS:-$ROOT/build/.ws}"  # one workspace per concurrent builder
 mkdir -p "$WS/src"
 [ -L "$WS/src/bayes_stereo" ] || ln -sfn "$ROOT" "$WS/src/bayes_stereo"
 cd "$WS"

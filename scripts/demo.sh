@@ -8,7 +8,7 @@ cd "$ROOT"
 export PATH="/usr/bin:$PATH"
 ./scripts/setup.sh
 ./scripts/build.sh
-BIN="${BAYES_STEREO_WS:-$ROOT/build/ws}/devel/lib/bayes_stereo"
+BIN="${BAYES_STEREO_WS:-$ROOT/build/.ws}/devel/lib/bayes_stereo"
 DATA=/usr/share/doc/opencv-doc/examples/data
 OUT="$ROOT/demo_output"
 mkdir -p "$OUT"

@@ -23,7 +23,7 @@ while [ $# -gt 0 ]; do
   esac
 done
 
-WS="${BAYES_STEREO_WS:-$ROOT/build/ws}"
+WS="${BAYES_STEREO_WS:-$ROOT/build/.ws}"
 export BAYES_STEREO_WS="$WS"
 ./scripts/setup.sh
 ./scripts/build.sh

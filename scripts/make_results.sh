@@ -9,7 +9,7 @@
 set -euo pipefail
 ROOT="$(cd "$(dirname "$0")/.." && pwd)"
 export PATH="/usr/bin:$PATH"
-BIN="${BAYES_STEREO_BIN:-$ROOT/build/ws_eval/devel/lib/bayes_stereo}"
+BIN="${BAYES_STEREO_BIN:-$ROOT/build/.ws/devel/lib/bayes_stereo}"
 DATA="${DATA:-$ROOT/../shared/data}"
 [ -d "$DATA" ] || DATA=/work/shared/data
 SAMPLES="${SAMPLES:-8}"

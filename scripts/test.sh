@@ -7,7 +7,7 @@ cd "$ROOT"
 export PATH="/usr/bin:$PATH"  # pyenv's python3 must not shadow Debian's for catkin/rostest
 ./scripts/setup.sh || { echo "setup failed"; exit 1; }
 ./scripts/build.sh || { echo "build failed"; exit 1; }
-WS="${BAYES_STEREO_WS:-$ROOT/build/ws}"
+WS="${BAYES_STEREO_WS:-$ROOT/build/.ws}"
 BIN="$WS/devel/lib/bayes_stereo"
 LOGDIR="$WS/test_logs"
 mkdir -p "$LOGDIR"
