@@ -33,8 +33,11 @@ run() {  # name, command...
 
 # Core gtests: each test is its own line in the log; count them individually.
 if "$BIN/bayes_stereo_core_tests" --gtest_brief=1 >"$LOGDIR/core_tests.log" 2>&1; then core_ok=1; else core_ok=0; fi
-core_pass=$(grep -c '^\[       OK \]' "$LOGDIR/core_tests.log" || true)
-core_fail=$(grep -c '^\[  FAILED  \] [A-Za-z_0-9]*\.[A-Za-z_0-9]* (' "$LOGDIR/core_tests.log" || true)
+core_pass=$(sed -n 's/^\[  PASSED  \] \([0-9]*\) tests\?\..*/\1/p' "$LOGDIR/core_tests.log" | tail -1)
+core_fail=$(sed -n 's/^\[  FAILED  \] \([0-9]*\) tests\?, listed below.*/\1/p' "$LOGDIR/core_tests.log" | tail -1)
+core_pass=${core_pass:-0}
+core_fail=${core_fail:-0}
+[ "$core_ok" -eq 1 ] || [ "$core_fail" -gt 0 ] || core_fail=1  # crashed before its summary
 grep -E '^\[  FAILED  \]|Failure|error' "$LOGDIR/core_tests.log" | head -40
 summary=$(grep -E '^\[  PASSED  \]|^\[==========\]' "$LOGDIR/core_tests.log" | tail -2)
 echo "core gtests: $summary"
