@@ -21,6 +21,12 @@ CliArgs::CliArgs(int argc, char** argv, const std::set<std::string>& value_flags
   }
 }
 
+bool CliArgs::wantsHelp(int argc, char** argv) {
+  for (int i = 1; i < argc; ++i)
+    if (std::string(argv[i]) == "--help") return true;
+  return false;
+}
+
 bool CliArgs::has(const std::string& flag) const {
   return switches_.count(flag) || values_.count(flag);
 }

@@ -146,11 +146,10 @@ long runRssProbe(const std::string& model, cv::Size size, int samples, int worke
 
 int main(int argc, char** argv) {
   try {
-    for (int i = 1; i < argc; ++i)
-      if (std::string(argv[i]) == "--help") {
-        usage();
-        return 0;
-      }
+    if (CliArgs::wantsHelp(argc, argv)) {
+      usage();
+      return 0;
+    }
     CliArgs args(argc, argv,
                  {"--model", "--sizes", "--samples", "--workers", "--threads-per-worker",
                   "--repeats", "--train-steps", "--write"},

@@ -157,11 +157,10 @@ std::pair<double, double> repeatStd(const std::shared_ptr<StereoModel>& model, S
 }  // namespace
 
 int main(int argc, char** argv) {
-  for (int i = 1; i < argc; ++i)
-    if (std::string(argv[i]) == "--help") {
-      usage();
-      return 0;
-    }
+  if (CliArgs::wantsHelp(argc, argv)) {
+    usage();
+    return 0;
+  }
   try {
     CliArgs a(argc, argv,
               {"--dataset", "--root", "--model", "--samples", "--scale", "--max-disparity", "--out",

@@ -44,11 +44,10 @@ cv::Mat sqrtOf(const cv::Mat& v) {
 }  // namespace
 
 int main(int argc, char** argv) {
-  for (int i = 1; i < argc; ++i)
-    if (std::string(argv[i]) == "--help") {
-      usage();
-      return 0;
-    }
+  if (CliArgs::wantsHelp(argc, argv)) {
+    usage();
+    return 0;
+  }
   try {
     CliArgs a(argc, argv,
               {"--left", "--right", "--model", "--samples", "--seed", "--workers",
@@ -153,13 +152,7 @@ int main(int argc, char** argv) {
                 << j["mae_px"].get<double>() << " px, >1 px " << j["bad1_percent"].get<double>()
                 << "%, >3 px " << j["bad3_percent"].get<double>() << "%\n";
     return 0;
-  } catch (const ConfigError& e) {
-    std::cerr << "infer: " << e.what() << "\n";
-    return 2;
-  } catch (const InputError& e) {
-    std::cerr << "infer: " << e.what() << "\n";
-    return 2;
-  } catch (const ModelLoadError& e) {
+  } catch (const Error& e) {  // ConfigError, InputError, ModelLoadError: the user's input
     std::cerr << "infer: " << e.what() << "\n";
     return 2;
   } catch (const std::exception& e) {

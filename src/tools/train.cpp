@@ -27,11 +27,10 @@ void usage() {
 }  // namespace
 
 int main(int argc, char** argv) {
-  for (int i = 1; i < argc; ++i)
-    if (std::string(argv[i]) == "--help") {
-      usage();
-      return 0;
-    }
+  if (CliArgs::wantsHelp(argc, argv)) {
+    usage();
+    return 0;
+  }
   TrainRunOptions o;
   try {
     CliArgs a(argc, argv,

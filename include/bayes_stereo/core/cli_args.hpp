@@ -16,6 +16,8 @@ class CliArgs {
   /// `value_flags` take a value (repeatable); `switches` take none.
   CliArgs(int argc, char** argv, const std::set<std::string>& value_flags,
           const std::set<std::string>& switches);
+  /// True when any argument is --help (checked before parsing, so --help works with any flags).
+  static bool wantsHelp(int argc, char** argv);
   bool has(const std::string& flag) const;
   /// Last value of `flag`; ConfigError if it is required and absent.
   std::string str(const std::string& flag) const;
