@@ -24,45 +24,19 @@ while [ $# -gt 0 ]; do
     *) echo "usage: $0 [--model SPEC] [--size WxH] [--samples T] [--workers W] [--frames N]" >&2; exit 2 ;;
   esac
 done
-WS="${BAYES_STEREO_WS:-$ROOT/build/.ws}"
-export BAYES_STEREO_WS="$WS"
-./scripts/build.sh
-set +u  # the catkin / ROS env hooks read unset variables
-# shellcheck disable=SC1091
-source "$WS/devel/setup.bash"
-set -u
-BIN="$WS/devel/lib/bayes_stereo"
-if [ -z "$MODEL" ]; then
-  if [ -f "$ROOT/models/fast_probabilistic.pt" ]; then MODEL="$ROOT/models/fast_probabilistic.pt"
-  else MODEL="random:probabilistic:fast"; echo "bench_ros: default model not shipped yet: timing $MODEL (same architecture, untrained)"; fi
-fi
-
-TMP="$(mktemp -d /tmp/bayes_stereo_bench.XXXXXX)"
-PIDS=()
-cleanup() {
-  for ((i = ${#PIDS[@]} - 1; i >= 0; i--)); do kill -INT "${PIDS[$i]}" 2>/dev/null || true; done
-  for pid in "${PIDS[@]}"; do wait "$pid" 2>/dev/null || true; done
-  rm -rf "$TMP"
-}
-trap cleanup EXIT
+# shellcheck source=scripts/ros_common.sh
+source "$ROOT/scripts/ros_common.sh"
+ros_workspace
+ros_default_model bench_ros
+ros_scratch bayes_stereo_bench
 
 CORE_LINE="$("$BIN/bench_core" --model "$MODEL" --size "$SIZE" --samples "$SAMPLES" --workers "$WORKERS" --frames 10)"
 echo "$CORE_LINE"
 CORE_MS="$(sed -n 's/.*median \([0-9.]*\).*/\1/p' <<<"$CORE_LINE")"
 CORE_HZ="$(awk -v ms="$CORE_MS" 'BEGIN { printf "%.4f", 1000 / ms }')"
 
-PORT="$(python3 -c 'import socket; s = socket.socket(); s.bind(("", 0)); print(s.getsockname()[1])')"
-export ROS_MASTER_URI="http://localhost:$PORT" ROS_LOG_DIR="$TMP/log"
-roscore -p "$PORT" >"$TMP/roscore.log" 2>&1 &
-PIDS+=($!)
-for _ in $(seq 100); do rosparam list >/dev/null 2>&1 && break; sleep 0.2; done
-rosparam load "$ROOT/config/default.yaml" /stereo/bayes_stereo
-rosparam set /stereo/bayes_stereo/model "$MODEL"
-rosparam set /stereo/bayes_stereo/num_samples "$SAMPLES"
-rosparam set /stereo/bayes_stereo/num_workers "$WORKERS"
-"$BIN/bayes_stereo_node" __ns:=/stereo __name:=bayes_stereo >"$TMP/node.log" 2>&1 &
-NODE_PID=$!
-PIDS+=($NODE_PID)
+ros_start_roscore
+ros_start_node
 
 run() {  # name, bag rate (Hz)
   local name="$1" rate="$2"
@@ -81,7 +55,7 @@ run saturated "$(awk -v hz="$CORE_HZ" 'BEGIN { printf "%.4f", 2 * hz }')"
 echo "paced run: bag at 0.5x the core rate, $FRAMES frames"
 run paced "$(awk -v hz="$CORE_HZ" 'BEGIN { printf "%.4f", 0.5 * hz }')"
 kill -INT "$NODE_PID"; wait "$NODE_PID" || true
-grep -o 'received [0-9]*, processed .*' "$TMP/node.log" | tail -1 | sed 's/^/node counters: /'
+echo "node counters: $(ros_node_counters)"
 
 RATE="$(sed -n 's/.*output rate: \([0-9.]*\).*/\1/p' "$TMP/saturated.txt")"
 SAT_INF="$(sed -n 's/.*core inference in the node: mean \([0-9.]*\) ms.*/\1/p' "$TMP/saturated.txt")"

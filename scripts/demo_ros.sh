@@ -23,40 +23,15 @@ while [ $# -gt 0 ]; do
   esac
 done
 
-WS="${BAYES_STEREO_WS:-$ROOT/build/.ws}"
-export BAYES_STEREO_WS="$WS"
+# shellcheck source=scripts/ros_common.sh
+source "$ROOT/scripts/ros_common.sh"
 ./scripts/setup.sh
-./scripts/build.sh
-set +u  # the catkin / ROS env hooks read unset variables
-# shellcheck disable=SC1091
-source "$WS/devel/setup.bash"
-set -u
-BIN="$WS/devel/lib/bayes_stereo"
-
-NOTE=""
-if [ -z "$MODEL" ]; then
-  if [ -f "$ROOT/models/fast_probabilistic.pt" ]; then
-    MODEL="$ROOT/models/fast_probabilistic.pt"
-  else
-    MODEL="random:probabilistic:fast"
-    NOTE="models/fast_probabilistic.pt is not shipped yet: this run uses UNTRAINED RANDOM WEIGHTS ($MODEL); the images show the pipeline, not depth quality."
-    echo "demo_ros: WARNING: $NOTE" >&2
-  fi
-fi
+ros_workspace
+ros_default_model demo_ros
 
 mkdir -p "$OUT"
 rm -f "$OUT"/panel_*.png "$OUT"/summary.txt "$OUT"/summary.json
-TMP="$(mktemp -d /tmp/bayes_stereo_demo.XXXXXX)"
-PIDS=()
-cleanup() {
-  # Stop what this script started, newest first, by PID.
-  for ((i = ${#PIDS[@]} - 1; i >= 0; i--)); do
-    kill -INT "${PIDS[$i]}" 2>/dev/null || true
-  done
-  for pid in "${PIDS[@]}"; do wait "$pid" 2>/dev/null || true; done
-  rm -rf "$TMP"
-}
-trap cleanup EXIT
+ros_scratch bayes_stereo_demo
 
 # 1. How fast is the core here? It sets the bag's frame rate so the node keeps up (max_pending 1).
 CORE_LINE="$("$BIN/bench_core" --model "$MODEL" --size 320x240 --samples "$SAMPLES" --workers "$WORKERS" --frames 3 --warmup 1)"
@@ -75,23 +50,11 @@ fi
 "$BIN/make_bag" "${MAKE_ARGS[@]}"
 
 # 3. Our own roscore on a free port.
-PORT="$(python3 -c 'import socket; s = socket.socket(); s.bind(("", 0)); print(s.getsockname()[1])')"
-export ROS_MASTER_URI="http://localhost:$PORT"
-export ROS_LOG_DIR="$TMP/log"
-roscore -p "$PORT" >"$TMP/roscore.log" 2>&1 &
-PIDS+=($!)
-for _ in $(seq 100); do rosparam list >/dev/null 2>&1 && break; sleep 0.2; done
-rosparam list >/dev/null 2>&1 || { echo "demo_ros: roscore did not start" >&2; exit 1; }
+ros_start_roscore
 rosparam set /use_sim_time true
 
 # 4. The node (parameters from config/default.yaml + overrides) and the recorder.
-rosparam load "$ROOT/config/default.yaml" /stereo/bayes_stereo
-rosparam set /stereo/bayes_stereo/model "$MODEL"
-rosparam set /stereo/bayes_stereo/num_samples "$SAMPLES"
-rosparam set /stereo/bayes_stereo/num_workers "$WORKERS"
-"$BIN/bayes_stereo_node" __ns:=/stereo __name:=bayes_stereo >"$TMP/node.log" 2>&1 &
-NODE_PID=$!
-PIDS+=($NODE_PID)
+ros_start_node
 rosbag record -O "$TMP/recorded.bag" /stereo/disparity_uncertainty __name:=demo_recorder \
   >"$TMP/record.log" 2>&1 &
 REC_PID=$!
@@ -105,7 +68,7 @@ sleep "$(awk -v ms="$CORE_MS" 'BEGIN { printf "%.1f", 2 * ms / 1000 + 1 }')"
 
 kill -INT "$REC_PID"; wait "$REC_PID" || true
 kill -INT "$NODE_PID"; wait "$NODE_PID" || true
-COUNTERS="$(grep -o 'received [0-9]*, processed .*' "$TMP/node.log" | tail -1 || true)"
+COUNTERS="$(ros_node_counters)"
 echo "demo_ros: node: ${COUNTERS:-no counters logged}"
 
 "$BIN/demo_report" --input "$BAG" --recorded "$TMP/recorded.bag" --out "$OUT" --panels 4 \

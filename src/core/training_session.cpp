@@ -12,6 +12,7 @@
 
 #include "bayes_stereo/core/checkpoint.hpp"
 #include "bayes_stereo/core/error.hpp"
+#include "bayes_stereo/core/stereo_model.hpp"
 #include "bayes_stereo/core/synthetic_generator.hpp"
 
 namespace bayes_stereo::core {
@@ -87,6 +88,7 @@ std::string isoNow() {
 
 long long runTraining(const TrainRunOptions& o, const std::atomic<bool>* stop) {
   o.validate();
+  configureCpuRuntime();
   fs::create_directories(o.out_dir);
   const fs::path dir(o.out_dir);
   const fs::path ckpt = dir / "checkpoint.pt", optim = dir / "optimizer.pt",

@@ -1,4 +1,5 @@
 // The CPU speed-ups are built in, not left to the user's environment.
+#include <dlfcn.h>
 #include <gtest/gtest.h>
 #include <malloc.h>
 #include <torch/torch.h>
@@ -20,6 +21,15 @@ TEST(CpuRuntime, LargeTensorsStayInTheHeapInsteadOfFreshMmaps) {
     t.fill_(1.0f);
     EXPECT_EQ(mallinfo2().hblks, before);
   }
+}
+
+TEST(CpuRuntime, OpenBlasRunsOneThread) {
+  // OpenBLAS's own pool spins in sched_yield beside LibTorch's threads (DEVELOPERS.md).
+  using GetThreads = int (*)();
+  auto* get_threads = reinterpret_cast<GetThreads>(dlsym(RTLD_DEFAULT, "openblas_get_num_threads"));
+  if (!get_threads) GTEST_SKIP() << "libblas.so.3 is not OpenBLAS here (scripts/setup.sh installs it)";
+  configureCpuRuntime();
+  EXPECT_EQ(get_threads(), 1);
 }
 
 TEST(CpuRuntime, WorkerThreadsGetTheirOwnIntraOpThreadCount) {

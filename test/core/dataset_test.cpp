@@ -11,10 +11,13 @@
 #include <opencv2/imgcodecs.hpp>
 
 #include "bayes_stereo/core/error.hpp"
+#include "test_support.hpp"
 #include "bayes_stereo/core/pfm_io.hpp"
 
 namespace bayes_stereo::core {
 namespace {
+
+using test::expectInputError;
 
 namespace fs = std::filesystem;
 
@@ -50,16 +53,6 @@ class DatasetFixture : public ::testing::Test {
   static void writeText(const fs::path& p, const std::string& text) {
     fs::create_directories(p.parent_path());
     std::ofstream(p) << text;
-  }
-  // Expects `f` to throw InputError whose message contains `needle`.
-  template <typename F>
-  static void expectInputError(F f, const std::string& needle) {
-    try {
-      f();
-      ADD_FAILURE() << "no InputError (expected one naming '" << needle << "')";
-    } catch (const InputError& e) {
-      EXPECT_NE(std::string(e.what()).find(needle), std::string::npos) << e.what();
-    }
   }
 
   fs::path root_;

@@ -11,9 +11,12 @@
 #include <limits>
 
 #include "bayes_stereo/core/error.hpp"
+#include "test_support.hpp"
 
 namespace bayes_stereo::core {
 namespace {
+
+using test::expectInputError;
 
 namespace fs = std::filesystem;
 
@@ -46,15 +49,6 @@ class PfmIo : public ::testing::Test {
     return path;
   }
 
-  template <typename F>
-  static void expectInputError(F f, const std::string& needle) {
-    try {
-      f();
-      ADD_FAILURE() << "no InputError (expected one naming '" << needle << "')";
-    } catch (const InputError& e) {
-      EXPECT_NE(std::string(e.what()).find(needle), std::string::npos) << e.what();
-    }
-  }
 
   fs::path dir_;
 };

@@ -47,8 +47,9 @@ class StereoModel : public SampleSource {
   std::unique_ptr<Impl> impl_;
 };
 
-/// \brief Process-wide CPU runtime settings (allocator tuning against the per-forward page-fault
-/// storm). Idempotent; StereoModel::load() calls it. Returns true if it changed anything.
+/// \brief Process-wide CPU runtime settings: allocator tuning against the per-forward page-fault
+/// storm, and a single OpenBLAS thread (its own pool busy-waits beside LibTorch's). Idempotent;
+/// StereoModel::load() and runTraining() call it. Returns true if it changed anything.
 bool configureCpuRuntime();
 
 }  // namespace bayes_stereo::core
