@@ -82,7 +82,7 @@ L = ["# Results: disparity error and uncertainty quality\n",
      ("**These are early checkpoints of models still training** (steps below; the paper trains "
       "for far longer), so the absolute figures say little about the method yet.\n"
       if min(m["training_steps"] for m in S["middlebury2001"]["models"].values()) < 20000 else
-      "The models ran the 20,000-step schedule of issue 3 (`models/README.md`); the paper trains "
+      "The models ran at least the 20,000 steps of issue 3 (steps below, `models/README.md`); the paper trains "
       "~300,000 steps on a GPU, on FlyingThings3D rather than our generator.\n"),
      "| model | variant | training steps |", "|---|---|---|"]
 for k, m in any_models.items():
