@@ -27,7 +27,8 @@ TEST(CpuRuntime, OpenBlasRunsOneThread) {
   // OpenBLAS's own pool spins in sched_yield beside LibTorch's threads (DEVELOPERS.md).
   using GetThreads = int (*)();
   auto* get_threads = reinterpret_cast<GetThreads>(dlsym(RTLD_DEFAULT, "openblas_get_num_threads"));
-  if (!get_threads) GTEST_SKIP() << "libblas.so.3 is not OpenBLAS here (scripts/setup.sh installs it)";
+  // scripts/setup.sh installs libopenblas0-pthread: without it training is ~6x slower.
+  ASSERT_NE(get_threads, nullptr) << "libblas.so.3 is not OpenBLAS: install libopenblas0-pthread";
   configureCpuRuntime();
   EXPECT_EQ(get_threads(), 1);
 }

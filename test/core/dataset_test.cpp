@@ -4,6 +4,7 @@
 #include <unistd.h>
 
 #include <cmath>
+#include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <limits>
@@ -11,8 +12,8 @@
 #include <opencv2/imgcodecs.hpp>
 
 #include "bayes_stereo/core/error.hpp"
-#include "test_support.hpp"
 #include "bayes_stereo/core/pfm_io.hpp"
+#include "test_support.hpp"
 
 namespace bayes_stereo::core {
 namespace {
@@ -21,7 +22,13 @@ using test::expectInputError;
 
 namespace fs = std::filesystem;
 
-const std::string kSharedData = BAYES_STEREO_SOURCE_DIR "/../shared/data";
+// The shared validation sets are part of the project's environment (CI has them): the tests
+// fail, naming the folder, when they are missing. BAYES_STEREO_DATA overrides the location.
+const std::string kSharedData = [] {
+  if (const char* env = std::getenv("BAYES_STEREO_DATA")) return std::string(env);
+  const std::string beside = BAYES_STEREO_SOURCE_DIR "/../shared/data";
+  return fs::is_directory(beside) ? beside : std::string("/work/shared/data");
+}();
 constexpr float kInf = std::numeric_limits<float>::infinity();
 
 bool sameBytes(const cv::Mat& a, const cv::Mat& b) {
@@ -342,7 +349,7 @@ void range(const DatasetSample& s, double& lo, double& hi) {
 }
 
 TEST(DatasetSharedData, Middlebury2001MatchesReadmeTable) {
-  if (!fs::is_directory(kSharedData)) GTEST_SKIP() << kSharedData << " is absent";
+  ASSERT_TRUE(fs::is_directory(kSharedData)) << kSharedData << " is absent (set BAYES_STEREO_DATA)";
   // name, width, height, GT density (%, 0.1), max disparity (px, 0.1) from the README table.
   struct Fact {
     const char* name;
@@ -391,7 +398,7 @@ TEST(DatasetSharedData, Middlebury2001MatchesReadmeTable) {
 }
 
 TEST(DatasetSharedData, Kitti2012MatchesReadme) {
-  if (!fs::is_directory(kSharedData)) GTEST_SKIP() << kSharedData << " is absent";
+  ASSERT_TRUE(fs::is_directory(kSharedData)) << kSharedData << " is absent (set BAYES_STEREO_DATA)";
   const auto ds = openDataset("kitti2012", kSharedData + "/kitti2012");
   ASSERT_EQ(ds->size(), 2u);
   const double facts[2][2] = {{35.8, 69.82}, {24.2, 124.07}};  // density %, max disp px
@@ -408,7 +415,7 @@ TEST(DatasetSharedData, Kitti2012MatchesReadme) {
 }
 
 TEST(DatasetSharedData, FlyingThingsMatchesReadme) {
-  if (!fs::is_directory(kSharedData)) GTEST_SKIP() << kSharedData << " is absent";
+  ASSERT_TRUE(fs::is_directory(kSharedData)) << kSharedData << " is absent (set BAYES_STEREO_DATA)";
   const auto ds = openDataset("sceneflow", kSharedData + "/flyingthings3d");
   ASSERT_EQ(ds->size(), 4u);
   const std::map<std::string, std::pair<double, double>> facts = {

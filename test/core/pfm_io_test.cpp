@@ -49,7 +49,6 @@ class PfmIo : public ::testing::Test {
     return path;
   }
 
-
   fs::path dir_;
 };
 

@@ -506,8 +506,8 @@ int runTool(const std::string& args) {
 }
 
 TEST(SyntheticTool, WritesTheRequestedSamplesInTheSyntheticLayout) {
-  if (!fs::exists(std::string(BAYES_STEREO_TOOL_DIR) + "/make_synthetic"))
-    GTEST_SKIP() << "make_synthetic is not built";
+  ASSERT_TRUE(fs::exists(std::string(BAYES_STEREO_TOOL_DIR) + "/make_synthetic"))
+      << "make_synthetic is not built";
   const fs::path dir = tempDir("tool");
   // Each run loads LibTorch with the core library (~1 s): one run, checking that the flags map
   // to the options and seeds (--first 3 --split val: samples 3 and 4 of the val range).
