@@ -66,8 +66,8 @@ GcNetImpl::GcNetImpl(const ModelOptions& options) : options_(options) {
   };
   for (int l = 0; l <= L; ++l) {
     const std::string p = "volume" + std::to_string(l);
-    if (l > 0) add(p + "_down", l == 1 ? 2 * options_.features : ch(l - 1), ch(l), 2);
-    add(p + "_a", l == 0 ? 2 * options_.features : ch(l), ch(l), 1);
+    if (l > 0) add(p + "_down", l == 1 ? volumeChannels() : ch(l - 1), ch(l), 2);
+    add(p + "_a", l == 0 ? volumeChannels() : ch(l), ch(l), 1);
     add(p + "_b", ch(l), ch(l), 1);
   }
   for (int l = L - 1; l >= 0; --l) {
@@ -97,13 +97,32 @@ torch::Tensor GcNetImpl::costVolume(const torch::Tensor& fl, const torch::Tensor
   return vol;
 }
 
+torch::Tensor GcNetImpl::hintVolume(const torch::Tensor& hints, int64_t scale, int64_t levels) {
+  TORCH_CHECK(hints.dim() == 4 && hints.size(1) == 1, "GcNet: hints must be [B,1,H,W], got ",
+              hints.sizes());
+  namespace F = torch::nn::functional;
+  const auto valid = (hints > 0).to(torch::kFloat);
+  const auto pool = F::AvgPool2dFuncOptions(scale).stride(scale);
+  const auto count = F::avg_pool2d(valid, pool);  // share of hinted pixels in the block
+  const auto mean = F::avg_pool2d(hints * valid, pool) / count.clamp_min(1e-6);
+  const auto mx = F::max_pool2d(hints * valid, F::MaxPool2dFuncOptions(scale).stride(scale));
+  const auto mn = -F::max_pool2d(-(hints * valid + (1 - valid) * 1e6),
+                                 F::MaxPool2dFuncOptions(scale).stride(scale));
+  const auto ok = ((count >= 0.5) & ((mx - mn) <= static_cast<double>(scale))).to(torch::kFloat);
+  const auto level = (mean / static_cast<double>(scale)).unsqueeze(2);  // [B,1,1,h,w]
+  const auto d = torch::arange(levels, hints.options()).view({1, 1, levels, 1, 1});
+  const auto gauss = torch::exp(-0.5 * (d - level).pow(2)) * ok.unsqueeze(2);
+  const auto v = ok.unsqueeze(2).expand_as(gauss);
+  return torch::cat({gauss, v}, 1).contiguous();
+}
+
 torch::Tensor GcNetImpl::conv3(BayesConv& c, torch::nn::BatchNorm3d& bn, const torch::Tensor& x,
                                SampleContext& ctx) {
   return torch::relu(bn(c(x, ctx)));
 }
 
 GcNetOutput GcNetImpl::forward(const torch::Tensor& left, const torch::Tensor& right,
-                               SampleContext& ctx) {
+                               SampleContext& ctx, const torch::Tensor& hints) {
   TORCH_CHECK(left.dim() == 4 && left.sizes() == right.sizes() && left.size(1) == 3,
               "GcNet: left/right must be [B,3,H,W] of one shape, got ", left.sizes(), " and ",
               right.sizes());
@@ -122,6 +141,18 @@ GcNetOutput GcNetImpl::forward(const torch::Tensor& left, const torch::Tensor& r
   ctx.flipout_repeat = prev_repeat;
   const auto b = left.size(0);
   auto vol = costVolume(both.narrow(0, 0, b), both.narrow(0, b, b), levels);
+  if (options_.hints) {
+    const auto s = options_.cost_volume_scale;
+    if (hints.defined()) {
+      TORCH_CHECK(
+          hints.size(0) == b && hints.size(2) == left.size(2) && hints.size(3) == left.size(3),
+          "GcNet: hints ", hints.sizes(), " do not match the images ", left.sizes());
+      vol = torch::cat({vol, hintVolume(hints, s, levels)}, 1);
+    } else {
+      vol = torch::cat({vol, torch::zeros({b, 2, levels, vol.size(3), vol.size(4)}, vol.options())},
+                       1);
+    }
+  }
 
   std::vector<torch::Tensor> skip(L + 1);
   size_t ci = 0;

@@ -108,6 +108,7 @@ std::string ModelOptions::toJson() const {
   j["hourglass_levels"] = hourglass_levels;
   j["prior_sigma"] = prior_sigma;
   j["posterior_sigma_init"] = posterior_sigma_init;
+  if (hints) j["hints"] = true;  // only when set: older readers keep reading hint-free models
   return j.dump();
 }
 
@@ -125,6 +126,7 @@ ModelOptions ModelOptions::fromJson(const std::string& text) {
     o.hourglass_levels = j.at("hourglass_levels").get<int>();
     o.prior_sigma = j.at("prior_sigma").get<double>();
     o.posterior_sigma_init = j.at("posterior_sigma_init").get<double>();
+    o.hints = j.value("hints", false);
   } catch (const nlohmann::json::exception& e) {
     throw ConfigError(std::string("model options JSON is malformed: ") + e.what());
   }
@@ -137,7 +139,8 @@ bool ModelOptions::operator==(const ModelOptions& o) const {
   return variant == o.variant && features == o.features && volume_features == o.volume_features &&
          residual_blocks == o.residual_blocks && cost_volume_scale == o.cost_volume_scale &&
          max_disparity == o.max_disparity && hourglass_levels == o.hourglass_levels &&
-         prior_sigma == o.prior_sigma && posterior_sigma_init == o.posterior_sigma_init;
+         prior_sigma == o.prior_sigma && posterior_sigma_init == o.posterior_sigma_init &&
+         hints == o.hints;
 }
 
 }  // namespace bayes_stereo::core

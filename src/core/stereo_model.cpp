@@ -197,7 +197,8 @@ torch::Tensor imageToTensor(const cv::Mat& image, int64_t multiple) {
 
 struct StereoModel::Impl {
   LoadedNetwork loaded;
-  torch::Tensor left, right;
+  HintSource hint_source = HintSource::kSgbm;
+  torch::Tensor left, right, hints;
   int rows = 0, cols = 0;
 };
 
@@ -223,11 +224,29 @@ const ModelOptions& StereoModel::options() const { return impl_->loaded.options;
 const CheckpointMeta& StereoModel::meta() const { return impl_->loaded.meta; }
 bool StereoModel::stochastic() const { return impl_->loaded.options.isBayesian(); }
 void StereoModel::initWorkerThread(int threads) const { at::set_num_threads(threads); }
+void StereoModel::setHintSource(HintSource source) { impl_->hint_source = source; }
+HintSource StereoModel::hintSource() const {
+  return impl_->loaded.options.hints ? impl_->hint_source : HintSource::kNone;
+}
+
+torch::Tensor hintsToTensor(const cv::Mat& hints, int64_t multiple) {
+  TORCH_CHECK(hints.type() == CV_32FC1, "hintsToTensor: hints must be CV_32FC1");
+  const int ph = static_cast<int>((multiple - hints.rows % multiple) % multiple);
+  const int pw = static_cast<int>((multiple - hints.cols % multiple) % multiple);
+  cv::Mat h = hints;
+  if (ph || pw) cv::copyMakeBorder(hints, h, 0, ph, 0, pw, cv::BORDER_CONSTANT, 0.0);
+  if (!h.isContinuous()) h = h.clone();
+  return torch::from_blob(h.data, {1, 1, h.rows, h.cols}, torch::kFloat).clone();
+}
 
 void StereoModel::prepare(const cv::Mat& left, const cv::Mat& right) {
   const int64_t m = impl_->loaded.options.sizeMultiple();
   impl_->left = imageToTensor(left, m);
   impl_->right = imageToTensor(right, m);
+  impl_->hints = torch::Tensor();
+  if (hintSource() == HintSource::kSgbm)
+    impl_->hints =
+        hintsToTensor(computeSgbmHints(left, right, impl_->loaded.options.max_disparity), m);
   impl_->rows = left.rows;
   impl_->cols = left.cols;
 }
@@ -238,7 +257,7 @@ void StereoModel::predict(std::uint64_t seed, cv::Mat& disparity, cv::Mat& varia
   SampleContext ctx;
   ctx.mode = stochastic() ? SampleMode::kSampled : SampleMode::kMean;
   ctx.generator = at::make_generator<at::CPUGeneratorImpl>(seed);
-  auto out = impl_->loaded.net->forward(impl_->left, impl_->right, ctx);
+  auto out = impl_->loaded.net->forward(impl_->left, impl_->right, ctx, impl_->hints);
   using torch::indexing::Slice;
   auto crop = [&](const torch::Tensor& t) {
     return t.index({0, Slice(0, impl_->rows), Slice(0, impl_->cols)}).contiguous();
@@ -253,6 +272,41 @@ void StereoModel::predict(std::uint64_t seed, cv::Mat& disparity, cv::Mat& varia
   } else {
     variance.setTo(0.0f);
   }
+}
+
+}  // namespace bayes_stereo::core
+
+namespace bayes_stereo::core {
+
+int warmStart(GcNet& to, const GcNet& from) {
+  torch::NoGradGuard no_grad;
+  int copied = 0;
+  auto copyAll = [&](const torch::OrderedDict<std::string, torch::Tensor>& dst,
+                     const torch::OrderedDict<std::string, torch::Tensor>& src) {
+    for (const auto& item : dst) {
+      const std::string& name = item.key();
+      const torch::Tensor* s = src.find(name);
+      if (!s) throw ModelLoadError("warm start: '" + name + "' is not in the source network");
+      torch::Tensor d = item.value();
+      if (d.sizes() == s->sizes()) {
+        d.copy_(*s);
+      } else if (d.dim() == s->dim() && d.dim() >= 2 && d.size(0) == s->size(0) &&
+                 d.size(1) > s->size(1) && d.sizes().slice(2) == s->sizes().slice(2)) {
+        // New input channels: the old ones keep their weights, the new ones start at zero mean
+        // (their posterior std keeps its fresh initial value), so the output is unchanged.
+        const bool is_rho = name.size() >= 10 && name.substr(name.size() - 10) == "weight_rho";
+        if (!is_rho) d.narrow(1, s->size(1), d.size(1) - s->size(1)).zero_();
+        d.narrow(1, 0, s->size(1)).copy_(*s);
+      } else {
+        throw ModelLoadError("warm start: '" + name + "' has shape " + c10::str(d.sizes()) +
+                             " here but " + c10::str(s->sizes()) + " in the source network");
+      }
+      ++copied;
+    }
+  };
+  copyAll(to->named_parameters(true), from->named_parameters(true));
+  copyAll(to->named_buffers(true), from->named_buffers(true));
+  return copied;
 }
 
 }  // namespace bayes_stereo::core

@@ -7,11 +7,15 @@
 #include <iomanip>
 #include <iostream>
 #include <nlohmann/json.hpp>
+#include <opencv2/imgproc.hpp>
+#include <random>
 #include <sstream>
 #include <vector>
 
 #include "bayes_stereo/core/checkpoint.hpp"
 #include "bayes_stereo/core/error.hpp"
+#include "bayes_stereo/core/estimator.hpp"
+#include "bayes_stereo/core/hints.hpp"
 #include "bayes_stereo/core/stereo_model.hpp"
 #include "bayes_stereo/core/synthetic_generator.hpp"
 
@@ -41,11 +45,42 @@ void TrainRunOptions::validate() const {
 
 namespace {
 
-struct Batch {
-  torch::Tensor left, right, gt, mask;
-};
+using Batch = TrainingBatch;
 
-Batch toBatch(const StereoSample& s, const ModelOptions& m) {
+// Asymmetric colour jitter and the "eraser" on the right view (the recipe of issue 8): the
+// network must match across unequal exposures and infer occluded-like regions from context.
+void augmentPair(StereoSample& s, const TrainOptions& t, std::uint64_t seed) {
+  std::mt19937_64 rng(seed);
+  std::uniform_real_distribution<double> u(0.0, 1.0);
+  if (t.asymmetric_jitter > 0.0 && u(rng) < t.asymmetric_jitter) {
+    const double gain = 0.8 + 0.4 * u(rng), offset = (u(rng) - 0.5) * 0.2 * 255.0;
+    const double gamma = std::exp((u(rng) - 0.5) * 2.0 * std::log(1.25));
+    double chan[3];
+    for (double& c : chan) c = 0.9 + 0.2 * u(rng);
+    cv::Mat lut(1, 256, CV_8UC3);
+    for (int i = 0; i < 256; ++i)
+      for (int c = 0; c < 3; ++c) {
+        const double g = 255.0 * std::pow(i / 255.0, gamma);
+        lut.at<cv::Vec3b>(0, i)[c] = cv::saturate_cast<uchar>(g * gain * chan[c] + offset);
+      }
+    cv::LUT(s.right, lut, s.right);
+  }
+  if (t.eraser > 0.0 && u(rng) < t.eraser) {
+    const cv::Scalar mean = cv::mean(s.right);
+    const int n = 1 + (u(rng) < 0.5 ? 1 : 0);
+    const int lo = std::max(4, s.right.cols / 10), hi = std::max(lo + 1, s.right.cols / 5);
+    for (int i = 0; i < n; ++i) {
+      const int w = lo + static_cast<int>(u(rng) * (hi - lo));
+      const int h = lo + static_cast<int>(u(rng) * (hi - lo));
+      const int x = static_cast<int>(u(rng) * std::max(1, s.right.cols - w));
+      const int y = static_cast<int>(u(rng) * std::max(1, s.right.rows - h));
+      cv::rectangle(s.right, cv::Rect(x, y, w, h) & cv::Rect(0, 0, s.right.cols, s.right.rows),
+                    mean, cv::FILLED);
+    }
+  }
+}
+
+Batch toBatch(const StereoSample& s, const ModelOptions& m, bool with_hints) {
   Batch b;
   b.left = imageToTensor(s.left, m.sizeMultiple());
   b.right = imageToTensor(s.right, m.sizeMultiple());
@@ -55,6 +90,8 @@ Batch toBatch(const StereoSample& s, const ModelOptions& m) {
   // Supervise every pixel with a disparity inside the network's range (as FlyingThings3D
   // training does: occluded pixels included).
   b.mask = ((b.gt > 0) & (b.gt < static_cast<float>(m.max_disparity))).to(torch::kFloat);
+  if (with_hints)
+    b.hints = hintsToTensor(computeSgbmHints(s.left, s.right, m.max_disparity), m.sizeMultiple());
   return b;
 }
 
@@ -86,6 +123,18 @@ std::string isoNow() {
 
 }  // namespace
 
+TrainingBatch syntheticTrainingBatch(const SyntheticGenerator& gen, const ModelOptions& model,
+                                     const TrainOptions& train, long long step) {
+  const auto k = static_cast<std::uint64_t>(step);
+  auto sample = gen.generate(splitSeed(Split::kTrain, k));
+  const std::uint64_t aug_seed = sampleSeed(train.seed ^ 0x61756721ULL, k);
+  augmentPair(sample, train, aug_seed);
+  const bool hints_now =
+      model.hints && (std::mt19937_64(aug_seed ^ 0x68696e74ULL)() % 1000000) >=
+                         static_cast<std::uint64_t>(train.hint_dropout * 1000000);
+  return toBatch(sample, model, hints_now);
+}
+
 long long runTraining(const TrainRunOptions& o, const std::atomic<bool>* stop) {
   o.validate();
   configureCpuRuntime();
@@ -99,6 +148,7 @@ long long runTraining(const TrainRunOptions& o, const std::atomic<bool>* stop) {
   long long step = 0;
   double elapsed_before = 0.0;
   std::string history;
+  long long warmup_from = 0;
   if (o.resume && fs::exists(ckpt)) {
     auto loaded = loadCheckpoint(ckpt.string(), o.model);
     net = loaded.net;
@@ -108,15 +158,36 @@ long long runTraining(const TrainRunOptions& o, const std::atomic<bool>* stop) {
       const auto j = nlohmann::json::parse(sin);
       elapsed_before = j.value("elapsed_s", 0.0);
       history = j.value("history", std::string());
+      warmup_from = j.value("warmup_from", 0LL);
     }
   } else {
     if (o.resume) std::cerr << "train: no checkpoint in " << o.out_dir << ", starting fresh\n";
     torch::manual_seed(o.train.seed);
     net = GcNet(o.model);
+    if (!o.init_from.empty()) {
+      auto from = loadCheckpoint(o.init_from);
+      if (from.options.variant != o.model.variant)
+        throw ConfigError("--init-from " + o.init_from + " is a " +
+                          variantName(from.options.variant) + " model, this run trains " +
+                          variantName(o.model.variant));
+      warmStart(net, from.net);
+      if (o.reset_posterior) {
+        torch::NoGradGuard ng;
+        const double rho0 = std::log(std::expm1(o.model.posterior_sigma_init));
+        for (auto& p : net->named_parameters(true))
+          if (p.key().find("weight_rho") != std::string::npos) p.value().fill_(rho0);
+      }
+      step = from.meta.steps;
+      warmup_from = step;
+      history = "warm start from " + o.init_from + " (" + std::to_string(step) +
+                " steps: " + from.meta.training + ")";
+    }
     fs::remove(log_path);
     fs::remove(val_path);
   }
-  Trainer trainer(net, o.train);
+  TrainOptions topt = o.train;
+  topt.warmup_from = warmup_from;
+  Trainer trainer(net, topt);
   trainer.setSteps(step);
   if (o.resume && fs::exists(optim) && step > 0) trainer.loadOptimizer(optim.string());
   truncateLog(log_path, step);
@@ -135,7 +206,7 @@ long long runTraining(const TrainRunOptions& o, const std::atomic<bool>* stop) {
 
   const bool new_log = !fs::exists(log_path);
   std::ofstream log(log_path, std::ios::app);
-  if (new_log) log << "step,loss,data_loss,kl,epe,ms_per_step,elapsed_s\n";
+  if (new_log) log << "step,loss,data_loss,kl,epe,ms_per_step,elapsed_s,lr\n";
   const bool new_val = !fs::exists(val_path);
   std::ofstream vlog(val_path, std::ios::app);
   if (new_val) vlog << "step,val_epe,val_data_loss,val_bad3\n";
@@ -156,6 +227,8 @@ long long runTraining(const TrainRunOptions& o, const std::atomic<bool>* stop) {
     j["model"] = nlohmann::json::parse(o.model.toJson());
     j["kl_denominator"] = o.train.klDenominator();
     j["learning_rate"] = o.train.learning_rate;
+    j["warmup_from"] = warmup_from;
+    j["kl_scale"] = o.train.kl_scale == TrainOptions::KlScale::kImage ? "image" : "pixel";
     std::ofstream(state) << j.dump(2) << "\n";
     log.flush();
     vlog.flush();
@@ -164,14 +237,14 @@ long long runTraining(const TrainRunOptions& o, const std::atomic<bool>* stop) {
   auto validate = [&]() {
     double epe = 0, dl = 0, bad = 0;
     for (int i = 0; i < o.val_count; ++i) {
-      auto b = toBatch(val_gen.generate(splitSeed(Split::kVal, i)), o.model);
-      auto st = trainer.evaluate(b.left, b.right, b.gt, b.mask);
+      auto b = toBatch(val_gen.generate(splitSeed(Split::kVal, i)), o.model, o.model.hints);
+      auto st = trainer.evaluate(b.left, b.right, b.gt, b.mask, b.hints);
       epe += st.epe;
       dl += st.data_loss;
       torch::NoGradGuard ng;
       SampleContext ctx;
       net->eval();
-      auto out = net->forward(b.left, b.right, ctx);
+      auto out = net->forward(b.left, b.right, ctx, b.hints);
       net->train();
       bad +=
           (((out.disparity - b.gt).abs() > 3.0).to(torch::kFloat) * b.mask).sum().item<double>() /
@@ -191,10 +264,10 @@ long long runTraining(const TrainRunOptions& o, const std::atomic<bool>* stop) {
   double last_val = -1;
   while (trainer.steps() < o.steps && !(stop && stop->load())) {
     const auto t0 = Clock::now();
-    auto b =
-        toBatch(gen.generate(splitSeed(Split::kTrain, static_cast<std::uint64_t>(trainer.steps()))),
-                o.model);
-    auto st = trainer.step(b.left, b.right, b.gt, b.mask);
+    auto b = syntheticTrainingBatch(gen, o.model, o.train, trainer.steps());
+    const double lr = topt.learningRateAt(trainer.steps(), o.steps);
+    trainer.setLearningRate(lr);
+    auto st = trainer.step(b.left, b.right, b.gt, b.mask, b.hints);
     const double ms = std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
     acc_loss += st.loss;
     acc_data += st.data_loss;
@@ -208,7 +281,7 @@ long long runTraining(const TrainRunOptions& o, const std::atomic<bool>* stop) {
       const double run_s = std::chrono::duration<double>(Clock::now() - t_start).count();
       const double rate = (s - first) / std::max(1e-9, run_s);
       log << s << "," << acc_loss / acc_n << "," << acc_data / acc_n << "," << acc_kl / acc_n << ","
-          << acc_epe / acc_n << "," << ms << "," << elapsed << "\n";
+          << acc_epe / acc_n << "," << ms << "," << elapsed << "," << lr << "\n";
       std::ostringstream line;
       const int width = 24;
       const int filled = static_cast<int>(width * static_cast<double>(s) / o.steps);

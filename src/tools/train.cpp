@@ -22,6 +22,14 @@ void usage() {
          "      [--planned-examples N (KL / (N x crop pixels); default = --steps)]\n"
          "      [--val-every 1000] [--val-count 20] [--checkpoint-minutes 5] [--log-every 50]\n"
          "      [--threads N] [--no-progress]\n"
+         "  Bayesian knobs: [--kl-scale pixel|image] [--kl-weight 1]\n"
+         "      [--prior-sigma 0.1] [--posterior-sigma-init 1e-3]\n"
+         "  Recipe: [--lr-final LR (cosine decay from --decay-start to --steps)] [--decay-start "
+         "STEP]\n"
+         "      [--warmup N (linear lr warm-up after --init-from)] [--asym-jitter P] [--eraser P]\n"
+         "      [--hints (SGBM-guided cost volume)] [--hint-dropout 0.2]\n"
+         "  Warm start: [--init-from CKPT (weights and step count; fresh optimiser)] "
+         "[--reset-posterior]\n"
          "Ctrl-C writes a checkpoint and exits; --resume continues bit for bit.\n";
 }
 }  // namespace
@@ -34,11 +42,47 @@ int main(int argc, char** argv) {
   TrainRunOptions o;
   try {
     CliArgs a(argc, argv,
-              {"--variant", "--preset", "--out", "--steps", "--seed", "--lr", "--crop",
-               "--planned-examples", "--val-every", "--val-count", "--checkpoint-minutes",
-               "--log-every", "--threads"},
-              {"--resume", "--no-progress"});
+              {"--variant",
+               "--preset",
+               "--out",
+               "--steps",
+               "--seed",
+               "--lr",
+               "--crop",
+               "--planned-examples",
+               "--val-every",
+               "--val-count",
+               "--checkpoint-minutes",
+               "--log-every",
+               "--threads",
+               "--kl-scale",
+               "--prior-sigma",
+               "--posterior-sigma-init",
+               "--lr-final",
+               "--decay-start",
+               "--warmup",
+               "--asym-jitter",
+               "--eraser",
+               "--hint-dropout",
+               "--init-from",
+               "--kl-weight"},
+              {"--resume", "--no-progress", "--hints", "--reset-posterior"});
     o.model = ModelOptions::fromPreset(a.str("--preset"), parseVariant(a.str("--variant")));
+    o.model.prior_sigma = a.real("--prior-sigma", o.model.prior_sigma);
+    o.model.posterior_sigma_init = a.real("--posterior-sigma-init", o.model.posterior_sigma_init);
+    o.model.hints = a.has("--hints");
+    o.train.kl_scale = parseKlScale(a.str("--kl-scale", "pixel"));
+    o.train.kl_weight = a.real("--kl-weight", 1.0);
+    o.train.lr_final = a.real("--lr-final", 0.0);
+    o.train.decay_start = a.integer("--decay-start", 0);
+    o.train.warmup_steps = a.integer("--warmup", 0);
+    o.train.asymmetric_jitter = a.real("--asym-jitter", 0.0);
+    o.train.eraser = a.real("--eraser", 0.0);
+    o.train.hint_dropout = a.real("--hint-dropout", 0.2);
+    o.init_from = a.str("--init-from", "");
+    o.reset_posterior = a.has("--reset-posterior");
+    if (o.reset_posterior && o.init_from.empty())
+      throw ConfigError("--reset-posterior needs --init-from");
     o.out_dir = a.str("--out");
     o.steps = a.integer("--steps", 20000);
     o.resume = a.has("--resume");

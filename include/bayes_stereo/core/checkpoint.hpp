@@ -31,4 +31,15 @@ LoadedNetwork randomNetwork(const std::string& spec);
 /// padded (edge replicate) at the bottom/right to multiples of `multiple`.
 torch::Tensor imageToTensor(const cv::Mat& image, int64_t multiple);
 
+/// \brief CV_32FC1 hints (px, 0 = none) to a [1,1,H',W'] tensor, zero-padded at the bottom/right
+/// to multiples of `multiple` (a copy).
+torch::Tensor hintsToTensor(const cv::Mat& hints, int64_t multiple);
+
+/// \brief Copies the parameters and buffers of `from` into `to` by name (a warm start for
+/// fine-tuning with changed options). A tensor whose shape differs only in dimension 1 (input
+/// channels, e.g. the hint channels added to the cost volume) is copied into its leading
+/// channels; the new channels' weight means are zeroed, so `to` computes what `from` did. Returns
+/// the number of tensors copied; throws ModelLoadError on any other mismatch.
+int warmStart(GcNet& to, const GcNet& from);
+
 }  // namespace bayes_stereo::core

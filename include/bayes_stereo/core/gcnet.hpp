@@ -49,7 +49,10 @@ class GcNetImpl : public torch::nn::Module {
  public:
   explicit GcNetImpl(const ModelOptions& options);
   /// left, right [B,3,H,W], normalised, H and W multiples of options().sizeMultiple().
-  GcNetOutput forward(const torch::Tensor& left, const torch::Tensor& right, SampleContext& ctx);
+  /// hints [B,1,H,W] disparity hints in px at the input resolution, 0 = no hint; only read when
+  /// options().hints (an undefined tensor = no hints at all).
+  GcNetOutput forward(const torch::Tensor& left, const torch::Tensor& right, SampleContext& ctx,
+                      const torch::Tensor& hints = {});
   /// Sum of the closed-form KL of every Bayesian layer (0 for deterministic variants).
   torch::Tensor kl() const;
   /// Number of weights in Bayesian layers (each has a mean and a std).
@@ -57,6 +60,12 @@ class GcNetImpl : public torch::nn::Module {
   const ModelOptions& options() const { return options_; }
   /// [B,2F,D/s,H/s,W/s] concatenation cost volume: level d pairs left x with right x - d.
   static torch::Tensor costVolume(const torch::Tensor& fl, const torch::Tensor& fr, int64_t levels);
+  /// [B,2,D/s,H/s,W/s] hint channels from full-resolution hints [B,1,H,W] (px, 0 = none): a unit
+  /// Gaussian (std 1 level) around the block's mean hint, and the block's validity (1 when at least
+  /// half of its s x s pixels are hinted and they agree within s px), both 0 where invalid.
+  static torch::Tensor hintVolume(const torch::Tensor& hints, int64_t scale, int64_t levels);
+  /// Number of cost-volume channels the first 3D convs read: 2F, plus 2 with hints.
+  int64_t volumeChannels() const { return 2 * options_.features + (options_.hints ? 2 : 0); }
 
  private:
   torch::Tensor conv3(BayesConv& c, torch::nn::BatchNorm3d& bn, const torch::Tensor& x,

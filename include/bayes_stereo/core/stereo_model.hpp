@@ -4,6 +4,7 @@
 #include <optional>
 #include <string>
 
+#include "bayes_stereo/core/hints.hpp"
 #include "bayes_stereo/core/model_options.hpp"
 #include "bayes_stereo/core/sample_source.hpp"
 
@@ -33,6 +34,12 @@ class StereoModel : public SampleSource {
 
   const ModelOptions& options() const;
   const CheckpointMeta& meta() const;
+  /// \brief Where a guided model (options().hints) gets its hints from the next prepare() on:
+  /// kSgbm (the default, as it was trained) or kNone. Ignored by models without hint channels.
+  /// Not thread-safe (call between frames, like prepare()).
+  void setHintSource(HintSource source);
+  /// \brief The hint source prepare() uses: kNone for a model without hint channels.
+  HintSource hintSource() const;
 
   void prepare(const cv::Mat& left, const cv::Mat& right) override;
   void predict(std::uint64_t seed, cv::Mat& disparity, cv::Mat& variance) const override;

@@ -5,6 +5,7 @@
 #include <string>
 
 #include "bayes_stereo/core/model_options.hpp"
+#include "bayes_stereo/core/synthetic_generator.hpp"
 #include "bayes_stereo/core/trainer.hpp"
 
 namespace bayes_stereo::core {
@@ -22,8 +23,24 @@ struct TrainRunOptions {
   int log_every = 50;               ///< steps per progress line / CSV row
   bool progress_bar = true;         ///< draw a \r progress bar on stderr
   std::string command;              ///< the command line, stored in the checkpoint's provenance
+  /// Fresh runs only: start from this checkpoint's weights (warmStart(): options may differ in
+  /// prior/posterior sigma and hint channels) and its step count, with a fresh optimiser.
+  std::string init_from;
+  /// With init_from: set every posterior std to model.posterior_sigma_init (else kept).
+  bool reset_posterior = false;
   void validate() const;
 };
+
+/// \brief One synthetic training example as tensors: left/right [1,3,H,W] normalised, gt [1,H,W]
+/// px, mask [1,H,W] {0,1}, hints [1,1,H,W] px or undefined.
+struct TrainingBatch {
+  torch::Tensor left, right, gt, mask, hints;
+};
+
+/// \brief The training example of `step`: train-split scene `step`, the recipe's augmentation and
+/// (hinted models) SGBM hints unless dropped, all drawn from (train.seed, step).
+TrainingBatch syntheticTrainingBatch(const SyntheticGenerator& gen, const ModelOptions& model,
+                                     const TrainOptions& train, long long step);
 
 /// \brief Runs (or resumes) training until `steps` or until `stop` becomes true (SIGINT), then
 /// writes a checkpoint. Returns the number of steps done in total. Throws ConfigError /

@@ -1,0 +1,148 @@
+// adapt: self-supervised fine-tuning of a checkpoint on unlabeled rectified real pairs
+// (photometric reconstruction + SGBM proxy labels + the KL term), resumable.
+#include <ATen/Parallel.h>
+
+#include <csignal>
+#include <iostream>
+#include <thread>
+
+#include "bayes_stereo/core/adaptation.hpp"
+#include "bayes_stereo/core/cli_args.hpp"
+#include "bayes_stereo/core/error.hpp"
+
+using namespace bayes_stereo::core;
+
+namespace {
+std::atomic<bool> g_stop{false};
+void onSignal(int) { g_stop.store(true); }
+
+void usage() {
+  std::cout
+      << "adapt --model IN.pt --out DIR (--pairs LEFT_DIR,RIGHT_DIR | --euroc MAV0_DIR)...\n"
+         "      [--steps 2000 (adaptation steps)] [--resume] [--lr 1e-4] [--warmup 100]\n"
+         "      [--photometric 1.0] [--proxy 1.0] [--synthetic-every 2 (0 = real pairs only)]\n"
+         "      [--scale-range 0.5,1.0] [--crop 256x128] [--euroc-every 1] [--seed 0]\n"
+         "      [--planned-examples 20000] [--kl-scale pixel|image] [--hint-dropout 0.2]\n"
+         "      [--asym-jitter P] [--eraser P] [--checkpoint-minutes 5] [--log-every 50]\n"
+         "      [--threads N] [--no-progress]\n"
+         "Pairs of a --pairs folder pair are matched by file name. A rosbag with the node's\n"
+         "input topics: extract it first with `rosrun bayes_stereo bag_pairs`.\n"
+         "Ctrl-C writes a checkpoint and exits; --resume continues.\n";
+}
+
+std::pair<double, double> parseRange(const std::string& flag, const std::string& v) {
+  const auto c = v.find(',');
+  try {
+    size_t a = 0, b = 0;
+    const double lo = std::stod(v.substr(0, c), &a);
+    const double hi = std::stod(v.substr(c + 1), &b);
+    if (c == std::string::npos || a != c || b != v.size() - c - 1) throw std::invalid_argument(v);
+    return {lo, hi};
+  } catch (const std::exception&) {
+    throw ConfigError(flag + " " + v + ": expected MIN,MAX");
+  }
+}
+}  // namespace
+
+int main(int argc, char** argv) {
+  if (CliArgs::wantsHelp(argc, argv)) {
+    usage();
+    return 0;
+  }
+  AdaptRunOptions o;
+  try {
+    CliArgs a(argc, argv, {"--model",
+                           "--out",
+                           "--pairs",
+                           "--euroc",
+                           "--euroc-every",
+                           "--steps",
+                           "--lr",
+                           "--warmup",
+                           "--photometric",
+                           "--proxy",
+                           "--synthetic-every",
+                           "--scale-range",
+                           "--crop",
+                           "--seed",
+                           "--planned-examples",
+                           "--kl-scale",
+                           "--hint-dropout",
+                           "--asym-jitter",
+                           "--eraser",
+                           "--checkpoint-minutes",
+                           "--log-every",
+                           "--threads"},
+              {"--resume", "--no-progress"});
+    o.init = a.str("--model");
+    o.out_dir = a.str("--out");
+    o.steps = a.integer("--steps", 2000);
+    o.resume = a.has("--resume");
+    o.train.learning_rate = a.real("--lr", 1e-4);
+    o.train.warmup_steps = a.integer("--warmup", 100);
+    o.train.seed = static_cast<std::uint64_t>(a.integer("--seed", 0));
+    o.train.planned_examples = a.integer("--planned-examples", 20000);
+    o.train.kl_scale = parseKlScale(a.str("--kl-scale", "pixel"));
+    o.train.hint_dropout = a.real("--hint-dropout", 0.2);
+    o.train.asymmetric_jitter = a.real("--asym-jitter", 0.0);
+    o.train.eraser = a.real("--eraser", 0.0);
+    const std::string crop = a.str("--crop", "256x128");
+    const auto x = crop.find('x');
+    if (x == std::string::npos) throw ConfigError("--crop " + crop + ": expected WxH");
+    try {
+      o.train.crop_width = std::stoi(crop.substr(0, x));
+      o.train.crop_height = std::stoi(crop.substr(x + 1));
+    } catch (const std::exception&) {
+      throw ConfigError("--crop " + crop + ": expected WxH");
+    }
+    if (o.train.crop_width > 2048 || o.train.crop_height > 2048)
+      throw ConfigError("--crop " + crop + ": at most 2048x2048");
+    o.photometric_weight = a.real("--photometric", 1.0);
+    o.proxy_weight = a.real("--proxy", 1.0);
+    o.synthetic_every = static_cast<int>(a.integer("--synthetic-every", 2));
+    std::tie(o.min_scale, o.max_scale) =
+        parseRange("--scale-range", a.str("--scale-range", "0.5,1.0"));
+    o.checkpoint_minutes = a.real("--checkpoint-minutes", 5.0);
+    o.log_every = static_cast<int>(a.integer("--log-every", 50));
+    o.progress_bar = !a.has("--no-progress");
+    const int threads =
+        static_cast<int>(a.integer("--threads", std::max(1u, std::thread::hardware_concurrency())));
+    if (threads < 1 || threads > 256) throw ConfigError("--threads must be in [1, 256]");
+    const int every = static_cast<int>(a.integer("--euroc-every", 1));
+    std::string desc;
+    for (const auto& spec : a.all("--pairs")) {
+      const auto c = spec.find(',');
+      if (c == std::string::npos) throw ConfigError("--pairs " + spec + ": expected LEFT,RIGHT");
+      const std::string left = spec.substr(0, c), right = spec.substr(c + 1);
+      auto pairs = readPairFolders(left, right, left);
+      desc += (desc.empty() ? "" : ", ") + left + " (" + std::to_string(pairs.size()) + " pairs)";
+      for (auto& p : pairs) o.pairs.push_back(std::move(p));
+    }
+    for (const auto& dir : a.all("--euroc")) {
+      auto pairs = readEuroc(dir, eurocRectification(dir), every);
+      desc += (desc.empty() ? "" : ", ") + dir + " (" + std::to_string(pairs.size()) +
+              " frames, rectified from sensor.yaml)";
+      for (auto& p : pairs) o.pairs.push_back(std::move(p));
+    }
+    if (o.pairs.empty()) throw ConfigError("give at least one --pairs or --euroc source");
+    o.data_description = desc;
+    at::set_num_threads(threads);
+    for (int i = 0; i < argc; ++i) o.command += (i ? " " : "") + std::string(argv[i]);
+    o.validate();
+  } catch (const std::exception& e) {
+    std::cerr << "adapt: " << std::string(e.what()).substr(0, std::string(e.what()).find('\n'))
+              << "\n";
+    return 2;
+  }
+  std::signal(SIGINT, onSignal);
+  std::signal(SIGTERM, onSignal);
+  try {
+    const long long done = runAdaptation(o, &g_stop);
+    std::cout << "adapt: " << done << " steps, checkpoint in " << o.out_dir << "/checkpoint.pt\n";
+    return 0;
+  } catch (const std::exception& e) {
+    std::cerr << "adapt: " << std::string(e.what()).substr(0, std::string(e.what()).find('\n'))
+              << "\n";
+    return 2;
+  }
+}

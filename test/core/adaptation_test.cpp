@@ -1,0 +1,134 @@
+// Self-supervised adaptation (issue 8): warping, photometric loss, EuRoC rectification, a run.
+#include "bayes_stereo/core/adaptation.hpp"
+
+#include <gtest/gtest.h>
+
+#include <filesystem>
+#include <fstream>
+#include <opencv2/imgproc.hpp>
+
+#include "bayes_stereo/core/checkpoint.hpp"
+#include "bayes_stereo/core/error.hpp"
+#include "bayes_stereo/core/training_session.hpp"
+
+namespace bayes_stereo::core {
+namespace {
+
+namespace fs = std::filesystem;
+
+std::string sharedData() {
+  if (const char* e = std::getenv("BAYES_STEREO_DATA")) return e;
+  const fs::path beside = fs::path(BAYES_STEREO_SOURCE_DIR) / ".." / "shared" / "data";
+  if (fs::exists(beside)) return beside.string();
+  return "/work/shared/data";
+}
+
+TEST(Issue8Adaptation, WarpWithTheTrueDisparityReconstructsTheLeftView) {
+  // right(x) = left(x + 3): warping right by d = 3 gives left back where x - 3 is inside.
+  auto left = torch::rand({1, 3, 16, 32});
+  auto right = torch::zeros_like(left);
+  using torch::indexing::Slice;
+  right.index_put_({Slice(), Slice(), Slice(), Slice(0, 29)},
+                   left.index({Slice(), Slice(), Slice(), Slice(3, 32)}));
+  auto [warped, mask] = warpRightToLeft(right, torch::full({1, 16, 32}, 3.0));
+  EXPECT_EQ(mask.sum().item<double>(), 16.0 * 29);  // x = 0..2 look outside the right image
+  EXPECT_TRUE(torch::allclose(warped.index({Slice(), Slice(), Slice(), Slice(3, 32)}),
+                              left.index({Slice(), Slice(), Slice(), Slice(3, 32)}), 1e-5, 1e-5));
+  // Only the SSIM windows that straddle the invalid columns x = 0..2 cost anything.
+  const double at_true = photometricLoss(left, right, torch::full({1, 16, 32}, 3.0)).item<double>();
+  EXPECT_LT(at_true, 0.01);
+  // A wrong disparity costs much more: the loss is minimal at the true one.
+  for (double d : {2.0, 4.0, 5.0})
+    EXPECT_GT(photometricLoss(left, right, torch::full({1, 16, 32}, d)).item<double>(),
+              10 * at_true)
+        << d;
+  // Hand-computed SSIM of an image with itself is 1.
+  EXPECT_NEAR(ssim3x3(left, left).mean().item<double>(), 1.0, 1e-5);
+}
+
+TEST(Issue8Adaptation, EurocRigRectifiesToTheCalibratedBaseline) {
+  const auto mav0 = sharedData() + "/euroc_micro/mav0";
+  ASSERT_TRUE(fs::exists(mav0)) << "EuRoC excerpt missing under " << mav0;
+  const auto rig = eurocRectification(mav0);
+  EXPECT_EQ(rig.size, cv::Size(752, 480));
+  EXPECT_NEAR(rig.baseline_m, 0.110, 0.002);  // |t| of T_c1_c0 in the calibration
+  EXPECT_GT(rig.focal_px, 300.0);
+  EXPECT_LT(rig.focal_px, 500.0);
+  const auto pairs = readEuroc(mav0, rig, 40);
+  ASSERT_EQ(pairs.size(), 3u);  // frames 0, 40, 80 of 95
+  EXPECT_EQ(pairs[0].left.type(), CV_8UC3);
+  EXPECT_THROW(eurocRectification(sharedData() + "/nonexistent"), InputError);
+}
+
+TEST(Issue8Adaptation, AdaptsATinyModelAndRecordsTheData) {
+  const auto root = fs::temp_directory_path() / ("bayes_adapt_" + std::to_string(getpid()));
+  fs::create_directories(root);
+  TrainRunOptions t;
+  t.model = ModelOptions::tiny(Variant::kProbabilistic);
+  t.train.crop_width = 64;
+  t.train.crop_height = 32;
+  t.out_dir = (root / "base").string();
+  t.steps = 1;
+  t.val_every = 0;
+  t.progress_bar = false;
+  ASSERT_EQ(runTraining(t), 1);
+
+  AdaptRunOptions o;
+  o.init = (root / "base" / "checkpoint.pt").string();
+  o.out_dir = (root / "adapted").string();
+  cv::Mat l(48, 96, CV_8UC3), r;
+  cv::RNG rng(2);
+  rng.fill(l, cv::RNG::UNIFORM, 0, 255);
+  const cv::Mat shift = (cv::Mat_<double>(2, 3) << 1, 0, -4, 0, 1, 0);
+  cv::warpAffine(l, r, shift, l.size());
+  o.pairs.push_back({"toy/a", l, r});
+  o.data_description = "toy pair";
+  o.train.crop_width = 64;
+  o.train.crop_height = 32;
+  o.train.learning_rate = 1e-4;
+  o.steps = 3;
+  o.synthetic_every = 3;
+  o.progress_bar = false;
+  EXPECT_EQ(runAdaptation(o), 4);
+  const auto a = loadCheckpoint(o.out_dir + "/checkpoint.pt");
+  EXPECT_NE(a.meta.training.find("adapted on (no ground truth): toy pair"), std::string::npos);
+  // Resume to 5 adaptation steps continues from step 4.
+  o.resume = true;
+  o.steps = 5;
+  EXPECT_EQ(runAdaptation(o), 6);
+  // Bad options are refused before any work.
+  o.pairs.clear();
+  EXPECT_THROW(runAdaptation(o), ConfigError);
+  fs::remove_all(root);
+}
+
+TEST(Issue8Recipe, LearningRateScheduleWarmsUpAndDecays) {
+  TrainOptions t;
+  t.learning_rate = 1e-3;
+  t.lr_final = 1e-5;
+  t.decay_start = 100;
+  t.warmup_steps = 10;
+  t.warmup_from = 50;
+  EXPECT_DOUBLE_EQ(t.learningRateAt(0, 200), 1e-3);
+  EXPECT_DOUBLE_EQ(t.learningRateAt(50, 200), 1e-4);  // 1/10 of the way through the warm-up
+  EXPECT_DOUBLE_EQ(t.learningRateAt(59, 200), 1e-3);
+  EXPECT_NEAR(t.learningRateAt(150, 200), 1e-5 + 0.5 * (1e-3 - 1e-5), 1e-12);  // cosine midpoint
+  EXPECT_NEAR(t.learningRateAt(200, 200), 1e-5, 1e-12);
+  t.lr_final = 0;
+  EXPECT_DOUBLE_EQ(t.learningRateAt(199, 200), 1e-3);  // constant
+}
+
+TEST(Issue9KlScale, PerImageDividesByExamplesOnly) {
+  TrainOptions t;
+  t.planned_examples = 20000;
+  EXPECT_DOUBLE_EQ(t.klDenominator(), 20000.0 * 256 * 128);
+  t.kl_scale = TrainOptions::KlScale::kImage;
+  EXPECT_DOUBLE_EQ(t.klDenominator(), 20000.0);
+  EXPECT_EQ(parseKlScale("image"), TrainOptions::KlScale::kImage);
+  EXPECT_THROW(parseKlScale("batch"), ConfigError);
+  t.eraser = 1.5;
+  EXPECT_THROW(t.validate(), ConfigError);
+}
+
+}  // namespace
+}  // namespace bayes_stereo::core

@@ -1,0 +1,104 @@
+// Guided matching (issue 8): SGBM hints, the hint volume and warm starts into a hinted network.
+#include "bayes_stereo/core/hints.hpp"
+
+#include <gtest/gtest.h>
+
+#include <opencv2/imgproc.hpp>
+
+#include "bayes_stereo/core/checkpoint.hpp"
+#include "bayes_stereo/core/error.hpp"
+#include "bayes_stereo/core/gcnet.hpp"
+#include "bayes_stereo/core/synthetic_generator.hpp"
+
+namespace bayes_stereo::core {
+namespace {
+
+TEST(Issue8Hints, SgbmHintsAreSparseAndRightOnATexturedShift) {
+  // A random texture shifted by 7 px: every hint SGBM keeps must be 7 px (+-1), and it keeps most.
+  cv::Mat left(96, 160, CV_8UC1), right;
+  cv::RNG rng(5);
+  rng.fill(left, cv::RNG::UNIFORM, 0, 255);
+  cv::GaussianBlur(left, left, cv::Size(3, 3), 0.8);
+  const cv::Mat shift = (cv::Mat_<double>(2, 3) << 1, 0, -7, 0, 1, 0);
+  cv::warpAffine(left, right, shift, left.size(), cv::INTER_NEAREST, cv::BORDER_REPLICATE);
+  const cv::Mat h = computeSgbmHints(left, right, 32);
+  ASSERT_EQ(h.type(), CV_32FC1);
+  int n = 0, wrong = 0;
+  for (int y = 0; y < h.rows; ++y)
+    for (int x = 40; x < h.cols; ++x) {
+      const float d = h.at<float>(y, x);
+      if (d <= 0) continue;
+      ++n;
+      wrong += std::abs(d - 7.0f) > 1.0f;
+    }
+  EXPECT_GT(n, (h.cols - 40) * h.rows / 2);
+  EXPECT_EQ(wrong, 0);
+  // No hint left of the search range's first full column.
+  for (int y = 0; y < h.rows; ++y) EXPECT_EQ(h.at<float>(y, 0), 0.0f);
+}
+
+TEST(Issue8Hints, BadInputsAreRefused) {
+  cv::Mat a(32, 32, CV_8UC1, cv::Scalar(1)), b(32, 48, CV_8UC1, cv::Scalar(1));
+  EXPECT_THROW(computeSgbmHints(a, b, 32), InputError);
+  EXPECT_THROW(computeSgbmHints(a, a, 4), ConfigError);
+  EXPECT_THROW(computeSgbmHints(a, a, 100000), ConfigError);
+  EXPECT_EQ(parseHintSource("sgbm"), HintSource::kSgbm);
+  EXPECT_THROW(parseHintSource("lidar"), ConfigError);
+}
+
+TEST(Issue8Hints, HintVolumeIsAGaussianAroundTheBlockMean) {
+  // 8x8 image, scale 4: block (0,0) all 8 px -> level 2; block (0,1) a quarter hinted -> invalid.
+  auto h = torch::zeros({1, 1, 8, 8});
+  h.index_put_({0, 0, torch::indexing::Slice(0, 4), torch::indexing::Slice(0, 4)}, 8.0);
+  h.index_put_({0, 0, torch::indexing::Slice(0, 2), torch::indexing::Slice(4, 6)}, 8.0);
+  const auto v = GcNetImpl::hintVolume(h, 4, 6);
+  ASSERT_EQ(v.sizes(), (std::vector<int64_t>{1, 2, 6, 2, 2}));
+  for (int d = 0; d < 6; ++d) {
+    EXPECT_NEAR(v[0][0][d][0][0].item<double>(), std::exp(-0.5 * (d - 2) * (d - 2)), 1e-6) << d;
+    EXPECT_EQ(v[0][1][d][0][0].item<double>(), 1.0);
+    EXPECT_EQ(v[0][0][d][0][1].item<double>(), 0.0);  // 4 of 16 hinted: invalid
+    EXPECT_EQ(v[0][1][d][0][1].item<double>(), 0.0);
+    EXPECT_EQ(v[0][1][d][1][0].item<double>(), 0.0);  // no hint at all
+  }
+  // Disagreeing hints inside a block (2 px and 30 px) are not averaged into a fake surface.
+  auto mixed = torch::full({1, 1, 4, 4}, 2.0);
+  mixed.index_put_({0, 0, 0}, 30.0);
+  EXPECT_EQ(GcNetImpl::hintVolume(mixed, 4, 8)[0][1].sum().item<double>(), 0.0);
+}
+
+TEST(Issue8Hints, WarmStartIntoAHintedNetworkKeepsItsOutputWithoutHints) {
+  torch::manual_seed(1);
+  auto base = ModelOptions::tiny(Variant::kProbabilistic);
+  GcNet from(base);
+  auto hinted = base;
+  hinted.hints = true;
+  GcNet to(hinted);
+  EXPECT_GT(warmStart(to, from), 10);
+  from->eval();
+  to->eval();
+  torch::NoGradGuard ng;
+  auto l = torch::randn({1, 3, 32, 64}), r = torch::randn({1, 3, 32, 64});
+  SampleContext c1, c2;
+  const auto a = from->forward(l, r, c1);
+  const auto b = to->forward(l, r, c2, torch::full({1, 1, 32, 64}, 5.0));
+  // The hint channels start with zero weights: same disparity whatever the hints say.
+  EXPECT_TRUE(torch::allclose(a.disparity, b.disparity, 1e-5, 1e-5));
+  EXPECT_TRUE(torch::allclose(a.log_var, b.log_var, 1e-5, 1e-5));
+  // A different architecture is refused, naming the tensor.
+  auto other = base;
+  other.features = 8;
+  GcNet wrong(other);
+  EXPECT_THROW(warmStart(wrong, from), ModelLoadError);
+}
+
+TEST(Issue8Hints, OptionsRoundTripAndOldJsonMeansNoHints) {
+  auto o = ModelOptions::fast(Variant::kProbabilistic);
+  EXPECT_EQ(ModelOptions::fromJson(o.toJson()), o);
+  EXPECT_EQ(o.toJson().find("hints"), std::string::npos);  // old readers keep reading it
+  o.hints = true;
+  EXPECT_TRUE(ModelOptions::fromJson(o.toJson()).hints);
+  EXPECT_NE(ModelOptions::fromJson(o.toJson()), ModelOptions::fast(Variant::kProbabilistic));
+}
+
+}  // namespace
+}  // namespace bayes_stereo::core
