@@ -6,8 +6,9 @@
 # for untrained weights (e.g. random:probabilistic:tiny in tests).
 model: models/fast_probabilistic.pt
 
-# Sampling (dynamic_reconfigure: num_samples).
+# Sampling (dynamic_reconfigure: num_samples, uncertainty_mode).
 num_samples: 8          # T >= 1 Monte-Carlo predictions per frame (1 is used for deterministic models)
+uncertainty_mode: mc    # mc (T samples) or propagation (one sampling-free pass, docs/propagation.md)
 num_workers: 2          # W >= 1 threads sharing one frame's T samples
 threads_per_worker: 1   # intra-op threads of each worker
 seed: 0                 # base seed of the per-sample random streams (>= 0)

@@ -21,6 +21,8 @@ struct RuntimeOptions {
   double viz_disparity_max = 0.0;      ///< px, > min; 0 = the model's max disparity
   double viz_aleatoric_std_max = 4.0;  ///< px, > 0
   double viz_epistemic_std_max = 2.0;  ///< px, > 0
+  /// "mc" (T Monte-Carlo samples) or "propagation" (one sampling-free pass, docs/propagation.md)
+  std::string uncertainty_mode = "mc";
 
   /// Throws core::ConfigError naming the parameter and the value.
   void validate() const;

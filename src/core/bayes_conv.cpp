@@ -32,6 +32,19 @@ torch::Tensor BayesConvImpl::sigma() const {
 
 torch::Tensor BayesConvImpl::weightFor(SampleContext& ctx) const {
   if (!bayesian_ || ctx.mode == SampleMode::kMean) return mu_;
+  if (ctx.weight_cache && ctx.mode == SampleMode::kSampled) {
+    auto& cache = *ctx.weight_cache;
+    const size_t i = ctx.weight_index++;
+    if (i < cache.size()) {
+      TORCH_CHECK(cache[i].sizes() == mu_.sizes(), "BayesConv: weight cache entry ", i,
+                  " has shape ", cache[i].sizes(), ", this layer ", mu_.sizes());
+      return cache[i];
+    }
+    TORCH_CHECK(i == cache.size(), "BayesConv: weight cache out of order");
+    auto eps = at::randn(mu_.sizes(), ctx.generator, mu_.options().requires_grad(false));
+    cache.push_back(mu_ + sigma() * eps);
+    return cache.back();
+  }
   auto eps = at::randn(mu_.sizes(), ctx.generator, mu_.options().requires_grad(false));
   return mu_ + sigma() * eps;
 }

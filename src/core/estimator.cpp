@@ -8,6 +8,21 @@
 
 namespace bayes_stereo::core {
 
+void SampleSource::propagate(cv::Mat& /*disparity*/, cv::Mat& /*aleatoric*/,
+                             cv::Mat& /*epistemic*/) const {
+  throw ConfigError("uncertainty_mode = propagation: this sample source does not support it");
+}
+
+std::string uncertaintyModeName(UncertaintyMode mode) {
+  return mode == UncertaintyMode::kPropagation ? "propagation" : "mc";
+}
+
+UncertaintyMode parseUncertaintyMode(const std::string& name) {
+  if (name == "mc") return UncertaintyMode::kMonteCarlo;
+  if (name == "propagation") return UncertaintyMode::kPropagation;
+  throw ConfigError("uncertainty_mode = '" + name + "': expected mc or propagation");
+}
+
 void SamplerOptions::validate() const {
   if (num_samples < 1)
     throw ConfigError("SamplerOptions.num_samples = " + std::to_string(num_samples) +
@@ -78,6 +93,8 @@ StereoEstimator::StereoEstimator(std::shared_ptr<SampleSource> source,
     : source_(std::move(source)), options_(options) {
   if (!source_) throw ConfigError("StereoEstimator: no sample source given");
   options_.validate();
+  if (options_.uncertainty_mode == UncertaintyMode::kPropagation && !source_->supportsPropagation())
+    throw ConfigError("uncertainty_mode = propagation: the sample source does not support it");
   workers_.reserve(options_.num_workers);
   for (int w = 0; w < options_.num_workers; ++w)
     workers_.emplace_back(&StereoEstimator::workerLoop, this, w);
@@ -98,6 +115,13 @@ void StereoEstimator::setNumSamples(int num_samples) {
                       ": must be >= 1");
   std::lock_guard<std::mutex> lock(mutex_);
   options_.num_samples = num_samples;
+}
+
+void StereoEstimator::setUncertaintyMode(UncertaintyMode mode) {
+  if (mode == UncertaintyMode::kPropagation && !source_->supportsPropagation())
+    throw ConfigError("uncertainty_mode = propagation: the sample source does not support it");
+  std::lock_guard<std::mutex> lock(mutex_);
+  options_.uncertainty_mode = mode;
 }
 
 SamplerOptions StereoEstimator::options() const {
@@ -141,25 +165,7 @@ cv::Mat checkImage(const cv::Mat& img, const char* which) {
 }
 }  // namespace
 
-StereoEstimate StereoEstimator::estimate(const cv::Mat& left_in, const cv::Mat& right_in) {
-  const auto t0 = std::chrono::steady_clock::now();
-  checkImage(left_in, "left");
-  checkImage(right_in, "right");
-  if (left_in.size() != right_in.size())
-    throw InputError("left/right size mismatch: " + std::to_string(left_in.cols) + "x" +
-                     std::to_string(left_in.rows) + " vs " + std::to_string(right_in.cols) + "x" +
-                     std::to_string(right_in.rows));
-  const SamplerOptions opts = options();
-  cv::Mat left = left_in, right = right_in;
-  const double scale = opts.input_scale;
-  if (scale != 1.0) {
-    const cv::Size scaled(std::max(1, static_cast<int>(std::lround(left_in.cols * scale))),
-                          std::max(1, static_cast<int>(std::lround(left_in.rows * scale))));
-    cv::resize(left_in, left, scaled, 0, 0, cv::INTER_AREA);
-    cv::resize(right_in, right, scaled, 0, 0, cv::INTER_AREA);
-  }
-  source_->prepare(left, right);
-
+void StereoEstimator::runSamples(const SamplerOptions& opts, StereoEstimate& out) {
   const int samples = source_->stochastic() ? opts.num_samples : 1;
   MonteCarloAccumulator acc;
   {
@@ -188,9 +194,44 @@ StereoEstimate StereoEstimator::estimate(const cv::Mat& left_in, const cv::Mat& 
     }
     if (!worker_error_.empty()) throw InputError("prediction failed: " + worker_error_);
   }
-  StereoEstimate out;
   acc.finish(out);
   if (!source_->stochastic()) out.epistemic_variance.setTo(0.0f);
+}
+
+StereoEstimate StereoEstimator::estimate(const cv::Mat& left_in, const cv::Mat& right_in) {
+  const auto t0 = std::chrono::steady_clock::now();
+  checkImage(left_in, "left");
+  checkImage(right_in, "right");
+  if (left_in.size() != right_in.size())
+    throw InputError("left/right size mismatch: " + std::to_string(left_in.cols) + "x" +
+                     std::to_string(left_in.rows) + " vs " + std::to_string(right_in.cols) + "x" +
+                     std::to_string(right_in.rows));
+  const SamplerOptions opts = options();
+  cv::Mat left = left_in, right = right_in;
+  const double scale = opts.input_scale;
+  if (scale != 1.0) {
+    const cv::Size scaled(std::max(1, static_cast<int>(std::lround(left_in.cols * scale))),
+                          std::max(1, static_cast<int>(std::lround(left_in.rows * scale))));
+    cv::resize(left_in, left, scaled, 0, 0, cv::INTER_AREA);
+    cv::resize(right_in, right, scaled, 0, 0, cv::INTER_AREA);
+  }
+  source_->prepare(left, right);
+
+  StereoEstimate out;
+  if (opts.uncertainty_mode == UncertaintyMode::kPropagation && source_->stochastic()) {
+    // One sampling-free pass on this thread, with the intra-op threads of all the workers.
+    if (propagation_thread_ != std::this_thread::get_id()) {
+      source_->initWorkerThread(opts.num_workers * opts.threads_per_worker);
+      propagation_thread_ = std::this_thread::get_id();
+    }
+    source_->propagate(out.disparity, out.aleatoric_variance, out.epistemic_variance);
+    out.aleatoric_variance = cv::max(out.aleatoric_variance, 0.0);
+    out.epistemic_variance = cv::max(out.epistemic_variance, 0.0);
+    out.variance = out.aleatoric_variance + out.epistemic_variance;
+    out.samples = 1;
+  } else {
+    runSamples(opts, out);
+  }
   if (scale != 1.0) {
     const cv::Size full = left_in.size();
     const double inv = 1.0 / scale;

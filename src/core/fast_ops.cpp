@@ -6,6 +6,20 @@ namespace bayes_stereo::core {
 
 namespace {
 std::atomic<bool> g_fast_ops{true};
+std::atomic<bool> g_bf16_3d{false};
+
+// oneDNN conv, in bf16 for 3D when enabled (the result is float either way).
+torch::Tensor mkldnnConv(const torch::Tensor& input, const torch::Tensor& weight,
+                         at::IntArrayRef pad, at::IntArrayRef st, at::IntArrayRef dil) {
+  if (weight.dim() == 5 && g_bf16_3d.load(std::memory_order_relaxed)) {
+    return at::mkldnn_convolution(input.to(torch::kBFloat16).contiguous(),
+                                  weight.to(torch::kBFloat16).contiguous(), c10::nullopt, pad, st,
+                                  dil, 1)
+        .to(torch::kFloat);
+  }
+  return at::mkldnn_convolution(input.contiguous(), weight.contiguous(), c10::nullopt, pad, st, dil,
+                                1);
+}
 
 bool useMkldnn(const torch::Tensor& input) {
   return g_fast_ops.load(std::memory_order_relaxed) && input.device().is_cpu() &&
@@ -28,14 +42,15 @@ torch::Tensor phaseSelector() {
 
 void setFastOpsEnabled(bool enabled) { g_fast_ops.store(enabled); }
 bool fastOpsEnabled() { return g_fast_ops.load(); }
+void setBf16Conv3dEnabled(bool enabled) { g_bf16_3d.store(enabled); }
+bool bf16Conv3dEnabled() { return g_bf16_3d.load(); }
 
 torch::Tensor convNd(const torch::Tensor& input, const torch::Tensor& weight, int64_t stride,
                      int64_t padding) {
   const int64_t nd = weight.dim() - 2;
   std::vector<int64_t> st(nd, stride), pad(nd, padding), dil(nd, 1);
   if (useMkldnn(input)) {
-    return at::mkldnn_convolution(input.contiguous(), weight.contiguous(), c10::nullopt, pad, st,
-                                  dil, 1);
+    return mkldnnConv(input, weight, pad, st, dil);
   }
   std::vector<int64_t> out_pad(nd, 0);
   return at::convolution(input, weight, c10::nullopt, st, pad, dil, false, out_pad, 1);
@@ -128,8 +143,7 @@ torch::Tensor convTranspose3dS2(const torch::Tensor& input, const torch::Tensor&
   // Odd outputs read input i+1: pad one zero plane at the far end of each spatial axis.
   auto padded = torch::constant_pad_nd(input, {0, 1, 0, 1, 0, 1});
   std::vector<int64_t> one(3, 1), zero(3, 0);
-  auto y =
-      at::mkldnn_convolution(padded.contiguous(), w8.contiguous(), c10::nullopt, zero, one, one, 1);
+  auto y = mkldnnConv(padded, w8, zero, one, one);
   return pixelShuffle3d(y);
 }
 

@@ -3,8 +3,10 @@
 #include <dlfcn.h>
 #include <malloc.h>
 
+#include <cstdlib>
 #include <filesystem>
 #include <fstream>
+#include <map>
 #include <mutex>
 #include <nlohmann/json.hpp>
 #include <opencv2/imgproc.hpp>
@@ -12,6 +14,7 @@
 
 #include "bayes_stereo/core/checkpoint.hpp"
 #include "bayes_stereo/core/error.hpp"
+#include "bayes_stereo/core/moment_propagation.hpp"
 
 namespace bayes_stereo::core {
 
@@ -200,6 +203,13 @@ struct StereoModel::Impl {
   HintSource hint_source = HintSource::kSgbm;
   torch::Tensor left, right, hints;
   int rows = 0, cols = 0;
+  std::mutex propagator_mutex;
+  std::unique_ptr<MomentPropagator> propagator;  // built on the first propagate()
+  // MC: the weights drawn for each seed (sample i of every frame has the same seed), kept up to
+  // kWeightCacheBytes so later frames replay them instead of drawing again.
+  std::mutex weight_mutex;
+  std::map<std::uint64_t, std::shared_ptr<const std::vector<torch::Tensor>>> weights;
+  size_t weight_bytes = 0;
 };
 
 StereoModel::StereoModel(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
@@ -251,27 +261,97 @@ void StereoModel::prepare(const cv::Mat& left, const cv::Mat& right) {
   impl_->cols = left.cols;
 }
 
+namespace {
+/// The aleatoric variance (px^2) of the head's second output, per pixel. The one place this
+/// formula lives: predict() and propagate() both call it.
+torch::Tensor aleatoricVariance(const torch::Tensor& log_var) { return log_var.exp(); }
+
+/// Copies the top-left rows x cols of t[0] (a [1,H',W'] float tensor) into `out` (CV_32FC1).
+void toMat(const torch::Tensor& t, int rows, int cols, cv::Mat& out) {
+  using torch::indexing::Slice;
+  const auto c = t.index({0, Slice(0, rows), Slice(0, cols)}).contiguous();
+  out.create(rows, cols, CV_32FC1);
+  std::memcpy(out.data, c.data_ptr<float>(), c.numel() * sizeof(float));
+}
+}  // namespace
+
+namespace {
+constexpr size_t kWeightCacheBytes = size_t{64} << 20;
+
+// BAYES_STEREO_WEIGHT_CACHE=0 turns the cache off (for measuring what it saves;
+// docs/benchmarks.md).
+bool weightCacheEnabled() {
+  static const bool enabled = [] {
+    const char* v = std::getenv("BAYES_STEREO_WEIGHT_CACHE");
+    return !(v && std::string(v) == "0");
+  }();
+  return enabled;
+}
+
+void forwardOnce(StereoModel::Impl& impl, SampleMode mode, std::uint64_t seed, cv::Mat& disparity,
+                 cv::Mat& variance) {
+  SampleContext ctx;
+  ctx.mode = mode;
+  ctx.generator = at::make_generator<at::CPUGeneratorImpl>(seed);
+  std::vector<torch::Tensor> weights;
+  bool cached = false;
+  const bool use_cache = mode == SampleMode::kSampled && weightCacheEnabled();
+  if (use_cache) {
+    std::lock_guard<std::mutex> lock(impl.weight_mutex);
+    if (auto it = impl.weights.find(seed); it != impl.weights.end()) {
+      weights = *it->second;  // tensor handles, not data
+      cached = true;
+    }
+    ctx.weight_cache = &weights;
+  }
+  auto out = impl.loaded.net->forward(impl.left, impl.right, ctx, impl.hints);
+  if (use_cache && !cached) {
+    size_t bytes = 0;
+    for (const auto& w : weights) bytes += w.numel() * w.element_size();
+    std::lock_guard<std::mutex> lock(impl.weight_mutex);
+    if (impl.weight_bytes + bytes <= kWeightCacheBytes && !impl.weights.count(seed)) {
+      impl.weight_bytes += bytes;
+      impl.weights.emplace(seed, std::make_shared<const std::vector<torch::Tensor>>(weights));
+    }
+  }
+  toMat(out.disparity, impl.rows, impl.cols, disparity);
+  if (out.log_var.defined()) {
+    toMat(aleatoricVariance(out.log_var), impl.rows, impl.cols, variance);
+  } else {
+    variance.create(impl.rows, impl.cols, CV_32FC1);
+    variance.setTo(0.0f);
+  }
+}
+}  // namespace
+
 void StereoModel::predict(std::uint64_t seed, cv::Mat& disparity, cv::Mat& variance) const {
   if (!impl_->left.defined()) throw InputError("StereoModel::predict called before prepare()");
   c10::InferenceMode guard;
-  SampleContext ctx;
-  ctx.mode = stochastic() ? SampleMode::kSampled : SampleMode::kMean;
-  ctx.generator = at::make_generator<at::CPUGeneratorImpl>(seed);
-  auto out = impl_->loaded.net->forward(impl_->left, impl_->right, ctx, impl_->hints);
-  using torch::indexing::Slice;
-  auto crop = [&](const torch::Tensor& t) {
-    return t.index({0, Slice(0, impl_->rows), Slice(0, impl_->cols)}).contiguous();
-  };
-  auto d = crop(out.disparity);
-  disparity.create(impl_->rows, impl_->cols, CV_32FC1);
-  std::memcpy(disparity.data, d.data_ptr<float>(), d.numel() * sizeof(float));
-  variance.create(impl_->rows, impl_->cols, CV_32FC1);
-  if (out.log_var.defined()) {
-    auto v = crop(out.log_var).exp();
-    std::memcpy(variance.data, v.data_ptr<float>(), v.numel() * sizeof(float));
-  } else {
-    variance.setTo(0.0f);
+  forwardOnce(*impl_, stochastic() ? SampleMode::kSampled : SampleMode::kMean, seed, disparity,
+              variance);
+}
+
+bool StereoModel::supportsPropagation() const { return true; }
+
+void StereoModel::propagate(cv::Mat& disparity, cv::Mat& aleatoric, cv::Mat& epistemic) const {
+  if (!impl_->left.defined()) throw InputError("StereoModel::propagate called before prepare()");
+  c10::InferenceMode guard;
+  // Disparity and aleatoric variance: the mean-weights pass, exactly as a kMean predict().
+  forwardOnce(*impl_, SampleMode::kMean, 0, disparity, aleatoric);
+  if (!stochastic()) {
+    epistemic.create(impl_->rows, impl_->cols, CV_32FC1);
+    epistemic.setTo(0.0f);
+    return;
   }
+  const MomentPropagator* prop = nullptr;
+  {
+    std::lock_guard<std::mutex> lock(impl_->propagator_mutex);
+    if (!impl_->propagator)
+      impl_->propagator = std::make_unique<MomentPropagator>(impl_->loaded.net);
+    prop = impl_->propagator.get();
+  }
+  const auto m = prop->forward(impl_->left, impl_->right, impl_->hints);
+  toMat(m.var, impl_->rows, impl_->cols, epistemic);
 }
 
 }  // namespace bayes_stereo::core

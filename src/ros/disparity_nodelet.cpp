@@ -31,6 +31,7 @@ double residentMiB() {
 RuntimeOptions fromConfig(const BayesStereoConfig& c) {
   RuntimeOptions r;
   r.num_samples = c.num_samples;
+  r.uncertainty_mode = c.uncertainty_mode;
   r.max_sigma = c.max_sigma;
   r.viz_auto_range = c.viz_auto_range;
   r.viz_disparity_min = c.viz_disparity_min;
@@ -42,6 +43,7 @@ RuntimeOptions fromConfig(const BayesStereoConfig& c) {
 
 void toConfig(const RuntimeOptions& r, BayesStereoConfig& c) {
   c.num_samples = r.num_samples;
+  c.uncertainty_mode = r.uncertainty_mode;
   c.max_sigma = r.max_sigma;
   c.viz_auto_range = r.viz_auto_range;
   c.viz_disparity_min = r.viz_disparity_min;
@@ -358,6 +360,9 @@ void DisparityNodelet::process(Frame& frame) {
     }
     if (estimator_->options().num_samples != rt.num_samples)
       estimator_->setNumSamples(rt.num_samples);
+    if (const auto mode = core::parseUncertaintyMode(rt.uncertainty_mode);
+        estimator_->options().uncertainty_mode != mode)
+      estimator_->setUncertaintyMode(mode);
     estimate = estimator_->estimate(frame.left, frame.right);
   } catch (const std::exception& e) {
     counters_.dropped(DropReason::kEstimateFailed);

@@ -30,6 +30,8 @@ void require(bool ok, const std::string& field, const std::string& value, const 
 void RuntimeOptions::validate() const {
   require(num_samples >= 1 && num_samples <= 1024, "num_samples", std::to_string(num_samples),
           "must be in [1, 1024]");
+  require(uncertainty_mode == "mc" || uncertainty_mode == "propagation", "uncertainty_mode",
+          uncertainty_mode, "must be mc or propagation");
   require(std::isfinite(max_sigma) && max_sigma > 0.0, "max_sigma", num(max_sigma),
           "must be > 0 px");
   require(std::isfinite(viz_disparity_min) && viz_disparity_min >= 0.0, "viz_disparity_min",
@@ -49,7 +51,7 @@ bool RuntimeOptions::operator==(const RuntimeOptions& o) const {
          viz_auto_range == o.viz_auto_range && viz_disparity_min == o.viz_disparity_min &&
          viz_disparity_max == o.viz_disparity_max &&
          viz_aleatoric_std_max == o.viz_aleatoric_std_max &&
-         viz_epistemic_std_max == o.viz_epistemic_std_max;
+         viz_epistemic_std_max == o.viz_epistemic_std_max && uncertainty_mode == o.uncertainty_mode;
 }
 
 void NodeOptions::validate() const {
@@ -78,6 +80,7 @@ void NodeOptions::validate() const {
 core::SamplerOptions NodeOptions::samplerOptions() const {
   core::SamplerOptions s;
   s.num_samples = runtime.num_samples;
+  s.uncertainty_mode = core::parseUncertaintyMode(runtime.uncertainty_mode);
   s.num_workers = num_workers;
   s.threads_per_worker = threads_per_worker;
   s.seed = static_cast<std::uint64_t>(seed);
@@ -175,6 +178,7 @@ NodeOptions loadNodeOptions(const ros::NodeHandle& nh) {
   Reader r(nh);
   r.read("model", o.model);
   r.read("num_samples", o.runtime.num_samples);
+  r.read("uncertainty_mode", o.runtime.uncertainty_mode);
   r.read("num_workers", o.num_workers);
   r.read("threads_per_worker", o.threads_per_worker);
   r.read("seed", o.seed);

@@ -21,6 +21,7 @@
 #include "bayes_stereo/core/cli_args.hpp"
 #include "bayes_stereo/core/error.hpp"
 #include "bayes_stereo/core/estimator.hpp"
+#include "bayes_stereo/core/fast_ops.hpp"
 #include "bayes_stereo/core/stereo_model.hpp"
 #include "bayes_stereo/core/trainer.hpp"
 
@@ -103,7 +104,9 @@ void usage() {
   std::cout
       << "benchmark [--model M] [--sizes 256x128,320x240,640x480] [--samples 1,8,50]\n"
          "          [--workers 1,2] [--threads-per-worker N] [--repeats 3]\n"
-         "          [--train-steps N] [--no-rss] [--write docs/benchmarks.md]\n"
+         "          [--uncertainty-mode mc[,propagation]] [--bf16-3d] [--train-steps N] "
+         "[--no-rss]\n"
+         "          [--write docs/benchmarks.md]\n"
          "  M: checkpoint path or random:<variant>:<preset> (default random:probabilistic:fast)\n";
 }
 
@@ -152,8 +155,8 @@ int main(int argc, char** argv) {
     }
     CliArgs args(argc, argv,
                  {"--model", "--sizes", "--samples", "--workers", "--threads-per-worker",
-                  "--repeats", "--train-steps", "--write"},
-                 {"--no-rss", "--rss-probe"});
+                  "--repeats", "--train-steps", "--write", "--uncertainty-mode"},
+                 {"--no-rss", "--rss-probe", "--bf16-3d"});
     const std::string model_spec = args.str("--model", "random:probabilistic:fast");
     const int cores = std::max(1u, std::thread::hardware_concurrency());
     std::vector<cv::Size> sizes;
@@ -163,9 +166,18 @@ int main(int argc, char** argv) {
     const auto workers = args.integers("--workers", {1, 2});
     const int tpw_flag = static_cast<int>(args.integer("--threads-per-worker", 0));
     const int repeats = static_cast<int>(args.integer("--repeats", 3));
+    std::vector<UncertaintyMode> modes;
+    for (const auto& m : split(args.str("--uncertainty-mode", "mc")))
+      modes.push_back(parseUncertaintyMode(m));
+    auto runs = [&](UncertaintyMode m) {
+      return std::find(modes.begin(), modes.end(), m) != modes.end();
+    };
+    if (args.has("--bf16-3d")) setBf16Conv3dEnabled(true);
     if (args.has("--rss-probe"))
       return rssProbe(model_spec, sizes.at(0), samples.at(0), workers.at(0), std::max(1, tpw_flag));
 
+    const bool bf16 = args.has("--bf16-3d");
+    std::ostringstream bf16_notes;
     auto model = StereoModel::load(model_spec);
     const auto& opt = model->options();
     std::ostringstream md;
@@ -180,7 +192,9 @@ int main(int argc, char** argv) {
        << opt.cost_volume_scale << ").\n\n";
     md << "Times in ms (median and min of " << repeats
        << " runs after one warm-up). A frame = T Monte-Carlo samples, every 2D/3D conv weight "
-          "re-sampled per sample.\n\n";
+          "re-sampled per sample; \"frame propagation\" = the sampling-free mode "
+          "(docs/propagation.md): "
+          "a mean-weights pass plus one moment-propagation pass.\n\n";
     md << "| size | what | W x threads | median ms | min ms | ms/sample | SGBM median ms | ratio "
           "to "
           "SGBM |\n|---|---|---|---|---|---|---|---|\n";
@@ -203,6 +217,21 @@ int main(int argc, char** argv) {
       at::set_num_threads(cores);
       model->prepare(left, right);
       cv::Mat d, v;
+      if (bf16) {
+        // Accuracy of bf16 3D convs: one sample (same seed) in float and in bf16.
+        cv::Mat d32, v32, d16, v16;
+        setBf16Conv3dEnabled(false);
+        model->predict(2, d32, v32);
+        setBf16Conv3dEnabled(true);
+        model->predict(2, d16, v16);
+        const double mad = cv::mean(cv::abs(d32 - d16))[0];
+        double mx = 0;
+        cv::minMaxLoc(cv::abs(d32 - d16), nullptr, &mx);
+        bf16_notes << "- " << size.width << "x" << size.height
+                   << ": one sample (same seed), bf16 vs float 3D convs: mean |d difference| "
+                   << std::setprecision(4) << mad << " px, max " << mx << " px\n"
+                   << std::setprecision(1);
+      }
       model->predict(1, d, v);
       const Timing tf = timeIt(repeats, [&] { model->predict(2, d, v); });
       md << "| " << size.width << "x" << size.height << " | one forward | 1 x " << cores << " | "
@@ -215,6 +244,19 @@ int main(int argc, char** argv) {
         SamplerOptions so;
         so.num_workers = w;
         so.threads_per_worker = tpw;
+        if (runs(UncertaintyMode::kPropagation)) {
+          SamplerOptions sp = so;
+          sp.uncertainty_mode = UncertaintyMode::kPropagation;
+          StereoEstimator est(model, sp);
+          est.estimate(left, right);
+          const Timing tt = timeIt(repeats, [&] { est.estimate(left, right); });
+          md << "| " << size.width << "x" << size.height << " | frame propagation | " << w << " x "
+             << tpw << " | " << tt.median << " | " << tt.min << " | - | " << ts.median << " | "
+             << tt.median / ts.median << " |\n";
+          std::cout << size.width << "x" << size.height << " propagation W=" << w << "x" << tpw
+                    << " " << tt.median << " ms\n";
+        }
+        if (!runs(UncertaintyMode::kMonteCarlo)) continue;
         StereoEstimator est(model, so);
         for (int t : samples) {
           est.setNumSamples(t);
@@ -231,6 +273,7 @@ int main(int argc, char** argv) {
       }
     }
 
+    if (bf16) md << "\nAll 3D convolutions in bfloat16 (`--bf16-3d`):\n" << bf16_notes.str();
     const int train_steps = static_cast<int>(args.integer("--train-steps", 0));
     if (train_steps > 0) {
       at::set_num_threads(cores);

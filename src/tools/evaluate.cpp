@@ -31,13 +31,18 @@ void usage() {
          "         [--panels 4] [--panel-width 900] [--steps 100] [--workers W] "
          "[--threads-per-worker N]\n"
          "         [--convergence] [--convergence-samples 1,2,4,8,16] [--convergence-repeats 3]\n"
+         "         [--uncertainty-mode mc|propagation] [--fidelity] [--fidelity-samples 8,16,64]\n"
          "  KIND: middlebury2014 middlebury2001 kitti2012 kitti2015 sceneflow synthetic\n"
          "  M: a checkpoint (*.pt) or random:<variant>:<preset> (untrained weights)\n"
          "  S: input scale before the network and SGBM (default per dataset: 1.0 for\n"
          "     middlebury2001 and synthetic, 0.5 for the others)\n"
          "  D: evaluate only GT < D px (default: the smallest model range / S)\n"
          "  writes table.md, table.csv, summary.json, hist_*.png, sparsification_*.png,\n"
-         "  panel_*.png (first --panels pairs) and, with --convergence, convergence_*.png\n";
+         "  panel_*.png (first --panels pairs) and, with --convergence, convergence_*.png\n"
+         "  --fidelity: also runs each model in propagation mode and in MC mode with each T of\n"
+         "     --fidelity-samples (independent seeds), and tabulates the pixel-wise Pearson\n"
+         "     correlation of their epistemic sigma with the largest T and their sparsification "
+         "AUC\n";
 }
 
 double defaultScale(const std::string& kind) {
@@ -76,7 +81,22 @@ cv::Mat sqrtOf(const cv::Mat& v) {
   return s;
 }
 
+// One row of the --fidelity table: a mode (propagation or MC with T samples) of one model.
+struct FidelityRow {
+  std::string name;
+  std::unique_ptr<StereoEstimator> estimator;
+  ErrorAccumulator acc;
+  double ms_sum = 0.0;
+  // Pooled sums for the Pearson correlation of epistemic sigma with the reference row.
+  double n = 0, sx = 0, sy = 0, sxx = 0, syy = 0, sxy = 0;
+  double pearson() const {
+    const double cov = sxy - sx * sy / n, vx = sxx - sx * sx / n, vy = syy - sy * sy / n;
+    return vx > 0 && vy > 0 ? cov / std::sqrt(vx * vy) : 0.0;
+  }
+};
+
 struct ModelRun {
+  std::vector<FidelityRow> fidelity;  // with --fidelity: propagation, then MC by increasing T
   std::string spec, label;
   std::shared_ptr<StereoModel> model;
   std::unique_ptr<StereoEstimator> estimator;
@@ -165,8 +185,9 @@ int main(int argc, char** argv) {
     CliArgs a(argc, argv,
               {"--dataset", "--root", "--model", "--samples", "--scale", "--max-disparity", "--out",
                "--seed", "--limit", "--panels", "--panel-width", "--steps", "--workers",
-               "--threads-per-worker", "--convergence-samples", "--convergence-repeats"},
-              {"--convergence"});
+               "--threads-per-worker", "--convergence-samples", "--convergence-repeats",
+               "--uncertainty-mode", "--fidelity-samples"},
+              {"--convergence", "--fidelity"});
     const std::string kind = a.str("--dataset"), root = a.str("--root"), out_dir = a.str("--out");
     const std::vector<std::string> specs = a.all("--model");
     if (specs.empty()) throw ConfigError("--model is required (one or more)");
@@ -178,6 +199,12 @@ int main(int argc, char** argv) {
     so.threads_per_worker =
         static_cast<int>(a.integer("--threads-per-worker", std::max(1, cores / so.num_workers)));
     so.input_scale = a.real("--scale", defaultScale(kind));
+    so.uncertainty_mode = parseUncertaintyMode(a.str("--uncertainty-mode", "mc"));
+    const bool fidelity = a.has("--fidelity");
+    std::vector<int> fid_t = a.integers("--fidelity-samples", {8, 16, 64});
+    std::sort(fid_t.begin(), fid_t.end());
+    for (int t : fid_t)
+      if (t < 2) throw ConfigError("--fidelity-samples must be >= 2, got " + std::to_string(t));
     so.validate();
     const long long limit = a.integer("--limit", 0);
     const long long panels = a.integer("--panels", 4);
@@ -208,6 +235,18 @@ int main(int argc, char** argv) {
       for (const auto& o : runs)
         if (o.label == r.label) r.label += "_" + std::to_string(runs.size());
       r.estimator = std::make_unique<StereoEstimator>(r.model, so);
+      if (fidelity && r.model->stochastic()) {
+        SamplerOptions fo = so;
+        fo.uncertainty_mode = UncertaintyMode::kPropagation;
+        r.fidelity.push_back({"propagation", std::make_unique<StereoEstimator>(r.model, fo)});
+        fo.uncertainty_mode = UncertaintyMode::kMonteCarlo;
+        for (int t : fid_t) {
+          fo.num_samples = t;
+          fo.seed = so.seed + 1000 + static_cast<std::uint64_t>(t);  // independent of each other
+          r.fidelity.push_back(
+              {"MC T=" + std::to_string(t), std::make_unique<StereoEstimator>(r.model, fo)});
+        }
+      }
       min_range = std::min(min_range, r.model->options().max_disparity);
       runs.push_back(std::move(r));
     }
@@ -260,6 +299,31 @@ int main(int argc, char** argv) {
           panel_files.push_back(file);
         }
       }
+      for (auto& r : runs) {
+        if (r.fidelity.empty()) continue;
+        std::vector<cv::Mat> sigma;
+        for (auto& f : r.fidelity) {
+          const StereoEstimate e = f.estimator->estimate(s.left, s.right);
+          f.acc.add(e.disparity, s.disparity, mask, cv::Mat(), e.aleatoric_variance,
+                    e.epistemic_variance);
+          f.ms_sum += e.total_ms;
+          sigma.push_back(sqrtOf(e.epistemic_variance));
+        }
+        const cv::Mat& ref = sigma.back();  // MC with the largest T
+        for (size_t k = 0; k < r.fidelity.size(); ++k) {
+          auto& f = r.fidelity[k];
+          for (int y = 0; y < mask.rows; ++y) {
+            const auto* m = mask.ptr<std::uint8_t>(y);
+            const auto* px = sigma[k].ptr<float>(y);
+            const auto* py = ref.ptr<float>(y);
+            for (int x = 0; x < mask.cols; ++x) {
+              if (!m[x]) continue;
+              const double a = px[x], b = py[x];
+              f.n += 1, f.sx += a, f.sy += b, f.sxx += a * a, f.syy += b * b, f.sxy += a * b;
+            }
+          }
+        }
+      }
       if (i == 0) conv_sample = s, conv_mask = mask;
       std::cerr << "evaluate: " << (i + 1) << "/" << n << " " << s.name << "\n";
     }
@@ -282,6 +346,7 @@ int main(int argc, char** argv) {
     j["scale"] = so.input_scale;
     j["max_disparity_px"] = max_disp;
     j["samples"] = so.num_samples;
+    j["uncertainty_mode"] = uncertaintyModeName(so.uncertainty_mode);
     j["seed"] = so.seed;
     j["mask"] = mask_text;
     j["gt_pixels"] = gt_pixels;
@@ -415,6 +480,45 @@ int main(int argc, char** argv) {
     md << "\nDensity: share of the evaluated pixels with a disparity (the network is dense).\n"
        << unc.str();
     for (const auto& note : notes) md << "\n" << note << "\n";
+
+    if (fidelity) {
+      md << "\n## Fidelity: propagation vs Monte-Carlo (epistemic sigma)\n\n"
+         << "Each MC row has its own seed. Pearson: pixel-wise correlation (pooled over the "
+            "evaluated pixels of all pairs) of the row's epistemic sigma with the MC row of the "
+            "largest T. AUC: sparsification of the >3 px rate (as above) by the epistemic and by "
+            "the combined sigma; ratios to MC T="
+         << fid_t.front() << ".\n\n"
+         << "| model | mode | ms/pair | Pearson epistemic sigma vs MC T=" << fid_t.back()
+         << " | AUC epistemic | AUC combined | AUC epistemic / MC T=" << fid_t.front()
+         << " | AUC combined / MC T=" << fid_t.front() << " |\n|---|---|---|---|---|---|---|---|\n";
+      for (auto& r : runs) {
+        if (r.fidelity.empty() || n == 0) continue;
+        std::vector<double> ae, ac;
+        for (auto& f : r.fidelity) {
+          const auto& e = f.acc.absErrors();
+          ae.push_back(
+              e.empty()
+                  ? 0.0
+                  : sparsify(e, f.acc.sigmaEpistemic(), SparsifyMetric::kBad3, steps, so.seed).auc);
+          ac.push_back(
+              e.empty()
+                  ? 0.0
+                  : sparsify(e, f.acc.sigmaCombined(), SparsifyMetric::kBad3, steps, so.seed).auc);
+        }
+        for (size_t k = 0; k < r.fidelity.size(); ++k) {
+          const auto& f = r.fidelity[k];
+          auto rel = [](double x, double ref) { return ref > 0 ? x / ref : 0.0; };
+          md << "| `" << r.label << "` | " << f.name << " | " << f2(f.ms_sum / n, 0) << " | "
+             << f2(f.pearson(), 3) << " | " << f2(ae[k], 4) << " | " << f2(ac[k], 4) << " | "
+             << f2(rel(ae[k], ae[1]), 3) << " | " << f2(rel(ac[k], ac[1]), 3) << " |\n";
+          j["models"][r.label]["fidelity"].push_back({{"mode", f.name},
+                                                      {"ms_per_pair", f.ms_sum / n},
+                                                      {"pearson_epistemic_sigma", f.pearson()},
+                                                      {"auc_epistemic", ae[k]},
+                                                      {"auc_combined", ac[k]}});
+        }
+      }
+    }
 
     // Fig. 5: std of repeated estimates against T.
     if (convergence && n > 0) {

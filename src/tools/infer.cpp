@@ -22,6 +22,7 @@ void usage() {
   std::cout
       << "infer --left L --right R --model M --out DIR [--samples 8] [--seed 0]\n"
          "      [--workers 2] [--threads-per-worker N] [--scale 1.0]\n"
+         "      [--uncertainty-mode mc|propagation]\n"
          "  M: a checkpoint (models/*.pt) or random:<variant>:<preset> (untrained weights)\n"
          "  writes disparity.pfm, aleatoric_variance.pfm, epistemic_variance.pfm,\n"
          "  variance.pfm, disparity.png, aleatoric_std.png, epistemic_std.png, summary.json\n";
@@ -49,10 +50,11 @@ int main(int argc, char** argv) {
     return 0;
   }
   try {
-    CliArgs a(argc, argv,
-              {"--left", "--right", "--model", "--samples", "--seed", "--workers",
-               "--threads-per-worker", "--scale", "--out", "--gt", "--gt-scale"},
-              {});
+    CliArgs a(
+        argc, argv,
+        {"--left", "--right", "--model", "--samples", "--seed", "--workers", "--threads-per-worker",
+         "--scale", "--out", "--gt", "--gt-scale", "--uncertainty-mode"},
+        {});
     const std::string left_path = a.str("--left"), right_path = a.str("--right");
     const std::string model_spec = a.str("--model"), out_dir = a.str("--out");
     const int cores = std::max(1u, std::thread::hardware_concurrency());
@@ -63,6 +65,7 @@ int main(int argc, char** argv) {
     so.threads_per_worker =
         static_cast<int>(a.integer("--threads-per-worker", std::max(1, cores / so.num_workers)));
     so.input_scale = a.real("--scale", 1.0);
+    so.uncertainty_mode = parseUncertaintyMode(a.str("--uncertainty-mode", "mc"));
     so.validate();
     const cv::Mat left = readImage(left_path, "left"), right = readImage(right_path, "right");
     if (left.size() != right.size())
@@ -102,6 +105,7 @@ int main(int argc, char** argv) {
     j["max_disparity_px"] = mo.max_disparity;
     j["samples_requested"] = so.num_samples;
     j["samples_run"] = r.samples;
+    j["uncertainty_mode"] = uncertaintyModeName(so.uncertainty_mode);
     j["workers"] = so.num_workers;
     j["threads_per_worker"] = so.threads_per_worker;
     j["seed"] = so.seed;

@@ -92,6 +92,7 @@ TEST(NodeOptions, DefaultsEqualConfigDefaultYaml) {
   auto num = [&](const std::string& k) { return std::stod(yaml.at(k)); };
   EXPECT_EQ(yaml.at("model"), o.model);
   EXPECT_EQ(num("num_samples"), o.runtime.num_samples);
+  EXPECT_EQ(yaml.at("uncertainty_mode"), o.runtime.uncertainty_mode);
   EXPECT_EQ(num("num_workers"), o.num_workers);
   EXPECT_EQ(num("threads_per_worker"), o.threads_per_worker);
   EXPECT_EQ(num("seed"), o.seed);
@@ -108,7 +109,7 @@ TEST(NodeOptions, DefaultsEqualConfigDefaultYaml) {
   EXPECT_EQ(num("viz_epistemic_std_max"), o.runtime.viz_epistemic_std_max);
   EXPECT_EQ(num("diagnostic_period"), o.diagnostic_period);
   EXPECT_EQ(num("error_throttle"), o.error_throttle);
-  EXPECT_EQ(yaml.size(), 18u) << "a key of default.yaml is not checked here";
+  EXPECT_EQ(yaml.size(), 19u) << "a key of default.yaml is not checked here";
 }
 
 TEST(NodeOptions, EveryBadValueNamesTheParameter) {
@@ -118,6 +119,10 @@ TEST(NodeOptions, EveryBadValueNamesTheParameter) {
     return configError(o);
   };
   EXPECT_NE(bad([](auto& o) { o.runtime.num_samples = 0; }).find("~num_samples = 0"),
+            std::string::npos);
+  EXPECT_NE(bad([](auto& o) {
+              o.runtime.uncertainty_mode = "sampling";
+            }).find("~uncertainty_mode = sampling"),
             std::string::npos);
   EXPECT_NE(bad([](auto& o) { o.num_workers = 65; }).find("~num_workers = 65"), std::string::npos);
   EXPECT_NE(bad([](auto& o) { o.threads_per_worker = 0; }).find("~threads_per_worker"),

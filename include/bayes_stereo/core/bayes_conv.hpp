@@ -18,6 +18,11 @@ struct SampleContext {
   /// Flipout only: the batch is this many stacked copies of one set of examples (the two views
   /// of the shared feature tower), which must share their random signs.
   int64_t flipout_repeat = 1;
+  /// kSampled only, optional: a per-seed cache of the drawn weights, one tensor per Bayesian layer
+  /// in forward order. Layer i replays entry i when it exists, else draws and appends it, so a
+  /// forward with a filled cache computes what the drawing forward did without the draws.
+  std::vector<torch::Tensor>* weight_cache = nullptr;
+  size_t weight_index = 0;  ///< next entry of weight_cache
 };
 
 /// \brief Conv layer (2D or 3D, square kernel, no bias: a BatchNorm follows) whose weights are
@@ -37,6 +42,10 @@ class BayesConvImpl : public torch::nn::Module {
   torch::Tensor weightFor(SampleContext& ctx) const;
   bool bayesian() const { return bayesian_; }
   int64_t numWeights() const { return mu_.numel(); }
+  /// Posterior mean (or the plain weights), [out, in, k...].
+  const torch::Tensor& weightMean() const { return mu_; }
+  int64_t stride() const { return stride_; }
+  int64_t padding() const { return padding_; }
 
  private:
   int dims_;

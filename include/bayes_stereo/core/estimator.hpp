@@ -5,12 +5,23 @@
 #include <memory>
 #include <mutex>
 #include <opencv2/core.hpp>
+#include <string>
 #include <thread>
 #include <vector>
 
 #include "bayes_stereo/core/sample_source.hpp"
 
 namespace bayes_stereo::core {
+
+/// \brief Where the epistemic variance comes from.
+enum class UncertaintyMode {
+  kMonteCarlo,   ///< "mc": T sampled-weight predictions, their variance (the paper, Eq. 2)
+  kPropagation,  ///< "propagation": one sampling-free pass (docs/propagation.md)
+};
+/// \brief "mc" or "propagation".
+std::string uncertaintyModeName(UncertaintyMode mode);
+/// \brief Inverse of uncertaintyModeName(); throws ConfigError naming the unknown string.
+UncertaintyMode parseUncertaintyMode(const std::string& name);
 
 /// \brief How a frame is sampled. Plain data; validate() before use.
 struct SamplerOptions {
@@ -19,6 +30,9 @@ struct SamplerOptions {
   int threads_per_worker = 1;  ///< intra-op threads of each worker (>= 1)
   std::uint64_t seed = 0;      ///< sample i of every frame draws from sampleSeed(seed, i)
   double input_scale = 1.0;    ///< (0, 1]: the pair is resized by this before the network
+  /// kPropagation: one pass on the calling thread with num_workers * threads_per_worker intra-op
+  /// threads (set on that thread); num_samples and seed are then unused.
+  UncertaintyMode uncertainty_mode = UncertaintyMode::kMonteCarlo;
   /// Throws ConfigError naming the field and the value.
   void validate() const;
 };
@@ -32,7 +46,7 @@ struct StereoEstimate {
   cv::Mat aleatoric_variance;  ///< mean predicted variance, px^2 (Eq. 2, second term)
   cv::Mat epistemic_variance;  ///< variance of the T predictions, px^2 (Eq. 2, first term)
   cv::Mat variance;            ///< their sum, px^2
-  int samples = 0;             ///< predictions actually run (1 for deterministic networks)
+  int samples = 0;  ///< predictions actually run (1 for deterministic networks and propagation)
   double total_ms = 0.0;       ///< wall time of estimate(), ms
   double ms_per_sample = 0.0;  ///< total_ms / samples
 };
@@ -72,10 +86,14 @@ class StereoEstimator {
   StereoEstimate estimate(const cv::Mat& left, const cv::Mat& right);
   /// Changes T from the next frame on (>= 1, else ConfigError).
   void setNumSamples(int num_samples);
+  /// Changes the uncertainty mode from the next frame on. ConfigError for kPropagation when the
+  /// source does not support it.
+  void setUncertaintyMode(UncertaintyMode mode);
   SamplerOptions options() const;
 
  private:
   void workerLoop(int worker_index);
+  void runSamples(const SamplerOptions& opts, StereoEstimate& out);  // the T predictions
 
   std::shared_ptr<SampleSource> source_;
   SamplerOptions options_;  // guarded by mutex_ for num_samples
@@ -94,6 +112,7 @@ class StereoEstimator {
   };
   std::vector<Slot> finished_;  // out-of-order results waiting for the reducer
   std::string worker_error_;
+  std::thread::id propagation_thread_;  // the caller whose thread count propagation set
 };
 
 }  // namespace bayes_stereo::core

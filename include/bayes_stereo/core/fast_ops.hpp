@@ -12,6 +12,13 @@ namespace bayes_stereo::core {
 void setFastOpsEnabled(bool enabled);
 bool fastOpsEnabled();
 
+/// \brief Runs the oneDNN 3D convolutions (convNd on 5-D input, convTranspose3dS2) in bfloat16
+/// (inputs and weights rounded to bf16, accumulation and output in float). Process-wide; default
+/// disabled (docs/benchmarks.md has its speed and accuracy). Not meant to be flipped while a
+/// forward runs. No effect without oneDNN (setFastOpsEnabled(false)).
+void setBf16Conv3dEnabled(bool enabled);
+bool bf16Conv3dEnabled();
+
 /// \brief N-d convolution (input [B,C,H,W] or [B,C,D,H,W], weight [O,C,k...]), zero padding.
 torch::Tensor convNd(const torch::Tensor& input, const torch::Tensor& weight, int64_t stride,
                      int64_t padding);

@@ -20,6 +20,11 @@ class SampleSource {
   virtual void predict(std::uint64_t seed, cv::Mat& disparity, cv::Mat& variance) const = 0;
   /// False when every prediction is the same (deterministic networks): the estimator runs one.
   virtual bool stochastic() const = 0;
+  /// True when propagate() is implemented (UncertaintyMode::kPropagation).
+  virtual bool supportsPropagation() const { return false; }
+  /// One sampling-free prediction of the prepared pair: disparity (px), aleatoric and epistemic
+  /// variance (px^2), CV_32FC1 at the prepared size. The default throws ConfigError.
+  virtual void propagate(cv::Mat& disparity, cv::Mat& aleatoric, cv::Mat& epistemic) const;
   /// Called once on each worker thread when it starts (sets the per-thread intra-op thread count).
   virtual void initWorkerThread(int threads) const { (void)threads; }
 };

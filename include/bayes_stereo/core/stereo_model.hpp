@@ -44,6 +44,11 @@ class StereoModel : public SampleSource {
   void prepare(const cv::Mat& left, const cv::Mat& right) override;
   void predict(std::uint64_t seed, cv::Mat& disparity, cv::Mat& variance) const override;
   bool stochastic() const override;
+  /// Sampling-free mode (docs/propagation.md): disparity and aleatoric variance of the
+  /// mean-weights pass, epistemic variance (px^2) from propagating the weight posterior's variance
+  /// through the network in one pass (0 for deterministic variants).
+  bool supportsPropagation() const override;
+  void propagate(cv::Mat& disparity, cv::Mat& aleatoric, cv::Mat& epistemic) const override;
   void initWorkerThread(int threads) const override;
 
   struct Impl;  // defined in stereo_model.cpp; public for the training tools' use

@@ -1,0 +1,200 @@
+#include "bayes_stereo/core/moment_propagation.hpp"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <iostream>
+
+#include "bayes_stereo/core/error.hpp"
+#include "bayes_stereo/core/estimator.hpp"
+#include "bayes_stereo/core/fast_ops.hpp"
+#include "bayes_stereo/core/stereo_model.hpp"
+
+namespace bayes_stereo::core {
+namespace {
+
+double pearson(const torch::Tensor& a, const torch::Tensor& b) {
+  const auto x = a.flatten().to(torch::kDouble), y = b.flatten().to(torch::kDouble);
+  const auto xc = x - x.mean(), yc = y - y.mean();
+  return ((xc * yc).sum() / (xc.norm() * yc.norm())).item<double>();
+}
+
+// One Bayesian conv with a Gaussian input: the propagated moments are exact under independence,
+// so a large Monte-Carlo estimate must agree within its own sampling error.
+TEST(MomentPropagation, BayesianConvMatchesMonteCarlo) {
+  torch::manual_seed(1);
+  const auto m = torch::randn({1, 2, 5, 5});
+  const auto v = torch::rand({1, 2, 5, 5}) * 0.5;
+  const auto mu = torch::randn({3, 2, 3, 3}) * 0.5;
+  const auto sigma = torch::rand({3, 2, 3, 3}) * 0.3 + 0.05;
+  const auto p = propagateConv({m, v}, mu, sigma, 1, 1);
+  const int t = 20000;
+  // T inputs as one batch; the weights are drawn per sample with a grouped conv (T groups).
+  const auto x = m + v.sqrt() * torch::randn({t, 2, 5, 5});
+  const auto w = mu.unsqueeze(0) + sigma.unsqueeze(0) * torch::randn({t, 3, 2, 3, 3});
+  const auto y =
+      torch::nn::functional::conv2d(x.reshape({1, t * 2, 5, 5}), w.reshape({t * 3, 2, 3, 3}),
+                                    torch::nn::functional::Conv2dFuncOptions().padding(1).groups(t))
+          .reshape({t, 3, 5, 5});
+  const auto mc_mean = y.mean(0, true), mc_var = y.var(0, false, true);
+  // Standard errors: mean sqrt(var/T); variance ~ var sqrt((kurtosis - 1)/T), kurtosis of these
+  // products below 9: 4.5 standard errors of each.
+  const auto se_mean = (p.var / t).sqrt();
+  EXPECT_LT(((mc_mean - p.mean).abs() / se_mean).max().item<double>(), 4.5);
+  const double rel_var = ((mc_var - p.var).abs() / p.var).max().item<double>();
+  EXPECT_LT(rel_var, 4.5 * std::sqrt(8.0 / t));  // 0.09
+  // Without weight noise and input variance it is the plain conv.
+  const auto q = propagateConv({m, {}}, mu, {}, 1, 1);
+  EXPECT_TRUE(torch::allclose(q.mean, convNd(m, mu, 1, 1)));
+  EXPECT_FALSE(q.var.defined());
+}
+
+TEST(MomentPropagation, ReluMomentsAreTheRectifiedGaussian) {
+  // Hand values: N(0, 1) -> mean 1/sqrt(2 pi), variance 1/2 - 1/(2 pi).
+  const auto r = propagateRelu({torch::zeros({1}), torch::ones({1})});
+  EXPECT_NEAR(r.mean.item<double>(), 0.3989423, 1e-6);
+  EXPECT_NEAR(r.var.item<double>(), 0.5 - 1.0 / (2.0 * M_PI), 1e-6);
+  // N(1, 4): a = 0.5, E = 1 Phi(0.5) + 2 phi(0.5) = 0.6914625 + 0.7041307 = 1.3955932;
+  // E[x+^2] = (1 + 4) Phi(0.5) + 1 * 2 phi(0.5) = 3.4573125 + 0.7041307 = 4.1614432.
+  const auto s = propagateRelu({torch::ones({1}), torch::full({1}, 4.0)});
+  EXPECT_NEAR(s.mean.item<double>(), 1.3955932, 1e-5);
+  EXPECT_NEAR(s.var.item<double>(), 4.1614432 - 1.3955932 * 1.3955932, 1e-5);
+  // Far from zero: the identity (a = +50) and zero (a = -50) without cancellation.
+  const auto big =
+      propagateRelu({torch::full({2}, 50.0) * torch::tensor({1.0f, -1.0f}), torch::ones({2})});
+  EXPECT_NEAR(big.mean[0].item<double>(), 50.0, 1e-4);
+  EXPECT_NEAR(big.var[0].item<double>(), 1.0, 1e-4);
+  EXPECT_NEAR(big.mean[1].item<double>(), 0.0, 1e-6);
+  EXPECT_NEAR(big.var[1].item<double>(), 0.0, 1e-6);
+  // Against samples over a range of (m, v).
+  torch::manual_seed(2);
+  const auto m = torch::linspace(-3, 3, 13), v = torch::linspace(0.1, 3, 13);
+  const auto p = propagateRelu({m, v});
+  const auto x = torch::relu(m + v.sqrt() * torch::randn({200000, 13}));
+  EXPECT_TRUE(torch::allclose(x.mean(0), p.mean, 0.0, 0.02));
+  EXPECT_TRUE(torch::allclose(x.var(0, true, false), p.var, 0.0, 0.03));
+  // Zero variance: plain ReLU.
+  EXPECT_TRUE(torch::equal(propagateRelu({m, {}}).mean, torch::relu(m)));
+}
+
+TEST(MomentPropagation, SoftArgminDeltaMethodMatchesSmallPerturbations) {
+  torch::manual_seed(3);
+  const auto c = torch::randn({1, 6, 2, 3});
+  const auto v = torch::rand({1, 6, 2, 3}) * 1e-4;
+  const auto p = propagateSoftArgmin({c, v});
+  EXPECT_TRUE(torch::allclose(p.mean, softArgmin(c), 1e-5, 1e-6));
+  const auto x = c + v.sqrt() * torch::randn({40000, 6, 2, 3});
+  const auto d = softArgmin(x);
+  EXPECT_TRUE(torch::allclose(d.var(0, false, true), p.var, 0.05, 1e-9));
+}
+
+// A tiny GC-Net with non-trivial BatchNorms.
+GcNet tinyNet(double sigma, bool hints) {
+  torch::manual_seed(4);
+  auto o = ModelOptions::tiny(Variant::kProbabilistic);
+  o.hints = hints;
+  GcNet net(o);
+  torch::NoGradGuard ng;
+  for (auto& b : net->named_buffers()) {
+    if (b.key().find("running_mean") != std::string::npos) b.value().normal_(0.0, 0.1);
+    if (b.key().find("running_var") != std::string::npos) b.value().uniform_(0.5, 1.5);
+  }
+  for (auto& p : net->named_parameters()) {
+    if (p.key().find("_bn.weight") != std::string::npos) p.value().uniform_(0.7, 1.3);
+    if (p.key().find("_bn.bias") != std::string::npos) p.value().normal_(0.0, 0.1);
+    if (p.key().find("weight_rho") != std::string::npos)
+      p.value().fill_(std::log(std::expm1(sigma)));
+  }
+  net->eval();
+  return net;
+}
+
+std::pair<torch::Tensor, torch::Tensor> tinyPair() {
+  torch::manual_seed(5);
+  const auto big = torch::randn({1, 3, 32, 72});
+  using torch::indexing::Slice;
+  return {big.index({Slice(), Slice(), Slice(), Slice(3, 67)}).contiguous(),
+          big.index({Slice(), Slice(), Slice(), Slice(0, 64)}).contiguous()};
+}
+
+TEST(MomentPropagation, WithoutWeightNoiseTheMeanIsTheMeanPass) {
+  // sigma -> 0: every variance vanishes and the propagated mean is the kMean forward (this pins
+  // the topology and the BatchNorm folding).
+  for (bool hints : {false, true}) {
+    auto net = tinyNet(1e-30, hints);
+    const auto [l, r] = tinyPair();
+    c10::InferenceMode guard;
+    SampleContext ctx;
+    const auto hint = hints ? torch::full({1, 1, 32, 64}, 3.0f) : torch::Tensor();
+    const auto ref = net->forward(l, r, ctx, hint);
+    const auto p = MomentPropagator(net).forward(l, r, hint);
+    EXPECT_TRUE(torch::allclose(p.mean, ref.disparity, 1e-4, 1e-4)) << "hints " << hints;
+    EXPECT_LT(p.var.abs().max().item<double>(), 1e-12);
+  }
+}
+
+TEST(MomentPropagation, EpistemicVarianceCorrelatesWithMonteCarlo) {
+  auto net = tinyNet(0.02, false);
+  const auto [l, r] = tinyPair();
+  c10::InferenceMode guard;
+  const auto p = MomentPropagator(net).forward(l, r);
+  SampleContext ctx;
+  ctx.mode = SampleMode::kSampled;
+  ctx.generator = at::make_generator<at::CPUGeneratorImpl>(7);
+  std::vector<torch::Tensor> d;
+  for (int i = 0; i < 300; ++i) d.push_back(net->forward(l, r, ctx).disparity);
+  const auto mc_var = torch::stack(d).var(0, false);
+  const double rho = pearson(p.var.sqrt(), mc_var.sqrt());
+  const double ratio = (p.var.mean() / mc_var.mean()).item<double>();
+  std::cout << "pearson(sigma) " << rho << ", mean variance ratio " << ratio << "\n";
+  EXPECT_GT(rho, 0.8);
+  EXPECT_GT(ratio, 0.5);
+  EXPECT_LT(ratio, 2.0);
+}
+
+TEST(MomentPropagation, EstimatorModeRunsOnePassWithBothVariances) {
+  cv::Mat big(32, 72, CV_8UC3);
+  cv::RNG rng(5);
+  rng.fill(big, cv::RNG::UNIFORM, 0, 255);
+  const cv::Mat l = big(cv::Rect(3, 0, 64, 32)).clone(), r = big(cv::Rect(0, 0, 64, 32)).clone();
+  auto model = StereoModel::load("random:probabilistic:tiny:3:posterior_sigma_init=0.02");
+  SamplerOptions so;
+  so.uncertainty_mode = UncertaintyMode::kPropagation;
+  StereoEstimator est(model, so);
+  const auto e = est.estimate(l, r);
+  EXPECT_EQ(e.samples, 1);
+  double mn, mx;
+  cv::minMaxLoc(e.epistemic_variance, &mn, &mx);
+  EXPECT_GE(mn, 0.0);
+  EXPECT_GT(mx, 0.0);
+  cv::minMaxLoc(e.aleatoric_variance, &mn, &mx);
+  EXPECT_GT(mn, 0.0);
+  EXPECT_LT(cv::norm(e.variance - e.aleatoric_variance - e.epistemic_variance, cv::NORM_INF), 1e-6);
+  // The disparity is the mean-weights pass: equal to a deterministic T=1 prediction of the mean.
+  model->prepare(l, r);
+  cv::Mat d, a, ep;
+  model->propagate(d, a, ep);
+  EXPECT_EQ(cv::norm(d - e.disparity, cv::NORM_INF), 0.0);
+  EXPECT_EQ(cv::norm(a - e.aleatoric_variance, cv::NORM_INF), 0.0);
+  EXPECT_EQ(parseUncertaintyMode("propagation"), UncertaintyMode::kPropagation);
+  EXPECT_EQ(uncertaintyModeName(UncertaintyMode::kMonteCarlo), "mc");
+  EXPECT_THROW(parseUncertaintyMode("sampling"), ConfigError);
+}
+
+class NoPropagation : public SampleSource {
+ public:
+  void prepare(const cv::Mat&, const cv::Mat&) override {}
+  void predict(std::uint64_t, cv::Mat&, cv::Mat&) const override {}
+  bool stochastic() const override { return true; }
+};
+
+TEST(MomentPropagation, SourcesWithoutItAreRejected) {
+  SamplerOptions so;
+  so.uncertainty_mode = UncertaintyMode::kPropagation;
+  EXPECT_THROW(StereoEstimator(std::make_shared<NoPropagation>(), so), ConfigError);
+  StereoEstimator est(std::make_shared<NoPropagation>(), SamplerOptions{});
+  EXPECT_THROW(est.setUncertaintyMode(UncertaintyMode::kPropagation), ConfigError);
+}
+
+}  // namespace
+}  // namespace bayes_stereo::core
