@@ -33,7 +33,7 @@ target_include_directories(bayes_stereo_ros_tools PUBLIC ${BAYES_ROS_INCLUDES}
   ${CMAKE_CURRENT_SOURCE_DIR}/src/ros_tools)
 target_link_libraries(bayes_stereo_ros_tools PUBLIC bayes_stereo_core ${catkin_LIBRARIES})
 target_compile_options(bayes_stereo_ros_tools PRIVATE ${BAYES_WARNINGS} -fPIC)
-foreach(tool make_bag demo_report bench_core)
+foreach(tool make_bag demo_report bench_core bag_pairs)
   add_executable(bayes_stereo_${tool} src/ros_tools/${tool}.cpp)
   target_link_libraries(bayes_stereo_${tool} bayes_stereo_ros_tools bayes_stereo_ros)
   target_compile_options(bayes_stereo_${tool} PRIVATE ${BAYES_WARNINGS})

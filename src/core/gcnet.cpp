@@ -8,6 +8,10 @@ namespace bayes_stereo::core {
 
 namespace F = torch::nn::functional;
 
+namespace {
+constexpr double kHintGain = 10.0;  // k of Poggi et al. (CVPR 2019)
+}  // namespace
+
 FeatureTowerImpl::FeatureTowerImpl(const ModelOptions& o) {
   const bool bayes = o.isBayesian();
   const double s0 = o.posterior_sigma_init;
@@ -147,7 +151,11 @@ GcNetOutput GcNetImpl::forward(const torch::Tensor& left, const torch::Tensor& r
       TORCH_CHECK(
           hints.size(0) == b && hints.size(2) == left.size(2) && hints.size(3) == left.size(3),
           "GcNet: hints ", hints.sizes(), " do not match the images ", left.sizes());
-      vol = torch::cat({vol, hintVolume(hints, s, levels)}, 1);
+      // Poggi et al.'s feature modulation, F' = (1 - v + v k G(d)) F with k = 10, plus the hint
+      // channels themselves: a hinted block keeps only the features near its hint.
+      const auto hv = hintVolume(hints, s, levels);
+      const auto gauss = hv.narrow(1, 0, 1), valid = hv.narrow(1, 1, 1);
+      vol = torch::cat({vol * (1.0 - valid + kHintGain * gauss), hv}, 1);
     } else {
       vol = torch::cat({vol, torch::zeros({b, 2, levels, vol.size(3), vol.size(4)}, vol.options())},
                        1);

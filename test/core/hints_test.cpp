@@ -80,10 +80,16 @@ TEST(Issue8Hints, WarmStartIntoAHintedNetworkKeepsItsOutputWithoutHints) {
   auto l = torch::randn({1, 3, 32, 64}), r = torch::randn({1, 3, 32, 64});
   SampleContext c1, c2;
   const auto a = from->forward(l, r, c1);
-  const auto b = to->forward(l, r, c2, torch::full({1, 1, 32, 64}, 5.0));
-  // The hint channels start with zero weights: same disparity whatever the hints say.
+  const auto b = to->forward(l, r, c2);
+  // Without hints the features pass unchanged and the new channels' weights are zero.
   EXPECT_TRUE(torch::allclose(a.disparity, b.disparity, 1e-5, 1e-5));
   EXPECT_TRUE(torch::allclose(a.log_var, b.log_var, 1e-5, 1e-5));
+  SampleContext c3;
+  const auto h = to->forward(l, r, c3, torch::zeros({1, 1, 32, 64}));  // all invalid: same
+  EXPECT_TRUE(torch::allclose(a.disparity, h.disparity, 1e-5, 1e-5));
+  SampleContext c4;
+  const auto g = to->forward(l, r, c4, torch::full({1, 1, 32, 64}, 5.0));  // modulated: differs
+  EXPECT_FALSE(torch::allclose(a.disparity, g.disparity, 1e-3, 1e-3));
   // A different architecture is refused, naming the tensor.
   auto other = base;
   other.features = 8;

@@ -32,9 +32,10 @@ struct ModelOptions {
   int hourglass_levels = 3;     ///< stride-2 levels of the 3D encoder (paper 4), 1..4
   double prior_sigma = 0.1;     ///< std of the N(0, s^2) weight prior (probabilistic only)
   double posterior_sigma_init = 1e-3;  ///< initial std of every weight posterior
-  /// Guided matching: two extra cost-volume channels carry sparse disparity hints (a Gaussian
-  /// around each hinted disparity and its validity, after Poggi et al., CVPR 2019). A hinted model
-  /// also runs without hints (all-invalid). Absent from older checkpoints (= false).
+  /// Guided matching (Poggi et al., CVPR 2019): where a cost-volume block has a disparity hint,
+  /// its features are scaled by (1 - v + v 10 G(d)), G a unit Gaussian around the hint, and two
+  /// extra channels carry G and the validity v. A hinted model also runs without hints
+  /// (all-invalid: the features pass unchanged). Absent from older checkpoints (= false).
   bool hints = false;
 
   /// Throws ConfigError naming the field and the value when anything is out of range.
