@@ -1,13 +1,18 @@
 #include "bayes_stereo/core/stereo_model.hpp"
 
+#include <c10/core/CPUAllocator.h>
 #include <dlfcn.h>
 #include <malloc.h>
 
 #include <filesystem>
 #include <fstream>
+#include <functional>
+#include <limits>
+#include <list>
 #include <mutex>
 #include <nlohmann/json.hpp>
 #include <opencv2/imgproc.hpp>
+#include <set>
 #include <sstream>
 
 #include "bayes_stereo/core/checkpoint.hpp"
@@ -72,6 +77,127 @@ void saveCheckpoint(const std::string& path, GcNet& net, const CheckpointMeta& m
   }
 }
 
+void checkCheckpointBounds(const ModelOptions& o) {
+  o.validate();
+  auto require = [](bool ok, const std::string& field, long long value, const std::string& why) {
+    if (!ok)
+      throw ConfigError("ModelOptions." + field + " = " + std::to_string(value) + ": " + why +
+                        " (checkpoint bound)");
+  };
+  // What a model of this project can use; each bound keeps one frame's memory and one load's
+  // time small (the paper preset is F=32, V=32, 8 blocks, D=192, 4 levels).
+  require(o.max_disparity <= kMaxCheckpointDisparity, "max_disparity", o.max_disparity,
+          "must be <= " + std::to_string(kMaxCheckpointDisparity));
+  require(o.features <= kMaxCheckpointFeatures, "features", o.features,
+          "must be <= " + std::to_string(kMaxCheckpointFeatures));
+  require(o.volume_features <= kMaxCheckpointVolumeFeatures, "volume_features", o.volume_features,
+          "must be <= " + std::to_string(kMaxCheckpointVolumeFeatures));
+  require(o.residual_blocks <= kMaxCheckpointResidualBlocks, "residual_blocks", o.residual_blocks,
+          "must be <= " + std::to_string(kMaxCheckpointResidualBlocks));
+}
+
+namespace {
+
+// The record `dotted` (e.g. "features.out.weight_mu") of the archive's module tree, or an
+// undefined IValue when it is absent or not a tensor. Reads nothing into our network, so a
+// record can never replace a parameter's shape (LibTorch's own Module::load does that).
+bool findRecord(torch::serialize::InputArchive& root, const std::string& dotted,
+                torch::Tensor& out) {
+  torch::serialize::InputArchive* cur = &root;
+  std::list<torch::serialize::InputArchive> chain;  // stable addresses
+  size_t start = 0;
+  while (true) {
+    const size_t dot = dotted.find('.', start);
+    const std::string part = dotted.substr(start, dot - start);
+    if (dot == std::string::npos) {
+      c10::IValue v;
+      if (!cur->try_read(part, v) || !v.isTensor()) return false;
+      out = v.toTensor();
+      return true;
+    }
+    chain.emplace_back();
+    if (!cur->try_read(part, chain.back())) return false;
+    cur = &chain.back();
+    start = dot + 1;
+  }
+}
+
+// Bytes the tensor's view reaches into its storage (0 for an empty tensor).
+int64_t bytesNeeded(const torch::Tensor& t) {
+  if (t.numel() == 0) return 0;
+  int64_t last = t.storage_offset();
+  for (int64_t d = 0; d < t.dim(); ++d) {
+    if (t.stride(d) < 0) return std::numeric_limits<int64_t>::max();
+    last += (t.size(d) - 1) * t.stride(d);
+  }
+  return (last + 1) * static_cast<int64_t>(t.element_size());
+}
+
+// Bytes actually allocated for a storage read from an archive. LibTorch sizes a loaded storage
+// by the element count in data.pkl, not by its data record: a record shorter than that count
+// says would be read past its end (issue 12: a 16-byte block read as 9216 bytes). The record is
+// read into one block from LibTorch's CPU allocator (posix_memalign), whose usable size glibc
+// knows (ASan reports the exact request). 0 for a null pointer (a zero-length record).
+size_t allocatedBytes(const void* data) {
+  static const bool malloc_backed = [] {
+    // The probe guards the assumption: LibTorch's CPU allocator hands out glibc blocks.
+    auto probe = c10::GetCPUAllocator()->allocate(1000);
+    return probe.get() != nullptr && malloc_usable_size(probe.get()) >= 1000;
+  }();
+  if (data == nullptr) return 0;
+  if (!malloc_backed) return std::numeric_limits<size_t>::max();  // cannot tell: other checks only
+  return malloc_usable_size(const_cast<void*>(data));
+}
+
+std::string shapeText(c10::IntArrayRef s) {
+  std::ostringstream o;
+  o << s;
+  return o.str();
+}
+
+// Checks one record against what the network needs and copies it in. Throws ModelLoadError
+// naming the record.
+void loadRecord(const std::string& path, const std::string& name, torch::Tensor& record,
+                torch::Tensor& target) {
+  auto fail = [&](const std::string& why) {
+    throw ModelLoadError("model file '" + path + "': record '" + name + "' " + why);
+  };
+  if (!record.defined()) fail("is undefined");
+  if (record.scalar_type() != target.scalar_type())
+    fail(std::string("has dtype ") + c10::toString(record.scalar_type()) + ", expected " +
+         c10::toString(target.scalar_type()));
+  if (record.sizes() != target.sizes())
+    fail("has shape " + shapeText(record.sizes()) + " but the architecture in the metadata needs " +
+         shapeText(target.sizes()));
+  if (record.layout() != torch::kStrided || !record.device().is_cpu())
+    fail("is not a dense CPU tensor");
+  if (record.numel() > 0) {
+    const auto storage_bytes = static_cast<int64_t>(record.storage().nbytes());
+    if (storage_bytes == 0 || record.storage().data() == nullptr)
+      fail("is empty (zero-length data) but declares shape " + shapeText(record.sizes()));
+    if (bytesNeeded(record) > storage_bytes)
+      fail("is truncated: " + std::to_string(storage_bytes) + " bytes of data for shape " +
+           shapeText(record.sizes()) + " (" + std::to_string(bytesNeeded(record)) + " needed)");
+    const size_t allocated = allocatedBytes(record.storage().data());
+    if (allocated < static_cast<size_t>(storage_bytes))
+      fail(allocated == 0
+               ? "is empty (zero-length data) but declares shape " + shapeText(record.sizes())
+               : "is truncated: its data record holds at most " + std::to_string(allocated) +
+                     " bytes, shape " + shapeText(record.sizes()) + " needs " +
+                     std::to_string(storage_bytes));
+  }
+  if (record.is_floating_point()) {
+    if (!torch::isfinite(record).all().item<bool>()) fail("holds non-finite values (NaN or inf)");
+    if (name.size() >= 12 && name.compare(name.size() - 12, 12, ".running_var") == 0 &&
+        record.numel() > 0 && record.min().item<double>() < 0.0)
+      fail("holds a negative variance");
+  }
+  torch::NoGradGuard ng;
+  target.copy_(record);
+}
+
+}  // namespace
+
 LoadedNetwork loadCheckpoint(const std::string& path, const std::optional<ModelOptions>& expected) {
   if (!std::filesystem::is_regular_file(path))
     throw ModelLoadError("model file '" + path + "' does not exist or is not a file");
@@ -95,6 +221,7 @@ LoadedNetwork loadCheckpoint(const std::string& path, const std::optional<ModelO
                            std::to_string(version) + ", this build reads " +
                            std::to_string(kFormatVersion));
     out.options = ModelOptions::fromJson(j.at("options").dump());
+    checkCheckpointBounds(out.options);
     out.meta.format_version = version;
     out.meta.name = j.at("name").get<std::string>();
     out.meta.random_weights = j.at("random_weights").get<bool>();
@@ -103,18 +230,54 @@ LoadedNetwork loadCheckpoint(const std::string& path, const std::optional<ModelO
   } catch (const ModelLoadError&) {
     throw;
   } catch (const std::exception& e) {
-    throw ModelLoadError("model file '" + path + "' has malformed metadata: " + e.what());
+    throw ModelLoadError("model file '" + path +
+                         "' has malformed metadata: " + firstLine(e.what()));
   }
   if (expected && *expected != out.options)
     throw ModelLoadError("model file '" + path + "' holds " + out.options.toJson() +
                          " but the caller asked for " + expected->toJson());
-  out.net = GcNet(out.options);
+  // The bounds above keep the network this builds small (tens of MB at most); every record is
+  // then checked against it before a value is used.
   try {
-    out.net->load(ar);
+    out.net = GcNet(out.options);
   } catch (const std::exception& e) {
-    throw ModelLoadError("model file '" + path +
-                         "' does not match its metadata: " + std::string(e.what()).substr(0, 300));
+    throw ModelLoadError("model file '" + path + "': cannot build the network its metadata " +
+                         "describes: " + firstLine(e.what()));
   }
+  std::set<std::string> wanted;
+  auto loadAll = [&](auto items) {
+    for (auto& item : items) {
+      torch::Tensor record;
+      wanted.insert(item.key());
+      if (!findRecord(ar, item.key(), record))
+        throw ModelLoadError("model file '" + path + "' has no record '" + item.key() +
+                             "', which the architecture in its metadata needs (" +
+                             out.options.toJson() + ")");
+      loadRecord(path, item.key(), record, item.value());
+    }
+  };
+  loadAll(out.net->named_parameters(/*recurse=*/true));
+  loadAll(out.net->named_buffers(/*recurse=*/true));
+  // Records the architecture does not have: the metadata describes a smaller network than the
+  // tensors (e.g. residual_blocks lowered), which would silently drop layers.
+  std::function<void(torch::serialize::InputArchive&, const std::string&)> walk =
+      [&](torch::serialize::InputArchive& a, const std::string& prefix) {
+        for (const auto& k : a.keys()) {
+          const std::string name = prefix.empty() ? k : prefix + "." + k;
+          if (prefix.empty() && k == kMetaKey) continue;
+          torch::serialize::InputArchive sub;
+          if (a.try_read(k, sub)) {
+            walk(sub, name);
+          } else if (!wanted.count(name)) {
+            c10::IValue v;
+            if (a.try_read(k, v) && v.isTensor())
+              throw ModelLoadError("model file '" + path + "' has a record '" + name +
+                                   "' that the architecture in its metadata does not have (" +
+                                   out.options.toJson() + ")");
+          }
+        }
+      };
+  walk(ar, "");
   out.net->eval();
   return out;
 }
@@ -144,15 +307,26 @@ LoadedNetwork randomNetwork(const std::string& spec) {
       if (eq == std::string::npos || !j.contains(kv.substr(0, eq)) || kv.substr(0, eq) == "variant")
         throw ConfigError("model spec '" + spec + "': bad override '" + kv + "'");
       const std::string key = kv.substr(0, eq), val = kv.substr(eq + 1);
-      if (key == "preset")
-        j[key] = val;
-      else if (j[key].is_number_integer())
-        j[key] = std::stoi(val);
-      else
-        j[key] = std::stod(val);
+      size_t used = 0;
+      try {
+        if (key == "preset") {
+          j[key] = val;
+          used = val.size();
+        } else if (j[key].is_number_integer()) {
+          j[key] = std::stoi(val, &used);
+        } else {
+          j[key] = std::stod(val, &used);
+        }
+      } catch (const std::exception&) {
+        used = 0;
+      }
+      if (val.empty() || used != val.size())
+        throw ConfigError("model spec '" + spec + "': override '" + kv + "' needs " +
+                          (j[key].is_number_integer() ? "an integer" : "a number"));
     }
     out.options = ModelOptions::fromJson(j.dump());
   }
+  checkCheckpointBounds(out.options);
   std::uint64_t seed = 0;
   if (parts.size() >= 4) {
     try {
@@ -206,7 +380,8 @@ StereoModel::~StereoModel() = default;
 
 std::shared_ptr<StereoModel> StereoModel::load(const std::string& spec,
                                                const std::optional<ModelOptions>& expected) {
-  configureCpuRuntime();
+  // No configureCpuRuntime() here: it changes the whole process (a nodelet manager shared with
+  // other nodelets included). The tools and bayes_stereo_node call it; the nodelet on opt-in.
   auto impl = std::make_unique<Impl>();
   if (spec.rfind("random:", 0) == 0) {
     impl->loaded = randomNetwork(spec);
@@ -253,6 +428,32 @@ void StereoModel::predict(std::uint64_t seed, cv::Mat& disparity, cv::Mat& varia
   } else {
     variance.setTo(0.0f);
   }
+}
+
+void warmUpModel(StereoModel& model) { warmUp(model, model.options(), model.meta().name); }
+
+void warmUp(SampleSource& source, const ModelOptions& o, const std::string& name) {
+  const int m = o.sizeMultiple();
+  // Wide enough for the whole disparity range, so every level of the cost volume is exercised.
+  const int width = std::max(2 * m, (o.max_disparity + m - 1) / m * m);
+  const int height = m;
+  cv::Mat left(height, width, CV_8UC3), right = cv::Mat::zeros(height, width, CV_8UC3);
+  cv::RNG rng(1);
+  rng.fill(left, cv::RNG::UNIFORM, 0, 255);
+  left(cv::Rect(2, 0, width - 2, height)).copyTo(right(cv::Rect(0, 0, width - 2, height)));
+  cv::Mat d, v;
+  try {
+    source.prepare(left, right);
+    source.predict(0, d, v);
+  } catch (const std::exception& e) {
+    throw ModelError("model '" + name + "' fails its warm-up forward (" + std::to_string(width) +
+                     "x" + std::to_string(height) + "): " + firstLine(e.what()));
+  }
+  if (d.type() != CV_32FC1 || v.type() != CV_32FC1 || d.size() != left.size() ||
+      v.size() != left.size() || !cv::checkRange(d) || !cv::checkRange(v))
+    throw ModelError("model '" + name +
+                     "' gives non-finite or mis-sized maps in its warm-up forward (" +
+                     std::to_string(width) + "x" + std::to_string(height) + ")");
 }
 
 }  // namespace bayes_stereo::core

@@ -29,4 +29,18 @@ class InputError : public Error {
   using Error::Error;
 };
 
+/// \brief The model failed on a valid input at run time (a forward threw, or returned maps of
+/// the wrong type or size): the network or its weights are at fault, not the frame.
+class ModelError : public Error {
+ public:
+  using Error::Error;
+};
+
+/// \brief The first line of `message`: LibTorch's errors append a 20-line C++ backtrace that
+/// users must not see (tools print one line; the node logs one line per dropped frame).
+inline std::string firstLine(const std::string& message) {
+  const auto nl = message.find_first_of("\r\n");
+  return nl == std::string::npos ? message : message.substr(0, nl);
+}
+
 }  // namespace bayes_stereo::core

@@ -48,8 +48,18 @@ class StereoModel : public SampleSource {
 };
 
 /// \brief Process-wide CPU runtime settings: allocator tuning against the per-forward page-fault
-/// storm, and a single OpenBLAS thread (its own pool busy-waits beside LibTorch's). Idempotent;
-/// StereoModel::load() and runTraining() call it. Returns true if it changed anything.
+/// storm, and a single OpenBLAS thread (its own pool busy-waits beside LibTorch's). Idempotent.
+/// Changes the whole process, so a library never calls it behind its host's back: the tools,
+/// runTraining() and bayes_stereo_node call it, the nodelet only on opt-in (DEVELOPERS.md).
+/// Returns true if it changed anything.
 bool configureCpuRuntime();
+
+/// \brief One forward of `model` on a small synthetic pair (the full disparity range wide);
+/// throws ModelError naming the model when it throws or gives non-finite or mis-sized maps.
+/// Calls prepare(): not while an estimator is using the model.
+void warmUpModel(StereoModel& model);
+/// \brief warmUpModel() for any SampleSource with the options `o` it was built with (sizes the
+/// pair); `name` labels the error.
+void warmUp(SampleSource& source, const ModelOptions& o, const std::string& name);
 
 }  // namespace bayes_stereo::core
