@@ -113,20 +113,30 @@ void StereoEstimator::workerLoop(int /*worker_index*/) {
     work_cv_.wait(lock,
                   [&] { return stop_ || (job_id_ != seen_job && next_sample_ < job_samples_); });
     if (stop_) return;
+    const std::uint64_t job = job_id_;
     const int index = next_sample_++;
     if (next_sample_ >= job_samples_) seen_job = job_id_;
     const std::uint64_t seed = sampleSeed(options_.seed, static_cast<std::uint64_t>(index));
+    ++in_flight_;
     lock.unlock();
-    Slot slot{index, {}, {}};
+    Slot slot{job, index, {}, {}};
     std::string error;
     try {
       source_->predict(seed, slot.disparity, slot.variance);
     } catch (const std::exception& e) {
-      error = e.what();
+      error = "sample " + std::to_string(index) + ": " + firstLine(e.what());
+    } catch (...) {
+      error = "sample " + std::to_string(index) + ": unknown exception";
     }
     lock.lock();
-    if (!error.empty() && worker_error_.empty()) worker_error_ = error;
-    finished_.push_back(std::move(slot));
+    --in_flight_;
+    if (!error.empty()) {
+      // Cancel the frame: no worker takes another of its samples.
+      if (worker_error_.empty()) worker_error_ = error;
+      if (job == job_id_) next_sample_ = job_samples_;
+    } else if (job == job_id_) {
+      finished_.push_back(std::move(slot));
+    }
     done_cv_.notify_all();
   }
 }
@@ -158,7 +168,13 @@ StereoEstimate StereoEstimator::estimate(const cv::Mat& left_in, const cv::Mat& 
     cv::resize(left_in, left, scaled, 0, 0, cv::INTER_AREA);
     cv::resize(right_in, right, scaled, 0, 0, cv::INTER_AREA);
   }
-  source_->prepare(left, right);
+  try {
+    source_->prepare(left, right);
+  } catch (const Error&) {
+    throw;
+  } catch (const std::exception& e) {
+    throw InputError("cannot prepare the pair: " + firstLine(e.what()));
+  }
 
   const int samples = source_->stochastic() ? opts.num_samples : 1;
   MonteCarloAccumulator acc;
@@ -172,21 +188,39 @@ StereoEstimate StereoEstimator::estimate(const cv::Mat& left_in, const cv::Mat& 
     work_cv_.notify_all();
     // Reduce in index order so the bits do not depend on which worker finished first; at most
     // W results wait here, so memory stays independent of T.
+    std::string reduce_error;
     for (int want = 0; want < samples; ++want) {
       std::vector<Slot>::iterator it;
       done_cv_.wait(lock, [&] {
+        if (!worker_error_.empty()) return true;
         it = std::find_if(finished_.begin(), finished_.end(),
-                          [&](const Slot& s) { return s.index == want; });
+                          [&](const Slot& s) { return s.index == want && s.job == job_id_; });
         return it != finished_.end();
       });
+      if (!worker_error_.empty()) break;
       Slot slot = std::move(*it);
       finished_.erase(it);
-      if (!worker_error_.empty()) continue;  // drain every sample of this job, then report
       lock.unlock();
-      acc.add(slot.disparity, slot.variance);
+      try {
+        acc.add(slot.disparity, slot.variance);
+      } catch (const std::exception& e) {
+        reduce_error =
+            "sample " + std::to_string(want) + " cannot be reduced: " + firstLine(e.what());
+      }
       lock.lock();
+      if (!reduce_error.empty()) break;
     }
-    if (!worker_error_.empty()) throw InputError("prediction failed: " + worker_error_);
+    if (!worker_error_.empty() || !reduce_error.empty()) {
+      // Cancel what is left of this frame and wait for the samples in flight (they read the
+      // prepared pair, which the next frame's prepare() replaces), so nothing of this frame
+      // reaches the next one.
+      next_sample_ = job_samples_;
+      done_cv_.wait(lock, [&] { return in_flight_ == 0; });
+      finished_.clear();
+      const std::string what = !worker_error_.empty() ? worker_error_ : reduce_error;
+      worker_error_.clear();
+      throw ModelError("the model failed on a valid input (" + what + "); frame dropped");
+    }
   }
   StereoEstimate out;
   acc.finish(out);

@@ -93,9 +93,10 @@ TEST(Estimator, RejectsBadInputsWithClearErrors) {
     EXPECT_NE(std::string(e.what()).find("4x3 vs 5x3"), std::string::npos) << e.what();
   }
   EXPECT_THROW(est.estimate(cv::Mat(3, 3, CV_32FC1), cv::Mat(3, 3, CV_32FC1)), InputError);
-  // A failing sample is reported, and the estimator keeps working afterwards.
+  // A failing sample is reported (as the model's failure: issue 12), and the estimator keeps
+  // working afterwards.
   est.setNumSamples(2);  // the stub knows only sample 0
-  EXPECT_THROW(est.estimate(grey(3, 3), grey(3, 3)), InputError);
+  EXPECT_THROW(est.estimate(grey(3, 3), grey(3, 3)), ModelError);
   est.setNumSamples(1);
   EXPECT_NO_THROW(est.estimate(grey(3, 3), grey(3, 3)));
   EXPECT_THROW(est.setNumSamples(0), ConfigError);

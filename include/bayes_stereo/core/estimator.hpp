@@ -68,7 +68,9 @@ class StereoEstimator {
   StereoEstimator& operator=(const StereoEstimator&) = delete;
 
   /// Estimates disparity and uncertainty of a rectified pair (CV_8UC1, CV_8UC3 BGR or CV_8UC4
-  /// BGRA, same size, non-empty). Throws InputError naming the problem.
+  /// BGRA, same size, non-empty). Throws InputError naming the problem when the pair is bad, and
+  /// ModelError when a sample (or its reduction) fails on a valid pair: the frame's remaining
+  /// samples are then cancelled and the samples in flight awaited, so the next call starts clean.
   StereoEstimate estimate(const cv::Mat& left, const cv::Mat& right);
   /// Changes T from the next frame on (>= 1, else ConfigError).
   void setNumSamples(int num_samples);
@@ -87,13 +89,15 @@ class StereoEstimator {
   std::uint64_t job_id_ = 0;
   int job_samples_ = 0;
   int next_sample_ = 0;
+  int in_flight_ = 0;  // samples being predicted now
   bool stop_ = false;
   struct Slot {
+    std::uint64_t job;
     int index;
     cv::Mat disparity, variance;
   };
   std::vector<Slot> finished_;  // out-of-order results waiting for the reducer
-  std::string worker_error_;
+  std::string worker_error_;    // first failure of the current job ("" = none)
 };
 
 }  // namespace bayes_stereo::core
