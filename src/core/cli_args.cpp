@@ -1,5 +1,10 @@
 #include "bayes_stereo/core/cli_args.hpp"
 
+#include <unistd.h>
+
+#include <cmath>
+#include <filesystem>
+#include <fstream>
 #include <sstream>
 
 #include "bayes_stereo/core/error.hpp"
@@ -94,6 +99,76 @@ std::vector<int> CliArgs::integers(const std::string& flag,
     out.push_back(v);
   }
   return out;
+}
+
+namespace {
+std::string num(double v) {
+  std::ostringstream o;
+  o << v;
+  return o.str();
+}
+}  // namespace
+
+long long CliArgs::integer(const std::string& flag, long long fallback, long long lo,
+                           long long hi) const {
+  const long long v = integer(flag, fallback);
+  if (v < lo || v > hi)
+    throw ConfigError(flag + " " + (values_.count(flag) ? str(flag) : std::to_string(v)) +
+                      ": must be an integer in [" + std::to_string(lo) + ", " + std::to_string(hi) +
+                      "]");
+  return v;
+}
+
+double CliArgs::real(const std::string& flag, double fallback, double lo, double hi) const {
+  const double v = real(flag, fallback);
+  if (!std::isfinite(v) || v < lo || v > hi)
+    throw ConfigError(flag + " " + (values_.count(flag) ? str(flag) : num(v)) +
+                      ": must be a number in [" + num(lo) + ", " + num(hi) + "]");
+  return v;
+}
+
+std::vector<int> CliArgs::integers(const std::string& flag, const std::vector<int>& fallback,
+                                   int lo, int hi) const {
+  const std::vector<int> v = integers(flag, fallback);
+  if (v.empty()) throw ConfigError(flag + " \"" + str(flag, "") + "\": needs at least one value");
+  for (int x : v)
+    if (x < lo || x > hi)
+      throw ConfigError(flag + " " + str(flag, "") + ": " + std::to_string(x) + " is not in [" +
+                        std::to_string(lo) + ", " + std::to_string(hi) + "]");
+  return v;
+}
+
+void ensureWritableDir(const std::string& flag, const std::string& dir) {
+  namespace fs = std::filesystem;
+  if (dir.empty()) throw InputError(flag + " is empty");
+  std::error_code ec;
+  fs::create_directories(dir, ec);
+  if (!fs::is_directory(dir))
+    throw InputError(flag + " '" + dir + "' is not a folder and cannot be created" +
+                     (ec ? ": " + ec.message() : std::string()));
+  const fs::path probe = fs::path(dir) / (".bayes_stereo_write_probe_" + std::to_string(getpid()));
+  {
+    std::ofstream out(probe);
+    out << "probe\n";
+    out.flush();
+    if (!out) {
+      fs::remove(probe, ec);
+      throw InputError(flag + " '" + dir + "' is not writable");
+    }
+  }
+  fs::remove(probe, ec);
+}
+
+void ensureWritableFile(const std::string& flag, const std::string& file) {
+  namespace fs = std::filesystem;
+  if (file.empty()) throw InputError(flag + " is empty");
+  const fs::path p(file);
+  if (fs::is_directory(p)) throw InputError(flag + " '" + file + "' is a folder, not a file");
+  const fs::path parent = p.has_parent_path() ? p.parent_path() : fs::path(".");
+  if (!fs::is_directory(parent))
+    throw InputError(flag + " '" + file + "': folder '" + parent.string() + "' does not exist");
+  if (access(parent.c_str(), W_OK) != 0 || (fs::exists(p) && access(p.c_str(), W_OK) != 0))
+    throw InputError(flag + " '" + file + "' is not writable");
 }
 
 }  // namespace bayes_stereo::core

@@ -9,39 +9,35 @@
 #include <string>
 #include <vector>
 
+#include "bayes_stereo/core/cli_args.hpp"
+#include "bayes_stereo/core/error.hpp"
 #include "bayes_stereo/core/estimator.hpp"
 #include "bayes_stereo/core/stereo_model.hpp"
 #include "synthetic_sequence.hpp"
 
 int main(int argc, char** argv) {
-  std::string model = "random:probabilistic:fast";
+  namespace core = bayes_stereo::core;
+  std::string model;
   int w = 320, h = 240, frames = 20, warmup = 2;
-  bayes_stereo::core::SamplerOptions so;
+  core::SamplerOptions so;
   try {
-    for (int i = 1; i < argc; ++i) {
-      const std::string k = argv[i];
-      if (i + 1 >= argc) throw std::runtime_error(k + " needs a value");
-      const std::string v = argv[++i];
-      if (k == "--model") {
-        model = v;
-      } else if (k == "--size") {
-        char x;
-        std::istringstream in(v);
-        in >> w >> x >> h;
-      } else if (k == "--samples") {
-        so.num_samples = std::stoi(v);
-      } else if (k == "--workers") {
-        so.num_workers = std::stoi(v);
-      } else if (k == "--threads") {
-        so.threads_per_worker = std::stoi(v);
-      } else if (k == "--frames") {
-        frames = std::stoi(v);
-      } else if (k == "--warmup") {
-        warmup = std::stoi(v);
-      } else {
-        throw std::runtime_error("unknown argument " + k);
-      }
-    }
+    core::CliArgs a(
+        argc, argv,
+        {"--model", "--size", "--samples", "--workers", "--threads", "--frames", "--warmup"}, {});
+    // Every flag is bounded before use (--frames 0 once indexed an empty vector).
+    model = a.str("--model", "random:probabilistic:fast");
+    const std::string size = a.str("--size", "320x240");
+    char x = 0;
+    std::istringstream in(size);
+    if (!(in >> w >> x >> h) || x != 'x' || !(in >> std::ws).eof() || w < 16 || h < 16 ||
+        w > 4096 || h > 4096)
+      throw core::ConfigError("--size " + size + ": expected WxH with 16 <= W, H <= 4096");
+    so.num_samples = static_cast<int>(a.integer("--samples", so.num_samples, 1, 1000));
+    so.num_workers = static_cast<int>(a.integer("--workers", so.num_workers, 1, 64));
+    so.threads_per_worker = static_cast<int>(a.integer("--threads", so.threads_per_worker, 1, 64));
+    frames = static_cast<int>(a.integer("--frames", frames, 1, 100000));
+    warmup = static_cast<int>(a.integer("--warmup", warmup, 0, 1000));
+    core::configureCpuRuntime();
     auto m = bayes_stereo::core::StereoModel::load(model);
     bayes_stereo::core::StereoEstimator est(m, so);
     const bayes_stereo::SyntheticSequence seq(w, h);
@@ -60,8 +56,11 @@ int main(int argc, char** argv) {
               << " W=" << so.num_workers << "x" << so.threads_per_worker << " ms/frame mean "
               << mean << " median " << sorted[sorted.size() / 2] << " min " << sorted.front()
               << " (" << ms.size() << " frames) => " << 1000.0 / mean << " Hz\n";
+  } catch (const core::Error& e) {
+    std::cerr << "bench_core: " << core::firstLine(e.what()) << "\n";
+    return 2;
   } catch (const std::exception& e) {
-    std::cerr << "bench_core: error: " << e.what() << "\n";
+    std::cerr << "bench_core: error: " << core::firstLine(e.what()) << "\n";
     return 1;
   }
   return 0;

@@ -86,9 +86,18 @@ int main(int argc, char** argv) {
       out_dir = v;
     else if (k == "--ns")
       ns = v;
-    else if (k == "--panels")
-      panels = std::stoi(v);
-    else if (k == "--note")
+    else if (k == "--panels") {
+      size_t used = 0;
+      try {
+        panels = std::stoi(v, &used);
+      } catch (const std::exception&) {
+        used = 0;
+      }
+      if (v.empty() || used != v.size() || panels < 0 || panels > 1000) {
+        std::cerr << "demo_report: --panels " << v << ": must be an integer in [0, 1000]\n";
+        return 2;
+      }
+    } else if (k == "--note")
       note = v;
     else if (k == "--counters")
       counters_text = v;

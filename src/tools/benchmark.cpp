@@ -21,6 +21,7 @@
 #include "bayes_stereo/core/cli_args.hpp"
 #include "bayes_stereo/core/error.hpp"
 #include "bayes_stereo/core/estimator.hpp"
+#include "bayes_stereo/core/memory_budget.hpp"
 #include "bayes_stereo/core/stereo_model.hpp"
 #include "bayes_stereo/core/trainer.hpp"
 
@@ -78,8 +79,10 @@ cv::Size parseSize(const std::string& s) {
   int w = 0, h = 0;
   char x = 0;
   std::istringstream in(s);
-  if (!(in >> w >> x >> h) || x != 'x' || w < 16 || h < 16)
-    throw ConfigError("size '" + s + "': expected WxH, e.g. 320x240");
+  if (!(in >> w >> x >> h) || x != 'x' || !(in >> std::ws).eof() || w < 16 || h < 16 || w > 4096 ||
+      h > 4096)
+    throw ConfigError("--sizes: size '" + s +
+                      "': expected WxH with 16 <= W, H <= 4096, e.g. 320x240");
   return {w, h};
 }
 
@@ -103,7 +106,8 @@ void usage() {
   std::cout
       << "benchmark [--model M] [--sizes 256x128,320x240,640x480] [--samples 1,8,50]\n"
          "          [--workers 1,2] [--threads-per-worker N] [--repeats 3]\n"
-         "          [--train-steps N] [--no-rss] [--write docs/benchmarks.md]\n"
+         "          [--train-steps N] [--no-rss] [--write docs/benchmarks.md] [--memory-budget-gb "
+         "8]\n"
          "  M: checkpoint path or random:<variant>:<preset> (default random:probabilistic:fast)\n";
 }
 
@@ -152,21 +156,33 @@ int main(int argc, char** argv) {
     }
     CliArgs args(argc, argv,
                  {"--model", "--sizes", "--samples", "--workers", "--threads-per-worker",
-                  "--repeats", "--train-steps", "--write"},
+                  "--repeats", "--train-steps", "--write", "--memory-budget-gb"},
                  {"--no-rss", "--rss-probe"});
     const std::string model_spec = args.str("--model", "random:probabilistic:fast");
     const int cores = std::max(1u, std::thread::hardware_concurrency());
+    // Every flag is bounded before any arithmetic on it (--workers 0 once divided by zero,
+    // --repeats 0 read an empty vector, --sizes "" indexed an empty one).
     std::vector<cv::Size> sizes;
     for (const auto& s : split(args.str("--sizes", "256x128,320x240,640x480")))
       sizes.push_back(parseSize(s));
-    const auto samples = args.integers("--samples", {1, 8, 50});
-    const auto workers = args.integers("--workers", {1, 2});
-    const int tpw_flag = static_cast<int>(args.integer("--threads-per-worker", 0));
-    const int repeats = static_cast<int>(args.integer("--repeats", 3));
+    if (sizes.empty())
+      throw ConfigError("--sizes \"" + args.str("--sizes", "") + "\": needs at least one WxH");
+    const auto samples = args.integers("--samples", {1, 8, 50}, 1, 1000);
+    const auto workers = args.integers("--workers", {1, 2}, 1, 64);
+    const int tpw_flag = static_cast<int>(args.integer("--threads-per-worker", 0, 0, 64));
+    const int repeats = static_cast<int>(args.integer("--repeats", 3, 1, 1000));
+    const int train_steps = static_cast<int>(args.integer("--train-steps", 0, 0, 100000));
+    const double budget = args.real("--memory-budget-gb", 8.0, 0.1, 1e4) * 1e9;
+    if (args.has("--write")) ensureWritableFile("--write", args.str("--write"));
+    configureCpuRuntime();
     if (args.has("--rss-probe"))
       return rssProbe(model_spec, sizes.at(0), samples.at(0), workers.at(0), std::max(1, tpw_flag));
 
     auto model = StereoModel::load(model_spec);
+    for (const auto& size : sizes)
+      checkInputSize(model->options(), size, 1.0, *std::max_element(workers.begin(), workers.end()),
+                     budget,
+                     "--sizes " + std::to_string(size.width) + "x" + std::to_string(size.height));
     const auto& opt = model->options();
     std::ostringstream md;
     utsname un{};
@@ -231,7 +247,6 @@ int main(int argc, char** argv) {
       }
     }
 
-    const int train_steps = static_cast<int>(args.integer("--train-steps", 0));
     if (train_steps > 0) {
       at::set_num_threads(cores);
       torch::manual_seed(0);
@@ -273,11 +288,17 @@ int main(int argc, char** argv) {
       std::cout << "\n" << md.str();
     }
     return 0;
-  } catch (const ConfigError& e) {
-    std::cerr << "benchmark: " << e.what() << "\n";
+  } catch (const Error& e) {  // ConfigError, InputError, ModelLoadError, ModelError
+    std::cerr << "benchmark: " << firstLine(e.what()) << "\n";
     return 2;
-  } catch (const Error& e) {
-    std::cerr << "benchmark: " << e.what() << "\n";
+  } catch (const cv::Exception& e) {
+    std::cerr << "benchmark: OpenCV: " << firstLine(e.what()) << "\n";
     return 2;
+  } catch (const std::bad_alloc&) {
+    std::cerr << "benchmark: out of memory (fewer or smaller --sizes, fewer --workers)\n";
+    return 2;
+  } catch (const std::exception& e) {
+    std::cerr << "benchmark: unexpected error: " << firstLine(e.what()) << "\n";
+    return 1;
   }
 }

@@ -6,6 +6,7 @@
 #include <filesystem>
 #include <fstream>
 #include <iostream>
+#include <limits>
 #include <nlohmann/json.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <sstream>
@@ -16,6 +17,7 @@
 #include "bayes_stereo/core/dataset.hpp"
 #include "bayes_stereo/core/error.hpp"
 #include "bayes_stereo/core/estimator.hpp"
+#include "bayes_stereo/core/memory_budget.hpp"
 #include "bayes_stereo/core/metrics.hpp"
 #include "bayes_stereo/core/plots.hpp"
 #include "bayes_stereo/core/stereo_model.hpp"
@@ -30,6 +32,7 @@ void usage() {
          "         [--samples 8] [--scale S] [--max-disparity D] [--seed 0] [--limit N]\n"
          "         [--panels 4] [--panel-width 900] [--steps 100] [--workers W] "
          "[--threads-per-worker N]\n"
+         "         [--memory-budget-gb 8]\n"
          "         [--convergence] [--convergence-samples 1,2,4,8,16] [--convergence-repeats 3]\n"
          "  KIND: middlebury2014 middlebury2001 kitti2012 kitti2015 sceneflow synthetic\n"
          "  M: a checkpoint (*.pt) or random:<variant>:<preset> (untrained weights)\n"
@@ -165,37 +168,32 @@ int main(int argc, char** argv) {
     CliArgs a(argc, argv,
               {"--dataset", "--root", "--model", "--samples", "--scale", "--max-disparity", "--out",
                "--seed", "--limit", "--panels", "--panel-width", "--steps", "--workers",
-               "--threads-per-worker", "--convergence-samples", "--convergence-repeats"},
+               "--threads-per-worker", "--convergence-samples", "--convergence-repeats",
+               "--memory-budget-gb"},
               {"--convergence"});
     const std::string kind = a.str("--dataset"), root = a.str("--root"), out_dir = a.str("--out");
     const std::vector<std::string> specs = a.all("--model");
     if (specs.empty()) throw ConfigError("--model is required (one or more)");
     const int cores = std::max(1u, std::thread::hardware_concurrency());
+    // Every flag is bounded before any arithmetic on it (--workers 0 once divided by zero).
     SamplerOptions so;
-    so.num_samples = static_cast<int>(a.integer("--samples", 8));
-    so.seed = static_cast<std::uint64_t>(a.integer("--seed", 0));
-    so.num_workers = static_cast<int>(a.integer("--workers", std::min(2, cores)));
-    so.threads_per_worker =
-        static_cast<int>(a.integer("--threads-per-worker", std::max(1, cores / so.num_workers)));
-    so.input_scale = a.real("--scale", defaultScale(kind));
+    so.num_samples = static_cast<int>(a.integer("--samples", 8, 1, 10000));
+    so.seed = static_cast<std::uint64_t>(
+        a.integer("--seed", 0, 0, std::numeric_limits<long long>::max()));
+    so.num_workers = static_cast<int>(a.integer("--workers", std::min(2, cores), 1, 64));
+    so.threads_per_worker = static_cast<int>(
+        a.integer("--threads-per-worker", std::max(1, cores / so.num_workers), 1, 64));
+    so.input_scale = a.real("--scale", defaultScale(kind), 0.05, 1.0);
     so.validate();
-    const long long limit = a.integer("--limit", 0);
-    const long long panels = a.integer("--panels", 4);
-    const int steps = static_cast<int>(a.integer("--steps", 100));
-    const int panel_width = static_cast<int>(a.integer("--panel-width", 900));
-    if (panel_width < 200)
-      throw ConfigError("--panel-width must be >= 200 px, got " + std::to_string(panel_width));
-    if (limit < 0)
-      throw ConfigError("--limit must be >= 0 (0 = all pairs), got " + std::to_string(limit));
-    if (panels < 0) throw ConfigError("--panels must be >= 0, got " + std::to_string(panels));
-    if (steps < 1) throw ConfigError("--steps must be >= 1, got " + std::to_string(steps));
+    const long long limit = a.integer("--limit", 0, 0, 100'000'000);  // 0 = all pairs
+    const long long panels = a.integer("--panels", 4, 0, 1000);
+    const int steps = static_cast<int>(a.integer("--steps", 100, 1, 10000));
+    const int panel_width = static_cast<int>(a.integer("--panel-width", 900, 200, 8000));
+    const double budget = a.real("--memory-budget-gb", 8.0, 0.1, 1e4) * 1e9;
     const bool convergence = a.has("--convergence");
-    const std::vector<int> conv_t = a.integers("--convergence-samples", {1, 2, 4, 8, 16});
-    const int conv_repeats = static_cast<int>(a.integer("--convergence-repeats", 3));
-    for (int t : conv_t)
-      if (t < 1) throw ConfigError("--convergence-samples must be >= 1, got " + std::to_string(t));
-    if (conv_repeats < 2)
-      throw ConfigError("--convergence-repeats must be >= 2, got " + std::to_string(conv_repeats));
+    const std::vector<int> conv_t = a.integers("--convergence-samples", {1, 2, 4, 8, 16}, 1, 1000);
+    const int conv_repeats = static_cast<int>(a.integer("--convergence-repeats", 3, 2, 100));
+    ensureWritableDir("--out", out_dir);  // before the work, not after it
 
     const auto dataset = openDataset(kind, root);
     std::vector<ModelRun> runs;
@@ -203,6 +201,7 @@ int main(int argc, char** argv) {
     for (const auto& spec : specs) {
       ModelRun r;
       r.spec = spec;
+      configureCpuRuntime();
       r.model = StereoModel::load(spec);
       r.label = modelLabel(spec);
       for (const auto& o : runs)
@@ -211,9 +210,7 @@ int main(int argc, char** argv) {
       min_range = std::min(min_range, r.model->options().max_disparity);
       runs.push_back(std::move(r));
     }
-    const double max_disp = a.real("--max-disparity", min_range / so.input_scale);
-    if (!(max_disp > 0))
-      throw ConfigError("--max-disparity must be > 0 px, got " + std::to_string(max_disp));
+    const double max_disp = a.real("--max-disparity", min_range / so.input_scale, 1e-3, 1e5);
     SgbmOptions sgbm_opt;
     sgbm_opt.num_disparities = (min_range + 15) / 16 * 16;
     sgbm_opt.scale = so.input_scale;
@@ -231,6 +228,9 @@ int main(int argc, char** argv) {
     cv::Mat conv_mask;
     for (size_t i = 0; i < n; ++i) {
       DatasetSample s = dataset->load(i);
+      for (const auto& r : runs)
+        checkInputSize(r.model->options(), s.left.size(), so.input_scale, so.num_workers, budget,
+                       "pair '" + s.name + "'");
       cv::Mat mask = s.valid.clone();
       if (!s.nonoccluded.empty()) {
         mask &= s.nonoccluded;
@@ -264,6 +264,11 @@ int main(int argc, char** argv) {
       std::cerr << "evaluate: " << (i + 1) << "/" << n << " " << s.name << "\n";
     }
 
+    if (n > 0 && range_pixels == 0)
+      throw InputError(kind + " '" + root + "': no ground-truth pixel to evaluate in " +
+                       std::to_string(n) + " pair(s) (" + std::to_string(gt_pixels) +
+                       " valid GT pixels, none finite and in (0, " + f2(max_disp, 1) +
+                       ") px): check the GT files and --max-disparity");
     // Tables and uncertainty quality.
     const ErrorStats sd = sgbm_dense.stats(), sv = sgbm_valid.stats();
     const double sgbm_density = sv.density();
@@ -460,17 +465,17 @@ int main(int argc, char** argv) {
       std::cout << "; " << r.label << " >3 px " << f2(r.acc.stats().bad3) << "%";
     std::cout << " -> " << out_dir << "\n";
     return 0;
-  } catch (const ConfigError& e) {
-    std::cerr << "evaluate: " << e.what() << "\n";
+  } catch (const Error& e) {  // ConfigError, InputError, ModelLoadError, ModelError
+    std::cerr << "evaluate: " << firstLine(e.what()) << "\n";
     return 2;
-  } catch (const InputError& e) {
-    std::cerr << "evaluate: " << e.what() << "\n";
+  } catch (const cv::Exception& e) {  // OpenCV on a file it could not handle
+    std::cerr << "evaluate: OpenCV: " << firstLine(e.what()) << "\n";
     return 2;
-  } catch (const ModelLoadError& e) {
-    std::cerr << "evaluate: " << e.what() << "\n";
+  } catch (const std::bad_alloc&) {
+    std::cerr << "evaluate: out of memory (lower --scale or --workers)\n";
     return 2;
   } catch (const std::exception& e) {
-    std::cerr << "evaluate: unexpected error: " << e.what() << "\n";
+    std::cerr << "evaluate: unexpected error: " << firstLine(e.what()) << "\n";
     return 1;
   }
 }

@@ -3,6 +3,7 @@
 #include <filesystem>
 #include <fstream>
 #include <iostream>
+#include <limits>
 #include <nlohmann/json.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <thread>
@@ -11,6 +12,7 @@
 #include "bayes_stereo/core/colormap.hpp"
 #include "bayes_stereo/core/error.hpp"
 #include "bayes_stereo/core/estimator.hpp"
+#include "bayes_stereo/core/memory_budget.hpp"
 #include "bayes_stereo/core/pfm_io.hpp"
 #include "bayes_stereo/core/stereo_model.hpp"
 
@@ -18,10 +20,15 @@ using namespace bayes_stereo::core;
 namespace fs = std::filesystem;
 
 namespace {
+constexpr long long kMaxSamples = 10000;
+constexpr double kMinScale = 0.05;
+constexpr double kDefaultBudgetGb = 8.0;
+
 void usage() {
   std::cout
       << "infer --left L --right R --model M --out DIR [--samples 8] [--seed 0]\n"
-         "      [--workers 2] [--threads-per-worker N] [--scale 1.0]\n"
+         "      [--workers 2] [--threads-per-worker N] [--scale 1.0] [--memory-budget-gb 8]\n"
+         "      [--gt GT.pfm|GT.png [--gt-scale 1]]\n"
          "  M: a checkpoint (models/*.pt) or random:<variant>:<preset> (untrained weights)\n"
          "  writes disparity.pfm, aleatoric_variance.pfm, epistemic_variance.pfm,\n"
          "  variance.pfm, disparity.png, aleatoric_std.png, epistemic_std.png, summary.json\n";
@@ -34,6 +41,35 @@ cv::Mat readImage(const std::string& path, const char* which) {
   if (img.empty())
     throw InputError(std::string(which) + " image '" + path + "' cannot be read as an image");
   return img;
+}
+
+// Ground truth (px after dividing by `gt_scale`): one channel, the left image's size, with at
+// least one valid (finite, > 0) pixel. Checked before the inference.
+cv::Mat readGt(const std::string& path, cv::Size size, double gt_scale, std::string& path_out) {
+  path_out = path;
+  if (!fs::is_regular_file(path)) throw InputError("ground truth '" + path + "' does not exist");
+  cv::Mat gt = path.size() > 4 && path.substr(path.size() - 4) == ".pfm"
+                   ? readPfm(path)
+                   : cv::imread(path, cv::IMREAD_UNCHANGED);
+  if (gt.empty()) throw InputError("ground truth '" + path + "' cannot be read");
+  if (gt.channels() != 1)
+    throw InputError("ground truth '" + path + "' has " + std::to_string(gt.channels()) +
+                     " channels; expected a single-channel disparity map");
+  if (gt.size() != size)
+    throw InputError("ground truth '" + path + "' is " + std::to_string(gt.cols) + "x" +
+                     std::to_string(gt.rows) + ", not the size of the left image (" +
+                     std::to_string(size.width) + "x" + std::to_string(size.height) + ")");
+  gt.convertTo(gt, CV_32F, 1.0 / gt_scale);
+  int valid = 0;
+  for (int y = 0; y < gt.rows; ++y)
+    for (int x = 0; x < gt.cols; ++x) {
+      const float g = gt.at<float>(y, x);
+      valid += std::isfinite(g) && g > 0.0f;
+    }
+  if (valid == 0)
+    throw InputError("ground truth '" + path +
+                     "' has no valid pixel (every value is non-finite or <= 0)");
+  return gt;
 }
 
 cv::Mat sqrtOf(const cv::Mat& v) {
@@ -49,28 +85,40 @@ int main(int argc, char** argv) {
     return 0;
   }
   try {
-    CliArgs a(argc, argv,
-              {"--left", "--right", "--model", "--samples", "--seed", "--workers",
-               "--threads-per-worker", "--scale", "--out", "--gt", "--gt-scale"},
-              {});
+    CliArgs a(
+        argc, argv,
+        {"--left", "--right", "--model", "--samples", "--seed", "--workers", "--threads-per-worker",
+         "--scale", "--out", "--gt", "--gt-scale", "--memory-budget-gb"},
+        {});
     const std::string left_path = a.str("--left"), right_path = a.str("--right");
     const std::string model_spec = a.str("--model"), out_dir = a.str("--out");
     const int cores = std::max(1u, std::thread::hardware_concurrency());
+    // Every flag is bounded before any arithmetic on it (--workers 0 once divided by zero).
     SamplerOptions so;
-    so.num_samples = static_cast<int>(a.integer("--samples", 8));
-    so.seed = static_cast<std::uint64_t>(a.integer("--seed", 0));
-    so.num_workers = static_cast<int>(a.integer("--workers", std::min(2, cores)));
-    so.threads_per_worker =
-        static_cast<int>(a.integer("--threads-per-worker", std::max(1, cores / so.num_workers)));
-    so.input_scale = a.real("--scale", 1.0);
+    so.num_samples = static_cast<int>(a.integer("--samples", 8, 1, kMaxSamples));
+    so.seed = static_cast<std::uint64_t>(
+        a.integer("--seed", 0, 0, std::numeric_limits<long long>::max()));
+    so.num_workers = static_cast<int>(a.integer("--workers", std::min(2, cores), 1, 64));
+    so.threads_per_worker = static_cast<int>(
+        a.integer("--threads-per-worker", std::max(1, cores / so.num_workers), 1, 64));
+    so.input_scale = a.real("--scale", 1.0, kMinScale, 1.0);
     so.validate();
+    const double gt_scale = a.real("--gt-scale", 1.0, 1e-6, 1e6);
+    const double budget = a.real("--memory-budget-gb", kDefaultBudgetGb, 0.1, 1e4) * 1e9;
+    ensureWritableDir("--out", out_dir);  // before the work, not after it
     const cv::Mat left = readImage(left_path, "left"), right = readImage(right_path, "right");
     if (left.size() != right.size())
       throw InputError("left image '" + left_path + "' is " + std::to_string(left.cols) + "x" +
                        std::to_string(left.rows) + " but right image '" + right_path + "' is " +
                        std::to_string(right.cols) + "x" + std::to_string(right.rows));
+    cv::Mat gt;
+    std::string gt_path;
+    if (a.has("--gt")) gt = readGt(a.str("--gt"), left.size(), gt_scale, gt_path);
 
+    configureCpuRuntime();
     auto model = StereoModel::load(model_spec);
+    checkInputSize(model->options(), left.size(), so.input_scale, so.num_workers, budget,
+                   "left image '" + left_path + "'");
     StereoEstimator est(model, so);
     const StereoEstimate r = est.estimate(left, right);
 
@@ -113,16 +161,8 @@ int main(int argc, char** argv) {
     j["mean_disparity_px"] = cv::mean(r.disparity)[0];
     j["mean_sigma_aleatoric_px"] = cv::mean(sa)[0];
     j["mean_sigma_epistemic_px"] = cv::mean(se)[0];
-    if (a.has("--gt")) {
+    if (!gt.empty()) {
       // Error against ground truth (px at the input resolution), over pixels with GT.
-      const std::string gt_path = a.str("--gt");
-      cv::Mat gt = gt_path.size() > 4 && gt_path.substr(gt_path.size() - 4) == ".pfm"
-                       ? readPfm(gt_path)
-                       : cv::imread(gt_path, cv::IMREAD_UNCHANGED);
-      if (gt.empty()) throw InputError("ground truth '" + gt_path + "' cannot be read");
-      if (gt.size() != left.size())
-        throw InputError("ground truth '" + gt_path + "' is not the size of the left image");
-      gt.convertTo(gt, CV_32F, 1.0 / a.real("--gt-scale", 1.0));
       double abs_sum = 0, n = 0, bad1 = 0, bad3 = 0;
       for (int y = 0; y < gt.rows; ++y)
         for (int x = 0; x < gt.cols; ++x) {
@@ -135,6 +175,7 @@ int main(int argc, char** argv) {
           ++n;
         }
       j["gt"] = gt_path;
+      j["gt_scale"] = gt_scale;
       j["gt_pixels"] = n;
       j["mae_px"] = n > 0 ? abs_sum / n : 0.0;
       j["bad1_percent"] = n > 0 ? 100.0 * bad1 / n : 0.0;
@@ -152,11 +193,17 @@ int main(int argc, char** argv) {
                 << j["mae_px"].get<double>() << " px, >1 px " << j["bad1_percent"].get<double>()
                 << "%, >3 px " << j["bad3_percent"].get<double>() << "%\n";
     return 0;
-  } catch (const Error& e) {  // ConfigError, InputError, ModelLoadError: the user's input
-    std::cerr << "infer: " << e.what() << "\n";
+  } catch (const Error& e) {  // ConfigError, InputError, ModelLoadError, ModelError
+    std::cerr << "infer: " << firstLine(e.what()) << "\n";
+    return 2;
+  } catch (const cv::Exception& e) {  // OpenCV on a file it could not handle
+    std::cerr << "infer: OpenCV: " << firstLine(e.what()) << "\n";
+    return 2;
+  } catch (const std::bad_alloc&) {
+    std::cerr << "infer: out of memory (lower --scale or --workers)\n";
     return 2;
   } catch (const std::exception& e) {
-    std::cerr << "infer: unexpected error: " << e.what() << "\n";
+    std::cerr << "infer: unexpected error: " << firstLine(e.what()) << "\n";
     return 1;
   }
 }

@@ -28,9 +28,26 @@ class CliArgs {
   /// Comma-separated integers ("1,8,50").
   std::vector<int> integers(const std::string& flag, const std::vector<int>& fallback) const;
 
+  /// As integer(), and the value must lie in [lo, hi] (else ConfigError naming flag, value and
+  /// range). Every value that drives a division, an allocation or a loop goes through this.
+  long long integer(const std::string& flag, long long fallback, long long lo, long long hi) const;
+  /// As real(), and the value must be finite and in [lo, hi].
+  double real(const std::string& flag, double fallback, double lo, double hi) const;
+  /// As integers(), non-empty, each in [lo, hi].
+  std::vector<int> integers(const std::string& flag, const std::vector<int>& fallback, int lo,
+                            int hi) const;
+
  private:
   std::map<std::string, std::vector<std::string>> values_;
   std::set<std::string> switches_;
 };
+
+/// \brief Creates `dir` if needed and proves it writable by creating and removing a probe file,
+/// so an unwritable output is found before the work. Throws InputError naming `flag` and `dir`.
+void ensureWritableDir(const std::string& flag, const std::string& dir);
+
+/// \brief Proves `file` can be written (its folder exists and accepts a new file) without
+/// changing an existing file. Throws InputError naming `flag` and `file`.
+void ensureWritableFile(const std::string& flag, const std::string& file);
 
 }  // namespace bayes_stereo::core
