@@ -48,6 +48,17 @@ else
   failures+=("core_tests")
 fi
 
+# Fuzz corpus (issue 12): malformed files and flags through the tools, each case its own test.
+failed_before=$failed
+run fuzz_corpus test/fuzz/fuzz_corpus.sh "$BIN"
+fuzz_ok=$((failed == failed_before ? 1 : 0))
+fuzz_pass=$(sed -n 's/^fuzz corpus: \([0-9]*\) passed, \([0-9]*\) failed$/\1/p' "$LOGDIR/fuzz_corpus.log")
+fuzz_fail=$(sed -n 's/^fuzz corpus: \([0-9]*\) passed, \([0-9]*\) failed$/\2/p' "$LOGDIR/fuzz_corpus.log")
+fuzz_pass=${fuzz_pass:-0}
+fuzz_fail=${fuzz_fail:-0}
+[ "$fuzz_ok" -eq 1 ] || [ "$fuzz_fail" -gt 0 ] || fuzz_fail=1  # died before its summary
+echo "fuzz corpus: ${fuzz_pass} passed, ${fuzz_fail} failed"
+
 # rostests (each starts its own roscore on a private port)
 if compgen -G "test/ros/*.test" >/dev/null; then
   # catkin's profile hooks read unset variables (ROS_DISTRO, ROS_MASTER_URI): not under set -u
@@ -60,7 +71,9 @@ if compgen -G "test/ros/*.test" >/dev/null; then
 fi
 
 echo
-# Individual tests: every core gtest plus every rostest file.
-echo "suites: ${passed} passed, ${failed} failed (core gtests ${core_pass} passed, ${core_fail} failed)"
-echo "tests: $((core_pass + passed - core_ok)) passed, $((core_fail + failed - 1 + core_ok)) failed"
+echo "suites: ${passed} passed, ${failed} failed (core gtests ${core_pass} passed, ${core_fail} failed;" \
+  "fuzz cases ${fuzz_pass} passed, ${fuzz_fail} failed)"
+# Individual tests: every core gtest, every fuzz case, plus every rostest file.
+echo "tests: $((core_pass + fuzz_pass + passed - core_ok - fuzz_ok)) passed," \
+  "$((core_fail + fuzz_fail + failed - (1 - core_ok) - (1 - fuzz_ok))) failed"
 [ "$failed" -eq 0 ] || { echo "failed: ${failures[*]}"; exit 1; }
