@@ -21,7 +21,7 @@ set_target_properties(bayes_stereo_ros PROPERTIES
 # bayes_stereo_node: the nodelet loaded in-process (needs only nodelet at link time).
 add_executable(bayes_stereo_node src/nodes/bayes_stereo_node.cpp)
 target_include_directories(bayes_stereo_node PRIVATE ${catkin_INCLUDE_DIRS})
-target_link_libraries(bayes_stereo_node ${catkin_LIBRARIES})
+target_link_libraries(bayes_stereo_node bayes_stereo_core ${catkin_LIBRARIES})  # configureCpuRuntime
 target_compile_options(bayes_stereo_node PRIVATE ${BAYES_WARNINGS})
 add_dependencies(bayes_stereo_node bayes_stereo_ros)  # the plugin it loads
 set_target_properties(bayes_stereo_node PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${BAYES_BIN_DIR})

@@ -4,8 +4,12 @@
 #include <nodelet/loader.h>
 #include <ros/ros.h>
 
+#include "bayes_stereo/core/stereo_model.hpp"
+
 int main(int argc, char** argv) {
   ros::init(argc, argv, "bayes_stereo");
+  // This process is the nodelet's alone: the process-wide CPU settings are ours to make.
+  bayes_stereo::core::configureCpuRuntime();
   nodelet::Loader manager(false);  // no manager services: just this one nodelet
   const nodelet::M_string remappings(ros::names::getRemappings());
   const nodelet::V_string my_argv(argv + 1, argv + argc);

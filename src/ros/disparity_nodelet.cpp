@@ -100,8 +100,16 @@ void DisparityNodelet::init() {
   options_ = loadNodeOptions(pnh);
   runtime_ = options_.runtime;
 
+  // Process-wide allocator/BLAS settings (core::configureCpuRuntime) only on opt-in: in a
+  // manager shared with other nodelets they would change those too. bayes_stereo_node, which
+  // owns its process, sets them itself (DEVELOPERS.md has the cost of going without).
+  bool process_wide = false;
+  pnh.param("process_wide_cpu_settings", process_wide, false);
+  if (process_wide) core::configureCpuRuntime();
   const std::string spec = resolveModelSpec(options_.model);
   model_ = core::StereoModel::load(spec);
+  // A model that cannot run is refused now, not on the first frame.
+  core::warmUpModel(*model_);
   model_name_ = model_->meta().name.empty() ? spec : model_->meta().name;
   if (model_->meta().random_weights)
     NODELET_WARN(
