@@ -8,6 +8,12 @@ stereo_msgs/DisparityImage disparity
 
 # 32FC1, px^2, same size as disparity.image: mean predicted (aleatoric) variance and variance of
 # the T predictions (epistemic). Their sum is the total predictive variance.
+# The aleatoric head models the residual of each prediction as a Laplace distribution and outputs
+# its log scale s (b = e^s px, trained with the Laplace NLL 0.5 e^{-s}|r| + 0.5 s, minimised at
+# b = E|r|); its variance is the Laplace variance 2 b^2 = 2 e^{2s} px^2. Both variances include the
+# model's post-hoc calibration factor sigma_scale^2 (checkpoint metadata, fitted by `calibrate` on
+# synthetic validation data; 1 when absent). For intervals, read the total as a Laplace with
+# variance sigma^2 (b = sigma / sqrt 2): +-1 sigma nominally holds 75.7%, +-2 sigma 94.1%.
 sensor_msgs/Image aleatoric_variance
 sensor_msgs/Image epistemic_variance
 

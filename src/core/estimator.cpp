@@ -191,6 +191,14 @@ StereoEstimate StereoEstimator::estimate(const cv::Mat& left_in, const cv::Mat& 
   StereoEstimate out;
   acc.finish(out);
   if (!source_->stochastic()) out.epistemic_variance.setTo(0.0f);
+  // Post-hoc calibration (sigma_scale^2 of the checkpoint): one factor for both terms, so the
+  // published variances are the calibrated ones and their sum stays the total.
+  const double vscale = source_->varianceScale();
+  if (vscale != 1.0) {
+    out.aleatoric_variance *= vscale;
+    out.epistemic_variance *= vscale;
+    out.variance = out.aleatoric_variance + out.epistemic_variance;
+  }
   if (scale != 1.0) {
     const cv::Size full = left_in.size();
     const double inv = 1.0 / scale;

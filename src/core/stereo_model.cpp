@@ -3,6 +3,7 @@
 #include <dlfcn.h>
 #include <malloc.h>
 
+#include <cmath>
 #include <filesystem>
 #include <fstream>
 #include <mutex>
@@ -12,6 +13,7 @@
 
 #include "bayes_stereo/core/checkpoint.hpp"
 #include "bayes_stereo/core/error.hpp"
+#include "bayes_stereo/core/uncertainty.hpp"
 
 namespace bayes_stereo::core {
 
@@ -59,6 +61,7 @@ void saveCheckpoint(const std::string& path, GcNet& net, const CheckpointMeta& m
   j["random_weights"] = meta.random_weights;
   j["training"] = meta.training;
   j["steps"] = meta.steps;
+  j["sigma_scale"] = meta.sigma_scale;
   j["options"] = nlohmann::json::parse(net->options().toJson());
   try {
     torch::serialize::OutputArchive ar;
@@ -100,6 +103,10 @@ LoadedNetwork loadCheckpoint(const std::string& path, const std::optional<ModelO
     out.meta.random_weights = j.at("random_weights").get<bool>();
     out.meta.training = j.at("training").get<std::string>();
     out.meta.steps = j.at("steps").get<long long>();
+    if (j.contains("sigma_scale")) out.meta.sigma_scale = j.at("sigma_scale").get<double>();
+    if (!(std::isfinite(out.meta.sigma_scale) && out.meta.sigma_scale > 0.0))
+      throw ModelLoadError("model file '" + path + "' has sigma_scale " +
+                           std::to_string(out.meta.sigma_scale) + " (must be finite and > 0)");
   } catch (const ModelLoadError&) {
     throw;
   } catch (const std::exception& e) {
@@ -223,6 +230,14 @@ const ModelOptions& StereoModel::options() const { return impl_->loaded.options;
 const CheckpointMeta& StereoModel::meta() const { return impl_->loaded.meta; }
 bool StereoModel::stochastic() const { return impl_->loaded.options.isBayesian(); }
 void StereoModel::initWorkerThread(int threads) const { at::set_num_threads(threads); }
+double StereoModel::varianceScale() const {
+  return impl_->loaded.meta.sigma_scale * impl_->loaded.meta.sigma_scale;
+}
+void StereoModel::setSigmaScale(double sigma_scale) {
+  if (!(std::isfinite(sigma_scale) && sigma_scale > 0.0))
+    throw ConfigError("sigma_scale must be finite and > 0, got " + std::to_string(sigma_scale));
+  impl_->loaded.meta.sigma_scale = sigma_scale;
+}
 
 void StereoModel::prepare(const cv::Mat& left, const cv::Mat& right) {
   const int64_t m = impl_->loaded.options.sizeMultiple();
@@ -248,8 +263,9 @@ void StereoModel::predict(std::uint64_t seed, cv::Mat& disparity, cv::Mat& varia
   std::memcpy(disparity.data, d.data_ptr<float>(), d.numel() * sizeof(float));
   variance.create(impl_->rows, impl_->cols, CV_32FC1);
   if (out.log_var.defined()) {
-    auto v = crop(out.log_var).exp();
-    std::memcpy(variance.data, v.data_ptr<float>(), v.numel() * sizeof(float));
+    auto s = crop(out.log_var);
+    const cv::Mat log_scale(impl_->rows, impl_->cols, CV_32FC1, s.data_ptr<float>());
+    aleatoricVarianceFromLogScale(log_scale, variance);
   } else {
     variance.setTo(0.0f);
   }

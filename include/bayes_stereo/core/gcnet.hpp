@@ -10,7 +10,7 @@ namespace bayes_stereo::core {
 /// \brief Output of one GC-Net forward at the (padded) input resolution.
 struct GcNetOutput {
   torch::Tensor disparity;  ///< [B,H,W], px
-  torch::Tensor log_var;    ///< [B,H,W], s = log sigma^2 (px^2); undefined for gcnet
+  torch::Tensor log_var;    ///< [B,H,W], s = log of the Laplace scale b (px); undefined for gcnet
 };
 
 /// \brief Shared-weight residual 2D feature extractor (one tower for both views).

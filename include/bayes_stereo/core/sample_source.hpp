@@ -14,12 +14,15 @@ class SampleSource {
   virtual ~SampleSource() = default;
   /// Prepares the pair (CV_8UC1/3/4, same size, already scaled). Not thread-safe.
   virtual void prepare(const cv::Mat& left, const cv::Mat& right) = 0;
-  /// Prediction number `sample_index`: disparity (px) and aleatoric variance (px^2), both CV_32FC1
-  /// at the prepared size. Must depend only on (prepared pair, seed), never on the calling thread.
-  /// Thread-safe between prepare() calls.
+  /// Prediction number `sample_index`: disparity (px) and aleatoric variance (px^2, uncalibrated:
+  /// before varianceScale()), both CV_32FC1 at the prepared size. Must depend only on (prepared
+  /// pair, seed), never on the calling thread. Thread-safe between prepare() calls.
   virtual void predict(std::uint64_t seed, cv::Mat& disparity, cv::Mat& variance) const = 0;
   /// False when every prediction is the same (deterministic networks): the estimator runs one.
   virtual bool stochastic() const = 0;
+  /// Post-hoc calibration factor (> 0) the estimator multiplies both the aleatoric and the
+  /// epistemic variance of every frame by (a checkpoint's sigma_scale^2); 1 = uncalibrated.
+  virtual double varianceScale() const { return 1.0; }
   /// Called once on each worker thread when it starts (sets the per-thread intra-op thread count).
   virtual void initWorkerThread(int threads) const { (void)threads; }
 };

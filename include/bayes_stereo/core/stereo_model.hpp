@@ -16,6 +16,9 @@ struct CheckpointMeta {
   bool random_weights = false;  ///< true for untrained models
   std::string training;         ///< free text: command, steps, data, date
   long long steps = 0;          ///< optimiser steps the weights have seen
+  /// Post-hoc factor on every sigma (variances x sigma_scale^2), fitted by `calibrate` on the
+  /// synthetic val split; optional in the file (absent = 1). Finite, > 0.
+  double sigma_scale = 1.0;
 };
 
 /// \brief A (probabilistic) GC-Net ready for inference, as a SampleSource. LibTorch stays behind
@@ -35,8 +38,15 @@ class StereoModel : public SampleSource {
   const CheckpointMeta& meta() const;
 
   void prepare(const cv::Mat& left, const cv::Mat& right) override;
+  /// Disparity (px) and the aleatoric variance (px^2) aleatoricVarianceFromLogScale(s) of the
+  /// head's log Laplace scale s (0 for models without the head); uncalibrated (see varianceScale).
   void predict(std::uint64_t seed, cv::Mat& disparity, cv::Mat& variance) const override;
   bool stochastic() const override;
+  /// meta().sigma_scale^2.
+  double varianceScale() const override;
+  /// Replaces meta().sigma_scale (finite, > 0, else ConfigError). Not thread-safe: call between
+  /// frames, never while an estimator runs on this model.
+  void setSigmaScale(double sigma_scale);
   void initWorkerThread(int threads) const override;
 
   struct Impl;  // defined in stereo_model.cpp; public for the training tools' use
