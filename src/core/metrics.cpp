@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <limits>
 #include <numeric>
 #include <opencv2/calib3d.hpp>
 #include <opencv2/imgproc.hpp>
@@ -10,6 +11,7 @@
 #include <string>
 
 #include "bayes_stereo/core/error.hpp"
+#include "bayes_stereo/core/uncertainty.hpp"
 
 namespace bayes_stereo::core {
 
@@ -166,6 +168,107 @@ double badRateAtDensity(const std::vector<float>& abs_error, const std::vector<f
   size_t bad = 0;
   for (size_t i = 0; i < k; ++i) bad += abs_error[order[i]] > threshold;
   return static_cast<double>(bad) / static_cast<double>(k);
+}
+
+namespace {
+void checkCalibration(const std::vector<float>& abs_error, const std::vector<float>& sigma,
+                      double scale) {
+  if (abs_error.empty()) throw InputError("calibration needs at least one pixel, got none");
+  if (abs_error.size() != sigma.size())
+    throw InputError("calibration: " + std::to_string(abs_error.size()) + " errors but " +
+                     std::to_string(sigma.size()) + " sigmas");
+  if (!(std::isfinite(scale) && scale > 0.0))
+    throw ConfigError("calibration sigma scale must be finite and > 0, got " +
+                      std::to_string(scale));
+}
+
+// Sorted |e| / sigma (infinity where sigma is 0: never covered) for coverage at any width.
+std::vector<double> sortedRatios(const std::vector<float>& abs_error,
+                                 const std::vector<float>& sigma) {
+  std::vector<double> q(abs_error.size());
+  for (size_t i = 0; i < q.size(); ++i)
+    q[i] = sigma[i] > 0.0f ? static_cast<double>(abs_error[i]) / sigma[i]
+                           : (abs_error[i] > 0.0f ? std::numeric_limits<double>::infinity() : 0.0);
+  std::sort(q.begin(), q.end());
+  return q;
+}
+
+// Fraction of sorted ratios <= k (|e| <= k sigma).
+double coveredFraction(const std::vector<double>& sorted_q, double k) {
+  return static_cast<double>(std::upper_bound(sorted_q.begin(), sorted_q.end(), k) -
+                             sorted_q.begin()) /
+         static_cast<double>(sorted_q.size());
+}
+
+double meanCoverageError(const std::vector<double>& sorted_q, double scale) {
+  const auto levels = reliabilityLevels();
+  double sum = 0.0;
+  for (double p : levels)
+    sum += std::abs(coveredFraction(sorted_q, laplaceHalfWidth(p) * scale) - p);
+  return sum / static_cast<double>(levels.size());
+}
+}  // namespace
+
+std::vector<double> reliabilityLevels() {
+  std::vector<double> v;
+  for (int i = 1; i <= 19; ++i) v.push_back(0.05 * i);
+  return v;
+}
+
+CalibrationStats calibrationStats(const std::vector<float>& abs_error,
+                                  const std::vector<float>& sigma, double scale) {
+  checkCalibration(abs_error, sigma, scale);
+  CalibrationStats c;
+  c.pixels = static_cast<long long>(abs_error.size());
+  c.nominal1 = laplaceCoverage(1.0);
+  c.nominal2 = laplaceCoverage(2.0);
+  double in1 = 0, in2 = 0, nll = 0;
+  for (size_t i = 0; i < abs_error.size(); ++i) {
+    const double e = abs_error[i], sg = scale * sigma[i];
+    in1 += e <= sg;
+    in2 += e <= 2.0 * sg;
+    const double b = std::max(sg, kNllSigmaFloor) / std::sqrt(2.0);
+    nll += std::log(2.0 * b) + e / b;
+  }
+  const double n = static_cast<double>(c.pixels);
+  c.coverage1 = in1 / n;
+  c.coverage2 = in2 / n;
+  c.nll = nll / n;
+  c.mean_abs_coverage_error = meanCoverageError(sortedRatios(abs_error, sigma), scale);
+  return c;
+}
+
+ReliabilityCurve reliabilityCurve(const std::vector<float>& abs_error,
+                                  const std::vector<float>& sigma, double scale) {
+  checkCalibration(abs_error, sigma, scale);
+  const auto q = sortedRatios(abs_error, sigma);
+  ReliabilityCurve r;
+  for (double p : reliabilityLevels()) {
+    r.nominal.push_back(p);
+    r.observed.push_back(coveredFraction(q, laplaceHalfWidth(p) * scale));
+  }
+  return r;
+}
+
+double fitSigmaScale(const std::vector<float>& abs_error, const std::vector<float>& sigma,
+                     CalibrationObjective objective) {
+  checkCalibration(abs_error, sigma, 1.0);
+  if (objective == CalibrationObjective::kNll) {
+    // d/dc of mean[ln(2 c s / sqrt 2) + sqrt 2 |e| / (c s)] = 0 at c = mean(sqrt 2 |e| / s).
+    double sum = 0.0;
+    for (size_t i = 0; i < abs_error.size(); ++i)
+      sum += std::sqrt(2.0) * abs_error[i] / std::max<double>(sigma[i], kNllSigmaFloor);
+    const double c = sum / static_cast<double>(abs_error.size());
+    return c > 0.0 ? c : 1.0;  // all errors 0: nothing to scale
+  }
+  const auto q = sortedRatios(abs_error, sigma);
+  double best_c = 1.0, best = std::numeric_limits<double>::infinity();
+  const double lo = std::log(1e-3), hi = std::log(1e3), step = std::log1p(1e-3);
+  for (double lc = lo; lc <= hi; lc += step) {
+    const double err = meanCoverageError(q, std::exp(lc));
+    if (err < best) best = err, best_c = std::exp(lc);
+  }
+  return best_c;
 }
 
 void SgbmOptions::validate() const {

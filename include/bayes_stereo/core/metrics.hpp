@@ -90,6 +90,56 @@ double optimalBadAuc(double eps);
 double badRateAtDensity(const std::vector<float>& abs_error, const std::vector<float>& sigma,
                         double density, double threshold = 3.0, std::uint64_t seed = 0);
 
+/// \brief Floor (px) on sigma in the negative log-likelihood, so that a zero sigma (a deterministic
+/// model's epistemic term) gives a large finite NLL instead of infinity.
+constexpr double kNllSigmaFloor = 1e-2;
+
+/// \brief Calibration of a sigma (px) against the absolute error under the stated predictive
+/// distribution: a Laplace centred on the estimate with variance sigma^2 (scale b = sigma /
+/// sqrt 2). Its +-1 sigma interval holds 1 - e^{-sqrt 2} = 75.7% of the mass, +-2 sigma
+/// 1 - e^{-2 sqrt 2} = 94.1%.
+struct CalibrationStats {
+  long long pixels = 0;    ///< pixels evaluated
+  double coverage1 = 0.0;  ///< fraction (0..1) with |e| <= sigma
+  double coverage2 = 0.0;  ///< fraction with |e| <= 2 sigma
+  double nominal1 = 0.0;   ///< laplaceCoverage(1) = 0.757
+  double nominal2 = 0.0;   ///< laplaceCoverage(2) = 0.941
+  double nll = 0.0;  ///< mean -ln p(e): ln(2b) + |e| / b, b = max(sigma, floor) / sqrt 2 (nats)
+  /// Mean |observed - nominal| coverage over the reliability levels 0.05, 0.10, ..., 0.95.
+  double mean_abs_coverage_error = 0.0;
+};
+
+/// \brief Observed vs nominal coverage of the central Laplace intervals (a reliability diagram).
+struct ReliabilityCurve {
+  std::vector<double> nominal;   ///< levels p (0..1)
+  std::vector<double> observed;  ///< fraction with |e| <= laplaceHalfWidth(p) sigma
+};
+
+/// \brief The levels the reliability curve and the coverage fit use: 0.05, 0.10, ..., 0.95.
+std::vector<double> reliabilityLevels();
+
+/// \brief Calibration of `sigma` x `scale` (px) against `abs_error` (px), same length, non-empty.
+/// Throws InputError on a length mismatch or no pixel, ConfigError when scale is not > 0.
+CalibrationStats calibrationStats(const std::vector<float>& abs_error,
+                                  const std::vector<float>& sigma, double scale = 1.0);
+
+/// \brief Reliability curve of `sigma` x `scale` at reliabilityLevels(). Throws as
+/// calibrationStats().
+ReliabilityCurve reliabilityCurve(const std::vector<float>& abs_error,
+                                  const std::vector<float>& sigma, double scale = 1.0);
+
+/// \brief How fitSigmaScale() chooses the factor.
+enum class CalibrationObjective {
+  kNll,      ///< maximum likelihood under the Laplace: c = mean(sqrt 2 |e| / max(sigma, floor))
+  kCoverage  ///< minimises the mean |observed - nominal| coverage over reliabilityLevels()
+};
+
+/// \brief The factor c (> 0) on every sigma that best calibrates `sigma` for `abs_error` (px) by
+/// `objective`. kCoverage searches log c on a grid of step 0.1% over [1e-3, 1e3] (pixels with
+/// sigma 0 count as never covered). Throws as calibrationStats().
+double fitSigmaScale(const std::vector<float>& abs_error, const std::vector<float>& sigma,
+                     CalibrationObjective objective);
+
 /// \brief StereoSGBM parameters as the evaluation uses them (the paper's baseline).
 struct SgbmOptions {
   int num_disparities = 96;  ///< search range at the processing scale (px), multiple of 16
