@@ -5,7 +5,8 @@
 #
 # Knobs (environment): BAYES_STEREO_BIN (tool folder), DATA (shared data root), SAMPLES (T, 8),
 # MB_LIMIT (Middlebury pairs, 0 = all 35), SYNTH_COUNT (synthetic test pairs, 20),
-# CONV_T (convergence T list, on the first Middlebury pair), WORKERS, THREADS.
+# CONV_T (convergence T list, on the first Middlebury pair), WORKERS, THREADS,
+# SHIFTS (domain shifts run on Middlebury: evaluate --shifts; "" = none; default all four).
 set -euo pipefail
 ROOT="$(cd "$(dirname "$0")/.." && pwd)"
 export PATH="/usr/bin:$PATH"
@@ -18,6 +19,7 @@ SYNTH_COUNT="${SYNTH_COUNT:-20}"
 CONV_T="${CONV_T:-1,2,4,8,16}"
 WORKERS="${WORKERS:-1}"
 THREADS="${THREADS:-2}"
+SHIFTS="${SHIFTS-noise,blur,invert,flip}"
 OUT_MD="$ROOT/docs/results.md"
 OUT_PNG="$ROOT/docs/results"
 TMP="$(mktemp -d)"
@@ -43,8 +45,10 @@ run() {  # name kind root [extra flags...]
   "$BIN/evaluate" --dataset "$kind" --root "$root" "${models[@]}" "${common[@]}" \
     --out "$TMP/eval/$name" "$@" 2>"$TMP/$name.log"
 }
+shift_flags=()
+[ -z "$SHIFTS" ] || shift_flags=(--shifts "$SHIFTS")
 run middlebury2001 middlebury2001 "$DATA/middlebury_v2" --limit "$MB_LIMIT" --convergence \
-  --convergence-samples "$CONV_T"
+  --convergence-samples "$CONV_T" "${shift_flags[@]}"
 run kitti2012 kitti2012 "$DATA/kitti2012"
 run flyingthings3d sceneflow "$DATA/flyingthings3d"
 run synthetic_test synthetic "$TMP/synthetic_test"
@@ -145,6 +149,39 @@ for p in prob:
                                                       md["rmse_px"]),
             m["mae_px"] <= md["mae_px"] and m["rmse_px"] <= md["rmse_px"])
 for n in notes: L.append("\n" + n)
+# Targets of issue 9 (calibration, epistemic scale), measured.
+L += ["\n## Targets (issue 9: variances that are variances), as measured here\n",
+      "Predictive distribution: a Laplace with variance sigma^2 (nominal +-1 sigma 75.7%, "
+      "+-2 sigma 94.1%); the shipped sigma includes the checkpoint's `sigma_scale` (1 when absent).\n",
+      "| target | measured | met |", "|---|---|---|"]
+for p in prob:
+    m = mb["models"][p]
+    if "calibration" not in m:
+        continue
+    cc = m["calibration"]["combined"]
+    row("Middlebury: `%s` combined +-1 sigma and +-2 sigma coverage within 5 points of nominal "
+        "(sigma_scale %.3f)" % (p, m.get("sigma_scale", 1.0)),
+        "%.1f%% / %.1f%% (nominal %.1f%% / %.1f%%)" % (100 * cc["coverage_1sigma"],
+                                                       100 * cc["coverage_2sigma"],
+                                                       100 * cc["nominal_1sigma"],
+                                                       100 * cc["nominal_2sigma"]),
+        abs(cc["coverage_1sigma"] - cc["nominal_1sigma"]) <= 0.05 and
+        abs(cc["coverage_2sigma"] - cc["nominal_2sigma"]) <= 0.05)
+    syn = S["synthetic_test"]["models"][p]["mean_sigma_epistemic_px"]
+    for s in ["middlebury2001", "kitti2012"]:
+        v = S[s]["models"][p]["mean_sigma_epistemic_px"]
+        row("`%s` mean epistemic sigma on %s above synthetic test" % (p, s),
+            "%.4f vs %.4f px" % (v, syn), v > syn)
+    for sh in ["noise", "invert"]:
+        if sh in m.get("shifts", {}):
+            r = m["shifts"][sh]["epistemic_ratio_to_clean"]
+            row("Middlebury: `%s` mean epistemic sigma >= 2x clean under %s" % (p, sh),
+                "%.2fx (%.4f vs %.4f px)" % (r, m["shifts"][sh]["mean_sigma_epistemic_px"],
+                                             m["mean_sigma_epistemic_px"]), r >= 2.0)
+    row("Middlebury: `%s` combined-sigma AUC at most 2.0x optimum and below aleatoric-only" % p,
+        "ratio %.2f; AUC %.4f vs aleatoric %.4f" % (m["ratio_combined"], m["auc_combined"],
+                                                   m["auc_aleatoric"]),
+        m["ratio_combined"] <= 2.0 and m["auc_combined"] < m["auc_aleatoric"])
 L.append("\n(Real sets for the epistemic target: Middlebury and KITTI; FlyingThings3D is listed "
          "but is synthetic, the training domain of the paper.)\n")
 for s in sets:

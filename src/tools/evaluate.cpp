@@ -14,11 +14,13 @@
 #include "bayes_stereo/core/cli_args.hpp"
 #include "bayes_stereo/core/colormap.hpp"
 #include "bayes_stereo/core/dataset.hpp"
+#include "bayes_stereo/core/domain_shift.hpp"
 #include "bayes_stereo/core/error.hpp"
 #include "bayes_stereo/core/estimator.hpp"
 #include "bayes_stereo/core/metrics.hpp"
 #include "bayes_stereo/core/plots.hpp"
 #include "bayes_stereo/core/stereo_model.hpp"
+#include "bayes_stereo/core/uncertainty.hpp"
 
 using namespace bayes_stereo::core;
 namespace fs = std::filesystem;
@@ -31,13 +33,20 @@ void usage() {
          "         [--panels 4] [--panel-width 900] [--steps 100] [--workers W] "
          "[--threads-per-worker N]\n"
          "         [--convergence] [--convergence-samples 1,2,4,8,16] [--convergence-repeats 3]\n"
+         "         [--shifts noise,blur,invert,flip|all] [--noise-sigma 20] [--blur-sigma 2]\n"
          "  KIND: middlebury2014 middlebury2001 kitti2012 kitti2015 sceneflow synthetic\n"
          "  M: a checkpoint (*.pt) or random:<variant>:<preset> (untrained weights)\n"
          "  S: input scale before the network and SGBM (default per dataset: 1.0 for\n"
          "     middlebury2001 and synthetic, 0.5 for the others)\n"
          "  D: evaluate only GT < D px (default: the smallest model range / S)\n"
+         "  --shifts: also evaluate every pair under these controlled domain shifts (noise: "
+         "Gaussian,\n"
+         "     --noise-sigma grey levels; blur: Gaussian, --blur-sigma px; invert: 255 - v; flip: "
+         "views\n"
+         "     swapped and mirrored, GT warped to the other view)\n"
          "  writes table.md, table.csv, summary.json, hist_*.png, sparsification_*.png,\n"
-         "  panel_*.png (first --panels pairs) and, with --convergence, convergence_*.png\n";
+         "  reliability_*.png, panel_*.png (first --panels pairs) and, with --convergence,\n"
+         "  convergence_*.png\n";
 }
 
 double defaultScale(const std::string& kind) {
@@ -81,6 +90,7 @@ struct ModelRun {
   std::shared_ptr<StereoModel> model;
   std::unique_ptr<StereoEstimator> estimator;
   ErrorAccumulator acc;
+  std::vector<ErrorAccumulator> shift_acc;  // one per --shifts entry
   double ms_sum = 0.0;
   int pairs = 0;
   int samples_run = 0;
@@ -125,6 +135,46 @@ std::string csvRow(const std::string& name, const std::string& kind, const Error
   return o.str();
 }
 
+nlohmann::json calibrationJson(const CalibrationStats& c) {
+  return {{"coverage_1sigma", c.coverage1},
+          {"coverage_2sigma", c.coverage2},
+          {"nominal_1sigma", c.nominal1},
+          {"nominal_2sigma", c.nominal2},
+          {"nll", c.nll},
+          {"mean_abs_coverage_error", c.mean_abs_coverage_error}};
+}
+
+std::string calibrationRow(const std::string& model, const std::string& sigma, double scale,
+                           const CalibrationStats& c) {
+  std::ostringstream o;
+  o << "| " << model << " | " << sigma << " | " << f2(scale, 3) << " | " << f2(100 * c.coverage1, 1)
+    << " | " << f2(100 * c.coverage2, 1) << " | " << f2(c.nll, 3) << " | "
+    << f2(100 * c.mean_abs_coverage_error, 1) << " |\n";
+  return o.str();
+}
+
+// Mask of the pixels evaluated for a pair: GT, non-occluded where the set says, inside the range.
+cv::Mat evaluationMask(const DatasetSample& s, double max_disp) {
+  cv::Mat mask = s.valid.clone();
+  if (!s.nonoccluded.empty()) mask &= s.nonoccluded;
+  mask &= (s.disparity > 0.0f) & (s.disparity < static_cast<float>(max_disp));
+  return mask;
+}
+
+std::vector<DomainShift> parseShifts(const std::string& text) {
+  std::vector<DomainShift> out;
+  if (text.empty()) return out;
+  if (text == "all") return allShifts();
+  std::stringstream ss(text);
+  std::string item;
+  while (std::getline(ss, item, ',')) {
+    const DomainShift s = parseShift(item);
+    if (s == DomainShift::kNone) continue;  // the clean pass always runs
+    if (std::find(out.begin(), out.end(), s) == out.end()) out.push_back(s);
+  }
+  return out;
+}
+
 // Std (px) over `repeats` estimates of one pair with T samples each, mean over GT pixels, for the
 // disparity and the combined sigma (the paper's Fig. 5).
 std::pair<double, double> repeatStd(const std::shared_ptr<StereoModel>& model, SamplerOptions so,
@@ -165,7 +215,8 @@ int main(int argc, char** argv) {
     CliArgs a(argc, argv,
               {"--dataset", "--root", "--model", "--samples", "--scale", "--max-disparity", "--out",
                "--seed", "--limit", "--panels", "--panel-width", "--steps", "--workers",
-               "--threads-per-worker", "--convergence-samples", "--convergence-repeats"},
+               "--threads-per-worker", "--convergence-samples", "--convergence-repeats", "--shifts",
+               "--noise-sigma", "--blur-sigma"},
               {"--convergence"});
     const std::string kind = a.str("--dataset"), root = a.str("--root"), out_dir = a.str("--out");
     const std::vector<std::string> specs = a.all("--model");
@@ -197,6 +248,13 @@ int main(int argc, char** argv) {
     if (conv_repeats < 2)
       throw ConfigError("--convergence-repeats must be >= 2, got " + std::to_string(conv_repeats));
 
+    const std::vector<DomainShift> shifts = parseShifts(a.str("--shifts", ""));
+    DomainShiftOptions shift_opt;
+    shift_opt.noise_sigma = a.real("--noise-sigma", shift_opt.noise_sigma);
+    shift_opt.blur_sigma = a.real("--blur-sigma", shift_opt.blur_sigma);
+    shift_opt.seed = so.seed;
+    shift_opt.validate();
+
     const auto dataset = openDataset(kind, root);
     std::vector<ModelRun> runs;
     int min_range = 1 << 30;
@@ -208,6 +266,7 @@ int main(int argc, char** argv) {
       for (const auto& o : runs)
         if (o.label == r.label) r.label += "_" + std::to_string(runs.size());
       r.estimator = std::make_unique<StereoEstimator>(r.model, so);
+      r.shift_acc.resize(shifts.size());
       min_range = std::min(min_range, r.model->options().max_disparity);
       runs.push_back(std::move(r));
     }
@@ -260,6 +319,15 @@ int main(int argc, char** argv) {
           panel_files.push_back(file);
         }
       }
+      for (size_t k = 0; k < shifts.size(); ++k) {
+        const DatasetSample t = applyShift(s, shifts[k], shift_opt, i);
+        const cv::Mat tmask = evaluationMask(t, max_disp);
+        for (auto& r : runs) {
+          const StereoEstimate e = r.estimator->estimate(t.left, t.right);
+          r.shift_acc[k].add(e.disparity, t.disparity, tmask, cv::Mat(), e.aleatoric_variance,
+                             e.epistemic_variance);
+        }
+      }
       if (i == 0) conv_sample = s, conv_mask = mask;
       std::cerr << "evaluate: " << (i + 1) << "/" << n << " " << s.name << "\n";
     }
@@ -284,6 +352,11 @@ int main(int argc, char** argv) {
     j["samples"] = so.num_samples;
     j["seed"] = so.seed;
     j["mask"] = mask_text;
+    j["predictive_distribution"] = "laplace (variance sigma^2, scale sigma / sqrt 2)";
+    j["shifts"] = nlohmann::json::array();
+    for (DomainShift sh : shifts) j["shifts"].push_back(shiftName(sh));
+    j["shift_options"] = {{"noise_sigma", shift_opt.noise_sigma},
+                          {"blur_sigma_px", shift_opt.blur_sigma}};
     j["gt_pixels"] = gt_pixels;
     j["evaluated_pixels"] = range_pixels;
     j["sgbm"] = {{"num_disparities", sgbm_opt.num_disparities},
@@ -295,7 +368,9 @@ int main(int argc, char** argv) {
     csv << "method,row,bad1_percent,bad3_percent,bad5_percent,mae_px,rmse_px,"
            "mean_sigma_aleatoric_px,mean_sigma_epistemic_px,density,ms_per_pair,"
            "auc_combined,auc_aleatoric,auc_epistemic,auc_random,auc_optimum,ratio_combined,"
-           "ratio_aleatoric,bad3_at_sgbm_density_percent\n";
+           "ratio_aleatoric,bad3_at_sgbm_density_percent,sigma_scale,coverage1_combined,"
+           "coverage2_combined,nll_combined,coverage1_aleatoric,coverage2_aleatoric,"
+           "nll_aleatoric,coverage1_epistemic,coverage2_epistemic,nll_epistemic\n";
     md << "# evaluate: " << kind << " (" << n << " pairs)\n\n"
        << "- root: `" << root << "`\n"
        << "- input scale " << so.input_scale << " (network and SGBM); evaluated: GT < "
@@ -327,6 +402,34 @@ int main(int argc, char** argv) {
         << "| model | AUC combined | AUC aleatoric | AUC epistemic | AUC random | AUC optimum | "
            "ratio combined | ratio aleatoric | >3 px % at SGBM density | SGBM valid-only >3 px % "
            "|\n|---|---|---|---|---|---|---|---|---|---|\n";
+    std::ostringstream cal, shift_md;
+    cal << "\n## Calibration\n\n"
+        << "Stated predictive distribution: a Laplace centred on the disparity with variance "
+           "sigma^2 (scale b = sigma / sqrt 2; the aleatoric head models a Laplace residual), so "
+           "the +-1 sigma interval should hold "
+        << f2(100 * laplaceCoverage(1.0), 1) << "% of the errors and +-2 sigma "
+        << f2(100 * laplaceCoverage(2.0), 1)
+        << "%. NLL: mean -ln p(error) in nats per pixel (density per px; sigma floored at "
+        << kNllSigmaFloor
+        << " px). Coverage error: mean |observed - nominal| over central intervals of 5%, "
+           "10%, ..., 95% (reliability_*.png). sigma_scale: the checkpoint's post-hoc factor "
+           "(fitted by `calibrate` on the synthetic val split, never on this set); rows with "
+           "scale 1 show the raw network when it is not 1.\n\n"
+        << "| model | sigma | sigma_scale | +-1 sigma % (nominal "
+        << f2(100 * laplaceCoverage(1.0), 1) << ") | +-2 sigma % (nominal "
+        << f2(100 * laplaceCoverage(2.0), 1)
+        << ") | NLL | coverage error % |\n|---|---|---|---|---|---|---|\n";
+    if (!shifts.empty()) {
+      shift_md << "\n## Domain shift (the same pairs, changed inputs)\n\n"
+               << "noise: Gaussian, std " << shift_opt.noise_sigma
+               << " grey levels, independent per view; blur: Gaussian, std " << shift_opt.blur_sigma
+               << " px; invert: 255 - v; flip: left and right swapped and mirrored (GT warped to "
+                  "the other view, its occlusion mask likewise). x clean: ratio to the clean "
+                  "images.\n\n"
+               << "| model | shift | mean epistemic sigma px | x clean | mean aleatoric sigma px "
+                  "| x clean | >3 px % | MAE px | evaluated pixels |\n"
+               << "|---|---|---|---|---|---|---|---|---|\n";
+    }
     std::vector<std::string> notes;
     for (auto& r : runs) {
       const ErrorStats st = r.acc.stats();
@@ -337,7 +440,7 @@ int main(int argc, char** argv) {
       mj["variant"] = variantName(r.model->options().variant);
       mj["training_steps"] = r.model->meta().steps;
       mj["random_weights"] = r.model->meta().random_weights;
-      std::string ucsv = ",,,,,,,";
+      std::string ucsv = ",,,,,,,,,,,,,,,,,";
       if (st.pixels > 0) {
         const auto& e = r.acc.absErrors();
         const double eps = st.bad3 / 100.0;
@@ -365,6 +468,44 @@ int main(int argc, char** argv) {
         mj["ratio_combined"] = ratio(cc.auc);
         mj["ratio_aleatoric"] = ratio(ca.auc);
         mj["bad3_at_sgbm_density_percent"] = 100.0 * at_sgbm;
+
+        // Calibration of the published sigmas (which include the checkpoint's sigma_scale) and,
+        // when that is not 1, of the raw network's (published / sigma_scale).
+        const double c = r.model->meta().sigma_scale;
+        const std::pair<const char*, const std::vector<float>*> sigmas[] = {
+            {"combined", &r.acc.sigmaCombined()},
+            {"aleatoric", &r.acc.sigmaAleatoric()},
+            {"epistemic", &r.acc.sigmaEpistemic()}};
+        mj["sigma_scale"] = c;
+        ucsv += "," + std::to_string(c);
+        std::vector<PlotSeries> rel;
+        int ri = 0;
+        for (const auto& [name, v] : sigmas) {
+          const CalibrationStats published = calibrationStats(e, *v);
+          mj["calibration"][name] = calibrationJson(published);
+          mj["calibration_raw"][name] = calibrationJson(calibrationStats(e, *v, 1.0 / c));
+          if (c != 1.0)
+            cal << calibrationRow("`" + r.label + "`", name, 1.0, calibrationStats(e, *v, 1.0 / c));
+          cal << calibrationRow("`" + r.label + "`", name, c, published);
+          ucsv += "," + std::to_string(published.coverage1) + "," +
+                  std::to_string(published.coverage2) + "," + std::to_string(published.nll);
+          const ReliabilityCurve rc = reliabilityCurve(e, *v);
+          rel.push_back(
+              {std::string(name) + " sigma", rc.nominal, rc.observed, plotColor(ri++), false});
+          if (c != 1.0 && std::string(name) == "combined") {
+            const ReliabilityCurve raw = reliabilityCurve(e, *v, 1.0 / c);
+            rel.push_back(
+                {"combined, raw (scale 1)", raw.nominal, raw.observed, plotColor(4), true});
+          }
+        }
+        rel.push_back({"ideal", {0.05, 0.95}, {0.05, 0.95}, plotColor(7), true});
+        const std::string rp = "reliability_" + r.label + ".png";
+        writePng(out / rp, linePlot(rel, PlotAxes{"Reliability (Laplace intervals): " + r.label +
+                                                      " on " + kind,
+                                                  "nominal coverage of the central interval",
+                                                  "observed fraction of errors inside",
+                                                  false,
+                                                  {560, 380}}));
         if (!r.model->options().isBayesian())
           notes.push_back("`" + r.label +
                           "` is deterministic: its epistemic sigma is 0, so its epistemic-only "
@@ -402,7 +543,35 @@ int main(int argc, char** argv) {
         writePng(out / hp,
                  errorSigmaHistogram(e, r.acc.sigmaCombined(), ms_hi, me_hi,
                                      "Error vs combined sigma: " + r.label, 60, {520, 440}));
-        mj["plots"] = {sp, hp};
+        mj["plots"] = {sp, hp, rp};
+      }
+      for (size_t k = 0; k < shifts.size(); ++k) {
+        if (k == 0) {
+          // The clean pass is the reference row.
+          mj["shifts"]["none"] = {{"mean_sigma_epistemic_px", st.mean_sigma_epistemic},
+                                  {"mean_sigma_aleatoric_px", st.mean_sigma_aleatoric},
+                                  {"bad3_percent", st.bad3},
+                                  {"mae_px", st.mae},
+                                  {"pixels", st.pixels}};
+          shift_md << "| `" << r.label << "` | none | " << f2(st.mean_sigma_epistemic, 4)
+                   << " | 1.00 | " << f2(st.mean_sigma_aleatoric, 3) << " | 1.00 | " << f2(st.bad3)
+                   << " | " << f2(st.mae) << " | " << st.pixels << " |\n";
+        }
+        const ErrorStats t = r.shift_acc[k].stats();
+        auto ratio = [](double a, double b) { return b > 0 ? a / b : 0.0; };
+        const double re = ratio(t.mean_sigma_epistemic, st.mean_sigma_epistemic);
+        const double ra = ratio(t.mean_sigma_aleatoric, st.mean_sigma_aleatoric);
+        mj["shifts"][shiftName(shifts[k])] = {{"mean_sigma_epistemic_px", t.mean_sigma_epistemic},
+                                              {"mean_sigma_aleatoric_px", t.mean_sigma_aleatoric},
+                                              {"epistemic_ratio_to_clean", re},
+                                              {"aleatoric_ratio_to_clean", ra},
+                                              {"bad3_percent", t.bad3},
+                                              {"mae_px", t.mae},
+                                              {"pixels", t.pixels}};
+        shift_md << "| `" << r.label << "` | " << shiftName(shifts[k]) << " | "
+                 << f2(t.mean_sigma_epistemic, 4) << " | " << f2(re) << " | "
+                 << f2(t.mean_sigma_aleatoric, 3) << " | " << f2(ra) << " | " << f2(t.bad3) << " | "
+                 << f2(t.mae) << " | " << t.pixels << " |\n";
       }
       csv << csvRow(r.label, "dense", st, ms, ucsv);
       j["models"][r.label] = mj;
@@ -410,10 +579,10 @@ int main(int argc, char** argv) {
     md << mdRow("SGBM (dense, invalid filled from the left)", sd, sgbm_ms / n, false)
        << mdRow("SGBM (valid only, density " + f2(100.0 * sgbm_density, 1) + "%)", sv, sgbm_ms / n,
                 false);
-    csv << csvRow("SGBM", "dense_filled", sd, sgbm_ms / n, ",,,,,,,")
-        << csvRow("SGBM", "valid_only", sv, sgbm_ms / n, ",,,,,,,");
+    csv << csvRow("SGBM", "dense_filled", sd, sgbm_ms / n, ",,,,,,,,,,,,,,,,,")
+        << csvRow("SGBM", "valid_only", sv, sgbm_ms / n, ",,,,,,,,,,,,,,,,,");
     md << "\nDensity: share of the evaluated pixels with a disparity (the network is dense).\n"
-       << unc.str();
+       << unc.str() << cal.str() << shift_md.str();
     for (const auto& note : notes) md << "\n" << note << "\n";
 
     // Fig. 5: std of repeated estimates against T.

@@ -1,0 +1,152 @@
+// calibrate: fits the post-hoc sigma scale of a checkpoint on the synthetic val split (never on
+// evaluation data) and writes a copy of the checkpoint with it in the metadata (issue 9). The
+// model then multiplies every published variance by sigma_scale^2.
+#include <cstdio>
+#include <fstream>
+#include <iostream>
+#include <nlohmann/json.hpp>
+#include <sstream>
+#include <thread>
+
+#include "bayes_stereo/core/checkpoint.hpp"
+#include "bayes_stereo/core/cli_args.hpp"
+#include "bayes_stereo/core/error.hpp"
+#include "bayes_stereo/core/estimator.hpp"
+#include "bayes_stereo/core/metrics.hpp"
+#include "bayes_stereo/core/stereo_model.hpp"
+#include "bayes_stereo/core/synthetic_generator.hpp"
+#include "bayes_stereo/core/uncertainty.hpp"
+
+using namespace bayes_stereo::core;
+
+namespace {
+void usage() {
+  std::cout
+      << "calibrate --model M --out OUT.pt [--count 50] [--samples 8] [--objective coverage|nll]\n"
+         "          [--width 320] [--height 240] [--seed 0] [--workers W] "
+         "[--threads-per-worker N]\n"
+         "          [--report FILE.json]\n"
+         "  Runs M on the first --count pairs of the synthetic val split (make_synthetic --split "
+         "val,\n"
+         "  no photometric augmentation, as training validates), fits one factor c on the "
+         "combined\n"
+         "  sigma under a Laplace predictive distribution (coverage: the mean |observed - "
+         "nominal|\n"
+         "  coverage of the 5%..95% central intervals is smallest; nll: maximum likelihood), and\n"
+         "  writes M with sigma_scale = c to OUT.pt (OUT may be M). M: a checkpoint or\n"
+         "  random:<variant>:<preset>. Any sigma_scale already in M is ignored (refitted).\n";
+}
+
+nlohmann::json statsJson(const CalibrationStats& c) {
+  return {{"coverage_1sigma", c.coverage1},
+          {"coverage_2sigma", c.coverage2},
+          {"nominal_1sigma", c.nominal1},
+          {"nominal_2sigma", c.nominal2},
+          {"nll", c.nll},
+          {"mean_abs_coverage_error", c.mean_abs_coverage_error}};
+}
+}  // namespace
+
+int main(int argc, char** argv) {
+  if (CliArgs::wantsHelp(argc, argv)) {
+    usage();
+    return 0;
+  }
+  try {
+    CliArgs a(argc, argv,
+              {"--model", "--out", "--count", "--samples", "--objective", "--width", "--height",
+               "--seed", "--workers", "--threads-per-worker", "--report"},
+              {});
+    const std::string spec = a.str("--model"), out_path = a.str("--out");
+    const long long count = a.integer("--count", 50);
+    if (count < 1 || count > 100000)
+      throw ConfigError("--count must be in [1, 100000], got " + std::to_string(count));
+    const std::string objective_name = a.str("--objective", "coverage");
+    CalibrationObjective objective;
+    if (objective_name == "coverage")
+      objective = CalibrationObjective::kCoverage;
+    else if (objective_name == "nll")
+      objective = CalibrationObjective::kNll;
+    else
+      throw ConfigError("--objective must be coverage or nll, got '" + objective_name + "'");
+    const int cores = std::max(1u, std::thread::hardware_concurrency());
+    SamplerOptions so;
+    so.num_samples = static_cast<int>(a.integer("--samples", 8));
+    so.seed = static_cast<std::uint64_t>(a.integer("--seed", 0));
+    so.num_workers = static_cast<int>(a.integer("--workers", std::min(2, cores)));
+    so.threads_per_worker =
+        static_cast<int>(a.integer("--threads-per-worker", std::max(1, cores / so.num_workers)));
+    so.validate();
+
+    LoadedNetwork loaded =
+        spec.rfind("random:", 0) == 0 ? randomNetwork(spec) : loadCheckpoint(spec);
+    auto model = StereoModel::load(spec);
+    model->setSigmaScale(1.0);  // fit the raw network
+    if (!model->options().hasAleatoric() && !model->options().isBayesian())
+      throw ConfigError("model '" + spec + "' (" + variantName(model->options().variant) +
+                        ") predicts no variance: nothing to calibrate");
+
+    SyntheticOptions syn;
+    syn.width = static_cast<int>(a.integer("--width", syn.width));
+    syn.height = static_cast<int>(a.integer("--height", syn.height));
+    syn.max_disparity = static_cast<float>(model->options().max_disparity) * 0.95f;
+    syn.photometric_augmentation = false;
+    const SyntheticGenerator gen(syn);
+    StereoEstimator est(model, so);
+    ErrorAccumulator acc;
+    for (long long i = 0; i < count; ++i) {
+      const StereoSample s = gen.generate(splitSeed(Split::kVal, static_cast<std::uint64_t>(i)));
+      const cv::Mat mask = (s.occlusion == 0) & (s.disparity < syn.max_disparity);
+      const StereoEstimate e = est.estimate(s.left, s.right);
+      acc.add(e.disparity, s.disparity, mask, cv::Mat(), e.aleatoric_variance,
+              e.epistemic_variance);
+      if ((i + 1) % 10 == 0 || i + 1 == count)
+        std::cerr << "calibrate: " << (i + 1) << "/" << count << "\n";
+    }
+    const auto& err = acc.absErrors();
+    if (err.empty()) throw InputError("calibrate: no evaluated pixel in the val pairs");
+    const double c = fitSigmaScale(err, acc.sigmaCombined(), objective);
+    const CalibrationStats before = calibrationStats(err, acc.sigmaCombined());
+    const CalibrationStats after = calibrationStats(err, acc.sigmaCombined(), c);
+
+    loaded.meta.sigma_scale = c;
+    std::ostringstream note;
+    note << "; sigma_scale " << c << " fitted by calibrate (objective " << objective_name << ", "
+         << count << " synthetic val pairs " << syn.width << "x" << syn.height << ", T "
+         << so.num_samples << ")";
+    loaded.meta.training += note.str();
+    saveCheckpoint(out_path, loaded.net, loaded.meta);
+
+    nlohmann::json j;
+    j["model"] = spec;
+    j["out"] = out_path;
+    j["objective"] = objective_name;
+    j["pairs"] = count;
+    j["pixels"] = static_cast<long long>(err.size());
+    j["samples"] = so.num_samples;
+    j["sigma_scale"] = c;
+    j["predictive_distribution"] = "laplace (variance sigma^2, scale sigma / sqrt 2)";
+    j["combined_before"] = statsJson(before);
+    j["combined_after"] = statsJson(after);
+    if (a.has("--report")) std::ofstream(a.str("--report")) << j.dump(2) << "\n";
+    std::printf(
+        "calibrate: sigma_scale %.4f (%s) on %lld val pairs; combined +-1 sigma %.1f%% -> %.1f%% "
+        "(nominal %.1f%%), +-2 sigma %.1f%% -> %.1f%% (nominal %.1f%%), NLL %.3f -> %.3f -> %s\n",
+        c, objective_name.c_str(), count, 100 * before.coverage1, 100 * after.coverage1,
+        100 * before.nominal1, 100 * before.coverage2, 100 * after.coverage2, 100 * before.nominal2,
+        before.nll, after.nll, out_path.c_str());
+    return 0;
+  } catch (const ConfigError& e) {
+    std::cerr << "calibrate: " << e.what() << "\n";
+    return 2;
+  } catch (const InputError& e) {
+    std::cerr << "calibrate: " << e.what() << "\n";
+    return 2;
+  } catch (const ModelLoadError& e) {
+    std::cerr << "calibrate: " << e.what() << "\n";
+    return 2;
+  } catch (const std::exception& e) {
+    std::cerr << "calibrate: unexpected error: " << e.what() << "\n";
+    return 1;
+  }
+}

@@ -1,0 +1,139 @@
+// End to end (issue 9): `calibrate` writes sigma_scale into a checkpoint copy; `evaluate` reports
+// calibration (raw and calibrated) and the domain-shift table.
+#include <gtest/gtest.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <sstream>
+
+#include "bayes_stereo/core/checkpoint.hpp"
+#include "bayes_stereo/core/dataset.hpp"
+#include "bayes_stereo/core/synthetic_generator.hpp"
+
+namespace bayes_stereo::core {
+namespace {
+
+namespace fs = std::filesystem;
+
+int runTool(const std::string& tool, const std::string& args) {
+  const std::string cmd =
+      std::string(BAYES_STEREO_TOOL_DIR) + "/" + tool + " " + args + " >/dev/null 2>&1";
+  const int rc = std::system(cmd.c_str());
+  return WIFEXITED(rc) ? WEXITSTATUS(rc) : -1;
+}
+
+class CalibrateTool : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    dir_ = fs::temp_directory_path() / ("bayes_calibrate_" + std::to_string(getpid()));
+    fs::create_directories(dir_ / "set");
+    SyntheticOptions o;
+    o.width = 80;
+    o.height = 48;
+    o.max_disparity = 12.0f;
+    o.natural_textures = false;
+    const SyntheticGenerator gen(o);
+    for (int i = 0; i < 2; ++i) {
+      char name[16];
+      std::snprintf(name, sizeof(name), "%06d", i);
+      writeSyntheticSample((dir_ / "set" / name).string(),
+                           gen.generate(splitSeed(Split::kTest, i)));
+    }
+  }
+  void TearDown() override { fs::remove_all(dir_); }
+  std::string p(const std::string& n) const { return (dir_ / n).string(); }
+  fs::path dir_;
+};
+
+TEST_F(CalibrateTool, FitsStoresAndEvaluateReportsBeforeAfterAndShifts) {
+  ASSERT_EQ(runTool("calibrate", "--model random:probabilistic:tiny --out " + p("cal.pt") +
+                                     " --count 2 --samples 2 --width 64 --height 32 --workers 1"
+                                     " --report " +
+                                     p("cal.json")),
+            0);
+  std::ifstream rs(p("cal.json"));
+  const auto rep = nlohmann::json::parse(rs);
+  const double c = rep.at("sigma_scale").get<double>();
+  EXPECT_GT(c, 0.0);
+  EXPECT_NE(c, 1.0);  // an untrained network is far from calibrated
+  const auto loaded = loadCheckpoint(p("cal.pt"));
+  EXPECT_DOUBLE_EQ(loaded.meta.sigma_scale, c);
+  EXPECT_NE(loaded.meta.training.find("sigma_scale"), std::string::npos);
+  EXPECT_LE(rep.at("combined_after").at("mean_abs_coverage_error").get<double>(),
+            rep.at("combined_before").at("mean_abs_coverage_error").get<double>());
+
+  const std::string out = p("out");
+  ASSERT_EQ(
+      runTool("evaluate", "--dataset synthetic --root " + p("set") + " --model " + p("cal.pt") +
+                              " --samples 2 --workers 1 --panels 0 --shifts all --out " + out),
+      0);
+  std::ifstream js(out + "/summary.json");
+  const auto j = nlohmann::json::parse(js);
+  EXPECT_EQ(j.at("shifts").size(), 4u);
+  const auto& m = j.at("models").at("cal");
+  EXPECT_DOUBLE_EQ(m.at("sigma_scale").get<double>(), c);
+  for (const char* s : {"combined", "aleatoric", "epistemic"}) {
+    const auto& cal = m.at("calibration").at(s);
+    EXPECT_GE(cal.at("coverage_1sigma").get<double>(), 0.0) << s;
+    EXPECT_LE(cal.at("coverage_1sigma").get<double>(), cal.at("coverage_2sigma").get<double>());
+    EXPECT_NEAR(cal.at("nominal_1sigma").get<double>(), 0.7569, 1e-4);
+    EXPECT_TRUE(m.at("calibration_raw").contains(s));
+  }
+  // The raw sigma is the published one / c: with c > 1 it covers less, with c < 1 more.
+  const double pub = m.at("calibration").at("combined").at("coverage_1sigma").get<double>();
+  const double raw = m.at("calibration_raw").at("combined").at("coverage_1sigma").get<double>();
+  if (c > 1.0)
+    EXPECT_LE(raw, pub);
+  else
+    EXPECT_GE(raw, pub);
+  for (const char* s : {"none", "noise", "blur", "invert", "flip"}) {
+    const auto& sh = m.at("shifts").at(s);
+    EXPECT_GT(sh.at("pixels").get<long long>(), 0) << s;
+    EXPECT_GT(sh.at("mean_sigma_epistemic_px").get<double>(), 0.0) << s;
+    EXPECT_GE(sh.at("bad3_percent").get<double>(), 0.0) << s;
+  }
+  EXPECT_TRUE(fs::is_regular_file(out + "/reliability_cal.png"));
+  std::stringstream md;
+  md << std::ifstream(out + "/table.md").rdbuf();
+  EXPECT_NE(md.str().find("## Calibration"), std::string::npos);
+  EXPECT_NE(md.str().find("## Domain shift"), std::string::npos);
+  EXPECT_NE(md.str().find("| `cal` | combined | 1.000 |"), std::string::npos);  // raw row
+  // table.csv: every row has the header's number of fields.
+  std::ifstream csv(out + "/table.csv");
+  std::string line;
+  size_t fields = 0;
+  while (std::getline(csv, line)) {
+    const size_t f = std::count(line.begin(), line.end(), ',') + 1;
+    if (fields == 0) fields = f;
+    EXPECT_EQ(f, fields) << line;
+  }
+  EXPECT_EQ(fields, 29u);
+}
+
+TEST_F(CalibrateTool, BadFlagsExitWithCode2) {
+  EXPECT_EQ(runTool("calibrate", "--model random:probabilistic:tiny"), 2);  // no --out
+  EXPECT_EQ(runTool("calibrate", "--model random:gcnet:tiny --out " + p("x.pt")), 2);
+  EXPECT_EQ(runTool("calibrate",
+                    "--model random:probabilistic:tiny --out " + p("x.pt") + " --objective mode"),
+            2);
+  EXPECT_EQ(runTool("calibrate", "--model " + p("missing.pt") + " --out " + p("x.pt")), 2);
+  EXPECT_EQ(runTool("calibrate", "--model random:probabilistic:tiny --count 0 --out " + p("x.pt")),
+            2);
+  EXPECT_FALSE(fs::exists(p("x.pt")));
+  EXPECT_EQ(
+      runTool("evaluate", "--dataset synthetic --root " + p("set") +
+                              " --model random:probabilistic:tiny --shifts fog --out " + p("o")),
+      2);
+  EXPECT_EQ(runTool("evaluate", "--dataset synthetic --root " + p("set") +
+                                    " --model random:probabilistic:tiny --shifts blur "
+                                    "--blur-sigma 0 --out " +
+                                    p("o")),
+            2);
+}
+
+}  // namespace
+}  // namespace bayes_stereo::core
