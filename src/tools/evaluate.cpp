@@ -34,7 +34,7 @@ void usage() {
          "         [--samples 8] [--scale S] [--max-disparity D] [--seed 0] [--limit N]\n"
          "         [--panels 4] [--panel-width 900] [--steps 100] [--workers W] "
          "[--threads-per-worker N]\n"
-         "         [--memory-budget-gb 8]\n"
+         "         [--memory-budget-gb 8] [--hints sgbm|none (guided models; default sgbm)]\n"
          "         [--convergence] [--convergence-samples 1,2,4,8,16] [--convergence-repeats 3]\n"
          "         [--shifts noise,blur,invert,flip|all] [--noise-sigma 20] [--blur-sigma 2]\n"
          "  KIND: middlebury2014 middlebury2001 kitti2012 kitti2015 sceneflow synthetic\n"
@@ -219,7 +219,7 @@ int main(int argc, char** argv) {
               {"--dataset", "--root", "--model", "--samples", "--scale", "--max-disparity", "--out",
                "--seed", "--limit", "--panels", "--panel-width", "--steps", "--workers",
                "--threads-per-worker", "--convergence-samples", "--convergence-repeats",
-               "--memory-budget-gb", "--shifts", "--noise-sigma", "--blur-sigma"},
+               "--memory-budget-gb", "--shifts", "--noise-sigma", "--blur-sigma", "--hints"},
               {"--convergence"});
     const std::string kind = a.str("--dataset"), root = a.str("--root"), out_dir = a.str("--out");
     const std::vector<std::string> specs = a.all("--model");
@@ -252,6 +252,7 @@ int main(int argc, char** argv) {
     shift_opt.seed = so.seed;
     shift_opt.validate();
 
+    const HintSource hint_source = parseHintSource(a.str("--hints", "sgbm"));
     const auto dataset = openDataset(kind, root);
     std::vector<ModelRun> runs;
     int min_range = 1 << 30;
@@ -260,6 +261,7 @@ int main(int argc, char** argv) {
       r.spec = spec;
       configureCpuRuntime();
       r.model = StereoModel::load(spec);
+      r.model->setHintSource(hint_source);
       r.label = modelLabel(spec);
       for (const auto& o : runs)
         if (o.label == r.label) r.label += "_" + std::to_string(runs.size());
@@ -443,6 +445,7 @@ int main(int argc, char** argv) {
       mj["spec"] = r.spec;
       mj["variant"] = variantName(r.model->options().variant);
       mj["training_steps"] = r.model->meta().steps;
+      mj["hints"] = hintSourceName(r.model->hintSource());
       mj["random_weights"] = r.model->meta().random_weights;
       std::string ucsv = ",,,,,,,,,,,,,,,,,";
       if (st.pixels > 0) {

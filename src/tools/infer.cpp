@@ -28,7 +28,7 @@ void usage() {
   std::cout
       << "infer --left L --right R --model M --out DIR [--samples 8] [--seed 0]\n"
          "      [--workers 2] [--threads-per-worker N] [--scale 1.0] [--memory-budget-gb 8]\n"
-         "      [--gt GT.pfm|GT.png [--gt-scale 1]]\n"
+         "      [--gt GT.pfm|GT.png [--gt-scale 1]] [--hints sgbm|none (guided models; default sgbm)]\n"
          "  M: a checkpoint (models/*.pt) or random:<variant>:<preset> (untrained weights)\n"
          "  writes disparity.pfm, aleatoric_variance.pfm, epistemic_variance.pfm,\n"
          "  variance.pfm, disparity.png, aleatoric_std.png, epistemic_std.png, summary.json\n";
@@ -88,7 +88,7 @@ int main(int argc, char** argv) {
     CliArgs a(
         argc, argv,
         {"--left", "--right", "--model", "--samples", "--seed", "--workers", "--threads-per-worker",
-         "--scale", "--out", "--gt", "--gt-scale", "--memory-budget-gb"},
+         "--scale", "--out", "--gt", "--gt-scale", "--memory-budget-gb", "--hints"},
         {});
     const std::string left_path = a.str("--left"), right_path = a.str("--right");
     const std::string model_spec = a.str("--model"), out_dir = a.str("--out");
@@ -103,6 +103,7 @@ int main(int argc, char** argv) {
         a.integer("--threads-per-worker", std::max(1, cores / so.num_workers), 1, 64));
     so.input_scale = a.real("--scale", 1.0, kMinScale, 1.0);
     so.validate();
+    const HintSource hint_source = parseHintSource(a.str("--hints", "sgbm"));
     const double gt_scale = a.real("--gt-scale", 1.0, 1e-6, 1e6);
     const double budget = a.real("--memory-budget-gb", kDefaultBudgetGb, 0.1, 1e4) * 1e9;
     ensureWritableDir("--out", out_dir);  // before the work, not after it
@@ -117,6 +118,7 @@ int main(int argc, char** argv) {
 
     configureCpuRuntime();
     auto model = StereoModel::load(model_spec);
+    model->setHintSource(hint_source);
     checkInputSize(model->options(), left.size(), so.input_scale, so.num_workers, budget,
                    "left image '" + left_path + "'");
     StereoEstimator est(model, so);
