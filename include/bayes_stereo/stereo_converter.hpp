@@ -6,6 +6,7 @@
 #include <std_msgs/Header.h>
 #include <stereo_msgs/DisparityImage.h>
 
+#include <cmath>
 #include <opencv2/core.hpp>
 #include <string>
 
@@ -52,18 +53,30 @@ class StereoConverter {
   /// Encodings accepted as input: mono8, mono16, bgr8, rgb8, bgra8, rgba8.
   static bool isSupportedEncoding(const std::string& encoding);
 
-  /// \brief Converts an input image to what the core takes: CV_8UC1 (mono8, mono16 >> 8),
-  /// CV_8UC3 BGR (bgr8, rgb8) or CV_8UC4 BGRA (bgra8, rgba8). Always a deep copy.
+  /// \brief Converts an input image (through cv_bridge) to what the core takes: CV_8UC1 (mono8;
+  /// mono16 with its full range: the image's own [min, max] stretched linearly to [0, 255], so a
+  /// 12-bit camera keeps 8 significant bits instead of 4 with a plain >> 8; the network
+  /// standardises each image, so the affine map changes nothing but quantisation), CV_8UC3 BGR
+  /// (bgr8, rgb8) or CV_8UC4 BGRA (bgra8, rgba8). Always a deep copy.
   /// Throws InputRejected (kEmptyImage, kMalformedImage, kEncoding) naming `side` and the value.
   static cv::Mat toCoreImage(const sensor_msgs::Image& msg, const std::string& side);
 
-  /// \brief Checks that `info` describes `image` and is usable: same size, no NaN/Inf in K, R, P,
-  /// P non-zero (rectified: fx, fy > 0). Throws InputRejected(kCameraInfo) naming `side`.
+  /// \brief The image size `info` describes (REP-104): the ROI (or the full width x height when
+  /// the ROI is all zero) divided by binning_x, binning_y (0 counts as 1).
+  static cv::Size expectedImageSize(const sensor_msgs::CameraInfo& info);
+
+  /// \brief Checks that `info` describes `image` and is usable: image size = expectedImageSize()
+  /// (binning and ROI supported), no NaN/Inf in K, R, P, D, P non-zero (rectified: fx, fy > 0).
+  /// Throws InputRejected(kCameraInfo) naming `side` and the fields (width, height, binning_x,
+  /// binning_y, roi) that disagree with the image.
   static void checkCameraInfo(const sensor_msgs::CameraInfo& info, const sensor_msgs::Image& image,
                               const std::string& side);
 
-  /// \brief Geometry of a checked pair. Throws InputRejected(kCameraInfo) for a right P without a
-  /// baseline (Tx = 0) or different left/right fx.
+  /// \brief Geometry of a checked pair through image_geometry::StereoCameraModel (as
+  /// stereo_image_proc): fx, fy, cx, cy of the current (binned / ROI) image, T = -Tx / fx of the
+  /// right P. Throws InputRejected(kCameraInfo) for different left/right fx or cy (not a rectified
+  /// pair) and for a baseline T <= 0, naming which camera_info is the left and which the right
+  /// (their frame_ids) and the right P[3] (a positive Tx usually means swapped cameras).
   static StereoGeometry geometry(const sensor_msgs::CameraInfo& left,
                                  const sensor_msgs::CameraInfo& right);
 
@@ -81,6 +94,22 @@ class StereoConverter {
                                                     const std_msgs::Header& header,
                                                     const StereoGeometry& g,
                                                     const DisparityRange& range);
+
+  /// \brief True where a DisparityImage d is a usable measurement: finite, >= min_disparity, > 0
+  /// and inside the valid window (the pixels toPointCloud() and toDepth() turn into points).
+  static bool isValid(float d, int x, int y, const DisparityRange& range) {
+    return std::isfinite(d) && d >= range.min_disparity && d > 0.0f &&
+           range.valid_window.contains(cv::Point(x, y));
+  }
+
+  /// \brief REP-118 depth of a DisparityImage and its first-order variance, both CV_32FC1 of the
+  /// image size: depth Z = f T / d (m), depth_variance = (Z^2 / (f T))^2 sigma_d^2 (m^2, i.e.
+  /// sigma_z = Z^2 / (f T) sigma_d) from `variance` (sigma_d^2, px^2). NaN in both where d is not
+  /// isValid(). With `max_sigma` > 0, pixels whose sigma_d exceeds it are NaN as well (the
+  /// depth_confident output, same rule as confident()).
+  static void toDepth(const stereo_msgs::DisparityImage& disparity, const cv::Mat& variance,
+                      const DisparityRange& range, double max_sigma, cv::Mat& depth,
+                      cv::Mat& depth_variance);
 
   /// \brief Copy of `disparity` (a DisparityImage) with every pixel whose total sigma
   /// sqrt(variance) exceeds `max_sigma` px set to the invalid value.

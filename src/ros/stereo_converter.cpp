@@ -1,5 +1,7 @@
 #include "bayes_stereo/stereo_converter.hpp"
 
+#include <cv_bridge/cv_bridge.h>
+#include <image_geometry/stereo_camera_model.h>
 #include <sensor_msgs/image_encodings.h>
 #include <sensor_msgs/point_cloud2_iterator.h>
 
@@ -56,38 +58,78 @@ cv::Mat StereoConverter::toCoreImage(const sensor_msgs::Image& msg, const std::s
                         side + " image " + sizeText(msg.width, msg.height) + " " + msg.encoding +
                             " is malformed: step " + std::to_string(msg.step) + ", " +
                             std::to_string(msg.data.size()) + " data bytes");
-  const int type = CV_MAKETYPE(bytes == 2 ? CV_16U : CV_8U, channels);
-  // A view of the message's bytes; every branch below copies, so nothing outlives `msg`.
-  const cv::Mat view(static_cast<int>(msg.height), static_cast<int>(msg.width), type,
-                     const_cast<std::uint8_t*>(msg.data.data()), msg.step);
+  // cv_bridge does the encoding work (stereo_image_proc's way). It is given only messages checked
+  // above, and its own exceptions become InputRejected all the same.
   cv::Mat out;
-  if (msg.encoding == enc::MONO16) {
-    cv::Mat v16 = view;
-    if (static_cast<bool>(msg.is_bigendian) != hostIsBigEndian()) {
-      v16 = view.clone();
-      for (int y = 0; y < v16.rows; ++y) {
-        auto* p = v16.ptr<std::uint16_t>(y);
-        for (int x = 0; x < v16.cols; ++x)
-          p[x] = static_cast<std::uint16_t>((p[x] >> 8) | (p[x] << 8));
+  try {
+    if (msg.encoding == enc::MONO16) {
+      cv::Mat v16;
+      if (static_cast<bool>(msg.is_bigendian) != hostIsBigEndian()) {
+        // cv_bridge takes the host's byte order for granted.
+        sensor_msgs::Image swapped = msg;
+        for (std::size_t i = 0; i + 1 < swapped.data.size(); i += 2)
+          std::swap(swapped.data[i], swapped.data[i + 1]);
+        swapped.is_bigendian = hostIsBigEndian();
+        v16 = cv_bridge::toCvCopy(swapped)->image;
+      } else {
+        v16 = cv_bridge::toCvCopy(msg)->image;
       }
+      // cv_bridge's mono16 -> mono8 is >> 8: 16 grey levels for a 12-bit camera. Stretch the
+      // image's own range instead (the network standardises every image anyway).
+      double lo = 0, hi = 0;
+      cv::minMaxLoc(v16, &lo, &hi);
+      const double gain = hi > lo ? 255.0 / (hi - lo) : 0.0;
+      v16.convertTo(out, CV_8U, gain, -lo * gain);
+    } else if (channels == 1) {
+      out = cv_bridge::toCvCopy(msg, enc::MONO8)->image;
+    } else if (channels == 3) {
+      out = cv_bridge::toCvCopy(msg, enc::BGR8)->image;
+    } else {
+      out = cv_bridge::toCvCopy(msg, enc::BGRA8)->image;
     }
-    v16.convertTo(out, CV_8U, 1.0 / 256.0);
-  } else if (msg.encoding == enc::RGB8) {
-    cv::cvtColor(view, out, cv::COLOR_RGB2BGR);
-  } else if (msg.encoding == enc::RGBA8) {
-    cv::cvtColor(view, out, cv::COLOR_RGBA2BGRA);
-  } else {
-    out = view.clone();
+  } catch (const cv_bridge::Exception& e) {
+    throw InputRejected(DropReason::kMalformedImage, side + " image " +
+                                                         sizeText(msg.width, msg.height) + " " +
+                                                         msg.encoding + ": cv_bridge: " + e.what());
   }
   return out;
 }
 
+cv::Size StereoConverter::expectedImageSize(const sensor_msgs::CameraInfo& info) {
+  const std::uint32_t bx = info.binning_x ? info.binning_x : 1;
+  const std::uint32_t by = info.binning_y ? info.binning_y : 1;
+  const auto& roi = info.roi;
+  const bool full = roi.x_offset == 0 && roi.y_offset == 0 && roi.width == 0 && roi.height == 0;
+  const std::uint32_t w = full ? info.width : roi.width;
+  const std::uint32_t h = full ? info.height : roi.height;
+  return {static_cast<int>(w / bx), static_cast<int>(h / by)};
+}
+
 void StereoConverter::checkCameraInfo(const sensor_msgs::CameraInfo& info,
                                       const sensor_msgs::Image& image, const std::string& side) {
-  if (info.width != image.width || info.height != image.height)
+  const auto& roi = info.roi;
+  const bool full = roi.x_offset == 0 && roi.y_offset == 0 && roi.width == 0 && roi.height == 0;
+  if (!full && (roi.width == 0 || roi.height == 0 ||
+                static_cast<std::uint64_t>(roi.x_offset) + roi.width > info.width ||
+                static_cast<std::uint64_t>(roi.y_offset) + roi.height > info.height))
     throw InputRejected(DropReason::kCameraInfo,
-                        side + " camera_info is for " + sizeText(info.width, info.height) +
-                            " but the image is " + sizeText(image.width, image.height));
+                        side + " camera_info roi (x_offset " + std::to_string(roi.x_offset) +
+                            ", y_offset " + std::to_string(roi.y_offset) + ", width " +
+                            std::to_string(roi.width) + ", height " + std::to_string(roi.height) +
+                            ") does not lie inside width x height " +
+                            sizeText(info.width, info.height));
+  const cv::Size want = expectedImageSize(info);
+  if (want.width != static_cast<int>(image.width) || want.height != static_cast<int>(image.height))
+    throw InputRejected(
+        DropReason::kCameraInfo,
+        side + " camera_info describes a " + sizeText(want.width, want.height) +
+            " image (width x height " + sizeText(info.width, info.height) + ", binning_x " +
+            std::to_string(info.binning_x) + ", binning_y " + std::to_string(info.binning_y) +
+            ", roi " +
+            (full ? std::string("full")
+                  : "x_offset " + std::to_string(roi.x_offset) + " y_offset " +
+                        std::to_string(roi.y_offset) + " " + sizeText(roi.width, roi.height)) +
+            ") but the image is " + sizeText(image.width, image.height));
   if (!allFinite(info.K) || !allFinite(info.R) || !allFinite(info.P) || !allFinite(info.D))
     throw InputRejected(DropReason::kCameraInfo, side + " camera_info contains NaN or Inf");
   if (!(info.P[0] > 0.0) || !(info.P[5] > 0.0))
@@ -99,23 +141,44 @@ void StereoConverter::checkCameraInfo(const sensor_msgs::CameraInfo& info,
 
 StereoGeometry StereoConverter::geometry(const sensor_msgs::CameraInfo& left,
                                          const sensor_msgs::CameraInfo& right) {
+  image_geometry::StereoCameraModel model;
+  try {
+    model.fromCameraInfo(left, right);
+  } catch (const std::exception& e) {
+    throw InputRejected(DropReason::kCameraInfo,
+                        std::string("camera_info pair not usable by image_geometry: ") + e.what());
+  }
+  const image_geometry::PinholeCameraModel& l = model.left();
+  const image_geometry::PinholeCameraModel& r = model.right();
+  const std::string which = "left camera_info (frame_id '" + left.header.frame_id +
+                            "') and right camera_info (frame_id '" + right.header.frame_id + "')";
+  if (std::abs(l.fx() - r.fx()) > 1e-6 * std::abs(l.fx()))
+    throw InputRejected(DropReason::kCameraInfo,
+                        which + " have different fx in P (" + std::to_string(l.fx()) + " vs " +
+                            std::to_string(r.fx()) + ", after binning): not a rectified pair");
+  if (std::abs(l.cy() - r.cy()) > 1e-3)
+    throw InputRejected(DropReason::kCameraInfo,
+                        which + " have different cy in P (" + std::to_string(l.cy()) + " vs " +
+                            std::to_string(r.cy()) +
+                            ", after binning and roi y_offset): rows do not correspond");
   StereoGeometry g;
-  g.fx = left.P[0];
-  g.fy = left.P[5];
-  g.cx = left.P[2];
-  g.cy = left.P[6];
-  g.cx_right = right.P[2];
-  if (std::abs(left.P[0] - right.P[0]) > 1e-6 * std::abs(left.P[0]))
-    throw InputRejected(DropReason::kCameraInfo,
-                        "left and right camera_info have different fx in P (" +
-                            std::to_string(left.P[0]) + " vs " + std::to_string(right.P[0]) +
-                            "): not a rectified pair");
-  // P_right[3] = -fx * T (stereo_image_proc / image_geometry convention).
-  g.baseline = -right.P[3] / right.P[0];
-  if (!(std::abs(g.baseline) > 0.0))
-    throw InputRejected(DropReason::kCameraInfo,
-                        "right camera_info has P[3] (Tx) = " + std::to_string(right.P[3]) +
-                            ": no baseline, depth is undefined");
+  g.fx = l.fx();
+  g.fy = l.fy();
+  g.cx = l.cx();
+  g.cy = l.cy();
+  g.cx_right = r.cx();
+  // P_right[3] = Tx = -fx * T (REP-104): T = -Tx / fx, positive when the right camera is right.
+  g.baseline = model.baseline();
+  if (!(g.baseline > 0.0))
+    throw InputRejected(
+        DropReason::kCameraInfo,
+        "baseline T = -P[3] / P[0] of the right camera_info (frame_id '" + right.header.frame_id +
+            "', on right/camera_info) is " + std::to_string(g.baseline) +
+            " m (P[3] = " + std::to_string(right.P[3]) +
+            "): it must be > 0, with the left camera_info (frame_id '" + left.header.frame_id +
+            "', on left/camera_info) the camera on the left. " +
+            (g.baseline < 0.0 ? "A positive P[3] usually means left and right are swapped."
+                              : "P[3] = 0: no baseline, depth is undefined."));
   return g;
 }
 
@@ -218,7 +281,6 @@ sensor_msgs::PointCloud2Ptr StereoConverter::toPointCloud(
       sensor_msgs::PointField::FLOAT32, "sigma_z", 1, sensor_msgs::PointField::FLOAT32);
   const float nan = std::numeric_limits<float>::quiet_NaN();
   const double ft = g.fx * g.baseline;
-  const cv::Rect& win = range.valid_window;
   float* out = reinterpret_cast<float*>(cloud->data.data());
   const int stride = static_cast<int>(cloud->point_step / sizeof(float));
   for (int y = 0; y < d.rows; ++y) {
@@ -238,9 +300,7 @@ sensor_msgs::PointCloud2Ptr StereoConverter::toPointCloud(
       const std::uint32_t rgb = (std::uint32_t(r) << 16) | (std::uint32_t(gr) << 8) | b;
       std::memcpy(&out[3], &rgb, sizeof(float));
       const float disp = dp[x];
-      const bool valid = std::isfinite(disp) && disp >= range.min_disparity && disp > 0.0f &&
-                         win.contains(cv::Point(x, y));
-      if (!valid) {
+      if (!isValid(disp, x, y, range)) {
         out[0] = out[1] = out[2] = out[4] = out[5] = nan;
         continue;
       }
@@ -256,6 +316,36 @@ sensor_msgs::PointCloud2Ptr StereoConverter::toPointCloud(
     }
   }
   return cloud;
+}
+
+void StereoConverter::toDepth(const stereo_msgs::DisparityImage& disparity, const cv::Mat& variance,
+                              const DisparityRange& range, double max_sigma, cv::Mat& depth,
+                              cv::Mat& depth_variance) {
+  const cv::Mat d = disparityView(disparity);
+  CV_Assert(variance.type() == CV_32FC1 && variance.size() == d.size());
+  const double ft = static_cast<double>(disparity.f) * disparity.T;
+  const float nan = std::numeric_limits<float>::quiet_NaN();
+  const double max_var =
+      max_sigma > 0.0 ? max_sigma * max_sigma : std::numeric_limits<double>::infinity();
+  depth.create(d.size(), CV_32FC1);
+  depth_variance.create(d.size(), CV_32FC1);
+  for (int y = 0; y < d.rows; ++y) {
+    const float* dp = d.ptr<float>(y);
+    const float* vp = variance.ptr<float>(y);
+    float* zp = depth.ptr<float>(y);
+    float* zv = depth_variance.ptr<float>(y);
+    for (int x = 0; x < d.cols; ++x) {
+      const double var_d = vp[x];
+      if (!isValid(dp[x], x, y, range) || !(ft > 0.0) || !(var_d <= max_var)) {
+        zp[x] = zv[x] = nan;
+        continue;
+      }
+      const double z = ft / dp[x];
+      const double dz_dd = z * z / ft;  // |dZ/dd| = fT / d^2 = Z^2 / (fT), m per px
+      zp[x] = static_cast<float>(z);
+      zv[x] = static_cast<float>(dz_dd * dz_dd * std::max(0.0, var_d));
+    }
+  }
 }
 
 void StereoConverter::autoRange(const cv::Mat& values, const cv::Mat& valid, double& lo,

@@ -5,9 +5,11 @@
 #include <sensor_msgs/image_encodings.h>
 
 #include <cmath>
+#include <cstring>
 #include <fstream>
 #include <map>
 #include <opencv2/imgproc.hpp>
+#include <set>
 #include <sstream>
 
 #include "bayes_stereo/bounded_queue.hpp"
@@ -157,17 +159,20 @@ TEST(Converter, EncodingMatrix) {
   EXPECT_EQ(out.type(), CV_8UC1);
   EXPECT_EQ(out.at<uint8_t>(1, 3), 77);
   EXPECT_NE(out.data, m8.data.data()) << "must copy";
-  // mono16, little and big endian: 0x1234 -> 0x12
+  // mono16, little and big endian: the image's range maps to [0, 255] (full range, not >> 8).
   for (bool big : {false, true}) {
     auto m16 = image(enc::MONO16, 4, 2, 2);
     m16.is_bigendian = big;
-    for (size_t i = 0; i < m16.data.size(); i += 2) {
-      m16.data[i] = big ? 0x12 : 0x34;
-      m16.data[i + 1] = big ? 0x34 : 0x12;
+    const uint16_t values[8] = {100, 4095, 2000, 0x1234 & 0x0fff, 100, 101, 102, 3000};
+    for (size_t i = 0; i < 8; ++i) {
+      m16.data[2 * i] = big ? values[i] >> 8 : values[i] & 0xff;
+      m16.data[2 * i + 1] = big ? values[i] & 0xff : values[i] >> 8;
     }
     out = StereoConverter::toCoreImage(m16, "left");
     EXPECT_EQ(out.type(), CV_8UC1);
-    EXPECT_EQ(out.at<uint8_t>(0, 0), 0x12) << "big endian " << big;
+    EXPECT_EQ(out.at<uint8_t>(0, 0), 0) << "big endian " << big;
+    EXPECT_EQ(out.at<uint8_t>(0, 1), 255) << "big endian " << big;
+    EXPECT_EQ(out.at<uint8_t>(0, 2), std::lround((2000 - 100) * 255.0 / 3995)) << big;
   }
   // bgr8 / rgb8 -> BGR; bgra8 / rgba8 -> BGRA
   auto px = [](const std::string& e, int c) {
@@ -225,8 +230,8 @@ TEST(Converter, CameraInfoChecks) {
   std::string what = rejection(
       [&] { StereoConverter::checkCameraInfo(info(128, 64, 50, 32, 16, 0), img, "left"); }, &r);
   EXPECT_EQ(r, DropReason::kCameraInfo);
-  EXPECT_NE(what.find("camera_info is for 128x64 but the image is 64x32"), std::string::npos)
-      << what;
+  EXPECT_NE(what.find("left camera_info describes a 128x64 image"), std::string::npos) << what;
+  EXPECT_NE(what.find("but the image is 64x32"), std::string::npos) << what;
   auto zero = info(64, 32, 50, 32, 16, 0);
   zero.P.fill(0.0);
   what = rejection([&] { StereoConverter::checkCameraInfo(zero, img, "right"); });
@@ -248,6 +253,138 @@ TEST(Converter, CameraInfoChecks) {
               StereoConverter::geometry(info(64, 32, 50, 32, 16, 0), info(64, 32, 60, 32, 16, -6));
             }).find("different fx"),
             std::string::npos);
+}
+
+// A 12-bit camera delivering mono16 (issue 11): >> 8 would leave 16 grey levels; the full-range
+// conversion keeps every one of 256 distinct levels of a 0..4095 ramp.
+TEST(Converter, Mono16KeepsTheFullRangeOfA12BitCamera) {
+  auto m16 = image(sensor_msgs::image_encodings::MONO16, 256, 1, 2);
+  for (int x = 0; x < 256; ++x) {
+    const uint16_t v = static_cast<uint16_t>(x * 4095 / 255);
+    std::memcpy(&m16.data[2 * x], &v, 2);  // host order (is_bigendian false on x86)
+  }
+  const cv::Mat out = StereoConverter::toCoreImage(m16, "left");
+  std::set<int> levels;
+  for (int x = 0; x < 256; ++x) levels.insert(out.at<uint8_t>(0, x));
+  EXPECT_EQ(levels.size(), 256u);
+  EXPECT_EQ(out.at<uint8_t>(0, 0), 0);
+  EXPECT_EQ(out.at<uint8_t>(0, 255), 255);
+}
+
+// Binned / ROI camera_info (REP-104) is supported: the expected image is roi / binning and the
+// geometry is image_geometry's (fx / binning, cx - x_offset). Inconsistent ones name the fields.
+TEST(Converter, BinningAndRoiCameraInfo) {
+  auto full_l = info(752, 480, 460, 370, 250, 0);
+  auto full_r = info(752, 480, 460, 360, 250, -460 * 0.11);
+  auto binned_l = full_l, binned_r = full_r;
+  binned_l.binning_x = binned_l.binning_y = binned_r.binning_x = binned_r.binning_y = 2;
+  EXPECT_EQ(StereoConverter::expectedImageSize(binned_l), cv::Size(376, 240));
+  EXPECT_EQ(rejection([&] {
+              StereoConverter::checkCameraInfo(binned_l, image("mono8", 376, 240, 1), "left");
+            }),
+            "");
+  std::string what = rejection(
+      [&] { StereoConverter::checkCameraInfo(binned_l, image("mono8", 752, 480, 1), "left"); });
+  EXPECT_NE(what.find("describes a 376x240 image"), std::string::npos) << what;
+  EXPECT_NE(what.find("binning_x 2"), std::string::npos) << what;
+  EXPECT_NE(what.find("binning_y 2"), std::string::npos) << what;
+  auto g = StereoConverter::geometry(binned_l, binned_r);
+  EXPECT_DOUBLE_EQ(g.fx, 230.0);
+  EXPECT_DOUBLE_EQ(g.cx, 185.0);
+  EXPECT_NEAR(g.baseline, 0.11, 1e-12) << "binning does not change T";
+  // ROI: 400x300 at (100, 50), binned by 2 -> a 200x150 image, cx = (370 - 100) / 2.
+  auto roi_l = binned_l, roi_r = binned_r;
+  for (auto* i : {&roi_l, &roi_r}) {
+    i->roi.x_offset = 100;
+    i->roi.y_offset = 50;
+    i->roi.width = 400;
+    i->roi.height = 300;
+  }
+  EXPECT_EQ(StereoConverter::expectedImageSize(roi_l), cv::Size(200, 150));
+  EXPECT_EQ(rejection([&] {
+              StereoConverter::checkCameraInfo(roi_l, image("mono8", 200, 150, 1), "left");
+            }),
+            "");
+  g = StereoConverter::geometry(roi_l, roi_r);
+  EXPECT_DOUBLE_EQ(g.cx, 135.0);
+  EXPECT_DOUBLE_EQ(g.cy, 100.0);
+  EXPECT_DOUBLE_EQ(g.cxOffset(), 5.0);
+  what = rejection(
+      [&] { StereoConverter::checkCameraInfo(roi_l, image("mono8", 400, 300, 1), "right"); });
+  EXPECT_NE(what.find("right camera_info describes a 200x150 image"), std::string::npos) << what;
+  EXPECT_NE(what.find("x_offset 100 y_offset 50 400x300"), std::string::npos) << what;
+  // An ROI outside the sensor, and left/right ROIs whose rows do not correspond.
+  auto outside = roi_l;
+  outside.roi.x_offset = 500;
+  what = rejection(
+      [&] { StereoConverter::checkCameraInfo(outside, image("mono8", 200, 150, 1), "left"); });
+  EXPECT_NE(what.find("does not lie inside width x height 752x480"), std::string::npos) << what;
+  auto shifted_r = roi_r;
+  shifted_r.roi.y_offset = 60;
+  what = rejection([&] { StereoConverter::geometry(roi_l, shifted_r); });
+  EXPECT_NE(what.find("different cy"), std::string::npos) << what;
+}
+
+// Swapped cameras (issue 11) gave negative Z; a baseline <= 0 is now rejected, naming which
+// camera_info is the left and which the right.
+TEST(Converter, NonPositiveBaselineIsRejectedNamingTheCameras) {
+  auto l = info(64, 32, 50, 32, 16, 0), r = info(64, 32, 50, 32, 16, +5);
+  l.header.frame_id = "cam_a";
+  r.header.frame_id = "cam_b";
+  DropReason reason = DropReason::kCount;
+  const std::string what = rejection([&] { StereoConverter::geometry(l, r); }, &reason);
+  EXPECT_EQ(reason, DropReason::kCameraInfo);
+  EXPECT_NE(what.find("-0.1"), std::string::npos) << what;
+  EXPECT_NE(what.find("right camera_info (frame_id 'cam_b'"), std::string::npos) << what;
+  EXPECT_NE(what.find("left camera_info (frame_id 'cam_a'"), std::string::npos) << what;
+  EXPECT_NE(what.find("swapped"), std::string::npos) << what;
+}
+
+// REP-118 depth and its variance by hand: fx = 100 px, T = 0.1 m (fT = 10 px m).
+// d = 10 px -> Z = 1 m; var_d = 4 px^2 -> sigma_z = Z^2 / (fT) sigma_d = 0.2 m -> 0.04 m^2.
+// d = 4 px -> Z = 2.5 m; var_d = 1 px^2 -> sigma_z = 6.25 / 10 * 1 = 0.625 m -> 0.390625 m^2.
+TEST(Converter, DepthAndDepthVarianceByHand) {
+  StereoGeometry g;
+  g.fx = g.fy = 100;
+  g.cx = g.cx_right = 4;
+  g.baseline = 0.1;
+  const cv::Size size(24, 5);
+  const auto range = StereoConverter::disparityRange(size, g, 8, 1.0);
+  cv::Mat disp(size, CV_32FC1, cv::Scalar(10.0f)), var(size, CV_32FC1, cv::Scalar(4.0f));
+  disp.at<float>(1, 15) = 4.0f;
+  var.at<float>(1, 15) = 1.0f;
+  disp.at<float>(3, 20) = NAN;
+  disp.at<float>(4, 20) = -1.0f;
+  var.at<float>(2, 12) = 9.0f;  // sigma 3 px
+  const auto d = StereoConverter::toDisparity(disp, std_msgs::Header(), g, range);
+  cv::Mat z, zv;
+  StereoConverter::toDepth(*d, var, range, 0.0, z, zv);
+  ASSERT_EQ(z.type(), CV_32FC1);
+  ASSERT_EQ(z.size(), size);
+  EXPECT_NEAR(z.at<float>(0, 10), 1.0, 1e-6);
+  EXPECT_NEAR(zv.at<float>(0, 10), 0.04, 1e-7);
+  EXPECT_NEAR(z.at<float>(1, 15), 2.5, 1e-6);
+  EXPECT_NEAR(zv.at<float>(1, 15), 0.390625, 1e-6);
+  EXPECT_NEAR(zv.at<float>(2, 12), 0.09, 1e-7);  // (Z^2/fT)^2 * 9 = 0.01 * 9
+  // Z d = f T on every valid pixel (the DisparityImage's own d, f and T).
+  const cv::Mat dm(size, CV_32FC1, d->image.data.data());
+  int valid = 0;
+  for (int y = 0; y < size.height; ++y)
+    for (int x = 0; x < size.width; ++x)
+      if (std::isfinite(z.at<float>(y, x))) {
+        ++valid;
+        EXPECT_NEAR(z.at<float>(y, x) * dm.at<float>(y, x), d->f * d->T, 1e-5);
+        EXPECT_GE(zv.at<float>(y, x), 0.0f);
+      }
+  EXPECT_EQ(valid, (24 - 8) * 5 - 2);
+  EXPECT_TRUE(std::isnan(z.at<float>(0, 2))) << "outside the valid window: NaN (REP-118)";
+  EXPECT_TRUE(std::isnan(zv.at<float>(0, 2)));
+  EXPECT_TRUE(std::isnan(z.at<float>(3, 20))) << "invalid disparity";
+  EXPECT_TRUE(std::isnan(z.at<float>(4, 20))) << "negative disparity";
+  // depth_confident: the same sigma rule as disparity_confident.
+  StereoConverter::toDepth(*d, var, range, 2.5, z, zv);
+  EXPECT_TRUE(std::isnan(z.at<float>(2, 12)));
+  EXPECT_NEAR(z.at<float>(2, 11), 1.0, 1e-6);
 }
 
 TEST(Converter, DisparityRangeAndValidWindow) {
