@@ -17,11 +17,14 @@ approximate_sync: false
 queue_size: 5           # synchroniser queue (messages)
 max_pending: 1          # frames waiting for the worker; a newer frame replaces the oldest waiting one
 input_scale: 1.0        # (0, 1]: the pair is scaled by this before the network (outputs stay full size)
-max_input_pixels: 307200  # budget (px); larger pairs are scaled further to fit (0 = no budget)
+# Pixel budget of the network input (px; 0 = none): larger pairs are scaled to fit. 76800 = 320x240
+# keeps the default model online on a 2-core CPU (~3.6 Hz at T = 8, 2 workers; docs/benchmarks.md)
+# for any input (752x480 -> 347x221, 1280x720 -> 370x208). Raise it on a faster machine.
+max_input_pixels: 76800
 
 # Outputs (dynamic_reconfigure: max_sigma, viz_*).
-max_sigma: 2.0          # px: disparity_confident marks pixels whose sigma exceeds this invalid
-viz_auto_range: false   # viz/*: per-frame range instead of the fixed ones below
+max_sigma: 2.0          # px: disparity_confident and depth_confident mark pixels whose sigma exceeds this invalid
+viz_auto_range: true    # viz/*: running 2nd-98th percentile ranges instead of the fixed ones below
 viz_disparity_min: 0.0  # px
 viz_disparity_max: 0.0  # px; 0 = the model's max disparity
 viz_aleatoric_std_max: 4.0  # px

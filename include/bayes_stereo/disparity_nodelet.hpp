@@ -31,6 +31,7 @@
 #include "bayes_stereo/frame_counters.hpp"
 #include "bayes_stereo/node_options.hpp"
 #include "bayes_stereo/stereo_converter.hpp"
+#include "bayes_stereo/viz.hpp"
 
 namespace bayes_stereo {
 
@@ -41,8 +42,10 @@ namespace bayes_stereo {
 /// Topics are relative to the node's namespace, as stereo_image_proc: inputs `left/image_rect`,
 /// `right/image_rect` (image_transport, ~image_transport hint), `left/camera_info`,
 /// `right/camera_info`; outputs `disparity`, `aleatoric_variance`, `epistemic_variance`,
-/// `variance`, `disparity_uncertainty`, `disparity_confident`, `points2`, `viz/disparity`,
-/// `viz/aleatoric_std`, `viz/epistemic_std`. Inputs are subscribed only while an output has a
+/// `variance`, `disparity_uncertainty`, `disparity_confident`, `depth` (REP-118 32FC1 m, NaN
+/// invalid), `depth_variance` (32FC1 m^2), `depth_confident`, `points2`, `viz/disparity`,
+/// `viz/aleatoric_std`, `viz/epistemic_std`, `viz/overview` (the left image and the three
+/// colour maps in one 2x2 picture). Inputs are subscribed only while an output has a
 /// subscriber. Parameters: NodeOptions (config/default.yaml); dynamic_reconfigure: RuntimeOptions.
 ///
 /// Threading: the synchroniser callback (nodelet callback queue) converts and validates, then
@@ -122,6 +125,15 @@ class DisparityNodelet : public nodelet::Nodelet {
   ros::Publisher pub_disparity_, pub_confident_, pub_bundle_, pub_points_;
   image_transport::Publisher pub_aleatoric_, pub_epistemic_, pub_variance_;
   image_transport::Publisher pub_viz_disparity_, pub_viz_aleatoric_, pub_viz_epistemic_;
+  image_transport::Publisher pub_depth_, pub_depth_variance_, pub_depth_confident_;
+  image_transport::Publisher pub_viz_overview_;
+
+  // Adaptive viz ranges (viz_auto_range), worker thread only.
+  RunningRange viz_range_disparity_{2.0, 98.0}, viz_range_aleatoric_{0.0, 98.0},
+      viz_range_epistemic_{0.0, 98.0};
+  cv::Size logged_size_;     // worker thread only: input size of the last startup-style log
+  int frames_at_size_ = 0;   // worker thread only: frames processed at logged_size_
+  double ms_at_size_ = 0.0;  // worker thread only: their summed inference time
 
   boost::recursive_mutex reconfigure_mutex_;  // the server's; updateConfig() locks it itself
   std::shared_ptr<dynamic_reconfigure::Server<BayesStereoConfig>> reconfigure_;
@@ -130,8 +142,11 @@ class DisparityNodelet : public nodelet::Nodelet {
 
   // Statistics for diagnostics (guarded by stats_mutex_).
   std::mutex stats_mutex_;
+  // latency: header stamp -> publish (ros::Time, sim time under a bag with --clock); arrival:
+  // the synchronised pair's arrival in the node -> publish (wall clock, steady_clock).
   struct Window {
     double latency_sum_ms = 0, latency_max_ms = 0, inference_sum_ms = 0;
+    double arrival_sum_ms = 0, arrival_max_ms = 0;
     std::uint64_t frames = 0;
   } window_, total_;
   FrameCounters::Snapshot last_snapshot_;

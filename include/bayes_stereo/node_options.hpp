@@ -1,6 +1,7 @@
 #pragma once
 
 #include <cstdint>
+#include <opencv2/core/types.hpp>
 #include <string>
 
 #include "bayes_stereo/core/estimator.hpp"
@@ -16,7 +17,7 @@ namespace bayes_stereo {
 struct RuntimeOptions {
   int num_samples = 8;                 ///< T >= 1 Monte-Carlo samples per frame
   double max_sigma = 2.0;              ///< px: disparity_confident drops pixels with sigma above
-  bool viz_auto_range = false;         ///< viz/*: per-frame range instead of the fixed ones
+  bool viz_auto_range = true;          ///< viz/*: running-percentile ranges, not the fixed ones
   double viz_disparity_min = 0.0;      ///< px, >= 0
   double viz_disparity_max = 0.0;      ///< px, > min; 0 = the model's max disparity
   double viz_aleatoric_std_max = 4.0;  ///< px, > 0
@@ -41,7 +42,7 @@ struct NodeOptions {
   int queue_size = 5;              ///< synchroniser queue, messages, >= 1
   int max_pending = 1;             ///< frames waiting for the worker, >= 1 (newest replaces oldest)
   double input_scale = 1.0;        ///< (0, 1]: pair scale before the network
-  int max_input_pixels = 307200;   ///< px budget; larger pairs are scaled down to fit (0 = none)
+  int max_input_pixels = 76800;    ///< px budget; larger pairs are scaled down to fit (0 = none)
   double diagnostic_period = 1.0;  ///< s between diagnostics updates, > 0
   double error_throttle = 5.0;     ///< s: one log per distinct input problem per period, >= 0
   RuntimeOptions runtime;          ///< the dynamic_reconfigure part
@@ -52,6 +53,15 @@ struct NodeOptions {
   core::SamplerOptions samplerOptions() const;
   /// Scale the pair of `width` x `height` px gets: min(input_scale, sqrt(budget / pixels)).
   double scaleFor(int width, int height) const;
+  /// Size of the pair the network sees (the core's rounding of width, height x scaleFor()).
+  cv::Size networkSize(int width, int height) const;
+  /// \brief Expected ms per frame of the default (`fast`) model at network size `net` with T
+  /// samples on `workers` single-thread workers of the project's 2-core reference machine:
+  /// ceil(T / workers) rounds of one forward, each kMsPerMegapixelForward ms per Mpx (measured,
+  /// docs/benchmarks.md). A guide for the startup log, not a promise.
+  static double expectedFrameMs(const cv::Size& net, int samples, int workers);
+  /// ms of one `fast` forward per network megapixel on one core of the reference machine.
+  static constexpr double kMsPerMegapixelForward = 890.0;
 };
 
 /// \brief Reads NodeOptions from `private_nh` (absent parameters keep their defaults), then

@@ -72,10 +72,14 @@ DisparityNodelet::~DisparityNodelet() {
   if (model_) {
     // The summary must survive Ctrl-C: after ros::shutdown() rosconsole no longer prints.
     std::lock_guard<std::mutex> lock(stats_mutex_);
-    const double mean_latency = total_.frames ? total_.latency_sum_ms / total_.frames : 0.0;
-    char line[512];
-    std::snprintf(line, sizeof(line), "bayes_stereo: %s; mean latency %.1f ms, max %.1f ms",
-                  counters_.snapshot().toString().c_str(), mean_latency, total_.latency_max_ms);
+    const double n = total_.frames ? static_cast<double>(total_.frames) : 1.0;
+    char line[640];
+    std::snprintf(line, sizeof(line),
+                  "bayes_stereo: %s; latency arrival->publish (wall clock) mean %.1f ms, max %.1f "
+                  "ms; stamp->publish mean %.1f ms, max %.1f ms; inference mean %.1f ms",
+                  counters_.snapshot().toString().c_str(), total_.arrival_sum_ms / n,
+                  total_.arrival_max_ms, total_.latency_sum_ms / n, total_.latency_max_ms,
+                  total_.inference_sum_ms / n);
     if (ros::isShuttingDown() || !ros::ok())
       std::fprintf(stderr, "[ INFO] %s: %s\n", getName().c_str(), line);  // rosconsole is gone
     else
@@ -110,11 +114,12 @@ void DisparityNodelet::init() {
         model_name_.c_str());
   NODELET_INFO(
       "bayes_stereo: model '%s' (%s, D = %d px), T = %d, %d worker(s) x %d thread(s), "
-      "max_pending %d, %s sync",
+      "max_pending %d, %s sync, pixel budget max_input_pixels %d (input_scale %g)",
       model_name_.c_str(), core::variantName(model_->options().variant).c_str(),
       model_->options().max_disparity, runtime_.num_samples, options_.num_workers,
       options_.threads_per_worker, options_.max_pending,
-      options_.approximate_sync ? "approximate" : "exact");
+      options_.approximate_sync ? "approximate" : "exact", options_.max_input_pixels,
+      options_.input_scale);
 
   queue_ = std::make_unique<BoundedQueue<Frame>>(options_.max_pending);
 
@@ -177,6 +182,10 @@ void DisparityNodelet::init() {
   pub_viz_disparity_ = it_->advertise("viz/disparity", 2, icb, icb);
   pub_viz_aleatoric_ = it_->advertise("viz/aleatoric_std", 2, icb, icb);
   pub_viz_epistemic_ = it_->advertise("viz/epistemic_std", 2, icb, icb);
+  pub_viz_overview_ = it_->advertise("viz/overview", 2, icb, icb);
+  pub_depth_ = it_->advertise("depth", 2, icb, icb);
+  pub_depth_variance_ = it_->advertise("depth_variance", 2, icb, icb);
+  pub_depth_confident_ = it_->advertise("depth_confident", 2, icb, icb);
 }
 
 bool DisparityNodelet::anySubscribers() const {
@@ -184,7 +193,9 @@ bool DisparityNodelet::anySubscribers() const {
          pub_bundle_.getNumSubscribers() || pub_points_.getNumSubscribers() ||
          pub_aleatoric_.getNumSubscribers() || pub_epistemic_.getNumSubscribers() ||
          pub_variance_.getNumSubscribers() || pub_viz_disparity_.getNumSubscribers() ||
-         pub_viz_aleatoric_.getNumSubscribers() || pub_viz_epistemic_.getNumSubscribers();
+         pub_viz_aleatoric_.getNumSubscribers() || pub_viz_epistemic_.getNumSubscribers() ||
+         pub_viz_overview_.getNumSubscribers() || pub_depth_.getNumSubscribers() ||
+         pub_depth_variance_.getNumSubscribers() || pub_depth_confident_.getNumSubscribers();
 }
 
 void DisparityNodelet::connectCb() {
@@ -349,12 +360,20 @@ void DisparityNodelet::process(Frame& frame) {
       estimator_.reset();
       estimator_ = std::make_unique<core::StereoEstimator>(model_, so);
       estimator_scale_ = scale;
-      if (scale < 1.0)
-        NODELET_INFO(
-            "bayes_stereo: %dx%d input is scaled by %.3f before the network "
-            "(input_scale %.3f, max_input_pixels %d)",
-            frame.left.cols, frame.left.rows, scale, options_.input_scale,
-            options_.max_input_pixels);
+    }
+    const cv::Size input = frame.left.size();
+    if (input != logged_size_) {
+      logged_size_ = input;
+      frames_at_size_ = 0;
+      ms_at_size_ = 0.0;
+      const cv::Size net = options_.networkSize(input.width, input.height);
+      NODELET_INFO(
+          "bayes_stereo: input %dx%d -> network %dx%d (scale %.3f; input_scale %g, "
+          "max_input_pixels %d), T = %d, %d worker(s): expected ~%.0f ms per frame on the "
+          "2-core reference machine (docs/benchmarks.md)",
+          input.width, input.height, net.width, net.height, scale, options_.input_scale,
+          options_.max_input_pixels, rt.num_samples, options_.num_workers,
+          NodeOptions::expectedFrameMs(net, rt.num_samples, options_.num_workers));
     }
     if (estimator_->options().num_samples != rt.num_samples)
       estimator_->setNumSamples(rt.num_samples);
@@ -366,6 +385,13 @@ void DisparityNodelet::process(Frame& frame) {
   }
   publish(frame, estimate, rt, scale, queue_ms);
   counters_.processed();
+  if (frames_at_size_ < 5) {
+    ++frames_at_size_;
+    ms_at_size_ += estimate.total_ms;
+    if (frames_at_size_ == 5)
+      NODELET_INFO("bayes_stereo: %dx%d: measured %.0f ms per frame (mean of the first 5)",
+                   logged_size_.width, logged_size_.height, ms_at_size_ / frames_at_size_);
+  }
 }
 
 void DisparityNodelet::publish(const Frame& frame, const core::StereoEstimate& e,
@@ -387,35 +413,100 @@ void DisparityNodelet::publish(const Frame& frame, const core::StereoEstimate& e
   if (pub_points_.getNumSubscribers())
     pub_points_.publish(
         StereoConverter::toPointCloud(*disparity, e.variance, frame.left, g, range));
+  if (pub_depth_.getNumSubscribers() || pub_depth_variance_.getNumSubscribers()) {
+    cv::Mat depth, depth_variance;
+    StereoConverter::toDepth(*disparity, e.variance, range, 0.0, depth, depth_variance);
+    if (pub_depth_.getNumSubscribers()) pub_depth_.publish(StereoConverter::toImage(depth, header));
+    if (pub_depth_variance_.getNumSubscribers())
+      pub_depth_variance_.publish(StereoConverter::toImage(depth_variance, header));
+  }
+  if (pub_depth_confident_.getNumSubscribers()) {
+    cv::Mat depth, depth_variance;
+    StereoConverter::toDepth(*disparity, e.variance, range, rt.max_sigma, depth, depth_variance);
+    pub_depth_confident_.publish(StereoConverter::toImage(depth, header));
+  }
 
-  const bool viz_d = pub_viz_disparity_.getNumSubscribers() > 0;
-  const bool viz_a = pub_viz_aleatoric_.getNumSubscribers() > 0;
-  const bool viz_e = pub_viz_epistemic_.getNumSubscribers() > 0;
+  const bool viz_o = pub_viz_overview_.getNumSubscribers() > 0;
+  const bool viz_d = viz_o || pub_viz_disparity_.getNumSubscribers() > 0;
+  const bool viz_a = viz_o || pub_viz_aleatoric_.getNumSubscribers() > 0;
+  const bool viz_e = viz_o || pub_viz_epistemic_.getNumSubscribers() > 0;
   if (viz_d || viz_a || viz_e) {
     const cv::Mat d(e.disparity.size(), CV_32FC1,
                     const_cast<std::uint8_t*>(disparity->image.data.data()));
     const cv::Mat valid = d >= range.min_disparity;
+    std::vector<cv::Mat> tiles;
+    std::vector<std::string> captions;
+    if (viz_o) {
+      cv::Mat left_bgr;
+      if (frame.left.channels() == 1)
+        cv::cvtColor(frame.left, left_bgr, cv::COLOR_GRAY2BGR);
+      else if (frame.left.channels() == 4)
+        cv::cvtColor(frame.left, left_bgr, cv::COLOR_BGRA2BGR);
+      else
+        left_bgr = frame.left;
+      tiles.push_back(left_bgr);
+      captions.push_back("left");
+    }
+    auto toMat = [](const sensor_msgs::ImagePtr& m) {
+      return cv::Mat(static_cast<int>(m->height), static_cast<int>(m->width), CV_8UC3,
+                     m->data.data(), m->step)
+          .clone();
+    };
+    char caption[128];
     if (viz_d) {
       double lo = rt.viz_disparity_min;
       double hi = rt.viz_disparity_max > 0.0 ? rt.viz_disparity_max : range.max_disparity;
-      if (rt.viz_auto_range) StereoConverter::autoRange(d, valid, lo, hi);
+      if (rt.viz_auto_range) {
+        viz_range_disparity_.update(d, valid);
+        lo = viz_range_disparity_.lo();
+        hi = viz_range_disparity_.hi();
+      }
       if (!(hi > lo)) hi = lo + 1.0;
-      pub_viz_disparity_.publish(
-          StereoConverter::colorize(d, lo, hi, valid, cv::COLORMAP_TURBO, header));
+      const auto msg = StereoConverter::colorize(d, lo, hi, valid, cv::COLORMAP_TURBO, header);
+      if (pub_viz_disparity_.getNumSubscribers()) pub_viz_disparity_.publish(msg);
+      if (viz_o) {
+        tiles.push_back(toMat(msg));
+        std::snprintf(caption, sizeof(caption), "disparity %.1f-%.1f px", lo, hi);
+        captions.push_back(caption);
+      }
     }
-    auto viz_std = [&](const cv::Mat& var, double fixed_max, image_transport::Publisher& pub) {
+    auto viz_std = [&](const cv::Mat& var, double fixed_max, RunningRange& running,
+                       image_transport::Publisher& pub, const char* name) {
       cv::Mat sigma;
       cv::sqrt(cv::max(var, 0.0), sigma);
       double lo = 0.0, hi = fixed_max;
       if (rt.viz_auto_range) {
-        StereoConverter::autoRange(sigma, valid, lo, hi);
-        lo = 0.0;
-        if (!(hi > lo)) hi = 1.0;
+        running.update(sigma, valid);
+        lo = running.lo();
+        hi = running.hi();
       }
-      pub.publish(StereoConverter::colorize(sigma, lo, hi, valid, cv::COLORMAP_INFERNO, header));
+      if (!(hi > lo)) hi = lo + 1e-6;
+      const auto msg =
+          StereoConverter::colorize(sigma, lo, hi, valid, cv::COLORMAP_INFERNO, header);
+      if (pub.getNumSubscribers()) pub.publish(msg);
+      if (viz_o) {
+        tiles.push_back(toMat(msg));
+        std::snprintf(caption, sizeof(caption), "%s sigma %.3g-%.3g px", name, lo, hi);
+        captions.push_back(caption);
+      }
     };
-    if (viz_a) viz_std(e.aleatoric_variance, rt.viz_aleatoric_std_max, pub_viz_aleatoric_);
-    if (viz_e) viz_std(e.epistemic_variance, rt.viz_epistemic_std_max, pub_viz_epistemic_);
+    if (viz_a)
+      viz_std(e.aleatoric_variance, rt.viz_aleatoric_std_max, viz_range_aleatoric_,
+              pub_viz_aleatoric_, "aleatoric");
+    if (viz_e)
+      viz_std(e.epistemic_variance, rt.viz_epistemic_std_max, viz_range_epistemic_,
+              pub_viz_epistemic_, "epistemic");
+    if (viz_o) {
+      const cv::Mat m = mosaic2x2(tiles, captions, std::min(640, e.disparity.cols));
+      auto msg = boost::make_shared<sensor_msgs::Image>();
+      msg->header = header;
+      msg->height = m.rows;
+      msg->width = m.cols;
+      msg->encoding = "bgr8";
+      msg->step = m.cols * 3;
+      msg->data.assign(m.data, m.data + static_cast<std::size_t>(msg->step) * m.rows);
+      pub_viz_overview_.publish(msg);
+    }
   }
 
   const double latency_ms = (ros::Time::now() - header.stamp).toSec() * 1000.0;
@@ -438,8 +529,11 @@ void DisparityNodelet::publish(const Frame& frame, const core::StereoEstimate& e
     pub_bundle_.publish(b);
   }
 
+  const double arrival_ms = msSince(frame.received);
   std::lock_guard<std::mutex> lock(stats_mutex_);
   for (Window* w : {&window_, &total_}) {
+    w->arrival_sum_ms += arrival_ms;
+    w->arrival_max_ms = std::max(w->arrival_max_ms, arrival_ms);
     w->latency_sum_ms += latency_ms;
     w->latency_max_ms = std::max(w->latency_max_ms, latency_ms);
     w->inference_sum_ms += e.total_ms;
@@ -483,9 +577,33 @@ void DisparityNodelet::diagnose(diagnostic_updater::DiagnosticStatusWrapper& sta
   stat.add("num_workers", options_.num_workers);
   stat.add("threads_per_worker", options_.threads_per_worker);
   stat.add("max_pending", options_.max_pending);
+  // Every other parameter in effect (launch files pass them all through; tests read them here).
+  stat.add("param model", options_.model);
+  stat.add("param num_samples", options_.runtime.num_samples);
+  stat.add("param num_workers", options_.num_workers);
+  stat.add("param threads_per_worker", options_.threads_per_worker);
+  stat.add("param seed", options_.seed);
+  stat.add("param approximate_sync", options_.approximate_sync);
+  stat.add("param queue_size", options_.queue_size);
+  stat.add("param max_pending", options_.max_pending);
+  stat.add("param input_scale", options_.input_scale);
+  stat.add("param max_input_pixels", options_.max_input_pixels);
+  stat.add("param max_sigma", rt.max_sigma);
+  stat.add("param viz_auto_range", rt.viz_auto_range);
+  stat.add("param viz_disparity_min", rt.viz_disparity_min);
+  stat.add("param viz_disparity_max", rt.viz_disparity_max);
+  stat.add("param viz_aleatoric_std_max", rt.viz_aleatoric_std_max);
+  stat.add("param viz_epistemic_std_max", rt.viz_epistemic_std_max);
+  stat.add("param diagnostic_period", options_.diagnostic_period);
+  stat.add("param error_throttle", options_.error_throttle);
   stat.add("subscribed", subscribed_.load());
   stat.addf("input rate (Hz)", "%.2f", last_input_rate_);
   stat.addf("output rate (Hz)", "%.2f", last_output_rate_);
+  // Arrival -> publish is wall clock (what a robot waits); stamp -> publish uses ros::Time and is
+  // only meaningful when the stamps and the clock agree (a live rig, or a bag under --clock).
+  stat.addf("latency arrival->publish mean (ms)", "%.1f",
+            window_.frames ? window_.arrival_sum_ms / window_.frames : 0.0);
+  stat.addf("latency arrival->publish max (ms)", "%.1f", window_.arrival_max_ms);
   stat.addf("latency mean (ms)", "%.1f",
             window_.frames ? window_.latency_sum_ms / window_.frames : 0.0);
   stat.addf("latency max (ms)", "%.1f", window_.latency_max_ms);

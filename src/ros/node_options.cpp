@@ -93,6 +93,19 @@ double NodeOptions::scaleFor(int width, int height) const {
   return std::min(1.0, scale);
 }
 
+cv::Size NodeOptions::networkSize(int width, int height) const {
+  const double scale = scaleFor(width, height);
+  if (scale == 1.0) return {width, height};
+  // As core::StereoEstimator::estimate resizes the pair.
+  return {std::max(1, static_cast<int>(std::lround(width * scale))),
+          std::max(1, static_cast<int>(std::lround(height * scale)))};
+}
+
+double NodeOptions::expectedFrameMs(const cv::Size& net, int samples, int workers) {
+  const int rounds = (std::max(1, samples) + std::max(1, workers) - 1) / std::max(1, workers);
+  return rounds * kMsPerMegapixelForward * net.area() / 1e6;
+}
+
 namespace {
 
 const char* typeName(XmlRpc::XmlRpcValue::Type t) {
