@@ -1,52 +1,73 @@
 <!-- bayes_stereo beside a stereo driver that publishes rectified images:
        <camera>/left/image_rect, <camera>/left/camera_info, <camera>/right/image_rect, ...
-     roslaunch bayes_stereo bayes_stereo.launch camera:=/stereo model:=... num_samples:=8 rviz:=true
-     Outputs appear in the same namespace: <camera>/disparity, <camera>/epistemic_variance, ... -->
+     roslaunch bayes_stereo bayes_stereo.launch camera:=/stereo max_pending:=2 rviz:=true
+     Outputs appear in the same namespace: <camera>/disparity, <camera>/depth, ...
+     Parameters, later ones winning: config/default.yaml, then params_file (a YAML of the same
+     keys), then every argument below that is given (each node parameter of config/default.yaml
+     is one). A relative camera (stereo) is taken from the root: /stereo. -->
 <launch>
   <arg name="camera" default="/stereo" doc="namespace of the stereo camera (holds left/, right/)"/>
-  <arg name="model" default="models/fast_probabilistic.pt"
-       doc="checkpoint (absolute or package-relative) or random:variant:preset"/>
-  <arg name="num_samples" default="8" doc="T: Monte-Carlo samples per frame"/>
-  <arg name="num_workers" default="2" doc="W: threads sharing a frame's samples"/>
-  <arg name="threads_per_worker" default="1"/>
-  <arg name="approximate_sync" default="false"/>
-  <arg name="max_pending" default="1"/>
+  <arg name="params_file" default="" doc="YAML of node parameters loaded over config/default.yaml"/>
+  <arg name="model" default="" doc="checkpoint (absolute or package-relative) or random:variant:preset (empty: params_file / config/default.yaml)"/>
+  <arg name="num_samples" default="" doc="T: Monte-Carlo samples per frame (empty: params_file / config/default.yaml)"/>
+  <arg name="num_workers" default="" doc="W: threads sharing a frame's samples (empty: params_file / config/default.yaml)"/>
+  <arg name="threads_per_worker" default="" doc="intra-op threads of each worker (empty: params_file / config/default.yaml)"/>
+  <arg name="seed" default="" doc="base seed of the sample streams (empty: params_file / config/default.yaml)"/>
+  <arg name="approximate_sync" default="" doc="ApproximateTime instead of ExactTime (empty: params_file / config/default.yaml)"/>
+  <arg name="queue_size" default="" doc="synchroniser queue (messages) (empty: params_file / config/default.yaml)"/>
+  <arg name="max_pending" default="" doc="frames waiting for the worker (newest replaces oldest) (empty: params_file / config/default.yaml)"/>
+  <arg name="input_scale" default="" doc="(0, 1]: scale of the pair before the network (empty: params_file / config/default.yaml)"/>
+  <arg name="max_input_pixels" default="" doc="pixel budget of the network input (0 = none) (empty: params_file / config/default.yaml)"/>
+  <arg name="max_sigma" default="" doc="px: the confident outputs drop pixels whose sigma exceeds this (empty: params_file / config/default.yaml)"/>
+  <arg name="viz_auto_range" default="" doc="viz/*: running-percentile colour ranges instead of the fixed ones (empty: params_file / config/default.yaml)"/>
+  <arg name="viz_disparity_min" default="" doc="px (empty: params_file / config/default.yaml)"/>
+  <arg name="viz_disparity_max" default="" doc="px; 0 = the model's range (empty: params_file / config/default.yaml)"/>
+  <arg name="viz_aleatoric_std_max" default="" doc="px (empty: params_file / config/default.yaml)"/>
+  <arg name="viz_epistemic_std_max" default="" doc="px (empty: params_file / config/default.yaml)"/>
+  <arg name="diagnostic_period" default="" doc="s between /diagnostics updates (empty: params_file / config/default.yaml)"/>
+  <arg name="error_throttle" default="" doc="s between logs of one input problem (empty: params_file / config/default.yaml)"/>
   <arg name="image_transport" default="raw"/>
   <arg name="rviz" default="false" doc="start rviz with rviz/bayes_stereo.rviz"/>
   <arg name="manager" default="" doc="load into this nodelet manager instead of a standalone node"/>
+  <arg name="required" default="true" doc="stop the launch when the standalone node exits"/>
+  <!-- Absolute and without a trailing slash, whatever was given ('stereo', '/stereo/'). -->
+  <arg name="ns" value="$(eval '/' + camera.strip('/'))"/>
 
-  <group ns="$(arg camera)">
+  <group ns="$(arg ns)">
+    <!-- The node's private parameters (~), one set for both ways of running it. -->
+    <rosparam command="load" ns="bayes_stereo" file="$(find bayes_stereo)/config/default.yaml"/>
+    <rosparam if="$(eval params_file != '')" command="load" ns="bayes_stereo"
+              file="$(arg params_file)"/>
+    <param if="$(eval model != '')" name="bayes_stereo/model" type="str" value="$(arg model)"/>
+    <param if="$(eval num_samples != '')" name="bayes_stereo/num_samples" type="int" value="$(arg num_samples)"/>
+    <param if="$(eval num_workers != '')" name="bayes_stereo/num_workers" type="int" value="$(arg num_workers)"/>
+    <param if="$(eval threads_per_worker != '')" name="bayes_stereo/threads_per_worker" type="int" value="$(arg threads_per_worker)"/>
+    <param if="$(eval seed != '')" name="bayes_stereo/seed" type="int" value="$(arg seed)"/>
+    <param if="$(eval approximate_sync != '')" name="bayes_stereo/approximate_sync" type="bool" value="$(arg approximate_sync)"/>
+    <param if="$(eval queue_size != '')" name="bayes_stereo/queue_size" type="int" value="$(arg queue_size)"/>
+    <param if="$(eval max_pending != '')" name="bayes_stereo/max_pending" type="int" value="$(arg max_pending)"/>
+    <param if="$(eval input_scale != '')" name="bayes_stereo/input_scale" type="double" value="$(arg input_scale)"/>
+    <param if="$(eval max_input_pixels != '')" name="bayes_stereo/max_input_pixels" type="int" value="$(arg max_input_pixels)"/>
+    <param if="$(eval max_sigma != '')" name="bayes_stereo/max_sigma" type="double" value="$(arg max_sigma)"/>
+    <param if="$(eval viz_auto_range != '')" name="bayes_stereo/viz_auto_range" type="bool" value="$(arg viz_auto_range)"/>
+    <param if="$(eval viz_disparity_min != '')" name="bayes_stereo/viz_disparity_min" type="double" value="$(arg viz_disparity_min)"/>
+    <param if="$(eval viz_disparity_max != '')" name="bayes_stereo/viz_disparity_max" type="double" value="$(arg viz_disparity_max)"/>
+    <param if="$(eval viz_aleatoric_std_max != '')" name="bayes_stereo/viz_aleatoric_std_max" type="double" value="$(arg viz_aleatoric_std_max)"/>
+    <param if="$(eval viz_epistemic_std_max != '')" name="bayes_stereo/viz_epistemic_std_max" type="double" value="$(arg viz_epistemic_std_max)"/>
+    <param if="$(eval diagnostic_period != '')" name="bayes_stereo/diagnostic_period" type="double" value="$(arg diagnostic_period)"/>
+    <param if="$(eval error_throttle != '')" name="bayes_stereo/error_throttle" type="double" value="$(arg error_throttle)"/>
+    <param name="bayes_stereo/image_transport" value="$(arg image_transport)"/>
+
     <node if="$(eval manager == '')" pkg="bayes_stereo" type="bayes_stereo_node" name="bayes_stereo"
-          output="screen" required="true">
-      <rosparam command="load" file="$(find bayes_stereo)/config/default.yaml"/>
-      <param name="model" value="$(arg model)"/>
-      <param name="num_samples" value="$(arg num_samples)"/>
-      <param name="num_workers" value="$(arg num_workers)"/>
-      <param name="threads_per_worker" value="$(arg threads_per_worker)"/>
-      <param name="approximate_sync" value="$(arg approximate_sync)"/>
-      <param name="max_pending" value="$(arg max_pending)"/>
-      <param name="image_transport" value="$(arg image_transport)"/>
-    </node>
+          output="screen" required="$(arg required)"/>
     <node unless="$(eval manager == '')" pkg="nodelet" type="nodelet" name="bayes_stereo"
-          args="load bayes_stereo/disparity $(arg manager)" output="screen">
-      <rosparam command="load" file="$(find bayes_stereo)/config/default.yaml"/>
-      <param name="model" value="$(arg model)"/>
-      <param name="num_samples" value="$(arg num_samples)"/>
-      <param name="num_workers" value="$(arg num_workers)"/>
-      <param name="threads_per_worker" value="$(arg threads_per_worker)"/>
-      <param name="approximate_sync" value="$(arg approximate_sync)"/>
-      <param name="max_pending" value="$(arg max_pending)"/>
-      <param name="image_transport" value="$(arg image_transport)"/>
-    </node>
+          args="load bayes_stereo/disparity $(arg manager)" output="screen"/>
   </group>
 
   <node if="$(arg rviz)" pkg="rviz" type="rviz" name="bayes_stereo_rviz"
         args="-d $(find bayes_stereo)/rviz/bayes_stereo.rviz">
     <!-- the .rviz file shows /stereo/...: follow the camera namespace -->
-    <remap from="/stereo/left/image_rect" to="$(arg camera)/left/image_rect"/>
-    <remap from="/stereo/viz/disparity" to="$(arg camera)/viz/disparity"/>
-    <remap from="/stereo/viz/aleatoric_std" to="$(arg camera)/viz/aleatoric_std"/>
-    <remap from="/stereo/viz/epistemic_std" to="$(arg camera)/viz/epistemic_std"/>
-    <remap from="/stereo/points2" to="$(arg camera)/points2"/>
+    <remap from="/stereo/viz/overview" to="$(arg ns)/viz/overview"/>
+    <remap from="/stereo/points2" to="$(arg ns)/points2"/>
   </node>
 </launch>

@@ -1,33 +1,71 @@
 <!-- For rigs that publish unrectified <camera>/left/image_raw + camera_info (and right/):
-     stereo_image_proc's image_proc rectifies each side in a nodelet manager, then bayes_stereo's
-     nodelet runs in the same manager (zero-copy).
-     roslaunch bayes_stereo bayes_stereo_raw.launch camera:=/stereo rviz:=true -->
+     image_proc rectifies each side in a nodelet manager, then bayes_stereo's nodelet runs in the
+     same manager (zero-copy).
+     roslaunch bayes_stereo bayes_stereo_raw.launch camera:=/stereo rviz:=true
+     Every node parameter of config/default.yaml is an argument (empty: params_file, then
+     config/default.yaml), as in bayes_stereo.launch. A relative camera is taken from the root. -->
 <launch>
   <arg name="camera" default="/stereo"/>
-  <arg name="model" default="models/fast_probabilistic.pt"/>
-  <arg name="num_samples" default="8"/>
-  <arg name="num_workers" default="2"/>
-  <arg name="approximate_sync" default="false"/>
+  <arg name="params_file" default="" doc="YAML of node parameters loaded over config/default.yaml"/>
+  <arg name="model" default="" doc="checkpoint (absolute or package-relative) or random:variant:preset"/>
+  <arg name="num_samples" default="" doc="T: Monte-Carlo samples per frame"/>
+  <arg name="num_workers" default="" doc="W: threads sharing a frame's samples"/>
+  <arg name="threads_per_worker" default="" doc="intra-op threads of each worker"/>
+  <arg name="seed" default="" doc="base seed of the sample streams"/>
+  <arg name="approximate_sync" default="" doc="ApproximateTime instead of ExactTime"/>
+  <arg name="queue_size" default="" doc="synchroniser queue (messages)"/>
+  <arg name="max_pending" default="" doc="frames waiting for the worker (newest replaces oldest)"/>
+  <arg name="input_scale" default="" doc="(0, 1]: scale of the pair before the network"/>
+  <arg name="max_input_pixels" default="" doc="pixel budget of the network input (0 = none)"/>
+  <arg name="max_sigma" default="" doc="px: the confident outputs drop pixels whose sigma exceeds this"/>
+  <arg name="viz_auto_range" default="" doc="viz/*: running-percentile colour ranges instead of the fixed ones"/>
+  <arg name="viz_disparity_min" default="" doc="px"/>
+  <arg name="viz_disparity_max" default="" doc="px; 0 = the model's range"/>
+  <arg name="viz_aleatoric_std_max" default="" doc="px"/>
+  <arg name="viz_epistemic_std_max" default="" doc="px"/>
+  <arg name="diagnostic_period" default="" doc="s between /diagnostics updates"/>
+  <arg name="error_throttle" default="" doc="s between logs of one input problem"/>
+  <arg name="image_transport" default="raw"/>
   <arg name="rviz" default="false"/>
+  <!-- Absolute: the manager is named from the image_proc nodelets' namespaces (camera/left). -->
+  <arg name="ns" value="$(eval '/' + camera.strip('/'))"/>
+  <arg name="manager" value="$(eval ns.rstrip('/') + '/bayes_stereo_manager')"/>
 
-  <group ns="$(arg camera)">
-    <node pkg="nodelet" type="nodelet" name="bayes_stereo_manager" args="manager" output="screen"/>
+  <group ns="$(arg ns)">
+    <node pkg="nodelet" type="nodelet" name="bayes_stereo_manager" args="manager" output="screen"
+          required="true"/>
     <!-- image_proc per side: image_raw -> image_rect (and image_rect_color) -->
     <include file="$(find image_proc)/launch/image_proc.launch" ns="left">
-      <arg name="manager" value="$(arg camera)/bayes_stereo_manager"/>
+      <arg name="manager" value="$(arg manager)"/>
     </include>
     <include file="$(find image_proc)/launch/image_proc.launch" ns="right">
-      <arg name="manager" value="$(arg camera)/bayes_stereo_manager"/>
+      <arg name="manager" value="$(arg manager)"/>
     </include>
   </group>
 
   <include file="$(find bayes_stereo)/launch/bayes_stereo.launch">
-    <arg name="camera" value="$(arg camera)"/>
-    <arg name="manager" value="$(arg camera)/bayes_stereo_manager"/>
+    <arg name="camera" value="$(arg ns)"/>
+    <arg name="manager" value="$(arg manager)"/>
+    <arg name="params_file" value="$(arg params_file)"/>
     <arg name="model" value="$(arg model)"/>
     <arg name="num_samples" value="$(arg num_samples)"/>
     <arg name="num_workers" value="$(arg num_workers)"/>
+    <arg name="threads_per_worker" value="$(arg threads_per_worker)"/>
+    <arg name="seed" value="$(arg seed)"/>
     <arg name="approximate_sync" value="$(arg approximate_sync)"/>
+    <arg name="queue_size" value="$(arg queue_size)"/>
+    <arg name="max_pending" value="$(arg max_pending)"/>
+    <arg name="input_scale" value="$(arg input_scale)"/>
+    <arg name="max_input_pixels" value="$(arg max_input_pixels)"/>
+    <arg name="max_sigma" value="$(arg max_sigma)"/>
+    <arg name="viz_auto_range" value="$(arg viz_auto_range)"/>
+    <arg name="viz_disparity_min" value="$(arg viz_disparity_min)"/>
+    <arg name="viz_disparity_max" value="$(arg viz_disparity_max)"/>
+    <arg name="viz_aleatoric_std_max" value="$(arg viz_aleatoric_std_max)"/>
+    <arg name="viz_epistemic_std_max" value="$(arg viz_epistemic_std_max)"/>
+    <arg name="diagnostic_period" value="$(arg diagnostic_period)"/>
+    <arg name="error_throttle" value="$(arg error_throttle)"/>
+    <arg name="image_transport" value="$(arg image_transport)"/>
     <arg name="rviz" value="$(arg rviz)"/>
   </include>
 </launch>

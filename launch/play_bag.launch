@@ -4,10 +4,11 @@
   <arg name="bag" doc="absolute path of the bag"/>
   <arg name="rate" default="1.0" doc="playback rate (rosbag play -r)"/>
   <arg name="camera" default="/stereo" doc="namespace of the images in the bag"/>
-  <arg name="model" default="models/fast_probabilistic.pt"/>
-  <arg name="num_samples" default="8"/>
-  <arg name="num_workers" default="2"/>
-  <arg name="max_pending" default="1"/>
+  <!-- empty: config/default.yaml's value -->
+  <arg name="model" default=""/>
+  <arg name="num_samples" default=""/>
+  <arg name="num_workers" default=""/>
+  <arg name="max_pending" default=""/>
   <arg name="loop" default="false"/>
   <arg name="rviz" default="true"/>
   <arg name="start_delay" default="3.0" doc="s before playing, so the model is loaded"/>
