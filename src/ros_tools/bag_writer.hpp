@@ -7,6 +7,7 @@
 
 #include <opencv2/core.hpp>
 #include <string>
+#include <vector>
 
 #include "synthetic_sequence.hpp"
 
@@ -20,6 +21,25 @@ sensor_msgs::CameraInfo makeCameraInfo(const cv::Size& size, const StereoCamera&
 /// \brief BGR (CV_8UC3) or mono (CV_8UC1) image -> bgr8 / mono8 message (copy).
 sensor_msgs::Image makeImage(const cv::Mat& image, const std::string& frame_id);
 
+/// \brief A raw (unrectified) EuRoC MAV stereo recording: `mav0/cam0` (left) and `mav0/cam1`
+/// (right), each with data.csv, data/<stamp_ns>.png and sensor.yaml (pinhole [fu fv cu cv],
+/// radial-tangential [k1 k2 p1 p2], T_BS camera-to-body 4x4).
+struct EurocRig {
+  sensor_msgs::CameraInfo left_info, right_info;  ///< plumb_bob D, K, R and P of cv::stereoRectify
+  double baseline_m = 0;  ///< |t| of T_c1_c0 = inv(T_B_c1) T_B_c0 (the calibration's baseline)
+  struct Frame {
+    ros::Time stamp;
+    std::string left, right;  ///< image paths
+  };
+  std::vector<Frame> frames;  ///< stamps present in both cameras, in time order
+};
+
+/// \brief Reads a EuRoC `mav0` folder (or the folder holding it) and rectifies its calibration
+/// (cv::stereoRectify, zero disparity at infinity, alpha 0) into the CameraInfo pair a calibrated
+/// ROS driver publishes with image_raw: the right P has P[3] = -fx T. Throws std::runtime_error
+/// naming the missing or malformed file.
+EurocRig loadEurocRig(const std::string& dir, const std::string& frame_id);
+
 /// \brief Writes a rosbag of rectified stereo: `<ns>/left/image_rect`, `<ns>/left/camera_info`,
 /// `<ns>/right/image_rect`, `<ns>/right/camera_info`, one set per frame at `rate` Hz (stamps and
 /// bag times start at `start`). Not thread-safe.
@@ -30,6 +50,10 @@ class StereoBagWriter {
                   double rate, const ros::Time& start);
   /// Appends one pair (same size, CV_8UC1 or CV_8UC3 BGR).
   void write(const cv::Mat& left, const cv::Mat& right, const StereoCamera& camera);
+  /// Appends one raw pair with its camera_infos as a driver publishes them: `<ns>/left/image_raw`,
+  /// `<ns>/left/camera_info`, `<ns>/right/...`, all stamped `stamp` (bag time = stamp).
+  void writeRaw(const cv::Mat& left, const cv::Mat& right, sensor_msgs::CameraInfo left_info,
+                sensor_msgs::CameraInfo right_info, const ros::Time& stamp);
   int frames() const { return frames_; }
   void close() { bag_.close(); }
 

@@ -5,6 +5,8 @@
 //   --dir FOLDER           a dataset folder: left/ + right/ (matching file names), KITTI
 //                          image_2/ + image_3/, or Middlebury scenes (*/im0.png, im1.png,
 //                          calib.txt)
+//   --euroc MAV0           a raw EuRoC MAV recording (cam0/cam1 + sensor.yaml): image_raw and
+//                          the rectifying camera_info, at its own stamps (alone, no other source)
 // Run with --help for the options.
 #include <ros/time.h>
 
@@ -33,6 +35,9 @@ sources (appended in order):
   --synthetic N            N frames of the synthetic moving-camera sequence (size: --size)
   --pair LEFT RIGHT        a rectified image pair (repeatable)
   --dir FOLDER             left/ + right/, image_2/ + image_3/ (KITTI) or Middlebury */im0.png im1.png
+  --euroc MAV0             raw EuRoC MAV stereo (mav0/cam0, cam1 with sensor.yaml): writes
+                           NS/left/image_raw + camera_info (K, D, R, P rectifying the pair), right
+                           likewise, at the recording's own stamps; --frames N keeps the first N
 options:
   --ns NS                  topic namespace (default /stereo): NS/left/image_rect, NS/left/camera_info, ...
   --rate HZ                frame rate of the stamps (default 10)
@@ -44,6 +49,7 @@ options:
   --fx PX --baseline M     camera of --pair/--dir pairs without calibration (default fx = 0.9 width,
                            baseline 0.1 m; Middlebury calib.txt is read when present)
   --mono                   write mono8 instead of bgr8
+  --frames N               --euroc: at most N frames (default all)
   --start SEC              first stamp, s since the epoch (default 1e9)
 )";
 
@@ -52,8 +58,9 @@ struct Settings {
   double rate = 10.0, fx = 0.0, baseline = 0.1, start = 1e9;
   cv::Size size{320, 240}, resize{0, 0};
   std::uint64_t seed = 0;
-  int repeat = 1;
+  int repeat = 1, max_frames = 0;
   bool mono = false;
+  std::string euroc;
 };
 
 struct Source {
@@ -222,6 +229,10 @@ int main(int argc, char** argv) {
       } else if (k == "--pair") {
         const std::string l = value(i);
         sources.push_back({Source::kPair, l, value(i), 0});
+      } else if (k == "--euroc") {
+        s.euroc = value(i);
+      } else if (k == "--frames") {
+        s.max_frames = std::stoi(value(i));
       } else if (k == "--dir") {
         sources.push_back({Source::kDir, value(i), "", 0});
       } else {
@@ -229,6 +240,27 @@ int main(int argc, char** argv) {
       }
     }
     if (s.out.empty()) throw std::runtime_error("--out BAG is required");
+    if (!s.euroc.empty()) {
+      if (!sources.empty()) throw std::runtime_error("--euroc takes no other source");
+      if (s.max_frames < 0) throw std::runtime_error("--frames must be >= 0");
+      ros::Time::init();
+      const auto rig = bayes_stereo::loadEurocRig(s.euroc, s.frame_id);
+      bayes_stereo::StereoBagWriter bag(s.out, s.ns, s.frame_id, 1.0, ros::Time(s.start));
+      for (const auto& f : rig.frames) {
+        if (s.max_frames > 0 && bag.frames() >= s.max_frames) break;
+        const cv::Mat l = cv::imread(f.left, cv::IMREAD_GRAYSCALE);
+        const cv::Mat r = cv::imread(f.right, cv::IMREAD_GRAYSCALE);
+        if (l.empty() || r.empty())
+          throw std::runtime_error("cannot read '" + (l.empty() ? f.left : f.right) + "'");
+        bag.writeRaw(l, r, rig.left_info, rig.right_info, f.stamp);
+      }
+      const int n = bag.frames();
+      bag.close();
+      std::cout << "make_bag: wrote " << n << " raw EuRoC stereo frames (fx " << rig.left_info.P[0]
+                << " px, baseline " << rig.baseline_m << " m) to " << s.out << " under " << s.ns
+                << "\n";
+      return 0;
+    }
     if (sources.empty()) throw std::runtime_error("give at least one source");
     if (!(s.rate > 0)) throw std::runtime_error("--rate must be > 0");
     if (s.repeat < 1) throw std::runtime_error("--repeat must be >= 1");
