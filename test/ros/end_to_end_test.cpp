@@ -274,10 +274,11 @@ TEST(EndToEnd, BadInputIsDroppedLoggedAndCounted) {
     s.right_width = 32;
     s.right_height = 16;
   });
-  add("camera_info size", "bad_camera_info", "camera_info is for 128x64", [](Scenario& s) {
-    s.info_width = 128;
-    s.info_height = 64;
-  });
+  add("camera_info size", "bad_camera_info", "camera_info describes a 128x64 image",
+      [](Scenario& s) {
+        s.info_width = 128;
+        s.info_height = 64;
+      });
   add("not rectified", "bad_camera_info", "not rectified", [](Scenario& s) { s.zero_p = true; });
   add("NaN", "bad_camera_info", "NaN", [](Scenario& s) { s.nan_k = true; });
   add("empty", "empty_image", "left image is empty", [](Scenario& s) { s.empty = true; });
