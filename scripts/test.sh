@@ -20,7 +20,7 @@ run() {  # name, command...
   shift
   local t0=$SECONDS
   # rostest --text can exit 0 although the gtest inside it failed: read the log as well
-  if "$@" >"$LOGDIR/$name.log" 2>&1 && ! grep -qE '^\[  FAILED  \]|^FAILURE' "$LOGDIR/$name.log"; then
+  if "$@" >"$LOGDIR/$name.log" 2>&1 && ! grep -qE '^\[  FAILED  \]|^FAILURE|^FAILED \(|^FAIL: |^ERROR: ' "$LOGDIR/$name.log"; then
     passed=$((passed + 1))
     echo "PASS $name ($((SECONDS - t0)) s)"
   else
@@ -57,6 +57,8 @@ if compgen -G "test/ros/*.test" >/dev/null; then
   for t in test/ros/*.test; do
     run "rostest_$(basename "$t" .test)" rostest --text bayes_stereo "$(basename "$t")"
   done
+  # rviz with the shipped config under Xvfb while EuRoC frames play; screenshot in build/rviz/
+  run rviz_screenshot "$ROOT/scripts/test_rviz.sh"
 fi
 
 echo
