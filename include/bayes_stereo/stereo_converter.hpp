@@ -72,11 +72,12 @@ class StereoConverter {
   static void checkCameraInfo(const sensor_msgs::CameraInfo& info, const sensor_msgs::Image& image,
                               const std::string& side);
 
-  /// \brief Geometry of a checked pair through image_geometry::StereoCameraModel (as
-  /// stereo_image_proc): fx, fy, cx, cy of the current (binned / ROI) image, T = -Tx / fx of the
-  /// right P. Throws InputRejected(kCameraInfo) for different left/right fx or cy (not a rectified
-  /// pair) and for a baseline T <= 0, naming which camera_info is the left and which the right
-  /// (their frame_ids) and the right P[3] (a positive Tx usually means swapped cameras).
+  /// \brief Geometry of a checked pair through image_geometry (a PinholeCameraModel per side, the
+  /// quantities of StereoCameraModel, as stereo_image_proc): fx, fy, cx, cy of the current (binned
+  /// / ROI) image, T = -Tx / fx of the right P. Throws InputRejected(kCameraInfo) for different
+  /// left/right fx or cy (not a rectified pair) and for a baseline T <= 0, naming which camera_info
+  /// is the left and which the right (their frame_ids) and the right P[3] (a positive Tx usually
+  /// means swapped cameras).
   static StereoGeometry geometry(const sensor_msgs::CameraInfo& left,
                                  const sensor_msgs::CameraInfo& right);
 

@@ -1,7 +1,7 @@
 #include "bayes_stereo/stereo_converter.hpp"
 
 #include <cv_bridge/cv_bridge.h>
-#include <image_geometry/stereo_camera_model.h>
+#include <image_geometry/pinhole_camera_model.h>
 #include <sensor_msgs/image_encodings.h>
 #include <sensor_msgs/point_cloud2_iterator.h>
 
@@ -141,15 +141,18 @@ void StereoConverter::checkCameraInfo(const sensor_msgs::CameraInfo& info,
 
 StereoGeometry StereoConverter::geometry(const sensor_msgs::CameraInfo& left,
                                          const sensor_msgs::CameraInfo& right) {
-  image_geometry::StereoCameraModel model;
+  // image_geometry's pinhole model of each side (binning and ROI applied to K and P, as
+  // stereo_image_proc sees them). Not StereoCameraModel::fromCameraInfo itself: it assert()s
+  // (aborts the whole nodelet manager in Debian's build) on different frame_ids, fx, fy or cy,
+  // which a misconfigured rig sends; the same checks below reject the frame instead.
+  image_geometry::PinholeCameraModel l, r;
   try {
-    model.fromCameraInfo(left, right);
+    l.fromCameraInfo(left);
+    r.fromCameraInfo(right);
   } catch (const std::exception& e) {
     throw InputRejected(DropReason::kCameraInfo,
                         std::string("camera_info pair not usable by image_geometry: ") + e.what());
   }
-  const image_geometry::PinholeCameraModel& l = model.left();
-  const image_geometry::PinholeCameraModel& r = model.right();
   const std::string which = "left camera_info (frame_id '" + left.header.frame_id +
                             "') and right camera_info (frame_id '" + right.header.frame_id + "')";
   if (std::abs(l.fx() - r.fx()) > 1e-6 * std::abs(l.fx()))
@@ -167,8 +170,9 @@ StereoGeometry StereoConverter::geometry(const sensor_msgs::CameraInfo& left,
   g.cx = l.cx();
   g.cy = l.cy();
   g.cx_right = r.cx();
-  // P_right[3] = Tx = -fx * T (REP-104): T = -Tx / fx, positive when the right camera is right.
-  g.baseline = model.baseline();
+  // P_right[3] = Tx = -fx * T (REP-104): T = -Tx / fx, positive when the right camera is right
+  // (StereoCameraModel::baseline()).
+  g.baseline = -r.Tx() / r.fx();
   if (!(g.baseline > 0.0))
     throw InputRejected(
         DropReason::kCameraInfo,
