@@ -23,7 +23,8 @@ using bayes_stereo::test::diagValue;
 namespace {
 
 ros::NodeHandle* nh = nullptr;
-constexpr const char* kNode = "/stereo/bayes_stereo";
+// The nodelet is named without the leading slash in its diagnostics ("stereo/bayes_stereo: ...").
+constexpr const char* kNode = "stereo/bayes_stereo";
 constexpr int kFrames = 6;
 
 // The shared validation data is part of the project's environment: absent, the test fails naming
