@@ -101,6 +101,16 @@ TEST(EndToEnd, LazySubscription) {
   }
   EXPECT_TRUE(camera->waitForSubscribers(false, kTimeout))
       << "the last output subscriber left but the inputs stay subscribed";
+  // The depth outputs are lazy in the same way.
+  for (const char* topic : {"stereo/depth", "stereo/depth_variance", "stereo/viz/overview"}) {
+    {
+      const boost::function<void(const sensor_msgs::ImageConstPtr&)> ignore =
+          [](const sensor_msgs::ImageConstPtr&) {};
+      ros::Subscriber s = nh->subscribe<sensor_msgs::Image>(topic, 1, ignore);
+      EXPECT_TRUE(camera->waitForSubscribers(true, kTimeout)) << topic;
+    }
+    EXPECT_TRUE(camera->waitForSubscribers(false, kTimeout)) << topic;
+  }
 }
 
 TEST(EndToEnd, EveryOutputArrives) {
@@ -136,11 +146,22 @@ TEST(EndToEnd, EveryOutputArrives) {
     EXPECT_GE(lo, 0.0) << topic;
     EXPECT_TRUE(std::isfinite(hi)) << topic;
   }
-  for (const char* topic :
-       {"stereo/viz/disparity", "stereo/viz/aleatoric_std", "stereo/viz/epistemic_std"}) {
+  for (const char* topic : {"stereo/depth", "stereo/depth_variance", "stereo/depth_confident"}) {
     auto v = waitFresh<sensor_msgs::Image>(topic, since);
     ASSERT_TRUE(v) << "no " << topic;
-    expectImage(*v, "bgr8");
+    expectImage(*v, "32FC1");
+  }
+  for (const char* topic : {"stereo/viz/disparity", "stereo/viz/aleatoric_std",
+                            "stereo/viz/epistemic_std", "stereo/viz/overview"}) {
+    auto v = waitFresh<sensor_msgs::Image>(topic, since);
+    ASSERT_TRUE(v) << "no " << topic;
+    if (std::string(topic) != "stereo/viz/overview") {
+      expectImage(*v, "bgr8");
+    } else {
+      EXPECT_EQ(v->encoding, "bgr8");
+      EXPECT_EQ(v->width, 2u * kW) << "2x2 grid of input-sized tiles";
+      EXPECT_EQ(v->height, 2u * kH);
+    }
   }
   auto c = waitFresh<stereo_msgs::DisparityImage>("stereo/disparity_confident", since);
   ASSERT_TRUE(c) << "no disparity_confident";
