@@ -11,6 +11,9 @@ num_samples: 8          # T >= 1 Monte-Carlo predictions per frame (1 is used fo
 num_workers: 2          # W >= 1 threads sharing one frame's T samples
 threads_per_worker: 1   # intra-op threads of each worker
 seed: 0                 # base seed of the per-sample random streams (>= 0)
+# Guided models (SGBM-hinted cost volume, docs/accuracy.md): sgbm = hints from SGBM's left-right
+# checked pixels (~8 ms at 320x240), none = no hints. Ignored by models without hint channels.
+hints: sgbm
 
 # Input, as stereo_image_proc (image transport: ~image_transport, default raw).
 approximate_sync: false

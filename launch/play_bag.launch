@@ -9,6 +9,7 @@
   <arg name="num_samples" default=""/>
   <arg name="num_workers" default=""/>
   <arg name="max_pending" default=""/>
+  <arg name="hints" default=""/>
   <arg name="loop" default="false"/>
   <arg name="rviz" default="true"/>
   <arg name="start_delay" default="3.0" doc="s before playing, so the model is loaded"/>
@@ -23,6 +24,7 @@
     <arg name="num_samples" value="$(arg num_samples)"/>
     <arg name="num_workers" value="$(arg num_workers)"/>
     <arg name="max_pending" value="$(arg max_pending)"/>
+    <arg name="hints" value="$(arg hints)"/>
     <arg name="rviz" value="$(arg rviz)"/>
   </include>
 </launch>

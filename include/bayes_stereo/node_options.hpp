@@ -38,6 +38,8 @@ struct NodeOptions {
   int num_workers = 2;             ///< W >= 1 threads sharing one frame's samples
   int threads_per_worker = 1;      ///< intra-op threads per worker, >= 1
   int seed = 0;                    ///< base seed of the sample streams, >= 0
+  /// Guided models (options().hints): "sgbm" (SGBM's confident pixels, as trained) or "none".
+  std::string hints = "sgbm";
   bool approximate_sync = false;   ///< ApproximateTime instead of ExactTime synchronisation
   int queue_size = 5;              ///< synchroniser queue, messages, >= 1
   int max_pending = 1;             ///< frames waiting for the worker, >= 1 (newest replaces oldest)

@@ -112,6 +112,7 @@ void DisparityNodelet::init() {
   if (process_wide) core::configureCpuRuntime();
   const std::string spec = resolveModelSpec(options_.model);
   model_ = core::StereoModel::load(spec);
+  model_->setHintSource(core::parseHintSource(options_.hints));
   // A model that cannot run is refused now, not on the first frame.
   core::warmUpModel(*model_);
   model_name_ = model_->meta().name.empty() ? spec : model_->meta().name;

@@ -98,6 +98,7 @@ TEST(NodeOptions, DefaultsEqualConfigDefaultYaml) {
   EXPECT_EQ(num("num_workers"), o.num_workers);
   EXPECT_EQ(num("threads_per_worker"), o.threads_per_worker);
   EXPECT_EQ(num("seed"), o.seed);
+  EXPECT_EQ(yaml.at("hints"), o.hints);
   EXPECT_EQ(yaml.at("approximate_sync") == "true", o.approximate_sync);
   EXPECT_EQ(num("queue_size"), o.queue_size);
   EXPECT_EQ(num("max_pending"), o.max_pending);
@@ -111,7 +112,7 @@ TEST(NodeOptions, DefaultsEqualConfigDefaultYaml) {
   EXPECT_EQ(num("viz_epistemic_std_max"), o.runtime.viz_epistemic_std_max);
   EXPECT_EQ(num("diagnostic_period"), o.diagnostic_period);
   EXPECT_EQ(num("error_throttle"), o.error_throttle);
-  EXPECT_EQ(yaml.size(), 18u) << "a key of default.yaml is not checked here";
+  EXPECT_EQ(yaml.size(), 19u) << "a key of default.yaml is not checked here";
 }
 
 TEST(NodeOptions, EveryBadValueNamesTheParameter) {
