@@ -1,5 +1,9 @@
 // infer: disparity + aleatoric/epistemic variance of one rectified pair, written to a folder.
+#include <fcntl.h>
+#include <unistd.h>
+
 #include <cmath>
+#include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <iostream>
@@ -37,7 +41,26 @@ void usage() {
 cv::Mat readImage(const std::string& path, const char* which) {
   if (!fs::is_regular_file(path))
     throw InputError(std::string(which) + " image '" + path + "' does not exist");
-  cv::Mat img = cv::imread(path, cv::IMREAD_COLOR);
+  cv::Mat img;
+  {
+    // libpng/libjpeg print their own line for a corrupt file before OpenCV returns an empty
+    // image; the user gets ours alone (one line per error).
+    std::fflush(stderr);
+    const int saved = dup(2);
+    const int null_fd = open("/dev/null", O_WRONLY);
+    if (saved >= 0 && null_fd >= 0) dup2(null_fd, 2);
+    try {
+      img = cv::imread(path, cv::IMREAD_COLOR);
+    } catch (...) {
+      img.release();
+    }
+    std::fflush(stderr);
+    if (saved >= 0) {
+      dup2(saved, 2);
+      close(saved);
+    }
+    if (null_fd >= 0) close(null_fd);
+  }
   if (img.empty())
     throw InputError(std::string(which) + " image '" + path + "' cannot be read as an image");
   return img;

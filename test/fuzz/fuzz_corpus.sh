@@ -31,7 +31,8 @@ case_() {
   local t0=$SECONDS rc lines
   (ulimit -v "$MEM_KB"; exec timeout -k 5 "$TIMEOUT" "$@") >"$C/stdout" 2>"$C/stderr" </dev/null
   rc=$?
-  lines=$(wc -l <"$C/stderr")
+  # evaluate's progress lines ("evaluate: 3/10 scene") are not errors: the error is the one other.
+  lines=$(grep -cvE '^evaluate: [0-9]+/[0-9]+ |^evaluate: convergence ' "$C/stderr")
   local ok=1 why=""
   if [ "$rc" -ne "$want" ]; then ok=0; why="exit $rc, expected $want"; fi
   if [ "$want" -ne 0 ] && [ "$lines" -ne 1 ]; then ok=0; why="$why; $lines stderr lines, expected 1"; fi
