@@ -500,8 +500,7 @@ int main(int argc, char** argv) {
         }
         rel.push_back({"ideal", {0.05, 0.95}, {0.05, 0.95}, plotColor(7), true});
         const std::string rp = "reliability_" + r.label + ".png";
-        writePng(out / rp, linePlot(rel, PlotAxes{"Reliability (Laplace intervals): " + r.label +
-                                                      " on " + kind,
+        writePng(out / rp, linePlot(rel, PlotAxes{"Reliability: " + r.label + " on " + kind,
                                                   "nominal coverage of the central interval",
                                                   "observed fraction of errors inside",
                                                   false,
