@@ -12,7 +12,7 @@ BIN="${BAYES_STEREO_WS:-$ROOT/build/.ws}/devel/lib/bayes_stereo"
 DATA=/usr/share/doc/opencv-doc/examples/data
 OUT="$ROOT/demo_output"
 mkdir -p "$OUT"
-MODEL="$ROOT/models/fast_probabilistic.pt"
+MODEL="$ROOT/models/fast_probabilistic_guided.pt"
 if [ ! -f "$MODEL" ]; then
   echo "demo: no trained default model at $MODEL; using UNTRAINED random weights" >&2
   MODEL="random:probabilistic:fast"

@@ -26,7 +26,7 @@ TMP="$(mktemp -d)"
 trap 'rm -rf "$TMP"' EXIT
 
 models=()
-for m in fast_probabilistic fast_gcnet_aleatoric fast_gcnet; do
+for m in fast_probabilistic_guided fast_probabilistic fast_gcnet_aleatoric fast_gcnet; do
   if [ -f "$ROOT/models/$m/checkpoint.pt" ]; then
     cp "$ROOT/models/$m/checkpoint.pt" "$TMP/$m.pt"
     models+=(--model "$TMP/$m.pt")

@@ -33,11 +33,12 @@ struct RuntimeOptions {
 /// Defaults equal config/default.yaml (a unit test keeps them equal). Plain data, no ROS types:
 /// fill it with loadNodeOptions() or by hand, then validate().
 struct NodeOptions {
-  std::string model = "models/fast_probabilistic.pt";  ///< path (absolute or package-relative) or
-                                                       ///< random:<variant>:<preset>[:seed]
-  int num_workers = 2;             ///< W >= 1 threads sharing one frame's samples
-  int threads_per_worker = 1;      ///< intra-op threads per worker, >= 1
-  int seed = 0;                    ///< base seed of the sample streams, >= 0
+  std::string model =
+      "models/fast_probabilistic_guided.pt";  ///< path (absolute or package-relative) or
+                                              ///< random:<variant>:<preset>[:seed]
+  int num_workers = 2;                        ///< W >= 1 threads sharing one frame's samples
+  int threads_per_worker = 1;                 ///< intra-op threads per worker, >= 1
+  int seed = 0;                               ///< base seed of the sample streams, >= 0
   /// Guided models (options().hints): "sgbm" (SGBM's confident pixels, as trained) or "none".
   std::string hints = "sgbm";
   bool approximate_sync = false;   ///< ApproximateTime instead of ExactTime synchronisation
