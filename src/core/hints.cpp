@@ -24,12 +24,20 @@ cv::Mat computeSgbmHints(const cv::Mat& left, const cv::Mat& right, int max_disp
     throw InputError("hints: need two non-empty CV_8UC1 or CV_8UC3 images of one size");
   const int nd = (max_disparity + 15) / 16 * 16;
   const int b = 5, c = left.channels();
+  // SGBM needs the image wider than its search range (and taller than a block): a smaller pair
+  // (a warm-up forward, a tiny ROI) simply gets no hints.
+  if (left.cols <= nd + b || left.rows <= b) return cv::Mat::zeros(left.size(), CV_32FC1);
   // disp12MaxDiff 1 turns the left-right check on; uniqueness and speckle filtering drop the
   // ambiguous matches: the hints are meant to be few and right.
   auto sgbm = cv::StereoSGBM::create(0, nd, b, 8 * c * b * b, 32 * c * b * b, 1, 63, 10, 100, 2,
                                      cv::StereoSGBM::MODE_SGBM_3WAY);
   cv::Mat raw;
-  sgbm->compute(left, right, raw);  // CV_16S, 4 fractional bits; < 0 = invalid
+  try {
+    sgbm->compute(left, right, raw);  // CV_16S, 4 fractional bits; < 0 = invalid
+  } catch (const cv::Exception& e) {
+    throw InputError(std::string("hints: SGBM failed on a ") + std::to_string(left.cols) + "x" +
+                     std::to_string(left.rows) + " pair: " + e.err);
+  }
   cv::Mat out(raw.size(), CV_32FC1);
   for (int y = 0; y < raw.rows; ++y) {
     const short* r = raw.ptr<short>(y);

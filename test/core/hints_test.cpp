@@ -37,6 +37,14 @@ TEST(Issue8Hints, SgbmHintsAreSparseAndRightOnATexturedShift) {
   for (int y = 0; y < h.rows; ++y) EXPECT_EQ(h.at<float>(y, 0), 0.0f);
 }
 
+TEST(Issue8Hints, APairNarrowerThanTheSearchRangeGetsNoHints) {
+  // The node's warm-up forward is 96x32 with D = 96: SGBM cannot run there (it asserted).
+  cv::Mat a(32, 96, CV_8UC3, cv::Scalar(10, 20, 30));
+  const cv::Mat h = computeSgbmHints(a, a, 96);
+  ASSERT_EQ(h.size(), a.size());
+  EXPECT_EQ(cv::countNonZero(h), 0);
+}
+
 TEST(Issue8Hints, BadInputsAreRefused) {
   cv::Mat a(32, 32, CV_8UC1, cv::Scalar(1)), b(32, 48, CV_8UC1, cv::Scalar(1));
   EXPECT_THROW(computeSgbmHints(a, b, 32), InputError);
