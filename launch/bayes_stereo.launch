@@ -30,6 +30,7 @@
   <arg name="image_transport" default="raw"/>
   <arg name="rviz" default="false" doc="start rviz with rviz/bayes_stereo.rviz"/>
   <arg name="manager" default="" doc="load into this nodelet manager instead of a standalone node"/>
+  <arg name="process_wide_cpu_settings" default="false" doc="with manager: let the nodelet tune malloc and OpenBLAS for the whole manager process (DEVELOPERS.md; ~4x faster frames)"/>
   <arg name="required" default="true" doc="stop the launch when the standalone node exits"/>
   <!-- Absolute and without a trailing slash, whatever was given ('stereo', '/stereo/'). -->
   <arg name="ns" value="$(eval '/' + camera.strip('/'))"/>
@@ -39,6 +40,7 @@
     <rosparam command="load" ns="bayes_stereo" file="$(find bayes_stereo)/config/default.yaml"/>
     <rosparam if="$(eval params_file != '')" command="load" ns="bayes_stereo"
               file="$(arg params_file)"/>
+    <param name="bayes_stereo/process_wide_cpu_settings" type="bool" value="$(arg process_wide_cpu_settings)"/>
     <param if="$(eval model != '')" name="bayes_stereo/model" type="str" value="$(arg model)"/>
     <param if="$(eval num_samples != '')" name="bayes_stereo/num_samples" type="int" value="$(arg num_samples)"/>
     <param if="$(eval num_workers != '')" name="bayes_stereo/num_workers" type="int" value="$(arg num_workers)"/>

@@ -46,6 +46,9 @@
 
   <include file="$(find bayes_stereo)/launch/bayes_stereo.launch">
     <arg name="camera" value="$(arg ns)"/>
+    <!-- This file owns the manager (image_proc's nodelets and ours): opt in to the allocator and
+         OpenBLAS settings for it (DEVELOPERS.md). -->
+    <arg name="process_wide_cpu_settings" value="true"/>
     <arg name="manager" value="$(arg manager)"/>
     <arg name="params_file" value="$(arg params_file)"/>
     <arg name="model" value="$(arg model)"/>
