@@ -59,8 +59,7 @@ void NodeOptions::validate() const {
   require(threads_per_worker >= 1 && threads_per_worker <= 64, "threads_per_worker",
           std::to_string(threads_per_worker), "must be in [1, 64]");
   require(seed >= 0, "seed", std::to_string(seed), "must be >= 0");
-  require(hints == "sgbm" || hints == "none", "hints", "'" + hints + "'",
-          "must be sgbm or none");
+  require(hints == "sgbm" || hints == "none", "hints", "'" + hints + "'", "must be sgbm or none");
   require(queue_size >= 1 && queue_size <= 1000, "queue_size", std::to_string(queue_size),
           "must be in [1, 1000]");
   require(max_pending >= 1 && max_pending <= 100, "max_pending", std::to_string(max_pending),

@@ -216,10 +216,27 @@ int main(int argc, char** argv) {
   }
   try {
     CliArgs a(argc, argv,
-              {"--dataset", "--root", "--model", "--samples", "--scale", "--max-disparity", "--out",
-               "--seed", "--limit", "--panels", "--panel-width", "--steps", "--workers",
-               "--threads-per-worker", "--convergence-samples", "--convergence-repeats",
-               "--memory-budget-gb", "--shifts", "--noise-sigma", "--blur-sigma", "--hints"},
+              {"--dataset",
+               "--root",
+               "--model",
+               "--samples",
+               "--scale",
+               "--max-disparity",
+               "--out",
+               "--seed",
+               "--limit",
+               "--panels",
+               "--panel-width",
+               "--steps",
+               "--workers",
+               "--threads-per-worker",
+               "--convergence-samples",
+               "--convergence-repeats",
+               "--memory-budget-gb",
+               "--shifts",
+               "--noise-sigma",
+               "--blur-sigma",
+               "--hints"},
               {"--convergence"});
     const std::string kind = a.str("--dataset"), root = a.str("--root"), out_dir = a.str("--out");
     const std::vector<std::string> specs = a.all("--model");

@@ -32,7 +32,8 @@ void usage() {
   std::cout
       << "infer --left L --right R --model M --out DIR [--samples 8] [--seed 0]\n"
          "      [--workers 2] [--threads-per-worker N] [--scale 1.0] [--memory-budget-gb 8]\n"
-         "      [--gt GT.pfm|GT.png [--gt-scale 1]] [--hints sgbm|none (guided models; default sgbm)]\n"
+         "      [--gt GT.pfm|GT.png [--gt-scale 1]] [--hints sgbm|none (guided models; default "
+         "sgbm)]\n"
          "  M: a checkpoint (models/*.pt) or random:<variant>:<preset> (untrained weights)\n"
          "  writes disparity.pfm, aleatoric_variance.pfm, epistemic_variance.pfm,\n"
          "  variance.pfm, disparity.png, aleatoric_std.png, epistemic_std.png, summary.json\n";
