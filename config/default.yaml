@@ -4,7 +4,7 @@
 
 # Checkpoint path (absolute, or relative to the package), or random:<variant>:<preset>[:seed]
 # for untrained weights (e.g. random:probabilistic:tiny in tests).
-model: models/fast_probabilistic.pt
+model: models/fast_probabilistic_guided.pt
 
 # Sampling (dynamic_reconfigure: num_samples, uncertainty_mode).
 num_samples: 8          # T >= 1 Monte-Carlo predictions per frame (1 is used for deterministic models)
@@ -12,17 +12,23 @@ uncertainty_mode: mc    # mc (T samples) or propagation (one sampling-free pass,
 num_workers: 2          # W >= 1 threads sharing one frame's T samples
 threads_per_worker: 1   # intra-op threads of each worker
 seed: 0                 # base seed of the per-sample random streams (>= 0)
+# Guided models (SGBM-hinted cost volume, docs/accuracy.md): sgbm = hints from SGBM's left-right
+# checked pixels (~8 ms at 320x240), none = no hints. Ignored by models without hint channels.
+hints: sgbm
 
 # Input, as stereo_image_proc (image transport: ~image_transport, default raw).
 approximate_sync: false
 queue_size: 5           # synchroniser queue (messages)
 max_pending: 1          # frames waiting for the worker; a newer frame replaces the oldest waiting one
 input_scale: 1.0        # (0, 1]: the pair is scaled by this before the network (outputs stay full size)
-max_input_pixels: 307200  # budget (px); larger pairs are scaled further to fit (0 = no budget)
+# Pixel budget of the network input (px; 0 = none): larger pairs are scaled to fit. 76800 = 320x240
+# keeps the default model online on a 2-core CPU (~3.6 Hz at T = 8, 2 workers; docs/benchmarks.md)
+# for any input (752x480 -> 347x221, 1280x720 -> 370x208). Raise it on a faster machine.
+max_input_pixels: 76800
 
 # Outputs (dynamic_reconfigure: max_sigma, viz_*).
-max_sigma: 2.0          # px: disparity_confident marks pixels whose sigma exceeds this invalid
-viz_auto_range: false   # viz/*: per-frame range instead of the fixed ones below
+max_sigma: 2.0          # px: disparity_confident and depth_confident mark pixels whose sigma exceeds this invalid
+viz_auto_range: true    # viz/*: running-percentile ranges (disparity 2-98%, sigmas 1-95%) instead of the fixed ones below
 viz_disparity_min: 0.0  # px
 viz_disparity_max: 0.0  # px; 0 = the model's max disparity
 viz_aleatoric_std_max: 4.0  # px

@@ -225,11 +225,19 @@ Moments MomentPropagator::forward(const torch::Tensor& left, const torch::Tensor
   vol.mean = GcNetImpl::costVolume(x.mean.narrow(0, 0, b), x.mean.narrow(0, b, b), levels);
   vol.var = GcNetImpl::costVolume(x.var.narrow(0, 0, b), x.var.narrow(0, b, b), levels);
   if (options_.hints) {
-    // Hint channels are deterministic inputs: zero variance.
+    // As GcNet::forward: Poggi et al.'s modulation g = 1 - v + k G(d) is a deterministic factor
+    // (mean * g, variance * g^2); the hint channels are deterministic inputs (zero variance).
     const auto s = options_.cost_volume_scale;
     const auto shape = std::vector<int64_t>{b, 2, levels, vol.mean.size(3), vol.mean.size(4)};
-    const auto hv = hints.defined() ? GcNetImpl::hintVolume(hints, s, levels)
-                                    : torch::zeros(shape, vol.mean.options());
+    torch::Tensor hv;
+    if (hints.defined()) {
+      hv = GcNetImpl::hintVolume(hints, s, levels);
+      const auto g = GcNetImpl::hintModulation(hv);
+      vol.mean = vol.mean * g;
+      vol.var = vol.var * (g * g);
+    } else {
+      hv = torch::zeros(shape, vol.mean.options());
+    }
     vol.mean = torch::cat({vol.mean, hv}, 1);
     vol.var = torch::cat({vol.var, torch::zeros(shape, vol.var.options())}, 1);
   }

@@ -61,6 +61,7 @@ void NodeOptions::validate() const {
   require(threads_per_worker >= 1 && threads_per_worker <= 64, "threads_per_worker",
           std::to_string(threads_per_worker), "must be in [1, 64]");
   require(seed >= 0, "seed", std::to_string(seed), "must be >= 0");
+  require(hints == "sgbm" || hints == "none", "hints", "'" + hints + "'", "must be sgbm or none");
   require(queue_size >= 1 && queue_size <= 1000, "queue_size", std::to_string(queue_size),
           "must be in [1, 1000]");
   require(max_pending >= 1 && max_pending <= 100, "max_pending", std::to_string(max_pending),
@@ -94,6 +95,19 @@ double NodeOptions::scaleFor(int width, int height) const {
   if (max_input_pixels > 0 && pixels * scale * scale > max_input_pixels)
     scale = std::sqrt(max_input_pixels / pixels);
   return std::min(1.0, scale);
+}
+
+cv::Size NodeOptions::networkSize(int width, int height) const {
+  const double scale = scaleFor(width, height);
+  if (scale == 1.0) return {width, height};
+  // As core::StereoEstimator::estimate resizes the pair.
+  return {std::max(1, static_cast<int>(std::lround(width * scale))),
+          std::max(1, static_cast<int>(std::lround(height * scale)))};
+}
+
+double NodeOptions::expectedFrameMs(const cv::Size& net, int samples, int workers) {
+  const int rounds = (std::max(1, samples) + std::max(1, workers) - 1) / std::max(1, workers);
+  return rounds * kMsPerMegapixelForward * net.area() / 1e6;
 }
 
 namespace {
@@ -182,6 +196,7 @@ NodeOptions loadNodeOptions(const ros::NodeHandle& nh) {
   r.read("num_workers", o.num_workers);
   r.read("threads_per_worker", o.threads_per_worker);
   r.read("seed", o.seed);
+  r.read("hints", o.hints);
   r.read("approximate_sync", o.approximate_sync);
   r.read("queue_size", o.queue_size);
   r.read("max_pending", o.max_pending);

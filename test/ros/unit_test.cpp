@@ -5,15 +5,18 @@
 #include <sensor_msgs/image_encodings.h>
 
 #include <cmath>
+#include <cstring>
 #include <fstream>
 #include <map>
 #include <opencv2/imgproc.hpp>
+#include <set>
 #include <sstream>
 
 #include "bayes_stereo/bounded_queue.hpp"
 #include "bayes_stereo/frame_counters.hpp"
 #include "bayes_stereo/node_options.hpp"
 #include "bayes_stereo/stereo_converter.hpp"
+#include "bayes_stereo/viz.hpp"
 
 using namespace bayes_stereo;
 
@@ -96,6 +99,7 @@ TEST(NodeOptions, DefaultsEqualConfigDefaultYaml) {
   EXPECT_EQ(num("num_workers"), o.num_workers);
   EXPECT_EQ(num("threads_per_worker"), o.threads_per_worker);
   EXPECT_EQ(num("seed"), o.seed);
+  EXPECT_EQ(yaml.at("hints"), o.hints);
   EXPECT_EQ(yaml.at("approximate_sync") == "true", o.approximate_sync);
   EXPECT_EQ(num("queue_size"), o.queue_size);
   EXPECT_EQ(num("max_pending"), o.max_pending);
@@ -154,6 +158,69 @@ TEST(NodeOptions, ScaleKeepsThePixelBudget) {
   EXPECT_DOUBLE_EQ(o.scaleFor(4000, 3000), 1.0);
 }
 
+// Online by default (issue 11): the default budget puts every input from 320x240 to 1280x720 at
+// <= 320x240 network pixels, i.e. ~274 ms per frame at T = 8 on 2 workers (>= 3 Hz).
+TEST(NodeOptions, DefaultBudgetKeepsTheNodeOnline) {
+  const NodeOptions o;
+  EXPECT_EQ(o.max_input_pixels, 320 * 240);
+  EXPECT_EQ(o.networkSize(320, 240), cv::Size(320, 240));
+  EXPECT_EQ(o.networkSize(752, 480), cv::Size(347, 221));
+  EXPECT_EQ(o.networkSize(1280, 720), cv::Size(370, 208));
+  for (const cv::Size in :
+       {cv::Size(320, 240), cv::Size(640, 480), cv::Size(752, 480), cv::Size(1280, 720)}) {
+    const cv::Size net = o.networkSize(in.width, in.height);
+    EXPECT_LE(net.area(), 320 * 240 + 400) << in;
+    const double ms = NodeOptions::expectedFrameMs(net, 8, 2);
+    EXPECT_LT(ms, 1000.0 / 3.0) << in;
+  }
+  // ceil(T / W) rounds of one forward: 8 samples on 2 workers = 4 rounds of 0.0768 Mpx.
+  EXPECT_NEAR(NodeOptions::expectedFrameMs({320, 240}, 8, 2),
+              4 * NodeOptions::kMsPerMegapixelForward * 0.0768, 1e-9);
+  EXPECT_NEAR(NodeOptions::expectedFrameMs({320, 240}, 7, 2),
+              NodeOptions::expectedFrameMs({320, 240}, 8, 2), 1e-9);
+}
+
+// The epistemic panel was black (issue 11): a fixed 2 px range over ~0.05 px values. The running
+// percentile range follows the data.
+TEST(Viz, RunningRangeFollowsPercentilesAndSmooths) {
+  cv::Mat v(1, 101, CV_32FC1);
+  for (int i = 0; i <= 100; ++i) v.at<float>(0, i) = 0.001f * i;  // 0 .. 0.1
+  EXPECT_NEAR(RunningRange::percentile(v, cv::Mat(), 98.0), 0.098, 1e-6);
+  EXPECT_NEAR(RunningRange::percentile(v, cv::Mat(), 0.0), 0.0, 1e-9);
+  cv::Mat valid(1, 101, CV_8UC1, cv::Scalar(0));
+  valid.at<uint8_t>(0, 50) = 255;
+  EXPECT_NEAR(RunningRange::percentile(v, valid, 98.0), 0.05, 1e-6);
+  EXPECT_TRUE(std::isnan(RunningRange::percentile(v, cv::Mat(1, 101, CV_8UC1, cv::Scalar(0)), 50)));
+
+  RunningRange r(0.0, 98.0, 0.5);
+  EXPECT_FALSE(r.initialised());
+  r.update(v, cv::Mat());
+  EXPECT_NEAR(r.lo(), 0.0, 1e-9);
+  EXPECT_NEAR(r.hi(), 0.098, 1e-6);
+  cv::Mat w = v * 3.0;  // next frame three times larger: halfway there with smoothing 0.5
+  r.update(w, cv::Mat());
+  EXPECT_NEAR(r.hi(), 0.5 * 0.098 + 0.5 * 0.294, 1e-6);
+  r.update(cv::Mat(1, 4, CV_32FC1, cv::Scalar(NAN)), cv::Mat());  // nothing valid: unchanged
+  EXPECT_NEAR(r.hi(), 0.5 * 0.098 + 0.5 * 0.294, 1e-6);
+  RunningRange c(2.0, 98.0);
+  c.update(cv::Mat(2, 2, CV_32FC1, cv::Scalar(5.0f)), cv::Mat());
+  EXPECT_GT(c.hi(), c.lo()) << "a constant image still gives a usable range";
+  EXPECT_THROW(RunningRange(50.0, 10.0), std::invalid_argument);
+}
+
+TEST(Viz, Mosaic2x2PlacesTilesRowByRow) {
+  std::vector<cv::Mat> tiles;
+  for (int i = 0; i < 4; ++i)
+    tiles.emplace_back(40, 80, CV_8UC3, cv::Scalar(10 + 60 * i, 200 - 40 * i, 50));
+  const cv::Mat m = mosaic2x2(tiles, {"a", "", "", "d"}, 40);  // tiles halved to 40x20
+  ASSERT_EQ(m.size(), cv::Size(80, 40));
+  EXPECT_EQ(m.at<cv::Vec3b>(15, 20), cv::Vec3b(10, 200, 50));   // top left, below the caption
+  EXPECT_EQ(m.at<cv::Vec3b>(5, 60), cv::Vec3b(70, 160, 50));    // top right, no caption
+  EXPECT_EQ(m.at<cv::Vec3b>(35, 20), cv::Vec3b(130, 120, 50));  // bottom left
+  EXPECT_EQ(m.at<cv::Vec3b>(35, 60), cv::Vec3b(190, 80, 50));   // bottom right
+  EXPECT_NE(m.at<cv::Vec3b>(1, 1), cv::Vec3b(10, 200, 50)) << "caption band darkened";
+}
+
 TEST(Converter, EncodingMatrix) {
   namespace enc = sensor_msgs::image_encodings;
   // mono8
@@ -162,17 +229,20 @@ TEST(Converter, EncodingMatrix) {
   EXPECT_EQ(out.type(), CV_8UC1);
   EXPECT_EQ(out.at<uint8_t>(1, 3), 77);
   EXPECT_NE(out.data, m8.data.data()) << "must copy";
-  // mono16, little and big endian: 0x1234 -> 0x12
+  // mono16, little and big endian: the image's range maps to [0, 255] (full range, not >> 8).
   for (bool big : {false, true}) {
     auto m16 = image(enc::MONO16, 4, 2, 2);
     m16.is_bigendian = big;
-    for (size_t i = 0; i < m16.data.size(); i += 2) {
-      m16.data[i] = big ? 0x12 : 0x34;
-      m16.data[i + 1] = big ? 0x34 : 0x12;
+    const uint16_t values[8] = {100, 4095, 2000, 0x1234 & 0x0fff, 100, 101, 102, 3000};
+    for (size_t i = 0; i < 8; ++i) {
+      m16.data[2 * i] = big ? values[i] >> 8 : values[i] & 0xff;
+      m16.data[2 * i + 1] = big ? values[i] & 0xff : values[i] >> 8;
     }
     out = StereoConverter::toCoreImage(m16, "left");
     EXPECT_EQ(out.type(), CV_8UC1);
-    EXPECT_EQ(out.at<uint8_t>(0, 0), 0x12) << "big endian " << big;
+    EXPECT_EQ(out.at<uint8_t>(0, 0), 0) << "big endian " << big;
+    EXPECT_EQ(out.at<uint8_t>(0, 1), 255) << "big endian " << big;
+    EXPECT_EQ(out.at<uint8_t>(0, 2), std::lround((2000 - 100) * 255.0 / 3995)) << big;
   }
   // bgr8 / rgb8 -> BGR; bgra8 / rgba8 -> BGRA
   auto px = [](const std::string& e, int c) {
@@ -230,8 +300,8 @@ TEST(Converter, CameraInfoChecks) {
   std::string what = rejection(
       [&] { StereoConverter::checkCameraInfo(info(128, 64, 50, 32, 16, 0), img, "left"); }, &r);
   EXPECT_EQ(r, DropReason::kCameraInfo);
-  EXPECT_NE(what.find("camera_info is for 128x64 but the image is 64x32"), std::string::npos)
-      << what;
+  EXPECT_NE(what.find("left camera_info describes a 128x64 image"), std::string::npos) << what;
+  EXPECT_NE(what.find("but the image is 64x32"), std::string::npos) << what;
   auto zero = info(64, 32, 50, 32, 16, 0);
   zero.P.fill(0.0);
   what = rejection([&] { StereoConverter::checkCameraInfo(zero, img, "right"); });
@@ -253,6 +323,138 @@ TEST(Converter, CameraInfoChecks) {
               StereoConverter::geometry(info(64, 32, 50, 32, 16, 0), info(64, 32, 60, 32, 16, -6));
             }).find("different fx"),
             std::string::npos);
+}
+
+// A 12-bit camera delivering mono16 (issue 11): >> 8 would leave 16 grey levels; the full-range
+// conversion keeps every one of 256 distinct levels of a 0..4095 ramp.
+TEST(Converter, Mono16KeepsTheFullRangeOfA12BitCamera) {
+  auto m16 = image(sensor_msgs::image_encodings::MONO16, 256, 1, 2);
+  for (int x = 0; x < 256; ++x) {
+    const uint16_t v = static_cast<uint16_t>(x * 4095 / 255);
+    std::memcpy(&m16.data[2 * x], &v, 2);  // host order (is_bigendian false on x86)
+  }
+  const cv::Mat out = StereoConverter::toCoreImage(m16, "left");
+  std::set<int> levels;
+  for (int x = 0; x < 256; ++x) levels.insert(out.at<uint8_t>(0, x));
+  EXPECT_EQ(levels.size(), 256u);
+  EXPECT_EQ(out.at<uint8_t>(0, 0), 0);
+  EXPECT_EQ(out.at<uint8_t>(0, 255), 255);
+}
+
+// Binned / ROI camera_info (REP-104) is supported: the expected image is roi / binning and the
+// geometry is image_geometry's (fx / binning, cx - x_offset). Inconsistent ones name the fields.
+TEST(Converter, BinningAndRoiCameraInfo) {
+  auto full_l = info(752, 480, 460, 370, 250, 0);
+  auto full_r = info(752, 480, 460, 360, 250, -460 * 0.11);
+  auto binned_l = full_l, binned_r = full_r;
+  binned_l.binning_x = binned_l.binning_y = binned_r.binning_x = binned_r.binning_y = 2;
+  EXPECT_EQ(StereoConverter::expectedImageSize(binned_l), cv::Size(376, 240));
+  EXPECT_EQ(rejection([&] {
+              StereoConverter::checkCameraInfo(binned_l, image("mono8", 376, 240, 1), "left");
+            }),
+            "");
+  std::string what = rejection(
+      [&] { StereoConverter::checkCameraInfo(binned_l, image("mono8", 752, 480, 1), "left"); });
+  EXPECT_NE(what.find("describes a 376x240 image"), std::string::npos) << what;
+  EXPECT_NE(what.find("binning_x 2"), std::string::npos) << what;
+  EXPECT_NE(what.find("binning_y 2"), std::string::npos) << what;
+  auto g = StereoConverter::geometry(binned_l, binned_r);
+  EXPECT_DOUBLE_EQ(g.fx, 230.0);
+  EXPECT_DOUBLE_EQ(g.cx, 185.0);
+  EXPECT_NEAR(g.baseline, 0.11, 1e-12) << "binning does not change T";
+  // ROI: 400x300 at (100, 50), binned by 2 -> a 200x150 image, cx = (370 - 100) / 2.
+  auto roi_l = binned_l, roi_r = binned_r;
+  for (auto* i : {&roi_l, &roi_r}) {
+    i->roi.x_offset = 100;
+    i->roi.y_offset = 50;
+    i->roi.width = 400;
+    i->roi.height = 300;
+  }
+  EXPECT_EQ(StereoConverter::expectedImageSize(roi_l), cv::Size(200, 150));
+  EXPECT_EQ(rejection([&] {
+              StereoConverter::checkCameraInfo(roi_l, image("mono8", 200, 150, 1), "left");
+            }),
+            "");
+  g = StereoConverter::geometry(roi_l, roi_r);
+  EXPECT_DOUBLE_EQ(g.cx, 135.0);
+  EXPECT_DOUBLE_EQ(g.cy, 100.0);
+  EXPECT_DOUBLE_EQ(g.cxOffset(), 5.0);
+  what = rejection(
+      [&] { StereoConverter::checkCameraInfo(roi_l, image("mono8", 400, 300, 1), "right"); });
+  EXPECT_NE(what.find("right camera_info describes a 200x150 image"), std::string::npos) << what;
+  EXPECT_NE(what.find("x_offset 100 y_offset 50 400x300"), std::string::npos) << what;
+  // An ROI outside the sensor, and left/right ROIs whose rows do not correspond.
+  auto outside = roi_l;
+  outside.roi.x_offset = 500;
+  what = rejection(
+      [&] { StereoConverter::checkCameraInfo(outside, image("mono8", 200, 150, 1), "left"); });
+  EXPECT_NE(what.find("does not lie inside width x height 752x480"), std::string::npos) << what;
+  auto shifted_r = roi_r;
+  shifted_r.roi.y_offset = 60;
+  what = rejection([&] { StereoConverter::geometry(roi_l, shifted_r); });
+  EXPECT_NE(what.find("different cy"), std::string::npos) << what;
+}
+
+// Swapped cameras (issue 11) gave negative Z; a baseline <= 0 is now rejected, naming which
+// camera_info is the left and which the right.
+TEST(Converter, NonPositiveBaselineIsRejectedNamingTheCameras) {
+  auto l = info(64, 32, 50, 32, 16, 0), r = info(64, 32, 50, 32, 16, +5);
+  l.header.frame_id = "cam_a";
+  r.header.frame_id = "cam_b";
+  DropReason reason = DropReason::kCount;
+  const std::string what = rejection([&] { StereoConverter::geometry(l, r); }, &reason);
+  EXPECT_EQ(reason, DropReason::kCameraInfo);
+  EXPECT_NE(what.find("-0.1"), std::string::npos) << what;
+  EXPECT_NE(what.find("right camera_info (frame_id 'cam_b'"), std::string::npos) << what;
+  EXPECT_NE(what.find("left camera_info (frame_id 'cam_a'"), std::string::npos) << what;
+  EXPECT_NE(what.find("swapped"), std::string::npos) << what;
+}
+
+// REP-118 depth and its variance by hand: fx = 100 px, T = 0.1 m (fT = 10 px m).
+// d = 10 px -> Z = 1 m; var_d = 4 px^2 -> sigma_z = Z^2 / (fT) sigma_d = 0.2 m -> 0.04 m^2.
+// d = 4 px -> Z = 2.5 m; var_d = 1 px^2 -> sigma_z = 6.25 / 10 * 1 = 0.625 m -> 0.390625 m^2.
+TEST(Converter, DepthAndDepthVarianceByHand) {
+  StereoGeometry g;
+  g.fx = g.fy = 100;
+  g.cx = g.cx_right = 4;
+  g.baseline = 0.1;
+  const cv::Size size(24, 5);
+  const auto range = StereoConverter::disparityRange(size, g, 8, 1.0);
+  cv::Mat disp(size, CV_32FC1, cv::Scalar(10.0f)), var(size, CV_32FC1, cv::Scalar(4.0f));
+  disp.at<float>(1, 15) = 4.0f;
+  var.at<float>(1, 15) = 1.0f;
+  disp.at<float>(3, 20) = NAN;
+  disp.at<float>(4, 20) = -1.0f;
+  var.at<float>(2, 12) = 9.0f;  // sigma 3 px
+  const auto d = StereoConverter::toDisparity(disp, std_msgs::Header(), g, range);
+  cv::Mat z, zv;
+  StereoConverter::toDepth(*d, var, range, 0.0, z, zv);
+  ASSERT_EQ(z.type(), CV_32FC1);
+  ASSERT_EQ(z.size(), size);
+  EXPECT_NEAR(z.at<float>(0, 10), 1.0, 1e-6);
+  EXPECT_NEAR(zv.at<float>(0, 10), 0.04, 1e-7);
+  EXPECT_NEAR(z.at<float>(1, 15), 2.5, 1e-6);
+  EXPECT_NEAR(zv.at<float>(1, 15), 0.390625, 1e-6);
+  EXPECT_NEAR(zv.at<float>(2, 12), 0.09, 1e-7);  // (Z^2/fT)^2 * 9 = 0.01 * 9
+  // Z d = f T on every valid pixel (the DisparityImage's own d, f and T).
+  const cv::Mat dm(size, CV_32FC1, d->image.data.data());
+  int valid = 0;
+  for (int y = 0; y < size.height; ++y)
+    for (int x = 0; x < size.width; ++x)
+      if (std::isfinite(z.at<float>(y, x))) {
+        ++valid;
+        EXPECT_NEAR(z.at<float>(y, x) * dm.at<float>(y, x), d->f * d->T, 1e-5);
+        EXPECT_GE(zv.at<float>(y, x), 0.0f);
+      }
+  EXPECT_EQ(valid, (24 - 8) * 5 - 2);
+  EXPECT_TRUE(std::isnan(z.at<float>(0, 2))) << "outside the valid window: NaN (REP-118)";
+  EXPECT_TRUE(std::isnan(zv.at<float>(0, 2)));
+  EXPECT_TRUE(std::isnan(z.at<float>(3, 20))) << "invalid disparity";
+  EXPECT_TRUE(std::isnan(z.at<float>(4, 20))) << "negative disparity";
+  // depth_confident: the same sigma rule as disparity_confident.
+  StereoConverter::toDepth(*d, var, range, 2.5, z, zv);
+  EXPECT_TRUE(std::isnan(z.at<float>(2, 12)));
+  EXPECT_NEAR(z.at<float>(2, 11), 1.0, 1e-6);
 }
 
 TEST(Converter, DisparityRangeAndValidWindow) {

@@ -46,6 +46,7 @@ struct StereoEstimate {
   cv::Mat aleatoric_variance;  ///< mean predicted variance, px^2 (Eq. 2, second term)
   cv::Mat epistemic_variance;  ///< variance of the T predictions, px^2 (Eq. 2, first term)
   cv::Mat variance;            ///< their sum, px^2
+  // All three variances include the source's varianceScale() (post-hoc calibration).
   int samples = 0;  ///< predictions actually run (1 for deterministic networks and propagation)
   double total_ms = 0.0;       ///< wall time of estimate(), ms
   double ms_per_sample = 0.0;  ///< total_ms / samples
@@ -82,7 +83,9 @@ class StereoEstimator {
   StereoEstimator& operator=(const StereoEstimator&) = delete;
 
   /// Estimates disparity and uncertainty of a rectified pair (CV_8UC1, CV_8UC3 BGR or CV_8UC4
-  /// BGRA, same size, non-empty). Throws InputError naming the problem.
+  /// BGRA, same size, non-empty). Throws InputError naming the problem when the pair is bad, and
+  /// ModelError when a sample (or its reduction) fails on a valid pair: the frame's remaining
+  /// samples are then cancelled and the samples in flight awaited, so the next call starts clean.
   StereoEstimate estimate(const cv::Mat& left, const cv::Mat& right);
   /// Changes T from the next frame on (>= 1, else ConfigError).
   void setNumSamples(int num_samples);
@@ -105,13 +108,15 @@ class StereoEstimator {
   std::uint64_t job_id_ = 0;
   int job_samples_ = 0;
   int next_sample_ = 0;
+  int in_flight_ = 0;  // samples being predicted now
   bool stop_ = false;
   struct Slot {
+    std::uint64_t job;
     int index;
     cv::Mat disparity, variance;
   };
   std::vector<Slot> finished_;  // out-of-order results waiting for the reducer
-  std::string worker_error_;
+  std::string worker_error_;             // first failure of the current job ("" = none)
   std::thread::id propagation_thread_;  // the caller whose thread count propagation set
 };
 

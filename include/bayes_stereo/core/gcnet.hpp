@@ -10,7 +10,7 @@ namespace bayes_stereo::core {
 /// \brief Output of one GC-Net forward at the (padded) input resolution.
 struct GcNetOutput {
   torch::Tensor disparity;  ///< [B,H,W], px
-  torch::Tensor log_var;    ///< [B,H,W], s = log sigma^2 (px^2); undefined for gcnet
+  torch::Tensor log_var;    ///< [B,H,W], s = log of the Laplace scale b (px); undefined for gcnet
 };
 
 /// \brief Shared-weight residual 2D feature extractor (one tower for both views).
@@ -64,6 +64,9 @@ class GcNetImpl : public torch::nn::Module {
   /// Gaussian (std 1 level) around the block's mean hint, and the block's validity (1 when at least
   /// half of its s x s pixels are hinted and they agree within s px), both 0 where invalid.
   static torch::Tensor hintVolume(const torch::Tensor& hints, int64_t scale, int64_t levels);
+  /// [B,1,D/s,H/s,W/s] feature modulation of Poggi et al. (CVPR 2019), 1 - v + k G(d) with k = 10,
+  /// from a hintVolume(): the factor the cost volume's feature channels are multiplied by.
+  static torch::Tensor hintModulation(const torch::Tensor& hint_volume);
   /// Number of cost-volume channels the first 3D convs read: 2F, plus 2 with hints.
   int64_t volumeChannels() const { return 2 * options_.features + (options_.hints ? 2 : 0); }
 

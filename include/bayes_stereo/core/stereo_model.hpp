@@ -17,6 +17,9 @@ struct CheckpointMeta {
   bool random_weights = false;  ///< true for untrained models
   std::string training;         ///< free text: command, steps, data, date
   long long steps = 0;          ///< optimiser steps the weights have seen
+  /// Post-hoc factor on every sigma (variances x sigma_scale^2), fitted by `calibrate` on the
+  /// synthetic val split; optional in the file (absent = 1). Finite, > 0.
+  double sigma_scale = 1.0;
 };
 
 /// \brief A (probabilistic) GC-Net ready for inference, as a SampleSource. LibTorch stays behind
@@ -42,6 +45,8 @@ class StereoModel : public SampleSource {
   HintSource hintSource() const;
 
   void prepare(const cv::Mat& left, const cv::Mat& right) override;
+  /// Disparity (px) and the aleatoric variance (px^2) aleatoricVarianceFromLogScale(s) of the
+  /// head's log Laplace scale s (0 for models without the head); uncalibrated (see varianceScale).
   void predict(std::uint64_t seed, cv::Mat& disparity, cv::Mat& variance) const override;
   bool stochastic() const override;
   /// Sampling-free mode (docs/propagation.md): disparity and aleatoric variance of the
@@ -49,6 +54,11 @@ class StereoModel : public SampleSource {
   /// through the network in one pass (0 for deterministic variants).
   bool supportsPropagation() const override;
   void propagate(cv::Mat& disparity, cv::Mat& aleatoric, cv::Mat& epistemic) const override;
+  /// meta().sigma_scale^2.
+  double varianceScale() const override;
+  /// Replaces meta().sigma_scale (finite, > 0, else ConfigError). Not thread-safe: call between
+  /// frames, never while an estimator runs on this model.
+  void setSigmaScale(double sigma_scale);
   void initWorkerThread(int threads) const override;
 
   struct Impl;  // defined in stereo_model.cpp; public for the training tools' use
@@ -60,8 +70,18 @@ class StereoModel : public SampleSource {
 };
 
 /// \brief Process-wide CPU runtime settings: allocator tuning against the per-forward page-fault
-/// storm, and a single OpenBLAS thread (its own pool busy-waits beside LibTorch's). Idempotent;
-/// StereoModel::load() and runTraining() call it. Returns true if it changed anything.
+/// storm, and a single OpenBLAS thread (its own pool busy-waits beside LibTorch's). Idempotent.
+/// Changes the whole process, so a library never calls it behind its host's back: the tools,
+/// runTraining() and bayes_stereo_node call it, the nodelet only on opt-in (DEVELOPERS.md).
+/// Returns true if it changed anything.
 bool configureCpuRuntime();
+
+/// \brief One forward of `model` on a small synthetic pair (the full disparity range wide);
+/// throws ModelError naming the model when it throws or gives non-finite or mis-sized maps.
+/// Calls prepare(): not while an estimator is using the model.
+void warmUpModel(StereoModel& model);
+/// \brief warmUpModel() for any SampleSource with the options `o` it was built with (sizes the
+/// pair); `name` labels the error.
+void warmUp(SampleSource& source, const ModelOptions& o, const std::string& name);
 
 }  // namespace bayes_stereo::core
