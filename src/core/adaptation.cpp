@@ -239,6 +239,11 @@ void AdaptRunOptions::validate() const {
                       ": must be in [0, 1000]");
   if (!(min_scale > 0.05 && min_scale <= max_scale && max_scale <= 2.0))
     throw ConfigError("adapt: scales must satisfy 0.05 < min <= max <= 2");
+  if (train.lr_final < 0.0 || (train.lr_final > 0.0 && train.lr_final > train.learning_rate))
+    throw ConfigError("adapt: lr_final must be in [0, lr]");
+  if (train.decay_start < 0 || (train.lr_final > 0.0 && train.decay_start >= steps))
+    throw ConfigError("adapt: decay_start must be in [0, steps) when lr_final > 0, got " +
+                      std::to_string(train.decay_start));
   if (!(checkpoint_minutes > 0) || log_every < 1)
     throw ConfigError("adapt: checkpoint_minutes must be > 0 and log_every >= 1");
 }
@@ -270,6 +275,7 @@ long long runAdaptation(const AdaptRunOptions& o, const std::atomic<bool>* stop)
   }
   TrainOptions topt = o.train;
   topt.warmup_from = start_step;
+  topt.decay_start = start_step + o.train.decay_start;  // relative to the adaptation's start
   Trainer trainer(net, topt);
   trainer.setSteps(loaded.meta.steps);
   if (resuming && fs::exists(optim)) trainer.loadOptimizer(optim.string());

@@ -20,6 +20,7 @@ void usage() {
   std::cout
       << "adapt --model IN.pt --out DIR (--pairs LEFT_DIR,RIGHT_DIR | --euroc MAV0_DIR)...\n"
          "      [--steps 2000 (adaptation steps)] [--resume] [--lr 1e-4] [--warmup 100]\n"
+         "      [--lr-final LR --decay-start N (cosine decay to LR from the run's N-th step)]\n"
          "      [--photometric 1.0] [--proxy 1.0] [--synthetic-every 2 (0 = real pairs only)]\n"
          "      [--scale-range 0.5,1.0] [--crop 256x128] [--euroc-every 1] [--seed 0]\n"
          "      [--planned-examples 20000] [--kl-scale pixel|image] [--hint-dropout 0.2]\n"
@@ -59,6 +60,8 @@ int main(int argc, char** argv) {
                            "--steps",
                            "--lr",
                            "--warmup",
+                           "--lr-final",
+                           "--decay-start",
                            "--photometric",
                            "--proxy",
                            "--synthetic-every",
@@ -80,6 +83,8 @@ int main(int argc, char** argv) {
     o.resume = a.has("--resume");
     o.train.learning_rate = a.real("--lr", 1e-4);
     o.train.warmup_steps = a.integer("--warmup", 100);
+    o.train.lr_final = a.real("--lr-final", 0.0);
+    o.train.decay_start = a.integer("--decay-start", 0);
     o.train.seed = static_cast<std::uint64_t>(a.integer("--seed", 0));
     o.train.planned_examples = a.integer("--planned-examples", 20000);
     o.train.kl_scale = parseKlScale(a.str("--kl-scale", "pixel"));

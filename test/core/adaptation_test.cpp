@@ -6,6 +6,9 @@
 #include <filesystem>
 #include <fstream>
 #include <opencv2/imgproc.hpp>
+#include <sstream>
+#include <string>
+#include <vector>
 
 #include "bayes_stereo/core/checkpoint.hpp"
 #include "bayes_stereo/core/error.hpp"
@@ -96,6 +99,36 @@ TEST(Issue8Adaptation, AdaptsATinyModelAndRecordsTheData) {
   o.resume = true;
   o.steps = 5;
   EXPECT_EQ(runAdaptation(o), 6);
+  // A cosine decay whose start counts from the adaptation's first step (init step 1), not
+  // from step 0 of the checkpoint: each logged lr is the schedule's at the step before it.
+  // Decay from 1 + 2 = 3 to 8: lr(6) = 1e-6 + 0.5 (1e-4 - 1e-6)(1 + cos(pi 3/5)) ~ 3.5e-5.
+  o.steps = 7;
+  o.train.lr_final = 1e-6;
+  o.train.decay_start = 2;
+  EXPECT_EQ(runAdaptation(o), 8);
+  TrainOptions expect = o.train;
+  expect.warmup_from = 1;
+  expect.decay_start = 1 + 2;
+  std::ifstream log(o.out_dir + "/adapt_log.csv");
+  std::string line;
+  int checked = 0;
+  std::getline(log, line);  // header
+  while (std::getline(log, line)) {
+    std::vector<std::string> f;
+    std::stringstream ss(line);
+    for (std::string c; std::getline(ss, c, ',');) f.push_back(c);
+    ASSERT_EQ(f.size(), 9u) << line;
+    const long long step = std::stoll(f[0]);
+    if (step < 7) continue;  // the earlier runs' lines, logged without the decay
+    const double want = expect.learningRateAt(step - 1, 8);
+    EXPECT_NEAR(std::stod(f[7]), want, 1e-5 * want) << line;  // the log keeps 6 digits
+    EXPECT_LT(std::stod(f[7]), 0.5 * o.train.learning_rate) << line;  // well into the decay
+    ++checked;
+  }
+  EXPECT_EQ(checked, 2);  // the resumed run's steps 7 and 8
+  o.train.decay_start = 7;  // not before the run's end
+  EXPECT_THROW(runAdaptation(o), ConfigError);
+  o.train.decay_start = 2;
   // Bad options are refused before any work.
   o.pairs.clear();
   EXPECT_THROW(runAdaptation(o), ConfigError);

@@ -62,7 +62,9 @@ struct AdaptRunOptions {
   std::string out_dir;           ///< checkpoint.pt, optimizer.pt, adapt_log.csv, state.json
   std::vector<RealPair> pairs;   ///< the unlabeled real pairs
   std::string data_description;  ///< what `pairs` are, stored in the checkpoint's metadata
-  TrainOptions train;            ///< lr (default here 1e-4), crop, KL scaling, seed, warm-up
+  /// lr (default here 1e-4), crop, KL scaling, seed, warm-up. Its decay_start counts from the
+  /// adaptation's first step (0 = decay over the whole run when lr_final > 0).
+  TrainOptions train;
   long long steps = 2000;        ///< adaptation steps of this run (after the init's steps)
   double photometric_weight = 1.0;
   double proxy_weight = 1.0;  ///< SGBM (left-right checked) proxy labels, Kendall/L1

@@ -1,0 +1,75 @@
+#!/usr/bin/env bash
+# Soak test (issue 12; a benchmark, not a CI test): FRAMES synthetic 320x240 frames stamped at
+# 10 Hz, played at SPEEDx (default 1000 frames at 10x = 100 Hz) through bayes_stereo_node with
+# config/default.yaml and the shipped model. Samples the node's resident memory from /proc every
+# 0.2 s; the frame index of a sample is the player's rate x the time since the first frame.
+# Prints RSS at frame 100 and at the last frame, their ratio, and the node's counters
+# (received = processed + dropped).
+#   scripts/soak.sh [--frames 1000] [--speed 10]
+set -euo pipefail
+ROOT="$(cd "$(dirname "$0")/.." && pwd)"
+export PATH="/usr/bin:$PATH"
+FRAMES=1000 SPEED=10
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --frames) FRAMES="$2"; shift 2 ;;
+    --speed) SPEED="$2"; shift 2 ;;
+    *) echo "usage: $0 [--frames N] [--speed X]" >&2; exit 2 ;;
+  esac
+done
+[ "$FRAMES" -ge 100 ] || { echo "soak: --frames must be >= 100" >&2; exit 2; }
+MODEL="" SAMPLES=8 WORKERS=2
+# shellcheck source=scripts/ros_common.sh
+source "$ROOT/scripts/ros_common.sh"
+WS="${BAYES_STEREO_WS:-$ROOT/build/.ws}"
+set +u  # the catkin / ROS env hooks read unset variables
+# shellcheck disable=SC1091
+source "$WS/devel/setup.bash"
+set -u
+BIN="$WS/devel/lib/bayes_stereo"
+ros_scratch bayes_stereo_soak
+ros_default_model soak
+"$BIN/make_bag" --synthetic "$FRAMES" --rate 10 --size 320x240 --out "$TMP/soak.bag" >/dev/null
+ros_start_roscore
+ros_start_node
+up() { rosservice list 2>/dev/null | grep -q '^/stereo/bayes_stereo/set_parameters$'; }
+for _ in $(seq 240); do up && break; sleep 0.5; done
+up || { echo "soak: the node did not start" >&2; tail -20 "$TMP/node.log" >&2; exit 1; }
+# A subscriber starts the lazy pipeline.
+rostopic echo /stereo/disparity/header/seq >/dev/null 2>&1 &
+PIDS+=($!)
+sleep 2
+rss() { awk '/^VmRSS:/ {print $2}' "/proc/$NODE_PID/status"; }
+(
+  t0="$(date +%s%N)"
+  while kill -0 "$NODE_PID" 2>/dev/null; do
+    echo "$((($(date +%s%N) - t0) / 1000000)) $(rss)"  # ms since the first frame, KiB
+    sleep 0.2
+  done
+) >"$TMP/rss.log" 2>/dev/null &
+MON=$!
+PIDS+=($MON)
+rosbag play -q -r "$SPEED" "$TMP/soak.bag" __name:=soak_player
+sleep 5  # the frames in flight finish
+kill "$MON" 2>/dev/null || true
+kill -INT "$NODE_PID"
+wait "$NODE_PID" 2>/dev/null || true
+line="$(ros_node_counters | sed "s/\x1b\[[0-9;]*m//g")"
+echo "node: $line"
+python3 - "$TMP/rss.log" "$FRAMES" "$SPEED" "$line" <<'EOF'
+import re, sys
+log, frames, speed, line = sys.argv[1], int(sys.argv[2]), float(sys.argv[3]), sys.argv[4]
+rows = [tuple(map(float, l.split())) for l in open(log) if len(l.split()) == 2]
+if not rows:
+    sys.exit("soak: no RSS sample")
+rate = 10.0 * speed  # frames per second of the player
+def at(frame):
+    t = 1000.0 * frame / rate  # ms
+    return min(rows, key=lambda r: abs(r[0] - t))[1] / 1024.0
+r100, rend = at(100), at(frames)
+print("RSS frame 100: %.1f MiB, frame %d: %.1f MiB, ratio %.3f (target <= 1.05)" %
+      (r100, frames, rend, rend / r100))
+m = re.search(r"received (\d+), processed (\d+)", line)
+if m:
+    print("received %s, processed %s (the counters line above lists the drops)" % m.groups())
+EOF
