@@ -69,6 +69,8 @@ def at(frame):
 r100, rend = at(100), at(frames)
 print("RSS frame 100: %.1f MiB, frame %d: %.1f MiB, ratio %.3f (target <= 1.05)" %
       (r100, frames, rend, rend / r100))
+print("RSS by frame: " + ", ".join("%d: %.0f" % (f, at(f)) for f in
+                                   range(frames // 10, frames + 1, frames // 10)) + " MiB")
 m = re.search(r"received (\d+), processed (\d+)", line)
 if m:
     print("received %s, processed %s (the counters line above lists the drops)" % m.groups())

@@ -126,6 +126,9 @@ MomentPropagator::MomentPropagator(const GcNet& net) : options_(net->options()) 
     const auto sigma = c->bayesian() ? c->sigma().detach() : torch::Tensor();
     fold(l, c->weightMean().detach(), sigma, 0,
          bn.empty() ? nullptr : child<torch::nn::Module>(root, bn));
+    // Channel mean field: mean over the output channels, the input variance shared by all inputs.
+    const auto wv = l.w_mm.mean(0, true).sum(1, true);
+    l.w_fast = (l.w_ss.defined() ? torch::cat({wv, l.w_ss.mean(0, true)}, 1) : wv).contiguous();
     return l;
   };
   auto deconv = [&](const std::string& name, const std::string& bn, bool relu) {
@@ -135,6 +138,7 @@ MomentPropagator::MomentPropagator(const GcNet& net) : options_(net->options()) 
     l.relu = relu;
     fold(l, d->named_parameters(false)["weight"].detach(), {}, 1,
          bn.empty() ? nullptr : child<torch::nn::Module>(root, bn));
+    l.w_fast = l.w_mm.mean(1, true).sum(0, true).contiguous();  // [1, 1, 3, 3, 3]
     return l;
   };
   for (int scale = 1, i = 0; scale < options_.cost_volume_scale; scale *= 2, ++i) {
@@ -158,6 +162,8 @@ MomentPropagator::MomentPropagator(const GcNet& net) : options_(net->options()) 
     up_.push_back(deconv(p, p + "_bn", true));
   }
   head_ = deconv("head", "", false);
+  // The head's variance is needed for its cost channel (0) only, not averaged with the log scale.
+  head_.w_fast = head_.w_mm.narrow(1, 0, 1).sum(0, true).contiguous();
 }
 
 Moments MomentPropagator::apply(const Layer& l, const Moments& x) const {
@@ -182,6 +188,33 @@ Moments MomentPropagator::apply(const Layer& l, const Moments& x) const {
   return l.relu ? propagateRelu(y) : y;
 }
 
+Moments MomentPropagator::applyFast(const Layer& l, const Moments& x) const {
+  Moments y;
+  if (l.transposed) {
+    y.mean = convTranspose3dS2(x.mean, l.w_mean);
+    if (x.var.defined()) y.var = convTranspose3dS2(x.var, l.w_fast);
+  } else {
+    y.mean = convNd(x.mean, l.w_mean, l.stride, l.padding);
+    if (l.w_ss.defined()) {
+      // One single-output conv over [v, m^2]: the propagated and the injected variance.
+      y.var = x.var.defined() ? convNd(torch::cat({x.var, x.mean * x.mean}, 1), l.w_fast,
+                                       l.stride, l.padding)
+                              : convNd(x.mean * x.mean, l.w_fast.narrow(1, 1, x.mean.size(1)),
+                                       l.stride, l.padding);
+    } else if (x.var.defined()) {
+      y.var = convNd(x.var, l.w_fast, l.stride, l.padding);
+    }
+  }
+  if (l.shift.defined()) y.mean.add_(channelView(l.shift, y.mean.dim() - 2));
+  if (y.var.defined()) y.var.clamp_min_(0.0);
+  if (l.relu) {
+    // Linearised ReLU: Var relu(x) ~= 1[m > 0] v, averaged over the channels with v.
+    if (y.var.defined()) y.var = y.var * (y.mean > 0).to(y.var.scalar_type()).mean(1, true);
+    y.mean = torch::relu(y.mean);
+  }
+  return y;
+}
+
 namespace {
 Moments add(const Moments& a, const Moments& b) {
   // Residual and skip sums: the two branches are treated as independent.
@@ -198,6 +231,20 @@ Moments add(const Moments& a, const Moments& b) {
 
 Moments MomentPropagator::forward(const torch::Tensor& left, const torch::Tensor& right,
                                   const torch::Tensor& hints) const {
+  return run(left, right, hints, false, nullptr);
+}
+
+Moments MomentPropagator::forwardFast(const torch::Tensor& left, const torch::Tensor& right,
+                                      const torch::Tensor& hints, torch::Tensor* log_scale) const {
+  return run(left, right, hints, true, log_scale);
+}
+
+Moments MomentPropagator::run(const torch::Tensor& left, const torch::Tensor& right,
+                              const torch::Tensor& hints, bool fast,
+                              torch::Tensor* log_scale) const {
+  auto apply = [&](const Layer& l, const Moments& x) {
+    return fast ? applyFast(l, x) : this->apply(l, x);
+  };
   TORCH_CHECK(left.dim() == 4 && left.sizes() == right.sizes() && left.size(1) == 3,
               "MomentPropagator: left/right must be [B,3,H,W] of one shape, got ", left.sizes(),
               " and ", right.sizes());
@@ -218,12 +265,14 @@ Moments MomentPropagator::forward(const torch::Tensor& left, const torch::Tensor
     x = add(x, y);
   }
   x = apply(out_, x);
-  if (!x.var.defined()) x.var = torch::zeros_like(x.mean);
+  if (!x.var.defined()) x.var = torch::zeros_like(fast ? x.mean.narrow(1, 0, 1) : x.mean);
 
   // Concatenation cost volume: the variances are concatenated like the means.
   Moments vol;
   vol.mean = GcNetImpl::costVolume(x.mean.narrow(0, 0, b), x.mean.narrow(0, b, b), levels);
   vol.var = GcNetImpl::costVolume(x.var.narrow(0, 0, b), x.var.narrow(0, b, b), levels);
+  // Fast: the channel-mean variance of the volume's 2F feature channels (half left, half right).
+  if (fast) vol.var = vol.var.mean(1, true);
   if (options_.hints) {
     // As GcNet::forward: Poggi et al.'s modulation g = 1 - v + k G(d) is a deterministic factor
     // (mean * g, variance * g^2); the hint channels are deterministic inputs (zero variance).
@@ -239,7 +288,12 @@ Moments MomentPropagator::forward(const torch::Tensor& left, const torch::Tensor
       hv = torch::zeros(shape, vol.mean.options());
     }
     vol.mean = torch::cat({vol.mean, hv}, 1);
-    vol.var = torch::cat({vol.var, torch::zeros(shape, vol.var.options())}, 1);
+    if (fast) {
+      const double f = static_cast<double>(2 * options_.features);
+      vol.var = vol.var * (f / (f + 2.0));  // two more channels, of zero variance
+    } else {
+      vol.var = torch::cat({vol.var, torch::zeros(shape, vol.var.options())}, 1);
+    }
   }
 
   std::vector<Moments> skip(L + 1);
@@ -261,6 +315,8 @@ Moments MomentPropagator::forward(const torch::Tensor& left, const torch::Tensor
   Moments cost{out.mean.select(1, 0), out.var.defined() ? out.var.select(1, 0) : torch::Tensor()};
   auto d = propagateSoftArgmin(cost);
   const double hs = options_.headScale();
+  torch::Tensor ls;
+  if (log_scale && options_.hasAleatoric()) ls = out.mean.select(1, 1).mean(1);
   d.mean = d.mean * hs;
   d.var = d.var * (hs * hs);
   if (hs > 1) {
@@ -273,7 +329,9 @@ Moments MomentPropagator::forward(const torch::Tensor& left, const torch::Tensor
     };
     d.mean = up(d.mean);
     d.var = up(d.var).clamp_min(0.0);
+    if (ls.defined()) ls = up(ls);
   }
+  if (log_scale) *log_scale = ls;
   return d;
 }
 

@@ -468,6 +468,17 @@ constexpr size_t kWeightCacheBytes = size_t{64} << 20;
 
 // BAYES_STEREO_WEIGHT_CACHE=0 turns the cache off (for measuring what it saves;
 // docs/benchmarks.md).
+// BAYES_STEREO_PROPAGATION=full: propagate() uses MomentPropagator::forward() (every channel's
+// variance, rectified-Gaussian ReLU moments) instead of the one-pass channel mean field. A lab
+// switch for the fidelity comparison (docs/propagation.md); read once.
+bool fullPropagation() {
+  static const bool full = [] {
+    const char* e = std::getenv("BAYES_STEREO_PROPAGATION");
+    return e && std::string(e) == "full";
+  }();
+  return full;
+}
+
 bool weightCacheEnabled() {
   static const bool enabled = [] {
     const char* v = std::getenv("BAYES_STEREO_WEIGHT_CACHE");
@@ -526,9 +537,8 @@ bool StereoModel::supportsPropagation() const { return true; }
 void StereoModel::propagate(cv::Mat& disparity, cv::Mat& aleatoric, cv::Mat& epistemic) const {
   if (!impl_->left.defined()) throw InputError("StereoModel::propagate called before prepare()");
   c10::InferenceMode guard;
-  // Disparity and aleatoric variance: the mean-weights pass, exactly as a kMean predict().
-  forwardOnce(*impl_, SampleMode::kMean, 0, disparity, aleatoric);
   if (!stochastic()) {
+    forwardOnce(*impl_, SampleMode::kMean, 0, disparity, aleatoric);
     epistemic.create(impl_->rows, impl_->cols, CV_32FC1);
     epistemic.setTo(0.0f);
     return;
@@ -540,8 +550,28 @@ void StereoModel::propagate(cv::Mat& disparity, cv::Mat& aleatoric, cv::Mat& epi
       impl_->propagator = std::make_unique<MomentPropagator>(impl_->loaded.net);
     prop = impl_->propagator.get();
   }
-  const auto m = prop->forward(impl_->left, impl_->right, impl_->hints);
+  if (fullPropagation()) {
+    // Disparity and aleatoric variance: the mean-weights pass, exactly as a kMean predict();
+    // the epistemic variance from the full moment propagation (a second, ~4x dearer pass).
+    forwardOnce(*impl_, SampleMode::kMean, 0, disparity, aleatoric);
+    const auto m = prop->forward(impl_->left, impl_->right, impl_->hints);
+    toMat(m.var, impl_->rows, impl_->cols, epistemic);
+    return;
+  }
+  // One pass: its means are the mean-weights forward, so the disparity and the aleatoric head are
+  // those of a kMean predict() (up to the folded BatchNorm's rounding).
+  torch::Tensor log_scale;
+  const auto m = prop->forwardFast(impl_->left, impl_->right, impl_->hints, &log_scale);
+  toMat(m.mean, impl_->rows, impl_->cols, disparity);
   toMat(m.var, impl_->rows, impl_->cols, epistemic);
+  if (log_scale.defined()) {
+    cv::Mat ls;
+    toMat(log_scale, impl_->rows, impl_->cols, ls);
+    aleatoricVarianceFromLogScale(ls, aleatoric);
+  } else {
+    aleatoric.create(impl_->rows, impl_->cols, CV_32FC1);
+    aleatoric.setTo(0.0f);
+  }
 }
 
 void warmUpModel(StereoModel& model) { warmUp(model, model.options(), model.meta().name); }

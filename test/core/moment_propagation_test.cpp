@@ -155,6 +155,47 @@ TEST(MomentPropagation, EpistemicVarianceCorrelatesWithMonteCarlo) {
   EXPECT_LT(ratio, 4.0);
 }
 
+TEST(MomentPropagation, FastModeMeanIsTheMeanPassWithTheAleatoricHead) {
+  // The channel-mean-field pass keeps the exact means at any sigma: its disparity and log scale
+  // are the kMean forward's, and its variance vanishes with sigma.
+  for (bool hints : {false, true}) {
+    auto net = tinyNet(0.02, hints);
+    const auto [l, r] = tinyPair();
+    c10::InferenceMode guard;
+    SampleContext ctx;
+    const auto hint = hints ? torch::full({1, 1, 32, 64}, 3.0f) : torch::Tensor();
+    const auto ref = net->forward(l, r, ctx, hint);
+    torch::Tensor log_scale;
+    const auto p = MomentPropagator(net).forwardFast(l, r, hint, &log_scale);
+    EXPECT_TRUE(torch::allclose(p.mean, ref.disparity, 1e-4, 1e-4)) << "hints " << hints;
+    ASSERT_TRUE(log_scale.defined());
+    EXPECT_TRUE(torch::allclose(log_scale, ref.log_var, 1e-4, 1e-4)) << "hints " << hints;
+    EXPECT_GT(p.var.min().item<double>(), 0.0);
+    const auto q = MomentPropagator(tinyNet(1e-30, hints)).forwardFast(l, r, hint, nullptr);
+    EXPECT_LT(q.var.abs().max().item<double>(), 1e-12);
+  }
+}
+
+TEST(MomentPropagation, FastModeEpistemicVarianceCorrelatesWithMonteCarlo) {
+  auto net = tinyNet(0.02, false);
+  const auto [l, r] = tinyPair();
+  c10::InferenceMode guard;
+  const auto p = MomentPropagator(net).forwardFast(l, r, {}, nullptr);
+  SampleContext ctx;
+  ctx.mode = SampleMode::kSampled;
+  ctx.generator = at::make_generator<at::CPUGeneratorImpl>(7);
+  std::vector<torch::Tensor> d;
+  for (int i = 0; i < 300; ++i) d.push_back(net->forward(l, r, ctx).disparity);
+  const auto mc_var = torch::stack(d).var(0, false);
+  const double rho = pearson(p.var.sqrt(), mc_var.sqrt());
+  const double ratio = (p.var.mean() / mc_var.mean()).item<double>();
+  std::cout << "fast: pearson(sigma) " << rho << ", mean variance ratio " << ratio << "\n";
+  // Measured: Pearson 0.796, ratio 2.77 (the full propagation: 0.857, 2.64).
+  EXPECT_GT(rho, 0.7);
+  EXPECT_GT(ratio, 1.0);
+  EXPECT_LT(ratio, 4.0);
+}
+
 TEST(MomentPropagation, EstimatorModeRunsOnePassWithBothVariances) {
   cv::Mat big(32, 72, CV_8UC3);
   cv::RNG rng(5);

@@ -45,6 +45,15 @@ class MomentPropagator {
   Moments forward(const torch::Tensor& left, const torch::Tensor& right,
                   const torch::Tensor& hints = {}) const;
 
+  /// \brief The fast approximation (docs/propagation.md, "channel mean field"): the means are
+  /// the mean-weights forward exactly (ReLU linearised: Var relu(x) ~= 1[m > 0] v), and each
+  /// activation's variance is carried as one map per position, the mean over its channels, so
+  /// every variance conv has one output channel. Returns the disparity moments as forward() (the
+  /// mean is then the mean-weights disparity) and, for models with the aleatoric head, its log
+  /// Laplace scale [B,H,W] in `log_scale` (as GcNetImpl::forward's log_var).
+  Moments forwardFast(const torch::Tensor& left, const torch::Tensor& right,
+                      const torch::Tensor& hints, torch::Tensor* log_scale) const;
+
  private:
   struct Layer {
     bool transposed = false;  ///< Deconv3d (deterministic) instead of BayesConv
@@ -54,9 +63,15 @@ class MomentPropagator {
     torch::Tensor w_ss;    ///< sigma^2 a^2: multiplies the input mean squared (undefined: 0)
     torch::Tensor w_cat;   ///< [w_mm, w_ss] along the input channels (one conv for both)
     torch::Tensor shift;   ///< folded BatchNorm shift (undefined: none)
+    /// forwardFast's variance weights, one output channel: [1, 1 + Cin, k...] over [v, m^2]
+    /// (v: the channel-mean variance), or [1, 1, k...] over v alone for deterministic weights.
+    torch::Tensor w_fast;
     bool relu = false;
   };
   Moments apply(const Layer& l, const Moments& x) const;
+  Moments applyFast(const Layer& l, const Moments& x) const;
+  Moments run(const torch::Tensor& left, const torch::Tensor& right, const torch::Tensor& hints,
+              bool fast, torch::Tensor* log_scale) const;
 
   ModelOptions options_;
   std::vector<Layer> down_, res_, volume_, up_;
