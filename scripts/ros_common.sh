@@ -54,12 +54,16 @@ ros_start_roscore() {
 }
 
 # bayes_stereo_node as /stereo/bayes_stereo with config/default.yaml plus MODEL, SAMPLES,
-# WORKERS; sets NODE_PID, logs to $TMP/node.log.
+# WORKERS and the NAME=VALUE words of NODE_PARAMS; sets NODE_PID, logs to $TMP/node.log.
 ros_start_node() {
   rosparam load "$ROOT/config/default.yaml" /stereo/bayes_stereo
   rosparam set /stereo/bayes_stereo/model "$MODEL"
   rosparam set /stereo/bayes_stereo/num_samples "$SAMPLES"
   rosparam set /stereo/bayes_stereo/num_workers "$WORKERS"
+  local kv
+  for kv in ${NODE_PARAMS:-}; do  # NAME=VALUE words, e.g. NODE_PARAMS="uncertainty_mode=propagation"
+    rosparam set "/stereo/bayes_stereo/${kv%%=*}" "${kv#*=}"
+  done
   "$BIN/bayes_stereo_node" __ns:=/stereo __name:=bayes_stereo >"$TMP/node.log" 2>&1 &
   NODE_PID=$!
   PIDS+=($NODE_PID)

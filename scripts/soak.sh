@@ -5,16 +5,18 @@
 # 0.2 s; the frame index of a sample is the player's rate x the time since the first frame.
 # Prints RSS at frame 100 and at the last frame, their ratio, and the node's counters
 # (received = processed + dropped).
-#   scripts/soak.sh [--frames 1000] [--speed 10]
+# Also the issue-10 rate check: --speed 1 --mode propagation plays the bag at its own 10 Hz.
+#   scripts/soak.sh [--frames 1000] [--speed 10] [--mode mc|propagation]
 set -euo pipefail
 ROOT="$(cd "$(dirname "$0")/.." && pwd)"
 export PATH="/usr/bin:$PATH"
-FRAMES=1000 SPEED=10
+FRAMES=1000 SPEED=10 MODE=mc
 while [ $# -gt 0 ]; do
   case "$1" in
     --frames) FRAMES="$2"; shift 2 ;;
     --speed) SPEED="$2"; shift 2 ;;
-    *) echo "usage: $0 [--frames N] [--speed X]" >&2; exit 2 ;;
+    --mode) MODE="$2"; shift 2 ;;
+    *) echo "usage: $0 [--frames N] [--speed X] [--mode mc|propagation]" >&2; exit 2 ;;
   esac
 done
 [ "$FRAMES" -ge 100 ] || { echo "soak: --frames must be >= 100" >&2; exit 2; }
@@ -31,7 +33,7 @@ ros_scratch bayes_stereo_soak
 ros_default_model soak
 "$BIN/make_bag" --synthetic "$FRAMES" --rate 10 --size 320x240 --out "$TMP/soak.bag" >/dev/null
 ros_start_roscore
-ros_start_node
+NODE_PARAMS="uncertainty_mode=$MODE" ros_start_node
 up() { rosservice list 2>/dev/null | grep -q '^/stereo/bayes_stereo/set_parameters$'; }
 for _ in $(seq 240); do up && break; sleep 0.5; done
 up || { echo "soak: the node did not start" >&2; tail -20 "$TMP/node.log" >&2; exit 1; }
@@ -49,7 +51,9 @@ rss() { awk '/^VmRSS:/ {print $2}' "/proc/$NODE_PID/status"; }
 ) >"$TMP/rss.log" 2>/dev/null &
 MON=$!
 PIDS+=($MON)
+t_play=$SECONDS
 rosbag play -q -r "$SPEED" "$TMP/soak.bag" __name:=soak_player
+echo "played $FRAMES frames at $(python3 -c "print(10 * $SPEED)") Hz in $((SECONDS - t_play)) s ($MODE)"
 sleep 5  # the frames in flight finish
 kill "$MON" 2>/dev/null || true
 kill -INT "$NODE_PID"

@@ -197,10 +197,10 @@ Moments MomentPropagator::applyFast(const Layer& l, const Moments& x) const {
     y.mean = convNd(x.mean, l.w_mean, l.stride, l.padding);
     if (l.w_ss.defined()) {
       // One single-output conv over [v, m^2]: the propagated and the injected variance.
-      y.var = x.var.defined() ? convNd(torch::cat({x.var, x.mean * x.mean}, 1), l.w_fast,
-                                       l.stride, l.padding)
-                              : convNd(x.mean * x.mean, l.w_fast.narrow(1, 1, x.mean.size(1)),
-                                       l.stride, l.padding);
+      y.var =
+          x.var.defined()
+              ? convNd(torch::cat({x.var, x.mean * x.mean}, 1), l.w_fast, l.stride, l.padding)
+              : convNd(x.mean * x.mean, l.w_fast.narrow(1, 1, x.mean.size(1)), l.stride, l.padding);
     } else if (x.var.defined()) {
       y.var = convNd(x.var, l.w_fast, l.stride, l.padding);
     }

@@ -156,11 +156,11 @@ int main(int argc, char** argv) {
       usage();
       return 0;
     }
-    CliArgs args(argc, argv,
-                 {"--model", "--sizes", "--samples", "--workers", "--threads-per-worker",
-                  "--repeats", "--train-steps", "--write", "--memory-budget-gb",
-                  "--uncertainty-mode"},
-                 {"--no-rss", "--rss-probe", "--bf16-3d"});
+    CliArgs args(
+        argc, argv,
+        {"--model", "--sizes", "--samples", "--workers", "--threads-per-worker", "--repeats",
+         "--train-steps", "--write", "--memory-budget-gb", "--uncertainty-mode"},
+        {"--no-rss", "--rss-probe", "--bf16-3d"});
     const std::string model_spec = args.str("--model", "random:probabilistic:fast");
     const int cores = std::max(1u, std::thread::hardware_concurrency());
     // Every flag is bounded before any arithmetic on it (--workers 0 once divided by zero,

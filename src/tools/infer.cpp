@@ -110,12 +110,11 @@ int main(int argc, char** argv) {
     return 0;
   }
   try {
-    CliArgs a(
-        argc, argv,
-        {"--left", "--right", "--model", "--samples", "--seed", "--workers", "--threads-per-worker",
-         "--scale", "--out", "--gt", "--gt-scale", "--memory-budget-gb", "--hints",
-         "--uncertainty-mode"},
-        {});
+    CliArgs a(argc, argv,
+              {"--left", "--right", "--model", "--samples", "--seed", "--workers",
+               "--threads-per-worker", "--scale", "--out", "--gt", "--gt-scale",
+               "--memory-budget-gb", "--hints", "--uncertainty-mode"},
+              {});
     const std::string left_path = a.str("--left"), right_path = a.str("--right");
     const std::string model_spec = a.str("--model"), out_dir = a.str("--out");
     const int cores = std::max(1u, std::thread::hardware_concurrency());

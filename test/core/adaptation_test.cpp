@@ -121,11 +121,11 @@ TEST(Issue8Adaptation, AdaptsATinyModelAndRecordsTheData) {
     const long long step = std::stoll(f[0]);
     if (step < 7) continue;  // the earlier runs' lines, logged without the decay
     const double want = expect.learningRateAt(step - 1, 8);
-    EXPECT_NEAR(std::stod(f[7]), want, 1e-5 * want) << line;  // the log keeps 6 digits
+    EXPECT_NEAR(std::stod(f[7]), want, 1e-5 * want) << line;          // the log keeps 6 digits
     EXPECT_LT(std::stod(f[7]), 0.5 * o.train.learning_rate) << line;  // well into the decay
     ++checked;
   }
-  EXPECT_EQ(checked, 2);  // the resumed run's steps 7 and 8
+  EXPECT_EQ(checked, 2);    // the resumed run's steps 7 and 8
   o.train.decay_start = 7;  // not before the run's end
   EXPECT_THROW(runAdaptation(o), ConfigError);
   o.train.decay_start = 2;

@@ -65,7 +65,7 @@ struct AdaptRunOptions {
   /// lr (default here 1e-4), crop, KL scaling, seed, warm-up. Its decay_start counts from the
   /// adaptation's first step (0 = decay over the whole run when lr_final > 0).
   TrainOptions train;
-  long long steps = 2000;        ///< adaptation steps of this run (after the init's steps)
+  long long steps = 2000;  ///< adaptation steps of this run (after the init's steps)
   double photometric_weight = 1.0;
   double proxy_weight = 1.0;  ///< SGBM (left-right checked) proxy labels, Kendall/L1
   int synthetic_every = 2;    ///< every n-th step is a synthetic GT step (0 = none)

@@ -115,8 +115,8 @@ class StereoEstimator {
     int index;
     cv::Mat disparity, variance;
   };
-  std::vector<Slot> finished_;  // out-of-order results waiting for the reducer
-  std::string worker_error_;             // first failure of the current job ("" = none)
+  std::vector<Slot> finished_;          // out-of-order results waiting for the reducer
+  std::string worker_error_;            // first failure of the current job ("" = none)
   std::thread::id propagation_thread_;  // the caller whose thread count propagation set
 };
 
