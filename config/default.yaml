@@ -28,7 +28,7 @@ max_input_pixels: 76800
 
 # Outputs (dynamic_reconfigure: max_sigma, viz_*).
 max_sigma: 2.0          # px: disparity_confident and depth_confident mark pixels whose sigma exceeds this invalid
-viz_auto_range: true    # viz/*: running-percentile ranges (disparity 2-98%, sigmas 1-95%) instead of the fixed ones below
+viz_auto_range: true    # viz/*: running-percentile ranges (disparity 2-98%, sigmas 1-90%) instead of the fixed ones below
 viz_disparity_min: 0.0  # px
 viz_disparity_max: 0.0  # px; 0 = the model's max disparity
 viz_aleatoric_std_max: 4.0  # px

@@ -16,6 +16,7 @@
   <arg name="approximate_sync" default="" doc="ApproximateTime instead of ExactTime (empty: params_file / config/default.yaml)"/>
   <arg name="queue_size" default="" doc="synchroniser queue (messages) (empty: params_file / config/default.yaml)"/>
   <arg name="hints" default="" doc="guided models: sgbm or none (empty: params_file / config/default.yaml)"/>
+  <arg name="uncertainty_mode" default="" doc="mc (T samples) or propagation (one pass; empty: params_file / config/default.yaml)"/>
   <arg name="max_pending" default="" doc="frames waiting for the worker (newest replaces oldest) (empty: params_file / config/default.yaml)"/>
   <arg name="input_scale" default="" doc="(0, 1]: scale of the pair before the network (empty: params_file / config/default.yaml)"/>
   <arg name="max_input_pixels" default="" doc="pixel budget of the network input (0 = none) (empty: params_file / config/default.yaml)"/>
@@ -50,6 +51,7 @@
     <param if="$(eval queue_size != '')" name="bayes_stereo/queue_size" type="int" value="$(arg queue_size)"/>
     <param if="$(eval max_pending != '')" name="bayes_stereo/max_pending" type="int" value="$(arg max_pending)"/>
     <param if="$(eval hints != '')" name="bayes_stereo/hints" type="str" value="$(arg hints)"/>
+    <param if="$(eval uncertainty_mode != '')" name="bayes_stereo/uncertainty_mode" type="str" value="$(arg uncertainty_mode)"/>
     <param if="$(eval input_scale != '')" name="bayes_stereo/input_scale" type="double" value="$(arg input_scale)"/>
     <param if="$(eval max_input_pixels != '')" name="bayes_stereo/max_input_pixels" type="int" value="$(arg max_input_pixels)"/>
     <param if="$(eval max_sigma != '')" name="bayes_stereo/max_sigma" type="double" value="$(arg max_sigma)"/>

@@ -16,6 +16,7 @@
   <arg name="queue_size" default="" doc="synchroniser queue (messages)"/>
   <arg name="max_pending" default="" doc="frames waiting for the worker (newest replaces oldest)"/>
   <arg name="hints" default="" doc="guided models: sgbm or none"/>
+  <arg name="uncertainty_mode" default="" doc="mc or propagation"/>
   <arg name="input_scale" default="" doc="(0, 1]: scale of the pair before the network"/>
   <arg name="max_input_pixels" default="" doc="pixel budget of the network input (0 = none)"/>
   <arg name="max_sigma" default="" doc="px: the confident outputs drop pixels whose sigma exceeds this"/>
@@ -60,6 +61,7 @@
     <arg name="queue_size" value="$(arg queue_size)"/>
     <arg name="max_pending" value="$(arg max_pending)"/>
     <arg name="hints" value="$(arg hints)"/>
+    <arg name="uncertainty_mode" value="$(arg uncertainty_mode)"/>
     <arg name="input_scale" value="$(arg input_scale)"/>
     <arg name="max_input_pixels" value="$(arg max_input_pixels)"/>
     <arg name="max_sigma" value="$(arg max_sigma)"/>

@@ -10,6 +10,7 @@
   <arg name="num_workers" default=""/>
   <arg name="max_pending" default=""/>
   <arg name="hints" default=""/>
+  <arg name="uncertainty_mode" default=""/>
   <arg name="loop" default="false"/>
   <arg name="rviz" default="true"/>
   <arg name="start_delay" default="3.0" doc="s before playing, so the model is loaded"/>
@@ -25,6 +26,7 @@
     <arg name="num_workers" value="$(arg num_workers)"/>
     <arg name="max_pending" value="$(arg max_pending)"/>
     <arg name="hints" value="$(arg hints)"/>
+    <arg name="uncertainty_mode" value="$(arg uncertainty_mode)"/>
     <arg name="rviz" value="$(arg rviz)"/>
   </include>
 </launch>

@@ -129,10 +129,12 @@ class DisparityNodelet : public nodelet::Nodelet {
   image_transport::Publisher pub_viz_overview_;
 
   // Adaptive viz ranges (viz_auto_range), worker thread only.
-  // The sigmas are heavy-tailed (occlusions, out-of-range near objects): their top 5% would
-  // compress everything else into the darkest colours, so they saturate instead.
-  RunningRange viz_range_disparity_{2.0, 98.0}, viz_range_aleatoric_{1.0, 95.0},
-      viz_range_epistemic_{1.0, 95.0};
+  // The sigmas are heavy-tailed (occlusions, out-of-range near objects): their top 10% would
+  // compress everything else into the darkest colours, so they saturate instead. (At 95% the
+  // session-4 model's EuRoC aleatoric map was nearly black: its occluded and too-near band at the
+  // bottom of the frame is more than 5% of the pixels.)
+  RunningRange viz_range_disparity_{2.0, 98.0}, viz_range_aleatoric_{1.0, 90.0},
+      viz_range_epistemic_{1.0, 90.0};
   cv::Size logged_size_;     // worker thread only: input size of the last startup-style log
   int frames_at_size_ = 0;   // worker thread only: frames processed at logged_size_
   double ms_at_size_ = 0.0;  // worker thread only: their summed inference time

@@ -4,6 +4,8 @@
 
 #include <cmath>
 #include <iostream>
+#include <utility>
+#include <vector>
 
 #include "bayes_stereo/core/error.hpp"
 #include "bayes_stereo/core/estimator.hpp"
@@ -133,11 +135,14 @@ TEST(MomentPropagation, WithoutWeightNoiseTheMeanIsTheMeanPass) {
   }
 }
 
-TEST(MomentPropagation, EpistemicVarianceCorrelatesWithMonteCarlo) {
+// Pearson of the propagated sigma with a 300-sample MC sigma of the tiny network (sigma 0.02),
+// and the ratio of their mean variances.
+std::pair<double, double> againstMonteCarlo(bool fast) {
   auto net = tinyNet(0.02, false);
   const auto [l, r] = tinyPair();
   c10::InferenceMode guard;
-  const auto p = MomentPropagator(net).forward(l, r);
+  const MomentPropagator prop(net);
+  const auto p = fast ? prop.forwardFast(l, r, {}, nullptr) : prop.forward(l, r);
   SampleContext ctx;
   ctx.mode = SampleMode::kSampled;
   ctx.generator = at::make_generator<at::CPUGeneratorImpl>(7);
@@ -146,7 +151,13 @@ TEST(MomentPropagation, EpistemicVarianceCorrelatesWithMonteCarlo) {
   const auto mc_var = torch::stack(d).var(0, false);
   const double rho = pearson(p.var.sqrt(), mc_var.sqrt());
   const double ratio = (p.var.mean() / mc_var.mean()).item<double>();
-  std::cout << "pearson(sigma) " << rho << ", mean variance ratio " << ratio << "\n";
+  std::cout << (fast ? "fast" : "full") << ": pearson(sigma) " << rho << ", mean variance ratio "
+            << ratio << "\n";
+  return {rho, ratio};
+}
+
+TEST(MomentPropagation, EpistemicVarianceCorrelatesWithMonteCarlo) {
+  const auto [rho, ratio] = againstMonteCarlo(false);
   // Measured: Pearson 0.857, ratio 2.64. The absolute level is overestimated: the dropped
   // correlations (left and right features share the tower's weights) are positive and cancel in
   // the cost volume's left-right comparisons (docs/propagation.md).
@@ -177,19 +188,7 @@ TEST(MomentPropagation, FastModeMeanIsTheMeanPassWithTheAleatoricHead) {
 }
 
 TEST(MomentPropagation, FastModeEpistemicVarianceCorrelatesWithMonteCarlo) {
-  auto net = tinyNet(0.02, false);
-  const auto [l, r] = tinyPair();
-  c10::InferenceMode guard;
-  const auto p = MomentPropagator(net).forwardFast(l, r, {}, nullptr);
-  SampleContext ctx;
-  ctx.mode = SampleMode::kSampled;
-  ctx.generator = at::make_generator<at::CPUGeneratorImpl>(7);
-  std::vector<torch::Tensor> d;
-  for (int i = 0; i < 300; ++i) d.push_back(net->forward(l, r, ctx).disparity);
-  const auto mc_var = torch::stack(d).var(0, false);
-  const double rho = pearson(p.var.sqrt(), mc_var.sqrt());
-  const double ratio = (p.var.mean() / mc_var.mean()).item<double>();
-  std::cout << "fast: pearson(sigma) " << rho << ", mean variance ratio " << ratio << "\n";
+  const auto [rho, ratio] = againstMonteCarlo(true);
   // Measured: Pearson 0.796, ratio 2.77 (the full propagation: 0.857, 2.64).
   EXPECT_GT(rho, 0.7);
   EXPECT_GT(ratio, 1.0);
