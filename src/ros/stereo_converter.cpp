@@ -37,8 +37,9 @@ bool allFinite(const Array& a) {
 }  // namespace
 
 bool StereoConverter::isSupportedEncoding(const std::string& e) {
-  return e == enc::MONO8 || e == enc::MONO16 || e == enc::BGR8 || e == enc::RGB8 ||
-         e == enc::BGRA8 || e == enc::RGBA8;
+  // 16UC1: the generic name some drivers publish 16-bit mono images under.
+  return e == enc::MONO8 || e == enc::MONO16 || e == enc::TYPE_16UC1 || e == enc::BGR8 ||
+         e == enc::RGB8 || e == enc::BGRA8 || e == enc::RGBA8;
 }
 
 cv::Mat StereoConverter::toCoreImage(const sensor_msgs::Image& msg, const std::string& side) {
@@ -49,7 +50,7 @@ cv::Mat StereoConverter::toCoreImage(const sensor_msgs::Image& msg, const std::s
   if (!isSupportedEncoding(msg.encoding))
     throw InputRejected(DropReason::kEncoding,
                         side + " image has unsupported encoding '" + msg.encoding +
-                            "' (expected mono8, mono16, bgr8, rgb8, bgra8 or rgba8)");
+                            "' (expected mono8, mono16, 16UC1, bgr8, rgb8, bgra8 or rgba8)");
   const int channels = enc::numChannels(msg.encoding);
   const int bytes = enc::bitDepth(msg.encoding) / 8;
   const std::size_t row_bytes = static_cast<std::size_t>(msg.width) * channels * bytes;
@@ -62,7 +63,7 @@ cv::Mat StereoConverter::toCoreImage(const sensor_msgs::Image& msg, const std::s
   // above, and its own exceptions become InputRejected all the same.
   cv::Mat out;
   try {
-    if (msg.encoding == enc::MONO16) {
+    if (msg.encoding == enc::MONO16 || msg.encoding == enc::TYPE_16UC1) {
       cv::Mat v16;
       if (static_cast<bool>(msg.is_bigendian) != hostIsBigEndian()) {
         // cv_bridge takes the host's byte order for granted.

@@ -311,15 +311,20 @@ int main(int argc, char** argv) {
       r.estimator = std::make_unique<StereoEstimator>(r.model, so);
       r.shift_acc.resize(shifts.size());
       if (fidelity && r.model->stochastic()) {
+        auto add_row = [&](const std::string& name, const SamplerOptions& fo) {
+          FidelityRow row;
+          row.name = name;
+          row.estimator = std::make_unique<StereoEstimator>(r.model, fo);
+          r.fidelity.push_back(std::move(row));
+        };
         SamplerOptions fo = so;
         fo.uncertainty_mode = UncertaintyMode::kPropagation;
-        r.fidelity.push_back({"propagation", std::make_unique<StereoEstimator>(r.model, fo)});
+        add_row("propagation", fo);
         fo.uncertainty_mode = UncertaintyMode::kMonteCarlo;
         for (int t : fid_t) {
           fo.num_samples = t;
           fo.seed = so.seed + 1000 + static_cast<std::uint64_t>(t);  // independent of each other
-          r.fidelity.push_back(
-              {"MC T=" + std::to_string(t), std::make_unique<StereoEstimator>(r.model, fo)});
+          add_row("MC T=" + std::to_string(t), fo);
         }
       }
       min_range = std::min(min_range, r.model->options().max_disparity);

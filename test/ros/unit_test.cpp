@@ -339,6 +339,12 @@ TEST(Converter, Mono16KeepsTheFullRangeOfA12BitCamera) {
   EXPECT_EQ(levels.size(), 256u);
   EXPECT_EQ(out.at<uint8_t>(0, 0), 0);
   EXPECT_EQ(out.at<uint8_t>(0, 255), 255);
+  // 16UC1 (the same bytes, the generic name) converts exactly like mono16.
+  auto u16 = m16;
+  u16.encoding = sensor_msgs::image_encodings::TYPE_16UC1;
+  EXPECT_TRUE(StereoConverter::isSupportedEncoding(u16.encoding));
+  const cv::Mat out_u16 = StereoConverter::toCoreImage(u16, "left");
+  EXPECT_EQ(cv::countNonZero(out_u16 != out), 0);
 }
 
 // Binned / ROI camera_info (REP-104) is supported: the expected image is roi / binning and the
