@@ -20,13 +20,7 @@ done
 MODEL=""
 # shellcheck source=scripts/ros_common.sh
 source "$ROOT/scripts/ros_common.sh"
-# Build first (scripts/build.sh); this only sources the workspace.
-WS="${BAYES_STEREO_WS:-$ROOT/build/.ws}"
-set +u  # the catkin / ROS env hooks read unset variables
-# shellcheck disable=SC1091
-source "$WS/devel/setup.bash"
-set -u
-BIN="$WS/devel/lib/bayes_stereo"
+ros_source_workspace  # build first (scripts/build.sh)
 ros_scratch bayes_stereo_euroc
 DATA="${BAYES_STEREO_DATA:-}"
 if [ -z "$DATA" ]; then

@@ -14,6 +14,16 @@ ros_workspace() {
   BIN="$WS/devel/lib/bayes_stereo"
 }
 
+# Sources an already built workspace (build first: scripts/build.sh), sets WS and BIN.
+ros_source_workspace() {
+  WS="${BAYES_STEREO_WS:-$ROOT/build/.ws}"
+  set +u  # the catkin / ROS env hooks read unset variables
+  # shellcheck disable=SC1091
+  source "$WS/devel/setup.bash"
+  set -u
+  BIN="$WS/devel/lib/bayes_stereo"
+}
+
 # MODEL defaults to the shipped model, else to random weights of the same architecture; NOTE
 # then says so. $1: the script's name for the warning.
 ros_default_model() {

@@ -23,12 +23,7 @@ done
 MODEL="" SAMPLES=8 WORKERS=2
 # shellcheck source=scripts/ros_common.sh
 source "$ROOT/scripts/ros_common.sh"
-WS="${BAYES_STEREO_WS:-$ROOT/build/.ws}"
-set +u  # the catkin / ROS env hooks read unset variables
-# shellcheck disable=SC1091
-source "$WS/devel/setup.bash"
-set -u
-BIN="$WS/devel/lib/bayes_stereo"
+ros_source_workspace  # build first (scripts/build.sh)
 ros_scratch bayes_stereo_soak
 ros_default_model soak
 "$BIN/make_bag" --synthetic "$FRAMES" --rate 10 --size 320x240 --out "$TMP/soak.bag" >/dev/null
