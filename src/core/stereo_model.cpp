@@ -487,6 +487,19 @@ bool weightCacheEnabled() {
   return enabled;
 }
 
+/// The aleatoric variance (px^2) of the head's log Laplace scale [1,H',W'] (top-left rows x cols),
+/// or zeros for models without the head (undefined tensor). Used by predict() and propagate().
+void aleatoricToMat(const torch::Tensor& log_scale, int rows, int cols, cv::Mat& variance) {
+  if (!log_scale.defined()) {
+    variance.create(rows, cols, CV_32FC1);
+    variance.setTo(0.0f);
+    return;
+  }
+  cv::Mat ls;
+  toMat(log_scale, rows, cols, ls);
+  aleatoricVarianceFromLogScale(ls, variance);
+}
+
 void forwardOnce(StereoModel::Impl& impl, SampleMode mode, std::uint64_t seed, cv::Mat& disparity,
                  cv::Mat& variance) {
   SampleContext ctx;
@@ -514,14 +527,7 @@ void forwardOnce(StereoModel::Impl& impl, SampleMode mode, std::uint64_t seed, c
     }
   }
   toMat(out.disparity, impl.rows, impl.cols, disparity);
-  if (out.log_var.defined()) {
-    cv::Mat log_scale;
-    toMat(out.log_var, impl.rows, impl.cols, log_scale);
-    aleatoricVarianceFromLogScale(log_scale, variance);
-  } else {
-    variance.create(impl.rows, impl.cols, CV_32FC1);
-    variance.setTo(0.0f);
-  }
+  aleatoricToMat(out.log_var, impl.rows, impl.cols, variance);
 }
 }  // namespace
 
@@ -564,14 +570,7 @@ void StereoModel::propagate(cv::Mat& disparity, cv::Mat& aleatoric, cv::Mat& epi
   const auto m = prop->forwardFast(impl_->left, impl_->right, impl_->hints, &log_scale);
   toMat(m.mean, impl_->rows, impl_->cols, disparity);
   toMat(m.var, impl_->rows, impl_->cols, epistemic);
-  if (log_scale.defined()) {
-    cv::Mat ls;
-    toMat(log_scale, impl_->rows, impl_->cols, ls);
-    aleatoricVarianceFromLogScale(ls, aleatoric);
-  } else {
-    aleatoric.create(impl_->rows, impl_->cols, CV_32FC1);
-    aleatoric.setTo(0.0f);
-  }
+  aleatoricToMat(log_scale, impl_->rows, impl_->cols, aleatoric);
 }
 
 void warmUpModel(StereoModel& model) { warmUp(model, model.options(), model.meta().name); }
