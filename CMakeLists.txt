@@ -25,37 +25,53 @@ include(cmake/ros_messages.cmake OPTIONAL)
 
 catkin_package(
   INCLUDE_DIRS include
-  LIBRARIES bayes_stereo_core
+  LIBRARIES bayes_stereo_runtime bayes_stereo_lab
   CATKIN_DEPENDS roscpp nodelet image_transport cv_bridge sensor_msgs stereo_msgs message_filters
                  image_geometry diagnostic_updater dynamic_reconfigure std_msgs message_runtime)
 
 set(BAYES_WARNINGS -Wall -Wextra -Wpedantic)
 
 # ---------------------------------------------------------------------------------------------
-# Core: ROS-free (no catkin include directories: a #include <ros/...> here must fail)
+# The ROS-free core, two libraries (no catkin include directories: a #include <ros/...> in either
+# must fail to compile):
+#   bayes_stereo_runtime  src/runtime/  what the robot runs: model, Bayesian layers, fast ops,
+#                                       estimator, checkpoint, CPU runtime settings
+#   bayes_stereo_lab      src/lab/      what the lab uses: training, adaptation, data (generator,
+#                                       readers), metrics, plots, colour maps, the CLI parser
+# The node and the nodelet link the runtime only (checked below and by scripts/check_structure.sh);
+# the tools link both.
 # ---------------------------------------------------------------------------------------------
-file(GLOB CORE_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/core/*.cpp)
-add_library(bayes_stereo_core SHARED ${CORE_SOURCES})
-target_include_directories(bayes_stereo_core PUBLIC
-  $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include> ${OpenCV_INCLUDE_DIRS})
-target_link_libraries(bayes_stereo_core PUBLIC ${TORCH_LIBRARIES} ${OpenCV_LIBS} Eigen3::Eigen
-  nlohmann_json::nlohmann_json Threads::Threads)
-target_compile_options(bayes_stereo_core PRIVATE ${BAYES_WARNINGS})
-# torch/torch.h costs ~30 s per file here: compile it once.
-target_precompile_headers(bayes_stereo_core PRIVATE <torch/torch.h>)
-# No <target>_EXPORTS define, so tools and tests can reuse the PCH (flags must match).
-set_target_properties(bayes_stereo_core PROPERTIES DEFINE_SYMBOL "")
-set_target_properties(bayes_stereo_core PROPERTIES
-  LIBRARY_OUTPUT_DIRECTORY ${CATKIN_DEVEL_PREFIX}/${CATKIN_PACKAGE_LIB_DESTINATION})
+function(bayes_core_library name folder)
+  file(GLOB sources CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/${folder}/*.cpp)
+  add_library(${name} SHARED ${sources})
+  target_include_directories(${name} PUBLIC
+    $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include> ${OpenCV_INCLUDE_DIRS})
+  target_compile_options(${name} PRIVATE ${BAYES_WARNINGS})
+  # No <target>_EXPORTS define, so tools and tests can reuse the PCH (flags must match).
+  set_target_properties(${name} PROPERTIES DEFINE_SYMBOL ""
+    LIBRARY_OUTPUT_DIRECTORY ${CATKIN_DEVEL_PREFIX}/${CATKIN_PACKAGE_LIB_DESTINATION})
+  install(TARGETS ${name} LIBRARY DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION})
+endfunction()
 
-# Tools: one CLI per src/tools/*.cpp, linked only to the core. Installed as `rosrun bayes_stereo X`.
+bayes_core_library(bayes_stereo_runtime runtime)
+target_link_libraries(bayes_stereo_runtime PUBLIC ${TORCH_LIBRARIES} ${OpenCV_LIBS} Eigen3::Eigen
+  nlohmann_json::nlohmann_json Threads::Threads)
+# torch/torch.h costs ~30 s per file here: compile it once.
+target_precompile_headers(bayes_stereo_runtime PRIVATE <torch/torch.h>)
+
+bayes_core_library(bayes_stereo_lab lab)
+target_link_libraries(bayes_stereo_lab PUBLIC bayes_stereo_runtime)
+target_precompile_headers(bayes_stereo_lab REUSE_FROM bayes_stereo_runtime)
+target_compile_options(bayes_stereo_lab PRIVATE -fPIC)  # same flags as the PCH
+
+# Tools: one CLI per src/tools/*.cpp, linked to the runtime and the lab. Installed as `rosrun bayes_stereo X`.
 file(GLOB TOOL_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/tools/*.cpp)
 foreach(src ${TOOL_SOURCES})
   get_filename_component(name ${src} NAME_WE)
   add_executable(bayes_stereo_${name} ${src})
-  target_link_libraries(bayes_stereo_${name} bayes_stereo_core)
+  target_link_libraries(bayes_stereo_${name} bayes_stereo_lab)
   target_compile_options(bayes_stereo_${name} PRIVATE ${BAYES_WARNINGS})
-  target_precompile_headers(bayes_stereo_${name} REUSE_FROM bayes_stereo_core)
+  target_precompile_headers(bayes_stereo_${name} REUSE_FROM bayes_stereo_runtime)
   target_compile_options(bayes_stereo_${name} PRIVATE -fPIC)  # same flags as the PCH
   set_target_properties(bayes_stereo_${name} PROPERTIES OUTPUT_NAME ${name}
     RUNTIME_OUTPUT_DIRECTORY ${CATKIN_DEVEL_PREFIX}/${CATKIN_PACKAGE_BIN_DESTINATION})
@@ -74,9 +90,9 @@ find_package(GTest REQUIRED)
 file(GLOB CORE_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/test/core/*_test.cpp)
 if(CORE_TEST_SOURCES)
   add_executable(bayes_stereo_core_tests ${CORE_TEST_SOURCES})
-  target_link_libraries(bayes_stereo_core_tests bayes_stereo_core GTest::gtest GTest::gtest_main)
+  target_link_libraries(bayes_stereo_core_tests bayes_stereo_lab GTest::gtest GTest::gtest_main)
   target_compile_options(bayes_stereo_core_tests PRIVATE ${BAYES_WARNINGS})
-  target_precompile_headers(bayes_stereo_core_tests REUSE_FROM bayes_stereo_core)
+  target_precompile_headers(bayes_stereo_core_tests REUSE_FROM bayes_stereo_runtime)
   target_compile_options(bayes_stereo_core_tests PRIVATE -fPIC)  # same flags as the PCH
   target_compile_definitions(bayes_stereo_core_tests PRIVATE
     BAYES_STEREO_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}"
@@ -85,7 +101,6 @@ if(CORE_TEST_SOURCES)
     RUNTIME_OUTPUT_DIRECTORY ${CATKIN_DEVEL_PREFIX}/${CATKIN_PACKAGE_BIN_DESTINATION})
 endif()
 
-install(TARGETS bayes_stereo_core LIBRARY DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION})
 install(DIRECTORY include/ DESTINATION ${CATKIN_GLOBAL_INCLUDE_DESTINATION})
 install(DIRECTORY config launch models rviz DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION}
   OPTIONAL)

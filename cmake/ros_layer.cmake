@@ -12,7 +12,7 @@ set(BAYES_BIN_DIR ${CATKIN_DEVEL_PREFIX}/${CATKIN_PACKAGE_BIN_DESTINATION})
 file(GLOB ROS_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/ros/*.cpp)
 add_library(bayes_stereo_ros SHARED ${ROS_SOURCES})
 target_include_directories(bayes_stereo_ros PUBLIC ${BAYES_ROS_INCLUDES})
-target_link_libraries(bayes_stereo_ros bayes_stereo_core ${catkin_LIBRARIES} ${BAYES_STEREO_ROSLIB})
+target_link_libraries(bayes_stereo_ros bayes_stereo_runtime ${catkin_LIBRARIES} ${BAYES_STEREO_ROSLIB})
 target_compile_options(bayes_stereo_ros PRIVATE ${BAYES_WARNINGS})
 add_dependencies(bayes_stereo_ros ${PROJECT_NAME}_generate_messages_cpp ${PROJECT_NAME}_gencfg)
 set_target_properties(bayes_stereo_ros PROPERTIES
@@ -21,17 +21,26 @@ set_target_properties(bayes_stereo_ros PROPERTIES
 # bayes_stereo_node: the nodelet loaded in-process (needs only nodelet at link time).
 add_executable(bayes_stereo_node src/nodes/bayes_stereo_node.cpp)
 target_include_directories(bayes_stereo_node PRIVATE ${catkin_INCLUDE_DIRS})
-target_link_libraries(bayes_stereo_node bayes_stereo_core ${catkin_LIBRARIES})  # configureCpuRuntime
+target_link_libraries(bayes_stereo_node bayes_stereo_runtime ${catkin_LIBRARIES})  # configureCpuRuntime
 target_compile_options(bayes_stereo_node PRIVATE ${BAYES_WARNINGS})
 add_dependencies(bayes_stereo_node bayes_stereo_ros)  # the plugin it loads
 set_target_properties(bayes_stereo_node PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${BAYES_BIN_DIR})
+
+# What the robot runs links the runtime library only: refuse the lab (training, data, plots) in
+# the nodelet's or the node's link line, directly or through the runtime.
+foreach(target bayes_stereo_ros bayes_stereo_node bayes_stereo_runtime)
+  get_target_property(links ${target} LINK_LIBRARIES)
+  if("bayes_stereo_lab" IN_LIST links)
+    message(FATAL_ERROR "${target} links bayes_stereo_lab: the node must run on bayes_stereo_runtime")
+  endif()
+endforeach()
 
 # Tools: synthetic sequences and rosbag writing (make_bag), the demo report, the core timing loop.
 add_library(bayes_stereo_ros_tools STATIC
   src/ros_tools/synthetic_sequence.cpp src/ros_tools/bag_writer.cpp)
 target_include_directories(bayes_stereo_ros_tools PUBLIC ${BAYES_ROS_INCLUDES}
   ${CMAKE_CURRENT_SOURCE_DIR}/src/ros_tools)
-target_link_libraries(bayes_stereo_ros_tools PUBLIC bayes_stereo_core ${catkin_LIBRARIES})
+target_link_libraries(bayes_stereo_ros_tools PUBLIC bayes_stereo_lab ${catkin_LIBRARIES})
 target_compile_options(bayes_stereo_ros_tools PRIVATE ${BAYES_WARNINGS} -fPIC)
 foreach(tool make_bag demo_report bench_core bag_pairs)
   add_executable(bayes_stereo_${tool} src/ros_tools/${tool}.cpp)

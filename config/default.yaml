@@ -19,6 +19,7 @@ hints: sgbm
 # Input, as stereo_image_proc (image transport: ~image_transport, default raw).
 approximate_sync: false
 queue_size: 5           # synchroniser queue (messages)
+max_stamp_skew: 0.5     # s: approximate_sync drops left/right sets further apart (0 = no limit)
 max_pending: 1          # frames waiting for the worker; a newer frame replaces the oldest waiting one
 input_scale: 1.0        # (0, 1]: the pair is scaled by this before the network (outputs stay full size)
 # Pixel budget of the network input (px; 0 = none): larger pairs are scaled to fit. 76800 = 320x240

@@ -27,6 +27,7 @@
   <arg name="viz_aleatoric_std_max" default="" doc="px (empty: params_file / config/default.yaml)"/>
   <arg name="viz_epistemic_std_max" default="" doc="px (empty: params_file / config/default.yaml)"/>
   <arg name="diagnostic_period" default="" doc="s between /diagnostics updates (empty: params_file / config/default.yaml)"/>
+  <arg name="max_stamp_skew" default="" doc="s: approximate_sync drops left/right sets further apart, 0 = no limit (empty: params_file / config/default.yaml)"/>
   <arg name="error_throttle" default="" doc="s between logs of one input problem (empty: params_file / config/default.yaml)"/>
   <arg name="image_transport" default="raw"/>
   <arg name="rviz" default="false" doc="start rviz with rviz/bayes_stereo.rviz"/>
@@ -62,6 +63,7 @@
     <param if="$(eval viz_epistemic_std_max != '')" name="bayes_stereo/viz_epistemic_std_max" type="double" value="$(arg viz_epistemic_std_max)"/>
     <param if="$(eval diagnostic_period != '')" name="bayes_stereo/diagnostic_period" type="double" value="$(arg diagnostic_period)"/>
     <param if="$(eval error_throttle != '')" name="bayes_stereo/error_throttle" type="double" value="$(arg error_throttle)"/>
+    <param if="$(eval max_stamp_skew != '')" name="bayes_stereo/max_stamp_skew" type="double" value="$(arg max_stamp_skew)"/>
     <param name="bayes_stereo/image_transport" value="$(arg image_transport)"/>
 
     <node if="$(eval manager == '')" pkg="bayes_stereo" type="bayes_stereo_node" name="bayes_stereo"

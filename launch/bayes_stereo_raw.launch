@@ -27,6 +27,7 @@
   <arg name="viz_epistemic_std_max" default="" doc="px"/>
   <arg name="diagnostic_period" default="" doc="s between /diagnostics updates"/>
   <arg name="error_throttle" default="" doc="s between logs of one input problem"/>
+  <arg name="max_stamp_skew" default="" doc="s: approximate_sync drops left/right sets further apart (0 = no limit)"/>
   <arg name="image_transport" default="raw"/>
   <arg name="rviz" default="false"/>
   <!-- Absolute: the manager is named from the image_proc nodelets' namespaces (camera/left). -->
@@ -72,6 +73,7 @@
     <arg name="viz_epistemic_std_max" value="$(arg viz_epistemic_std_max)"/>
     <arg name="diagnostic_period" value="$(arg diagnostic_period)"/>
     <arg name="error_throttle" value="$(arg error_throttle)"/>
+    <arg name="max_stamp_skew" value="$(arg max_stamp_skew)"/>
     <arg name="image_transport" value="$(arg image_transport)"/>
     <arg name="rviz" value="$(arg rviz)"/>
   </include>

@@ -22,7 +22,7 @@ LOG="$WS/build.log"
   cd "$WS" &&
     catkin_make -DCMAKE_BUILD_TYPE=RelWithDebInfo -DCATKIN_ENABLE_TESTING=ON \
       -DCMAKE_CXX_FLAGS="$SAN" -DCMAKE_EXE_LINKER_FLAGS="$SAN" -DCMAKE_SHARED_LINKER_FLAGS="$SAN" \
-      -j"$JOBS" bayes_stereo_core bayes_stereo_core_tests bayes_stereo_infer bayes_stereo_evaluate \
+      -j"$JOBS" bayes_stereo_runtime bayes_stereo_lab bayes_stereo_core_tests bayes_stereo_infer bayes_stereo_evaluate \
       bayes_stereo_benchmark bayes_stereo_make_synthetic bayes_stereo_calibrate
 ) >"$LOG" 2>&1 || {
   grep -E -A5 "error|Error" "$LOG" | head -60

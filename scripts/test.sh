@@ -65,6 +65,11 @@ if compgen -G "test/ros/*.test" >/dev/null; then
   set +u
   # shellcheck disable=SC1091
   source "$WS/devel/setup.bash"
+  # Issue 13: every tool's --help / unknown flag / malformed number contract (the ROS tools need
+  # the environment above), and the house rules (function length, header/implementation names,
+  # the node and the nodelet linking the runtime library only).
+  run cli_contract test/cli/cli_contract.sh "$BIN"
+  run structure python3 scripts/check_structure.py "$WS/devel/lib"
   for t in test/ros/*.test; do
     run "rostest_$(basename "$t" .test)" rostest --text bayes_stereo "$(basename "$t")"
   done

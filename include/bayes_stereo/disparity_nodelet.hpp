@@ -26,12 +26,13 @@
 #include <thread>
 
 #include "bayes_stereo/bounded_queue.hpp"
-#include "bayes_stereo/core/estimator.hpp"
-#include "bayes_stereo/core/stereo_model.hpp"
+#include "bayes_stereo/disparity_publisher.hpp"
 #include "bayes_stereo/frame_counters.hpp"
 #include "bayes_stereo/node_options.hpp"
+#include "bayes_stereo/nodelet_diagnostics.hpp"
+#include "bayes_stereo/runtime/estimator.hpp"
+#include "bayes_stereo/runtime/stereo_model.hpp"
 #include "bayes_stereo/stereo_converter.hpp"
-#include "bayes_stereo/viz.hpp"
 
 namespace bayes_stereo {
 
@@ -70,17 +71,11 @@ class DisparityNodelet : public nodelet::Nodelet {
   using Clock = std::chrono::steady_clock;
 
   /// One validated, converted pair waiting for the worker.
-  struct Frame {
-    std_msgs::Header header;  ///< the left image's
-    cv::Mat left, right;      ///< CV_8UC1/3/4 as StereoConverter::toCoreImage gives them
-    StereoGeometry geometry;
-    Clock::time_point received;
-  };
+  using Frame = StereoFrame;
 
   void onInit() override;
   void init();  // throws core::Error / std::exception; onInit turns it into a fatal message
   void connectCb();
-  bool anySubscribers() const;
   void imageCb(const sensor_msgs::ImageConstPtr& l_image,
                const sensor_msgs::CameraInfoConstPtr& l_info,
                const sensor_msgs::ImageConstPtr& r_image,
@@ -93,10 +88,13 @@ class DisparityNodelet : public nodelet::Nodelet {
   /// True the first time a frame stamp is seen (bounded memory): ExactTime may drop several partial
   /// sets of one stamp, which is still one frame for the counters.
   bool firstSight(const ros::Time& stamp);
+  /// Every image as it arrives, before synchronisation: the newest stamp of each side, so that a
+  /// set the synchroniser gives up on can say how far apart the two streams are.
+  void stampCb(bool left, const sensor_msgs::ImageConstPtr& image);
+  /// " (the newest right/image_rect is +1.000 s from this stamp)" or "" when unknown.
+  std::string skewNote(bool left_missing, const ros::Time& stamp);
   void workerLoop();
   void process(Frame& frame);
-  void publish(const Frame& frame, const core::StereoEstimate& estimate, const RuntimeOptions& rt,
-               double scale, double queue_ms);
   void configCb(BayesStereoConfig& config, uint32_t level);
   void diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat);
   void logDropped(DropReason reason, const std::string& what);
@@ -122,19 +120,8 @@ class DisparityNodelet : public nodelet::Nodelet {
   message_filters::Subscriber<CameraInfo> sub_l_info_, sub_r_info_;
   std::shared_ptr<message_filters::Synchronizer<ExactPolicy>> exact_sync_;
   std::shared_ptr<message_filters::Synchronizer<ApproximatePolicy>> approximate_sync_;
-  ros::Publisher pub_disparity_, pub_confident_, pub_bundle_, pub_points_;
-  image_transport::Publisher pub_aleatoric_, pub_epistemic_, pub_variance_;
-  image_transport::Publisher pub_viz_disparity_, pub_viz_aleatoric_, pub_viz_epistemic_;
-  image_transport::Publisher pub_depth_, pub_depth_variance_, pub_depth_confident_;
-  image_transport::Publisher pub_viz_overview_;
+  DisparityPublisher publisher_;  // advertised under connect_mutex_; publish() on the worker
 
-  // Adaptive viz ranges (viz_auto_range), worker thread only.
-  // The sigmas are heavy-tailed (occlusions, out-of-range near objects): their top 10% would
-  // compress everything else into the darkest colours, so they saturate instead. (At 95% the
-  // session-4 model's EuRoC aleatoric map was nearly black: its occluded and too-near band at the
-  // bottom of the frame is more than 5% of the pixels.)
-  RunningRange viz_range_disparity_{2.0, 98.0}, viz_range_aleatoric_{1.0, 90.0},
-      viz_range_epistemic_{1.0, 90.0};
   cv::Size logged_size_;     // worker thread only: input size of the last startup-style log
   int frames_at_size_ = 0;   // worker thread only: frames processed at logged_size_
   double ms_at_size_ = 0.0;  // worker thread only: their summed inference time
@@ -144,19 +131,10 @@ class DisparityNodelet : public nodelet::Nodelet {
   std::shared_ptr<diagnostic_updater::Updater> updater_;
   ros::WallTimer diagnostic_timer_;
 
-  // Statistics for diagnostics (guarded by stats_mutex_).
-  std::mutex stats_mutex_;
-  // latency: header stamp -> publish (ros::Time, sim time under a bag with --clock); arrival:
-  // the synchronised pair's arrival in the node -> publish (wall clock, steady_clock).
-  struct Window {
-    double latency_sum_ms = 0, latency_max_ms = 0, inference_sum_ms = 0;
-    double arrival_sum_ms = 0, arrival_max_ms = 0;
-    std::uint64_t frames = 0;
-  } window_, total_;
-  FrameCounters::Snapshot last_snapshot_;
-  Clock::time_point last_diagnose_;
-  double last_input_rate_ = 0, last_output_rate_ = 0;
-  int last_samples_ = 0;
+  NodeletDiagnostics diagnostics_;  // thread-safe
+
+  std::mutex stamps_mutex_;
+  ros::Time newest_left_, newest_right_;  // guarded by stamps_mutex_
 
   std::mutex seen_mutex_;
   std::deque<ros::Time> seen_order_;  // guarded by seen_mutex_, with seen_

@@ -4,7 +4,7 @@
 #include <opencv2/core/types.hpp>
 #include <string>
 
-#include "bayes_stereo/core/estimator.hpp"
+#include "bayes_stereo/runtime/estimator.hpp"
 
 namespace ros {
 class NodeHandle;
@@ -43,8 +43,11 @@ struct NodeOptions {
   int seed = 0;                               ///< base seed of the sample streams, >= 0
   /// Guided models (options().hints): "sgbm" (SGBM's confident pixels, as trained) or "none".
   std::string hints = "sgbm";
-  bool approximate_sync = false;   ///< ApproximateTime instead of ExactTime synchronisation
-  int queue_size = 5;              ///< synchroniser queue, messages, >= 1
+  bool approximate_sync = false;  ///< ApproximateTime instead of ExactTime synchronisation
+  int queue_size = 5;             ///< synchroniser queue, messages, >= 1
+  /// s, >= 0: under approximate_sync, a left/right set whose stamps differ by more is dropped
+  /// (unsynchronised) instead of processed; 0 = no limit. Exact sync needs equal stamps anyway.
+  double max_stamp_skew = 0.5;
   int max_pending = 1;             ///< frames waiting for the worker, >= 1 (newest replaces oldest)
   double input_scale = 1.0;        ///< (0, 1]: pair scale before the network
   int max_input_pixels = 76800;    ///< px budget; larger pairs are scaled down to fit (0 = none)

@@ -10,8 +10,8 @@
 #include <opencv2/core.hpp>
 #include <string>
 
-#include "bayes_stereo/core/error.hpp"
 #include "bayes_stereo/frame_counters.hpp"
+#include "bayes_stereo/runtime/error.hpp"
 
 namespace bayes_stereo {
 

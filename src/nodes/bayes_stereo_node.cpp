@@ -4,7 +4,8 @@
 #include <nodelet/loader.h>
 #include <ros/ros.h>
 
-#include "bayes_stereo/core/stereo_model.hpp"
+#include "bayes_stereo/runtime/cpu_runtime.hpp"
+#include "bayes_stereo/runtime/stereo_model.hpp"
 
 int main(int argc, char** argv) {
   ros::init(argc, argv, "bayes_stereo");

@@ -1,17 +1,13 @@
 #include "bayes_stereo/disparity_nodelet.hpp"
 
-#include <bayes_stereo/DisparityUncertainty.h>
-#include <sensor_msgs/PointCloud2.h>
-#include <stereo_msgs/DisparityImage.h>
-#include <unistd.h>
-
 #include <boost/bind/bind.hpp>
 #include <cmath>
 #include <cstdio>
-#include <fstream>
-#include <opencv2/imgproc.hpp>
 #include <pluginlib/class_list_macros.hpp>
+#include <regex>
 #include <utility>
+
+#include "bayes_stereo/runtime/cpu_runtime.hpp"
 
 namespace bayes_stereo {
 
@@ -19,13 +15,6 @@ namespace {
 
 double msSince(std::chrono::steady_clock::time_point t0) {
   return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
-}
-
-double residentMiB() {
-  std::ifstream statm("/proc/self/statm");
-  long pages = 0, resident = 0;
-  if (!(statm >> pages >> resident)) return 0.0;
-  return resident * static_cast<double>(sysconf(_SC_PAGESIZE)) / (1024.0 * 1024.0);
 }
 
 RuntimeOptions fromConfig(const BayesStereoConfig& c) {
@@ -73,19 +62,11 @@ DisparityNodelet::~DisparityNodelet() {
   if (worker_.joinable()) worker_.join();
   if (model_) {
     // The summary must survive Ctrl-C: after ros::shutdown() rosconsole no longer prints.
-    std::lock_guard<std::mutex> lock(stats_mutex_);
-    const double n = total_.frames ? static_cast<double>(total_.frames) : 1.0;
-    char line[640];
-    std::snprintf(line, sizeof(line),
-                  "bayes_stereo: %s; latency arrival->publish (wall clock) mean %.1f ms, max %.1f "
-                  "ms; stamp->publish mean %.1f ms, max %.1f ms; inference mean %.1f ms",
-                  counters_.snapshot().toString().c_str(), total_.arrival_sum_ms / n,
-                  total_.arrival_max_ms, total_.latency_sum_ms / n, total_.latency_max_ms,
-                  total_.inference_sum_ms / n);
+    const std::string line = diagnostics_.summary(counters_.snapshot());
     if (ros::isShuttingDown() || !ros::ok())
-      std::fprintf(stderr, "[ INFO] %s: %s\n", getName().c_str(), line);  // rosconsole is gone
+      std::fprintf(stderr, "[ INFO] %s: %s\n", getName().c_str(), line.c_str());  // rosconsole gone
     else
-      NODELET_INFO("%s", line);
+      NODELET_INFO("%s", line.c_str());
   }
 }
 
@@ -147,7 +128,6 @@ void DisparityNodelet::init() {
   updater_ = std::make_shared<diagnostic_updater::Updater>(nh, pnh, getName());
   updater_->setHardwareID("bayes_stereo");
   updater_->add("disparity", this, &DisparityNodelet::diagnose);
-  last_diagnose_ = Clock::now();
   // Wall clock: diagnostics keep flowing while a bag is paused under use_sim_time.
   diagnostic_timer_ = nh.createWallTimer(
       ros::WallDuration(options_.diagnostic_period), [this](const ros::WallTimerEvent&) {
@@ -177,42 +157,24 @@ void DisparityNodelet::init() {
                     boost::placeholders::_2, boost::placeholders::_3, boost::placeholders::_4));
   }
 
+  sub_l_image_.registerCallback(boost::function<void(const sensor_msgs::ImageConstPtr&)>(
+      [this](const sensor_msgs::ImageConstPtr& m) { stampCb(true, m); }));
+  sub_r_image_.registerCallback(boost::function<void(const sensor_msgs::ImageConstPtr&)>(
+      [this](const sensor_msgs::ImageConstPtr& m) { stampCb(false, m); }));
+
   worker_ = std::thread(&DisparityNodelet::workerLoop, this);
 
   // Hold connect_mutex_ while advertising so connectCb never sees half-created publishers.
   std::lock_guard<std::mutex> lock(connect_mutex_);
   ros::SubscriberStatusCallback cb = boost::bind(&DisparityNodelet::connectCb, this);
   image_transport::SubscriberStatusCallback icb = boost::bind(&DisparityNodelet::connectCb, this);
-  pub_disparity_ = nh.advertise<stereo_msgs::DisparityImage>("disparity", 2, cb, cb);
-  pub_confident_ = nh.advertise<stereo_msgs::DisparityImage>("disparity_confident", 2, cb, cb);
-  pub_bundle_ = nh.advertise<DisparityUncertainty>("disparity_uncertainty", 2, cb, cb);
-  pub_points_ = nh.advertise<sensor_msgs::PointCloud2>("points2", 2, cb, cb);
-  pub_aleatoric_ = it_->advertise("aleatoric_variance", 2, icb, icb);
-  pub_epistemic_ = it_->advertise("epistemic_variance", 2, icb, icb);
-  pub_variance_ = it_->advertise("variance", 2, icb, icb);
-  pub_viz_disparity_ = it_->advertise("viz/disparity", 2, icb, icb);
-  pub_viz_aleatoric_ = it_->advertise("viz/aleatoric_std", 2, icb, icb);
-  pub_viz_epistemic_ = it_->advertise("viz/epistemic_std", 2, icb, icb);
-  pub_viz_overview_ = it_->advertise("viz/overview", 2, icb, icb);
-  pub_depth_ = it_->advertise("depth", 2, icb, icb);
-  pub_depth_variance_ = it_->advertise("depth_variance", 2, icb, icb);
-  pub_depth_confident_ = it_->advertise("depth_confident", 2, icb, icb);
-}
-
-bool DisparityNodelet::anySubscribers() const {
-  return pub_disparity_.getNumSubscribers() || pub_confident_.getNumSubscribers() ||
-         pub_bundle_.getNumSubscribers() || pub_points_.getNumSubscribers() ||
-         pub_aleatoric_.getNumSubscribers() || pub_epistemic_.getNumSubscribers() ||
-         pub_variance_.getNumSubscribers() || pub_viz_disparity_.getNumSubscribers() ||
-         pub_viz_aleatoric_.getNumSubscribers() || pub_viz_epistemic_.getNumSubscribers() ||
-         pub_viz_overview_.getNumSubscribers() || pub_depth_.getNumSubscribers() ||
-         pub_depth_variance_.getNumSubscribers() || pub_depth_confident_.getNumSubscribers();
+  publisher_.advertise(nh, *it_, cb, icb);
 }
 
 void DisparityNodelet::connectCb() {
   std::lock_guard<std::mutex> lock(connect_mutex_);
   try {
-    const bool wanted = anySubscribers();
+    const bool wanted = publisher_.anySubscribers();
     if (!wanted && subscribed_) {
       sub_l_image_.unsubscribe();
       sub_l_info_.unsubscribe();
@@ -241,10 +203,13 @@ void DisparityNodelet::logDropped(DropReason reason, const std::string& what) {
   std::lock_guard<std::mutex> lock(log_mutex_);
   const auto now = Clock::now();
   if (last_logged_.size() > 256) last_logged_.clear();  // bounded however many distinct problems
-  auto it = last_logged_.find(what);
+  // Measured values (stamps, skews: "1.003 s") differ from frame to frame; the problem does not.
+  static const std::regex kMeasured("[+-]?[0-9]+\\.[0-9]+");
+  const std::string key = std::regex_replace(what, kMeasured, "#");
+  auto it = last_logged_.find(key);
   const auto period = std::chrono::duration<double>(options_.error_throttle);
   if (it != last_logged_.end() && now - it->second < period) return;
-  last_logged_[what] = now;
+  last_logged_[key] = now;
   NODELET_ERROR("bayes_stereo: frame dropped (%s): %s", dropReasonName(reason), what.c_str());
 }
 
@@ -257,6 +222,24 @@ bool DisparityNodelet::firstSight(const ros::Time& stamp) {
     seen_order_.pop_front();
   }
   return true;
+}
+
+void DisparityNodelet::stampCb(bool left, const sensor_msgs::ImageConstPtr& image) {
+  std::lock_guard<std::mutex> lock(stamps_mutex_);
+  (left ? newest_left_ : newest_right_) = image->header.stamp;
+}
+
+std::string DisparityNodelet::skewNote(bool left_missing, const ros::Time& stamp) {
+  ros::Time other;
+  {
+    std::lock_guard<std::mutex> lock(stamps_mutex_);
+    other = left_missing ? newest_left_ : newest_right_;
+  }
+  if (other.isZero() || stamp.isZero()) return "";
+  char note[160];
+  std::snprintf(note, sizeof(note), "; the newest %s is %+.3f s from this stamp",
+                left_missing ? "left/image_rect" : "right/image_rect", (other - stamp).toSec());
+  return note;
 }
 
 void DisparityNodelet::imageCb(const sensor_msgs::ImageConstPtr& l_image,
@@ -276,6 +259,14 @@ void DisparityNodelet::imageCb(const sensor_msgs::ImageConstPtr& l_image,
                               std::to_string(l_image->height) + " but right image is " +
                               std::to_string(r_image->width) + "x" +
                               std::to_string(r_image->height));
+    const double skew = (r_image->header.stamp - l_image->header.stamp).toSec();
+    if (options_.max_stamp_skew > 0.0 && std::abs(skew) > options_.max_stamp_skew) {
+      char why[160];
+      std::snprintf(why, sizeof(why),
+                    "left and right image stamps are %.3f s apart (max_stamp_skew %.3f s)",
+                    std::abs(skew), options_.max_stamp_skew);
+      throw InputRejected(DropReason::kUnsynchronised, why);
+    }
     StereoConverter::checkCameraInfo(*l_info, *l_image, "left");
     StereoConverter::checkCameraInfo(*r_info, *r_image, "right");
     f.geometry = StereoConverter::geometry(*l_info, *r_info);
@@ -313,10 +304,14 @@ void DisparityNodelet::dropCb(const sensor_msgs::ImageConstPtr& l_image,
                             : r_info  ? r_info->header.stamp
                                       : ros::Time();
     if (!firstSight(stamp)) return;  // this frame is counted already
+    // Which image stream to compare with: the side whose image is missing from the set.
+    const std::string note = l_image && !r_image   ? skewNote(false, stamp)
+                             : r_image && !l_image ? skewNote(true, stamp)
+                                                   : "";
     counters_.rejected(DropReason::kUnsynchronised);
     logDropped(DropReason::kUnsynchronised,
                "no exactly matching stamp from " + missing +
-                   " (lost in transport, or stamps differ: try approximate_sync)");
+                   " (lost in transport, or stamps differ: try approximate_sync)" + note);
   } catch (const std::exception& e) {
     NODELET_ERROR_THROTTLE(5, "bayes_stereo: %s", e.what());
   }
@@ -397,7 +392,15 @@ void DisparityNodelet::process(Frame& frame) {
     logDropped(DropReason::kEstimateFailed, e.what());
     return;
   }
-  publish(frame, estimate, rt, scale, queue_ms);
+  PublishContext context;
+  context.scale = scale;
+  context.queue_ms = queue_ms;
+  context.max_disparity = model_->options().max_disparity;
+  context.model_name = model_name_;
+  context.random_weights = model_->meta().random_weights;
+  const double latency_ms = publisher_.publish(frame, estimate, rt, context);
+  diagnostics_.recordFrame(msSince(frame.received), latency_ms, estimate.total_ms,
+                           estimate.samples);
   counters_.processed();
   if (frames_at_size_ < 5) {
     ++frames_at_size_;
@@ -408,231 +411,17 @@ void DisparityNodelet::process(Frame& frame) {
   }
 }
 
-void DisparityNodelet::publish(const Frame& frame, const core::StereoEstimate& e,
-                               const RuntimeOptions& rt, double scale, double queue_ms) {
-  const std_msgs::Header& header = frame.header;
-  const StereoGeometry& g = frame.geometry;
-  const DisparityRange range = StereoConverter::disparityRange(
-      e.disparity.size(), g, model_->options().max_disparity, scale);
-  const auto disparity = StereoConverter::toDisparity(e.disparity, header, g, range);
-  if (pub_disparity_.getNumSubscribers()) pub_disparity_.publish(disparity);
-  if (pub_aleatoric_.getNumSubscribers())
-    pub_aleatoric_.publish(StereoConverter::toImage(e.aleatoric_variance, header));
-  if (pub_epistemic_.getNumSubscribers())
-    pub_epistemic_.publish(StereoConverter::toImage(e.epistemic_variance, header));
-  if (pub_variance_.getNumSubscribers())
-    pub_variance_.publish(StereoConverter::toImage(e.variance, header));
-  if (pub_confident_.getNumSubscribers())
-    pub_confident_.publish(StereoConverter::confident(*disparity, e.variance, rt.max_sigma, range));
-  if (pub_points_.getNumSubscribers())
-    pub_points_.publish(
-        StereoConverter::toPointCloud(*disparity, e.variance, frame.left, g, range));
-  if (pub_depth_.getNumSubscribers() || pub_depth_variance_.getNumSubscribers()) {
-    cv::Mat depth, depth_variance;
-    StereoConverter::toDepth(*disparity, e.variance, range, 0.0, depth, depth_variance);
-    if (pub_depth_.getNumSubscribers()) pub_depth_.publish(StereoConverter::toImage(depth, header));
-    if (pub_depth_variance_.getNumSubscribers())
-      pub_depth_variance_.publish(StereoConverter::toImage(depth_variance, header));
-  }
-  if (pub_depth_confident_.getNumSubscribers()) {
-    cv::Mat depth, depth_variance;
-    StereoConverter::toDepth(*disparity, e.variance, range, rt.max_sigma, depth, depth_variance);
-    pub_depth_confident_.publish(StereoConverter::toImage(depth, header));
-  }
-
-  const bool viz_o = pub_viz_overview_.getNumSubscribers() > 0;
-  const bool viz_d = viz_o || pub_viz_disparity_.getNumSubscribers() > 0;
-  const bool viz_a = viz_o || pub_viz_aleatoric_.getNumSubscribers() > 0;
-  const bool viz_e = viz_o || pub_viz_epistemic_.getNumSubscribers() > 0;
-  if (viz_d || viz_a || viz_e) {
-    const cv::Mat d(e.disparity.size(), CV_32FC1,
-                    const_cast<std::uint8_t*>(disparity->image.data.data()));
-    const cv::Mat valid = d >= range.min_disparity;
-    std::vector<cv::Mat> tiles;
-    std::vector<std::string> captions;
-    if (viz_o) {
-      cv::Mat left_bgr;
-      if (frame.left.channels() == 1)
-        cv::cvtColor(frame.left, left_bgr, cv::COLOR_GRAY2BGR);
-      else if (frame.left.channels() == 4)
-        cv::cvtColor(frame.left, left_bgr, cv::COLOR_BGRA2BGR);
-      else
-        left_bgr = frame.left;
-      tiles.push_back(left_bgr);
-      captions.push_back("left");
-    }
-    auto toMat = [](const sensor_msgs::ImagePtr& m) {
-      return cv::Mat(static_cast<int>(m->height), static_cast<int>(m->width), CV_8UC3,
-                     m->data.data(), m->step)
-          .clone();
-    };
-    char caption[128];
-    if (viz_d) {
-      double lo = rt.viz_disparity_min;
-      double hi = rt.viz_disparity_max > 0.0 ? rt.viz_disparity_max : range.max_disparity;
-      if (rt.viz_auto_range) {
-        viz_range_disparity_.update(d, valid);
-        lo = viz_range_disparity_.lo();
-        hi = viz_range_disparity_.hi();
-      }
-      if (!(hi > lo)) hi = lo + 1.0;
-      const auto msg = StereoConverter::colorize(d, lo, hi, valid, cv::COLORMAP_TURBO, header);
-      if (pub_viz_disparity_.getNumSubscribers()) pub_viz_disparity_.publish(msg);
-      if (viz_o) {
-        tiles.push_back(toMat(msg));
-        std::snprintf(caption, sizeof(caption), "disparity %.1f-%.1f px", lo, hi);
-        captions.push_back(caption);
-      }
-    }
-    auto viz_std = [&](const cv::Mat& var, double fixed_max, RunningRange& running,
-                       image_transport::Publisher& pub, const char* name) {
-      cv::Mat sigma;
-      cv::sqrt(cv::max(var, 0.0), sigma);
-      double lo = 0.0, hi = fixed_max;
-      if (rt.viz_auto_range) {
-        running.update(sigma, valid);
-        lo = running.lo();
-        hi = running.hi();
-      }
-      if (!(hi > lo)) hi = lo + 1e-6;
-      const auto msg =
-          StereoConverter::colorize(sigma, lo, hi, valid, cv::COLORMAP_INFERNO, header);
-      if (pub.getNumSubscribers()) pub.publish(msg);
-      if (viz_o) {
-        tiles.push_back(toMat(msg));
-        std::snprintf(caption, sizeof(caption), "%s sigma %.3g-%.3g px", name, lo, hi);
-        captions.push_back(caption);
-      }
-    };
-    if (viz_a)
-      viz_std(e.aleatoric_variance, rt.viz_aleatoric_std_max, viz_range_aleatoric_,
-              pub_viz_aleatoric_, "aleatoric");
-    if (viz_e)
-      viz_std(e.epistemic_variance, rt.viz_epistemic_std_max, viz_range_epistemic_,
-              pub_viz_epistemic_, "epistemic");
-    if (viz_o) {
-      const cv::Mat m = mosaic2x2(tiles, captions, std::min(640, e.disparity.cols));
-      auto msg = boost::make_shared<sensor_msgs::Image>();
-      msg->header = header;
-      msg->height = m.rows;
-      msg->width = m.cols;
-      msg->encoding = "bgr8";
-      msg->step = m.cols * 3;
-      msg->data.assign(m.data, m.data + static_cast<std::size_t>(msg->step) * m.rows);
-      pub_viz_overview_.publish(msg);
-    }
-  }
-
-  const double latency_ms = (ros::Time::now() - header.stamp).toSec() * 1000.0;
-  if (pub_bundle_.getNumSubscribers()) {
-    auto b = boost::make_shared<DisparityUncertainty>();
-    b->header = header;
-    b->disparity = *disparity;
-    b->aleatoric_variance = *StereoConverter::toImage(e.aleatoric_variance, header);
-    b->epistemic_variance = *StereoConverter::toImage(e.epistemic_variance, header);
-    b->num_samples_requested = rt.num_samples;
-    b->num_samples = e.samples;
-    b->model_name = model_name_;
-    b->random_weights = model_->meta().random_weights;
-    b->input_scale = static_cast<float>(scale);
-    b->inference_ms = e.total_ms;
-    b->ms_per_sample = e.ms_per_sample;
-    b->queue_ms = queue_ms;
-    b->node_latency_ms = msSince(frame.received);
-    b->latency_ms = latency_ms;
-    pub_bundle_.publish(b);
-  }
-
-  const double arrival_ms = msSince(frame.received);
-  std::lock_guard<std::mutex> lock(stats_mutex_);
-  for (Window* w : {&window_, &total_}) {
-    w->arrival_sum_ms += arrival_ms;
-    w->arrival_max_ms = std::max(w->arrival_max_ms, arrival_ms);
-    w->latency_sum_ms += latency_ms;
-    w->latency_max_ms = std::max(w->latency_max_ms, latency_ms);
-    w->inference_sum_ms += e.total_ms;
-    ++w->frames;
-  }
-  last_samples_ = e.samples;
-}
-
 void DisparityNodelet::diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat) {
-  const FrameCounters::Snapshot s = counters_.snapshot();
   RuntimeOptions rt;
   {
     std::lock_guard<std::mutex> lock(runtime_mutex_);
     rt = runtime_;
   }
-  std::lock_guard<std::mutex> lock(stats_mutex_);
-  const auto now = Clock::now();
-  const double dt = std::chrono::duration<double>(now - last_diagnose_).count();
-  if (dt > 0.0) {
-    last_input_rate_ = (s.received - last_snapshot_.received) / dt;
-    last_output_rate_ = (s.processed - last_snapshot_.processed) / dt;
-  }
-  std::uint64_t input_errors = 0;
-  for (int i = 0; i < static_cast<int>(DropReason::kCount); ++i) {
-    const auto r = static_cast<DropReason>(i);
-    if (r != DropReason::kReplaced && r != DropReason::kShutdown)
-      input_errors += s.dropped[i] - last_snapshot_.dropped[i];
-  }
-  if (input_errors)
-    stat.summaryf(diagnostic_msgs::DiagnosticStatus::WARN, "%llu frame(s) dropped for bad input",
-                  static_cast<unsigned long long>(input_errors));
-  else if (!subscribed_)
-    stat.summary(diagnostic_msgs::DiagnosticStatus::OK, "idle (no output subscribers)");
-  else
-    stat.summaryf(diagnostic_msgs::DiagnosticStatus::OK, "%.1f Hz in, %.1f Hz out",
-                  last_input_rate_, last_output_rate_);
-  stat.add("model", model_name_);
-  stat.add("random weights", model_->meta().random_weights);
-  stat.add("num_samples (T)", rt.num_samples);
-  stat.add("samples last frame", last_samples_);
-  stat.add("num_workers", options_.num_workers);
-  stat.add("threads_per_worker", options_.threads_per_worker);
-  stat.add("max_pending", options_.max_pending);
-  // Every other parameter in effect (launch files pass them all through; tests read them here).
-  stat.add("param model", options_.model);
-  stat.add("param num_samples", options_.runtime.num_samples);
-  stat.add("param num_workers", options_.num_workers);
-  stat.add("param threads_per_worker", options_.threads_per_worker);
-  stat.add("param seed", options_.seed);
-  stat.add("param approximate_sync", options_.approximate_sync);
-  stat.add("param queue_size", options_.queue_size);
-  stat.add("param max_pending", options_.max_pending);
-  stat.add("param input_scale", options_.input_scale);
-  stat.add("param max_input_pixels", options_.max_input_pixels);
-  stat.add("param max_sigma", rt.max_sigma);
-  stat.add("param viz_auto_range", rt.viz_auto_range);
-  stat.add("param viz_disparity_min", rt.viz_disparity_min);
-  stat.add("param viz_disparity_max", rt.viz_disparity_max);
-  stat.add("param viz_aleatoric_std_max", rt.viz_aleatoric_std_max);
-  stat.add("param viz_epistemic_std_max", rt.viz_epistemic_std_max);
-  stat.add("param diagnostic_period", options_.diagnostic_period);
-  stat.add("param error_throttle", options_.error_throttle);
-  stat.add("subscribed", subscribed_.load());
-  stat.addf("input rate (Hz)", "%.2f", last_input_rate_);
-  stat.addf("output rate (Hz)", "%.2f", last_output_rate_);
-  // Arrival -> publish is wall clock (what a robot waits); stamp -> publish uses ros::Time and is
-  // only meaningful when the stamps and the clock agree (a live rig, or a bag under --clock).
-  stat.addf("latency arrival->publish mean (ms)", "%.1f",
-            window_.frames ? window_.arrival_sum_ms / window_.frames : 0.0);
-  stat.addf("latency arrival->publish max (ms)", "%.1f", window_.arrival_max_ms);
-  stat.addf("latency mean (ms)", "%.1f",
-            window_.frames ? window_.latency_sum_ms / window_.frames : 0.0);
-  stat.addf("latency max (ms)", "%.1f", window_.latency_max_ms);
-  stat.addf("inference mean (ms)", "%.1f",
-            window_.frames ? window_.inference_sum_ms / window_.frames : 0.0);
-  stat.add("received", s.received);
-  stat.add("processed", s.processed);
-  stat.add("pending", s.pending);
-  stat.add("dropped", s.droppedTotal());
-  for (int i = 0; i < static_cast<int>(DropReason::kCount); ++i)
-    stat.add(std::string("dropped: ") + dropReasonName(static_cast<DropReason>(i)), s.dropped[i]);
-  stat.addf("rss (MiB)", "%.1f", residentMiB());
-  window_ = Window{};
-  last_snapshot_ = s;
-  last_diagnose_ = now;
+  DiagnosticContext context;
+  context.model_name = model_name_;
+  context.random_weights = model_->meta().random_weights;
+  context.subscribed = subscribed_.load();
+  diagnostics_.diagnose(stat, counters_.snapshot(), options_, rt, context);
 }
 
 }  // namespace bayes_stereo

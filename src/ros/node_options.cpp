@@ -9,7 +9,7 @@
 #include <set>
 #include <sstream>
 
-#include "bayes_stereo/core/error.hpp"
+#include "bayes_stereo/runtime/error.hpp"
 
 namespace bayes_stereo {
 
@@ -64,6 +64,8 @@ void NodeOptions::validate() const {
   require(hints == "sgbm" || hints == "none", "hints", "'" + hints + "'", "must be sgbm or none");
   require(queue_size >= 1 && queue_size <= 1000, "queue_size", std::to_string(queue_size),
           "must be in [1, 1000]");
+  require(std::isfinite(max_stamp_skew) && max_stamp_skew >= 0.0, "max_stamp_skew",
+          num(max_stamp_skew), "must be >= 0 s (0 = no limit)");
   require(max_pending >= 1 && max_pending <= 100, "max_pending", std::to_string(max_pending),
           "must be in [1, 100]");
   require(std::isfinite(input_scale) && input_scale > 0.0 && input_scale <= 1.0, "input_scale",
@@ -199,6 +201,7 @@ NodeOptions loadNodeOptions(const ros::NodeHandle& nh) {
   r.read("hints", o.hints);
   r.read("approximate_sync", o.approximate_sync);
   r.read("queue_size", o.queue_size);
+  r.read("max_stamp_skew", o.max_stamp_skew);
   r.read("max_pending", o.max_pending);
   r.read("input_scale", o.input_scale);
   r.read("max_input_pixels", o.max_input_pixels);

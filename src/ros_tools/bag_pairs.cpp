@@ -13,7 +13,7 @@
 #include <sstream>
 #include <string>
 
-#include "bayes_stereo/core/cli_args.hpp"
+#include "bayes_stereo/lab/cli_args.hpp"
 
 namespace fs = std::filesystem;
 using bayes_stereo::core::CliArgs;
@@ -45,10 +45,8 @@ int main(int argc, char** argv) {
     const std::string ns = a.str("--ns", "/stereo");
     left_topic = a.str("--left", ns + "/left/image_rect");
     right_topic = a.str("--right", ns + "/right/image_rect");
-    every = a.integer("--every", 1);
-    max_pairs = a.integer("--max", 100000);
-    if (every < 1 || every > 1000000) throw std::runtime_error("--every must be in [1, 1e6]");
-    if (max_pairs < 1 || max_pairs > 1000000) throw std::runtime_error("--max must be in [1, 1e6]");
+    every = a.integer("--every", 1, 1, 1000000);
+    max_pairs = a.integer("--max", 100000, 1, 1000000);
     fs::create_directories(fs::path(out) / "left");
     fs::create_directories(fs::path(out) / "right");
   } catch (const std::exception& e) {

@@ -9,14 +9,31 @@
 #include <string>
 #include <vector>
 
-#include "bayes_stereo/core/cli_args.hpp"
-#include "bayes_stereo/core/error.hpp"
-#include "bayes_stereo/core/estimator.hpp"
-#include "bayes_stereo/core/stereo_model.hpp"
+#include "bayes_stereo/lab/cli_args.hpp"
+#include "bayes_stereo/runtime/cpu_runtime.hpp"
+#include "bayes_stereo/runtime/error.hpp"
+#include "bayes_stereo/runtime/estimator.hpp"
+#include "bayes_stereo/runtime/stereo_model.hpp"
 #include "synthetic_sequence.hpp"
 
+namespace core = bayes_stereo::core;
+
+namespace {
+void usage() {
+  std::cout
+      << "usage: bench_core [--model random:probabilistic:fast] [--size 320x240] [--samples 8]\n"
+         "                  [--workers 2] [--threads 1] [--frames 20] [--warmup 2]\n"
+         "  Times the core estimator alone (no ROS) on a synthetic WxH pair: --warmup untimed\n"
+         "  frames, then --frames timed ones, T = --samples, --workers x --threads per worker.\n"
+         "  Prints one line: core: WxH model M T=.. W=.. ms/frame mean .. median .. min ..\n";
+}
+}  // namespace
+
 int main(int argc, char** argv) {
-  namespace core = bayes_stereo::core;
+  if (core::CliArgs::wantsHelp(argc, argv)) {
+    usage();
+    return 0;
+  }
   std::string model;
   int w = 320, h = 240, frames = 20, warmup = 2;
   core::SamplerOptions so;

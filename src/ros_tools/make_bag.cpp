@@ -14,19 +14,25 @@
 #include <filesystem>
 #include <fstream>
 #include <iostream>
+#include <limits>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 #include <optional>
 #include <regex>
+#include <set>
 #include <sstream>
 #include <string>
 #include <vector>
 
 #include "bag_writer.hpp"
+#include "bayes_stereo/lab/cli_args.hpp"
+#include "bayes_stereo/runtime/error.hpp"
 #include "synthetic_sequence.hpp"
 
 namespace fs = std::filesystem;
+namespace core = bayes_stereo::core;
 using bayes_stereo::StereoCamera;
+using core::CliArgs;
 
 namespace {
 
@@ -51,6 +57,8 @@ options:
   --mono                   write mono8 instead of bgr8
   --frames N               --euroc: at most N frames (default all)
   --start SEC              first stamp, s since the epoch (default 1e9)
+bounds: --synthetic 1..1e6, --repeat 1..1e4, --frames 0..1e8 (0: all), --rate 0.001..1e4 Hz,
+  --size/--resize 8..8192 px a side, --start 0..4e9 s
 )";
 
 struct Settings {
@@ -69,12 +77,14 @@ struct Source {
   int n = 0;
 };
 
-cv::Size parseSize(const std::string& s) {
+cv::Size parseSize(const std::string& flag, const std::string& s) {
   int w = 0, h = 0;
   char x = 0;
   std::istringstream in(s);
-  if (!(in >> w >> x >> h) || x != 'x' || w < 8 || h < 8)
-    throw std::runtime_error("bad size '" + s + "' (expected WxH, e.g. 320x240)");
+  if (!(in >> w >> x >> h) || x != 'x' || !(in >> std::ws).eof() || w < 8 || h < 8 || w > 8192 ||
+      h > 8192)
+    throw core::ConfigError(flag + " " + s +
+                            ": expected WxH with 8 <= W, H <= 8192 (e.g. 320x240)");
   return {w, h};
 }
 
@@ -184,114 +194,169 @@ void writePair(bayes_stereo::StereoBagWriter& bag, const Settings& s, const Pair
   for (int k = 0; k < s.repeat; ++k) bag.write(l, r, c);
 }
 
+// --pair takes two values (LEFT RIGHT) and CliArgs one per flag, and the sources go into the bag
+// in command-line order, which CliArgs does not keep across flags. So before CliArgs parses, each
+// `--pair L R` becomes `--pair L --pair R` (all("--pair") then lists L1 R1 L2 R2 ...) and the
+// order of the source flags is noted.
+struct SplitArgs {
+  std::vector<std::string> args;    // argv with every --pair split
+  std::vector<Source::Kind> order;  // one entry per --synthetic / --pair / --dir, in order
+};
+
+const std::set<std::string> kValueFlags = {
+    "--out", "--ns",       "--rate",  "--frame-id",  "--size", "--resize", "--seed",  "--repeat",
+    "--fx",  "--baseline", "--start", "--synthetic", "--pair", "--dir",    "--euroc", "--frames"};
+
+SplitArgs splitPairs(int argc, char** argv) {
+  SplitArgs out;
+  for (int i = 0; i < argc; ++i) {
+    const std::string k = argv[i];
+    if (i == 0 || !kValueFlags.count(k)) {  // the program, a switch, or one CliArgs rejects
+      out.args.push_back(k);
+      continue;
+    }
+    if (k == "--pair") {
+      if (i + 2 >= argc) throw core::ConfigError("flag --pair needs two values (LEFT RIGHT)");
+      out.args.insert(out.args.end(), {k, argv[i + 1], k, argv[i + 2]});
+      out.order.push_back(Source::kPair);
+      i += 2;
+      continue;
+    }
+    if (k == "--synthetic") out.order.push_back(Source::kSynthetic);
+    if (k == "--dir") out.order.push_back(Source::kDir);
+    out.args.push_back(k);
+    if (i + 1 < argc) out.args.push_back(argv[++i]);  // else CliArgs says it needs a value
+  }
+  return out;
+}
+
+// As CliArgs::integer(flag, 0, lo, hi) (same checks and messages) for one value of a repeatable
+// flag: integer() reads the last value only.
+long long boundedValue(const std::string& flag, std::string value, long long lo, long long hi) {
+  std::string program = "make_bag", name = flag;
+  char* args[] = {program.data(), name.data(), value.data()};
+  return CliArgs(3, args, {flag}, {}).integer(flag, 0, lo, hi);
+}
+
+// Every flag is checked here, before the bag is opened: ConfigError or InputError names the flag.
+void parseArgs(int argc, char** argv, Settings& s, std::vector<Source>& sources) {
+  SplitArgs split = splitPairs(argc, argv);
+  std::vector<char*> ptrs;
+  for (auto& arg : split.args) ptrs.push_back(arg.data());
+  const CliArgs a(static_cast<int>(ptrs.size()), ptrs.data(), kValueFlags, {"--mono"});
+  s.out = a.str("--out");
+  if (s.out.empty()) throw core::ConfigError("--out is empty");
+  s.ns = a.str("--ns", s.ns);
+  s.frame_id = a.str("--frame-id", s.frame_id);
+  s.rate = a.real("--rate", s.rate, 1e-3, 1e4);
+  if (a.has("--size")) s.size = parseSize("--size", a.str("--size"));
+  if (a.has("--resize")) s.resize = parseSize("--resize", a.str("--resize"));
+  s.seed =
+      static_cast<std::uint64_t>(a.integer("--seed", 0, 0, std::numeric_limits<long long>::max()));
+  s.repeat = static_cast<int>(a.integer("--repeat", s.repeat, 1, 10000));
+  s.fx = a.real("--fx", s.fx, 0.0, 1e7);  // 0: 0.9 x the image width
+  s.baseline = a.real("--baseline", s.baseline, 1e-6, 1e3);
+  s.start = a.real("--start", s.start, 0.0, 4e9);  // ros::Time holds 32-bit seconds
+  s.mono = a.has("--mono");
+  s.euroc = a.str("--euroc", "");
+  s.max_frames = static_cast<int>(a.integer("--frames", 0, 0, 100'000'000));  // 0: all
+  const auto synthetic = a.all("--synthetic"), pairs = a.all("--pair"), dirs = a.all("--dir");
+  size_t next_synthetic = 0, next_pair = 0, next_dir = 0;
+  for (Source::Kind kind : split.order) {
+    if (kind == Source::kSynthetic) {
+      const auto n = boundedValue("--synthetic", synthetic[next_synthetic++], 1, 1'000'000);
+      sources.push_back({Source::kSynthetic, "", "", static_cast<int>(n)});
+    } else if (kind == Source::kPair) {
+      sources.push_back({Source::kPair, pairs[next_pair], pairs[next_pair + 1], 0});
+      next_pair += 2;
+    } else {
+      sources.push_back({Source::kDir, dirs[next_dir++], "", 0});
+    }
+    // Missing inputs are found before the bag is created (and without OpenCV's own warnings).
+    const Source& src = sources.back();
+    if (src.kind == Source::kPair) {
+      for (const std::string& image : {src.a, src.b})
+        if (!fs::is_regular_file(image))
+          throw core::InputError("--pair: image '" + image + "' does not exist");
+    } else if (src.kind == Source::kDir && !fs::is_directory(src.a)) {
+      throw core::InputError("--dir '" + src.a + "' is not a folder");
+    }
+  }
+  if (!s.euroc.empty() && !sources.empty())
+    throw core::ConfigError("--euroc takes no other source");
+  if (s.euroc.empty() && sources.empty())
+    throw core::ConfigError("give at least one source (--synthetic, --pair, --dir or --euroc)");
+}
+
+// --euroc: raw frames and the rectifying camera_info at the recording's own stamps.
+void writeEuroc(const Settings& s) {
+  ros::Time::init();
+  const auto rig = bayes_stereo::loadEurocRig(s.euroc, s.frame_id);
+  bayes_stereo::StereoBagWriter bag(s.out, s.ns, s.frame_id, 1.0, ros::Time(s.start));
+  for (const auto& f : rig.frames) {
+    if (s.max_frames > 0 && bag.frames() >= s.max_frames) break;
+    const cv::Mat l = cv::imread(f.left, cv::IMREAD_GRAYSCALE);
+    const cv::Mat r = cv::imread(f.right, cv::IMREAD_GRAYSCALE);
+    if (l.empty() || r.empty())
+      throw std::runtime_error("cannot read '" + (l.empty() ? f.left : f.right) + "'");
+    bag.writeRaw(l, r, rig.left_info, rig.right_info, f.stamp);
+  }
+  const int n = bag.frames();
+  bag.close();
+  std::cout << "make_bag: wrote " << n << " raw EuRoC stereo frames (fx " << rig.left_info.P[0]
+            << " px, baseline " << rig.baseline_m << " m) to " << s.out << " under " << s.ns
+            << "\n";
+}
+
+void writeSources(const Settings& s, const std::vector<Source>& sources) {
+  ros::Time::init();
+  bayes_stereo::StereoBagWriter bag(s.out, s.ns, s.frame_id, s.rate, ros::Time(s.start));
+  for (const Source& src : sources) {
+    if (src.kind == Source::kSynthetic) {
+      const bayes_stereo::SyntheticSequence seq(s.size.width, s.size.height, s.seed);
+      for (int i = 0; i < src.n; ++i) {
+        auto f = seq.frame(i);
+        if (s.mono) {
+          cv::cvtColor(f.left, f.left, cv::COLOR_BGR2GRAY);
+          cv::cvtColor(f.right, f.right, cv::COLOR_BGR2GRAY);
+        }
+        bag.write(f.left, f.right, seq.camera());
+      }
+    } else if (src.kind == Source::kPair) {
+      writePair(bag, s, {src.a, src.b, std::nullopt});
+    } else {
+      for (const Pair& p : datasetPairs(src.a)) writePair(bag, s, p);
+    }
+  }
+  const int n = bag.frames();
+  bag.close();
+  std::cout << "make_bag: wrote " << n << " stereo frames at " << s.rate << " Hz (" << n / s.rate
+            << " s) to " << s.out << " under " << s.ns << "\n";
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
+  if (CliArgs::wantsHelp(argc, argv) ||
+      std::find(argv + 1, argv + argc, std::string("-h")) != argv + argc) {
+    std::cout << kUsage;
+    return 0;
+  }
   Settings s;
   std::vector<Source> sources;
   try {
-    std::vector<std::string> a(argv + 1, argv + argc);
-    auto value = [&](size_t& i) -> const std::string& {
-      if (i + 1 >= a.size()) throw std::runtime_error(a[i] + " needs a value");
-      return a[++i];
-    };
-    for (size_t i = 0; i < a.size(); ++i) {
-      const std::string& k = a[i];
-      if (k == "--help" || k == "-h") {
-        std::cout << kUsage;
-        return 0;
-      } else if (k == "--out") {
-        s.out = value(i);
-      } else if (k == "--ns") {
-        s.ns = value(i);
-      } else if (k == "--rate") {
-        s.rate = std::stod(value(i));
-      } else if (k == "--frame-id") {
-        s.frame_id = value(i);
-      } else if (k == "--size") {
-        s.size = parseSize(value(i));
-      } else if (k == "--resize") {
-        s.resize = parseSize(value(i));
-      } else if (k == "--seed") {
-        s.seed = std::stoull(value(i));
-      } else if (k == "--repeat") {
-        s.repeat = std::stoi(value(i));
-      } else if (k == "--fx") {
-        s.fx = std::stod(value(i));
-      } else if (k == "--baseline") {
-        s.baseline = std::stod(value(i));
-      } else if (k == "--start") {
-        s.start = std::stod(value(i));
-      } else if (k == "--mono") {
-        s.mono = true;
-      } else if (k == "--synthetic") {
-        sources.push_back({Source::kSynthetic, "", "", std::stoi(value(i))});
-      } else if (k == "--pair") {
-        const std::string l = value(i);
-        sources.push_back({Source::kPair, l, value(i), 0});
-      } else if (k == "--euroc") {
-        s.euroc = value(i);
-      } else if (k == "--frames") {
-        s.max_frames = std::stoi(value(i));
-      } else if (k == "--dir") {
-        sources.push_back({Source::kDir, value(i), "", 0});
-      } else {
-        throw std::runtime_error("unknown argument '" + k + "'");
-      }
-    }
-    if (s.out.empty()) throw std::runtime_error("--out BAG is required");
-    if (!s.euroc.empty()) {
-      if (!sources.empty()) throw std::runtime_error("--euroc takes no other source");
-      if (s.max_frames < 0) throw std::runtime_error("--frames must be >= 0");
-      ros::Time::init();
-      const auto rig = bayes_stereo::loadEurocRig(s.euroc, s.frame_id);
-      bayes_stereo::StereoBagWriter bag(s.out, s.ns, s.frame_id, 1.0, ros::Time(s.start));
-      for (const auto& f : rig.frames) {
-        if (s.max_frames > 0 && bag.frames() >= s.max_frames) break;
-        const cv::Mat l = cv::imread(f.left, cv::IMREAD_GRAYSCALE);
-        const cv::Mat r = cv::imread(f.right, cv::IMREAD_GRAYSCALE);
-        if (l.empty() || r.empty())
-          throw std::runtime_error("cannot read '" + (l.empty() ? f.left : f.right) + "'");
-        bag.writeRaw(l, r, rig.left_info, rig.right_info, f.stamp);
-      }
-      const int n = bag.frames();
-      bag.close();
-      std::cout << "make_bag: wrote " << n << " raw EuRoC stereo frames (fx " << rig.left_info.P[0]
-                << " px, baseline " << rig.baseline_m << " m) to " << s.out << " under " << s.ns
-                << "\n";
-      return 0;
-    }
-    if (sources.empty()) throw std::runtime_error("give at least one source");
-    if (!(s.rate > 0)) throw std::runtime_error("--rate must be > 0");
-    if (s.repeat < 1) throw std::runtime_error("--repeat must be >= 1");
-    if (!(s.baseline > 0)) throw std::runtime_error("--baseline must be > 0 m");
-
-    ros::Time::init();
-    bayes_stereo::StereoBagWriter bag(s.out, s.ns, s.frame_id, s.rate, ros::Time(s.start));
-    for (const Source& src : sources) {
-      if (src.kind == Source::kSynthetic) {
-        if (src.n < 1) throw std::runtime_error("--synthetic N needs N >= 1");
-        const bayes_stereo::SyntheticSequence seq(s.size.width, s.size.height, s.seed);
-        for (int i = 0; i < src.n; ++i) {
-          auto f = seq.frame(i);
-          if (s.mono) {
-            cv::cvtColor(f.left, f.left, cv::COLOR_BGR2GRAY);
-            cv::cvtColor(f.right, f.right, cv::COLOR_BGR2GRAY);
-          }
-          bag.write(f.left, f.right, seq.camera());
-        }
-      } else if (src.kind == Source::kPair) {
-        writePair(bag, s, {src.a, src.b, std::nullopt});
-      } else {
-        for (const Pair& p : datasetPairs(src.a)) writePair(bag, s, p);
-      }
-    }
-    const int n = bag.frames();
-    bag.close();
-    std::cout << "make_bag: wrote " << n << " stereo frames at " << s.rate << " Hz (" << n / s.rate
-              << " s) to " << s.out << " under " << s.ns << "\n";
+    parseArgs(argc, argv, s, sources);
+  } catch (const core::Error& e) {  // ConfigError, InputError
+    std::cerr << "make_bag: " << core::firstLine(e.what()) << "\n";
+    return 2;
+  }
+  try {
+    if (!s.euroc.empty())
+      writeEuroc(s);
+    else
+      writeSources(s, sources);
   } catch (const std::exception& e) {
-    std::cerr << "make_bag: error: " << e.what() << "\n" << kUsage;
+    std::cerr << "make_bag: error: " << core::firstLine(e.what()) << "\n";
     return 2;
   }
   return 0;

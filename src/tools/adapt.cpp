@@ -6,9 +6,9 @@
 #include <iostream>
 #include <thread>
 
-#include "bayes_stereo/core/adaptation.hpp"
-#include "bayes_stereo/core/cli_args.hpp"
-#include "bayes_stereo/core/error.hpp"
+#include "bayes_stereo/lab/adaptation.hpp"
+#include "bayes_stereo/lab/cli_args.hpp"
+#include "bayes_stereo/runtime/error.hpp"
 
 using namespace bayes_stereo::core;
 

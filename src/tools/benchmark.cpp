@@ -17,14 +17,16 @@
 #include <sstream>
 #include <thread>
 
-#include "bayes_stereo/core/checkpoint.hpp"
-#include "bayes_stereo/core/cli_args.hpp"
-#include "bayes_stereo/core/error.hpp"
-#include "bayes_stereo/core/estimator.hpp"
-#include "bayes_stereo/core/fast_ops.hpp"
-#include "bayes_stereo/core/memory_budget.hpp"
-#include "bayes_stereo/core/stereo_model.hpp"
-#include "bayes_stereo/core/trainer.hpp"
+#include "bayes_stereo/lab/cli_args.hpp"
+#include "bayes_stereo/lab/trainer.hpp"
+#include "bayes_stereo/runtime/checkpoint.hpp"
+#include "bayes_stereo/runtime/cpu_runtime.hpp"
+#include "bayes_stereo/runtime/error.hpp"
+#include "bayes_stereo/runtime/estimator.hpp"
+#include "bayes_stereo/runtime/fast_ops.hpp"
+#include "bayes_stereo/runtime/image_tensor.hpp"
+#include "bayes_stereo/runtime/memory_budget.hpp"
+#include "bayes_stereo/runtime/stereo_model.hpp"
 
 using namespace bayes_stereo::core;
 using Clock = std::chrono::steady_clock;
@@ -148,6 +150,197 @@ long runRssProbe(const std::string& model, cv::Size size, int samples, int worke
   return v;
 }
 
+/// Settings of one run, read from the command line (sizes in px, memory budget in bytes).
+struct BenchConfig {
+  std::string model_spec;
+  int cores = 1;                      ///< hardware threads
+  std::vector<cv::Size> sizes;        ///< px, at least one
+  std::vector<int> samples, workers;  ///< T of the MC frames; worker counts
+  int tpw_flag = 0;                   ///< --threads-per-worker; 0 = cores / workers
+  int repeats = 3;                    ///< timed runs per entry
+  int train_steps = 0;                ///< timed training steps; 0 = none
+  double budget = 8e9;                ///< bytes
+  std::vector<UncertaintyMode> modes;
+  bool runs(UncertaintyMode m) const {
+    return std::find(modes.begin(), modes.end(), m) != modes.end();
+  }
+  int threadsPerWorker(int w) const { return tpw_flag > 0 ? tpw_flag : std::max(1, cores / w); }
+};
+
+// Every flag but --uncertainty-mode (read after configureCpuRuntime(), as it always was), and
+// proves --write writable.
+BenchConfig parseConfig(const CliArgs& args) {
+  BenchConfig c;
+  c.model_spec = args.str("--model", "random:probabilistic:fast");
+  c.cores = std::max(1u, std::thread::hardware_concurrency());
+  // Every flag is bounded before any arithmetic on it (--workers 0 once divided by zero,
+  // --repeats 0 read an empty vector, --sizes "" indexed an empty one).
+  for (const auto& s : split(args.str("--sizes", "256x128,320x240,640x480")))
+    c.sizes.push_back(parseSize(s));
+  if (c.sizes.empty())
+    throw ConfigError("--sizes \"" + args.str("--sizes", "") + "\": needs at least one WxH");
+  c.samples = args.integers("--samples", {1, 8, 50}, 1, 1000);
+  c.workers = args.integers("--workers", {1, 2}, 1, 64);
+  c.tpw_flag = static_cast<int>(args.integer("--threads-per-worker", 0, 0, 64));
+  c.repeats = static_cast<int>(args.integer("--repeats", 3, 1, 1000));
+  c.train_steps = static_cast<int>(args.integer("--train-steps", 0, 0, 100000));
+  c.budget = args.real("--memory-budget-gb", 8.0, 0.1, 1e4) * 1e9;
+  if (args.has("--write")) ensureWritableFile("--write", args.str("--write"));
+  return c;
+}
+
+// The title, the machine and model, and the header of the table.
+void writeHeader(std::ostringstream& md, int argc, char** argv, const BenchConfig& c,
+                 const ModelOptions& opt) {
+  utsname un{};
+  uname(&un);
+  md << "# Benchmarks\n\n";
+  md << "Made by `benchmark";
+  for (int i = 1; i < argc; ++i) md << " " << argv[i];
+  md << "` on " << cpuModel() << ", " << c.cores << " cores, " << un.sysname << " " << un.release
+     << ". Model `" << c.model_spec << "` (variant " << variantName(opt.variant) << ", preset "
+     << opt.preset << ", D=" << opt.max_disparity << ", F=" << opt.features << ", volume at 1/"
+     << opt.cost_volume_scale << ").\n\n";
+  md << "Times in ms (median and min of " << c.repeats
+     << " runs after one warm-up). A frame = T Monte-Carlo samples, every 2D/3D conv weight "
+        "re-sampled per sample; \"frame propagation\" = the sampling-free mode "
+        "(docs/propagation.md): "
+        "a mean-weights pass plus one moment-propagation pass.\n\n";
+  md << "| size | what | W x threads | median ms | min ms | ms/sample | SGBM median ms | ratio "
+        "to "
+        "SGBM |\n|---|---|---|---|---|---|---|---|\n";
+}
+
+// SGBM's disparity range for the model's: a multiple of 16.
+int sgbmDisparities(int max_disparity) { return ((max_disparity + 15) / 16) * 16; }
+
+// The SGBM anchor needs a pair wider than its disparity range plus its 5 px block (OpenCV throws
+// from a destructor otherwise, which aborts): refuse such a size before any work.
+void checkSgbmWidth(const cv::Size& size, int max_disparity) {
+  const int min_width = sgbmDisparities(max_disparity) + 6;
+  if (size.width < min_width)
+    throw ConfigError("--sizes " + std::to_string(size.width) + "x" + std::to_string(size.height) +
+                      ": the width must be >= " + std::to_string(min_width) +
+                      " px for the SGBM anchor (this model's disparity range is " +
+                      std::to_string(max_disparity) + " px)");
+}
+
+// The anchor row: OpenCV SGBM on the pair.
+Timing benchSgbm(std::ostringstream& md, const cv::Mat& left, const cv::Mat& right,
+                 int max_disparity, int repeats) {
+  // Anchor: OpenCV SGBM 3-way, blockSize 5, same disparity range, same input.
+  const int nd = sgbmDisparities(max_disparity);
+  auto sgbm = cv::StereoSGBM::create(0, nd, 5, 8 * 3 * 25, 32 * 3 * 25, 1, 63, 10, 100, 32,
+                                     cv::StereoSGBM::MODE_SGBM_3WAY);
+  cv::Mat sgbm_out;
+  sgbm->compute(left, right, sgbm_out);
+  const Timing ts = timeIt(repeats, [&] { sgbm->compute(left, right, sgbm_out); });
+  md << "| " << left.cols << "x" << left.rows << " | SGBM 3-way (anchor) | 1 x 1 | " << ts.median
+     << " | " << ts.min << " | - | " << ts.median << " | 1.0 |\n";
+  std::cout << left.cols << "x" << left.rows << " SGBM " << ts.median << " ms\n";
+  return ts;
+}
+
+// The "one forward" row and, with --bf16-3d (`bf16_notes` set), the bf16 accuracy note.
+void benchForward(std::ostringstream& md, std::ostringstream* bf16_notes, StereoModel& model,
+                  const cv::Mat& left, const cv::Mat& right, const Timing& ts,
+                  const BenchConfig& c) {
+  // One forward (one sample) on the calling thread with all cores.
+  at::set_num_threads(c.cores);
+  model.prepare(left, right);
+  cv::Mat d, v;
+  if (bf16_notes) {
+    // Accuracy of bf16 3D convs: one sample (same seed) in float and in bf16.
+    cv::Mat d32, v32, d16, v16;
+    setBf16Conv3dEnabled(false);
+    model.predict(2, d32, v32);
+    setBf16Conv3dEnabled(true);
+    model.predict(2, d16, v16);
+    const double mad = cv::mean(cv::abs(d32 - d16))[0];
+    double mx = 0;
+    cv::minMaxLoc(cv::abs(d32 - d16), nullptr, &mx);
+    *bf16_notes << "- " << left.cols << "x" << left.rows
+                << ": one sample (same seed), bf16 vs float 3D convs: mean |d difference| "
+                << std::setprecision(4) << mad << " px, max " << mx << " px\n"
+                << std::setprecision(1);
+  }
+  model.predict(1, d, v);
+  const Timing tf = timeIt(c.repeats, [&] { model.predict(2, d, v); });
+  md << "| " << left.cols << "x" << left.rows << " | one forward | 1 x " << c.cores << " | "
+     << tf.median << " | " << tf.min << " | " << tf.median << " | " << ts.median << " | "
+     << tf.median / ts.median << " |\n";
+  std::cout << left.cols << "x" << left.rows << " forward " << tf.median << " ms\n";
+}
+
+// The frame rows of `w` workers: propagation, then MC with each T (the modes asked for).
+void benchFrames(std::ostringstream& md, const std::shared_ptr<StereoModel>& model,
+                 const cv::Mat& left, const cv::Mat& right, int w, const Timing& ts,
+                 const BenchConfig& c) {
+  const int tpw = c.threadsPerWorker(w);
+  const std::string size = std::to_string(left.cols) + "x" + std::to_string(left.rows);
+  SamplerOptions so;
+  so.num_workers = w;
+  so.threads_per_worker = tpw;
+  if (c.runs(UncertaintyMode::kPropagation)) {
+    SamplerOptions sp = so;
+    sp.uncertainty_mode = UncertaintyMode::kPropagation;
+    StereoEstimator est(model, sp);
+    est.estimate(left, right);
+    const Timing tt = timeIt(c.repeats, [&] { est.estimate(left, right); });
+    md << "| " << size << " | frame propagation | " << w << " x " << tpw << " | " << tt.median
+       << " | " << tt.min << " | - | " << ts.median << " | " << tt.median / ts.median << " |\n";
+    std::cout << size << " propagation W=" << w << "x" << tpw << " " << tt.median << " ms\n";
+  }
+  if (!c.runs(UncertaintyMode::kMonteCarlo)) return;
+  StereoEstimator est(model, so);
+  for (int t : c.samples) {
+    est.setNumSamples(t);
+    est.estimate(left, right);
+    const int reps = t >= 50 ? 1 : c.repeats;
+    int run = 0;
+    const Timing tt = timeIt(reps, [&] { run = est.estimate(left, right).samples; });
+    md << "| " << size << " | frame T=" << t << " (" << run << " run) | " << w << " x " << tpw
+       << " | " << tt.median << " | " << tt.min << " | " << tt.median / run << " | " << ts.median
+       << " | " << tt.median / ts.median << " |\n";
+    std::cout << size << " T=" << t << " W=" << w << "x" << tpw << " " << tt.median << " ms ("
+              << tt.median / run << " ms/sample)\n";
+  }
+}
+
+// The training-step sentence: one warm-up step, then --train-steps timed ones.
+void benchTraining(std::ostringstream& md, const ModelOptions& opt, const BenchConfig& c) {
+  at::set_num_threads(c.cores);
+  torch::manual_seed(0);
+  TrainOptions to;
+  Trainer trainer(GcNet(opt), to);
+  auto [l, r] = texturedPair({to.crop_width, to.crop_height}, 12, 3);
+  auto lt = imageToTensor(l, opt.sizeMultiple());
+  auto rt = imageToTensor(r, opt.sizeMultiple());
+  auto gt = torch::full({1, to.crop_height, to.crop_width}, 12.0f);
+  auto mask = torch::ones_like(gt);
+  trainer.step(lt, rt, gt, mask);
+  const Timing tt = timeIt(c.train_steps, [&] { trainer.step(lt, rt, gt, mask); });
+  md << "\nTraining step (forward + backward + RMSProp, " << to.crop_width << "x" << to.crop_height
+     << ", batch 1, " << (opt.isBayesian() ? "Flipout" : "deterministic") << ", " << c.cores
+     << " threads): median " << tt.median << " ms, min " << tt.min << " ms over " << c.train_steps
+     << " steps = " << static_cast<int>(3.6e6 / tt.median) << " steps/hour.\n";
+  std::cout << "train step " << tt.median << " ms (" << static_cast<int>(3.6e6 / tt.median)
+            << " steps/h)\n";
+}
+
+// Peak RSS at 640x480 with T=2 and T=50, each in a separate process.
+void benchRss(std::ostringstream& md, const BenchConfig& c) {
+  const cv::Size big(640, 480);
+  const int w = c.workers.back();
+  const int tpw = c.threadsPerWorker(w);
+  const long r2 = runRssProbe(c.model_spec, big, 2, w, tpw);
+  const long r50 = runRssProbe(c.model_spec, big, 50, w, tpw);
+  md << "\nPeak RSS at 640x480 (separate processes, W=" << w << "): T=2 " << r2 << " MiB, T=50 "
+     << r50 << " MiB (" << std::setprecision(1) << (r2 > 0 ? 100.0 * (r50 - r2) / r2 : 0.0)
+     << "% more).\n";
+  std::cout << "peak RSS 640x480: T=2 " << r2 << " MiB, T=50 " << r50 << " MiB\n";
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -161,167 +354,38 @@ int main(int argc, char** argv) {
         {"--model", "--sizes", "--samples", "--workers", "--threads-per-worker", "--repeats",
          "--train-steps", "--write", "--memory-budget-gb", "--uncertainty-mode"},
         {"--no-rss", "--rss-probe", "--bf16-3d"});
-    const std::string model_spec = args.str("--model", "random:probabilistic:fast");
-    const int cores = std::max(1u, std::thread::hardware_concurrency());
-    // Every flag is bounded before any arithmetic on it (--workers 0 once divided by zero,
-    // --repeats 0 read an empty vector, --sizes "" indexed an empty one).
-    std::vector<cv::Size> sizes;
-    for (const auto& s : split(args.str("--sizes", "256x128,320x240,640x480")))
-      sizes.push_back(parseSize(s));
-    if (sizes.empty())
-      throw ConfigError("--sizes \"" + args.str("--sizes", "") + "\": needs at least one WxH");
-    const auto samples = args.integers("--samples", {1, 8, 50}, 1, 1000);
-    const auto workers = args.integers("--workers", {1, 2}, 1, 64);
-    const int tpw_flag = static_cast<int>(args.integer("--threads-per-worker", 0, 0, 64));
-    const int repeats = static_cast<int>(args.integer("--repeats", 3, 1, 1000));
-    const int train_steps = static_cast<int>(args.integer("--train-steps", 0, 0, 100000));
-    const double budget = args.real("--memory-budget-gb", 8.0, 0.1, 1e4) * 1e9;
-    if (args.has("--write")) ensureWritableFile("--write", args.str("--write"));
+    BenchConfig c = parseConfig(args);
     configureCpuRuntime();
-    std::vector<UncertaintyMode> modes;
     for (const auto& m : split(args.str("--uncertainty-mode", "mc")))
-      modes.push_back(parseUncertaintyMode(m));
-    auto runs = [&](UncertaintyMode m) {
-      return std::find(modes.begin(), modes.end(), m) != modes.end();
-    };
+      c.modes.push_back(parseUncertaintyMode(m));
     if (args.has("--bf16-3d")) setBf16Conv3dEnabled(true);
     if (args.has("--rss-probe"))
-      return rssProbe(model_spec, sizes.at(0), samples.at(0), workers.at(0), std::max(1, tpw_flag));
+      return rssProbe(c.model_spec, c.sizes.at(0), c.samples.at(0), c.workers.at(0),
+                      std::max(1, c.tpw_flag));
 
     const bool bf16 = args.has("--bf16-3d");
     std::ostringstream bf16_notes;
-    auto model = StereoModel::load(model_spec);
-    for (const auto& size : sizes)
-      checkInputSize(model->options(), size, 1.0, *std::max_element(workers.begin(), workers.end()),
-                     budget,
+    auto model = StereoModel::load(c.model_spec);
+    for (const auto& size : c.sizes) checkSgbmWidth(size, model->options().max_disparity);
+    for (const auto& size : c.sizes)
+      checkInputSize(model->options(), size, 1.0,
+                     *std::max_element(c.workers.begin(), c.workers.end()), c.budget,
                      "--sizes " + std::to_string(size.width) + "x" + std::to_string(size.height));
     const auto& opt = model->options();
     std::ostringstream md;
-    utsname un{};
-    uname(&un);
-    md << "# Benchmarks\n\n";
-    md << "Made by `benchmark";
-    for (int i = 1; i < argc; ++i) md << " " << argv[i];
-    md << "` on " << cpuModel() << ", " << cores << " cores, " << un.sysname << " " << un.release
-       << ". Model `" << model_spec << "` (variant " << variantName(opt.variant) << ", preset "
-       << opt.preset << ", D=" << opt.max_disparity << ", F=" << opt.features << ", volume at 1/"
-       << opt.cost_volume_scale << ").\n\n";
-    md << "Times in ms (median and min of " << repeats
-       << " runs after one warm-up). A frame = T Monte-Carlo samples, every 2D/3D conv weight "
-          "re-sampled per sample; \"frame propagation\" = the sampling-free mode "
-          "(docs/propagation.md): "
-          "a mean-weights pass plus one moment-propagation pass.\n\n";
-    md << "| size | what | W x threads | median ms | min ms | ms/sample | SGBM median ms | ratio "
-          "to "
-          "SGBM |\n|---|---|---|---|---|---|---|---|\n";
+    writeHeader(md, argc, argv, c, opt);
     std::cout << std::fixed << std::setprecision(1);
 
-    for (const auto& size : sizes) {
-      auto [left, right] = texturedPair(size, 12, 7);
-      // Anchor: OpenCV SGBM 3-way, blockSize 5, same disparity range, same input.
-      const int nd = ((opt.max_disparity + 15) / 16) * 16;
-      auto sgbm = cv::StereoSGBM::create(0, nd, 5, 8 * 3 * 25, 32 * 3 * 25, 1, 63, 10, 100, 32,
-                                         cv::StereoSGBM::MODE_SGBM_3WAY);
-      cv::Mat sgbm_out;
-      sgbm->compute(left, right, sgbm_out);
-      const Timing ts = timeIt(repeats, [&] { sgbm->compute(left, right, sgbm_out); });
-      md << "| " << size.width << "x" << size.height << " | SGBM 3-way (anchor) | 1 x 1 | "
-         << ts.median << " | " << ts.min << " | - | " << ts.median << " | 1.0 |\n";
-      std::cout << size.width << "x" << size.height << " SGBM " << ts.median << " ms\n";
-
-      // One forward (one sample) on the calling thread with all cores.
-      at::set_num_threads(cores);
-      model->prepare(left, right);
-      cv::Mat d, v;
-      if (bf16) {
-        // Accuracy of bf16 3D convs: one sample (same seed) in float and in bf16.
-        cv::Mat d32, v32, d16, v16;
-        setBf16Conv3dEnabled(false);
-        model->predict(2, d32, v32);
-        setBf16Conv3dEnabled(true);
-        model->predict(2, d16, v16);
-        const double mad = cv::mean(cv::abs(d32 - d16))[0];
-        double mx = 0;
-        cv::minMaxLoc(cv::abs(d32 - d16), nullptr, &mx);
-        bf16_notes << "- " << size.width << "x" << size.height
-                   << ": one sample (same seed), bf16 vs float 3D convs: mean |d difference| "
-                   << std::setprecision(4) << mad << " px, max " << mx << " px\n"
-                   << std::setprecision(1);
-      }
-      model->predict(1, d, v);
-      const Timing tf = timeIt(repeats, [&] { model->predict(2, d, v); });
-      md << "| " << size.width << "x" << size.height << " | one forward | 1 x " << cores << " | "
-         << tf.median << " | " << tf.min << " | " << tf.median << " | " << ts.median << " | "
-         << tf.median / ts.median << " |\n";
-      std::cout << size.width << "x" << size.height << " forward " << tf.median << " ms\n";
-
-      for (int w : workers) {
-        const int tpw = tpw_flag > 0 ? tpw_flag : std::max(1, cores / w);
-        SamplerOptions so;
-        so.num_workers = w;
-        so.threads_per_worker = tpw;
-        if (runs(UncertaintyMode::kPropagation)) {
-          SamplerOptions sp = so;
-          sp.uncertainty_mode = UncertaintyMode::kPropagation;
-          StereoEstimator est(model, sp);
-          est.estimate(left, right);
-          const Timing tt = timeIt(repeats, [&] { est.estimate(left, right); });
-          md << "| " << size.width << "x" << size.height << " | frame propagation | " << w << " x "
-             << tpw << " | " << tt.median << " | " << tt.min << " | - | " << ts.median << " | "
-             << tt.median / ts.median << " |\n";
-          std::cout << size.width << "x" << size.height << " propagation W=" << w << "x" << tpw
-                    << " " << tt.median << " ms\n";
-        }
-        if (!runs(UncertaintyMode::kMonteCarlo)) continue;
-        StereoEstimator est(model, so);
-        for (int t : samples) {
-          est.setNumSamples(t);
-          est.estimate(left, right);
-          const int reps = t >= 50 ? 1 : repeats;
-          int run = 0;
-          const Timing tt = timeIt(reps, [&] { run = est.estimate(left, right).samples; });
-          md << "| " << size.width << "x" << size.height << " | frame T=" << t << " (" << run
-             << " run) | " << w << " x " << tpw << " | " << tt.median << " | " << tt.min << " | "
-             << tt.median / run << " | " << ts.median << " | " << tt.median / ts.median << " |\n";
-          std::cout << size.width << "x" << size.height << " T=" << t << " W=" << w << "x" << tpw
-                    << " " << tt.median << " ms (" << tt.median / run << " ms/sample)\n";
-        }
-      }
+    for (const auto& size : c.sizes) {
+      const auto [left, right] = texturedPair(size, 12, 7);
+      const Timing ts = benchSgbm(md, left, right, opt.max_disparity, c.repeats);
+      benchForward(md, bf16 ? &bf16_notes : nullptr, *model, left, right, ts, c);
+      for (int w : c.workers) benchFrames(md, model, left, right, w, ts, c);
     }
 
     if (bf16) md << "\nAll 3D convolutions in bfloat16 (`--bf16-3d`):\n" << bf16_notes.str();
-    if (train_steps > 0) {
-      at::set_num_threads(cores);
-      torch::manual_seed(0);
-      TrainOptions to;
-      Trainer trainer(GcNet(opt), to);
-      auto [l, r] = texturedPair({to.crop_width, to.crop_height}, 12, 3);
-      auto lt = imageToTensor(l, opt.sizeMultiple());
-      auto rt = imageToTensor(r, opt.sizeMultiple());
-      auto gt = torch::full({1, to.crop_height, to.crop_width}, 12.0f);
-      auto mask = torch::ones_like(gt);
-      trainer.step(lt, rt, gt, mask);
-      const Timing tt = timeIt(train_steps, [&] { trainer.step(lt, rt, gt, mask); });
-      md << "\nTraining step (forward + backward + RMSProp, " << to.crop_width << "x"
-         << to.crop_height << ", batch 1, " << (opt.isBayesian() ? "Flipout" : "deterministic")
-         << ", " << cores << " threads): median " << tt.median << " ms, min " << tt.min
-         << " ms over " << train_steps << " steps = " << static_cast<int>(3.6e6 / tt.median)
-         << " steps/hour.\n";
-      std::cout << "train step " << tt.median << " ms (" << static_cast<int>(3.6e6 / tt.median)
-                << " steps/h)\n";
-    }
-
-    if (!args.has("--no-rss")) {
-      const cv::Size big(640, 480);
-      const int w = workers.back();
-      const int tpw = tpw_flag > 0 ? tpw_flag : std::max(1, cores / w);
-      const long r2 = runRssProbe(model_spec, big, 2, w, tpw);
-      const long r50 = runRssProbe(model_spec, big, 50, w, tpw);
-      md << "\nPeak RSS at 640x480 (separate processes, W=" << w << "): T=2 " << r2 << " MiB, T=50 "
-         << r50 << " MiB (" << std::setprecision(1) << (r2 > 0 ? 100.0 * (r50 - r2) / r2 : 0.0)
-         << "% more).\n";
-      std::cout << "peak RSS 640x480: T=2 " << r2 << " MiB, T=50 " << r50 << " MiB\n";
-    }
+    if (c.train_steps > 0) benchTraining(md, opt, c);
+    if (!args.has("--no-rss")) benchRss(md, c);
     std::cout << "peak RSS of this run: " << peakRssMiB() << " MiB\n";
     if (args.has("--write")) {
       std::ofstream out(args.str("--write"));

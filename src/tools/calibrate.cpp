@@ -8,14 +8,14 @@
 #include <sstream>
 #include <thread>
 
-#include "bayes_stereo/core/checkpoint.hpp"
-#include "bayes_stereo/core/cli_args.hpp"
-#include "bayes_stereo/core/error.hpp"
-#include "bayes_stereo/core/estimator.hpp"
-#include "bayes_stereo/core/metrics.hpp"
-#include "bayes_stereo/core/stereo_model.hpp"
-#include "bayes_stereo/core/synthetic_generator.hpp"
-#include "bayes_stereo/core/uncertainty.hpp"
+#include "bayes_stereo/lab/cli_args.hpp"
+#include "bayes_stereo/lab/metrics.hpp"
+#include "bayes_stereo/lab/synthetic_generator.hpp"
+#include "bayes_stereo/runtime/checkpoint.hpp"
+#include "bayes_stereo/runtime/error.hpp"
+#include "bayes_stereo/runtime/estimator.hpp"
+#include "bayes_stereo/runtime/stereo_model.hpp"
+#include "bayes_stereo/runtime/uncertainty.hpp"
 
 using namespace bayes_stereo::core;
 

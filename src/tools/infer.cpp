@@ -12,13 +12,14 @@
 #include <opencv2/imgcodecs.hpp>
 #include <thread>
 
-#include "bayes_stereo/core/cli_args.hpp"
-#include "bayes_stereo/core/colormap.hpp"
-#include "bayes_stereo/core/error.hpp"
-#include "bayes_stereo/core/estimator.hpp"
-#include "bayes_stereo/core/memory_budget.hpp"
-#include "bayes_stereo/core/pfm_io.hpp"
-#include "bayes_stereo/core/stereo_model.hpp"
+#include "bayes_stereo/lab/cli_args.hpp"
+#include "bayes_stereo/lab/colormap.hpp"
+#include "bayes_stereo/lab/pfm_io.hpp"
+#include "bayes_stereo/runtime/cpu_runtime.hpp"
+#include "bayes_stereo/runtime/error.hpp"
+#include "bayes_stereo/runtime/estimator.hpp"
+#include "bayes_stereo/runtime/memory_budget.hpp"
+#include "bayes_stereo/runtime/stereo_model.hpp"
 
 using namespace bayes_stereo::core;
 namespace fs = std::filesystem;
@@ -102,6 +103,126 @@ cv::Mat sqrtOf(const cv::Mat& v) {
   cv::sqrt(cv::max(v, 0.0), s);
   return s;
 }
+
+/// Settings of one run, read from the command line.
+struct InferConfig {
+  std::string left_path, right_path, model_spec, out_dir;
+  SamplerOptions so;
+  HintSource hint_source = HintSource::kSgbm;
+  double gt_scale = 1.0;  ///< ground-truth file value per px
+  double budget = 0.0;    ///< memory budget (bytes)
+};
+
+// Every flag but --gt (read with the images), in the order the tool has always read them, so the
+// first bad flag is still the one reported; proves --out writable.
+InferConfig parseConfig(const CliArgs& a) {
+  InferConfig c;
+  c.left_path = a.str("--left");
+  c.right_path = a.str("--right");
+  c.model_spec = a.str("--model");
+  c.out_dir = a.str("--out");
+  const int cores = std::max(1u, std::thread::hardware_concurrency());
+  // Every flag is bounded before any arithmetic on it (--workers 0 once divided by zero).
+  SamplerOptions& so = c.so;
+  so.num_samples = static_cast<int>(a.integer("--samples", 8, 1, kMaxSamples));
+  so.seed =
+      static_cast<std::uint64_t>(a.integer("--seed", 0, 0, std::numeric_limits<long long>::max()));
+  so.num_workers = static_cast<int>(a.integer("--workers", std::min(2, cores), 1, 64));
+  so.threads_per_worker = static_cast<int>(
+      a.integer("--threads-per-worker", std::max(1, cores / so.num_workers), 1, 64));
+  so.input_scale = a.real("--scale", 1.0, kMinScale, 1.0);
+  so.uncertainty_mode = parseUncertaintyMode(a.str("--uncertainty-mode", "mc"));
+  so.validate();
+  c.hint_source = parseHintSource(a.str("--hints", "sgbm"));
+  c.gt_scale = a.real("--gt-scale", 1.0, 1e-6, 1e6);
+  c.budget = a.real("--memory-budget-gb", kDefaultBudgetGb, 0.1, 1e4) * 1e9;
+  ensureWritableDir("--out", c.out_dir);  // before the work, not after it
+  return c;
+}
+
+// The maps: PFM (px, px^2) and colourised PNG of the disparity and the two sigmas `sa`, `se`.
+void writeMaps(const fs::path& d, const StereoEstimate& r, const cv::Mat& sa, const cv::Mat& se) {
+  writePfm((d / "disparity.pfm").string(), r.disparity);
+  writePfm((d / "aleatoric_variance.pfm").string(), r.aleatoric_variance);
+  writePfm((d / "epistemic_variance.pfm").string(), r.epistemic_variance);
+  writePfm((d / "variance.pfm").string(), r.variance);
+  cv::imwrite((d / "disparity.png").string(),
+              colorizeWithBar(r.disparity, 0.0, upperPercentile(r.disparity, 99.5), "px"));
+  cv::imwrite((d / "aleatoric_std.png").string(),
+              colorizeWithBar(sa, 0.0, upperPercentile(sa, 99.0), "px"));
+  cv::imwrite((d / "epistemic_std.png").string(),
+              colorizeWithBar(se, 0.0, std::max(1e-3, upperPercentile(se, 99.0)), "px"));
+}
+
+// summary.json without the ground-truth errors.
+nlohmann::json summaryJson(const InferConfig& c, const StereoModel& model, const StereoEstimate& r,
+                           cv::Size size, const cv::Mat& sa, const cv::Mat& se) {
+  const auto& mo = model.options();
+  const SamplerOptions& so = c.so;
+  nlohmann::json j;
+  j["model"] = c.model_spec;
+  j["model_name"] = model.meta().name;
+  j["random_weights"] = model.meta().random_weights;
+  if (model.meta().random_weights)
+    j["warning"] = "UNTRAINED MODEL: random weights, outputs are not meaningful";
+  j["training"] = model.meta().training;
+  j["training_steps"] = model.meta().steps;
+  j["variant"] = variantName(mo.variant);
+  j["preset"] = mo.preset;
+  j["max_disparity_px"] = mo.max_disparity;
+  j["samples_requested"] = so.num_samples;
+  j["samples_run"] = r.samples;
+  j["uncertainty_mode"] = uncertaintyModeName(so.uncertainty_mode);
+  j["workers"] = so.num_workers;
+  j["threads_per_worker"] = so.threads_per_worker;
+  j["seed"] = so.seed;
+  j["input_scale"] = so.input_scale;
+  j["width"] = size.width;
+  j["height"] = size.height;
+  j["total_ms"] = r.total_ms;
+  j["ms_per_sample"] = r.ms_per_sample;
+  j["mean_disparity_px"] = cv::mean(r.disparity)[0];
+  j["mean_sigma_aleatoric_px"] = cv::mean(sa)[0];
+  j["mean_sigma_epistemic_px"] = cv::mean(se)[0];
+  return j;
+}
+
+// Adds the error of `disparity` against the ground truth `gt` (both px) to summary.json.
+void addGtErrors(nlohmann::json& j, const cv::Mat& gt, const cv::Mat& disparity,
+                 const std::string& gt_path, double gt_scale) {
+  // Error against ground truth (px at the input resolution), over pixels with GT.
+  double abs_sum = 0, n = 0, bad1 = 0, bad3 = 0;
+  for (int y = 0; y < gt.rows; ++y)
+    for (int x = 0; x < gt.cols; ++x) {
+      const float g = gt.at<float>(y, x);
+      if (!(g > 0.0f) || !std::isfinite(g)) continue;
+      const double e = std::abs(disparity.at<float>(y, x) - g);
+      abs_sum += e;
+      bad1 += e > 1.0;
+      bad3 += e > 3.0;
+      ++n;
+    }
+  j["gt"] = gt_path;
+  j["gt_scale"] = gt_scale;
+  j["gt_pixels"] = n;
+  j["mae_px"] = n > 0 ? abs_sum / n : 0.0;
+  j["bad1_percent"] = n > 0 ? 100.0 * bad1 / n : 0.0;
+  j["bad3_percent"] = n > 0 ? 100.0 * bad3 / n : 0.0;
+}
+
+// The one or two summary lines on stdout.
+void printSummary(const nlohmann::json& j, const StereoEstimate& r, cv::Size size,
+                  bool random_weights, const std::string& out_dir) {
+  std::cout << "infer: " << size.width << "x" << size.height << ", T=" << r.samples << ", "
+            << r.total_ms << " ms (" << r.ms_per_sample << " ms/sample), mean sigma_ale "
+            << j["mean_sigma_aleatoric_px"].get<double>() << " px, sigma_epi "
+            << j["mean_sigma_epistemic_px"].get<double>() << " px"
+            << (random_weights ? "  [UNTRAINED random weights]" : "") << " -> " << out_dir << "\n";
+  if (j.contains("mae_px"))
+    std::cout << "infer: vs ground truth (" << j["gt_pixels"].get<double>() << " px): MAE "
+              << j["mae_px"].get<double>() << " px, >1 px " << j["bad1_percent"].get<double>()
+              << "%, >3 px " << j["bad3_percent"].get<double>() << "%\n";
+}
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -115,112 +236,32 @@ int main(int argc, char** argv) {
                "--threads-per-worker", "--scale", "--out", "--gt", "--gt-scale",
                "--memory-budget-gb", "--hints", "--uncertainty-mode"},
               {});
-    const std::string left_path = a.str("--left"), right_path = a.str("--right");
-    const std::string model_spec = a.str("--model"), out_dir = a.str("--out");
-    const int cores = std::max(1u, std::thread::hardware_concurrency());
-    // Every flag is bounded before any arithmetic on it (--workers 0 once divided by zero).
-    SamplerOptions so;
-    so.num_samples = static_cast<int>(a.integer("--samples", 8, 1, kMaxSamples));
-    so.seed = static_cast<std::uint64_t>(
-        a.integer("--seed", 0, 0, std::numeric_limits<long long>::max()));
-    so.num_workers = static_cast<int>(a.integer("--workers", std::min(2, cores), 1, 64));
-    so.threads_per_worker = static_cast<int>(
-        a.integer("--threads-per-worker", std::max(1, cores / so.num_workers), 1, 64));
-    so.input_scale = a.real("--scale", 1.0, kMinScale, 1.0);
-    so.uncertainty_mode = parseUncertaintyMode(a.str("--uncertainty-mode", "mc"));
-    so.validate();
-    const HintSource hint_source = parseHintSource(a.str("--hints", "sgbm"));
-    const double gt_scale = a.real("--gt-scale", 1.0, 1e-6, 1e6);
-    const double budget = a.real("--memory-budget-gb", kDefaultBudgetGb, 0.1, 1e4) * 1e9;
-    ensureWritableDir("--out", out_dir);  // before the work, not after it
-    const cv::Mat left = readImage(left_path, "left"), right = readImage(right_path, "right");
+    const InferConfig c = parseConfig(a);
+    const cv::Mat left = readImage(c.left_path, "left"), right = readImage(c.right_path, "right");
     if (left.size() != right.size())
-      throw InputError("left image '" + left_path + "' is " + std::to_string(left.cols) + "x" +
-                       std::to_string(left.rows) + " but right image '" + right_path + "' is " +
+      throw InputError("left image '" + c.left_path + "' is " + std::to_string(left.cols) + "x" +
+                       std::to_string(left.rows) + " but right image '" + c.right_path + "' is " +
                        std::to_string(right.cols) + "x" + std::to_string(right.rows));
     cv::Mat gt;
     std::string gt_path;
-    if (a.has("--gt")) gt = readGt(a.str("--gt"), left.size(), gt_scale, gt_path);
+    if (a.has("--gt")) gt = readGt(a.str("--gt"), left.size(), c.gt_scale, gt_path);
 
     configureCpuRuntime();
-    auto model = StereoModel::load(model_spec);
-    model->setHintSource(hint_source);
-    checkInputSize(model->options(), left.size(), so.input_scale, so.num_workers, budget,
-                   "left image '" + left_path + "'");
-    StereoEstimator est(model, so);
+    auto model = StereoModel::load(c.model_spec);
+    model->setHintSource(c.hint_source);
+    checkInputSize(model->options(), left.size(), c.so.input_scale, c.so.num_workers, c.budget,
+                   "left image '" + c.left_path + "'");
+    StereoEstimator est(model, c.so);
     const StereoEstimate r = est.estimate(left, right);
 
-    fs::create_directories(out_dir);
-    const fs::path d(out_dir);
-    writePfm((d / "disparity.pfm").string(), r.disparity);
-    writePfm((d / "aleatoric_variance.pfm").string(), r.aleatoric_variance);
-    writePfm((d / "epistemic_variance.pfm").string(), r.epistemic_variance);
-    writePfm((d / "variance.pfm").string(), r.variance);
+    fs::create_directories(c.out_dir);
+    const fs::path d(c.out_dir);
     const cv::Mat sa = sqrtOf(r.aleatoric_variance), se = sqrtOf(r.epistemic_variance);
-    const auto& mo = model->options();
-    cv::imwrite((d / "disparity.png").string(),
-                colorizeWithBar(r.disparity, 0.0, upperPercentile(r.disparity, 99.5), "px"));
-    cv::imwrite((d / "aleatoric_std.png").string(),
-                colorizeWithBar(sa, 0.0, upperPercentile(sa, 99.0), "px"));
-    cv::imwrite((d / "epistemic_std.png").string(),
-                colorizeWithBar(se, 0.0, std::max(1e-3, upperPercentile(se, 99.0)), "px"));
-
-    nlohmann::json j;
-    j["model"] = model_spec;
-    j["model_name"] = model->meta().name;
-    j["random_weights"] = model->meta().random_weights;
-    if (model->meta().random_weights)
-      j["warning"] = "UNTRAINED MODEL: random weights, outputs are not meaningful";
-    j["training"] = model->meta().training;
-    j["training_steps"] = model->meta().steps;
-    j["variant"] = variantName(mo.variant);
-    j["preset"] = mo.preset;
-    j["max_disparity_px"] = mo.max_disparity;
-    j["samples_requested"] = so.num_samples;
-    j["samples_run"] = r.samples;
-    j["uncertainty_mode"] = uncertaintyModeName(so.uncertainty_mode);
-    j["workers"] = so.num_workers;
-    j["threads_per_worker"] = so.threads_per_worker;
-    j["seed"] = so.seed;
-    j["input_scale"] = so.input_scale;
-    j["width"] = left.cols;
-    j["height"] = left.rows;
-    j["total_ms"] = r.total_ms;
-    j["ms_per_sample"] = r.ms_per_sample;
-    j["mean_disparity_px"] = cv::mean(r.disparity)[0];
-    j["mean_sigma_aleatoric_px"] = cv::mean(sa)[0];
-    j["mean_sigma_epistemic_px"] = cv::mean(se)[0];
-    if (!gt.empty()) {
-      // Error against ground truth (px at the input resolution), over pixels with GT.
-      double abs_sum = 0, n = 0, bad1 = 0, bad3 = 0;
-      for (int y = 0; y < gt.rows; ++y)
-        for (int x = 0; x < gt.cols; ++x) {
-          const float g = gt.at<float>(y, x);
-          if (!(g > 0.0f) || !std::isfinite(g)) continue;
-          const double e = std::abs(r.disparity.at<float>(y, x) - g);
-          abs_sum += e;
-          bad1 += e > 1.0;
-          bad3 += e > 3.0;
-          ++n;
-        }
-      j["gt"] = gt_path;
-      j["gt_scale"] = gt_scale;
-      j["gt_pixels"] = n;
-      j["mae_px"] = n > 0 ? abs_sum / n : 0.0;
-      j["bad1_percent"] = n > 0 ? 100.0 * bad1 / n : 0.0;
-      j["bad3_percent"] = n > 0 ? 100.0 * bad3 / n : 0.0;
-    }
+    writeMaps(d, r, sa, se);
+    nlohmann::json j = summaryJson(c, *model, r, left.size(), sa, se);
+    if (!gt.empty()) addGtErrors(j, gt, r.disparity, gt_path, c.gt_scale);
     std::ofstream((d / "summary.json").string()) << j.dump(2) << "\n";
-    std::cout << "infer: " << left.cols << "x" << left.rows << ", T=" << r.samples << ", "
-              << r.total_ms << " ms (" << r.ms_per_sample << " ms/sample), mean sigma_ale "
-              << j["mean_sigma_aleatoric_px"].get<double>() << " px, sigma_epi "
-              << j["mean_sigma_epistemic_px"].get<double>() << " px"
-              << (model->meta().random_weights ? "  [UNTRAINED random weights]" : "") << " -> "
-              << out_dir << "\n";
-    if (j.contains("mae_px"))
-      std::cout << "infer: vs ground truth (" << j["gt_pixels"].get<double>() << " px): MAE "
-                << j["mae_px"].get<double>() << " px, >1 px " << j["bad1_percent"].get<double>()
-                << "%, >3 px " << j["bad3_percent"].get<double>() << "%\n";
+    printSummary(j, r, left.size(), model->meta().random_weights, c.out_dir);
     return 0;
   } catch (const Error& e) {  // ConfigError, InputError, ModelLoadError, ModelError
     std::cerr << "infer: " << firstLine(e.what()) << "\n";

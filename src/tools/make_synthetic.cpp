@@ -6,12 +6,12 @@
 #include <cstdio>
 #include <cstdlib>
 #include <iostream>
-#include <iterator>
 #include <string>
 
-#include "bayes_stereo/core/dataset.hpp"
-#include "bayes_stereo/core/error.hpp"
-#include "bayes_stereo/core/synthetic_generator.hpp"
+#include "bayes_stereo/lab/cli_args.hpp"
+#include "bayes_stereo/lab/dataset.hpp"
+#include "bayes_stereo/lab/synthetic_generator.hpp"
+#include "bayes_stereo/runtime/error.hpp"
 
 namespace core = bayes_stereo::core;
 
@@ -25,98 +25,46 @@ constexpr const char* kUsage =
     "occlusion.png} (NNNNNN = sample index; seed = splitSeed(split, index)).\n"
     "--benchmark generates without writing and prints the time per sample.\n";
 
-struct UsageError {
-  std::string message;
-};
-
-long long parseInt(const std::string& flag, const std::string& value, long long lo, long long hi) {
-  size_t used = 0;
-  long long v = 0;
-  try {
-    v = std::stoll(value, &used);
-  } catch (const std::exception&) {
-    used = 0;
-  }
-  if (used != value.size() || value.empty() || v < lo || v > hi)
-    throw UsageError{flag + " expects an integer in [" + std::to_string(lo) + ", " +
-                     std::to_string(hi) + "], got '" + value + "'"};
-  return v;
-}
-
-float parseFloat(const std::string& flag, const std::string& value) {
-  size_t used = 0;
-  float v = 0.0f;
-  try {
-    v = std::stof(value, &used);
-  } catch (const std::exception&) {
-    used = 0;
-  }
-  if (used != value.size() || value.empty())
-    throw UsageError{flag + " expects a number, got '" + value + "'"};
-  return v;
-}
-
 }  // namespace
 
 int main(int argc, char** argv) {
+  if (core::CliArgs::wantsHelp(argc, argv) ||
+      std::find(argv + 1, argv + argc, std::string("-h")) != argv + argc) {
+    std::cout << kUsage;
+    return 0;
+  }
   core::SyntheticOptions options;
   std::string out;
-  long long count = -1, first = 0;
+  long long count = 0, first = 0;
   core::Split split = core::Split::kTrain;
   bool benchmark = false;
   try {
-    for (int i = 1; i < argc; ++i) {
-      const std::string flag = argv[i];
-      if (flag == "--help" || flag == "-h") {
-        std::cout << kUsage;
-        return 0;
-      }
-      if (flag == "--no-augmentation") {
-        options.photometric_augmentation = false;
-        continue;
-      }
-      if (flag == "--no-natural-textures") {
-        options.natural_textures = false;
-        continue;
-      }
-      if (flag == "--benchmark") {
-        benchmark = true;
-        continue;
-      }
-      static const char* const kValued[] = {"--out",   "--count",  "--first",        "--split",
-                                            "--width", "--height", "--max-disparity"};
-      if (std::find(std::begin(kValued), std::end(kValued), flag) == std::end(kValued))
-        throw UsageError{(flag.rfind("--", 0) == 0 ? "unknown flag '" : "unexpected argument '") +
-                         flag + "'"};
-      if (i + 1 >= argc) throw UsageError{flag + " needs a value"};
-      const std::string value = argv[++i];
-      if (flag == "--out") {
-        out = value;
-      } else if (flag == "--count") {
-        count = parseInt(flag, value, 1, 100'000'000);
-      } else if (flag == "--first") {
-        first = parseInt(flag, value, 0, static_cast<long long>(core::kSplitSeedRange) - 1);
-      } else if (flag == "--split") {
-        split = core::parseSplit(value);
-      } else if (flag == "--width") {
-        options.width = static_cast<int>(parseInt(flag, value, 1, 1 << 20));
-      } else if (flag == "--height") {
-        options.height = static_cast<int>(parseInt(flag, value, 1, 1 << 20));
-      } else {
-        options.max_disparity = parseFloat(flag, value);  // --max-disparity
-      }
-    }
-    if (out.empty() && !benchmark) throw UsageError{"--out DIR is required"};
-    if (count < 0) throw UsageError{"--count N is required"};
+    const core::CliArgs a(
+        argc, argv,
+        {"--out", "--count", "--first", "--split", "--width", "--height", "--max-disparity"},
+        {"--no-augmentation", "--no-natural-textures", "--benchmark"});
+    benchmark = a.has("--benchmark");
+    options.photometric_augmentation = !a.has("--no-augmentation");
+    options.natural_textures = !a.has("--no-natural-textures");
+    if (!benchmark) out = a.str("--out");
+    if (!a.has("--count")) throw core::ConfigError("missing required flag --count");
+    count = a.integer("--count", 0, 1, 100'000'000);
+    first = a.integer("--first", 0, 0, static_cast<long long>(core::kSplitSeedRange) - 1);
+    split = core::parseSplit(a.str("--split", "train"));
+    // The generator's own ranges are checked by options.validate(), which names the option.
+    options.width = static_cast<int>(a.integer("--width", options.width, 1, 1 << 20));
+    options.height = static_cast<int>(a.integer("--height", options.height, 1, 1 << 20));
+    // Clamped into float's range (NaN stays NaN); validate() then rejects a bad value by name.
+    options.max_disparity = static_cast<float>(
+        std::clamp(a.real("--max-disparity", options.max_disparity), -1e30, 1e30));
     if (first + count > static_cast<long long>(core::kSplitSeedRange))
-      throw UsageError{"--first + --count must not exceed " +
-                       std::to_string(core::kSplitSeedRange)};
+      throw core::ConfigError("--first + --count must not exceed " +
+                              std::to_string(core::kSplitSeedRange));
     options.validate();
-  } catch (const UsageError& e) {
-    std::cerr << "make_synthetic: " << e.message << " (see --help)\n";
-    return 2;
-  } catch (const core::ConfigError& e) {
-    std::cerr << "make_synthetic: " << e.what() << "\n";
+    // An unwritable --out is found before the work, not after it.
+    if (!benchmark) core::ensureWritableDir("--out", out);
+  } catch (const core::Error& e) {  // ConfigError, InputError
+    std::cerr << "make_synthetic: " << core::firstLine(e.what()) << "\n";
     return 2;
   }
 

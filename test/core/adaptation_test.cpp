@@ -1,5 +1,5 @@
 // Self-supervised adaptation (issue 8): warping, photometric loss, EuRoC rectification, a run.
-#include "bayes_stereo/core/adaptation.hpp"
+#include "bayes_stereo/lab/adaptation.hpp"
 
 #include <gtest/gtest.h>
 
@@ -10,9 +10,9 @@
 #include <string>
 #include <vector>
 
-#include "bayes_stereo/core/checkpoint.hpp"
-#include "bayes_stereo/core/error.hpp"
-#include "bayes_stereo/core/training_session.hpp"
+#include "bayes_stereo/lab/training_session.hpp"
+#include "bayes_stereo/runtime/checkpoint.hpp"
+#include "bayes_stereo/runtime/error.hpp"
 
 namespace bayes_stereo::core {
 namespace {

@@ -1,4 +1,4 @@
-#include "bayes_stereo/core/bayes_conv.hpp"
+#include "bayes_stereo/runtime/bayes_conv.hpp"
 
 #include <gtest/gtest.h>
 

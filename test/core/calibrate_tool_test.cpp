@@ -10,9 +10,9 @@
 #include <nlohmann/json.hpp>
 #include <sstream>
 
-#include "bayes_stereo/core/checkpoint.hpp"
-#include "bayes_stereo/core/dataset.hpp"
-#include "bayes_stereo/core/synthetic_generator.hpp"
+#include "bayes_stereo/lab/dataset.hpp"
+#include "bayes_stereo/lab/synthetic_generator.hpp"
+#include "bayes_stereo/runtime/checkpoint.hpp"
 
 namespace bayes_stereo::core {
 namespace {

@@ -1,11 +1,11 @@
-#include "bayes_stereo/core/checkpoint.hpp"
+#include "bayes_stereo/runtime/checkpoint.hpp"
 
 #include <gtest/gtest.h>
 
 #include <filesystem>
 #include <fstream>
 
-#include "bayes_stereo/core/error.hpp"
+#include "bayes_stereo/runtime/error.hpp"
 
 namespace bayes_stereo::core {
 namespace {

@@ -1,4 +1,6 @@
 // The CPU speed-ups are built in, not left to the user's environment.
+#include "bayes_stereo/runtime/cpu_runtime.hpp"
+
 #include <dlfcn.h>
 #include <gtest/gtest.h>
 #include <malloc.h>
@@ -6,7 +8,7 @@
 
 #include <thread>
 
-#include "bayes_stereo/core/stereo_model.hpp"
+#include "bayes_stereo/runtime/stereo_model.hpp"
 
 namespace bayes_stereo::core {
 namespace {

@@ -1,4 +1,4 @@
-#include "bayes_stereo/core/dataset.hpp"
+#include "bayes_stereo/lab/dataset.hpp"
 
 #include <gtest/gtest.h>
 #include <unistd.h>
@@ -11,8 +11,8 @@
 #include <map>
 #include <opencv2/imgcodecs.hpp>
 
-#include "bayes_stereo/core/error.hpp"
-#include "bayes_stereo/core/pfm_io.hpp"
+#include "bayes_stereo/lab/pfm_io.hpp"
+#include "bayes_stereo/runtime/error.hpp"
 #include "test_support.hpp"
 
 namespace bayes_stereo::core {

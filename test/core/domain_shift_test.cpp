@@ -1,12 +1,12 @@
 // Issue 9: the controlled domain shifts keep the ground truth; the flipped pair is a valid pair.
-#include "bayes_stereo/core/domain_shift.hpp"
+#include "bayes_stereo/lab/domain_shift.hpp"
 
 #include <gtest/gtest.h>
 
 #include <opencv2/imgproc.hpp>
 
-#include "bayes_stereo/core/error.hpp"
-#include "bayes_stereo/core/synthetic_generator.hpp"
+#include "bayes_stereo/lab/synthetic_generator.hpp"
+#include "bayes_stereo/runtime/error.hpp"
 
 namespace bayes_stereo::core {
 namespace {

@@ -1,11 +1,11 @@
-#include "bayes_stereo/core/estimator.hpp"
+#include "bayes_stereo/runtime/estimator.hpp"
 
 #include <gtest/gtest.h>
 
 #include <atomic>
 
-#include "bayes_stereo/core/error.hpp"
-#include "bayes_stereo/core/stereo_model.hpp"
+#include "bayes_stereo/runtime/error.hpp"
+#include "bayes_stereo/runtime/stereo_model.hpp"
 
 namespace bayes_stereo::core {
 namespace {

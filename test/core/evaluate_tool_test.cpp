@@ -9,8 +9,8 @@
 #include <opencv2/imgcodecs.hpp>
 #include <sstream>
 
-#include "bayes_stereo/core/dataset.hpp"
-#include "bayes_stereo/core/synthetic_generator.hpp"
+#include "bayes_stereo/lab/dataset.hpp"
+#include "bayes_stereo/lab/synthetic_generator.hpp"
 
 namespace bayes_stereo::core {
 namespace {

@@ -1,4 +1,4 @@
-#include "bayes_stereo/core/fast_ops.hpp"
+#include "bayes_stereo/runtime/fast_ops.hpp"
 
 #include <gtest/gtest.h>
 

@@ -1,8 +1,8 @@
-#include "bayes_stereo/core/gcnet.hpp"
+#include "bayes_stereo/runtime/gcnet.hpp"
 
 #include <gtest/gtest.h>
 
-#include "bayes_stereo/core/error.hpp"
+#include "bayes_stereo/runtime/error.hpp"
 
 namespace bayes_stereo::core {
 namespace {

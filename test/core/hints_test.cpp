@@ -1,14 +1,14 @@
 // Guided matching (issue 8): SGBM hints, the hint volume and warm starts into a hinted network.
-#include "bayes_stereo/core/hints.hpp"
+#include "bayes_stereo/runtime/hints.hpp"
 
 #include <gtest/gtest.h>
 
 #include <opencv2/imgproc.hpp>
 
-#include "bayes_stereo/core/checkpoint.hpp"
-#include "bayes_stereo/core/error.hpp"
-#include "bayes_stereo/core/gcnet.hpp"
-#include "bayes_stereo/core/synthetic_generator.hpp"
+#include "bayes_stereo/lab/synthetic_generator.hpp"
+#include "bayes_stereo/runtime/checkpoint.hpp"
+#include "bayes_stereo/runtime/error.hpp"
+#include "bayes_stereo/runtime/gcnet.hpp"
 
 namespace bayes_stereo::core {
 namespace {

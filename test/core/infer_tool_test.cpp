@@ -7,7 +7,7 @@
 #include <nlohmann/json.hpp>
 #include <opencv2/imgcodecs.hpp>
 
-#include "bayes_stereo/core/pfm_io.hpp"
+#include "bayes_stereo/lab/pfm_io.hpp"
 
 namespace bayes_stereo::core {
 namespace {

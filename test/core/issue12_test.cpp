@@ -11,13 +11,13 @@
 #include <nlohmann/json.hpp>
 #include <thread>
 
-#include "bayes_stereo/core/checkpoint.hpp"
-#include "bayes_stereo/core/cli_args.hpp"
-#include "bayes_stereo/core/error.hpp"
-#include "bayes_stereo/core/estimator.hpp"
-#include "bayes_stereo/core/memory_budget.hpp"
-#include "bayes_stereo/core/pfm_io.hpp"
-#include "bayes_stereo/core/stereo_model.hpp"
+#include "bayes_stereo/lab/cli_args.hpp"
+#include "bayes_stereo/lab/pfm_io.hpp"
+#include "bayes_stereo/runtime/checkpoint.hpp"
+#include "bayes_stereo/runtime/error.hpp"
+#include "bayes_stereo/runtime/estimator.hpp"
+#include "bayes_stereo/runtime/memory_budget.hpp"
+#include "bayes_stereo/runtime/stereo_model.hpp"
 
 namespace bayes_stereo::core {
 namespace {

@@ -17,7 +17,7 @@
 #include <opencv2/imgcodecs.hpp>
 #include <sstream>
 
-#include "bayes_stereo/core/pfm_io.hpp"
+#include "bayes_stereo/lab/pfm_io.hpp"
 
 namespace bayes_stereo::core {
 namespace {

@@ -1,12 +1,12 @@
 // Evaluation metrics: error table, sparsification, SGBM baseline helpers (issue 3).
-#include "bayes_stereo/core/metrics.hpp"
+#include "bayes_stereo/lab/metrics.hpp"
 
 #include <gtest/gtest.h>
 
 #include <cmath>
 #include <random>
 
-#include "bayes_stereo/core/error.hpp"
+#include "bayes_stereo/runtime/error.hpp"
 
 namespace bayes_stereo::core {
 namespace {

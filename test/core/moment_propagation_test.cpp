@@ -1,4 +1,4 @@
-#include "bayes_stereo/core/moment_propagation.hpp"
+#include "bayes_stereo/runtime/moment_propagation.hpp"
 
 #include <gtest/gtest.h>
 
@@ -7,10 +7,10 @@
 #include <utility>
 #include <vector>
 
-#include "bayes_stereo/core/error.hpp"
-#include "bayes_stereo/core/estimator.hpp"
-#include "bayes_stereo/core/fast_ops.hpp"
-#include "bayes_stereo/core/stereo_model.hpp"
+#include "bayes_stereo/runtime/error.hpp"
+#include "bayes_stereo/runtime/estimator.hpp"
+#include "bayes_stereo/runtime/fast_ops.hpp"
+#include "bayes_stereo/runtime/stereo_model.hpp"
 
 namespace bayes_stereo::core {
 namespace {

@@ -1,4 +1,4 @@
-#include "bayes_stereo/core/pfm_io.hpp"
+#include "bayes_stereo/lab/pfm_io.hpp"
 
 #include <gtest/gtest.h>
 #include <unistd.h>
@@ -10,7 +10,7 @@
 #include <fstream>
 #include <limits>
 
-#include "bayes_stereo/core/error.hpp"
+#include "bayes_stereo/runtime/error.hpp"
 #include "test_support.hpp"
 
 namespace bayes_stereo::core {

@@ -1,12 +1,12 @@
 // Plots of the evaluation (issue 3): size, non-trivial content, argument checks.
-#include "bayes_stereo/core/plots.hpp"
+#include "bayes_stereo/lab/plots.hpp"
 
 #include <gtest/gtest.h>
 
 #include <opencv2/imgproc.hpp>
 #include <random>
 
-#include "bayes_stereo/core/error.hpp"
+#include "bayes_stereo/runtime/error.hpp"
 
 namespace bayes_stereo::core {
 namespace {

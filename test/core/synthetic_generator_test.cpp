@@ -1,4 +1,4 @@
-#include "bayes_stereo/core/synthetic_generator.hpp"
+#include "bayes_stereo/lab/synthetic_generator.hpp"
 
 #include <gtest/gtest.h>
 #include <sys/wait.h>
@@ -11,8 +11,8 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
-#include "bayes_stereo/core/dataset.hpp"
-#include "bayes_stereo/core/error.hpp"
+#include "bayes_stereo/lab/dataset.hpp"
+#include "bayes_stereo/runtime/error.hpp"
 
 namespace bayes_stereo::core {
 namespace {

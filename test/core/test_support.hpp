@@ -5,7 +5,7 @@
 
 #include <string>
 
-#include "bayes_stereo/core/error.hpp"
+#include "bayes_stereo/runtime/error.hpp"
 
 namespace bayes_stereo::core::test {
 

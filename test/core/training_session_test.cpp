@@ -1,12 +1,13 @@
-#include "bayes_stereo/core/training_session.hpp"
+#include "bayes_stereo/lab/training_session.hpp"
 
 #include <gtest/gtest.h>
 
 #include <filesystem>
 #include <fstream>
 
-#include "bayes_stereo/core/checkpoint.hpp"
-#include "bayes_stereo/core/error.hpp"
+#include "bayes_stereo/runtime/checkpoint.hpp"
+#include "bayes_stereo/runtime/error.hpp"
+#include "bayes_stereo/runtime/image_tensor.hpp"
 
 namespace bayes_stereo::core {
 namespace {

@@ -1,6 +1,6 @@
 // Issue 9: the units of every variance, Eq. 2 by Monte Carlo, calibration metrics, the post-hoc
 // sigma scale and the depth sigma.
-#include "bayes_stereo/core/uncertainty.hpp"
+#include "bayes_stereo/runtime/uncertainty.hpp"
 
 #include <gtest/gtest.h>
 
@@ -9,11 +9,12 @@
 #include <nlohmann/json.hpp>
 #include <random>
 
-#include "bayes_stereo/core/checkpoint.hpp"
-#include "bayes_stereo/core/error.hpp"
-#include "bayes_stereo/core/estimator.hpp"
-#include "bayes_stereo/core/metrics.hpp"
-#include "bayes_stereo/core/stereo_model.hpp"
+#include "bayes_stereo/lab/metrics.hpp"
+#include "bayes_stereo/runtime/checkpoint.hpp"
+#include "bayes_stereo/runtime/error.hpp"
+#include "bayes_stereo/runtime/estimator.hpp"
+#include "bayes_stereo/runtime/image_tensor.hpp"
+#include "bayes_stereo/runtime/stereo_model.hpp"
 
 namespace bayes_stereo::core {
 namespace {

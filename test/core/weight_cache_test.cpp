@@ -2,8 +2,8 @@
 
 #include <cstring>
 
-#include "bayes_stereo/core/bayes_conv.hpp"
-#include "bayes_stereo/core/stereo_model.hpp"
+#include "bayes_stereo/runtime/bayes_conv.hpp"
+#include "bayes_stereo/runtime/stereo_model.hpp"
 
 namespace bayes_stereo::core {
 namespace {

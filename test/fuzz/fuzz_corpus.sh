@@ -173,6 +173,8 @@ case_ bench_repeats_0 2 "--repeats 0" "$B" "${BQ[@]}" --sizes 128x64 --repeats 0
 case_ bench_sizes_empty 2 "--sizes" "$B" "${BQ[@]}" --sizes ""
 case_ bench_rss_probe_sizes_empty 2 "--sizes" "$B" --rss-probe --sizes ""
 case_ bench_sizes_10x10 2 "--sizes" "$B" "${BQ[@]}" --sizes 10x10
+case_ bench_sizes_narrower_than_sgbm_range 2 "for the SGBM anchor" "$B" "${BQ[@]}" --sizes 64x48
+case_ bench_sizes_sgbm_range_edge 2 "for the SGBM anchor" "$B" "${BQ[@]}" --sizes 96x64
 case_ bench_sizes_huge 2 "--sizes" "$B" "${BQ[@]}" --sizes 100000x100000
 case_ bench_sizes_garbage 2 "--sizes" "$B" "${BQ[@]}" --sizes 128x64x
 case_ bench_sizes_over_budget 2 "fits" "$B" "${BQ[@]}" --sizes 4096x4096 --memory-budget-gb 1

@@ -2,7 +2,7 @@
 // 64x32 synthetic pairs with tiny random networks:
 //   /stereo  bayes_stereo_node, random:probabilistic:tiny, exact sync
 //   /det     the nodelet in a manager, random:gcnet:tiny (deterministic)
-//   /approx  bayes_stereo_node, approximate_sync, right stamps 2 ms late
+//   /approx  bayes_stereo_node, approximate_sync, max_stamp_skew 5 ms, right stamps 2 ms late
 #include <bayes_stereo/DisparityUncertainty.h>
 #include <dynamic_reconfigure/Reconfigure.h>
 #include <gtest/gtest.h>
@@ -258,6 +258,37 @@ TEST(EndToEnd, ApproximateSync) {
   auto b = waitFresh<DisparityUncertainty>("approx/disparity_uncertainty", since);
   ASSERT_TRUE(b) << "approximate sync produced nothing from 2 ms apart stamps";
   EXPECT_TRUE(approx.published(b->header.stamp)) << "output stamp must be the left image's";
+
+  // Issue 12: a set further apart than max_stamp_skew is logged and counted, not processed.
+  Collector<DisparityUncertainty> keep(*nh, "approx/disparity_uncertainty");  // lazy node: listen
+  ASSERT_TRUE(approx.waitForSubscribers(true, kTimeout));
+  const char* node = "approx/bayes_stereo: disparity";
+  const std::string key = "dropped: unsynchronised";
+  // Each node publishes its own DiagnosticArray: wait on /approx's directly (not waitDiag).
+  auto approxDiag = [&](const std::function<bool(long long)>& pred) {
+    return diagnostics->waitFor(
+        [&](const diagnostic_msgs::DiagnosticArray& a) {
+          const long long n = diagInt(a, node, key);
+          return n >= 0 && pred(n);
+        },
+        kTimeout);
+  };
+  auto before = approxDiag([](long long) { return true; });
+  ASSERT_TRUE(before);
+  const long long n0 = diagInt(*before, node, key);
+  rosout->clear();
+  s.right_stamp_offset = 0.012;
+  approx.set(s);
+  EXPECT_TRUE(rosout->waitFor(
+      [](const rosgraph_msgs::Log& l) {
+        return l.level >= rosgraph_msgs::Log::ERROR &&
+               l.msg.find("s apart (max_stamp_skew 0.005 s)") != std::string::npos;
+      },
+      kTimeout))
+      << "no error naming the stamp skew was logged";
+  diagnostics->clear();
+  EXPECT_TRUE(approxDiag([&](long long n) { return n > n0; }))
+      << "counter '" << key << "' did not increase";
 }
 
 TEST(EndToEnd, EverySupportedEncodingIsProcessed) {
@@ -303,6 +334,9 @@ TEST(EndToEnd, BadInputIsDroppedLoggedAndCounted) {
   add("not rectified", "bad_camera_info", "not rectified", [](Scenario& s) { s.zero_p = true; });
   add("NaN", "bad_camera_info", "NaN", [](Scenario& s) { s.nan_k = true; });
   add("empty", "empty_image", "left image is empty", [](Scenario& s) { s.empty = true; });
+  // Issue 12: exact sync never pairs them; the drop says how far apart the streams are.
+  add("stamps 1 s apart", "unsynchronised", "the newest right/image_rect is +1.",
+      [](Scenario& s) { s.right_stamp_offset = 1.0; });
 
   for (const BadCase& c : cases) {
     SCOPED_TRACE(c.name);

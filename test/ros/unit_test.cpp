@@ -113,7 +113,8 @@ TEST(NodeOptions, DefaultsEqualConfigDefaultYaml) {
   EXPECT_EQ(num("viz_epistemic_std_max"), o.runtime.viz_epistemic_std_max);
   EXPECT_EQ(num("diagnostic_period"), o.diagnostic_period);
   EXPECT_EQ(num("error_throttle"), o.error_throttle);
-  EXPECT_EQ(yaml.size(), 20u) << "a key of default.yaml is not checked here";
+  EXPECT_EQ(num("max_stamp_skew"), o.max_stamp_skew);
+  EXPECT_EQ(yaml.size(), 21u) << "a key of default.yaml is not checked here";
 }
 
 TEST(NodeOptions, EveryBadValueNamesTheParameter) {

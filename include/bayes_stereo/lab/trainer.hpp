@@ -1,0 +1,105 @@
+#pragma once
+
+#include <torch/torch.h>
+
+#include <functional>
+#include <string>
+
+#include "bayes_stereo/runtime/gcnet.hpp"
+
+namespace bayes_stereo::core {
+
+/// \brief The paper's training recipe. Plain data; validate() before use.
+struct TrainOptions {
+  double learning_rate = 1e-3;  ///< RMSProp (paper: 1e-3)
+  int crop_width = 256;         ///< px (paper: 256x128 random crops, batch 1)
+  int crop_height = 128;
+  /// KL of the Bayesian layers is divided by this in the loss: the number of training pixels the
+  /// ELBO sums over (examples x pixels per crop), because the data term is a per-pixel mean.
+  /// <= 0: planned_examples * crop_width * crop_height.
+  double kl_denominator = 0.0;
+  long long planned_examples = 20000;  ///< distinct training examples of the schedule
+  /// How the KL is shared out (ignored when kl_denominator > 0): kPixel divides it by every
+  /// training pixel (planned_examples x crop pixels: the ELBO of a per-pixel likelihood), kImage by
+  /// the training images only (planned_examples, as TensorFlow Probability's Flipout layers do
+  /// with a per-image mean loss): 32768x the weight at 256x128.
+  enum class KlScale { kPixel, kImage } kl_scale = KlScale::kPixel;
+  /// Extra factor on the KL term (1 = the ELBO of the chosen scaling); for the ablation.
+  double kl_weight = 1.0;
+  std::uint64_t seed = 0;  ///< Flipout signs/noise of step k come from (seed, k)
+
+  // Schedule (all in absolute steps, so --resume gives the same rates).
+  /// > 0: cosine decay of the learning rate from learning_rate at decay_start to lr_final at the
+  /// run's last step. <= 0: constant.
+  double lr_final = 0.0;
+  long long decay_start = 0;
+  /// Linear warm-up over this many steps after warmup_from (a fresh optimiser on warm weights:
+  /// RMSProp's first steps are ~10x lr otherwise).
+  long long warmup_steps = 0;
+  long long warmup_from = 0;
+
+  // Augmentation of the synthetic pairs (on top of the generator's own photometric jitter).
+  double asymmetric_jitter = 0.0;  ///< chance that the right view gets its own colour jitter
+  double eraser = 0.0;             ///< chance of 1-2 right-view rectangles filled with its mean
+  double hint_dropout = 0.2;       ///< hinted models: chance that a step sees no hints at all
+
+  void validate() const;
+  double klDenominator() const;
+  /// Learning rate of step `step` (0-based) of a run that ends at `last_step`.
+  double learningRateAt(long long step, long long last_step) const;
+};
+
+/// \brief "pixel" or "image" to TrainOptions::KlScale; throws ConfigError otherwise.
+TrainOptions::KlScale parseKlScale(const std::string& name);
+
+/// \brief Scalars of one optimiser step.
+struct TrainStepStats {
+  double loss = 0.0;       ///< total (negative ELBO per pixel for probabilistic)
+  double data_loss = 0.0;  ///< L1 (gcnet) or Kendall's Laplace NLL (aleatoric variants)
+  double kl = 0.0;         ///< KL term after division (0 for deterministic variants)
+  double epe = 0.0;        ///< mean |d - d_gt| over valid pixels, px
+};
+
+/// \brief L1 over mask: mean |d - gt|. d, gt, mask [B,H,W]; mask 1 = use.
+torch::Tensor maskedL1(const torch::Tensor& d, const torch::Tensor& gt, const torch::Tensor& mask);
+/// \brief Kendall & Gal: mean over mask of 1/2 exp(-s) |d - gt| + 1/2 s, s = log sigma^2.
+torch::Tensor kendallLoss(const torch::Tensor& d, const torch::Tensor& s, const torch::Tensor& gt,
+                          const torch::Tensor& mask);
+
+/// \brief One network, its RMSProp optimiser and the step counter. Not thread-safe.
+class Trainer {
+ public:
+  Trainer(GcNet net, const TrainOptions& options);
+  /// One step on a pair: left/right [1,3,H,W] normalised, gt [1,H,W] px, mask [1,H,W] {0,1}.
+  /// hints [1,1,H,W] px (0 = none) or undefined; read by hinted models only.
+  TrainStepStats step(const torch::Tensor& left, const torch::Tensor& right,
+                      const torch::Tensor& gt, const torch::Tensor& mask,
+                      const torch::Tensor& hints = {});
+  /// Validation forward (mean weights, eval BN): EPE and data loss, no update.
+  TrainStepStats evaluate(const torch::Tensor& left, const torch::Tensor& right,
+                          const torch::Tensor& gt, const torch::Tensor& mask,
+                          const torch::Tensor& hints = {});
+  /// One step on a caller's data loss (self-supervised adaptation): data_loss(output) is a scalar;
+  /// the KL term is added as in step(). epe in the result is 0 (no ground truth).
+  TrainStepStats stepWith(const torch::Tensor& left, const torch::Tensor& right,
+                          const torch::Tensor& hints,
+                          const std::function<torch::Tensor(const GcNetOutput&)>& data_loss);
+  /// Sets the learning rate of every parameter group from the next step on.
+  void setLearningRate(double lr);
+  long long steps() const { return steps_; }
+  void setSteps(long long s) { steps_ = s; }
+  GcNet& net() { return net_; }
+  /// Optimiser state (for bit-exact --resume).
+  void saveOptimizer(const std::string& path);
+  void loadOptimizer(const std::string& path);
+
+ private:
+  TrainStepStats lossOf(const GcNetOutput& out, const torch::Tensor& gt, const torch::Tensor& mask,
+                        bool with_kl, torch::Tensor* total);
+  GcNet net_;
+  TrainOptions options_;
+  torch::optim::RMSprop optimizer_;
+  long long steps_ = 0;
+};
+
+}  // namespace bayes_stereo::core

@@ -1,0 +1,63 @@
+#pragma once
+
+#include <atomic>
+#include <functional>
+#include <string>
+
+#include "bayes_stereo/lab/synthetic_generator.hpp"
+#include "bayes_stereo/lab/trainer.hpp"
+#include "bayes_stereo/runtime/model_options.hpp"
+#include "bayes_stereo/runtime/stereo_model.hpp"
+
+namespace bayes_stereo::core {
+
+/// \brief A whole training run on the synthetic generator, resumable bit for bit.
+struct TrainRunOptions {
+  ModelOptions model;               ///< architecture (variant + preset + knobs)
+  TrainOptions train;               ///< recipe (RMSProp lr, crop, KL scaling, seed)
+  std::string out_dir;              ///< checkpoint.pt, optimizer.pt, train_log.csv, val_log.csv
+  long long steps = 20000;          ///< stop after this many optimiser steps in total
+  bool resume = false;              ///< continue from out_dir/checkpoint.pt
+  int val_every = 1000;             ///< steps between validations (0 = never)
+  int val_count = 20;               ///< synthetic val-split pairs per validation
+  double checkpoint_minutes = 5.0;  ///< wall time between checkpoints
+  int log_every = 50;               ///< steps per progress line / CSV row
+  bool progress_bar = true;         ///< draw a \r progress bar on stderr
+  std::string command;              ///< the command line, stored in the checkpoint's provenance
+  /// Fresh runs only: start from this checkpoint's weights (warmStart(): options may differ in
+  /// prior/posterior sigma and hint channels) and its step count, with a fresh optimiser.
+  std::string init_from;
+  /// With init_from: set every posterior std to model.posterior_sigma_init (else kept).
+  bool reset_posterior = false;
+  void validate() const;
+};
+
+/// \brief One synthetic training example as tensors: left/right [1,3,H,W] normalised, gt [1,H,W]
+/// px, mask [1,H,W] {0,1}, hints [1,1,H,W] px or undefined.
+struct TrainingBatch {
+  torch::Tensor left, right, gt, mask, hints;
+};
+
+/// \brief The training example of `step`: train-split scene `step`, the recipe's augmentation and
+/// (hinted models) SGBM hints unless dropped, all drawn from (train.seed, step).
+TrainingBatch syntheticTrainingBatch(const SyntheticGenerator& gen, const ModelOptions& model,
+                                     const TrainOptions& train, long long step);
+
+/// \brief "[####....] done/total": the 24-character bar and count that every training and
+/// adaptation progress line starts with.
+std::string progressBar(long long done, long long total);
+
+/// \brief A progress line: redrawn in place on stderr (`progress_bar`) or one line on stdout.
+void printProgress(const std::string& line, bool progress_bar);
+
+/// \brief Writes the network (checkpoint, with `meta`) and the optimiser state, each replaced
+/// atomically, so an interrupted run resumes from a consistent pair.
+void saveTrainerState(const std::string& checkpoint, const std::string& optimizer, GcNet& net,
+                      Trainer& trainer, const CheckpointMeta& meta);
+
+/// \brief Runs (or resumes) training until `steps` or until `stop` becomes true (SIGINT), then
+/// writes a checkpoint. Returns the number of steps done in total. Throws ConfigError /
+/// ModelLoadError / InputError.
+long long runTraining(const TrainRunOptions& options, const std::atomic<bool>* stop = nullptr);
+
+}  // namespace bayes_stereo::core

@@ -1,0 +1,123 @@
+#pragma once
+
+#include <condition_variable>
+#include <cstdint>
+#include <memory>
+#include <mutex>
+#include <opencv2/core.hpp>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "bayes_stereo/runtime/sample_source.hpp"
+
+namespace bayes_stereo::core {
+
+/// \brief Where the epistemic variance comes from.
+enum class UncertaintyMode {
+  kMonteCarlo,   ///< "mc": T sampled-weight predictions, their variance (the paper, Eq. 2)
+  kPropagation,  ///< "propagation": one sampling-free pass (docs/propagation.md)
+};
+/// \brief "mc" or "propagation".
+std::string uncertaintyModeName(UncertaintyMode mode);
+/// \brief Inverse of uncertaintyModeName(); throws ConfigError naming the unknown string.
+UncertaintyMode parseUncertaintyMode(const std::string& name);
+
+/// \brief How a frame is sampled. Plain data; validate() before use.
+struct SamplerOptions {
+  int num_samples = 8;         ///< T >= 1 Monte-Carlo predictions per frame
+  int num_workers = 2;         ///< W >= 1 threads sharing one frame's T samples
+  int threads_per_worker = 1;  ///< intra-op threads of each worker (>= 1)
+  std::uint64_t seed = 0;      ///< sample i of every frame draws from sampleSeed(seed, i)
+  double input_scale = 1.0;    ///< (0, 1]: the pair is resized by this before the network
+  /// kPropagation: one pass on the calling thread with num_workers * threads_per_worker intra-op
+  /// threads (set on that thread); num_samples and seed are then unused.
+  UncertaintyMode uncertainty_mode = UncertaintyMode::kMonteCarlo;
+  /// Throws ConfigError naming the field and the value.
+  void validate() const;
+};
+
+/// \brief Seed of sample `index` under base seed `seed` (SplitMix64 of both): independent streams.
+std::uint64_t sampleSeed(std::uint64_t seed, std::uint64_t index);
+
+/// \brief One frame's result, all CV_32FC1 at the input resolution (owned, not shared).
+struct StereoEstimate {
+  cv::Mat disparity;           ///< mean disparity, px (Eq. 1); x_right = x_left - d
+  cv::Mat aleatoric_variance;  ///< mean predicted variance, px^2 (Eq. 2, second term)
+  cv::Mat epistemic_variance;  ///< variance of the T predictions, px^2 (Eq. 2, first term)
+  cv::Mat variance;            ///< their sum, px^2
+  // All three variances include the source's varianceScale() (post-hoc calibration).
+  int samples = 0;  ///< predictions actually run (1 for deterministic networks and propagation)
+  double total_ms = 0.0;       ///< wall time of estimate(), ms
+  double ms_per_sample = 0.0;  ///< total_ms / samples
+};
+
+/// \brief Streaming Monte-Carlo moments (Welford) of per-sample disparity and variance maps.
+///
+/// Memory does not grow with T. add() order determines the bits of the result, so callers that
+/// need reproducibility add samples in index order.
+class MonteCarloAccumulator {
+ public:
+  /// Adds one prediction (CV_32FC1, same size every time). Throws InputError on a size change.
+  void add(const cv::Mat& disparity, const cv::Mat& variance);
+  int count() const { return count_; }
+  /// Writes mean, aleatoric, epistemic (population variance, 1/T) and their sum into `out`.
+  void finish(StereoEstimate& out) const;
+
+ private:
+  int count_ = 0;
+  cv::Mat mean_, m2_, var_sum_;  // CV_64FC1
+};
+
+/// \brief Runs T predictions of a SampleSource on a pool of W long-lived workers per frame.
+///
+/// Output is bitwise identical for a given seed whatever W is: sample i uses sampleSeed(seed, i)
+/// and results are accumulated in index order. estimate() is not reentrant (one caller at a time);
+/// setNumSamples() may be called between frames from any thread.
+class StereoEstimator {
+ public:
+  /// Starts the workers. Throws ConfigError on bad options.
+  StereoEstimator(std::shared_ptr<SampleSource> source, const SamplerOptions& options);
+  ~StereoEstimator();
+  StereoEstimator(const StereoEstimator&) = delete;
+  StereoEstimator& operator=(const StereoEstimator&) = delete;
+
+  /// Estimates disparity and uncertainty of a rectified pair (CV_8UC1, CV_8UC3 BGR or CV_8UC4
+  /// BGRA, same size, non-empty). Throws InputError naming the problem when the pair is bad, and
+  /// ModelError when a sample (or its reduction) fails on a valid pair: the frame's remaining
+  /// samples are then cancelled and the samples in flight awaited, so the next call starts clean.
+  StereoEstimate estimate(const cv::Mat& left, const cv::Mat& right);
+  /// Changes T from the next frame on (>= 1, else ConfigError).
+  void setNumSamples(int num_samples);
+  /// Changes the uncertainty mode from the next frame on. ConfigError for kPropagation when the
+  /// source does not support it.
+  void setUncertaintyMode(UncertaintyMode mode);
+  SamplerOptions options() const;
+
+ private:
+  void workerLoop(int worker_index);
+  void runSamples(const SamplerOptions& opts, StereoEstimate& out);  // the T predictions
+
+  std::shared_ptr<SampleSource> source_;
+  SamplerOptions options_;  // guarded by mutex_ for num_samples
+  std::vector<std::thread> workers_;
+  mutable std::mutex mutex_;
+  std::condition_variable work_cv_;
+  std::condition_variable done_cv_;
+  // Current job (guarded by mutex_).
+  std::uint64_t job_id_ = 0;
+  int job_samples_ = 0;
+  int next_sample_ = 0;
+  int in_flight_ = 0;  // samples being predicted now
+  bool stop_ = false;
+  struct Slot {
+    std::uint64_t job;
+    int index;
+    cv::Mat disparity, variance;
+  };
+  std::vector<Slot> finished_;          // out-of-order results waiting for the reducer
+  std::string worker_error_;            // first failure of the current job ("" = none)
+  std::thread::id propagation_thread_;  // the caller whose thread count propagation set
+};
+
+}  // namespace bayes_stereo::core

@@ -1,0 +1,88 @@
+#pragma once
+
+#include <torch/torch.h>
+
+#include "bayes_stereo/runtime/bayes_conv.hpp"
+#include "bayes_stereo/runtime/model_options.hpp"
+
+namespace bayes_stereo::core {
+
+/// \brief Output of one GC-Net forward at the (padded) input resolution.
+struct GcNetOutput {
+  torch::Tensor disparity;  ///< [B,H,W], px
+  torch::Tensor log_var;    ///< [B,H,W], s = log of the Laplace scale b (px); undefined for gcnet
+};
+
+/// \brief Shared-weight residual 2D feature extractor (one tower for both views).
+class FeatureTowerImpl : public torch::nn::Module {
+ public:
+  explicit FeatureTowerImpl(const ModelOptions& o);
+  /// image [B,3,H,W] -> features [B,F,H/s,W/s] with s = cost_volume_scale.
+  torch::Tensor forward(const torch::Tensor& image, SampleContext& ctx);
+
+ private:
+  std::vector<BayesConv> down_;
+  std::vector<torch::nn::BatchNorm2d> down_bn_;
+  std::vector<BayesConv> res_;
+  std::vector<torch::nn::BatchNorm2d> res_bn_;
+  BayesConv out_{nullptr};
+};
+TORCH_MODULE(FeatureTower);
+
+/// \brief Deterministic 3D transposed conv (kernel 3, stride 2), Glorot-initialised.
+class Deconv3dImpl : public torch::nn::Module {
+ public:
+  Deconv3dImpl(int64_t in, int64_t out);
+  torch::Tensor forward(const torch::Tensor& x);
+
+ private:
+  torch::Tensor weight_;  // [in, out, 3, 3, 3]
+};
+TORCH_MODULE(Deconv3d);
+
+/// \brief (Probabilistic) GC-Net: features, concatenation cost volume, 3D encoder-decoder with
+/// skips, soft-argmin, optional log-variance volume. Module names are the checkpoint format.
+///
+/// forward() only reads the parameters in eval mode, so one instance may be shared by threads
+/// that each pass their own SampleContext (under torch::NoGradGuard / InferenceMode).
+class GcNetImpl : public torch::nn::Module {
+ public:
+  explicit GcNetImpl(const ModelOptions& options);
+  /// left, right [B,3,H,W], normalised, H and W multiples of options().sizeMultiple().
+  /// hints [B,1,H,W] disparity hints in px at the input resolution, 0 = no hint; only read when
+  /// options().hints (an undefined tensor = no hints at all).
+  GcNetOutput forward(const torch::Tensor& left, const torch::Tensor& right, SampleContext& ctx,
+                      const torch::Tensor& hints = {});
+  /// Sum of the closed-form KL of every Bayesian layer (0 for deterministic variants).
+  torch::Tensor kl() const;
+  /// Number of weights in Bayesian layers (each has a mean and a std).
+  int64_t numBayesianWeights() const;
+  const ModelOptions& options() const { return options_; }
+  /// [B,2F,D/s,H/s,W/s] concatenation cost volume: level d pairs left x with right x - d.
+  static torch::Tensor costVolume(const torch::Tensor& fl, const torch::Tensor& fr, int64_t levels);
+  /// [B,2,D/s,H/s,W/s] hint channels from full-resolution hints [B,1,H,W] (px, 0 = none): a unit
+  /// Gaussian (std 1 level) around the block's mean hint, and the block's validity (1 when at least
+  /// half of its s x s pixels are hinted and they agree within s px), both 0 where invalid.
+  static torch::Tensor hintVolume(const torch::Tensor& hints, int64_t scale, int64_t levels);
+  /// [B,1,D/s,H/s,W/s] feature modulation of Poggi et al. (CVPR 2019), 1 - v + k G(d) with k = 10,
+  /// from a hintVolume(): the factor the cost volume's feature channels are multiplied by.
+  static torch::Tensor hintModulation(const torch::Tensor& hint_volume);
+  /// Number of cost-volume channels the first 3D convs read: 2F, plus 2 with hints.
+  int64_t volumeChannels() const { return 2 * options_.features + (options_.hints ? 2 : 0); }
+
+ private:
+  torch::Tensor conv3(BayesConv& c, torch::nn::BatchNorm3d& bn, const torch::Tensor& x,
+                      SampleContext& ctx);
+
+  ModelOptions options_;
+  FeatureTower tower_{nullptr};
+  std::vector<BayesConv> conv_;  // per level: [down (l>0)], a, b
+  std::vector<torch::nn::BatchNorm3d> bn_;
+  std::vector<Deconv3d> deconv_;
+  std::vector<torch::nn::BatchNorm3d> deconv_bn_;
+  Deconv3d head_{nullptr};
+  std::vector<BayesConv> bayes_layers_;
+};
+TORCH_MODULE(GcNet);
+
+}  // namespace bayes_stereo::core

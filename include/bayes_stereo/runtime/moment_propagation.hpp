@@ -1,0 +1,81 @@
+#pragma once
+
+#include <torch/torch.h>
+
+#include <vector>
+
+#include "bayes_stereo/runtime/gcnet.hpp"
+
+namespace bayes_stereo::core {
+
+/// \brief First two moments of a tensor of independent Gaussian-approximated activations.
+/// `var` undefined means exactly zero variance (a deterministic input).
+struct Moments {
+  torch::Tensor mean;
+  torch::Tensor var;
+};
+
+/// \brief Moments of y = conv(x, W) with x ~ (m, v) elementwise independent and W ~ N(mu, sigma^2)
+/// independent of x and of each other: mean conv(m, mu), variance conv(v, mu^2 + sigma^2) +
+/// conv(m^2, sigma^2) (exact under those assumptions). `sigma` undefined = deterministic weights.
+Moments propagateConv(const Moments& x, const torch::Tensor& mu, const torch::Tensor& sigma,
+                      int64_t stride, int64_t padding);
+
+/// \brief Moments of max(0, x) for x ~ N(m, v) (rectified Gaussian, closed form):
+/// E = m Phi(a) + s phi(a), Var = v [a^2 Phi Q + Phi + a phi (Q - Phi) - phi^2], a = m / s,
+/// s = sqrt(v), Q = 1 - Phi (written so that it does not cancel for large |a|).
+Moments propagateRelu(const Moments& x);
+
+/// \brief Mean and delta-method variance of the soft-argmin sum_k k softmax(-c)_k along dim 1 of
+/// cost moments [B,D,H,W]: Var ~= sum_k p_k^2 (k - d)^2 v_k, p = softmax(-E c) (levels units).
+Moments propagateSoftArgmin(const Moments& cost);
+
+/// \brief Sampling-free epistemic variance of a probabilistic GC-Net (docs/propagation.md):
+/// one pass that carries the mean and the variance of every activation under the Gaussian weight
+/// posterior through the whole network.
+///
+/// Built once per network (folds the eval-mode BatchNorms into the convs and caches the variance
+/// weights); forward() only reads that cache and may run on several threads at once. The network
+/// must not be trained while a propagator built from it is in use.
+class MomentPropagator {
+ public:
+  explicit MomentPropagator(const GcNet& net);
+  /// Inputs as GcNetImpl::forward. Returns the propagated disparity moments [B,H,W] at the input
+  /// resolution, px and px^2 (mean: the propagated mean, not the mean-weights disparity).
+  Moments forward(const torch::Tensor& left, const torch::Tensor& right,
+                  const torch::Tensor& hints = {}) const;
+
+  /// \brief The fast approximation (docs/propagation.md, "channel mean field"): the means are
+  /// the mean-weights forward exactly (ReLU linearised: Var relu(x) ~= 1[m > 0] v), and each
+  /// activation's variance is carried as one map per position, the mean over its channels, so
+  /// every variance conv has one output channel. Returns the disparity moments as forward() (the
+  /// mean is then the mean-weights disparity) and, for models with the aleatoric head, its log
+  /// Laplace scale [B,H,W] in `log_scale` (as GcNetImpl::forward's log_var).
+  Moments forwardFast(const torch::Tensor& left, const torch::Tensor& right,
+                      const torch::Tensor& hints, torch::Tensor* log_scale) const;
+
+ private:
+  struct Layer {
+    bool transposed = false;  ///< Deconv3d (deterministic) instead of BayesConv
+    int64_t stride = 1, padding = 1;
+    torch::Tensor w_mean;  ///< mu * a (a: the folded BatchNorm scale per output channel)
+    torch::Tensor w_mm;    ///< (mu^2 + sigma^2) a^2: multiplies the input variance
+    torch::Tensor w_ss;    ///< sigma^2 a^2: multiplies the input mean squared (undefined: 0)
+    torch::Tensor w_cat;   ///< [w_mm, w_ss] along the input channels (one conv for both)
+    torch::Tensor shift;   ///< folded BatchNorm shift (undefined: none)
+    /// forwardFast's variance weights, one output channel: [1, 1 + Cin, k...] over [v, m^2]
+    /// (v: the channel-mean variance), or [1, 1, k...] over v alone for deterministic weights.
+    torch::Tensor w_fast;
+    bool relu = false;
+  };
+  Moments apply(const Layer& l, const Moments& x) const;
+  Moments applyFast(const Layer& l, const Moments& x) const;
+  Moments run(const torch::Tensor& left, const torch::Tensor& right, const torch::Tensor& hints,
+              bool fast, torch::Tensor* log_scale) const;
+
+  ModelOptions options_;
+  std::vector<Layer> down_, res_, volume_, up_;
+  Layer out_, head_;
+};
+
+}  // namespace bayes_stereo::core

@@ -1,0 +1,78 @@
+#pragma once
+
+#include <memory>
+#include <optional>
+#include <string>
+
+#include "bayes_stereo/runtime/hints.hpp"
+#include "bayes_stereo/runtime/model_options.hpp"
+#include "bayes_stereo/runtime/sample_source.hpp"
+
+namespace bayes_stereo::core {
+
+/// \brief Provenance stored in a checkpoint beside the options.
+struct CheckpointMeta {
+  int format_version = 1;
+  std::string name;             ///< model name (file stem, or "random:<variant>:<preset>")
+  bool random_weights = false;  ///< true for untrained models
+  std::string training;         ///< free text: command, steps, data, date
+  long long steps = 0;          ///< optimiser steps the weights have seen
+  /// Post-hoc factor on every sigma (variances x sigma_scale^2), fitted by `calibrate` on the
+  /// synthetic val split; optional in the file (absent = 1). Finite, > 0.
+  double sigma_scale = 1.0;
+};
+
+/// \brief A (probabilistic) GC-Net ready for inference, as a SampleSource. LibTorch stays behind
+/// this header, so the ROS layer can include it cheaply.
+///
+/// prepare() is not thread-safe; predict() is (the network is shared read-only by the workers).
+class StereoModel : public SampleSource {
+ public:
+  /// Loads `spec`: a checkpoint path, or "random:<variant>:<preset>[:seed]" for untrained weights.
+  /// With `expected`, the checkpoint's options must equal it. Throws ModelLoadError naming the
+  /// file and the problem (missing, truncated, garbage, mismatch); ConfigError for a bad spec.
+  static std::shared_ptr<StereoModel> load(const std::string& spec,
+                                           const std::optional<ModelOptions>& expected = {});
+  ~StereoModel() override;
+
+  const ModelOptions& options() const;
+  const CheckpointMeta& meta() const;
+  /// \brief Where a guided model (options().hints) gets its hints from the next prepare() on:
+  /// kSgbm (the default, as it was trained) or kNone. Ignored by models without hint channels.
+  /// Not thread-safe (call between frames, like prepare()).
+  void setHintSource(HintSource source);
+  /// \brief The hint source prepare() uses: kNone for a model without hint channels.
+  HintSource hintSource() const;
+
+  void prepare(const cv::Mat& left, const cv::Mat& right) override;
+  /// Disparity (px) and the aleatoric variance (px^2) aleatoricVarianceFromLogScale(s) of the
+  /// head's log Laplace scale s (0 for models without the head); uncalibrated (see varianceScale).
+  void predict(std::uint64_t seed, cv::Mat& disparity, cv::Mat& variance) const override;
+  bool stochastic() const override;
+  /// Sampling-free mode (docs/propagation.md): disparity and aleatoric variance of the
+  /// mean-weights pass, epistemic variance (px^2) from propagating the weight posterior's variance
+  /// through the network in one pass (0 for deterministic variants).
+  bool supportsPropagation() const override;
+  void propagate(cv::Mat& disparity, cv::Mat& aleatoric, cv::Mat& epistemic) const override;
+  /// meta().sigma_scale^2.
+  double varianceScale() const override;
+  /// Replaces meta().sigma_scale (finite, > 0, else ConfigError). Not thread-safe: call between
+  /// frames, never while an estimator runs on this model.
+  void setSigmaScale(double sigma_scale);
+  void initWorkerThread(int threads) const override;
+
+ private:
+  struct Impl;  // defined in stereo_model.cpp
+  explicit StereoModel(std::unique_ptr<Impl> impl);
+  std::unique_ptr<Impl> impl_;
+};
+
+/// \brief One forward of `model` on a small synthetic pair (the full disparity range wide);
+/// throws ModelError naming the model when it throws or gives non-finite or mis-sized maps.
+/// Calls prepare(): not while an estimator is using the model.
+void warmUpModel(StereoModel& model);
+/// \brief warmUpModel() for any SampleSource with the options `o` it was built with (sizes the
+/// pair); `name` labels the error.
+void warmUp(SampleSource& source, const ModelOptions& o, const std::string& name);
+
+}  // namespace bayes_stereo::core

@@ -1,0 +1,433 @@
+#include "bayes_stereo/lab/adaptation.hpp"
+
+#include <chrono>
+#include <filesystem>
+#include <fstream>
+#include <iomanip>
+#include <iostream>
+#include <nlohmann/json.hpp>
+#include <opencv2/calib3d.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+#include <random>
+#include <set>
+#include <sstream>
+
+#include "bayes_stereo/lab/synthetic_generator.hpp"
+#include "bayes_stereo/lab/training_session.hpp"
+#include "bayes_stereo/runtime/checkpoint.hpp"
+#include "bayes_stereo/runtime/cpu_runtime.hpp"
+#include "bayes_stereo/runtime/error.hpp"
+#include "bayes_stereo/runtime/estimator.hpp"
+#include "bayes_stereo/runtime/hints.hpp"
+#include "bayes_stereo/runtime/image_tensor.hpp"
+#include "bayes_stereo/runtime/stereo_model.hpp"
+
+namespace bayes_stereo::core {
+
+namespace fs = std::filesystem;
+namespace F = torch::nn::functional;
+
+namespace {
+
+cv::Mat readBgr(const fs::path& p) {
+  cv::Mat m;
+  try {
+    m = cv::imread(p.string(), cv::IMREAD_COLOR);
+  } catch (const cv::Exception&) {
+  }
+  if (m.empty()) throw InputError("cannot read image '" + p.string() + "'");
+  return m;
+}
+
+std::set<std::string> imageNames(const fs::path& dir) {
+  std::error_code ec;
+  if (!fs::is_directory(dir, ec)) throw InputError("'" + dir.string() + "' is not a folder");
+  std::set<std::string> names;
+  for (const auto& e : fs::directory_iterator(dir)) {
+    const auto ext = e.path().extension().string();
+    if (e.is_regular_file() && (ext == ".png" || ext == ".jpg" || ext == ".ppm"))
+      names.insert(e.path().filename().string());
+  }
+  return names;
+}
+
+// EuRoC sensor.yaml: OpenCV's FileStorage reads its %YAML:1.0 form.
+struct EurocCam {
+  cv::Matx33d k;
+  cv::Mat dist;
+  cv::Matx44d t_bs;
+  cv::Size size;
+};
+
+EurocCam readEurocCam(const fs::path& yaml) {
+  EurocCam c;
+  cv::FileStorage fsr;
+  try {
+    fsr.open(yaml.string(), cv::FileStorage::READ);
+  } catch (const cv::Exception&) {
+  }
+  if (!fsr.isOpened()) throw InputError("cannot read EuRoC calibration '" + yaml.string() + "'");
+  auto numbers = [&](const cv::FileNode& n, size_t count, const char* what) {
+    std::vector<double> v;
+    if (n.isSeq())
+      for (const auto& x : n) v.push_back(static_cast<double>(x));
+    if (v.size() != count)
+      throw InputError("'" + yaml.string() + "': " + what + " must hold " + std::to_string(count) +
+                       " numbers, got " + std::to_string(v.size()));
+    for (double x : v)
+      if (!std::isfinite(x)) throw InputError("'" + yaml.string() + "': " + what + " not finite");
+    return v;
+  };
+  const auto in = numbers(fsr["intrinsics"], 4, "intrinsics");
+  c.k = cv::Matx33d(in[0], 0, in[2], 0, in[1], in[3], 0, 0, 1);
+  c.dist = cv::Mat(numbers(fsr["distortion_coefficients"], 4, "distortion_coefficients")).clone();
+  const auto res = numbers(fsr["resolution"], 2, "resolution");
+  c.size = cv::Size(static_cast<int>(res[0]), static_cast<int>(res[1]));
+  if (c.size.width < 16 || c.size.height < 16 || c.size.width > 8192 || c.size.height > 8192)
+    throw InputError("'" + yaml.string() + "': resolution out of range");
+  const auto t = numbers(fsr["T_BS"]["data"], 16, "T_BS.data");
+  for (int i = 0; i < 16; ++i) c.t_bs(i / 4, i % 4) = t[i];
+  return c;
+}
+
+cv::Mat toTensorImage(const cv::Mat& bgr8) {
+  cv::Mat f;
+  bgr8.convertTo(f, CV_32FC3, 1.0 / 255.0);
+  return f;
+}
+
+torch::Tensor rawTensor(const cv::Mat& bgr8) {
+  cv::Mat f = toTensorImage(bgr8);
+  return torch::from_blob(f.data, {f.rows, f.cols, 3}, torch::kFloat)
+      .permute({2, 0, 1})
+      .unsqueeze(0)
+      .contiguous();
+}
+
+}  // namespace
+
+std::vector<RealPair> readPairFolders(const std::string& left_dir, const std::string& right_dir,
+                                      const std::string& source) {
+  const auto l = imageNames(left_dir), r = imageNames(right_dir);
+  std::vector<RealPair> out;
+  for (const auto& name : l) {
+    if (!r.count(name)) continue;
+    RealPair p;
+    p.name = source + "/" + fs::path(name).stem().string();
+    p.left = readBgr(fs::path(left_dir) / name);
+    p.right = readBgr(fs::path(right_dir) / name);
+    if (p.left.size() != p.right.size())
+      throw InputError("pair '" + name + "': left and right sizes differ");
+    out.push_back(std::move(p));
+  }
+  if (out.empty())
+    throw InputError("no image file name is in both '" + left_dir + "' and '" + right_dir + "'");
+  return out;
+}
+
+EurocRig eurocRectification(const std::string& mav0_dir) {
+  const fs::path root(mav0_dir);
+  const auto c0 = readEurocCam(root / "cam0" / "sensor.yaml");
+  const auto c1 = readEurocCam(root / "cam1" / "sensor.yaml");
+  if (c0.size != c1.size) throw InputError("EuRoC: cam0 and cam1 resolutions differ");
+  // Pose of cam0 in cam1's frame: T_c1_c0 = inv(T_B_c1) T_B_c0.
+  const cv::Matx44d t = c1.t_bs.inv() * c0.t_bs;
+  const cv::Matx33d r(t(0, 0), t(0, 1), t(0, 2), t(1, 0), t(1, 1), t(1, 2), t(2, 0), t(2, 1),
+                      t(2, 2));
+  const cv::Vec3d tr(t(0, 3), t(1, 3), t(2, 3));
+  cv::Mat r1, r2, p1, p2, q;
+  cv::stereoRectify(c0.k, c0.dist, c1.k, c1.dist, c0.size, r, tr, r1, r2, p1, p2, q,
+                    cv::CALIB_ZERO_DISPARITY, 0.0);
+  EurocRig rig;
+  rig.size = c0.size;
+  cv::initUndistortRectifyMap(c0.k, c0.dist, r1, p1, c0.size, CV_32FC1, rig.map_lx, rig.map_ly);
+  cv::initUndistortRectifyMap(c1.k, c1.dist, r2, p2, c0.size, CV_32FC1, rig.map_rx, rig.map_ry);
+  rig.focal_px = p1.at<double>(0, 0);
+  rig.baseline_m = -p2.at<double>(0, 3) / p2.at<double>(0, 0);
+  if (!(rig.baseline_m > 0.0))
+    throw InputError("EuRoC: rectified baseline " + std::to_string(rig.baseline_m) +
+                     " m is not positive: is cam0 the left camera?");
+  return rig;
+}
+
+std::vector<RealPair> readEuroc(const std::string& mav0_dir, const EurocRig& rig, int every) {
+  if (every < 1) throw ConfigError("EuRoC: every = " + std::to_string(every) + ": must be >= 1");
+  const fs::path root(mav0_dir);
+  std::ifstream csv(root / "cam0" / "data.csv");
+  if (!csv) throw InputError("cannot read '" + (root / "cam0" / "data.csv").string() + "'");
+  std::vector<RealPair> out;
+  std::string line;
+  int index = 0;
+  while (std::getline(csv, line)) {
+    if (line.empty() || line[0] == '#') continue;
+    const auto comma = line.find(',');
+    if (comma == std::string::npos) continue;
+    std::string file = line.substr(comma + 1);
+    while (!file.empty() && (file.back() == '\r' || file.back() == ' ')) file.pop_back();
+    if (index++ % every) continue;
+    const fs::path lp = root / "cam0" / "data" / file, rp = root / "cam1" / "data" / file;
+    if (!fs::exists(rp)) continue;
+    cv::Mat l = readBgr(lp), r = readBgr(rp);
+    if (l.size() != rig.size || r.size() != rig.size)
+      throw InputError("EuRoC frame '" + file + "' is not " + std::to_string(rig.size.width) + "x" +
+                       std::to_string(rig.size.height));
+    RealPair p;
+    p.name = "euroc/" + fs::path(file).stem().string();
+    cv::remap(l, p.left, rig.map_lx, rig.map_ly, cv::INTER_LINEAR);
+    cv::remap(r, p.right, rig.map_rx, rig.map_ry, cv::INTER_LINEAR);
+    out.push_back(std::move(p));
+  }
+  if (out.empty()) throw InputError("EuRoC: no frame pair under '" + mav0_dir + "'");
+  return out;
+}
+
+std::pair<torch::Tensor, torch::Tensor> warpRightToLeft(const torch::Tensor& right,
+                                                        const torch::Tensor& disparity) {
+  TORCH_CHECK(right.dim() == 4 && disparity.dim() == 3 && right.size(0) == disparity.size(0) &&
+                  right.size(2) == disparity.size(1) && right.size(3) == disparity.size(2),
+              "warpRightToLeft: right [B,C,H,W] and disparity [B,H,W] must match, got ",
+              right.sizes(), " and ", disparity.sizes());
+  const auto h = right.size(2), w = right.size(3);
+  auto xs = torch::arange(w, disparity.options()).view({1, 1, w}).expand_as(disparity);
+  auto ys = torch::arange(h, disparity.options()).view({1, h, 1}).expand_as(disparity);
+  auto src_x = xs - disparity;
+  auto gx = 2.0 * src_x / std::max<int64_t>(w - 1, 1) - 1.0;
+  auto gy = 2.0 * ys / std::max<int64_t>(h - 1, 1) - 1.0;
+  auto grid = torch::stack({gx, gy}, 3);
+  auto warped = F::grid_sample(right, grid,
+                               F::GridSampleFuncOptions()
+                                   .mode(torch::kBilinear)
+                                   .padding_mode(torch::kZeros)
+                                   .align_corners(true));
+  auto mask = ((src_x >= 0) & (src_x <= static_cast<double>(w - 1))).to(torch::kFloat);
+  return {warped, mask.detach()};
+}
+
+torch::Tensor ssim3x3(const torch::Tensor& x, const torch::Tensor& y) {
+  const auto pool = [](const torch::Tensor& t) {
+    return F::avg_pool2d(F::pad(t, F::PadFuncOptions({1, 1, 1, 1}).mode(torch::kReflect)),
+                         F::AvgPool2dFuncOptions(3).stride(1));
+  };
+  const double c1 = 0.01 * 0.01, c2 = 0.03 * 0.03;
+  auto mx = pool(x), my = pool(y);
+  auto sx = pool(x * x) - mx * mx, sy = pool(y * y) - my * my, sxy = pool(x * y) - mx * my;
+  auto n = (2 * mx * my + c1) * (2 * sxy + c2);
+  auto d = (mx * mx + my * my + c1) * (sx + sy + c2);
+  return (n / d).mean(1);
+}
+
+torch::Tensor photometricLoss(const torch::Tensor& left, const torch::Tensor& right,
+                              const torch::Tensor& disparity) {
+  auto [warped, mask] = warpRightToLeft(right, disparity);
+  auto ssim = ((1.0 - ssim3x3(left, warped)) / 2.0).clamp(0.0, 1.0);
+  auto l1 = (left - warped).abs().mean(1);
+  auto per_pixel = 0.85 * ssim + 0.15 * l1;
+  return (per_pixel * mask).sum() / mask.sum().clamp_min(1.0);
+}
+
+void AdaptRunOptions::validate() const {
+  train.validate();
+  if (init.empty()) throw ConfigError("adapt: the checkpoint to adapt (--model) is missing");
+  if (out_dir.empty()) throw ConfigError("adapt: --out is missing");
+  if (pairs.empty()) throw ConfigError("adapt: no real pairs given");
+  if (steps < 1 || steps > 10'000'000)
+    throw ConfigError("adapt: steps = " + std::to_string(steps) + ": must be in [1, 1e7]");
+  if (!(photometric_weight >= 0 && photometric_weight <= 100) ||
+      !(proxy_weight >= 0 && proxy_weight <= 100) || photometric_weight + proxy_weight <= 0)
+    throw ConfigError("adapt: photometric and proxy weights must be in [0, 100], not both 0");
+  if (synthetic_every < 0 || synthetic_every > 1000)
+    throw ConfigError("adapt: synthetic_every = " + std::to_string(synthetic_every) +
+                      ": must be in [0, 1000]");
+  if (!(min_scale > 0.05 && min_scale <= max_scale && max_scale <= 2.0))
+    throw ConfigError("adapt: scales must satisfy 0.05 < min <= max <= 2");
+  if (train.lr_final < 0.0 || (train.lr_final > 0.0 && train.lr_final > train.learning_rate))
+    throw ConfigError("adapt: lr_final must be in [0, lr]");
+  if (train.decay_start < 0 || (train.lr_final > 0.0 && train.decay_start >= steps))
+    throw ConfigError("adapt: decay_start must be in [0, steps) when lr_final > 0, got " +
+                      std::to_string(train.decay_start));
+  if (!(checkpoint_minutes > 0) || log_every < 1)
+    throw ConfigError("adapt: checkpoint_minutes must be > 0 and log_every >= 1");
+}
+
+namespace {
+
+/// The photometric and proxy losses and the proxy-label density of one real-pair step.
+struct RealStepLosses {
+  double photometric = 0, proxy = 0, density = 0;
+};
+
+/// One adaptation step on a real pair drawn from (train.seed, step `k`): a random scale and crop,
+/// SGBM hints and proxy labels on the scaled pair, the photometric + proxy loss.
+TrainStepStats adaptOnRealPair(const AdaptRunOptions& o, const ModelOptions& model,
+                               Trainer& trainer, long long k, RealStepLosses& losses) {
+  std::mt19937_64 rng(sampleSeed(o.train.seed ^ 0x7265616cULL, static_cast<std::uint64_t>(k)));
+  std::uniform_real_distribution<double> u(0.0, 1.0);
+  const RealPair& p = o.pairs[rng() % o.pairs.size()];
+  const double s = o.min_scale + (o.max_scale - o.min_scale) * u(rng);
+  cv::Mat l, r;
+  cv::resize(p.left, l, cv::Size(), s, s, cv::INTER_AREA);
+  cv::resize(p.right, r, l.size(), 0, 0, cv::INTER_AREA);
+  const int cw = o.train.crop_width, ch = o.train.crop_height;
+  if (l.cols < cw || l.rows < ch) {
+    const double up = std::max(static_cast<double>(cw) / l.cols, static_cast<double>(ch) / l.rows);
+    cv::resize(l, l, cv::Size(), up, up, cv::INTER_LINEAR);
+    cv::resize(r, r, l.size(), 0, 0, cv::INTER_LINEAR);
+    cv::resize(l, l, cv::Size(std::max(cw, l.cols), std::max(ch, l.rows)));
+    cv::resize(r, r, l.size());
+  }
+  // Hints and proxy labels from SGBM on the whole scaled pair (context), then cropped.
+  const cv::Mat hints_full = computeSgbmHints(l, r, model.max_disparity);
+  const int x0 = static_cast<int>(u(rng) * (l.cols - cw + 1));
+  const int y0 = static_cast<int>(u(rng) * (l.rows - ch + 1));
+  const cv::Rect roi(std::min(x0, l.cols - cw), std::min(y0, l.rows - ch), cw, ch);
+  const cv::Mat lc = l(roi).clone(), rc = r(roi).clone(), hc = hints_full(roi).clone();
+  const auto left_t = imageToTensor(lc, model.sizeMultiple());
+  const auto right_t = imageToTensor(rc, model.sizeMultiple());
+  const auto left_raw = rawTensor(lc), right_raw = rawTensor(rc);
+  const auto proxy = hintsToTensor(hc, model.sizeMultiple()).squeeze(1);
+  const bool drop = u(rng) < o.train.hint_dropout;
+  torch::Tensor hints_in;
+  if (model.hints && !drop) hints_in = proxy.unsqueeze(1);
+  const auto proxy_mask = (proxy > 0).to(torch::kFloat);
+  losses.density = proxy_mask.mean().item<double>();
+  return trainer.stepWith(left_t, right_t, hints_in, [&](const GcNetOutput& out) {
+    auto total = torch::zeros({});
+    if (o.photometric_weight > 0) {
+      auto ph = photometricLoss(left_raw, right_raw, out.disparity);
+      losses.photometric = ph.item<double>();
+      total = total + o.photometric_weight * ph;
+    }
+    if (o.proxy_weight > 0) {
+      auto px = model.hasAleatoric() ? kendallLoss(out.disparity, out.log_var, proxy, proxy_mask)
+                                     : maskedL1(out.disparity, proxy, proxy_mask);
+      losses.proxy = px.item<double>();
+      total = total + o.proxy_weight * px;
+    }
+    return total;
+  });
+}
+
+}  // namespace
+
+long long runAdaptation(const AdaptRunOptions& o, const std::atomic<bool>* stop) {
+  o.validate();
+  configureCpuRuntime();
+  fs::create_directories(o.out_dir);
+  const fs::path dir(o.out_dir);
+  const fs::path ckpt = dir / "checkpoint.pt", optim = dir / "optimizer.pt",
+                 state = dir / "state.json", log_path = dir / "adapt_log.csv";
+  const bool resuming = o.resume && fs::exists(ckpt);
+  auto loaded = loadCheckpoint(resuming ? ckpt.string() : o.init);
+  GcNet net = loaded.net;
+  const ModelOptions model = loaded.options;
+  long long start_step = loaded.meta.steps, done = 0;
+  std::string history = loaded.meta.training;
+  if (resuming) {
+    std::ifstream sin(state);
+    if (!sin) throw InputError("adapt: '" + state.string() + "' is missing: cannot resume");
+    const auto j = nlohmann::json::parse(sin, nullptr, false);
+    if (j.is_discarded()) throw InputError("adapt: '" + state.string() + "' is not JSON");
+    start_step = j.value("start_step", start_step);
+    done = loaded.meta.steps - start_step;
+    history = j.value("history", history);
+  } else {
+    fs::remove(log_path);
+    history += "; adapted (" + o.command + ")";
+  }
+  TrainOptions topt = o.train;
+  topt.warmup_from = start_step;
+  topt.decay_start = start_step + o.train.decay_start;  // relative to the adaptation's start
+  Trainer trainer(net, topt);
+  trainer.setSteps(loaded.meta.steps);
+  if (resuming && fs::exists(optim)) trainer.loadOptimizer(optim.string());
+
+  SyntheticOptions so;
+  so.width = o.train.crop_width;
+  so.height = o.train.crop_height;
+  so.max_disparity = static_cast<float>(model.max_disparity) * 0.95f;
+  SyntheticGenerator gen(so);
+
+  const bool new_log = !fs::exists(log_path);
+  std::ofstream log(log_path, std::ios::app);
+  if (new_log) log << "step,kind,loss,photometric,proxy,kl,hint_density,lr,ms\n";
+
+  auto save = [&]() {
+    CheckpointMeta meta;
+    meta.name = dir.filename().string();
+    meta.steps = trainer.steps();
+    meta.training = history + "; adapted on (no ground truth): " + o.data_description + ", " +
+                    std::to_string(trainer.steps() - start_step) + " adaptation steps";
+    saveTrainerState(ckpt.string(), optim.string(), net, trainer, meta);
+    nlohmann::json j;
+    j["step"] = trainer.steps();
+    j["start_step"] = start_step;
+    j["history"] = history;
+    j["adapted_on"] = o.data_description;
+    j["photometric_weight"] = o.photometric_weight;
+    j["proxy_weight"] = o.proxy_weight;
+    j["synthetic_every"] = o.synthetic_every;
+    std::ofstream(state) << j.dump(2) << "\n";
+    log.flush();
+  };
+
+  using Clock = std::chrono::steady_clock;
+  const auto t_start = Clock::now();
+  auto last_ckpt = t_start;
+  const long long last = start_step + o.steps;
+  double acc[4] = {0, 0, 0, 0};
+  int acc_n = 0;
+  while (trainer.steps() < last && !(stop && stop->load())) {
+    const auto t0 = Clock::now();
+    const long long k = trainer.steps();
+    const double lr = topt.learningRateAt(k, last);
+    trainer.setLearningRate(lr);
+    const bool synthetic = o.synthetic_every > 0 && (k - start_step) % o.synthetic_every == 0;
+    TrainStepStats st;
+    RealStepLosses real;
+    if (synthetic) {
+      // Steps of the original recipe keep the synthetic skills (and the aleatoric head's GT
+      // calibration) while the real pairs pull the features towards the real domain.
+      auto b = syntheticTrainingBatch(gen, model, topt, k);
+      st = trainer.step(b.left, b.right, b.gt, b.mask, b.hints);
+    } else {
+      st = adaptOnRealPair(o, model, trainer, k, real);
+    }
+    const double ms = std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+    log << trainer.steps() << "," << (synthetic ? "synthetic" : "real") << "," << st.loss << ","
+        << real.photometric << "," << real.proxy << "," << st.kl << "," << real.density << "," << lr
+        << "," << ms << "\n";
+    if (!synthetic) {
+      acc[0] += st.loss;
+      acc[1] += real.photometric;
+      acc[2] += real.proxy;
+      acc[3] += real.density;
+      ++acc_n;
+    }
+    const long long s = trainer.steps() - start_step;
+    if (s % o.log_every == 0 || trainer.steps() == last) {
+      const double run_s = std::chrono::duration<double>(Clock::now() - t_start).count();
+      const double rate = (s - done) / std::max(run_s, 1e-9);
+      std::ostringstream line;
+      const double n = std::max(1, acc_n);
+      line << progressBar(s, o.steps) << std::fixed << std::setprecision(4) << " real: loss "
+           << acc[0] / n << " photometric " << acc[1] / n << " proxy " << acc[2] / n
+           << std::setprecision(2) << " (hints " << 100 * acc[3] / n << "%) | " << rate * 3600
+           << " steps/h, ETA " << static_cast<long long>((o.steps - s) / std::max(rate, 1e-9) / 60)
+           << " min";
+      printProgress(line.str(), o.progress_bar);
+      acc[0] = acc[1] = acc[2] = acc[3] = 0;
+      acc_n = 0;
+    }
+    if (std::chrono::duration<double>(Clock::now() - last_ckpt).count() >
+        60.0 * o.checkpoint_minutes) {
+      save();
+      last_ckpt = Clock::now();
+    }
+  }
+  save();
+  if (o.progress_bar) std::cerr << "\n";
+  return trainer.steps();
+}
+
+}  // namespace bayes_stereo::core

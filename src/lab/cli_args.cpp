@@ -1,0 +1,174 @@
+#include "bayes_stereo/lab/cli_args.hpp"
+
+#include <unistd.h>
+
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <sstream>
+
+#include "bayes_stereo/runtime/error.hpp"
+
+namespace bayes_stereo::core {
+
+CliArgs::CliArgs(int argc, char** argv, const std::set<std::string>& value_flags,
+                 const std::set<std::string>& switches) {
+  for (int i = 1; i < argc; ++i) {
+    const std::string a = argv[i];
+    if (switches.count(a)) {
+      switches_.insert(a);
+    } else if (value_flags.count(a)) {
+      if (i + 1 >= argc) throw ConfigError("flag " + a + " needs a value");
+      values_[a].push_back(argv[++i]);
+    } else {
+      throw ConfigError("unknown argument '" + a + "' (see --help)");
+    }
+  }
+}
+
+bool CliArgs::wantsHelp(int argc, char** argv) {
+  for (int i = 1; i < argc; ++i)
+    if (std::string(argv[i]) == "--help") return true;
+  return false;
+}
+
+bool CliArgs::has(const std::string& flag) const {
+  return switches_.count(flag) || values_.count(flag);
+}
+
+std::string CliArgs::str(const std::string& flag) const {
+  auto it = values_.find(flag);
+  if (it == values_.end()) throw ConfigError("missing required flag " + flag);
+  return it->second.back();
+}
+
+std::string CliArgs::str(const std::string& flag, const std::string& fallback) const {
+  auto it = values_.find(flag);
+  return it == values_.end() ? fallback : it->second.back();
+}
+
+std::vector<std::string> CliArgs::all(const std::string& flag) const {
+  auto it = values_.find(flag);
+  return it == values_.end() ? std::vector<std::string>{} : it->second;
+}
+
+long long CliArgs::integer(const std::string& flag, long long fallback) const {
+  if (!values_.count(flag)) return fallback;
+  const std::string v = str(flag);
+  size_t used = 0;
+  long long out = 0;
+  try {
+    out = std::stoll(v, &used);
+  } catch (const std::exception&) {
+    used = 0;
+  }
+  if (used != v.size() || v.empty()) throw ConfigError(flag + " " + v + ": not an integer");
+  return out;
+}
+
+double CliArgs::real(const std::string& flag, double fallback) const {
+  if (!values_.count(flag)) return fallback;
+  const std::string v = str(flag);
+  size_t used = 0;
+  double out = 0;
+  try {
+    out = std::stod(v, &used);
+  } catch (const std::exception&) {
+    used = 0;
+  }
+  if (used != v.size() || v.empty()) throw ConfigError(flag + " " + v + ": not a number");
+  return out;
+}
+
+std::vector<int> CliArgs::integers(const std::string& flag,
+                                   const std::vector<int>& fallback) const {
+  if (!values_.count(flag)) return fallback;
+  std::vector<int> out;
+  std::stringstream ss(str(flag));
+  std::string item;
+  while (std::getline(ss, item, ',')) {
+    size_t used = 0;
+    int v = 0;
+    try {
+      v = std::stoi(item, &used);
+    } catch (const std::exception&) {
+      used = 0;
+    }
+    if (used != item.size() || item.empty())
+      throw ConfigError(flag + " " + str(flag) + ": '" + item + "' is not an integer");
+    out.push_back(v);
+  }
+  return out;
+}
+
+namespace {
+std::string num(double v) {
+  std::ostringstream o;
+  o << v;
+  return o.str();
+}
+}  // namespace
+
+long long CliArgs::integer(const std::string& flag, long long fallback, long long lo,
+                           long long hi) const {
+  const long long v = integer(flag, fallback);
+  if (v < lo || v > hi)
+    throw ConfigError(flag + " " + (values_.count(flag) ? str(flag) : std::to_string(v)) +
+                      ": must be an integer in [" + std::to_string(lo) + ", " + std::to_string(hi) +
+                      "]");
+  return v;
+}
+
+double CliArgs::real(const std::string& flag, double fallback, double lo, double hi) const {
+  const double v = real(flag, fallback);
+  if (!std::isfinite(v) || v < lo || v > hi)
+    throw ConfigError(flag + " " + (values_.count(flag) ? str(flag) : num(v)) +
+                      ": must be a number in [" + num(lo) + ", " + num(hi) + "]");
+  return v;
+}
+
+std::vector<int> CliArgs::integers(const std::string& flag, const std::vector<int>& fallback,
+                                   int lo, int hi) const {
+  const std::vector<int> v = integers(flag, fallback);
+  if (v.empty()) throw ConfigError(flag + " \"" + str(flag, "") + "\": needs at least one value");
+  for (int x : v)
+    if (x < lo || x > hi)
+      throw ConfigError(flag + " " + str(flag, "") + ": " + std::to_string(x) + " is not in [" +
+                        std::to_string(lo) + ", " + std::to_string(hi) + "]");
+  return v;
+}
+
+void ensureWritableDir(const std::string& flag, const std::string& dir) {
+  namespace fs = std::filesystem;
+  if (dir.empty()) throw InputError(flag + " is empty");
+  std::error_code ec;
+  fs::create_directories(dir, ec);
+  if (!fs::is_directory(dir))
+    throw InputError(flag + " '" + dir + "' is not a folder and cannot be created" +
+                     (ec ? ": " + ec.message() : std::string()));
+  const fs::path probe = fs::path(dir) / (".bayes_stereo_write_probe_" + std::to_string(getpid()));
+  {
+    std::ofstream out(probe);
+    out << "probe\n";
+    out.flush();
+    if (!out) {
+      fs::remove(probe, ec);
+      throw InputError(flag + " '" + dir + "' is not writable");
+    }
+  }
+  fs::remove(probe, ec);
+}
+
+void ensureWritableFile(const std::string& flag, const std::string& file) {
+  namespace fs = std::filesystem;
+  if (file.empty()) throw InputError(flag + " is empty");
+  const fs::path p(file);
+  if (fs::is_directory(p)) throw InputError(flag + " '" + file + "' is a folder, not a file");
+  const fs::path parent = p.has_parent_path() ? p.parent_path() : fs::path(".");
+  if (!fs::is_directory(parent))
+    throw InputError(flag + " '" + file + "': folder '" + parent.string() + "' does not exist");
+  if (access(parent.c_str(), W_OK) != 0 || (fs::exists(p) && access(p.c_str(), W_OK) != 0))
+    throw InputError(flag + " '" + file + "' is not writable");
+}
+
+}  // namespace bayes_stereo::core

@@ -1,0 +1,198 @@
+#include "bayes_stereo/disparity_publisher.hpp"
+
+#include <bayes_stereo/DisparityUncertainty.h>
+#include <sensor_msgs/PointCloud2.h>
+#include <stereo_msgs/DisparityImage.h>
+
+#include <cstdio>
+#include <opencv2/imgproc.hpp>
+#include <vector>
+
+namespace bayes_stereo {
+
+namespace {
+
+double msSince(std::chrono::steady_clock::time_point t0) {
+  return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+}
+
+cv::Mat toBgr(const cv::Mat& image) {
+  cv::Mat bgr;
+  if (image.channels() == 1)
+    cv::cvtColor(image, bgr, cv::COLOR_GRAY2BGR);
+  else if (image.channels() == 4)
+    cv::cvtColor(image, bgr, cv::COLOR_BGRA2BGR);
+  else
+    bgr = image;
+  return bgr;
+}
+
+cv::Mat imageOf(const sensor_msgs::ImagePtr& m) {
+  return cv::Mat(static_cast<int>(m->height), static_cast<int>(m->width), CV_8UC3, m->data.data(),
+                 m->step)
+      .clone();
+}
+
+sensor_msgs::ImagePtr bgr8(const cv::Mat& m, const std_msgs::Header& header) {
+  auto msg = boost::make_shared<sensor_msgs::Image>();
+  msg->header = header;
+  msg->height = m.rows;
+  msg->width = m.cols;
+  msg->encoding = "bgr8";
+  msg->step = m.cols * 3;
+  msg->data.assign(m.data, m.data + static_cast<std::size_t>(msg->step) * m.rows);
+  return msg;
+}
+
+}  // namespace
+
+void DisparityPublisher::advertise(ros::NodeHandle& nh, image_transport::ImageTransport& it,
+                                   const ros::SubscriberStatusCallback& cb,
+                                   const image_transport::SubscriberStatusCallback& icb) {
+  disparity_ = nh.advertise<stereo_msgs::DisparityImage>("disparity", 2, cb, cb);
+  confident_ = nh.advertise<stereo_msgs::DisparityImage>("disparity_confident", 2, cb, cb);
+  bundle_ = nh.advertise<DisparityUncertainty>("disparity_uncertainty", 2, cb, cb);
+  points_ = nh.advertise<sensor_msgs::PointCloud2>("points2", 2, cb, cb);
+  aleatoric_ = it.advertise("aleatoric_variance", 2, icb, icb);
+  epistemic_ = it.advertise("epistemic_variance", 2, icb, icb);
+  variance_ = it.advertise("variance", 2, icb, icb);
+  viz_disparity_ = it.advertise("viz/disparity", 2, icb, icb);
+  viz_aleatoric_ = it.advertise("viz/aleatoric_std", 2, icb, icb);
+  viz_epistemic_ = it.advertise("viz/epistemic_std", 2, icb, icb);
+  viz_overview_ = it.advertise("viz/overview", 2, icb, icb);
+  depth_ = it.advertise("depth", 2, icb, icb);
+  depth_variance_ = it.advertise("depth_variance", 2, icb, icb);
+  depth_confident_ = it.advertise("depth_confident", 2, icb, icb);
+}
+
+bool DisparityPublisher::anySubscribers() const {
+  return disparity_.getNumSubscribers() || confident_.getNumSubscribers() ||
+         bundle_.getNumSubscribers() || points_.getNumSubscribers() ||
+         aleatoric_.getNumSubscribers() || epistemic_.getNumSubscribers() ||
+         variance_.getNumSubscribers() || viz_disparity_.getNumSubscribers() ||
+         viz_aleatoric_.getNumSubscribers() || viz_epistemic_.getNumSubscribers() ||
+         viz_overview_.getNumSubscribers() || depth_.getNumSubscribers() ||
+         depth_variance_.getNumSubscribers() || depth_confident_.getNumSubscribers();
+}
+
+double DisparityPublisher::publish(const StereoFrame& frame, const core::StereoEstimate& e,
+                                   const RuntimeOptions& rt, const PublishContext& context) {
+  const std_msgs::Header& header = frame.header;
+  const StereoGeometry& g = frame.geometry;
+  const DisparityRange range =
+      StereoConverter::disparityRange(e.disparity.size(), g, context.max_disparity, context.scale);
+  const auto disparity = StereoConverter::toDisparity(e.disparity, header, g, range);
+  if (disparity_.getNumSubscribers()) disparity_.publish(disparity);
+  if (aleatoric_.getNumSubscribers())
+    aleatoric_.publish(StereoConverter::toImage(e.aleatoric_variance, header));
+  if (epistemic_.getNumSubscribers())
+    epistemic_.publish(StereoConverter::toImage(e.epistemic_variance, header));
+  if (variance_.getNumSubscribers())
+    variance_.publish(StereoConverter::toImage(e.variance, header));
+  if (confident_.getNumSubscribers())
+    confident_.publish(StereoConverter::confident(*disparity, e.variance, rt.max_sigma, range));
+  if (points_.getNumSubscribers())
+    points_.publish(StereoConverter::toPointCloud(*disparity, e.variance, frame.left, g, range));
+  if (depth_.getNumSubscribers() || depth_variance_.getNumSubscribers()) {
+    cv::Mat depth, depth_variance;
+    StereoConverter::toDepth(*disparity, e.variance, range, 0.0, depth, depth_variance);
+    if (depth_.getNumSubscribers()) depth_.publish(StereoConverter::toImage(depth, header));
+    if (depth_variance_.getNumSubscribers())
+      depth_variance_.publish(StereoConverter::toImage(depth_variance, header));
+  }
+  if (depth_confident_.getNumSubscribers()) {
+    cv::Mat depth, depth_variance;
+    StereoConverter::toDepth(*disparity, e.variance, range, rt.max_sigma, depth, depth_variance);
+    depth_confident_.publish(StereoConverter::toImage(depth, header));
+  }
+  publishViz(frame, e, *disparity, range, rt);
+
+  const double latency_ms = (ros::Time::now() - header.stamp).toSec() * 1000.0;
+  if (bundle_.getNumSubscribers()) {
+    auto b = boost::make_shared<DisparityUncertainty>();
+    b->header = header;
+    b->disparity = *disparity;
+    b->aleatoric_variance = *StereoConverter::toImage(e.aleatoric_variance, header);
+    b->epistemic_variance = *StereoConverter::toImage(e.epistemic_variance, header);
+    b->num_samples_requested = rt.num_samples;
+    b->num_samples = e.samples;
+    b->model_name = context.model_name;
+    b->random_weights = context.random_weights;
+    b->input_scale = static_cast<float>(context.scale);
+    b->inference_ms = e.total_ms;
+    b->ms_per_sample = e.ms_per_sample;
+    b->queue_ms = context.queue_ms;
+    b->node_latency_ms = msSince(frame.received);
+    b->latency_ms = latency_ms;
+    bundle_.publish(b);
+  }
+  return latency_ms;
+}
+
+void DisparityPublisher::publishViz(const StereoFrame& frame, const core::StereoEstimate& e,
+                                    const stereo_msgs::DisparityImage& disparity,
+                                    const DisparityRange& range, const RuntimeOptions& rt) {
+  const std_msgs::Header& header = frame.header;
+  const bool viz_o = viz_overview_.getNumSubscribers() > 0;
+  const bool viz_d = viz_o || viz_disparity_.getNumSubscribers() > 0;
+  const bool viz_a = viz_o || viz_aleatoric_.getNumSubscribers() > 0;
+  const bool viz_e = viz_o || viz_epistemic_.getNumSubscribers() > 0;
+  if (!(viz_d || viz_a || viz_e)) return;
+  const cv::Mat d(e.disparity.size(), CV_32FC1,
+                  const_cast<std::uint8_t*>(disparity.image.data.data()));
+  const cv::Mat valid = d >= range.min_disparity;
+  std::vector<cv::Mat> tiles;
+  std::vector<std::string> captions;
+  if (viz_o) {
+    tiles.push_back(toBgr(frame.left));
+    captions.push_back("left");
+  }
+  char caption[128];
+  if (viz_d) {
+    double lo = rt.viz_disparity_min;
+    double hi = rt.viz_disparity_max > 0.0 ? rt.viz_disparity_max : range.max_disparity;
+    if (rt.viz_auto_range) {
+      range_disparity_.update(d, valid);
+      lo = range_disparity_.lo();
+      hi = range_disparity_.hi();
+    }
+    if (!(hi > lo)) hi = lo + 1.0;
+    const auto msg = StereoConverter::colorize(d, lo, hi, valid, cv::COLORMAP_TURBO, header);
+    if (viz_disparity_.getNumSubscribers()) viz_disparity_.publish(msg);
+    if (viz_o) {
+      tiles.push_back(imageOf(msg));
+      std::snprintf(caption, sizeof(caption), "disparity %.1f-%.1f px", lo, hi);
+      captions.push_back(caption);
+    }
+  }
+  auto viz_std = [&](const cv::Mat& var, double fixed_max, RunningRange& running,
+                     image_transport::Publisher& pub, const char* name) {
+    cv::Mat sigma;
+    cv::sqrt(cv::max(var, 0.0), sigma);
+    double lo = 0.0, hi = fixed_max;
+    if (rt.viz_auto_range) {
+      running.update(sigma, valid);
+      lo = running.lo();
+      hi = running.hi();
+    }
+    if (!(hi > lo)) hi = lo + 1e-6;
+    const auto msg = StereoConverter::colorize(sigma, lo, hi, valid, cv::COLORMAP_INFERNO, header);
+    if (pub.getNumSubscribers()) pub.publish(msg);
+    if (viz_o) {
+      tiles.push_back(imageOf(msg));
+      std::snprintf(caption, sizeof(caption), "%s sigma %.3g-%.3g px", name, lo, hi);
+      captions.push_back(caption);
+    }
+  };
+  if (viz_a)
+    viz_std(e.aleatoric_variance, rt.viz_aleatoric_std_max, range_aleatoric_, viz_aleatoric_,
+            "aleatoric");
+  if (viz_e)
+    viz_std(e.epistemic_variance, rt.viz_epistemic_std_max, range_epistemic_, viz_epistemic_,
+            "epistemic");
+  if (viz_o)
+    viz_overview_.publish(
+        bgr8(mosaic2x2(tiles, captions, std::min(640, e.disparity.cols)), header));
+}
+
+}  // namespace bayes_stereo

@@ -1,0 +1,42 @@
+#include "bayes_stereo/runtime/cpu_runtime.hpp"
+
+#include <dlfcn.h>
+#include <malloc.h>
+
+#include <mutex>
+
+namespace bayes_stereo::core {
+
+bool configureCpuRuntime() {
+  static std::once_flag once;
+  bool changed = false;
+  std::call_once(once, [&] {
+    // LibTorch frees and re-maps its multi-MB activations every forward; with glibc's default
+    // mmap threshold each one costs a page-fault storm (~40% of a forward here). Keep freed memory
+    // in the heap instead (docs/benchmarks.md has the measurement).
+    changed = mallopt(M_MMAP_THRESHOLD, 1 << 30) == 1;
+    changed = (mallopt(M_TRIM_THRESHOLD, 1 << 30) == 1) && changed;
+    changed = (mallopt(M_TOP_PAD, 64 << 20) == 1) && changed;
+    // Worker threads otherwise get their own arenas, whose heaps are capped at 64 MiB: larger
+    // activations (the paper preset's volumes are ~200 MB) are then mmapped on every forward
+    // regardless of the threshold. Measured: paper preset, 256x128, one sample on a 1-thread
+    // worker 10.3 s -> 2.1 s with one arena.
+    changed = (mallopt(M_ARENA_MAX, 1) == 1) && changed;
+    // Debian's LibTorch calls BLAS through libblas.so.3; with libopenblas0-pthread behind that
+    // name, OpenBLAS starts its own thread pool (one thread per core) regardless of
+    // at::set_num_threads, and its idle threads busy-wait in sched_yield between the many small
+    // sgemm calls. Measured: a 1-thread fast-preset training process spent ~30% of its time in
+    // sched_yield and ran at ~2,900 steps/h; with one BLAS thread ~16,000 steps/h. LibTorch
+    // parallelises around BLAS with its own pool, so OpenBLAS gets one thread. Looked up at run
+    // time: no link dependency, and nothing to do with the reference BLAS.
+    using SetThreads = void (*)(int);
+    if (auto* set_threads =
+            reinterpret_cast<SetThreads>(dlsym(RTLD_DEFAULT, "openblas_set_num_threads"))) {
+      set_threads(1);
+      changed = true;
+    }
+  });
+  return changed;
+}
+
+}  // namespace bayes_stereo::core

@@ -1,0 +1,156 @@
+#include "bayes_stereo/runtime/fast_ops.hpp"
+
+#include <atomic>
+
+namespace bayes_stereo::core {
+
+namespace {
+std::atomic<bool> g_fast_ops{true};
+std::atomic<bool> g_bf16_3d{false};
+
+// oneDNN conv, in bf16 for 3D when enabled (the result is float either way).
+torch::Tensor mkldnnConv(const torch::Tensor& input, const torch::Tensor& weight,
+                         at::IntArrayRef pad, at::IntArrayRef st, at::IntArrayRef dil) {
+  if (weight.dim() == 5 && g_bf16_3d.load(std::memory_order_relaxed)) {
+    return at::mkldnn_convolution(input.to(torch::kBFloat16).contiguous(),
+                                  weight.to(torch::kBFloat16).contiguous(), c10::nullopt, pad, st,
+                                  dil, 1)
+        .to(torch::kFloat);
+  }
+  return at::mkldnn_convolution(input.contiguous(), weight.contiguous(), c10::nullopt, pad, st, dil,
+                                1);
+}
+
+bool useMkldnn(const torch::Tensor& input) {
+  return g_fast_ops.load(std::memory_order_relaxed) && input.device().is_cpu() &&
+         input.scalar_type() == torch::kFloat && at::hasMKLDNN();
+}
+
+// Per output phase p along one axis, which of the 3 transposed-conv taps lands on input offset
+// 0 and 1 (-1 = none). Derived from o = 2 i - 1 + k: even o = 2m takes k=1 at i=m; odd o = 2m+1
+// takes k=2 at i=m and k=0 at i=m+1.
+torch::Tensor phaseSelector() {
+  // S[p][offset][k]
+  auto s = torch::zeros({2, 2, 3});
+  auto a = s.accessor<float, 3>();
+  a[0][0][1] = 1.0f;
+  a[1][0][2] = 1.0f;
+  a[1][1][0] = 1.0f;
+  return s;
+}
+}  // namespace
+
+void setFastOpsEnabled(bool enabled) { g_fast_ops.store(enabled); }
+bool fastOpsEnabled() { return g_fast_ops.load(); }
+void setBf16Conv3dEnabled(bool enabled) { g_bf16_3d.store(enabled); }
+bool bf16Conv3dEnabled() { return g_bf16_3d.load(); }
+
+torch::Tensor convNd(const torch::Tensor& input, const torch::Tensor& weight, int64_t stride,
+                     int64_t padding) {
+  const int64_t nd = weight.dim() - 2;
+  std::vector<int64_t> st(nd, stride), pad(nd, padding), dil(nd, 1);
+  if (useMkldnn(input)) {
+    return mkldnnConv(input, weight, pad, st, dil);
+  }
+  std::vector<int64_t> out_pad(nd, 0);
+  return at::convolution(input, weight, c10::nullopt, st, pad, dil, false, out_pad, 1);
+}
+
+namespace {
+// [N, 8, D, H, W] (N = B*C, phases a,b,e) <-> [N, 2D, 2H, 2W]. Written as plain loops: LibTorch's
+// permute+reshape copy of this layout has a size-2 innermost dimension and ran ~10x slower.
+void shuffleKernel(const float* in, float* out, int64_t n, int64_t d, int64_t h, int64_t w,
+                   bool inverse) {
+  const int64_t plane = d * h * w;
+  at::parallel_for(0, n * d * 2, 1, [&](int64_t begin, int64_t end) {
+    for (int64_t idx = begin; idx < end; ++idx) {
+      const int64_t ni = idx / (d * 2), rem = idx % (d * 2), di = rem / 2, a = rem % 2;
+      for (int64_t hi = 0; hi < h; ++hi) {
+        for (int64_t b = 0; b < 2; ++b) {
+          const float* src0 = in + ((ni * 8 + a * 4 + b * 2 + 0) * plane) + (di * h + hi) * w;
+          const float* src1 = src0 + plane;  // phase e = 1
+          float* dst = out + ((ni * 2 * d + 2 * di + a) * 2 * h + 2 * hi + b) * 2 * w;
+          if (!inverse) {
+            for (int64_t x = 0; x < w; ++x) {
+              dst[2 * x] = src0[x];
+              dst[2 * x + 1] = src1[x];
+            }
+          } else {
+            auto* s0 = const_cast<float*>(src0);
+            auto* s1 = const_cast<float*>(src1);
+            for (int64_t x = 0; x < w; ++x) {
+              s0[x] = dst[2 * x];
+              s1[x] = dst[2 * x + 1];
+            }
+          }
+        }
+      }
+    }
+  });
+}
+
+torch::Tensor shuffleForward(const torch::Tensor& x) {
+  const auto b = x.size(0), c = x.size(1) / 8, d = x.size(2), h = x.size(3), w = x.size(4);
+  auto xc = x.contiguous();
+  auto out = torch::empty({b, c, 2 * d, 2 * h, 2 * w}, x.options());
+  shuffleKernel(xc.data_ptr<float>(), out.data_ptr<float>(), b * c, d, h, w, false);
+  return out;
+}
+
+torch::Tensor shuffleBackward(const torch::Tensor& g) {
+  const auto b = g.size(0), c = g.size(1), d = g.size(2) / 2, h = g.size(3) / 2, w = g.size(4) / 2;
+  auto gc = g.contiguous();
+  auto out = torch::empty({b, c * 8, d, h, w}, g.options());
+  // inverse mode reads `out`-layout (the shuffled gradient) and writes the phase layout
+  shuffleKernel(out.data_ptr<float>(), gc.data_ptr<float>(), b * c, d, h, w, true);
+  return out;
+}
+
+struct PixelShuffle3dFn : public torch::autograd::Function<PixelShuffle3dFn> {
+  static torch::Tensor forward(torch::autograd::AutogradContext*, const torch::Tensor& x) {
+    return shuffleForward(x);
+  }
+  static torch::autograd::variable_list backward(torch::autograd::AutogradContext*,
+                                                 torch::autograd::variable_list grads) {
+    return {shuffleBackward(grads[0])};
+  }
+};
+}  // namespace
+
+torch::Tensor pixelShuffle3d(const torch::Tensor& x) {
+  TORCH_CHECK(x.dim() == 5 && x.size(1) % 8 == 0,
+              "pixelShuffle3d: expected [B, C*8, D, H, W], got ", x.sizes());
+  if (x.scalar_type() != torch::kFloat || !x.device().is_cpu()) {
+    const auto b = x.size(0), c = x.size(1) / 8, d = x.size(2), h = x.size(3), w = x.size(4);
+    return x.view({b, c, 2, 2, 2, d, h, w})
+        .permute({0, 1, 5, 2, 6, 3, 7, 4})
+        .reshape({b, c, 2 * d, 2 * h, 2 * w});
+  }
+  return PixelShuffle3dFn::apply(x);
+}
+
+torch::Tensor convTranspose3dS2(const torch::Tensor& input, const torch::Tensor& weight) {
+  if (!useMkldnn(input)) {
+    return at::conv_transpose3d(input, weight, {}, {2, 2, 2}, {1, 1, 1}, {1, 1, 1});
+  }
+  static const torch::Tensor sel = phaseSelector();
+  const auto s = sel.to(weight.dtype());
+  // W'[co, pa, pb, pe, ci, oa, ob, oe] = sum_k S[pa][oa][ka] S[pb][ob][kb] S[pe][oe][ke] w[ci, co,
+  // k]
+  auto w8 = torch::einsum("xiu,yjv,zkw,couvw->oxyzcijk", {s, s, s, weight});
+  const auto cout = weight.size(1), cin = weight.size(0);
+  w8 = w8.reshape({cout * 8, cin, 2, 2, 2});
+  // Odd outputs read input i+1: pad one zero plane at the far end of each spatial axis.
+  auto padded = torch::constant_pad_nd(input, {0, 1, 0, 1, 0, 1});
+  std::vector<int64_t> one(3, 1), zero(3, 0);
+  auto y = mkldnnConv(padded, w8, zero, one, one);
+  return pixelShuffle3d(y);
+}
+
+torch::Tensor softArgmin(const torch::Tensor& cost) {
+  const auto prob = torch::softmax(-cost, 1);
+  const auto levels = torch::arange(cost.size(1), cost.options()).view({1, cost.size(1), 1, 1});
+  return (prob * levels).sum(1);
+}
+
+}  // namespace bayes_stereo::core

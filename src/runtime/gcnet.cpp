@@ -1,0 +1,220 @@
+#include "bayes_stereo/runtime/gcnet.hpp"
+
+#include <cmath>
+
+#include "bayes_stereo/runtime/fast_ops.hpp"
+
+namespace bayes_stereo::core {
+
+namespace F = torch::nn::functional;
+
+namespace {
+constexpr double kHintGain = 10.0;  // k of Poggi et al. (CVPR 2019)
+}  // namespace
+
+FeatureTowerImpl::FeatureTowerImpl(const ModelOptions& o) {
+  const bool bayes = o.isBayesian();
+  const double s0 = o.posterior_sigma_init;
+  // GC-Net's 5x5 stride-2 conv; a second stride-2 conv when the volume is at 1/4.
+  int64_t in = 3;
+  for (int scale = 1, i = 0; scale < o.cost_volume_scale; scale *= 2, ++i) {
+    const int64_t k = i == 0 ? 5 : 3;
+    down_.push_back(
+        register_module("down" + std::to_string(i), BayesConv(2, in, o.features, k, 2, bayes, s0)));
+    down_bn_.push_back(
+        register_module("down" + std::to_string(i) + "_bn", torch::nn::BatchNorm2d(o.features)));
+    in = o.features;
+  }
+  for (int i = 0; i < 2 * o.residual_blocks; ++i) {
+    res_.push_back(register_module("res" + std::to_string(i),
+                                   BayesConv(2, o.features, o.features, 3, 1, bayes, s0)));
+    res_bn_.push_back(
+        register_module("res" + std::to_string(i) + "_bn", torch::nn::BatchNorm2d(o.features)));
+  }
+  out_ = register_module("out", BayesConv(2, o.features, o.features, 3, 1, bayes, s0));
+}
+
+torch::Tensor FeatureTowerImpl::forward(const torch::Tensor& image, SampleContext& ctx) {
+  auto x = image;
+  for (size_t i = 0; i < down_.size(); ++i) x = torch::relu(down_bn_[i](down_[i](x, ctx)));
+  for (size_t i = 0; i + 1 < res_.size(); i += 2) {
+    auto y = torch::relu(res_bn_[i](res_[i](x, ctx)));
+    y = torch::relu(res_bn_[i + 1](res_[i + 1](y, ctx)));
+    x = x + y;
+  }
+  return out_(x, ctx);  // no BN/ReLU on the last layer (GC-Net layer 18)
+}
+
+Deconv3dImpl::Deconv3dImpl(int64_t in, int64_t out) {
+  // Glorot uniform (the paper's initialisation of the transposed convs).
+  const double fan_in = in * 27.0, fan_out = out * 27.0;
+  const double bound = std::sqrt(6.0 / (fan_in + fan_out));
+  weight_ = register_parameter("weight", torch::empty({in, out, 3, 3, 3}).uniform_(-bound, bound));
+}
+
+torch::Tensor Deconv3dImpl::forward(const torch::Tensor& x) {
+  return convTranspose3dS2(x, weight_);
+}
+
+GcNetImpl::GcNetImpl(const ModelOptions& options) : options_(options) {
+  options_.validate();
+  const bool bayes = options_.isBayesian();
+  const double s0 = options_.posterior_sigma_init;
+  tower_ = register_module("features", FeatureTower(options_));
+  const int L = options_.hourglass_levels;
+  const int64_t v = options_.volume_features;
+  auto ch = [&](int l) -> int64_t { return l == 0 ? v : (l == L ? 4 * v : 2 * v); };
+  auto add = [&](const std::string& name, int64_t in, int64_t out, int64_t stride) {
+    conv_.push_back(register_module(name, BayesConv(3, in, out, 3, stride, bayes, s0)));
+    bn_.push_back(register_module(name + "_bn", torch::nn::BatchNorm3d(out)));
+  };
+  for (int l = 0; l <= L; ++l) {
+    const std::string p = "volume" + std::to_string(l);
+    if (l > 0) add(p + "_down", l == 1 ? volumeChannels() : ch(l - 1), ch(l), 2);
+    add(p + "_a", l == 0 ? volumeChannels() : ch(l), ch(l), 1);
+    add(p + "_b", ch(l), ch(l), 1);
+  }
+  for (int l = L - 1; l >= 0; --l) {
+    const std::string p = "up" + std::to_string(l);
+    deconv_.push_back(register_module(p, Deconv3d(ch(l + 1), ch(l))));
+    deconv_bn_.push_back(register_module(p + "_bn", torch::nn::BatchNorm3d(ch(l))));
+  }
+  head_ = register_module("head", Deconv3d(v, options_.hasAleatoric() ? 2 : 1));
+  for (auto& m : modules(false)) {
+    if (auto c = std::dynamic_pointer_cast<BayesConvImpl>(m); c && c->bayesian())
+      bayes_layers_.push_back(BayesConv(c));
+  }
+}
+
+torch::Tensor GcNetImpl::costVolume(const torch::Tensor& fl, const torch::Tensor& fr,
+                                    int64_t levels) {
+  const auto b = fl.size(0), c = fl.size(1), h = fl.size(2), w = fl.size(3);
+  auto vol = torch::zeros({b, 2 * c, levels, h, w}, fl.options());
+  using torch::indexing::None;
+  using torch::indexing::Slice;
+  for (int64_t d = 0; d < levels && d < w; ++d) {
+    vol.index({Slice(), Slice(0, c), d, Slice(), Slice(d, None)})
+        .copy_(fl.index({Slice(), Slice(), Slice(), Slice(d, None)}));
+    vol.index({Slice(), Slice(c, None), d, Slice(), Slice(d, None)})
+        .copy_(fr.index({Slice(), Slice(), Slice(), Slice(0, w - d)}));
+  }
+  return vol;
+}
+
+torch::Tensor GcNetImpl::hintVolume(const torch::Tensor& hints, int64_t scale, int64_t levels) {
+  TORCH_CHECK(hints.dim() == 4 && hints.size(1) == 1, "GcNet: hints must be [B,1,H,W], got ",
+              hints.sizes());
+  namespace F = torch::nn::functional;
+  const auto valid = (hints > 0).to(torch::kFloat);
+  const auto pool = F::AvgPool2dFuncOptions(scale).stride(scale);
+  const auto count = F::avg_pool2d(valid, pool);  // share of hinted pixels in the block
+  const auto mean = F::avg_pool2d(hints * valid, pool) / count.clamp_min(1e-6);
+  const auto mx = F::max_pool2d(hints * valid, F::MaxPool2dFuncOptions(scale).stride(scale));
+  const auto mn = -F::max_pool2d(-(hints * valid + (1 - valid) * 1e6),
+                                 F::MaxPool2dFuncOptions(scale).stride(scale));
+  const auto ok = ((count >= 0.5) & ((mx - mn) <= static_cast<double>(scale))).to(torch::kFloat);
+  const auto level = (mean / static_cast<double>(scale)).unsqueeze(2);  // [B,1,1,h,w]
+  const auto d = torch::arange(levels, hints.options()).view({1, 1, levels, 1, 1});
+  const auto gauss = torch::exp(-0.5 * (d - level).pow(2)) * ok.unsqueeze(2);
+  const auto v = ok.unsqueeze(2).expand_as(gauss);
+  return torch::cat({gauss, v}, 1).contiguous();
+}
+
+torch::Tensor GcNetImpl::hintModulation(const torch::Tensor& hint_volume) {
+  const auto gauss = hint_volume.narrow(1, 0, 1), valid = hint_volume.narrow(1, 1, 1);
+  return 1.0 - valid + kHintGain * gauss;
+}
+
+torch::Tensor GcNetImpl::conv3(BayesConv& c, torch::nn::BatchNorm3d& bn, const torch::Tensor& x,
+                               SampleContext& ctx) {
+  return torch::relu(bn(c(x, ctx)));
+}
+
+GcNetOutput GcNetImpl::forward(const torch::Tensor& left, const torch::Tensor& right,
+                               SampleContext& ctx, const torch::Tensor& hints) {
+  TORCH_CHECK(left.dim() == 4 && left.sizes() == right.sizes() && left.size(1) == 3,
+              "GcNet: left/right must be [B,3,H,W] of one shape, got ", left.sizes(), " and ",
+              right.sizes());
+  const int64_t m = options_.sizeMultiple();
+  TORCH_CHECK(left.size(2) % m == 0 && left.size(3) % m == 0,
+              "GcNet: H and W must be multiples of ", m, ", got ", left.size(2), "x", left.size(3));
+  const int L = options_.hourglass_levels;
+  const int64_t levels = options_.max_disparity / options_.cost_volume_scale;
+
+  // One tower, two passes: the weights (and, when sampling, the drawn weights' generator stream)
+  // are shared between the views as in GC-Net. For kSampled the two passes must use the same
+  // weights, so both views go through the tower as one batch.
+  const int64_t prev_repeat = ctx.flipout_repeat;
+  ctx.flipout_repeat = 2;  // Flipout signs: left and right of one example share them
+  auto both = tower_(torch::cat({left, right}, 0), ctx);
+  ctx.flipout_repeat = prev_repeat;
+  const auto b = left.size(0);
+  auto vol = costVolume(both.narrow(0, 0, b), both.narrow(0, b, b), levels);
+  if (options_.hints) {
+    const auto s = options_.cost_volume_scale;
+    if (hints.defined()) {
+      TORCH_CHECK(
+          hints.size(0) == b && hints.size(2) == left.size(2) && hints.size(3) == left.size(3),
+          "GcNet: hints ", hints.sizes(), " do not match the images ", left.sizes());
+      // Poggi et al.'s feature modulation, F' = (1 - v + v k G(d)) F with k = 10, plus the hint
+      // channels themselves: a hinted block keeps only the features near its hint.
+      const auto hv = hintVolume(hints, s, levels);
+      vol = torch::cat({vol * hintModulation(hv), hv}, 1);
+    } else {
+      vol = torch::cat({vol, torch::zeros({b, 2, levels, vol.size(3), vol.size(4)}, vol.options())},
+                       1);
+    }
+  }
+
+  std::vector<torch::Tensor> skip(L + 1);
+  size_t ci = 0;
+  auto x = vol;
+  for (int l = 0; l <= L; ++l) {
+    if (l > 0) {
+      x = conv3(conv_[ci], bn_[ci], l == 1 ? vol : x, ctx);
+      ++ci;
+    }
+    auto y = conv3(conv_[ci], bn_[ci], l == 0 ? vol : x, ctx);
+    ++ci;
+    y = conv3(conv_[ci], bn_[ci], y, ctx);
+    ++ci;
+    skip[l] = y;
+  }
+  auto z = skip[L];
+  for (int i = 0; i < L; ++i) {
+    const int l = L - 1 - i;
+    z = torch::relu(deconv_bn_[i](deconv_[i](z))) + skip[l];
+  }
+  auto out = head_(z);  // [B, 1|2, 2*levels, H/s*2, W/s*2]
+
+  GcNetOutput res;
+  const int hs = options_.headScale();
+  res.disparity = softArgmin(out.select(1, 0)) * static_cast<double>(hs);
+  if (options_.hasAleatoric()) res.log_var = out.select(1, 1).mean(1);
+  if (hs > 1) {
+    const auto size = std::vector<int64_t>{left.size(2), left.size(3)};
+    auto up = [&](const torch::Tensor& t) {
+      return F::interpolate(
+                 t.unsqueeze(1),
+                 F::InterpolateFuncOptions().size(size).mode(torch::kBilinear).align_corners(false))
+          .squeeze(1);
+    };
+    res.disparity = up(res.disparity);
+    if (res.log_var.defined()) res.log_var = up(res.log_var);
+  }
+  return res;
+}
+
+torch::Tensor GcNetImpl::kl() const {
+  auto total = torch::zeros({});
+  for (const auto& l : bayes_layers_) total = total + l->kl(options_.prior_sigma);
+  return total;
+}
+
+int64_t GcNetImpl::numBayesianWeights() const {
+  int64_t n = 0;
+  for (const auto& l : bayes_layers_) n += l->numWeights();
+  return n;
+}
+
+}  // namespace bayes_stereo::core

@@ -1,0 +1,338 @@
+#include "bayes_stereo/runtime/moment_propagation.hpp"
+
+#include <cmath>
+
+#include "bayes_stereo/runtime/fast_ops.hpp"
+
+namespace bayes_stereo::core {
+
+namespace F = torch::nn::functional;
+
+namespace {
+constexpr double kInvSqrt2 = 0.70710678118654752440;
+constexpr double kInvSqrt2Pi = 0.39894228040143267794;
+
+// Per-channel view for [C] -> [1,C,1,...] against an activation of `dims` spatial dims.
+torch::Tensor channelView(const torch::Tensor& t, int64_t dims) {
+  std::vector<int64_t> shape{1, t.size(0)};
+  for (int64_t i = 0; i < dims; ++i) shape.push_back(1);
+  return t.view(shape);
+}
+
+template <class M>
+std::shared_ptr<M> child(const torch::nn::Module& net, const std::string& name) {
+  for (const auto& item : net.named_modules("", false)) {
+    if (item.key() == name) {
+      auto m = std::dynamic_pointer_cast<M>(item.value());
+      TORCH_CHECK(m, "MomentPropagator: module '", name, "' has an unexpected type");
+      return m;
+    }
+  }
+  TORCH_CHECK(false, "MomentPropagator: the network has no module '", name, "'");
+  return nullptr;
+}
+}  // namespace
+
+Moments propagateConv(const Moments& x, const torch::Tensor& mu, const torch::Tensor& sigma,
+                      int64_t stride, int64_t padding) {
+  Moments y;
+  y.mean = convNd(x.mean, mu, stride, padding);
+  const bool bayes = sigma.defined();
+  if (!bayes && !x.var.defined()) return y;
+  const auto mm = bayes ? mu * mu + sigma * sigma : mu * mu;
+  if (x.var.defined()) y.var = convNd(x.var, mm, stride, padding);
+  if (bayes) {
+    auto t = convNd(x.mean * x.mean, sigma * sigma, stride, padding);
+    y.var = y.var.defined() ? y.var + t : t;
+  }
+  return y;
+}
+
+Moments propagateRelu(const Moments& x) {
+  if (!x.var.defined()) return {torch::relu(x.mean), {}};
+  const auto v = x.var.clamp_min(0.0);
+  const auto s = v.sqrt().clamp_min(1e-12);
+  const auto a = x.mean / s;
+  const auto pdf = torch::exp(-0.5 * a * a) * kInvSqrt2Pi;
+  const auto cdf = 0.5 * torch::erfc(-a * kInvSqrt2);  // Phi(a)
+  const auto q = 0.5 * torch::erfc(a * kInvSqrt2);     // 1 - Phi(a), without cancellation
+  Moments y;
+  y.mean = x.mean * cdf + s * pdf;
+  // Var / v = a^2 Phi Q + Phi + a phi (Q - Phi) - phi^2 (= E[x+^2]/v - (E[x+]/s)^2 rearranged).
+  const auto h = a * a * cdf * q + cdf + a * pdf * (q - cdf) - pdf * pdf;
+  y.var = (v * h).clamp_min(0.0);
+  return y;
+}
+
+Moments propagateSoftArgmin(const Moments& cost) {
+  const auto p = torch::softmax(-cost.mean, 1);
+  const auto k =
+      torch::arange(cost.mean.size(1), cost.mean.options()).view({1, cost.mean.size(1), 1, 1});
+  Moments d;
+  d.mean = (p * k).sum(1);
+  if (cost.var.defined()) {
+    // d = sum_k k p_k, dd/dc_j = -p_j (j - d): first-order (delta-method) variance, levels
+    // treated as independent.
+    const auto g = p * (k - d.mean.unsqueeze(1));
+    d.var = (g * g * cost.var).sum(1);
+  } else {
+    d.var = torch::zeros_like(d.mean);
+  }
+  return d;
+}
+
+MomentPropagator::MomentPropagator(const GcNet& net) : options_(net->options()) {
+  torch::NoGradGuard no_grad;
+  const torch::nn::Module& root = *net;
+  // Folds an eval-mode BatchNorm y = a x + b into the layer's weights (a per output channel).
+  auto fold = [](Layer& l, const torch::Tensor& w, const torch::Tensor& sigma, int64_t out_dim,
+                 const std::shared_ptr<torch::nn::Module>& bn_module) {
+    torch::Tensor a;
+    if (bn_module) {
+      torch::Tensor rm, rv, g, b;
+      double eps = 1e-5;
+      if (auto bn = std::dynamic_pointer_cast<torch::nn::BatchNorm2dImpl>(bn_module)) {
+        rm = bn->running_mean, rv = bn->running_var, g = bn->weight, b = bn->bias;
+        eps = bn->options.eps();
+      } else if (auto bn3 = std::dynamic_pointer_cast<torch::nn::BatchNorm3dImpl>(bn_module)) {
+        rm = bn3->running_mean, rv = bn3->running_var, g = bn3->weight, b = bn3->bias;
+        eps = bn3->options.eps();
+      } else {
+        TORCH_CHECK(false, "MomentPropagator: expected a BatchNorm module");
+      }
+      a = g / (rv + eps).sqrt();
+      l.shift = (b - rm * a).contiguous();
+    }
+    std::vector<int64_t> shape(w.dim(), 1);
+    auto scale = [&](const torch::Tensor& t, bool squared) {
+      if (!a.defined()) return t.contiguous();
+      shape[out_dim] = a.size(0);
+      const auto s = a.view(shape);
+      return (squared ? t * s * s : t * s).contiguous();
+    };
+    l.w_mean = scale(w, false);
+    l.w_mm = scale(sigma.defined() ? w * w + sigma * sigma : w * w, true);
+    if (sigma.defined()) {
+      l.w_ss = scale(sigma * sigma, true);
+      l.w_cat = torch::cat({l.w_mm, l.w_ss}, 1).contiguous();
+    }
+  };
+  auto conv = [&](const std::string& name, const std::string& bn, bool relu) {
+    auto c = child<BayesConvImpl>(root, name);
+    Layer l;
+    l.stride = c->stride();
+    l.padding = c->padding();
+    l.relu = relu;
+    const auto sigma = c->bayesian() ? c->sigma().detach() : torch::Tensor();
+    fold(l, c->weightMean().detach(), sigma, 0,
+         bn.empty() ? nullptr : child<torch::nn::Module>(root, bn));
+    // Channel mean field: mean over the output channels, the input variance shared by all inputs.
+    const auto wv = l.w_mm.mean(0, true).sum(1, true);
+    l.w_fast = (l.w_ss.defined() ? torch::cat({wv, l.w_ss.mean(0, true)}, 1) : wv).contiguous();
+    return l;
+  };
+  auto deconv = [&](const std::string& name, const std::string& bn, bool relu) {
+    auto d = child<Deconv3dImpl>(root, name);
+    Layer l;
+    l.transposed = true;
+    l.relu = relu;
+    fold(l, d->named_parameters(false)["weight"].detach(), {}, 1,
+         bn.empty() ? nullptr : child<torch::nn::Module>(root, bn));
+    l.w_fast = l.w_mm.mean(1, true).sum(0, true).contiguous();  // [1, 1, 3, 3, 3]
+    return l;
+  };
+  for (int scale = 1, i = 0; scale < options_.cost_volume_scale; scale *= 2, ++i) {
+    const std::string n = "features.down" + std::to_string(i);
+    down_.push_back(conv(n, n + "_bn", true));
+  }
+  for (int i = 0; i < 2 * options_.residual_blocks; ++i) {
+    const std::string n = "features.res" + std::to_string(i);
+    res_.push_back(conv(n, n + "_bn", true));
+  }
+  out_ = conv("features.out", "", false);
+  const int L = options_.hourglass_levels;
+  for (int l = 0; l <= L; ++l) {
+    const std::string p = "volume" + std::to_string(l);
+    if (l > 0) volume_.push_back(conv(p + "_down", p + "_down_bn", true));
+    volume_.push_back(conv(p + "_a", p + "_a_bn", true));
+    volume_.push_back(conv(p + "_b", p + "_b_bn", true));
+  }
+  for (int l = L - 1; l >= 0; --l) {
+    const std::string p = "up" + std::to_string(l);
+    up_.push_back(deconv(p, p + "_bn", true));
+  }
+  head_ = deconv("head", "", false);
+  // The head's variance is needed for its cost channel (0) only, not averaged with the log scale.
+  head_.w_fast = head_.w_mm.narrow(1, 0, 1).sum(0, true).contiguous();
+}
+
+Moments MomentPropagator::apply(const Layer& l, const Moments& x) const {
+  Moments y;
+  if (l.transposed) {
+    // Deterministic weights: Var = convT(v, W^2).
+    y.mean = convTranspose3dS2(x.mean, l.w_mean);
+    if (x.var.defined()) y.var = convTranspose3dS2(x.var, l.w_mm);
+  } else {
+    y.mean = convNd(x.mean, l.w_mean, l.stride, l.padding);
+    if (x.var.defined() && l.w_cat.defined()) {
+      // conv(v, mu^2 + sigma^2) + conv(m^2, sigma^2) as one conv over [v, m^2].
+      y.var = convNd(torch::cat({x.var, x.mean * x.mean}, 1), l.w_cat, l.stride, l.padding);
+    } else if (x.var.defined()) {
+      y.var = convNd(x.var, l.w_mm, l.stride, l.padding);
+    } else if (l.w_ss.defined()) {
+      y.var = convNd(x.mean * x.mean, l.w_ss, l.stride, l.padding);
+    }
+  }
+  if (l.shift.defined()) y.mean.add_(channelView(l.shift, y.mean.dim() - 2));
+  if (y.var.defined()) y.var.clamp_min_(0.0);
+  return l.relu ? propagateRelu(y) : y;
+}
+
+Moments MomentPropagator::applyFast(const Layer& l, const Moments& x) const {
+  Moments y;
+  if (l.transposed) {
+    y.mean = convTranspose3dS2(x.mean, l.w_mean);
+    if (x.var.defined()) y.var = convTranspose3dS2(x.var, l.w_fast);
+  } else {
+    y.mean = convNd(x.mean, l.w_mean, l.stride, l.padding);
+    if (l.w_ss.defined()) {
+      // One single-output conv over [v, m^2]: the propagated and the injected variance.
+      y.var =
+          x.var.defined()
+              ? convNd(torch::cat({x.var, x.mean * x.mean}, 1), l.w_fast, l.stride, l.padding)
+              : convNd(x.mean * x.mean, l.w_fast.narrow(1, 1, x.mean.size(1)), l.stride, l.padding);
+    } else if (x.var.defined()) {
+      y.var = convNd(x.var, l.w_fast, l.stride, l.padding);
+    }
+  }
+  if (l.shift.defined()) y.mean.add_(channelView(l.shift, y.mean.dim() - 2));
+  if (y.var.defined()) y.var.clamp_min_(0.0);
+  if (l.relu) {
+    // Linearised ReLU: Var relu(x) ~= 1[m > 0] v, averaged over the channels with v.
+    if (y.var.defined()) y.var = y.var * (y.mean > 0).to(y.var.scalar_type()).mean(1, true);
+    y.mean = torch::relu(y.mean);
+  }
+  return y;
+}
+
+namespace {
+Moments add(const Moments& a, const Moments& b) {
+  // Residual and skip sums: the two branches are treated as independent.
+  Moments s{a.mean + b.mean, {}};
+  if (a.var.defined() && b.var.defined())
+    s.var = a.var + b.var;
+  else if (a.var.defined())
+    s.var = a.var;
+  else if (b.var.defined())
+    s.var = b.var;
+  return s;
+}
+}  // namespace
+
+Moments MomentPropagator::forward(const torch::Tensor& left, const torch::Tensor& right,
+                                  const torch::Tensor& hints) const {
+  return run(left, right, hints, false, nullptr);
+}
+
+Moments MomentPropagator::forwardFast(const torch::Tensor& left, const torch::Tensor& right,
+                                      const torch::Tensor& hints, torch::Tensor* log_scale) const {
+  return run(left, right, hints, true, log_scale);
+}
+
+Moments MomentPropagator::run(const torch::Tensor& left, const torch::Tensor& right,
+                              const torch::Tensor& hints, bool fast,
+                              torch::Tensor* log_scale) const {
+  auto apply = [&](const Layer& l, const Moments& x) {
+    return fast ? applyFast(l, x) : this->apply(l, x);
+  };
+  TORCH_CHECK(left.dim() == 4 && left.sizes() == right.sizes() && left.size(1) == 3,
+              "MomentPropagator: left/right must be [B,3,H,W] of one shape, got ", left.sizes(),
+              " and ", right.sizes());
+  const int64_t m = options_.sizeMultiple();
+  TORCH_CHECK(left.size(2) % m == 0 && left.size(3) % m == 0,
+              "MomentPropagator: H and W must be multiples of ", m);
+  const int L = options_.hourglass_levels;
+  const int64_t levels = options_.max_disparity / options_.cost_volume_scale;
+  const auto b = left.size(0);
+
+  // 2D tower, both views as one batch (the same weights; see docs/propagation.md on the
+  // correlation this ignores).
+  Moments x{torch::cat({left, right}, 0), {}};
+  for (const auto& l : down_) x = apply(l, x);
+  for (size_t i = 0; i + 1 < res_.size(); i += 2) {
+    auto y = apply(res_[i], x);
+    y = apply(res_[i + 1], y);
+    x = add(x, y);
+  }
+  x = apply(out_, x);
+  if (!x.var.defined()) x.var = torch::zeros_like(fast ? x.mean.narrow(1, 0, 1) : x.mean);
+
+  // Concatenation cost volume: the variances are concatenated like the means.
+  Moments vol;
+  vol.mean = GcNetImpl::costVolume(x.mean.narrow(0, 0, b), x.mean.narrow(0, b, b), levels);
+  vol.var = GcNetImpl::costVolume(x.var.narrow(0, 0, b), x.var.narrow(0, b, b), levels);
+  // Fast: the channel-mean variance of the volume's 2F feature channels (half left, half right).
+  if (fast) vol.var = vol.var.mean(1, true);
+  if (options_.hints) {
+    // As GcNet::forward: Poggi et al.'s modulation g = 1 - v + k G(d) is a deterministic factor
+    // (mean * g, variance * g^2); the hint channels are deterministic inputs (zero variance).
+    const auto s = options_.cost_volume_scale;
+    const auto shape = std::vector<int64_t>{b, 2, levels, vol.mean.size(3), vol.mean.size(4)};
+    torch::Tensor hv;
+    if (hints.defined()) {
+      hv = GcNetImpl::hintVolume(hints, s, levels);
+      const auto g = GcNetImpl::hintModulation(hv);
+      vol.mean = vol.mean * g;
+      vol.var = vol.var * (g * g);
+    } else {
+      hv = torch::zeros(shape, vol.mean.options());
+    }
+    vol.mean = torch::cat({vol.mean, hv}, 1);
+    if (fast) {
+      const double f = static_cast<double>(2 * options_.features);
+      vol.var = vol.var * (f / (f + 2.0));  // two more channels, of zero variance
+    } else {
+      vol.var = torch::cat({vol.var, torch::zeros(shape, vol.var.options())}, 1);
+    }
+  }
+
+  std::vector<Moments> skip(L + 1);
+  size_t ci = 0;
+  Moments z = vol;
+  for (int l = 0; l <= L; ++l) {
+    if (l > 0) z = apply(volume_[ci++], l == 1 ? vol : z);
+    auto y = apply(volume_[ci++], l == 0 ? vol : z);
+    y = apply(volume_[ci++], y);
+    skip[l] = y;
+  }
+  vol = Moments();
+  z = skip[L];
+  for (int i = 0; i < L; ++i) {
+    z = add(apply(up_[i], z), skip[L - 1 - i]);
+    skip[L - 1 - i] = Moments();
+  }
+  const auto out = apply(head_, z);  // [B, 1|2, 2*levels, ...]
+  Moments cost{out.mean.select(1, 0), out.var.defined() ? out.var.select(1, 0) : torch::Tensor()};
+  auto d = propagateSoftArgmin(cost);
+  const double hs = options_.headScale();
+  torch::Tensor ls;
+  if (log_scale && options_.hasAleatoric()) ls = out.mean.select(1, 1).mean(1);
+  d.mean = d.mean * hs;
+  d.var = d.var * (hs * hs);
+  if (hs > 1) {
+    const auto size = std::vector<int64_t>{left.size(2), left.size(3)};
+    auto up = [&](const torch::Tensor& t) {
+      return F::interpolate(
+                 t.unsqueeze(1),
+                 F::InterpolateFuncOptions().size(size).mode(torch::kBilinear).align_corners(false))
+          .squeeze(1);
+    };
+    d.mean = up(d.mean);
+    d.var = up(d.var).clamp_min(0.0);
+    if (ls.defined()) ls = up(ls);
+  }
+  if (log_scale) *log_scale = ls;
+  return d;
+}
+
+}  // namespace bayes_stereo::core

@@ -1,0 +1,234 @@
+#include "bayes_stereo/runtime/stereo_model.hpp"
+
+#include <cmath>
+#include <cstdlib>
+#include <cstring>
+#include <map>
+#include <mutex>
+#include <opencv2/core.hpp>
+
+#include "bayes_stereo/runtime/checkpoint.hpp"
+#include "bayes_stereo/runtime/error.hpp"
+#include "bayes_stereo/runtime/image_tensor.hpp"
+#include "bayes_stereo/runtime/moment_propagation.hpp"
+#include "bayes_stereo/runtime/uncertainty.hpp"
+
+namespace bayes_stereo::core {
+
+struct StereoModel::Impl {
+  LoadedNetwork loaded;
+  HintSource hint_source = HintSource::kSgbm;
+  torch::Tensor left, right, hints;
+  int rows = 0, cols = 0;
+  std::mutex propagator_mutex;
+  std::unique_ptr<MomentPropagator> propagator;  // built on the first propagate()
+  // MC: the weights drawn for each seed (sample i of every frame has the same seed), kept up to
+  // kWeightCacheBytes so later frames replay them instead of drawing again.
+  std::mutex weight_mutex;
+  std::map<std::uint64_t, std::shared_ptr<const std::vector<torch::Tensor>>> weights;
+  size_t weight_bytes = 0;
+
+  /// One forward in `mode` (weights drawn from `seed` when sampled, replayed from the cache when
+  /// drawn before): the disparity (px) and aleatoric variance (px^2) of the prepared frame.
+  void forwardOnce(SampleMode mode, std::uint64_t seed, cv::Mat& disparity, cv::Mat& variance);
+};
+
+StereoModel::StereoModel(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
+StereoModel::~StereoModel() = default;
+
+std::shared_ptr<StereoModel> StereoModel::load(const std::string& spec,
+                                               const std::optional<ModelOptions>& expected) {
+  // No configureCpuRuntime() here: it changes the whole process (a nodelet manager shared with
+  // other nodelets included). The tools and bayes_stereo_node call it; the nodelet on opt-in.
+  auto impl = std::make_unique<Impl>();
+  if (spec.rfind("random:", 0) == 0) {
+    impl->loaded = randomNetwork(spec);
+    if (expected && *expected != impl->loaded.options)
+      throw ModelLoadError("model '" + spec + "' does not match the requested options " +
+                           expected->toJson());
+  } else {
+    impl->loaded = loadCheckpoint(spec, expected);
+  }
+  return std::shared_ptr<StereoModel>(new StereoModel(std::move(impl)));
+}
+
+const ModelOptions& StereoModel::options() const { return impl_->loaded.options; }
+const CheckpointMeta& StereoModel::meta() const { return impl_->loaded.meta; }
+bool StereoModel::stochastic() const { return impl_->loaded.options.isBayesian(); }
+void StereoModel::initWorkerThread(int threads) const { at::set_num_threads(threads); }
+void StereoModel::setHintSource(HintSource source) { impl_->hint_source = source; }
+HintSource StereoModel::hintSource() const {
+  return impl_->loaded.options.hints ? impl_->hint_source : HintSource::kNone;
+}
+
+double StereoModel::varianceScale() const {
+  return impl_->loaded.meta.sigma_scale * impl_->loaded.meta.sigma_scale;
+}
+void StereoModel::setSigmaScale(double sigma_scale) {
+  if (!(std::isfinite(sigma_scale) && sigma_scale > 0.0))
+    throw ConfigError("sigma_scale must be finite and > 0, got " + std::to_string(sigma_scale));
+  impl_->loaded.meta.sigma_scale = sigma_scale;
+}
+
+void StereoModel::prepare(const cv::Mat& left, const cv::Mat& right) {
+  const int64_t m = impl_->loaded.options.sizeMultiple();
+  impl_->left = imageToTensor(left, m);
+  impl_->right = imageToTensor(right, m);
+  impl_->hints = torch::Tensor();
+  if (hintSource() == HintSource::kSgbm)
+    impl_->hints =
+        hintsToTensor(computeSgbmHints(left, right, impl_->loaded.options.max_disparity), m);
+  impl_->rows = left.rows;
+  impl_->cols = left.cols;
+}
+
+namespace {
+
+/// Copies the top-left rows x cols of t[0] (a [1,H',W'] float tensor) into `out` (CV_32FC1).
+void toMat(const torch::Tensor& t, int rows, int cols, cv::Mat& out) {
+  using torch::indexing::Slice;
+  const auto c = t.index({0, Slice(0, rows), Slice(0, cols)}).contiguous();
+  out.create(rows, cols, CV_32FC1);
+  std::memcpy(out.data, c.data_ptr<float>(), c.numel() * sizeof(float));
+}
+}  // namespace
+
+namespace {
+constexpr size_t kWeightCacheBytes = size_t{64} << 20;
+
+// BAYES_STEREO_WEIGHT_CACHE=0 turns the cache off (for measuring what it saves;
+// docs/benchmarks.md).
+// BAYES_STEREO_PROPAGATION=full: propagate() uses MomentPropagator::forward() (every channel's
+// variance, rectified-Gaussian ReLU moments) instead of the one-pass channel mean field. A lab
+// switch for the fidelity comparison (docs/propagation.md); read once.
+bool fullPropagation() {
+  static const bool full = [] {
+    const char* e = std::getenv("BAYES_STEREO_PROPAGATION");
+    return e && std::string(e) == "full";
+  }();
+  return full;
+}
+
+bool weightCacheEnabled() {
+  static const bool enabled = [] {
+    const char* v = std::getenv("BAYES_STEREO_WEIGHT_CACHE");
+    return !(v && std::string(v) == "0");
+  }();
+  return enabled;
+}
+
+/// The aleatoric variance (px^2) of the head's log Laplace scale [1,H',W'] (top-left rows x cols),
+/// or zeros for models without the head (undefined tensor). Used by predict() and propagate().
+void aleatoricToMat(const torch::Tensor& log_scale, int rows, int cols, cv::Mat& variance) {
+  if (!log_scale.defined()) {
+    variance.create(rows, cols, CV_32FC1);
+    variance.setTo(0.0f);
+    return;
+  }
+  cv::Mat ls;
+  toMat(log_scale, rows, cols, ls);
+  aleatoricVarianceFromLogScale(ls, variance);
+}
+
+}  // namespace
+
+void StereoModel::Impl::forwardOnce(SampleMode mode, std::uint64_t seed, cv::Mat& disparity,
+                                    cv::Mat& variance) {
+  Impl& impl = *this;
+  SampleContext ctx;
+  ctx.mode = mode;
+  ctx.generator = at::make_generator<at::CPUGeneratorImpl>(seed);
+  std::vector<torch::Tensor> weights;
+  bool cached = false;
+  const bool use_cache = mode == SampleMode::kSampled && weightCacheEnabled();
+  if (use_cache) {
+    std::lock_guard<std::mutex> lock(impl.weight_mutex);
+    if (auto it = impl.weights.find(seed); it != impl.weights.end()) {
+      weights = *it->second;  // tensor handles, not data
+      cached = true;
+    }
+    ctx.weight_cache = &weights;
+  }
+  auto out = impl.loaded.net->forward(impl.left, impl.right, ctx, impl.hints);
+  if (use_cache && !cached) {
+    size_t bytes = 0;
+    for (const auto& w : weights) bytes += w.numel() * w.element_size();
+    std::lock_guard<std::mutex> lock(impl.weight_mutex);
+    if (impl.weight_bytes + bytes <= kWeightCacheBytes && !impl.weights.count(seed)) {
+      impl.weight_bytes += bytes;
+      impl.weights.emplace(seed, std::make_shared<const std::vector<torch::Tensor>>(weights));
+    }
+  }
+  toMat(out.disparity, impl.rows, impl.cols, disparity);
+  aleatoricToMat(out.log_var, impl.rows, impl.cols, variance);
+}
+
+void StereoModel::predict(std::uint64_t seed, cv::Mat& disparity, cv::Mat& variance) const {
+  if (!impl_->left.defined()) throw InputError("StereoModel::predict called before prepare()");
+  c10::InferenceMode guard;
+  impl_->forwardOnce(stochastic() ? SampleMode::kSampled : SampleMode::kMean, seed, disparity,
+                     variance);
+}
+
+bool StereoModel::supportsPropagation() const { return true; }
+
+void StereoModel::propagate(cv::Mat& disparity, cv::Mat& aleatoric, cv::Mat& epistemic) const {
+  if (!impl_->left.defined()) throw InputError("StereoModel::propagate called before prepare()");
+  c10::InferenceMode guard;
+  if (!stochastic()) {
+    impl_->forwardOnce(SampleMode::kMean, 0, disparity, aleatoric);
+    epistemic.create(impl_->rows, impl_->cols, CV_32FC1);
+    epistemic.setTo(0.0f);
+    return;
+  }
+  const MomentPropagator* prop = nullptr;
+  {
+    std::lock_guard<std::mutex> lock(impl_->propagator_mutex);
+    if (!impl_->propagator)
+      impl_->propagator = std::make_unique<MomentPropagator>(impl_->loaded.net);
+    prop = impl_->propagator.get();
+  }
+  if (fullPropagation()) {
+    // Disparity and aleatoric variance: the mean-weights pass, exactly as a kMean predict();
+    // the epistemic variance from the full moment propagation (a second, ~4x dearer pass).
+    impl_->forwardOnce(SampleMode::kMean, 0, disparity, aleatoric);
+    const auto m = prop->forward(impl_->left, impl_->right, impl_->hints);
+    toMat(m.var, impl_->rows, impl_->cols, epistemic);
+    return;
+  }
+  // One pass: its means are the mean-weights forward, so the disparity and the aleatoric head are
+  // those of a kMean predict() (up to the folded BatchNorm's rounding).
+  torch::Tensor log_scale;
+  const auto m = prop->forwardFast(impl_->left, impl_->right, impl_->hints, &log_scale);
+  toMat(m.mean, impl_->rows, impl_->cols, disparity);
+  toMat(m.var, impl_->rows, impl_->cols, epistemic);
+  aleatoricToMat(log_scale, impl_->rows, impl_->cols, aleatoric);
+}
+
+void warmUpModel(StereoModel& model) { warmUp(model, model.options(), model.meta().name); }
+
+void warmUp(SampleSource& source, const ModelOptions& o, const std::string& name) {
+  const int m = o.sizeMultiple();
+  // Wide enough for the whole disparity range, so every level of the cost volume is exercised.
+  const int width = std::max(2 * m, (o.max_disparity + m - 1) / m * m);
+  const int height = m;
+  cv::Mat left(height, width, CV_8UC3), right = cv::Mat::zeros(height, width, CV_8UC3);
+  cv::RNG rng(1);
+  rng.fill(left, cv::RNG::UNIFORM, 0, 255);
+  left(cv::Rect(2, 0, width - 2, height)).copyTo(right(cv::Rect(0, 0, width - 2, height)));
+  cv::Mat d, v;
+  try {
+    source.prepare(left, right);
+    source.predict(0, d, v);
+  } catch (const std::exception& e) {
+    throw ModelError("model '" + name + "' fails its warm-up forward (" + std::to_string(width) +
+                     "x" + std::to_string(height) + "): " + firstLine(e.what()));
+  }
+  if (d.type() != CV_32FC1 || v.type() != CV_32FC1 || d.size() != left.size() ||
+      v.size() != left.size() || !cv::checkRange(d) || !cv::checkRange(v))
+    throw ModelError("model '" + name +
+                     "' gives non-finite or mis-sized maps in its warm-up forward (" +
+                     std::to_string(width) + "x" + std::to_string(height) + ")");
+}
+
+}  // namespace bayes_stereo::core

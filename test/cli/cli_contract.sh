@@ -1,0 +1,92 @@
+#!/usr/bin/env bash
+# Issue 13's command-line contract, the same for every tool (all parse with CliArgs): --help
+# prints the usage on stdout and exits 0; an unknown flag and a malformed number each exit 2
+# with exactly one line on stderr, naming the flag. Each case runs under a timeout, stdin
+# /dev/null. The ROS tools (bag_pairs, bench_core, demo_report, make_bag) need the ROS
+# environment: source devel/setup.bash first.
+#
+# cli_contract.sh BIN_DIR   (BIN_DIR holds the tools; a missing tool is a failure)
+# Prints one line per case and "cli contract: N passed, M failed"; exits 1 on any failure.
+set -uo pipefail
+BIN="${1:?usage: cli_contract.sh BIN_DIR}"
+TIMEOUT="${BAYES_CLI_TIMEOUT:-60}"  # s per case
+export OPENBLAS_NUM_THREADS=1
+C="$(mktemp -d /tmp/bayes_cli.XXXXXX)"
+trap 'rm -rf "$C"' EXIT
+passed=0
+failed=0
+failures=()
+
+# case_ NAME help TOOL ARGS...: exit 0 and a non-empty stdout.
+# case_ NAME error NEEDLE TOOL ARGS...: exit 2 and exactly one stderr line, holding NEEDLE.
+case_() {
+  local name="$1" kind="$2" needle=""
+  shift 2
+  if [ "$kind" = error ]; then
+    needle="$1"
+    shift
+  fi
+  local t0=$SECONDS rc lines ok=1 why=""
+  timeout -k 5 "$TIMEOUT" "$@" >"$C/stdout" 2>"$C/stderr" </dev/null
+  rc=$?
+  lines=$(grep -c '' "$C/stderr")
+  if [ "$kind" = help ]; then
+    if [ "$rc" -ne 0 ]; then ok=0; why="exit $rc, expected 0"; fi
+    if [ ! -s "$C/stdout" ]; then ok=0; why="$why; empty stdout"; fi
+  else
+    if [ "$rc" -ne 2 ]; then ok=0; why="exit $rc, expected 2"; fi
+    if [ "$lines" -ne 1 ]; then ok=0; why="$why; $lines stderr lines, expected 1"; fi
+    if ! grep -qF -- "$needle" "$C/stderr"; then ok=0; why="$why; stderr lacks '$needle'"; fi
+  fi
+  if [ "$ok" -eq 1 ]; then
+    passed=$((passed + 1))
+    if [ "$kind" = help ]; then
+      echo "ok   $name (exit $rc, $((SECONDS - t0)) s): $(grep -c '' "$C/stdout") usage lines"
+    else
+      echo "ok   $name (exit $rc, $((SECONDS - t0)) s): $(head -c 200 "$C/stderr" | head -1)"
+    fi
+  else
+    failed=$((failed + 1))
+    failures+=("$name")
+    echo "FAIL $name: ${why#; }"
+    head -c 2000 "$C/stderr" | sed 's/^/     | /'
+  fi
+}
+
+# contract TOOL NUMERIC_FLAG ARGS...: the three cases for one tool. ARGS are the tool's required
+# flags (never opened: the numbers are parsed first), then NUMERIC_FLAG abc is appended.
+found=0
+contract() {
+  local tool="$1" flag="$2"
+  shift 2
+  if [ ! -x "$BIN/$tool" ]; then
+    failed=$((failed + 1))
+    failures+=("$tool")
+    echo "FAIL $tool: not in $BIN"
+    return 0
+  fi
+  found=$((found + 1))
+  case_ "${tool}_help" help "$BIN/$tool" --help
+  case_ "${tool}_unknown_flag" error bogus "$BIN/$tool" --bogus-flag
+  case_ "${tool}_${flag#--}_abc" error "$flag" "$BIN/$tool" "$@" "$flag" abc
+}
+
+X="$C/no_such"  # paths the tools must not reach before rejecting the number
+contract adapt --steps --model "$X.pt" --out "$C/adapt"
+contract bag_pairs --every --bag "$X.bag" --out "$C/pairs"
+contract bench_core --frames
+contract benchmark --repeats
+contract calibrate --count --model "$X.pt" --out "$C/calib.json"
+contract demo_report --panels --input "$X.bag" --recorded "$X.rec.bag" --out "$C/report"
+contract evaluate --samples --dataset middlebury2014 --root "$X" --out "$C/eval" --model "$X.pt"
+contract infer --samples --left "$X.png" --right "$X.png" --model "$X.pt" --out "$C/infer"
+contract make_bag --synthetic --out "$C/out.bag"
+contract make_synthetic --count --out "$C/synth"
+contract train --steps --variant probabilistic --preset tiny --out "$C/train"
+
+if [ "$found" -eq 0 ]; then
+  echo "cli contract: no tool found in $BIN"
+  exit 1
+fi
+echo "cli contract: $passed passed, $failed failed"
+[ "$failed" -eq 0 ] || { echo "failed: ${failures[*]}"; exit 1; }
