@@ -9,8 +9,10 @@
 
 int main(int argc, char** argv) {
   ros::init(argc, argv, "bayes_stereo");
-  // This process is the nodelet's alone: the process-wide CPU settings are ours to make.
-  bayes_stereo::core::configureCpuRuntime();
+  // This process is the nodelet's alone: the process-wide CPU settings are ours to make. Per-thread
+  // malloc arenas: with one, the ROS threads' messages fragment the workers' heap (RSS growth,
+  // cpu_runtime.hpp).
+  bayes_stereo::core::configureCpuRuntime(/*single_arena=*/false);
   nodelet::Loader manager(false);  // no manager services: just this one nodelet
   const nodelet::M_string remappings(ros::names::getRemappings());
   const nodelet::V_string my_argv(argv + 1, argv + argc);

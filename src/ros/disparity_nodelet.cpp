@@ -92,7 +92,7 @@ void DisparityNodelet::init() {
   // owns its process, sets them itself (DEVELOPERS.md has the cost of going without).
   bool process_wide = false;
   pnh.param("process_wide_cpu_settings", process_wide, false);
-  if (process_wide) core::configureCpuRuntime();
+  if (process_wide) core::configureCpuRuntime(/*single_arena=*/false);  // see cpu_runtime.hpp
   const std::string spec = resolveModelSpec(options_.model);
   model_ = core::StereoModel::load(spec);
   model_->setHintSource(core::parseHintSource(options_.hints));

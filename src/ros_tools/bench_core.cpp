@@ -54,7 +54,7 @@ int main(int argc, char** argv) {
     so.threads_per_worker = static_cast<int>(a.integer("--threads", so.threads_per_worker, 1, 64));
     frames = static_cast<int>(a.integer("--frames", frames, 1, 100000));
     warmup = static_cast<int>(a.integer("--warmup", warmup, 0, 1000));
-    core::configureCpuRuntime();
+    core::configureCpuRuntime(/*single_arena=*/false);  // as bayes_stereo_node does
     auto m = bayes_stereo::core::StereoModel::load(model);
     bayes_stereo::core::StereoEstimator est(m, so);
     const bayes_stereo::SyntheticSequence seq(w, h);

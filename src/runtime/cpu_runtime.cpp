@@ -7,7 +7,7 @@
 
 namespace bayes_stereo::core {
 
-bool configureCpuRuntime() {
+bool configureCpuRuntime(bool single_arena) {
   static std::once_flag once;
   bool changed = false;
   std::call_once(once, [&] {
@@ -21,7 +21,7 @@ bool configureCpuRuntime() {
     // activations (the paper preset's volumes are ~200 MB) are then mmapped on every forward
     // regardless of the threshold. Measured: paper preset, 256x128, one sample on a 1-thread
     // worker 10.3 s -> 2.1 s with one arena.
-    changed = (mallopt(M_ARENA_MAX, 1) == 1) && changed;
+    if (single_arena) changed = (mallopt(M_ARENA_MAX, 1) == 1) && changed;
     // Debian's LibTorch calls BLAS through libblas.so.3; with libopenblas0-pthread behind that
     // name, OpenBLAS starts its own thread pool (one thread per core) regardless of
     // at::set_num_threads, and its idle threads busy-wait in sched_yield between the many small

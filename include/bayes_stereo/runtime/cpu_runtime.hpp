@@ -7,6 +7,13 @@ namespace bayes_stereo::core {
 /// Changes the whole process, so a library never calls it behind its host's back: the tools,
 /// runTraining() and bayes_stereo_node call it, the nodelet only on opt-in (DEVELOPERS.md).
 /// Returns true if it changed anything.
-bool configureCpuRuntime();
+///
+/// `single_arena`: every thread allocates from glibc's main arena (the tools and training: a
+/// worker's activations over 64 MiB, the paper preset's, are never mmapped). A ROS process
+/// passes false: there the callback and publisher threads' messages interleave with the workers'
+/// activations in that one arena, and the node's RSS climbed frame after frame (soak, 400 frames
+/// at 10 Hz: 372 -> 446 MiB with one arena, flat at 391 MiB with per-thread arenas; the fast
+/// preset's activations stay below the 64 MiB per-arena heaps). Only the first call counts.
+bool configureCpuRuntime(bool single_arena = true);
 
 }  // namespace bayes_stereo::core
