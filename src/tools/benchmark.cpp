@@ -112,7 +112,9 @@ void usage() {
          "          [--uncertainty-mode mc[,propagation]] [--bf16-3d] [--train-steps N] "
          "[--no-rss]\n"
          "          [--write docs/benchmarks.md] [--memory-budget-gb 8]\n"
-         "  M: checkpoint path or random:<variant>:<preset> (default random:probabilistic:fast)\n";
+         "  M: checkpoint path or random:<variant>:<preset> (default random:probabilistic:fast)\n"
+         "  The peak-RSS rows (unless --no-rss) run child processes: benchmark --rss-probe\n"
+         "  [--rss-per-thread-arenas] (the node's allocator settings) --sizes WxH --samples T.\n";
 }
 
 int rssProbe(const std::string& model, cv::Size size, int samples, int workers, int tpw) {
@@ -129,9 +131,10 @@ int rssProbe(const std::string& model, cv::Size size, int samples, int workers, 
   return 0;
 }
 
-long runRssProbe(const std::string& model, cv::Size size, int samples, int workers, int tpw) {
-  std::ostringstream cmd;
-  cmd << "'/proc/" << getpid() << "/exe'";
+// Peak RSS (MiB) of a child `benchmark --rss-probe`; `per_thread_arenas`: the allocator settings
+// of bayes_stereo_node (configureCpuRuntime(false)) instead of the tools' single arena.
+long runRssProbe(const std::string& model, cv::Size size, int samples, int workers, int tpw,
+                 bool per_thread_arenas) {
   std::string exe;
   {
     char buf[4096];
@@ -141,7 +144,7 @@ long runRssProbe(const std::string& model, cv::Size size, int samples, int worke
   std::ostringstream c;
   c << "'" << exe << "' --rss-probe --model '" << model << "' --sizes " << size.width << "x"
     << size.height << " --samples " << samples << " --workers " << workers
-    << " --threads-per-worker " << tpw;
+    << " --threads-per-worker " << tpw << (per_thread_arenas ? " --rss-per-thread-arenas" : "");
   FILE* p = popen(c.str().c_str(), "r");
   if (!p) return -1;
   long v = -1;
@@ -333,12 +336,18 @@ void benchRss(std::ostringstream& md, const BenchConfig& c) {
   const cv::Size big(640, 480);
   const int w = c.workers.back();
   const int tpw = c.threadsPerWorker(w);
-  const long r2 = runRssProbe(c.model_spec, big, 2, w, tpw);
-  const long r50 = runRssProbe(c.model_spec, big, 50, w, tpw);
-  md << "\nPeak RSS at 640x480 (separate processes, W=" << w << "): T=2 " << r2 << " MiB, T=50 "
-     << r50 << " MiB (" << std::setprecision(1) << (r2 > 0 ? 100.0 * (r50 - r2) / r2 : 0.0)
-     << "% more).\n";
-  std::cout << "peak RSS 640x480: T=2 " << r2 << " MiB, T=50 " << r50 << " MiB\n";
+  auto pct = [](long a, long b) { return a > 0 ? 100.0 * (b - a) / a : 0.0; };
+  const long r2 = runRssProbe(c.model_spec, big, 2, w, tpw, false);
+  const long r50 = runRssProbe(c.model_spec, big, 50, w, tpw, false);
+  const long n2 = runRssProbe(c.model_spec, big, 2, w, tpw, true);
+  const long n50 = runRssProbe(c.model_spec, big, 50, w, tpw, true);
+  md << "\nPeak RSS at 640x480 (separate processes, W=" << w
+     << "): one malloc arena (the tools) T=2 " << r2 << " MiB, T=50 " << r50 << " MiB ("
+     << std::setprecision(1) << pct(r2, r50)
+     << "% more); per-thread arenas (bayes_stereo_node) T=2 " << n2 << " MiB, T=50 " << n50
+     << " MiB (" << pct(n2, n50) << "% more).\n";
+  std::cout << "peak RSS 640x480: one arena T=2 " << r2 << " MiB, T=50 " << r50
+            << " MiB; per-thread arenas T=2 " << n2 << " MiB, T=50 " << n50 << " MiB\n";
 }
 
 }  // namespace
@@ -353,9 +362,9 @@ int main(int argc, char** argv) {
         argc, argv,
         {"--model", "--sizes", "--samples", "--workers", "--threads-per-worker", "--repeats",
          "--train-steps", "--write", "--memory-budget-gb", "--uncertainty-mode"},
-        {"--no-rss", "--rss-probe", "--bf16-3d"});
+        {"--no-rss", "--rss-probe", "--rss-per-thread-arenas", "--bf16-3d"});
     BenchConfig c = parseConfig(args);
-    configureCpuRuntime();
+    configureCpuRuntime(/*single_arena=*/!args.has("--rss-per-thread-arenas"));
     for (const auto& m : split(args.str("--uncertainty-mode", "mc")))
       c.modes.push_back(parseUncertaintyMode(m));
     if (args.has("--bf16-3d")) setBf16Conv3dEnabled(true);
