@@ -75,6 +75,9 @@ class DisparityNodelet : public nodelet::Nodelet {
 
   void onInit() override;
   void init();  // throws core::Error / std::exception; onInit turns it into a fatal message
+  /// One full frame (T samples, every worker) on a synthetic pair of the pixel budget's size, so
+  /// that the workers' buffers and malloc arenas exist before the first input. Before worker_.
+  void warmUpPipeline();
   void connectCb();
   void imageCb(const sensor_msgs::ImageConstPtr& l_image,
                const sensor_msgs::CameraInfoConstPtr& l_info,

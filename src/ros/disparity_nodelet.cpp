@@ -114,6 +114,7 @@ void DisparityNodelet::init() {
       options_.input_scale);
 
   queue_ = std::make_unique<BoundedQueue<Frame>>(options_.max_pending);
+  warmUpPipeline();
 
   // Dynamic reconfigure starts from the validated parameters, not the .cfg defaults.
   reconfigure_ =
@@ -169,6 +170,34 @@ void DisparityNodelet::init() {
   ros::SubscriberStatusCallback cb = boost::bind(&DisparityNodelet::connectCb, this);
   image_transport::SubscriberStatusCallback icb = boost::bind(&DisparityNodelet::connectCb, this);
   publisher_.advertise(nh, *it_, cb, icb);
+}
+
+void DisparityNodelet::warmUpPipeline() {
+  if (options_.max_input_pixels <= 0) return;  // no budget: no size to expect
+  // A 4:3 pair of the budget (320x240 for the default 76,800 px), textured, 4 px apart.
+  const int w = std::max(16, static_cast<int>(std::sqrt(options_.max_input_pixels * 4.0 / 3.0)));
+  const int h = std::max(16, w * 3 / 4);
+  cv::Mat left(h, w, CV_8UC3), right(h, w, CV_8UC3, cv::Scalar::all(0));
+  cv::RNG rng(1);
+  rng.fill(left, cv::RNG::UNIFORM, 0, 255);
+  left(cv::Rect(4, 0, w - 4, h)).copyTo(right(cv::Rect(0, 0, w - 4, h)));
+  core::SamplerOptions so = options_.samplerOptions();
+  so.num_samples = runtime_.num_samples;
+  so.uncertainty_mode = core::parseUncertaintyMode(runtime_.uncertainty_mode);
+  so.input_scale = options_.scaleFor(w, h);
+  const auto t0 = Clock::now();
+  try {
+    estimator_ = std::make_unique<core::StereoEstimator>(model_, so);
+    estimator_scale_ = so.input_scale;
+    estimator_->estimate(left, right);
+  } catch (const std::exception& e) {
+    // The model passed warmUpModel(): a budget too small for it only costs the head start.
+    estimator_.reset();
+    NODELET_WARN("bayes_stereo: warm-up frame %dx%d skipped: %s", w, h, e.what());
+    return;
+  }
+  NODELET_INFO("bayes_stereo: warm-up frame %dx%d (T = %d) in %.0f ms", w, h, so.num_samples,
+               msSince(t0));
 }
 
 void DisparityNodelet::connectCb() {
