@@ -123,7 +123,8 @@ class DisparityNodelet : public nodelet::Nodelet {
   message_filters::Subscriber<CameraInfo> sub_l_info_, sub_r_info_;
   std::shared_ptr<message_filters::Synchronizer<ExactPolicy>> exact_sync_;
   std::shared_ptr<message_filters::Synchronizer<ApproximatePolicy>> approximate_sync_;
-  DisparityPublisher publisher_;  // advertised under connect_mutex_; publish() on the worker
+  DisparityPublisher publisher_;    // advertised under connect_mutex_; publish() on the worker
+  PublishContext publish_context_;  // model fields set in init(); worker thread only
 
   cv::Size logged_size_;     // worker thread only: input size of the last startup-style log
   int frames_at_size_ = 0;   // worker thread only: frames processed at logged_size_

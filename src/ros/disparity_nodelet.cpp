@@ -113,6 +113,9 @@ void DisparityNodelet::init() {
       options_.approximate_sync ? "approximate" : "exact", options_.max_input_pixels,
       options_.input_scale);
 
+  publish_context_.max_disparity = model_->options().max_disparity;
+  publish_context_.model_name = model_name_;
+  publish_context_.random_weights = model_->meta().random_weights;
   queue_ = std::make_unique<BoundedQueue<Frame>>(options_.max_pending);
   warmUpPipeline();
 
@@ -421,13 +424,9 @@ void DisparityNodelet::process(Frame& frame) {
     logDropped(DropReason::kEstimateFailed, e.what());
     return;
   }
-  PublishContext context;
-  context.scale = scale;
-  context.queue_ms = queue_ms;
-  context.max_disparity = model_->options().max_disparity;
-  context.model_name = model_name_;
-  context.random_weights = model_->meta().random_weights;
-  const double latency_ms = publisher_.publish(frame, estimate, rt, context);
+  publish_context_.scale = scale;
+  publish_context_.queue_ms = queue_ms;
+  const double latency_ms = publisher_.publish(frame, estimate, rt, publish_context_);
   diagnostics_.recordFrame(msSince(frame.received), latency_ms, estimate.total_ms,
                            estimate.samples);
   counters_.processed();

@@ -134,33 +134,32 @@ void aleatoricToMat(const torch::Tensor& log_scale, int rows, int cols, cv::Mat&
 
 void StereoModel::Impl::forwardOnce(SampleMode mode, std::uint64_t seed, cv::Mat& disparity,
                                     cv::Mat& variance) {
-  Impl& impl = *this;
   SampleContext ctx;
   ctx.mode = mode;
   ctx.generator = at::make_generator<at::CPUGeneratorImpl>(seed);
-  std::vector<torch::Tensor> weights;
+  std::vector<torch::Tensor> drawn;  // this sample's weights
   bool cached = false;
   const bool use_cache = mode == SampleMode::kSampled && weightCacheEnabled();
   if (use_cache) {
-    std::lock_guard<std::mutex> lock(impl.weight_mutex);
-    if (auto it = impl.weights.find(seed); it != impl.weights.end()) {
-      weights = *it->second;  // tensor handles, not data
+    std::lock_guard<std::mutex> lock(weight_mutex);
+    if (auto it = weights.find(seed); it != weights.end()) {
+      drawn = *it->second;  // tensor handles, not data
       cached = true;
     }
-    ctx.weight_cache = &weights;
+    ctx.weight_cache = &drawn;
   }
-  auto out = impl.loaded.net->forward(impl.left, impl.right, ctx, impl.hints);
+  auto out = loaded.net->forward(left, right, ctx, hints);
   if (use_cache && !cached) {
     size_t bytes = 0;
-    for (const auto& w : weights) bytes += w.numel() * w.element_size();
-    std::lock_guard<std::mutex> lock(impl.weight_mutex);
-    if (impl.weight_bytes + bytes <= kWeightCacheBytes && !impl.weights.count(seed)) {
-      impl.weight_bytes += bytes;
-      impl.weights.emplace(seed, std::make_shared<const std::vector<torch::Tensor>>(weights));
+    for (const auto& w : drawn) bytes += w.numel() * w.element_size();
+    std::lock_guard<std::mutex> lock(weight_mutex);
+    if (weight_bytes + bytes <= kWeightCacheBytes && !weights.count(seed)) {
+      weight_bytes += bytes;
+      weights.emplace(seed, std::make_shared<const std::vector<torch::Tensor>>(drawn));
     }
   }
-  toMat(out.disparity, impl.rows, impl.cols, disparity);
-  aleatoricToMat(out.log_var, impl.rows, impl.cols, variance);
+  toMat(out.disparity, rows, cols, disparity);
+  aleatoricToMat(out.log_var, rows, cols, variance);
 }
 
 void StereoModel::predict(std::uint64_t seed, cv::Mat& disparity, cv::Mat& variance) const {

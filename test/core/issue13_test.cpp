@@ -3,13 +3,12 @@
 // hash of every output map's floats, recorded before the refactor, and the CPU signature it was
 // recorded on (oneDNN's kernels differ between instruction sets, so bits are only comparable on
 // the same CPU). On another CPU the test checks the same maps' means against the fixture within
-// 1e-3 px instead. BAYES_STEREO_WRITE_CHECKSUM=1 rewrites the fixture (only for an intended change
-// of behaviour, with the reason in the commit).
+// 1e-3 px instead. A failure prints this run's values: after an intended change of behaviour
+// they replace the fixture, with the reason in the commit.
 #include <gtest/gtest.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
-#include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <nlohmann/json.hpp>
@@ -85,13 +84,10 @@ TEST(Issue13, InferIsBitwiseIdenticalToTheRecordedRun) {
   }
   fs::remove_all(dir);
 
-  if (std::getenv("BAYES_STEREO_WRITE_CHECKSUM")) {
-    std::ofstream(kFixture) << now.dump(2) << "\n";
-    GTEST_SKIP() << "fixture written: " << kFixture;
-  }
   std::ifstream in(kFixture);
   ASSERT_TRUE(in.good()) << "missing fixture " << kFixture;
   const auto want = nlohmann::json::parse(in);
+  SCOPED_TRACE("this run, in the fixture's format: " + now.dump(2));
   ASSERT_EQ(want.at("mean").size(), 6u);
   for (const auto& [key, value] : want.at("mean").items()) {
     EXPECT_NEAR(now["mean"][key].get<double>(), value.get<double>(), 1e-3) << key;
