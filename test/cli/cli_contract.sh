@@ -68,11 +68,17 @@ contract() {
   found=$((found + 1))
   case_ "${tool}_help" help "$BIN/$tool" --help
   case_ "${tool}_unknown_flag" error bogus "$BIN/$tool" --bogus-flag
-  case_ "${tool}_${flag#--}_abc" error "$flag" "$BIN/$tool" "$@" "$flag" abc
+  # A tool without a numeric flag (NUMERIC_FLAG "-") gets its required-flag case instead.
+  if [ "$flag" = - ]; then
+    case_ "${tool}_no_args" error "--" "$BIN/$tool"
+  else
+    case_ "${tool}_${flag#--}_abc" error "$flag" "$BIN/$tool" "$@" "$flag" abc
+  fi
 }
 
 X="$C/no_such"  # paths the tools must not reach before rejecting the number
 contract adapt --steps --model "$X.pt" --out "$C/adapt"
+contract average_weights - --model "$X.pt" --out "$C/avg.pt"
 contract bag_pairs --every --bag "$X.bag" --out "$C/pairs"
 contract bench_core --frames
 contract benchmark --repeats
