@@ -91,9 +91,15 @@ class DisparityNodelet : public nodelet::Nodelet {
   /// True the first time a frame stamp is seen (bounded memory): ExactTime may drop several partial
   /// sets of one stamp, which is still one frame for the counters.
   bool firstSight(const ros::Time& stamp);
-  /// Every image as it arrives, before synchronisation: the newest stamp of each side, so that a
-  /// set the synchroniser gives up on can say how far apart the two streams are.
+  /// Every image as it arrives, before synchronisation (registered before the synchroniser, so
+  /// it runs first): the newest stamp of each side, so that a set the synchroniser gives up on
+  /// can say how far apart the two streams are; and, for the left stream, header.seq gaps:
+  /// frames that never reached the node are counted as lost_upstream.
   void stampCb(bool left, const sensor_msgs::ImageConstPtr& image);
+  /// For a set without its left image that the synchroniser gave up on: true when `stamp` lies
+  /// strictly between the two left images of a counted seq gap (the lost left image was counted
+  /// already); otherwise remembers it, so that a gap found later does not count it again.
+  bool countedAsLost(const ros::Time& stamp);
   /// " (the newest right/image_rect is +1.000 s from this stamp)" or "" when unknown.
   std::string skewNote(bool left_missing, const ros::Time& stamp);
   void workerLoop();
@@ -139,6 +145,9 @@ class DisparityNodelet : public nodelet::Nodelet {
 
   std::mutex stamps_mutex_;
   ros::Time newest_left_, newest_right_;  // guarded by stamps_mutex_
+  SequenceGapCounter left_seq_;           // guarded by stamps_mutex_; reset on subscribing
+  std::deque<std::pair<ros::Time, ros::Time>> lost_gaps_;  // guarded by stamps_mutex_ (last 16)
+  std::deque<ros::Time> orphans_;  // guarded by stamps_mutex_: left-less sets counted (last 64)
 
   std::mutex seen_mutex_;
   std::deque<ros::Time> seen_order_;  // guarded by seen_mutex_, with seen_

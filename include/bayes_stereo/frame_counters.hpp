@@ -18,6 +18,9 @@ enum class DropReason : int {
   kCameraInfo,      ///< camera_info not matching the image, not rectified (P = 0) or NaN
   kEstimateFailed,  ///< the core rejected the pair or the network failed
   kShutdown,        ///< still waiting in the queue when the node stopped
+  /// Never reached the node: a gap in the left images' header.seq (the subscriber queue
+  /// overflowed, or the transport lost it). Counted when the next left image arrives.
+  kLostUpstream,
   kCount
 };
 
@@ -43,8 +46,8 @@ class FrameCounters {
 
   /// A frame arrived (pending + 1).
   void received();
-  /// A frame was rejected before it was queued (received and dropped at once).
-  void rejected(DropReason reason);
+  /// `count` frames were rejected before they were queued (received and dropped at once).
+  void rejected(DropReason reason, std::uint64_t count = 1);
   /// A pending frame was dropped.
   void dropped(DropReason reason);
   /// A pending frame was published.
@@ -54,6 +57,22 @@ class FrameCounters {
  private:
   mutable std::mutex mutex_;
   Snapshot s_;
+};
+
+/// \brief Frames missing from one image stream, from its header.seq: roscpp numbers the messages
+/// of each publisher 0, 1, 2, ... (rosbag play keeps the recorded numbers), so a jump from n to
+/// n + k + 1 means k messages never reached the subscriber. A number that does not increase
+/// (zero-copy nodelet publishers leave it 0; a restarted publisher or a looped bag starts again)
+/// and a jump of more than kMaxGap (a new stream) restart the count instead. Not thread-safe.
+class SequenceGapCounter {
+ public:
+  static constexpr std::uint32_t kMaxGap = 10000;
+  /// Messages missing between the previous call's `seq` and this one (0 on the first call).
+  std::uint64_t observe(std::uint32_t seq);
+
+ private:
+  bool started_ = false;
+  std::uint32_t last_ = 0;
 };
 
 }  // namespace bayes_stereo

@@ -1,5 +1,6 @@
 #include "bayes_stereo/disparity_nodelet.hpp"
 
+#include <algorithm>
 #include <boost/bind/bind.hpp>
 #include <cmath>
 #include <cstdio>
@@ -144,6 +145,12 @@ void DisparityNodelet::init() {
 
   it_ = std::make_shared<image_transport::ImageTransport>(nh);
   const int q = options_.queue_size;
+  // Before the synchroniser: a filter calls its callbacks in registration order, so a left seq
+  // gap is counted before the synchroniser can drop the lost frame's right half (dropCb).
+  sub_l_image_.registerCallback(boost::function<void(const sensor_msgs::ImageConstPtr&)>(
+      [this](const sensor_msgs::ImageConstPtr& m) { stampCb(true, m); }));
+  sub_r_image_.registerCallback(boost::function<void(const sensor_msgs::ImageConstPtr&)>(
+      [this](const sensor_msgs::ImageConstPtr& m) { stampCb(false, m); }));
   if (options_.approximate_sync) {
     approximate_sync_ = std::make_shared<message_filters::Synchronizer<ApproximatePolicy>>(
         ApproximatePolicy(q), sub_l_image_, sub_l_info_, sub_r_image_, sub_r_info_);
@@ -160,11 +167,6 @@ void DisparityNodelet::init() {
         boost::bind(&DisparityNodelet::dropCb, this, boost::placeholders::_1,
                     boost::placeholders::_2, boost::placeholders::_3, boost::placeholders::_4));
   }
-
-  sub_l_image_.registerCallback(boost::function<void(const sensor_msgs::ImageConstPtr&)>(
-      [this](const sensor_msgs::ImageConstPtr& m) { stampCb(true, m); }));
-  sub_r_image_.registerCallback(boost::function<void(const sensor_msgs::ImageConstPtr&)>(
-      [this](const sensor_msgs::ImageConstPtr& m) { stampCb(false, m); }));
 
   worker_ = std::thread(&DisparityNodelet::workerLoop, this);
 
@@ -219,6 +221,11 @@ void DisparityNodelet::connectCb() {
       const image_transport::TransportHints hints("raw", ros::TransportHints(),
                                                   getPrivateNodeHandle());
       const uint32_t q = options_.queue_size;
+      {
+        // Frames published while unsubscribed were not lost: restart the seq gap count.
+        std::lock_guard<std::mutex> stamps_lock(stamps_mutex_);
+        left_seq_ = SequenceGapCounter();
+      }
       sub_l_image_.subscribe(*it_, "left/image_rect", q, hints);
       sub_l_info_.subscribe(nh, "left/camera_info", q);
       sub_r_image_.subscribe(*it_, "right/image_rect", q, hints);
@@ -257,8 +264,49 @@ bool DisparityNodelet::firstSight(const ros::Time& stamp) {
 }
 
 void DisparityNodelet::stampCb(bool left, const sensor_msgs::ImageConstPtr& image) {
+  std::uint64_t lost = 0;
+  {
+    std::lock_guard<std::mutex> lock(stamps_mutex_);
+    if (!left) {
+      newest_right_ = image->header.stamp;
+      return;
+    }
+    lost = left_seq_.observe(image->header.seq);
+    if (lost) {
+      const ros::Time before = newest_left_, after = image->header.stamp;
+      // Lost frames whose right half the synchroniser already gave up on are counted already.
+      std::uint64_t counted = 0;
+      for (auto it = orphans_.begin(); it != orphans_.end();) {
+        if (before < *it && *it < after) {
+          ++counted;
+          it = orphans_.erase(it);
+        } else {
+          ++it;
+        }
+      }
+      lost -= std::min(lost, counted);
+      lost_gaps_.emplace_back(before, after);
+      if (lost_gaps_.size() > 16) lost_gaps_.pop_front();
+    }
+    newest_left_ = image->header.stamp;
+  }
+  if (!lost) return;
+  counters_.rejected(DropReason::kLostUpstream, lost);
+  NODELET_WARN_THROTTLE(options_.error_throttle,
+                        "bayes_stereo: %llu frame(s) never reached the node (left/image_rect "
+                        "header.seq jumped to %u): the subscriber queue (queue_size %d) "
+                        "overflowed or the transport lost them",
+                        static_cast<unsigned long long>(lost), image->header.seq,
+                        options_.queue_size);
+}
+
+bool DisparityNodelet::countedAsLost(const ros::Time& stamp) {
   std::lock_guard<std::mutex> lock(stamps_mutex_);
-  (left ? newest_left_ : newest_right_) = image->header.stamp;
+  for (const auto& [before, after] : lost_gaps_)
+    if (before < stamp && stamp < after) return true;
+  orphans_.push_back(stamp);
+  if (orphans_.size() > 64) orphans_.pop_front();
+  return false;
 }
 
 std::string DisparityNodelet::skewNote(bool left_missing, const ros::Time& stamp) {
@@ -335,7 +383,8 @@ void DisparityNodelet::dropCb(const sensor_msgs::ImageConstPtr& l_image,
                             : l_info  ? l_info->header.stamp
                             : r_info  ? r_info->header.stamp
                                       : ros::Time();
-    if (!firstSight(stamp)) return;  // this frame is counted already
+    if (!firstSight(stamp)) return;                // this frame is counted already
+    if (!l_image && countedAsLost(stamp)) return;  // its left image was counted as lost_upstream
     // Which image stream to compare with: the side whose image is missing from the set.
     const std::string note = l_image && !r_image   ? skewNote(false, stamp)
                              : r_image && !l_image ? skewNote(true, stamp)

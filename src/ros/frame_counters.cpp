@@ -24,6 +24,8 @@ const char* dropReasonName(DropReason reason) {
       return "estimate_failed";
     case DropReason::kShutdown:
       return "shutdown";
+    case DropReason::kLostUpstream:
+      return "lost_upstream";
     case DropReason::kCount:
       break;
   }
@@ -55,10 +57,10 @@ void FrameCounters::received() {
   ++s_.pending;
 }
 
-void FrameCounters::rejected(DropReason reason) {
+void FrameCounters::rejected(DropReason reason, std::uint64_t count) {
   std::lock_guard<std::mutex> lock(mutex_);
-  ++s_.received;
-  ++s_.dropped[static_cast<int>(reason)];
+  s_.received += count;
+  s_.dropped[static_cast<int>(reason)] += count;
 }
 
 void FrameCounters::dropped(DropReason reason) {
@@ -76,6 +78,14 @@ void FrameCounters::processed() {
 FrameCounters::Snapshot FrameCounters::snapshot() const {
   std::lock_guard<std::mutex> lock(mutex_);
   return s_;
+}
+
+std::uint64_t SequenceGapCounter::observe(std::uint32_t seq) {
+  const bool continues = started_ && seq > last_ && seq - last_ - 1 <= kMaxGap;
+  const std::uint64_t missing = continues ? seq - last_ - 1 : 0;
+  started_ = true;
+  last_ = seq;
+  return missing;
 }
 
 }  // namespace bayes_stereo

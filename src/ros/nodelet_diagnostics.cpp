@@ -84,7 +84,7 @@ void NodeletDiagnostics::diagnose(diagnostic_updater::DiagnosticStatusWrapper& s
   std::uint64_t input_errors = 0;
   for (int i = 0; i < static_cast<int>(DropReason::kCount); ++i) {
     const auto r = static_cast<DropReason>(i);
-    if (r != DropReason::kReplaced && r != DropReason::kShutdown)
+    if (r != DropReason::kReplaced && r != DropReason::kShutdown && r != DropReason::kLostUpstream)
       input_errors += s.dropped[i] - last_snapshot_.dropped[i];
   }
   if (input_errors)

@@ -48,14 +48,19 @@ StereoBagWriter::StereoBagWriter(const std::string& path, const std::string& ns,
   bag_.open(path, rosbag::bagmode::Write);
 }
 
-void StereoBagWriter::write(const cv::Mat& left, const cv::Mat& right, const StereoCamera& camera) {
+void StereoBagWriter::write(const cv::Mat& left, const cv::Mat& right, const StereoCamera& camera,
+                            Omit omit) {
   const ros::Time stamp = start_ + ros::Duration(frames_ / rate_);
+  if (omit == Omit::kFrame) {
+    ++frames_;
+    return;
+  }
   sensor_msgs::Image l = makeImage(left, frame_id_), r = makeImage(right, frame_id_);
   sensor_msgs::CameraInfo li = makeCameraInfo(left.size(), camera, false, frame_id_);
   sensor_msgs::CameraInfo ri = makeCameraInfo(right.size(), camera, true, frame_id_);
   l.header.stamp = r.header.stamp = li.header.stamp = ri.header.stamp = stamp;
   l.header.seq = r.header.seq = li.header.seq = ri.header.seq = frames_;
-  bag_.write(ns_ + "/left/image_rect", stamp, l);
+  if (omit != Omit::kLeftImage) bag_.write(ns_ + "/left/image_rect", stamp, l);
   bag_.write(ns_ + "/left/camera_info", stamp, li);
   bag_.write(ns_ + "/right/image_rect", stamp, r);
   bag_.write(ns_ + "/right/camera_info", stamp, ri);

@@ -48,8 +48,12 @@ class StereoBagWriter {
   /// Throws rosbag::BagException when `path` cannot be written.
   StereoBagWriter(const std::string& path, const std::string& ns, const std::string& frame_id,
                   double rate, const ros::Time& start);
-  /// Appends one pair (same size, CV_8UC1 or CV_8UC3 BGR).
-  void write(const cv::Mat& left, const cv::Mat& right, const StereoCamera& camera);
+  /// What write() leaves out of the bag, to stand for messages lost in transport (tests): the
+  /// frame's stamp and header.seq are used up all the same.
+  enum class Omit { kNothing, kLeftImage, kFrame };
+  /// Appends one pair (same size, CV_8UC1 or CV_8UC3 BGR); header.seq is the frame's index.
+  void write(const cv::Mat& left, const cv::Mat& right, const StereoCamera& camera,
+             Omit omit = Omit::kNothing);
   /// Appends one raw pair with its camera_infos as a driver publishes them: `<ns>/left/image_raw`,
   /// `<ns>/left/camera_info`, `<ns>/right/...`, all stamped `stamp` (bag time = stamp).
   void writeRaw(const cv::Mat& left, const cv::Mat& right, sensor_msgs::CameraInfo left_info,

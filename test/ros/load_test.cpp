@@ -1,6 +1,7 @@
 // Load rostest (test/ros/load.test): 300 frames of a 64x32 bag played at 10x real time through
 // bayes_stereo_node (tiny model, max_pending 1). The node survives, its queue and memory stay
-// bounded, frames come out in order, and the counters add up exactly.
+// bounded, frames come out in order, and the counters add up exactly, frames lost before the
+// node (planted header.seq gaps) included.
 #include <bayes_stereo/DisparityUncertainty.h>
 #include <gtest/gtest.h>
 
@@ -32,8 +33,14 @@ TEST(Load, ThreeHundredFramesAtTenTimesRealTime) {
                                       ros::Time::now());
     std::vector<bayes_stereo::SyntheticFrame> frames;
     for (int i = 0; i < 8; ++i) frames.push_back(seq.frame(i));
+    // Transport losses the node must still account for (header.seq gaps): every 50th frame is
+    // missing altogether, and another one in 50 has no left image.
+    using Omit = bayes_stereo::StereoBagWriter::Omit;
     for (int i = 0; i < kFrames; ++i)
-      bag.write(frames[i % 8].left, frames[i % 8].right, seq.camera());
+      bag.write(frames[i % 8].left, frames[i % 8].right, seq.camera(),
+                i % 50 == 25   ? Omit::kFrame
+                : i % 50 == 40 ? Omit::kLeftImage
+                               : Omit::kNothing);
   }
 
   Collector<diagnostic_msgs::DiagnosticArray> diags(*nh, "/diagnostics", 1000);
@@ -82,10 +89,13 @@ TEST(Load, ThreeHundredFramesAtTenTimesRealTime) {
             << ", processed " << processed << ", dropped " << dropped << " (replaced " << replaced
             << ")\n";
   EXPECT_EQ(received, processed + dropped);
-  EXPECT_EQ(dropped, replaced + diagInt(*settled, kNode, "dropped: unsynchronised"))
+  EXPECT_EQ(dropped, replaced + diagInt(*settled, kNode, "dropped: unsynchronised") +
+                         diagInt(*settled, kNode, "dropped: lost_upstream"))
       << "only the queue and lost messages may drop frames of a good bag";
-  EXPECT_LE(received, kFrames);
-  EXPECT_GE(received, kFrames * 9 / 10) << "most synchronised pairs should reach the node";
+  // Every frame of the bag is accounted for, the ones that never reached the node included; each
+  // planted loss is counted once (the orphaned right halves are not counted again).
+  EXPECT_EQ(received, kFrames);
+  EXPECT_GE(diagInt(*settled, kNode, "dropped: lost_upstream"), 2 * kFrames / 50);
   EXPECT_GT(processed, 0);
 
   // Published in order, one output per processed frame.

@@ -585,6 +585,40 @@ TEST(FrameCounters, AddUp) {
             "received 4, processed 1, dropped 2 (replaced 1, unsupported_encoding 1), pending 1");
 }
 
+TEST(FrameCounters, CountsSeveralRejectedFramesAtOnce) {
+  FrameCounters c;
+  c.received();
+  c.processed();
+  c.rejected(DropReason::kLostUpstream, 3);
+  const auto s = c.snapshot();
+  EXPECT_EQ(s.received, 4u);
+  EXPECT_EQ(s.dropped[static_cast<int>(DropReason::kLostUpstream)], 3u);
+  EXPECT_EQ(s.received, s.processed + s.droppedTotal());
+  EXPECT_EQ(s.toString(), "received 4, processed 1, dropped 3 (lost_upstream 3)");
+}
+
+TEST(SequenceGapCounter, CountsTheMessagesMissingFromAStream) {
+  SequenceGapCounter g;
+  EXPECT_EQ(g.observe(41), 0u) << "the first message: nothing known before it";
+  EXPECT_EQ(g.observe(42), 0u);
+  EXPECT_EQ(g.observe(45), 2u) << "43 and 44 missing";
+  EXPECT_EQ(g.observe(46), 0u);
+  EXPECT_EQ(g.observe(46 + SequenceGapCounter::kMaxGap + 1), SequenceGapCounter::kMaxGap);
+}
+
+TEST(SequenceGapCounter, RestartsInsteadOfCountingWhenTheNumbersDoNotIncrease) {
+  SequenceGapCounter g;
+  EXPECT_EQ(g.observe(0), 0u);
+  EXPECT_EQ(g.observe(0), 0u) << "zero-copy nodelet publishers leave seq at 0";
+  EXPECT_EQ(g.observe(0), 0u);
+  EXPECT_EQ(g.observe(100), 99u);
+  EXPECT_EQ(g.observe(3), 0u) << "a restarted publisher or a looped bag";
+  EXPECT_EQ(g.observe(5), 1u) << "counting goes on from the new start";
+  EXPECT_EQ(g.observe(5 + SequenceGapCounter::kMaxGap + 2), 0u) << "too far: a new stream";
+  EXPECT_EQ(g.observe(4294967295u), 0u);
+  EXPECT_EQ(g.observe(0), 0u) << "wrap-around restarts";
+}
+
 int main(int argc, char** argv) {
   testing::InitGoogleTest(&argc, argv);
   return RUN_ALL_TESTS();
