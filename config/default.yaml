@@ -15,6 +15,9 @@ seed: 0                 # base seed of the per-sample random streams (>= 0)
 # Guided models (SGBM-hinted cost volume, docs/accuracy.md): sgbm = hints from SGBM's left-right
 # checked pixels (~8 ms at 320x240), none = no hints. Ignored by models without hint channels.
 hints: sgbm
+# 3D convolutions in bfloat16 (start-up only, process-wide for this package's convs): ~1.1-1.3x
+# faster on CPUs with avx512_bf16, disparities ~0.07 px from float (docs/benchmarks.md).
+bf16_3d: false
 
 # Input, as stereo_image_proc (image transport: ~image_transport, default raw).
 approximate_sync: false

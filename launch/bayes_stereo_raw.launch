@@ -13,6 +13,7 @@
   <arg name="threads_per_worker" default="" doc="intra-op threads of each worker"/>
   <arg name="seed" default="" doc="base seed of the sample streams"/>
   <arg name="approximate_sync" default="" doc="ApproximateTime instead of ExactTime"/>
+  <arg name="bf16_3d" default="" doc="3D convolutions in bfloat16 (faster, ~0.07 px from float)"/>
   <arg name="queue_size" default="" doc="synchroniser queue (messages)"/>
   <arg name="max_pending" default="" doc="frames waiting for the worker (newest replaces oldest)"/>
   <arg name="hints" default="" doc="guided models: sgbm or none"/>
@@ -59,6 +60,7 @@
     <arg name="threads_per_worker" value="$(arg threads_per_worker)"/>
     <arg name="seed" value="$(arg seed)"/>
     <arg name="approximate_sync" value="$(arg approximate_sync)"/>
+    <arg name="bf16_3d" value="$(arg bf16_3d)"/>
     <arg name="queue_size" value="$(arg queue_size)"/>
     <arg name="max_pending" value="$(arg max_pending)"/>
     <arg name="hints" value="$(arg hints)"/>

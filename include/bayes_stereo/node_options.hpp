@@ -43,6 +43,8 @@ struct NodeOptions {
   int seed = 0;                               ///< base seed of the sample streams, >= 0
   /// Guided models (options().hints): "sgbm" (SGBM's confident pixels, as trained) or "none".
   std::string hints = "sgbm";
+  /// 3D convolutions in bfloat16 (core::setBf16Conv3dEnabled, at start-up): faster, ~0.07 px.
+  bool bf16_3d = false;
   bool approximate_sync = false;  ///< ApproximateTime instead of ExactTime synchronisation
   int queue_size = 5;             ///< synchroniser queue, messages, >= 1
   /// s, >= 0: under approximate_sync, a left/right set whose stamps differ by more is dropped

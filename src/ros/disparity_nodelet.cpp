@@ -94,6 +94,14 @@ void DisparityNodelet::init() {
   bool process_wide = false;
   pnh.param("process_wide_cpu_settings", process_wide, false);
   if (process_wide) core::configureCpuRuntime(/*single_arena=*/false);  // see cpu_runtime.hpp
+  if (options_.bf16_3d) {
+    if (core::configureBf16Conv3d(true))
+      NODELET_INFO("bayes_stereo: 3D convolutions in bfloat16 (bf16_3d)");
+    else
+      NODELET_WARN(
+          "bayes_stereo: bf16_3d on a CPU without avx512_bf16: oneDNN emulates bfloat16, which "
+          "is slower than float here; set bf16_3d false");
+  }
   const std::string spec = resolveModelSpec(options_.model);
   model_ = core::StereoModel::load(spec);
   model_->setHintSource(core::parseHintSource(options_.hints));

@@ -199,6 +199,7 @@ NodeOptions loadNodeOptions(const ros::NodeHandle& nh) {
   r.read("threads_per_worker", o.threads_per_worker);
   r.read("seed", o.seed);
   r.read("hints", o.hints);
+  r.read("bf16_3d", o.bf16_3d);
   r.read("approximate_sync", o.approximate_sync);
   r.read("queue_size", o.queue_size);
   r.read("max_stamp_skew", o.max_stamp_skew);

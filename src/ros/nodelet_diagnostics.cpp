@@ -25,6 +25,8 @@ void addParameters(diagnostic_updater::DiagnosticStatusWrapper& stat, const Node
   stat.add("param num_workers", options.num_workers);
   stat.add("param threads_per_worker", options.threads_per_worker);
   stat.add("param seed", options.seed);
+  stat.add("param hints", options.hints);
+  stat.add("param bf16_3d", options.bf16_3d);
   stat.add("param approximate_sync", options.approximate_sync);
   stat.add("param queue_size", options.queue_size);
   stat.add("param max_stamp_skew", options.max_stamp_skew);

@@ -5,6 +5,8 @@
 
 #include <mutex>
 
+#include "bayes_stereo/runtime/fast_ops.hpp"
+
 namespace bayes_stereo::core {
 
 bool configureCpuRuntime(bool single_arena) {
@@ -37,6 +39,11 @@ bool configureCpuRuntime(bool single_arena) {
     }
   });
   return changed;
+}
+
+bool configureBf16Conv3d(bool enabled) {
+  setBf16Conv3dEnabled(enabled);
+  return __builtin_cpu_supports("avx512bf16") != 0;
 }
 
 }  // namespace bayes_stereo::core

@@ -21,6 +21,7 @@
 #include "bayes_stereo/runtime/cpu_runtime.hpp"
 #include "bayes_stereo/runtime/error.hpp"
 #include "bayes_stereo/runtime/estimator.hpp"
+#include "bayes_stereo/runtime/fast_ops.hpp"
 #include "bayes_stereo/runtime/memory_budget.hpp"
 #include "bayes_stereo/runtime/stereo_model.hpp"
 #include "bayes_stereo/runtime/uncertainty.hpp"
@@ -39,6 +40,7 @@ void usage() {
          "         [--convergence] [--convergence-samples 1,2,4,8,16] [--convergence-repeats 3]\n"
          "         [--shifts noise,blur,invert,flip|all] [--noise-sigma 20] [--blur-sigma 2]\n"
          "         [--uncertainty-mode mc|propagation] [--fidelity] [--fidelity-samples 8,16,64]\n"
+         "         [--bf16-3d (3D convs in bfloat16: faster, ~0.07 px from float)]\n"
          "  KIND: middlebury2014 middlebury2001 kitti2012 kitti2015 sceneflow synthetic\n"
          "  M: a checkpoint (*.pt) or random:<variant>:<preset> (untrained weights)\n"
          "  S: input scale before the network and SGBM (default per dataset: 1.0 for\n"
@@ -247,6 +249,7 @@ struct EvalConfig {
   std::vector<DomainShift> shifts;  ///< without kNone: the clean pass always runs
   DomainShiftOptions shift_opt;
   HintSource hint_source = HintSource::kSgbm;
+  bool bf16_3d = false;  ///< --bf16-3d: 3D convs in bfloat16 (setBf16Conv3dEnabled)
 };
 
 // Every flag but --max-disparity (its default needs the models), in the order the tool has always
@@ -290,6 +293,7 @@ EvalConfig parseConfig(const CliArgs& a) {
   c.shift_opt.validate();
 
   c.hint_source = parseHintSource(a.str("--hints", "sgbm"));
+  c.bf16_3d = a.has("--bf16-3d");
   return c;
 }
 
@@ -480,6 +484,7 @@ nlohmann::json summaryJson(const EvalConfig& c, const PassTotals& p, double max_
   j["max_disparity_px"] = max_disp;
   j["samples"] = c.so.num_samples;
   j["uncertainty_mode"] = uncertaintyModeName(c.so.uncertainty_mode);
+  j["bf16_3d"] = c.bf16_3d;
   j["seed"] = c.so.seed;
   j["mask"] = mask_text;
   j["predictive_distribution"] = "laplace (variance sigma^2, scale sigma / sqrt 2)";
@@ -898,8 +903,9 @@ int main(int argc, char** argv) {
                "--hints",
                "--uncertainty-mode",
                "--fidelity-samples"},
-              {"--convergence", "--fidelity"});
+              {"--convergence", "--fidelity", "--bf16-3d"});
     const EvalConfig c = parseConfig(a);
+    setBf16Conv3dEnabled(c.bf16_3d);
     const auto dataset = openDataset(c.kind, c.root);
     std::vector<ModelRun> runs = loadModels(c);
     const int min_range = minRange(runs);

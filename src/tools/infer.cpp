@@ -18,6 +18,7 @@
 #include "bayes_stereo/runtime/cpu_runtime.hpp"
 #include "bayes_stereo/runtime/error.hpp"
 #include "bayes_stereo/runtime/estimator.hpp"
+#include "bayes_stereo/runtime/fast_ops.hpp"
 #include "bayes_stereo/runtime/memory_budget.hpp"
 #include "bayes_stereo/runtime/stereo_model.hpp"
 
@@ -35,7 +36,7 @@ void usage() {
          "      [--workers 2] [--threads-per-worker N] [--scale 1.0] [--memory-budget-gb 8]\n"
          "      [--gt GT.pfm|GT.png [--gt-scale 1]] [--hints sgbm|none (guided models; default "
          "sgbm)]\n"
-         "      [--uncertainty-mode mc|propagation]\n"
+         "      [--uncertainty-mode mc|propagation] [--bf16-3d (3D convs in bfloat16)]\n"
          "  M: a checkpoint (models/*.pt) or random:<variant>:<preset> (untrained weights)\n"
          "  writes disparity.pfm, aleatoric_variance.pfm, epistemic_variance.pfm,\n"
          "  variance.pfm, disparity.png, aleatoric_std.png, epistemic_std.png, summary.json\n";
@@ -111,6 +112,7 @@ struct InferConfig {
   HintSource hint_source = HintSource::kSgbm;
   double gt_scale = 1.0;  ///< ground-truth file value per px
   double budget = 0.0;    ///< memory budget (bytes)
+  bool bf16_3d = false;   ///< --bf16-3d: 3D convs in bfloat16 (setBf16Conv3dEnabled)
 };
 
 // Every flag but --gt (read with the images), in the order the tool has always read them, so the
@@ -134,6 +136,7 @@ InferConfig parseConfig(const CliArgs& a) {
   so.uncertainty_mode = parseUncertaintyMode(a.str("--uncertainty-mode", "mc"));
   so.validate();
   c.hint_source = parseHintSource(a.str("--hints", "sgbm"));
+  c.bf16_3d = a.has("--bf16-3d");
   c.gt_scale = a.real("--gt-scale", 1.0, 1e-6, 1e6);
   c.budget = a.real("--memory-budget-gb", kDefaultBudgetGb, 0.1, 1e4) * 1e9;
   ensureWritableDir("--out", c.out_dir);  // before the work, not after it
@@ -173,6 +176,7 @@ nlohmann::json summaryJson(const InferConfig& c, const StereoModel& model, const
   j["samples_requested"] = so.num_samples;
   j["samples_run"] = r.samples;
   j["uncertainty_mode"] = uncertaintyModeName(so.uncertainty_mode);
+  j["bf16_3d"] = bf16Conv3dEnabled();
   j["workers"] = so.num_workers;
   j["threads_per_worker"] = so.threads_per_worker;
   j["seed"] = so.seed;
@@ -235,8 +239,9 @@ int main(int argc, char** argv) {
               {"--left", "--right", "--model", "--samples", "--seed", "--workers",
                "--threads-per-worker", "--scale", "--out", "--gt", "--gt-scale",
                "--memory-budget-gb", "--hints", "--uncertainty-mode"},
-              {});
+              {"--bf16-3d"});
     const InferConfig c = parseConfig(a);
+    setBf16Conv3dEnabled(c.bf16_3d);
     const cv::Mat left = readImage(c.left_path, "left"), right = readImage(c.right_path, "right");
     if (left.size() != right.size())
       throw InputError("left image '" + c.left_path + "' is " + std::to_string(left.cols) + "x" +

@@ -100,6 +100,7 @@ TEST(NodeOptions, DefaultsEqualConfigDefaultYaml) {
   EXPECT_EQ(num("threads_per_worker"), o.threads_per_worker);
   EXPECT_EQ(num("seed"), o.seed);
   EXPECT_EQ(yaml.at("hints"), o.hints);
+  EXPECT_EQ(yaml.at("bf16_3d") == "true", o.bf16_3d);
   EXPECT_EQ(yaml.at("approximate_sync") == "true", o.approximate_sync);
   EXPECT_EQ(num("queue_size"), o.queue_size);
   EXPECT_EQ(num("max_pending"), o.max_pending);
@@ -114,7 +115,7 @@ TEST(NodeOptions, DefaultsEqualConfigDefaultYaml) {
   EXPECT_EQ(num("diagnostic_period"), o.diagnostic_period);
   EXPECT_EQ(num("error_throttle"), o.error_throttle);
   EXPECT_EQ(num("max_stamp_skew"), o.max_stamp_skew);
-  EXPECT_EQ(yaml.size(), 21u) << "a key of default.yaml is not checked here";
+  EXPECT_EQ(yaml.size(), 22u) << "a key of default.yaml is not checked here";
 }
 
 TEST(NodeOptions, EveryBadValueNamesTheParameter) {

@@ -16,4 +16,10 @@ namespace bayes_stereo::core {
 /// preset's activations stay below the 64 MiB per-arena heaps). Only the first call counts.
 bool configureCpuRuntime(bool single_arena = true);
 
+/// \brief Turns the 3D convolutions of this package into bfloat16 or back (setBf16Conv3dEnabled
+/// in fast_ops.hpp, without LibTorch's headers: the ROS layer's `bf16_3d`). Process-wide for this
+/// package's convolutions only; call it before the first forward. Returns whether the CPU has
+/// native bf16 (avx512_bf16); without it oneDNN emulates bf16, which is slower than float.
+bool configureBf16Conv3d(bool enabled);
+
 }  // namespace bayes_stereo::core
