@@ -114,10 +114,12 @@ void usage() {
          "          [--write docs/benchmarks.md] [--memory-budget-gb 8]\n"
          "  M: checkpoint path or random:<variant>:<preset> (default random:probabilistic:fast)\n"
          "  The peak-RSS rows (unless --no-rss) run child processes: benchmark --rss-probe\n"
-         "  [--rss-per-thread-arenas] (the node's allocator settings) --sizes WxH --samples T.\n";
+         "  [--rss-per-thread-arenas] (the node's allocator settings) --sizes WxH --samples T\n"
+         "  [--repeats FRAMES (default 2)].\n";
 }
 
-int rssProbe(const std::string& model, cv::Size size, int samples, int workers, int tpw) {
+int rssProbe(const std::string& model, cv::Size size, int samples, int workers, int tpw,
+             int frames) {
   auto m = StereoModel::load(model);
   SamplerOptions so;
   so.num_samples = samples;
@@ -125,8 +127,7 @@ int rssProbe(const std::string& model, cv::Size size, int samples, int workers, 
   so.threads_per_worker = tpw;
   StereoEstimator est(m, so);
   auto [l, r] = texturedPair(size, 8, 1);
-  est.estimate(l, r);
-  est.estimate(l, r);
+  for (int i = 0; i < frames; ++i) est.estimate(l, r);
   std::cout << peakRssMiB() << std::endl;
   return 0;
 }
@@ -134,7 +135,7 @@ int rssProbe(const std::string& model, cv::Size size, int samples, int workers, 
 // Peak RSS (MiB) of a child `benchmark --rss-probe`; `per_thread_arenas`: the allocator settings
 // of bayes_stereo_node (configureCpuRuntime(false)) instead of the tools' single arena.
 long runRssProbe(const std::string& model, cv::Size size, int samples, int workers, int tpw,
-                 bool per_thread_arenas) {
+                 bool per_thread_arenas, int frames = 2) {
   std::string exe;
   {
     char buf[4096];
@@ -144,7 +145,8 @@ long runRssProbe(const std::string& model, cv::Size size, int samples, int worke
   std::ostringstream c;
   c << "'" << exe << "' --rss-probe --model '" << model << "' --sizes " << size.width << "x"
     << size.height << " --samples " << samples << " --workers " << workers
-    << " --threads-per-worker " << tpw << (per_thread_arenas ? " --rss-per-thread-arenas" : "");
+    << " --threads-per-worker " << tpw << " --repeats " << frames
+    << (per_thread_arenas ? " --rss-per-thread-arenas" : "");
   FILE* p = popen(c.str().c_str(), "r");
   if (!p) return -1;
   long v = -1;
@@ -341,13 +343,18 @@ void benchRss(std::ostringstream& md, const BenchConfig& c) {
   const long r50 = runRssProbe(c.model_spec, big, 50, w, tpw, false);
   const long n2 = runRssProbe(c.model_spec, big, 2, w, tpw, true);
   const long n50 = runRssProbe(c.model_spec, big, 50, w, tpw, true);
-  md << "\nPeak RSS at 640x480 (separate processes, W=" << w
+  // The same number of forwards as the T=50 probe (2 frames x 50): what a long-running T=2
+  // process reaches, since the heap grows with the forwards run, not with T.
+  const long r2_long = runRssProbe(c.model_spec, big, 2, w, tpw, false, 50);
+  md << "\nPeak RSS at 640x480 (separate processes, W=" << w << ", 2 frames each"
      << "): one malloc arena (the tools) T=2 " << r2 << " MiB, T=50 " << r50 << " MiB ("
      << std::setprecision(1) << pct(r2, r50)
      << "% more); per-thread arenas (bayes_stereo_node) T=2 " << n2 << " MiB, T=50 " << n50
-     << " MiB (" << pct(n2, n50) << "% more).\n";
+     << " MiB (" << pct(n2, n50) << "% more). T=2 over 50 frames (as many forwards as T=50 "
+     << "over 2), one arena: " << r2_long << " MiB (T=50 " << pct(r2_long, r50) << "% more).\n";
   std::cout << "peak RSS 640x480: one arena T=2 " << r2 << " MiB, T=50 " << r50
-            << " MiB; per-thread arenas T=2 " << n2 << " MiB, T=50 " << n50 << " MiB\n";
+            << " MiB; per-thread arenas T=2 " << n2 << " MiB, T=50 " << n50
+            << " MiB; one arena T=2 x 50 frames " << r2_long << " MiB\n";
 }
 
 }  // namespace
@@ -370,7 +377,7 @@ int main(int argc, char** argv) {
     if (args.has("--bf16-3d")) setBf16Conv3dEnabled(true);
     if (args.has("--rss-probe"))
       return rssProbe(c.model_spec, c.sizes.at(0), c.samples.at(0), c.workers.at(0),
-                      std::max(1, c.tpw_flag));
+                      std::max(1, c.tpw_flag), args.has("--repeats") ? c.repeats : 2);
 
     const bool bf16 = args.has("--bf16-3d");
     std::ostringstream bf16_notes;
