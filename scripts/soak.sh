@@ -6,17 +6,19 @@
 # Prints RSS at frame 100 and at the last frame, their ratio, and the node's counters
 # (received = processed + dropped).
 # Also the issue-10 rate check: --speed 1 --mode propagation plays the bag at its own 10 Hz.
-#   scripts/soak.sh [--frames 1000] [--speed 10] [--mode mc|propagation]
+#   scripts/soak.sh [--frames 1000] [--speed 10] [--mode mc|propagation] [--bf16]
+# --bf16: the node's bf16_3d parameter (3D convolutions in bfloat16).
 set -euo pipefail
 ROOT="$(cd "$(dirname "$0")/.." && pwd)"
 export PATH="/usr/bin:$PATH"
-FRAMES=1000 SPEED=10 MODE=mc
+FRAMES=1000 SPEED=10 MODE=mc BF16=false
 while [ $# -gt 0 ]; do
   case "$1" in
     --frames) FRAMES="$2"; shift 2 ;;
     --speed) SPEED="$2"; shift 2 ;;
     --mode) MODE="$2"; shift 2 ;;
-    *) echo "usage: $0 [--frames N] [--speed X] [--mode mc|propagation]" >&2; exit 2 ;;
+    --bf16) BF16=true; shift ;;
+    *) echo "usage: $0 [--frames N] [--speed X] [--mode mc|propagation] [--bf16]" >&2; exit 2 ;;
   esac
 done
 [ "$FRAMES" -ge 100 ] || { echo "soak: --frames must be >= 100" >&2; exit 2; }
@@ -28,7 +30,7 @@ ros_scratch bayes_stereo_soak
 ros_default_model soak
 "$BIN/make_bag" --synthetic "$FRAMES" --rate 10 --size 320x240 --out "$TMP/soak.bag" >/dev/null
 ros_start_roscore
-NODE_PARAMS="uncertainty_mode=$MODE" ros_start_node
+NODE_PARAMS="uncertainty_mode=$MODE bf16_3d=$BF16" ros_start_node
 up() { rosservice list 2>/dev/null | grep -q '^/stereo/bayes_stereo/set_parameters$'; }
 for _ in $(seq 240); do up && break; sleep 0.5; done
 up || { echo "soak: the node did not start" >&2; tail -20 "$TMP/node.log" >&2; exit 1; }
@@ -48,7 +50,7 @@ MON=$!
 PIDS+=($MON)
 t_play=$SECONDS
 rosbag play -q -r "$SPEED" "$TMP/soak.bag" __name:=soak_player
-echo "played $FRAMES frames at $(python3 -c "print(10 * $SPEED)") Hz in $((SECONDS - t_play)) s ($MODE)"
+echo "played $FRAMES frames at $(python3 -c "print(10 * $SPEED)") Hz in $((SECONDS - t_play)) s ($MODE, bf16_3d $BF16)"
 sleep 5  # the frames in flight finish
 kill "$MON" 2>/dev/null || true
 kill -INT "$NODE_PID"

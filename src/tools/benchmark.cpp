@@ -346,7 +346,7 @@ void benchRss(std::ostringstream& md, const BenchConfig& c) {
   // The same number of forwards as the T=50 probe (2 frames x 50): what a long-running T=2
   // process reaches, since the heap grows with the forwards run, not with T.
   const long r2_long = runRssProbe(c.model_spec, big, 2, w, tpw, false, 50);
-  md << "\nPeak RSS at 640x480 (separate processes, W=" << w << ", 2 frames each"
+  md << std::fixed << "\nPeak RSS at 640x480 (separate processes, W=" << w << ", 2 frames each"
      << "): one malloc arena (the tools) T=2 " << r2 << " MiB, T=50 " << r50 << " MiB ("
      << std::setprecision(1) << pct(r2, r50)
      << "% more); per-thread arenas (bayes_stereo_node) T=2 " << n2 << " MiB, T=50 " << n50
