@@ -21,11 +21,11 @@ std::map<std::string, torch::Tensor> namedTensors(GcNet& net) {
 LoadedNetwork averageCheckpoints(const std::vector<std::string>& paths) {
   if (paths.empty()) throw ConfigError("averageCheckpoints: no checkpoint given");
   LoadedNetwork first = loadCheckpoint(paths.front());
-  auto sums = namedTensors(first.net);
+  auto out = namedTensors(first.net);  // the result: first.net's own tensors
   torch::NoGradGuard no_grad;
   // Accumulate in double, so that averaging many snapshots loses no precision.
   std::map<std::string, torch::Tensor> acc;
-  for (auto& [name, t] : sums)
+  for (auto& [name, t] : out)
     if (t.is_floating_point()) acc[name] = t.to(torch::kFloat64).clone();
   CheckpointMeta meta = first.meta;
   long long steps = first.meta.steps;
@@ -37,14 +37,14 @@ LoadedNetwork averageCheckpoints(const std::vector<std::string>& paths) {
       if (acc.count(name))
         acc[name] += t.to(torch::kFloat64);
       else
-        sums.at(name).copy_(t);  // integer buffers: the last checkpoint's
+        out.at(name).copy_(t);  // integer buffers: the last checkpoint's
     }
     meta = next.meta;
     steps = std::max(steps, next.meta.steps);
     files += ", " + std::filesystem::path(paths[i]).filename().string();
   }
   const double n = static_cast<double>(paths.size());
-  for (auto& [name, a] : acc) sums.at(name).copy_((a / n).to(sums.at(name).scalar_type()));
+  for (auto& [name, a] : acc) out.at(name).copy_((a / n).to(out.at(name).scalar_type()));
   meta.steps = steps;
   meta.sigma_scale = 1.0;
   meta.training +=

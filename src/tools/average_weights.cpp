@@ -41,17 +41,11 @@ int main(int argc, char** argv) {
     std::cout << "average_weights: " << models.size() << " checkpoints -> " << out << " ("
               << avg.meta.steps << " steps)\n";
     return 0;
-  } catch (const ConfigError& e) {
-    std::cerr << "average_weights: " << e.what() << "\n";
-    return 2;
-  } catch (const InputError& e) {
-    std::cerr << "average_weights: " << e.what() << "\n";
-    return 2;
-  } catch (const ModelLoadError& e) {
-    std::cerr << "average_weights: " << e.what() << "\n";
+  } catch (const Error& e) {  // ConfigError, InputError, ModelLoadError: one line, exit 2
+    std::cerr << "average_weights: " << firstLine(e.what()) << "\n";
     return 2;
   } catch (const std::exception& e) {
-    std::cerr << "average_weights: unexpected error: " << e.what() << "\n";
+    std::cerr << "average_weights: unexpected error: " << firstLine(e.what()) << "\n";
     return 1;
   }
 }
