@@ -11,6 +11,10 @@ num_samples: 8          # T >= 1 Monte-Carlo predictions per frame (1 is used fo
 uncertainty_mode: mc    # mc (T samples) or propagation (one sampling-free pass, docs/propagation.md)
 num_workers: 2          # W >= 1 threads sharing one frame's T samples
 threads_per_worker: 1   # intra-op threads of each worker
+# Frames processed at once (1-8), each with its own model copy and num_workers x threads_per_worker
+# threads, published in arrival order. 2 with num_workers 1 raises throughput on 2 cores at the cost
+# of latency (propagation at 320x240: docs/benchmarks.md).
+frames_in_flight: 1
 seed: 0                 # base seed of the per-sample random streams (>= 0)
 # Guided models (SGBM-hinted cost volume, docs/accuracy.md): sgbm = hints from SGBM's left-right
 # checked pixels (~8 ms at 320x240), none = no hints. Ignored by models without hint channels.

@@ -12,6 +12,7 @@
   <arg name="num_samples" default="" doc="T: Monte-Carlo samples per frame (empty: params_file / config/default.yaml)"/>
   <arg name="num_workers" default="" doc="W: threads sharing a frame's samples (empty: params_file / config/default.yaml)"/>
   <arg name="threads_per_worker" default="" doc="intra-op threads of each worker (empty: params_file / config/default.yaml)"/>
+  <arg name="frames_in_flight" default="" doc="frames processed at once, each with its own threads; published in order (empty: params_file / config/default.yaml)"/>
   <arg name="seed" default="" doc="base seed of the sample streams (empty: params_file / config/default.yaml)"/>
   <arg name="approximate_sync" default="" doc="ApproximateTime instead of ExactTime (empty: params_file / config/default.yaml)"/>
   <arg name="bf16_3d" default="" doc="3D convolutions in bfloat16: faster, ~0.07 px from float (empty: params_file / config/default.yaml)"/>
@@ -48,6 +49,7 @@
     <param if="$(eval num_samples != '')" name="bayes_stereo/num_samples" type="int" value="$(arg num_samples)"/>
     <param if="$(eval num_workers != '')" name="bayes_stereo/num_workers" type="int" value="$(arg num_workers)"/>
     <param if="$(eval threads_per_worker != '')" name="bayes_stereo/threads_per_worker" type="int" value="$(arg threads_per_worker)"/>
+    <param if="$(eval frames_in_flight != '')" name="bayes_stereo/frames_in_flight" type="int" value="$(arg frames_in_flight)"/>
     <param if="$(eval seed != '')" name="bayes_stereo/seed" type="int" value="$(arg seed)"/>
     <param if="$(eval approximate_sync != '')" name="bayes_stereo/approximate_sync" type="bool" value="$(arg approximate_sync)"/>
     <param if="$(eval bf16_3d != '')" name="bayes_stereo/bf16_3d" type="bool" value="$(arg bf16_3d)"/>

@@ -11,6 +11,7 @@
   <arg name="num_samples" default="" doc="T: Monte-Carlo samples per frame"/>
   <arg name="num_workers" default="" doc="W: threads sharing a frame's samples"/>
   <arg name="threads_per_worker" default="" doc="intra-op threads of each worker"/>
+  <arg name="frames_in_flight" default="" doc="frames processed at once, each with its own threads; published in order"/>
   <arg name="seed" default="" doc="base seed of the sample streams"/>
   <arg name="approximate_sync" default="" doc="ApproximateTime instead of ExactTime"/>
   <arg name="bf16_3d" default="" doc="3D convolutions in bfloat16 (faster, ~0.07 px from float)"/>
@@ -58,6 +59,7 @@
     <arg name="num_samples" value="$(arg num_samples)"/>
     <arg name="num_workers" value="$(arg num_workers)"/>
     <arg name="threads_per_worker" value="$(arg threads_per_worker)"/>
+    <arg name="frames_in_flight" value="$(arg frames_in_flight)"/>
     <arg name="seed" value="$(arg seed)"/>
     <arg name="approximate_sync" value="$(arg approximate_sync)"/>
     <arg name="bf16_3d" value="$(arg bf16_3d)"/>

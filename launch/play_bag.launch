@@ -8,6 +8,7 @@
   <arg name="model" default=""/>
   <arg name="num_samples" default=""/>
   <arg name="num_workers" default=""/>
+  <arg name="frames_in_flight" default=""/>
   <arg name="max_pending" default=""/>
   <arg name="hints" default=""/>
   <arg name="uncertainty_mode" default=""/>
@@ -24,6 +25,7 @@
     <arg name="model" value="$(arg model)"/>
     <arg name="num_samples" value="$(arg num_samples)"/>
     <arg name="num_workers" value="$(arg num_workers)"/>
+    <arg name="frames_in_flight" value="$(arg frames_in_flight)"/>
     <arg name="max_pending" value="$(arg max_pending)"/>
     <arg name="hints" value="$(arg hints)"/>
     <arg name="uncertainty_mode" value="$(arg uncertainty_mode)"/>

@@ -7,22 +7,26 @@
 # (received = processed + dropped).
 # Also the issue-10 rate check: --speed 1 --mode propagation plays the bag at its own 10 Hz.
 #   scripts/soak.sh [--frames 1000] [--speed 10] [--mode mc|propagation] [--bf16]
-# --bf16: the node's bf16_3d parameter (3D convolutions in bfloat16).
+#                   [--in-flight N] [--workers W]
+# --bf16: the node's bf16_3d parameter (3D convolutions in bfloat16). --in-flight: the node's
+# frames_in_flight (default 1); --workers: its num_workers (default 2).
 set -euo pipefail
 ROOT="$(cd "$(dirname "$0")/.." && pwd)"
 export PATH="/usr/bin:$PATH"
-FRAMES=1000 SPEED=10 MODE=mc BF16=false
+FRAMES=1000 SPEED=10 MODE=mc BF16=false IN_FLIGHT=1 WORKERS=2
 while [ $# -gt 0 ]; do
   case "$1" in
     --frames) FRAMES="$2"; shift 2 ;;
     --speed) SPEED="$2"; shift 2 ;;
     --mode) MODE="$2"; shift 2 ;;
     --bf16) BF16=true; shift ;;
-    *) echo "usage: $0 [--frames N] [--speed X] [--mode mc|propagation] [--bf16]" >&2; exit 2 ;;
+    --in-flight) IN_FLIGHT="$2"; shift 2 ;;
+    --workers) WORKERS="$2"; shift 2 ;;
+    *) echo "usage: $0 [--frames N] [--speed X] [--mode mc|propagation] [--bf16] [--in-flight N] [--workers W]" >&2; exit 2 ;;
   esac
 done
 [ "$FRAMES" -ge 100 ] || { echo "soak: --frames must be >= 100" >&2; exit 2; }
-MODEL="" SAMPLES=8 WORKERS=2
+MODEL="" SAMPLES=8
 # shellcheck source=scripts/ros_common.sh
 source "$ROOT/scripts/ros_common.sh"
 ros_source_workspace  # build first (scripts/build.sh)
@@ -30,7 +34,7 @@ ros_scratch bayes_stereo_soak
 ros_default_model soak
 "$BIN/make_bag" --synthetic "$FRAMES" --rate 10 --size 320x240 --out "$TMP/soak.bag" >/dev/null
 ros_start_roscore
-NODE_PARAMS="uncertainty_mode=$MODE bf16_3d=$BF16" ros_start_node
+NODE_PARAMS="uncertainty_mode=$MODE bf16_3d=$BF16 frames_in_flight=$IN_FLIGHT" ros_start_node
 up() { rosservice list 2>/dev/null | grep -q '^/stereo/bayes_stereo/set_parameters$'; }
 for _ in $(seq 240); do up && break; sleep 0.5; done
 up || { echo "soak: the node did not start" >&2; tail -20 "$TMP/node.log" >&2; exit 1; }
@@ -50,7 +54,7 @@ MON=$!
 PIDS+=($MON)
 t_play=$SECONDS
 rosbag play -q -r "$SPEED" "$TMP/soak.bag" __name:=soak_player
-echo "played $FRAMES frames at $(python3 -c "print(10 * $SPEED)") Hz in $((SECONDS - t_play)) s ($MODE, bf16_3d $BF16)"
+echo "played $FRAMES frames at $(python3 -c "print(10 * $SPEED)") Hz in $((SECONDS - t_play)) s ($MODE, bf16_3d $BF16, frames_in_flight $IN_FLIGHT, num_workers $WORKERS)"
 sleep 5  # the frames in flight finish
 kill "$MON" 2>/dev/null || true
 kill -INT "$NODE_PID"
@@ -75,4 +79,7 @@ print("RSS by frame: " + ", ".join("%d: %.0f" % (f, at(f)) for f in
 m = re.search(r"received (\d+), processed (\d+)", line)
 if m:
     print("received %s, processed %s (the counters line above lists the drops)" % m.groups())
+    seconds = frames / rate
+    print("published %.1f Hz (processed / %.1f s of the bag at %g Hz)" %
+          (int(m.group(2)) / seconds, seconds, rate))
 EOF

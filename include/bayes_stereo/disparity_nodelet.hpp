@@ -17,6 +17,8 @@
 #include <atomic>
 #include <boost/thread/recursive_mutex.hpp>
 #include <chrono>
+#include <condition_variable>
+#include <cstdint>
 #include <deque>
 #include <map>
 #include <memory>
@@ -24,6 +26,7 @@
 #include <set>
 #include <string>
 #include <thread>
+#include <vector>
 
 #include "bayes_stereo/bounded_queue.hpp"
 #include "bayes_stereo/disparity_publisher.hpp"
@@ -50,10 +53,12 @@ namespace bayes_stereo {
 /// subscriber. Parameters: NodeOptions (config/default.yaml); dynamic_reconfigure: RuntimeOptions.
 ///
 /// Threading: the synchroniser callback (nodelet callback queue) converts and validates, then
-/// pushes onto a bounded queue (max_pending; a newer frame replaces the oldest waiting one). One
-/// worker thread runs the core estimator (num_workers x threads_per_worker threads) and publishes,
-/// so frames are published in arrival order. No exception leaves a callback: a bad frame is logged
-/// (throttled per distinct problem) and counted as dropped with its reason.
+/// pushes onto a bounded queue (max_pending; a newer frame replaces the oldest waiting one).
+/// frames_in_flight lanes (default 1) take frames from it in arrival order; each lane has its own
+/// model copy and core estimator (num_workers x threads_per_worker threads). A lane publishes only
+/// after every earlier frame was published or dropped, so outputs keep the arrival order. No
+/// exception leaves a callback: a bad frame is logged (throttled per distinct problem) and counted
+/// as dropped with its reason.
 class DisparityNodelet : public nodelet::Nodelet {
  public:
   DisparityNodelet();
@@ -75,8 +80,9 @@ class DisparityNodelet : public nodelet::Nodelet {
 
   void onInit() override;
   void init();  // throws core::Error / std::exception; onInit turns it into a fatal message
-  /// One full frame (T samples, every worker) on a synthetic pair of the pixel budget's size, so
-  /// that the workers' buffers and malloc arenas exist before the first input. Before worker_.
+  /// One full frame (T samples, every worker) per lane on a synthetic pair of the pixel budget's
+  /// size, so that the workers' buffers and malloc arenas exist before the first input. Before
+  /// the lanes' threads start.
   void warmUpPipeline();
   void connectCb();
   void imageCb(const sensor_msgs::ImageConstPtr& l_image,
@@ -102,16 +108,31 @@ class DisparityNodelet : public nodelet::Nodelet {
   bool countedAsLost(const ros::Time& stamp);
   /// " (the newest right/image_rect is +1.000 s from this stamp)" or "" when unknown.
   std::string skewNote(bool left_missing, const ros::Time& stamp);
-  void workerLoop();
-  void process(Frame& frame);
+  /// One frame at a time, with its own model copy and estimator; `lanes_` owns them.
+  struct Lane {
+    std::shared_ptr<core::StereoModel> model;
+    std::unique_ptr<core::StereoEstimator> estimator;
+    double estimator_scale = 0.0;
+    std::thread thread;
+  };
+  /// A lane's sampler options for a pair of `width` x `height` px (input scale from the budget).
+  core::SamplerOptions laneOptions(int width, int height) const;
+  void workerLoop(Lane& lane);
+  /// Estimates `frame` on `lane`, then publishes it in its turn (`ticket`, arrival order).
+  void process(Lane& lane, Frame& frame, std::uint64_t ticket);
+  /// Blocks until every frame with a ticket below `ticket` is published or dropped.
+  void waitTurn(std::uint64_t ticket);
+  /// Ends the turn of the frame in turn (published or dropped): the next ticket may publish.
+  void endTurn();
+  /// The startup-style log of a new input size, and of the mean time of its first 5 frames.
+  void logFrameSize(const cv::Size& input, const RuntimeOptions& rt);
+  void logFrameTime(double ms);
   void configCb(BayesStereoConfig& config, uint32_t level);
   void diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat);
   void logDropped(DropReason reason, const std::string& what);
 
   NodeOptions options_;  // immutable after init() except runtime (see runtime_)
-  std::shared_ptr<core::StereoModel> model_;
-  std::unique_ptr<core::StereoEstimator> estimator_;  // worker thread only
-  double estimator_scale_ = 0.0;                      // worker thread only
+  std::shared_ptr<core::StereoModel> model_;  // lane 0's: the model's metadata and options
   std::string model_name_;
 
   std::mutex runtime_mutex_;
@@ -119,7 +140,14 @@ class DisparityNodelet : public nodelet::Nodelet {
 
   FrameCounters counters_;
   std::unique_ptr<BoundedQueue<Frame>> queue_;
-  std::thread worker_;
+  std::vector<std::unique_ptr<Lane>> lanes_;  // frames_in_flight of them; made in init()
+
+  // Arrival order: a frame's ticket is taken with it from the queue; frames publish by ticket.
+  std::mutex pop_mutex_;
+  std::uint64_t next_ticket_ = 0;  // guarded by pop_mutex_
+  std::mutex turn_mutex_;
+  std::condition_variable turn_cv_;
+  std::uint64_t turn_ = 0;  // guarded by turn_mutex_: the ticket that may publish now
 
   // Wiring. connect_mutex_ guards the subscribe/unsubscribe state and the publishers' creation.
   std::mutex connect_mutex_;
@@ -129,12 +157,13 @@ class DisparityNodelet : public nodelet::Nodelet {
   message_filters::Subscriber<CameraInfo> sub_l_info_, sub_r_info_;
   std::shared_ptr<message_filters::Synchronizer<ExactPolicy>> exact_sync_;
   std::shared_ptr<message_filters::Synchronizer<ApproximatePolicy>> approximate_sync_;
-  DisparityPublisher publisher_;    // advertised under connect_mutex_; publish() on the worker
-  PublishContext publish_context_;  // model fields set in init(); worker thread only
+  DisparityPublisher publisher_;    // advertised under connect_mutex_; publish() in turn only
+  PublishContext publish_context_;  // set in init(), read-only after; each frame copies it
 
-  cv::Size logged_size_;     // worker thread only: input size of the last startup-style log
-  int frames_at_size_ = 0;   // worker thread only: frames processed at logged_size_
-  double ms_at_size_ = 0.0;  // worker thread only: their summed inference time
+  std::mutex size_log_mutex_;
+  cv::Size logged_size_;     // guarded by size_log_mutex_: input size of the last size log
+  int frames_at_size_ = 0;   // guarded by size_log_mutex_: frames timed at logged_size_
+  double ms_at_size_ = 0.0;  // guarded by size_log_mutex_: their summed inference time
 
   boost::recursive_mutex reconfigure_mutex_;  // the server's; updateConfig() locks it itself
   std::shared_ptr<dynamic_reconfigure::Server<BayesStereoConfig>> reconfigure_;

@@ -40,7 +40,11 @@ struct NodeOptions {
                                               ///< random:<variant>:<preset>[:seed]
   int num_workers = 2;                        ///< W >= 1 threads sharing one frame's samples
   int threads_per_worker = 1;                 ///< intra-op threads per worker, >= 1
-  int seed = 0;                               ///< base seed of the sample streams, >= 0
+  /// Frames processed at once, in [1, 8]: each has its own copy of the model and its own
+  /// num_workers x threads_per_worker threads; results are still published in arrival order.
+  /// 2 (with num_workers 1) raises the throughput of a 2-core machine at the cost of latency.
+  int frames_in_flight = 1;
+  int seed = 0;  ///< base seed of the sample streams, >= 0
   /// Guided models (options().hints): "sgbm" (SGBM's confident pixels, as trained) or "none".
   std::string hints = "sgbm";
   /// 3D convolutions in bfloat16 (core::setBf16Conv3dEnabled, at start-up): faster, ~0.07 px.

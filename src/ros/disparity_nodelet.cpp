@@ -4,6 +4,7 @@
 #include <boost/bind/bind.hpp>
 #include <cmath>
 #include <cstdio>
+#include <optional>
 #include <pluginlib/class_list_macros.hpp>
 #include <regex>
 #include <utility>
@@ -60,7 +61,8 @@ DisparityNodelet::~DisparityNodelet() {
     for (size_t i = 0, n = queue_->close().size(); i < n; ++i)
       counters_.dropped(DropReason::kShutdown);
   }
-  if (worker_.joinable()) worker_.join();
+  for (auto& lane : lanes_)
+    if (lane->thread.joinable()) lane->thread.join();
   if (model_) {
     // The summary must survive Ctrl-C: after ros::shutdown() rosconsole no longer prints.
     const std::string line = diagnostics_.summary(counters_.snapshot());
@@ -103,10 +105,25 @@ void DisparityNodelet::init() {
           "is slower than float here; set bf16_3d false");
   }
   const std::string spec = resolveModelSpec(options_.model);
-  model_ = core::StereoModel::load(spec);
-  model_->setHintSource(core::parseHintSource(options_.hints));
+  // One model per lane: a model holds the pair its estimator prepared (SampleSource::prepare).
+  for (int i = 0; i < options_.frames_in_flight; ++i) {
+    auto lane = std::make_unique<Lane>();
+    lane->model = core::StereoModel::load(spec);
+    lane->model->setHintSource(core::parseHintSource(options_.hints));
+    lanes_.push_back(std::move(lane));
+  }
+  model_ = lanes_.front()->model;
   // A model that cannot run is refused now, not on the first frame.
   core::warmUpModel(*model_);
+  const unsigned cores = std::thread::hardware_concurrency();
+  const int threads =
+      options_.frames_in_flight * options_.num_workers * options_.threads_per_worker;
+  if (cores > 0 && threads > static_cast<int>(cores))
+    NODELET_WARN(
+        "bayes_stereo: frames_in_flight %d x num_workers %d x threads_per_worker %d = %d threads "
+        "on %u cores: they will compete (set num_workers 1 with frames_in_flight > 1)",
+        options_.frames_in_flight, options_.num_workers, options_.threads_per_worker, threads,
+        cores);
   model_name_ = model_->meta().name.empty() ? spec : model_->meta().name;
   if (model_->meta().random_weights)
     NODELET_WARN(
@@ -114,11 +131,11 @@ void DisparityNodelet::init() {
         "estimate",
         model_name_.c_str());
   NODELET_INFO(
-      "bayes_stereo: model '%s' (%s, D = %d px), T = %d, %d worker(s) x %d thread(s), "
-      "max_pending %d, %s sync, pixel budget max_input_pixels %d (input_scale %g)",
+      "bayes_stereo: model '%s' (%s, D = %d px), T = %d, %d frame(s) in flight x %d worker(s) x "
+      "%d thread(s), max_pending %d, %s sync, pixel budget max_input_pixels %d (input_scale %g)",
       model_name_.c_str(), core::variantName(model_->options().variant).c_str(),
-      model_->options().max_disparity, runtime_.num_samples, options_.num_workers,
-      options_.threads_per_worker, options_.max_pending,
+      model_->options().max_disparity, runtime_.num_samples, options_.frames_in_flight,
+      options_.num_workers, options_.threads_per_worker, options_.max_pending,
       options_.approximate_sync ? "approximate" : "exact", options_.max_input_pixels,
       options_.input_scale);
 
@@ -176,7 +193,7 @@ void DisparityNodelet::init() {
                     boost::placeholders::_2, boost::placeholders::_3, boost::placeholders::_4));
   }
 
-  worker_ = std::thread(&DisparityNodelet::workerLoop, this);
+  for (auto& lane : lanes_) lane->thread = std::thread([this, l = lane.get()] { workerLoop(*l); });
 
   // Hold connect_mutex_ while advertising so connectCb never sees half-created publishers.
   std::lock_guard<std::mutex> lock(connect_mutex_);
@@ -194,23 +211,31 @@ void DisparityNodelet::warmUpPipeline() {
   cv::RNG rng(1);
   rng.fill(left, cv::RNG::UNIFORM, 0, 255);
   left(cv::Rect(4, 0, w - 4, h)).copyTo(right(cv::Rect(0, 0, w - 4, h)));
+  const core::SamplerOptions so = laneOptions(w, h);
+  for (size_t i = 0; i < lanes_.size(); ++i) {
+    Lane& lane = *lanes_[i];
+    const auto t0 = Clock::now();
+    try {
+      lane.estimator = std::make_unique<core::StereoEstimator>(lane.model, so);
+      lane.estimator_scale = so.input_scale;
+      lane.estimator->estimate(left, right);
+    } catch (const std::exception& e) {
+      // The model passed warmUpModel(): a budget too small for it only costs the head start.
+      lane.estimator.reset();
+      NODELET_WARN("bayes_stereo: warm-up frame %dx%d skipped: %s", w, h, e.what());
+      return;
+    }
+    NODELET_INFO("bayes_stereo: warm-up frame %dx%d (T = %d, lane %zu of %zu) in %.0f ms", w, h,
+                 so.num_samples, i + 1, lanes_.size(), msSince(t0));
+  }
+}
+
+core::SamplerOptions DisparityNodelet::laneOptions(int width, int height) const {
   core::SamplerOptions so = options_.samplerOptions();
   so.num_samples = runtime_.num_samples;
   so.uncertainty_mode = core::parseUncertaintyMode(runtime_.uncertainty_mode);
-  so.input_scale = options_.scaleFor(w, h);
-  const auto t0 = Clock::now();
-  try {
-    estimator_ = std::make_unique<core::StereoEstimator>(model_, so);
-    estimator_scale_ = so.input_scale;
-    estimator_->estimate(left, right);
-  } catch (const std::exception& e) {
-    // The model passed warmUpModel(): a budget too small for it only costs the head start.
-    estimator_.reset();
-    NODELET_WARN("bayes_stereo: warm-up frame %dx%d skipped: %s", w, h, e.what());
-    return;
-  }
-  NODELET_INFO("bayes_stereo: warm-up frame %dx%d (T = %d) in %.0f ms", w, h, so.num_samples,
-               msSince(t0));
+  so.input_scale = options_.scaleFor(width, height);
+  return so;
 }
 
 void DisparityNodelet::connectCb() {
@@ -425,19 +450,78 @@ void DisparityNodelet::configCb(BayesStereoConfig& config, uint32_t /*level*/) {
   runtime_ = next;
 }
 
-void DisparityNodelet::workerLoop() {
-  while (auto frame = queue_->pop()) {
+void DisparityNodelet::workerLoop(Lane& lane) {
+  while (true) {
+    std::optional<Frame> frame;
+    std::uint64_t ticket = 0;
+    {
+      // The ticket is taken with the frame, so tickets follow the queue's (arrival) order.
+      std::lock_guard<std::mutex> lock(pop_mutex_);
+      frame = queue_->pop();
+      if (!frame) return;
+      ticket = next_ticket_++;
+    }
     try {
-      process(*frame);
+      process(lane, *frame, ticket);
     } catch (const std::exception& e) {
-      // process() counts its own failures; this only guards against the unexpected.
+      // process() counts its own failures and ends its turn; this only guards the unexpected.
       counters_.dropped(DropReason::kEstimateFailed);
       logDropped(DropReason::kEstimateFailed, e.what());
     }
   }
 }
 
-void DisparityNodelet::process(Frame& frame) {
+void DisparityNodelet::waitTurn(std::uint64_t ticket) {
+  std::unique_lock<std::mutex> lock(turn_mutex_);
+  turn_cv_.wait(lock, [&] { return turn_ == ticket; });
+}
+
+void DisparityNodelet::endTurn() {
+  {
+    std::lock_guard<std::mutex> lock(turn_mutex_);
+    ++turn_;
+  }
+  turn_cv_.notify_all();
+}
+
+void DisparityNodelet::logFrameSize(const cv::Size& input, const RuntimeOptions& rt) {
+  std::lock_guard<std::mutex> lock(size_log_mutex_);
+  if (input == logged_size_) return;
+  logged_size_ = input;
+  frames_at_size_ = 0;
+  ms_at_size_ = 0.0;
+  const cv::Size net = options_.networkSize(input.width, input.height);
+  NODELET_INFO(
+      "bayes_stereo: input %dx%d -> network %dx%d (scale %.3f; input_scale %g, "
+      "max_input_pixels %d), T = %d, %d worker(s): expected ~%.0f ms per frame on the "
+      "2-core reference machine (docs/benchmarks.md)",
+      input.width, input.height, net.width, net.height,
+      options_.scaleFor(input.width, input.height), options_.input_scale, options_.max_input_pixels,
+      rt.num_samples, options_.num_workers,
+      NodeOptions::expectedFrameMs(net, rt.num_samples, options_.num_workers));
+}
+
+void DisparityNodelet::logFrameTime(double ms) {
+  std::lock_guard<std::mutex> lock(size_log_mutex_);
+  if (frames_at_size_ >= 5) return;
+  ++frames_at_size_;
+  ms_at_size_ += ms;
+  if (frames_at_size_ == 5)
+    NODELET_INFO("bayes_stereo: %dx%d: measured %.0f ms per frame (mean of the first 5)",
+                 logged_size_.width, logged_size_.height, ms_at_size_ / frames_at_size_);
+}
+
+void DisparityNodelet::process(Lane& lane, Frame& frame, std::uint64_t ticket) {
+  // Every path out of here ends this frame's turn once, so later frames never wait on it.
+  struct TurnGuard {
+    DisparityNodelet& node;
+    std::uint64_t ticket;
+    bool waited = false;
+    ~TurnGuard() {
+      if (!waited) node.waitTurn(ticket);
+      node.endTurn();
+    }
+  } turn{*this, ticket};
   const double queue_ms = msSince(frame.received);
   RuntimeOptions rt;
   {
@@ -447,53 +531,37 @@ void DisparityNodelet::process(Frame& frame) {
   const double scale = options_.scaleFor(frame.left.cols, frame.left.rows);
   core::StereoEstimate estimate;
   try {
-    if (!estimator_ || scale != estimator_scale_) {
+    if (!lane.estimator || scale != lane.estimator_scale) {
       // The core scales inside estimate(); a new frame size over the budget needs a new factor.
       core::SamplerOptions so = options_.samplerOptions();
       so.num_samples = rt.num_samples;
       so.input_scale = scale;
-      estimator_.reset();
-      estimator_ = std::make_unique<core::StereoEstimator>(model_, so);
-      estimator_scale_ = scale;
+      lane.estimator.reset();
+      lane.estimator = std::make_unique<core::StereoEstimator>(lane.model, so);
+      lane.estimator_scale = scale;
     }
-    const cv::Size input = frame.left.size();
-    if (input != logged_size_) {
-      logged_size_ = input;
-      frames_at_size_ = 0;
-      ms_at_size_ = 0.0;
-      const cv::Size net = options_.networkSize(input.width, input.height);
-      NODELET_INFO(
-          "bayes_stereo: input %dx%d -> network %dx%d (scale %.3f; input_scale %g, "
-          "max_input_pixels %d), T = %d, %d worker(s): expected ~%.0f ms per frame on the "
-          "2-core reference machine (docs/benchmarks.md)",
-          input.width, input.height, net.width, net.height, scale, options_.input_scale,
-          options_.max_input_pixels, rt.num_samples, options_.num_workers,
-          NodeOptions::expectedFrameMs(net, rt.num_samples, options_.num_workers));
-    }
-    if (estimator_->options().num_samples != rt.num_samples)
-      estimator_->setNumSamples(rt.num_samples);
+    logFrameSize(frame.left.size(), rt);
+    if (lane.estimator->options().num_samples != rt.num_samples)
+      lane.estimator->setNumSamples(rt.num_samples);
     if (const auto mode = core::parseUncertaintyMode(rt.uncertainty_mode);
-        estimator_->options().uncertainty_mode != mode)
-      estimator_->setUncertaintyMode(mode);
-    estimate = estimator_->estimate(frame.left, frame.right);
+        lane.estimator->options().uncertainty_mode != mode)
+      lane.estimator->setUncertaintyMode(mode);
+    estimate = lane.estimator->estimate(frame.left, frame.right);
   } catch (const std::exception& e) {
     counters_.dropped(DropReason::kEstimateFailed);
     logDropped(DropReason::kEstimateFailed, e.what());
     return;
   }
-  publish_context_.scale = scale;
-  publish_context_.queue_ms = queue_ms;
-  const double latency_ms = publisher_.publish(frame, estimate, rt, publish_context_);
+  PublishContext context = publish_context_;
+  context.scale = scale;
+  context.queue_ms = queue_ms;
+  waitTurn(ticket);
+  turn.waited = true;
+  const double latency_ms = publisher_.publish(frame, estimate, rt, context);
   diagnostics_.recordFrame(msSince(frame.received), latency_ms, estimate.total_ms,
                            estimate.samples);
   counters_.processed();
-  if (frames_at_size_ < 5) {
-    ++frames_at_size_;
-    ms_at_size_ += estimate.total_ms;
-    if (frames_at_size_ == 5)
-      NODELET_INFO("bayes_stereo: %dx%d: measured %.0f ms per frame (mean of the first 5)",
-                   logged_size_.width, logged_size_.height, ms_at_size_ / frames_at_size_);
-  }
+  logFrameTime(estimate.total_ms);
 }
 
 void DisparityNodelet::diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat) {

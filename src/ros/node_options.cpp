@@ -60,6 +60,8 @@ void NodeOptions::validate() const {
           "must be in [1, 64]");
   require(threads_per_worker >= 1 && threads_per_worker <= 64, "threads_per_worker",
           std::to_string(threads_per_worker), "must be in [1, 64]");
+  require(frames_in_flight >= 1 && frames_in_flight <= 8, "frames_in_flight",
+          std::to_string(frames_in_flight), "must be in [1, 8]");
   require(seed >= 0, "seed", std::to_string(seed), "must be >= 0");
   require(hints == "sgbm" || hints == "none", "hints", "'" + hints + "'", "must be sgbm or none");
   require(queue_size >= 1 && queue_size <= 1000, "queue_size", std::to_string(queue_size),
@@ -197,6 +199,7 @@ NodeOptions loadNodeOptions(const ros::NodeHandle& nh) {
   r.read("uncertainty_mode", o.runtime.uncertainty_mode);
   r.read("num_workers", o.num_workers);
   r.read("threads_per_worker", o.threads_per_worker);
+  r.read("frames_in_flight", o.frames_in_flight);
   r.read("seed", o.seed);
   r.read("hints", o.hints);
   r.read("bf16_3d", o.bf16_3d);

@@ -24,6 +24,7 @@ void addParameters(diagnostic_updater::DiagnosticStatusWrapper& stat, const Node
   stat.add("param num_samples", options.runtime.num_samples);
   stat.add("param num_workers", options.num_workers);
   stat.add("param threads_per_worker", options.threads_per_worker);
+  stat.add("param frames_in_flight", options.frames_in_flight);
   stat.add("param seed", options.seed);
   stat.add("param hints", options.hints);
   stat.add("param bf16_3d", options.bf16_3d);

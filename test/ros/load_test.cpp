@@ -1,7 +1,9 @@
 // Load rostest (test/ros/load.test): 300 frames of a 64x32 bag played at 10x real time through
 // bayes_stereo_node (tiny model, max_pending 1). The node survives, its queue and memory stay
 // bounded, frames come out in order, and the counters add up exactly, frames lost before the
-// node (planted header.seq gaps) included.
+// node (planted header.seq gaps) included. load_lanes.test runs it again on a node with
+// frames_in_flight 3 (private parameter ~ns names the node's namespace): frames estimated side by
+// side must still be published in arrival order.
 #include <bayes_stereo/DisparityUncertainty.h>
 #include <gtest/gtest.h>
 
@@ -14,7 +16,8 @@
 using namespace bayes_stereo::test;
 
 namespace {
-constexpr const char* kNode = "load/bayes_stereo: disparity";
+std::string ns = "load";                                 // ~ns
+std::string diag_node = "load/bayes_stereo: disparity";  // its diagnostics status name
 constexpr int kFrames = 300;
 constexpr double kBagRate = 30.0;    // Hz: the bag spans 10 s
 constexpr double kTimeScale = 10.0;  // played in ~1 s
@@ -29,7 +32,7 @@ TEST(Load, ThreeHundredFramesAtTenTimesRealTime) {
   const std::string bag_path = (dir / "load.bag").string();
   {
     const bayes_stereo::SyntheticSequence seq(64, 32, 5);
-    bayes_stereo::StereoBagWriter bag(bag_path, "/load", FakeCamera::kFrameId, kBagRate,
+    bayes_stereo::StereoBagWriter bag(bag_path, "/" + ns, FakeCamera::kFrameId, kBagRate,
                                       ros::Time::now());
     std::vector<bayes_stereo::SyntheticFrame> frames;
     for (int i = 0; i < 8; ++i) frames.push_back(seq.frame(i));
@@ -44,16 +47,16 @@ TEST(Load, ThreeHundredFramesAtTenTimesRealTime) {
   }
 
   Collector<diagnostic_msgs::DiagnosticArray> diags(*nh, "/diagnostics", 1000);
-  Collector<bayes_stereo::DisparityUncertainty> outputs(*nh, "load/disparity_uncertainty", 1000);
-  auto first =
-      diags.waitFor([](const auto& a) { return !diagValue(a, kNode, "rss (MiB)").empty(); }, 30.0);
+  Collector<bayes_stereo::DisparityUncertainty> outputs(*nh, ns + "/disparity_uncertainty", 1000);
+  auto first = diags.waitFor(
+      [](const auto& a) { return !diagValue(a, diag_node, "rss (MiB)").empty(); }, 30.0);
   ASSERT_TRUE(first) << "the node is not up";
-  const double rss0 = std::stod(diagValue(*first, kNode, "rss (MiB)"));
+  const double rss0 = std::stod(diagValue(*first, diag_node, "rss (MiB)"));
 
   // The real `rosbag play` (rosbag::Player in-process stops this node's subscriptions).
   // --wait-for-subscribers: the node subscribes lazily, once `outputs` is connected.
   const std::string cmd = "rosbag play -q --wait-for-subscribers -r " + std::to_string(kTimeScale) +
-                          " " + bag_path + " __name:=load_player >/dev/null 2>&1";
+                          " " + bag_path + " __name:=" + ns + "_player >/dev/null 2>&1";
   const auto t0 = std::chrono::steady_clock::now();
   ASSERT_EQ(std::system(cmd.c_str()), 0) << cmd;
   const double play_s =
@@ -66,7 +69,7 @@ TEST(Load, ThreeHundredFramesAtTenTimesRealTime) {
   diags.clear();
   auto settled = diags.waitFor(
       [](const auto& a) {
-        return diagInt(a, kNode, "pending") == 0 && diagInt(a, kNode, "received") > 0;
+        return diagInt(a, diag_node, "pending") == 0 && diagInt(a, diag_node, "received") > 0;
       },
       60.0);
   if (!settled) {
@@ -78,10 +81,10 @@ TEST(Load, ThreeHundredFramesAtTenTimesRealTime) {
           std::cout << "  " << s.name << " " << kv.key << " = " << kv.value << "\n";
   }
   ASSERT_TRUE(settled) << "the node did not drain its queue (dead?)";
-  const long long received = diagInt(*settled, kNode, "received");
-  const long long processed = diagInt(*settled, kNode, "processed");
-  const long long dropped = diagInt(*settled, kNode, "dropped");
-  const long long replaced = diagInt(*settled, kNode, "dropped: replaced");
+  const long long received = diagInt(*settled, diag_node, "received");
+  const long long processed = diagInt(*settled, diag_node, "processed");
+  const long long dropped = diagInt(*settled, diag_node, "dropped");
+  const long long replaced = diagInt(*settled, diag_node, "dropped: replaced");
   RecordProperty("received", static_cast<int>(received));
   RecordProperty("processed", static_cast<int>(processed));
   RecordProperty("replaced", static_cast<int>(replaced));
@@ -89,13 +92,13 @@ TEST(Load, ThreeHundredFramesAtTenTimesRealTime) {
             << ", processed " << processed << ", dropped " << dropped << " (replaced " << replaced
             << ")\n";
   EXPECT_EQ(received, processed + dropped);
-  EXPECT_EQ(dropped, replaced + diagInt(*settled, kNode, "dropped: unsynchronised") +
-                         diagInt(*settled, kNode, "dropped: lost_upstream"))
+  EXPECT_EQ(dropped, replaced + diagInt(*settled, diag_node, "dropped: unsynchronised") +
+                         diagInt(*settled, diag_node, "dropped: lost_upstream"))
       << "only the queue and lost messages may drop frames of a good bag";
   // Every frame of the bag is accounted for, the ones that never reached the node included; each
   // planted loss is counted once (the orphaned right halves are not counted again).
   EXPECT_EQ(received, kFrames);
-  EXPECT_GE(diagInt(*settled, kNode, "dropped: lost_upstream"), 2 * kFrames / 50);
+  EXPECT_GE(diagInt(*settled, diag_node, "dropped: lost_upstream"), 2 * kFrames / 50);
   EXPECT_GT(processed, 0);
 
   // Published in order, one output per processed frame.
@@ -107,8 +110,8 @@ TEST(Load, ThreeHundredFramesAtTenTimesRealTime) {
   // Bounded: the queue never held more than max_pending (+1 being processed), memory stayed flat.
   double rss_max = rss0;
   for (const auto& a : diags.all()) {
-    EXPECT_LE(diagInt(*a, kNode, "pending"), 2);
-    const std::string v = diagValue(*a, kNode, "rss (MiB)");
+    EXPECT_LE(diagInt(*a, diag_node, "pending"), 2);
+    const std::string v = diagValue(*a, diag_node, "rss (MiB)");
     if (!v.empty()) rss_max = std::max(rss_max, std::stod(v));
   }
   RecordProperty("rss_growth_mib", static_cast<int>(rss_max - rss0));
@@ -121,6 +124,8 @@ int main(int argc, char** argv) {
   ros::init(argc, argv, "load_test");
   ros::NodeHandle n;
   nh = &n;
+  ros::param::get("~ns", ns);
+  diag_node = ns + "/bayes_stereo: disparity";
   ros::AsyncSpinner spinner(2);
   spinner.start();
   const int rc = RUN_ALL_TESTS();

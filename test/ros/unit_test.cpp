@@ -98,6 +98,7 @@ TEST(NodeOptions, DefaultsEqualConfigDefaultYaml) {
   EXPECT_EQ(yaml.at("uncertainty_mode"), o.runtime.uncertainty_mode);
   EXPECT_EQ(num("num_workers"), o.num_workers);
   EXPECT_EQ(num("threads_per_worker"), o.threads_per_worker);
+  EXPECT_EQ(num("frames_in_flight"), o.frames_in_flight);
   EXPECT_EQ(num("seed"), o.seed);
   EXPECT_EQ(yaml.at("hints"), o.hints);
   EXPECT_EQ(yaml.at("bf16_3d") == "true", o.bf16_3d);
@@ -115,7 +116,7 @@ TEST(NodeOptions, DefaultsEqualConfigDefaultYaml) {
   EXPECT_EQ(num("diagnostic_period"), o.diagnostic_period);
   EXPECT_EQ(num("error_throttle"), o.error_throttle);
   EXPECT_EQ(num("max_stamp_skew"), o.max_stamp_skew);
-  EXPECT_EQ(yaml.size(), 22u) << "a key of default.yaml is not checked here";
+  EXPECT_EQ(yaml.size(), 23u) << "a key of default.yaml is not checked here";
 }
 
 TEST(NodeOptions, EveryBadValueNamesTheParameter) {
@@ -132,6 +133,10 @@ TEST(NodeOptions, EveryBadValueNamesTheParameter) {
             std::string::npos);
   EXPECT_NE(bad([](auto& o) { o.num_workers = 65; }).find("~num_workers = 65"), std::string::npos);
   EXPECT_NE(bad([](auto& o) { o.threads_per_worker = 0; }).find("~threads_per_worker"),
+            std::string::npos);
+  EXPECT_NE(bad([](auto& o) { o.frames_in_flight = 0; }).find("~frames_in_flight = 0"),
+            std::string::npos);
+  EXPECT_NE(bad([](auto& o) { o.frames_in_flight = 9; }).find("~frames_in_flight = 9"),
             std::string::npos);
   EXPECT_NE(bad([](auto& o) { o.seed = -1; }).find("~seed = -1"), std::string::npos);
   EXPECT_NE(bad([](auto& o) { o.queue_size = 0; }).find("~queue_size"), std::string::npos);
