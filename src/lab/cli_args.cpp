@@ -5,6 +5,9 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <iostream>
+#include <new>
+#include <opencv2/core.hpp>
 #include <sstream>
 
 #include "bayes_stereo/runtime/error.hpp"
@@ -169,6 +172,29 @@ void ensureWritableFile(const std::string& flag, const std::string& file) {
     throw InputError(flag + " '" + file + "': folder '" + parent.string() + "' does not exist");
   if (access(parent.c_str(), W_OK) != 0 || (fs::exists(p) && access(p.c_str(), W_OK) != 0))
     throw InputError(flag + " '" + file + "' is not writable");
+}
+
+int runToolMain(const std::string& tool, int argc, char** argv, void (*usage)(),
+                const std::function<int()>& body, const std::string& oom_hint) {
+  if (CliArgs::wantsHelp(argc, argv)) {
+    usage();
+    return 0;
+  }
+  try {
+    return body();
+  } catch (const Error& e) {  // ConfigError, InputError, ModelLoadError, ModelError
+    std::cerr << tool << ": " << firstLine(e.what()) << "\n";
+    return 2;
+  } catch (const cv::Exception& e) {  // OpenCV on a file it could not handle
+    std::cerr << tool << ": OpenCV: " << firstLine(e.what()) << "\n";
+    return 2;
+  } catch (const std::bad_alloc&) {
+    std::cerr << tool << ": out of memory (" << oom_hint << ")\n";
+    return 2;
+  } catch (const std::exception& e) {
+    std::cerr << tool << ": unexpected error: " << firstLine(e.what()) << "\n";
+    return 1;
+  }
 }
 
 }  // namespace bayes_stereo::core

@@ -20,14 +20,11 @@ constexpr const char* kUsage =
     "  low-learning-rate phase). Integer buffers come from the last model; the metadata is the\n"
     "  last model's with the averaged files named; sigma_scale is reset to 1 (refit it with\n"
     "  calibrate). --name sets the model name (default: OUT's file stem).\n";
+void usage() { std::cout << kUsage; }
 }  // namespace
 
 int main(int argc, char** argv) {
-  if (CliArgs::wantsHelp(argc, argv)) {
-    std::cout << kUsage;
-    return 0;
-  }
-  try {
+  return runToolMain("average_weights", argc, argv, usage, [&]() -> int {
     const CliArgs a(argc, argv, {"--model", "--out", "--name"}, {});
     const std::vector<std::string> models = a.all("--model");
     const std::string out = a.str("--out");
@@ -41,11 +38,5 @@ int main(int argc, char** argv) {
     std::cout << "average_weights: " << models.size() << " checkpoints -> " << out << " ("
               << avg.meta.steps << " steps)\n";
     return 0;
-  } catch (const Error& e) {  // ConfigError, InputError, ModelLoadError: one line, exit 2
-    std::cerr << "average_weights: " << firstLine(e.what()) << "\n";
-    return 2;
-  } catch (const std::exception& e) {
-    std::cerr << "average_weights: unexpected error: " << firstLine(e.what()) << "\n";
-    return 1;
-  }
+  });
 }

@@ -360,68 +360,56 @@ void benchRss(std::ostringstream& md, const BenchConfig& c) {
 }  // namespace
 
 int main(int argc, char** argv) {
-  try {
-    if (CliArgs::wantsHelp(argc, argv)) {
-      usage();
-      return 0;
-    }
-    CliArgs args(
-        argc, argv,
-        {"--model", "--sizes", "--samples", "--workers", "--threads-per-worker", "--repeats",
-         "--train-steps", "--write", "--memory-budget-gb", "--uncertainty-mode"},
-        {"--no-rss", "--rss-probe", "--rss-per-thread-arenas", "--bf16-3d"});
-    BenchConfig c = parseConfig(args);
-    configureCpuRuntime(/*single_arena=*/!args.has("--rss-per-thread-arenas"));
-    for (const auto& m : split(args.str("--uncertainty-mode", "mc")))
-      c.modes.push_back(parseUncertaintyMode(m));
-    if (args.has("--bf16-3d")) setBf16Conv3dEnabled(true);
-    if (args.has("--rss-probe"))
-      return rssProbe(c.model_spec, c.sizes.at(0), c.samples.at(0), c.workers.at(0),
-                      std::max(1, c.tpw_flag), args.has("--repeats") ? c.repeats : 2);
+  return runToolMain(
+      "benchmark", argc, argv, usage,
+      [&]() -> int {
+        CliArgs args(
+            argc, argv,
+            {"--model", "--sizes", "--samples", "--workers", "--threads-per-worker", "--repeats",
+             "--train-steps", "--write", "--memory-budget-gb", "--uncertainty-mode"},
+            {"--no-rss", "--rss-probe", "--rss-per-thread-arenas", "--bf16-3d"});
+        BenchConfig c = parseConfig(args);
+        configureCpuRuntime(/*single_arena=*/!args.has("--rss-per-thread-arenas"));
+        for (const auto& m : split(args.str("--uncertainty-mode", "mc")))
+          c.modes.push_back(parseUncertaintyMode(m));
+        if (args.has("--bf16-3d")) setBf16Conv3dEnabled(true);
+        if (args.has("--rss-probe"))
+          return rssProbe(c.model_spec, c.sizes.at(0), c.samples.at(0), c.workers.at(0),
+                          std::max(1, c.tpw_flag), args.has("--repeats") ? c.repeats : 2);
 
-    const bool bf16 = args.has("--bf16-3d");
-    std::ostringstream bf16_notes;
-    auto model = StereoModel::load(c.model_spec);
-    for (const auto& size : c.sizes) checkSgbmWidth(size, model->options().max_disparity);
-    for (const auto& size : c.sizes)
-      checkInputSize(model->options(), size, 1.0,
-                     *std::max_element(c.workers.begin(), c.workers.end()), c.budget,
-                     "--sizes " + std::to_string(size.width) + "x" + std::to_string(size.height));
-    const auto& opt = model->options();
-    std::ostringstream md;
-    writeHeader(md, argc, argv, c, opt);
-    std::cout << std::fixed << std::setprecision(1);
+        const bool bf16 = args.has("--bf16-3d");
+        std::ostringstream bf16_notes;
+        auto model = StereoModel::load(c.model_spec);
+        for (const auto& size : c.sizes) checkSgbmWidth(size, model->options().max_disparity);
+        for (const auto& size : c.sizes)
+          checkInputSize(
+              model->options(), size, 1.0, *std::max_element(c.workers.begin(), c.workers.end()),
+              c.budget,
+              "--sizes " + std::to_string(size.width) + "x" + std::to_string(size.height));
+        const auto& opt = model->options();
+        std::ostringstream md;
+        writeHeader(md, argc, argv, c, opt);
+        std::cout << std::fixed << std::setprecision(1);
 
-    for (const auto& size : c.sizes) {
-      const auto [left, right] = texturedPair(size, 12, 7);
-      const Timing ts = benchSgbm(md, left, right, opt.max_disparity, c.repeats);
-      benchForward(md, bf16 ? &bf16_notes : nullptr, *model, left, right, ts, c);
-      for (int w : c.workers) benchFrames(md, model, left, right, w, ts, c);
-    }
+        for (const auto& size : c.sizes) {
+          const auto [left, right] = texturedPair(size, 12, 7);
+          const Timing ts = benchSgbm(md, left, right, opt.max_disparity, c.repeats);
+          benchForward(md, bf16 ? &bf16_notes : nullptr, *model, left, right, ts, c);
+          for (int w : c.workers) benchFrames(md, model, left, right, w, ts, c);
+        }
 
-    if (bf16) md << "\nAll 3D convolutions in bfloat16 (`--bf16-3d`):\n" << bf16_notes.str();
-    if (c.train_steps > 0) benchTraining(md, opt, c);
-    if (!args.has("--no-rss")) benchRss(md, c);
-    std::cout << "peak RSS of this run: " << peakRssMiB() << " MiB\n";
-    if (args.has("--write")) {
-      std::ofstream out(args.str("--write"));
-      out << md.str();
-      std::cout << "wrote " << args.str("--write") << "\n";
-    } else {
-      std::cout << "\n" << md.str();
-    }
-    return 0;
-  } catch (const Error& e) {  // ConfigError, InputError, ModelLoadError, ModelError
-    std::cerr << "benchmark: " << firstLine(e.what()) << "\n";
-    return 2;
-  } catch (const cv::Exception& e) {
-    std::cerr << "benchmark: OpenCV: " << firstLine(e.what()) << "\n";
-    return 2;
-  } catch (const std::bad_alloc&) {
-    std::cerr << "benchmark: out of memory (fewer or smaller --sizes, fewer --workers)\n";
-    return 2;
-  } catch (const std::exception& e) {
-    std::cerr << "benchmark: unexpected error: " << firstLine(e.what()) << "\n";
-    return 1;
-  }
+        if (bf16) md << "\nAll 3D convolutions in bfloat16 (`--bf16-3d`):\n" << bf16_notes.str();
+        if (c.train_steps > 0) benchTraining(md, opt, c);
+        if (!args.has("--no-rss")) benchRss(md, c);
+        std::cout << "peak RSS of this run: " << peakRssMiB() << " MiB\n";
+        if (args.has("--write")) {
+          std::ofstream out(args.str("--write"));
+          out << md.str();
+          std::cout << "wrote " << args.str("--write") << "\n";
+        } else {
+          std::cout << "\n" << md.str();
+        }
+        return 0;
+      },
+      "fewer or smaller --sizes, fewer --workers");
 }

@@ -48,11 +48,7 @@ nlohmann::json statsJson(const CalibrationStats& c) {
 }  // namespace
 
 int main(int argc, char** argv) {
-  if (CliArgs::wantsHelp(argc, argv)) {
-    usage();
-    return 0;
-  }
-  try {
+  return runToolMain("calibrate", argc, argv, usage, [&]() -> int {
     CliArgs a(argc, argv,
               {"--model", "--out", "--count", "--samples", "--objective", "--width", "--height",
                "--seed", "--workers", "--threads-per-worker", "--report"},
@@ -136,17 +132,5 @@ int main(int argc, char** argv) {
         100 * before.nominal1, 100 * before.coverage2, 100 * after.coverage2, 100 * before.nominal2,
         before.nll, after.nll, out_path.c_str());
     return 0;
-  } catch (const ConfigError& e) {
-    std::cerr << "calibrate: " << e.what() << "\n";
-    return 2;
-  } catch (const InputError& e) {
-    std::cerr << "calibrate: " << e.what() << "\n";
-    return 2;
-  } catch (const ModelLoadError& e) {
-    std::cerr << "calibrate: " << e.what() << "\n";
-    return 2;
-  } catch (const std::exception& e) {
-    std::cerr << "calibrate: unexpected error: " << e.what() << "\n";
-    return 1;
-  }
+  });
 }

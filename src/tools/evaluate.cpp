@@ -874,11 +874,7 @@ void writeReport(const EvalConfig& c, const std::vector<ModelRun>& runs, const P
 }  // namespace
 
 int main(int argc, char** argv) {
-  if (CliArgs::wantsHelp(argc, argv)) {
-    usage();
-    return 0;
-  }
-  try {
+  return runToolMain("evaluate", argc, argv, usage, [&]() -> int {
     CliArgs a(argc, argv,
               {"--dataset",
                "--root",
@@ -925,17 +921,5 @@ int main(int argc, char** argv) {
                        ") px): check the GT files and --max-disparity");
     writeReport(c, runs, p, max_disp, sgbm_opt, out);
     return 0;
-  } catch (const Error& e) {  // ConfigError, InputError, ModelLoadError, ModelError
-    std::cerr << "evaluate: " << firstLine(e.what()) << "\n";
-    return 2;
-  } catch (const cv::Exception& e) {  // OpenCV on a file it could not handle
-    std::cerr << "evaluate: OpenCV: " << firstLine(e.what()) << "\n";
-    return 2;
-  } catch (const std::bad_alloc&) {
-    std::cerr << "evaluate: out of memory (lower --scale or --workers)\n";
-    return 2;
-  } catch (const std::exception& e) {
-    std::cerr << "evaluate: unexpected error: " << firstLine(e.what()) << "\n";
-    return 1;
-  }
+  });
 }

@@ -230,11 +230,7 @@ void printSummary(const nlohmann::json& j, const StereoEstimate& r, cv::Size siz
 }  // namespace
 
 int main(int argc, char** argv) {
-  if (CliArgs::wantsHelp(argc, argv)) {
-    usage();
-    return 0;
-  }
-  try {
+  return runToolMain("infer", argc, argv, usage, [&]() -> int {
     CliArgs a(argc, argv,
               {"--left", "--right", "--model", "--samples", "--seed", "--workers",
                "--threads-per-worker", "--scale", "--out", "--gt", "--gt-scale",
@@ -268,17 +264,5 @@ int main(int argc, char** argv) {
     std::ofstream((d / "summary.json").string()) << j.dump(2) << "\n";
     printSummary(j, r, left.size(), model->meta().random_weights, c.out_dir);
     return 0;
-  } catch (const Error& e) {  // ConfigError, InputError, ModelLoadError, ModelError
-    std::cerr << "infer: " << firstLine(e.what()) << "\n";
-    return 2;
-  } catch (const cv::Exception& e) {  // OpenCV on a file it could not handle
-    std::cerr << "infer: OpenCV: " << firstLine(e.what()) << "\n";
-    return 2;
-  } catch (const std::bad_alloc&) {
-    std::cerr << "infer: out of memory (lower --scale or --workers)\n";
-    return 2;
-  } catch (const std::exception& e) {
-    std::cerr << "infer: unexpected error: " << firstLine(e.what()) << "\n";
-    return 1;
-  }
+  });
 }

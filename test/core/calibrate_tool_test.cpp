@@ -1,8 +1,6 @@
 // End to end (issue 9): `calibrate` writes sigma_scale into a checkpoint copy; `evaluate` reports
 // calibration (raw and calibrated) and the domain-shift table.
 #include <gtest/gtest.h>
-#include <sys/wait.h>
-#include <unistd.h>
 
 #include <algorithm>
 #include <filesystem>
@@ -13,48 +11,25 @@
 #include "bayes_stereo/lab/dataset.hpp"
 #include "bayes_stereo/lab/synthetic_generator.hpp"
 #include "bayes_stereo/runtime/checkpoint.hpp"
+#include "test_support.hpp"
 
 namespace bayes_stereo::core {
 namespace {
 
 namespace fs = std::filesystem;
 
-int runTool(const std::string& tool, const std::string& args) {
-  const std::string cmd =
-      std::string(BAYES_STEREO_TOOL_DIR) + "/" + tool + " " + args + " >/dev/null 2>&1";
-  const int rc = std::system(cmd.c_str());
-  return WIFEXITED(rc) ? WEXITSTATUS(rc) : -1;
-}
-
-class CalibrateTool : public ::testing::Test {
+class CalibrateTool : public test::SyntheticSetTest {
  protected:
-  void SetUp() override {
-    dir_ = fs::temp_directory_path() / ("bayes_calibrate_" + std::to_string(getpid()));
-    fs::create_directories(dir_ / "set");
-    SyntheticOptions o;
-    o.width = 80;
-    o.height = 48;
-    o.max_disparity = 12.0f;
-    o.natural_textures = false;
-    const SyntheticGenerator gen(o);
-    for (int i = 0; i < 2; ++i) {
-      char name[16];
-      std::snprintf(name, sizeof(name), "%06d", i);
-      writeSyntheticSample((dir_ / "set" / name).string(),
-                           gen.generate(splitSeed(Split::kTest, i)));
-    }
-  }
-  void TearDown() override { fs::remove_all(dir_); }
-  std::string p(const std::string& n) const { return (dir_ / n).string(); }
-  fs::path dir_;
+  CalibrateTool() : SyntheticSetTest("bayes_calibrate") {}
 };
 
 TEST_F(CalibrateTool, FitsStoresAndEvaluateReportsBeforeAfterAndShifts) {
-  ASSERT_EQ(runTool("calibrate", "--model random:probabilistic:tiny --out " + p("cal.pt") +
+  ASSERT_EQ(
+      test::runTool("calibrate", "--model random:probabilistic:tiny --out " + p("cal.pt") +
                                      " --count 2 --samples 2 --width 64 --height 32 --workers 1"
                                      " --report " +
                                      p("cal.json")),
-            0);
+      0);
   std::ifstream rs(p("cal.json"));
   const auto rep = nlohmann::json::parse(rs);
   const double c = rep.at("sigma_scale").get<double>();
@@ -67,10 +42,10 @@ TEST_F(CalibrateTool, FitsStoresAndEvaluateReportsBeforeAfterAndShifts) {
             rep.at("combined_before").at("mean_abs_coverage_error").get<double>());
 
   const std::string out = p("out");
-  ASSERT_EQ(
-      runTool("evaluate", "--dataset synthetic --root " + p("set") + " --model " + p("cal.pt") +
+  ASSERT_EQ(test::runTool("evaluate",
+                          "--dataset synthetic --root " + p("set") + " --model " + p("cal.pt") +
                               " --samples 2 --workers 1 --panels 0 --shifts all --out " + out),
-      0);
+            0);
   std::ifstream js(out + "/summary.json");
   const auto j = nlohmann::json::parse(js);
   EXPECT_EQ(j.at("shifts").size(), 4u);
@@ -115,23 +90,24 @@ TEST_F(CalibrateTool, FitsStoresAndEvaluateReportsBeforeAfterAndShifts) {
 }
 
 TEST_F(CalibrateTool, BadFlagsExitWithCode2) {
-  EXPECT_EQ(runTool("calibrate", "--model random:probabilistic:tiny"), 2);  // no --out
-  EXPECT_EQ(runTool("calibrate", "--model random:gcnet:tiny --out " + p("x.pt")), 2);
-  EXPECT_EQ(runTool("calibrate",
-                    "--model random:probabilistic:tiny --out " + p("x.pt") + " --objective mode"),
+  EXPECT_EQ(test::runTool("calibrate", "--model random:probabilistic:tiny"), 2);  // no --out
+  EXPECT_EQ(test::runTool("calibrate", "--model random:gcnet:tiny --out " + p("x.pt")), 2);
+  EXPECT_EQ(test::runTool("calibrate", "--model random:probabilistic:tiny --out " + p("x.pt") +
+                                           " --objective mode"),
             2);
-  EXPECT_EQ(runTool("calibrate", "--model " + p("missing.pt") + " --out " + p("x.pt")), 2);
-  EXPECT_EQ(runTool("calibrate", "--model random:probabilistic:tiny --count 0 --out " + p("x.pt")),
-            2);
-  EXPECT_FALSE(fs::exists(p("x.pt")));
+  EXPECT_EQ(test::runTool("calibrate", "--model " + p("missing.pt") + " --out " + p("x.pt")), 2);
   EXPECT_EQ(
-      runTool("evaluate", "--dataset synthetic --root " + p("set") +
-                              " --model random:probabilistic:tiny --shifts fog --out " + p("o")),
+      test::runTool("calibrate", "--model random:probabilistic:tiny --count 0 --out " + p("x.pt")),
       2);
-  EXPECT_EQ(runTool("evaluate", "--dataset synthetic --root " + p("set") +
-                                    " --model random:probabilistic:tiny --shifts blur "
-                                    "--blur-sigma 0 --out " +
-                                    p("o")),
+  EXPECT_FALSE(fs::exists(p("x.pt")));
+  EXPECT_EQ(test::runTool("evaluate", "--dataset synthetic --root " + p("set") +
+                                          " --model random:probabilistic:tiny --shifts fog --out " +
+                                          p("o")),
+            2);
+  EXPECT_EQ(test::runTool("evaluate", "--dataset synthetic --root " + p("set") +
+                                          " --model random:probabilistic:tiny --shifts blur "
+                                          "--blur-sigma 0 --out " +
+                                          p("o")),
             2);
 }
 

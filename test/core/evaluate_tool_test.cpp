@@ -1,7 +1,5 @@
 // End to end: the `evaluate` CLI on a tiny synthetic set written to a temp dir (issue 3).
 #include <gtest/gtest.h>
-#include <sys/wait.h>
-#include <unistd.h>
 
 #include <filesystem>
 #include <fstream>
@@ -11,43 +9,21 @@
 
 #include "bayes_stereo/lab/dataset.hpp"
 #include "bayes_stereo/lab/synthetic_generator.hpp"
+#include "test_support.hpp"
 
 namespace bayes_stereo::core {
 namespace {
 
 namespace fs = std::filesystem;
 
-int runEvaluate(const std::string& args) {
-  const std::string cmd =
-      std::string(BAYES_STEREO_TOOL_DIR) + "/evaluate " + args + " >/dev/null 2>&1";
-  const int rc = std::system(cmd.c_str());
-  return WIFEXITED(rc) ? WEXITSTATUS(rc) : -1;
-}
+int runEvaluate(const std::string& args) { return test::runTool("evaluate", args); }
 
-class EvaluateTool : public ::testing::Test {
+class EvaluateTool : public test::SyntheticSetTest {
  protected:
-  void SetUp() override {
-    dir_ = fs::temp_directory_path() / ("bayes_evaluate_" + std::to_string(getpid()));
-    fs::create_directories(dir_ / "set");
-    SyntheticOptions o;
-    o.width = 80;
-    o.height = 48;
-    o.max_disparity = 12.0f;
-    o.natural_textures = false;
-    const SyntheticGenerator gen(o);
-    for (int i = 0; i < 2; ++i) {
-      char name[16];
-      std::snprintf(name, sizeof(name), "%06d", i);
-      writeSyntheticSample((dir_ / "set" / name).string(),
-                           gen.generate(splitSeed(Split::kTest, i)));
-    }
-  }
-  void TearDown() override { fs::remove_all(dir_); }
-  std::string p(const std::string& n) const { return (dir_ / n).string(); }
+  EvaluateTool() : SyntheticSetTest("bayes_evaluate") {}
   std::string base() const {
     return "--dataset synthetic --root " + p("set") + " --model random:probabilistic:tiny";
   }
-  fs::path dir_;
 };
 
 TEST_F(EvaluateTool, WritesTablesPlotsAndSaneValues) {

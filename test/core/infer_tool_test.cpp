@@ -1,6 +1,5 @@
 // End to end: the `infer` CLI on a generated pair (random texture shifted by a known disparity).
 #include <gtest/gtest.h>
-#include <sys/wait.h>
 
 #include <filesystem>
 #include <fstream>
@@ -8,24 +7,20 @@
 #include <opencv2/imgcodecs.hpp>
 
 #include "bayes_stereo/lab/pfm_io.hpp"
+#include "test_support.hpp"
 
 namespace bayes_stereo::core {
 namespace {
 
 namespace fs = std::filesystem;
 
-int runTool(const std::string& args) {
-  const std::string cmd =
-      std::string(BAYES_STEREO_TOOL_DIR) + "/infer " + args + " >/dev/null 2>&1";
-  const int rc = std::system(cmd.c_str());
-  return WIFEXITED(rc) ? WEXITSTATUS(rc) : -1;
-}
+int runInfer(const std::string& args) { return test::runTool("infer", args); }
 
-class InferTool : public ::testing::Test {
+class InferTool : public test::TempDirTest {
  protected:
+  InferTool() : TempDirTest("bayes_infer") {}
   void SetUp() override {
-    dir_ = fs::temp_directory_path() / ("bayes_infer_" + std::to_string(getpid()));
-    fs::create_directories(dir_);
+    TempDirTest::SetUp();
     // 70x40 texture; left = columns 6.., right = columns 0..: x_right = x_left - 6.
     cv::Mat big(40, 76, CV_8UC3);
     cv::RNG rng(1);
@@ -34,15 +29,12 @@ class InferTool : public ::testing::Test {
     cv::imwrite((dir_ / "right.png").string(), big(cv::Rect(0, 0, 70, 40)));
     cv::imwrite((dir_ / "small.png").string(), big(cv::Rect(0, 0, 50, 40)));
   }
-  void TearDown() override { fs::remove_all(dir_); }
-  std::string p(const std::string& n) const { return (dir_ / n).string(); }
-  fs::path dir_;
 };
 
 TEST_F(InferTool, WritesEveryOutputWithRightSizeAndValidValues) {
   const std::string out = p("out");
-  ASSERT_EQ(runTool("--left " + p("left.png") + " --right " + p("right.png") +
-                    " --model random:probabilistic:tiny --samples 4 --workers 2 --out " + out),
+  ASSERT_EQ(runInfer("--left " + p("left.png") + " --right " + p("right.png") +
+                     " --model random:probabilistic:tiny --samples 4 --workers 2 --out " + out),
             0);
   for (const char* name : {"disparity", "aleatoric_variance", "epistemic_variance", "variance"}) {
     const cv::Mat m = readPfm(out + "/" + name + ".pfm");
@@ -79,15 +71,15 @@ TEST_F(InferTool, WritesEveryOutputWithRightSizeAndValidValues) {
 
 TEST_F(InferTool, BadInputsExitWithCode2) {
   const std::string m = " --model random:gcnet:tiny --out " + p("bad");
-  EXPECT_EQ(runTool("--left " + p("nope.png") + " --right " + p("right.png") + m), 2);
-  EXPECT_EQ(runTool("--left " + p("left.png") + " --right " + p("small.png") + m), 2);
-  EXPECT_EQ(runTool("--left " + p("left.png") + " --right " + p("right.png") + m + " --samples 0"),
+  EXPECT_EQ(runInfer("--left " + p("nope.png") + " --right " + p("right.png") + m), 2);
+  EXPECT_EQ(runInfer("--left " + p("left.png") + " --right " + p("small.png") + m), 2);
+  EXPECT_EQ(runInfer("--left " + p("left.png") + " --right " + p("right.png") + m + " --samples 0"),
             2);
   std::ofstream(p("junk.png")) << "not a png";
-  EXPECT_EQ(runTool("--left " + p("junk.png") + " --right " + p("right.png") + m), 2);
+  EXPECT_EQ(runInfer("--left " + p("junk.png") + " --right " + p("right.png") + m), 2);
   std::ofstream(p("junk.pt")) << "not a model";
-  EXPECT_EQ(runTool("--left " + p("left.png") + " --right " + p("right.png") + " --model " +
-                    p("junk.pt") + " --out " + p("bad")),
+  EXPECT_EQ(runInfer("--left " + p("left.png") + " --right " + p("right.png") + " --model " +
+                     p("junk.pt") + " --out " + p("bad")),
             2);
   EXPECT_FALSE(fs::exists(p("bad") + "/disparity.pfm"));
 }

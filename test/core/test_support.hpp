@@ -2,9 +2,16 @@
 #pragma once
 
 #include <gtest/gtest.h>
+#include <sys/wait.h>
+#include <unistd.h>
 
+#include <cstdio>
+#include <cstdlib>
+#include <filesystem>
 #include <string>
 
+#include "bayes_stereo/lab/dataset.hpp"
+#include "bayes_stereo/lab/synthetic_generator.hpp"
 #include "bayes_stereo/runtime/error.hpp"
 
 namespace bayes_stereo::core::test {
@@ -19,5 +26,57 @@ void expectInputError(F f, const std::string& needle) {
     EXPECT_NE(std::string(e.what()).find(needle), std::string::npos) << e.what();
   }
 }
+
+/// Runs the built tool `tool` (BAYES_STEREO_TOOL_DIR/tool) with `args`, output discarded; its
+/// exit status, or -1 when it did not exit normally (killed by a signal).
+inline int runTool(const std::string& tool, const std::string& args) {
+  const std::string cmd =
+      std::string(BAYES_STEREO_TOOL_DIR) + "/" + tool + " " + args + " >/dev/null 2>&1";
+  const int rc = std::system(cmd.c_str());
+  return WIFEXITED(rc) ? WEXITSTATUS(rc) : -1;
+}
+
+/// A fresh folder per test (named after `prefix`, the test and the process), removed after it.
+class TempDirTest : public ::testing::Test {
+ protected:
+  explicit TempDirTest(std::string prefix) : prefix_(std::move(prefix)) {}
+  void SetUp() override {
+    const auto* info = ::testing::UnitTest::GetInstance()->current_test_info();
+    dir_ = std::filesystem::temp_directory_path() /
+           (prefix_ + "_" + info->name() + "_" + std::to_string(getpid()));
+    std::filesystem::remove_all(dir_);
+    std::filesystem::create_directories(dir_);
+  }
+  void TearDown() override { std::filesystem::remove_all(dir_); }
+  /// A path inside the folder.
+  std::string p(const std::string& name) const { return (dir_ / name).string(); }
+  std::filesystem::path dir_;
+
+ private:
+  std::string prefix_;
+};
+
+/// TempDirTest plus `set/`: two synthetic test-split pairs of 80x48 px (disparity <= 12 px, plain
+/// textures) in the layout `evaluate --dataset synthetic` reads.
+class SyntheticSetTest : public TempDirTest {
+ protected:
+  using TempDirTest::TempDirTest;
+  void SetUp() override {
+    TempDirTest::SetUp();
+    std::filesystem::create_directories(dir_ / "set");
+    SyntheticOptions o;
+    o.width = 80;
+    o.height = 48;
+    o.max_disparity = 12.0f;
+    o.natural_textures = false;
+    const SyntheticGenerator gen(o);
+    for (int i = 0; i < 2; ++i) {
+      char name[16];
+      std::snprintf(name, sizeof(name), "%06d", i);
+      writeSyntheticSample((dir_ / "set" / name).string(),
+                           gen.generate(splitSeed(Split::kTest, i)));
+    }
+  }
+};
 
 }  // namespace bayes_stereo::core::test

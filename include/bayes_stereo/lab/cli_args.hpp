@@ -1,5 +1,6 @@
 #pragma once
 
+#include <functional>
 #include <map>
 #include <set>
 #include <string>
@@ -49,5 +50,14 @@ void ensureWritableDir(const std::string& flag, const std::string& dir);
 /// \brief Proves `file` can be written (its folder exists and accepts a new file) without
 /// changing an existing file. Throws InputError naming `flag` and `file`.
 void ensureWritableFile(const std::string& flag, const std::string& file);
+
+/// \brief A tool's main: `usage()` and status 0 when any argument is --help; else runs `body` and
+/// returns its exit status. What escapes it becomes one line on stderr, "<tool>: <first line of
+/// the message>", and a status: 2 for core::Error (bad flags, files, models: the user's to fix),
+/// for cv::Exception ("OpenCV: ...", a file OpenCV could not handle) and for std::bad_alloc ("out
+/// of memory (<oom_hint>)"); 1 for anything else ("unexpected error: ...").
+int runToolMain(const std::string& tool, int argc, char** argv, void (*usage)(),
+                const std::function<int()>& body,
+                const std::string& oom_hint = "lower --scale or --workers");
 
 }  // namespace bayes_stereo::core
