@@ -98,7 +98,12 @@ TEST(Load, ThreeHundredFramesAtTenTimesRealTime) {
   // Every frame of the bag is accounted for, the ones that never reached the node included; each
   // planted loss is counted once (the orphaned right halves are not counted again).
   EXPECT_EQ(received, kFrames);
-  EXPECT_GE(diagInt(*settled, diag_node, "dropped: lost_upstream"), 2 * kFrames / 50);
+  // A frame missing altogether is only seen as a seq gap (lost_upstream); a frame without its left
+  // image is counted once, as lost_upstream when the gap is seen first or as unsynchronised when
+  // the synchroniser gives up on its right half first (which comes first depends on the load).
+  const long long lost = diagInt(*settled, diag_node, "dropped: lost_upstream");
+  EXPECT_GE(lost, kFrames / 50);
+  EXPECT_GE(lost + diagInt(*settled, diag_node, "dropped: unsynchronised"), 2 * kFrames / 50);
   EXPECT_GT(processed, 0);
 
   // Published in order, one output per processed frame.
