@@ -95,6 +95,22 @@ class LaunchArgs(unittest.TestCase):
         finally:
             os.unlink(f.name)
 
+    def test_video_rate_preset(self):
+        path = os.path.join(PKG, "config", "video_rate.yaml")
+        with open(path) as f:
+            preset = yaml.safe_load(f)
+        self.assertTrue(preset, "config/video_rate.yaml is empty")
+        for key, value in preset.items():
+            self.assertIn(key, DEFAULTS, "video_rate.yaml: unknown parameter %s" % key)
+            self.assertEqual(type(value), type(DEFAULTS[key]), "video_rate.yaml: %s" % key)
+            self.assertNotEqual(value, DEFAULTS[key], "video_rate.yaml repeats the default of %s" % key)
+        for name, launch in LAUNCH.items():
+            with self.subTest(launch=name):
+                got = node_params(load(launch, {"params_file": path}), "/stereo")
+                for key, value in preset.items():
+                    self.assertEqual(got[key], value, "%s: %s" % (name, key))
+                self.assertEqual(got["num_samples"], DEFAULTS["num_samples"])
+
     def test_relative_camera_namespace(self):
         for camera in ("stereo", "/stereo", "/stereo/", "rig/stereo"):
             ns = "/" + camera.strip("/")
