@@ -115,8 +115,8 @@ class DisparityNodelet : public nodelet::Nodelet {
     double estimator_scale = 0.0;
     std::thread thread;
   };
-  /// A lane's sampler options for a pair of `width` x `height` px (input scale from the budget).
-  core::SamplerOptions laneOptions(int width, int height) const;
+  /// A lane estimator's sampler options under `rt` for pairs scaled by `scale` (scaleFor()).
+  core::SamplerOptions laneOptions(const RuntimeOptions& rt, double scale) const;
   void workerLoop(Lane& lane);
   /// Estimates `frame` on `lane`, then publishes it in its turn (`ticket`, arrival order).
   void process(Lane& lane, Frame& frame, std::uint64_t ticket);
@@ -125,7 +125,7 @@ class DisparityNodelet : public nodelet::Nodelet {
   /// Ends the turn of the frame in turn (published or dropped): the next ticket may publish.
   void endTurn();
   /// The startup-style log of a new input size, and of the mean time of its first 5 frames.
-  void logFrameSize(const cv::Size& input, const RuntimeOptions& rt);
+  void logFrameSize(const cv::Size& input, double scale, const RuntimeOptions& rt);
   void logFrameTime(double ms);
   void configCb(BayesStereoConfig& config, uint32_t level);
   void diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat);

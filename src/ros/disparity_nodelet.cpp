@@ -211,7 +211,7 @@ void DisparityNodelet::warmUpPipeline() {
   cv::RNG rng(1);
   rng.fill(left, cv::RNG::UNIFORM, 0, 255);
   left(cv::Rect(4, 0, w - 4, h)).copyTo(right(cv::Rect(0, 0, w - 4, h)));
-  const core::SamplerOptions so = laneOptions(w, h);
+  const core::SamplerOptions so = laneOptions(runtime_, options_.scaleFor(w, h));
   for (size_t i = 0; i < lanes_.size(); ++i) {
     Lane& lane = *lanes_[i];
     const auto t0 = Clock::now();
@@ -230,11 +230,11 @@ void DisparityNodelet::warmUpPipeline() {
   }
 }
 
-core::SamplerOptions DisparityNodelet::laneOptions(int width, int height) const {
+core::SamplerOptions DisparityNodelet::laneOptions(const RuntimeOptions& rt, double scale) const {
   core::SamplerOptions so = options_.samplerOptions();
-  so.num_samples = runtime_.num_samples;
-  so.uncertainty_mode = core::parseUncertaintyMode(runtime_.uncertainty_mode);
-  so.input_scale = options_.scaleFor(width, height);
+  so.num_samples = rt.num_samples;
+  so.uncertainty_mode = core::parseUncertaintyMode(rt.uncertainty_mode);
+  so.input_scale = scale;
   return so;
 }
 
@@ -484,7 +484,7 @@ void DisparityNodelet::endTurn() {
   turn_cv_.notify_all();
 }
 
-void DisparityNodelet::logFrameSize(const cv::Size& input, const RuntimeOptions& rt) {
+void DisparityNodelet::logFrameSize(const cv::Size& input, double scale, const RuntimeOptions& rt) {
   std::lock_guard<std::mutex> lock(size_log_mutex_);
   if (input == logged_size_) return;
   logged_size_ = input;
@@ -495,9 +495,8 @@ void DisparityNodelet::logFrameSize(const cv::Size& input, const RuntimeOptions&
       "bayes_stereo: input %dx%d -> network %dx%d (scale %.3f; input_scale %g, "
       "max_input_pixels %d), T = %d, %d worker(s): expected ~%.0f ms per frame on the "
       "2-core reference machine (docs/benchmarks.md)",
-      input.width, input.height, net.width, net.height,
-      options_.scaleFor(input.width, input.height), options_.input_scale, options_.max_input_pixels,
-      rt.num_samples, options_.num_workers,
+      input.width, input.height, net.width, net.height, scale, options_.input_scale,
+      options_.max_input_pixels, rt.num_samples, options_.num_workers,
       NodeOptions::expectedFrameMs(net, rt.num_samples, options_.num_workers));
 }
 
@@ -533,14 +532,11 @@ void DisparityNodelet::process(Lane& lane, Frame& frame, std::uint64_t ticket) {
   try {
     if (!lane.estimator || scale != lane.estimator_scale) {
       // The core scales inside estimate(); a new frame size over the budget needs a new factor.
-      core::SamplerOptions so = options_.samplerOptions();
-      so.num_samples = rt.num_samples;
-      so.input_scale = scale;
       lane.estimator.reset();
-      lane.estimator = std::make_unique<core::StereoEstimator>(lane.model, so);
+      lane.estimator = std::make_unique<core::StereoEstimator>(lane.model, laneOptions(rt, scale));
       lane.estimator_scale = scale;
     }
-    logFrameSize(frame.left.size(), rt);
+    logFrameSize(frame.left.size(), scale, rt);
     if (lane.estimator->options().num_samples != rt.num_samples)
       lane.estimator->setNumSamples(rt.num_samples);
     if (const auto mode = core::parseUncertaintyMode(rt.uncertainty_mode);
