@@ -246,6 +246,9 @@ void AdaptRunOptions::validate() const {
   if (train.decay_start < 0 || (train.lr_final > 0.0 && train.decay_start >= steps))
     throw ConfigError("adapt: decay_start must be in [0, steps) when lr_final > 0, got " +
                       std::to_string(train.decay_start));
+  if (refine_blocks < 0 || refine_blocks > 8)
+    throw ConfigError("adapt: refine_blocks = " + std::to_string(refine_blocks) +
+                      ": must be in [0, 8]");
   if (!(checkpoint_minutes > 0) || log_every < 1)
     throw ConfigError("adapt: checkpoint_minutes must be > 0 and log_every >= 1");
 }
@@ -320,7 +323,22 @@ long long runAdaptation(const AdaptRunOptions& o, const std::atomic<bool>* stop)
   const bool resuming = o.resume && fs::exists(ckpt);
   auto loaded = loadCheckpoint(resuming ? ckpt.string() : o.init);
   GcNet net = loaded.net;
-  const ModelOptions model = loaded.options;
+  if (!resuming && o.refine_blocks > 0) {
+    if (loaded.options.refine_blocks == 0) {
+      ModelOptions refined = loaded.options;
+      refined.refine_blocks = o.refine_blocks;
+      // The fresh refinement's initial weights come from one fixed seed, not --seed: runs that
+      // differ only in their data order start from the same weights and can be averaged.
+      torch::manual_seed(0);
+      net = GcNet(refined);
+      warmStart(net, loaded.net);
+    } else if (loaded.options.refine_blocks != o.refine_blocks) {
+      throw ConfigError("adapt: --refine-blocks " + std::to_string(o.refine_blocks) + " but '" +
+                        o.init + "' already has a refinement of " +
+                        std::to_string(loaded.options.refine_blocks) + " blocks");
+    }
+  }
+  const ModelOptions model = net->options();
   long long start_step = loaded.meta.steps, done = 0;
   std::string history = loaded.meta.training;
   if (resuming) {
@@ -334,6 +352,8 @@ long long runAdaptation(const AdaptRunOptions& o, const std::atomic<bool>* stop)
   } else {
     fs::remove(log_path);
     history += "; adapted (" + o.command + ")";
+    if (net->options().refine_blocks != loaded.options.refine_blocks)
+      history += "; refinement of " + std::to_string(o.refine_blocks) + " blocks added";
   }
   TrainOptions topt = o.train;
   topt.warmup_from = start_step;

@@ -70,11 +70,35 @@ torch::Tensor kendallLoss(const torch::Tensor& d, const torch::Tensor& s, const 
   return (per_pixel * mask).sum() / mask.sum().clamp_min(1.0);
 }
 
+namespace {
+/// The parameters the optimiser updates: all, or with refine_only those of the refinement, the
+/// others frozen (requires_grad false: no graph is built through the frozen network).
+std::vector<torch::Tensor> trainableParameters(GcNet& net, const TrainOptions& options) {
+  options.validate();
+  if (!options.refine_only) return net->parameters();
+  if (net->options().refine_blocks < 1)
+    throw ConfigError("TrainOptions.refine_only: the network has no refinement (refine_blocks 0)");
+  std::vector<torch::Tensor> out;
+  for (auto& p : net->named_parameters(true)) {
+    const bool mine = p.key().rfind("refine.", 0) == 0;
+    p.value().set_requires_grad(mine);
+    if (mine) out.push_back(p.value());
+  }
+  return out;
+}
+}  // namespace
+
 Trainer::Trainer(GcNet net, const TrainOptions& options)
     : net_(std::move(net)),
       options_(options),
-      optimizer_(net_->parameters(), torch::optim::RMSpropOptions(options.learning_rate)) {
-  options_.validate();
+      optimizer_(trainableParameters(net_, options_),
+                 torch::optim::RMSpropOptions(options.learning_rate)) {}
+
+void Trainer::setTrainMode() {
+  net_->train();
+  if (!options_.refine_only) return;
+  for (auto& c : net_->named_children())
+    if (c.key() != "refine") c.value()->eval();
 }
 
 TrainStepStats Trainer::lossOf(const GcNetOutput& out, const torch::Tensor& gt,
@@ -99,7 +123,7 @@ TrainStepStats Trainer::lossOf(const GcNetOutput& out, const torch::Tensor& gt,
 TrainStepStats Trainer::stepWith(
     const torch::Tensor& left, const torch::Tensor& right, const torch::Tensor& hints,
     const std::function<torch::Tensor(const GcNetOutput&)>& data_loss) {
-  net_->train();
+  setTrainMode();
   SampleContext ctx;
   ctx.mode = net_->options().isBayesian() ? SampleMode::kFlipout : SampleMode::kMean;
   ctx.generator = at::make_generator<at::CPUGeneratorImpl>(
@@ -130,7 +154,7 @@ void Trainer::setLearningRate(double lr) {
 TrainStepStats Trainer::step(const torch::Tensor& left, const torch::Tensor& right,
                              const torch::Tensor& gt, const torch::Tensor& mask,
                              const torch::Tensor& hints) {
-  net_->train();
+  setTrainMode();
   SampleContext ctx;
   ctx.mode = net_->options().isBayesian() ? SampleMode::kFlipout : SampleMode::kMean;
   // The noise of step k depends only on (seed, k): a resumed run draws exactly the same.
@@ -154,7 +178,7 @@ TrainStepStats Trainer::evaluate(const torch::Tensor& left, const torch::Tensor&
   SampleContext ctx;  // mean weights
   auto out = net_->forward(left, right, ctx, hints);
   auto st = lossOf(out, gt, mask, false, nullptr);
-  net_->train();
+  setTrainMode();
   return st;
 }
 

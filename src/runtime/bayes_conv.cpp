@@ -7,9 +7,14 @@
 namespace bayes_stereo::core {
 
 BayesConvImpl::BayesConvImpl(int dims, int64_t in, int64_t out, int64_t kernel, int64_t stride,
-                             bool bayesian, double posterior_sigma_init)
-    : dims_(dims), stride_(stride), padding_(kernel / 2), bayesian_(bayesian) {
+                             bool bayesian, double posterior_sigma_init, int64_t dilation)
+    : dims_(dims),
+      stride_(stride),
+      padding_(dilation * (kernel / 2)),
+      dilation_(dilation),
+      bayesian_(bayesian) {
   TORCH_CHECK(dims == 2 || dims == 3, "BayesConv: dims must be 2 or 3, got ", dims);
+  TORCH_CHECK(dilation >= 1, "BayesConv: dilation must be >= 1, got ", dilation);
   std::vector<int64_t> shape{out, in};
   for (int i = 0; i < dims; ++i) shape.push_back(kernel);
   // He (fan-in) initialisation of the means suits the ReLU that follows every conv.
@@ -23,6 +28,11 @@ BayesConvImpl::BayesConvImpl(int dims, int64_t in, int64_t out, int64_t kernel, 
   } else {
     mu_ = register_parameter("weight", init);
   }
+}
+
+void BayesConvImpl::zeroMean() {
+  torch::NoGradGuard no_grad;
+  mu_.zero_();
 }
 
 torch::Tensor BayesConvImpl::sigma() const {
@@ -51,7 +61,7 @@ torch::Tensor BayesConvImpl::weightFor(SampleContext& ctx) const {
 
 torch::Tensor BayesConvImpl::forward(const torch::Tensor& x, SampleContext& ctx) {
   if (!bayesian_ || ctx.mode != SampleMode::kFlipout) {
-    return convNd(x, weightFor(ctx), stride_, padding_);
+    return convNd(x, weightFor(ctx), stride_, padding_, dilation_);
   }
   // Flipout: W = mu + sigma*eps*(s_out s_in^T) per example, computed as two convs.
   const auto rep = ctx.flipout_repeat;
@@ -73,8 +83,8 @@ torch::Tensor BayesConvImpl::forward(const torch::Tensor& x, SampleContext& ctx)
     sign_out = sign_out.repeat(reps);
   }
   auto eps = at::randn(mu_.sizes(), ctx.generator, mu_.options().requires_grad(false));
-  auto mean_out = convNd(x, mu_, stride_, padding_);
-  auto pert_out = convNd(x * sign_in, sigma() * eps, stride_, padding_) * sign_out;
+  auto mean_out = convNd(x, mu_, stride_, padding_, dilation_);
+  auto pert_out = convNd(x * sign_in, sigma() * eps, stride_, padding_, dilation_) * sign_out;
   return mean_out + pert_out;
 }
 

@@ -321,7 +321,10 @@ int warmStart(GcNet& to, const GcNet& from) {
     for (const auto& item : dst) {
       const std::string& name = item.key();
       const torch::Tensor* s = src.find(name);
-      if (!s) throw ModelLoadError("warm start: '" + name + "' is not in the source network");
+      if (!s) {
+        if (name.rfind("refine.", 0) == 0) continue;  // a new refinement: fresh (identity)
+        throw ModelLoadError("warm start: '" + name + "' is not in the source network");
+      }
       torch::Tensor d = item.value();
       if (d.sizes() == s->sizes()) {
         d.copy_(*s);

@@ -46,9 +46,9 @@ void setBf16Conv3dEnabled(bool enabled) { g_bf16_3d.store(enabled); }
 bool bf16Conv3dEnabled() { return g_bf16_3d.load(); }
 
 torch::Tensor convNd(const torch::Tensor& input, const torch::Tensor& weight, int64_t stride,
-                     int64_t padding) {
+                     int64_t padding, int64_t dilation) {
   const int64_t nd = weight.dim() - 2;
-  std::vector<int64_t> st(nd, stride), pad(nd, padding), dil(nd, 1);
+  std::vector<int64_t> st(nd, stride), pad(nd, padding), dil(nd, dilation);
   if (useMkldnn(input)) {
     return mkldnnConv(input, weight, pad, st, dil);
   }

@@ -45,6 +45,36 @@ torch::Tensor FeatureTowerImpl::forward(const torch::Tensor& image, SampleContex
   return out_(x, ctx);  // no BN/ReLU on the last layer (GC-Net layer 18)
 }
 
+RefinementImpl::RefinementImpl(const ModelOptions& o)
+    : aleatoric_(o.hasAleatoric()), disparity_scale_(1.0 / o.max_disparity) {
+  const bool bayes = o.isBayesian();
+  const double s0 = o.posterior_sigma_init;
+  first_ = register_module("first", BayesConv(2, inputChannels(), o.features, 3, 1, bayes, s0));
+  for (int i = 0; i < 2 * o.refine_blocks; ++i)
+    res_.push_back(
+        register_module("res" + std::to_string(i),
+                        BayesConv(2, o.features, o.features, 3, 1, bayes, s0, dilationOf(i / 2))));
+  out_ = register_module("out", BayesConv(2, o.features, aleatoric_ ? 2 : 1, 3, 1, bayes, s0));
+  out_->zeroMean();
+}
+
+GcNetOutput RefinementImpl::forward(const torch::Tensor& image, const GcNetOutput& in,
+                                    SampleContext& ctx) {
+  std::vector<torch::Tensor> parts{image, (in.disparity * disparity_scale_).unsqueeze(1)};
+  if (aleatoric_) parts.push_back(in.log_var.unsqueeze(1));
+  auto x = torch::relu(first_(torch::cat(parts, 1), ctx));
+  for (size_t i = 0; i + 1 < res_.size(); i += 2) {
+    auto y = torch::relu(res_[i](x, ctx));
+    y = torch::relu(res_[i + 1](y, ctx));
+    x = x + y;
+  }
+  const auto r = out_(x, ctx);
+  GcNetOutput out;
+  out.disparity = in.disparity + r.select(1, 0);
+  if (aleatoric_) out.log_var = in.log_var + r.select(1, 1);
+  return out;
+}
+
 Deconv3dImpl::Deconv3dImpl(int64_t in, int64_t out) {
   // Glorot uniform (the paper's initialisation of the transposed convs).
   const double fan_in = in * 27.0, fan_out = out * 27.0;
@@ -80,6 +110,7 @@ GcNetImpl::GcNetImpl(const ModelOptions& options) : options_(options) {
     deconv_bn_.push_back(register_module(p + "_bn", torch::nn::BatchNorm3d(ch(l))));
   }
   head_ = register_module("head", Deconv3d(v, options_.hasAleatoric() ? 2 : 1));
+  if (options_.refine_blocks > 0) refine_ = register_module("refine", Refinement(options_));
   for (auto& m : modules(false)) {
     if (auto c = std::dynamic_pointer_cast<BayesConvImpl>(m); c && c->bayesian())
       bayes_layers_.push_back(BayesConv(c));
@@ -191,6 +222,10 @@ GcNetOutput GcNetImpl::forward(const torch::Tensor& left, const torch::Tensor& r
   const int hs = options_.headScale();
   res.disparity = softArgmin(out.select(1, 0)) * static_cast<double>(hs);
   if (options_.hasAleatoric()) res.log_var = out.select(1, 1).mean(1);
+  if (refine_) {
+    const auto image = hs > 1 ? F::avg_pool2d(left, F::AvgPool2dFuncOptions(hs).stride(hs)) : left;
+    res = refine_->forward(image, res, ctx);
+  }
   if (hs > 1) {
     const auto size = std::vector<int64_t>{left.size(2), left.size(3)};
     auto up = [&](const torch::Tensor& t) {

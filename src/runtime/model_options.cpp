@@ -54,6 +54,8 @@ void ModelOptions::validate() const {
           "must be in (0, 100)");
   require(posterior_sigma_init > 0.0 && posterior_sigma_init < 10.0, "posterior_sigma_init",
           std::to_string(posterior_sigma_init), "must be in (0, 10)");
+  require(refine_blocks >= 0 && refine_blocks <= 8, "refine_blocks", std::to_string(refine_blocks),
+          "must be in [0, 8]");
   require(!preset.empty(), "preset", "\"\"", "must not be empty");
 }
 
@@ -109,6 +111,7 @@ std::string ModelOptions::toJson() const {
   j["prior_sigma"] = prior_sigma;
   j["posterior_sigma_init"] = posterior_sigma_init;
   if (hints) j["hints"] = true;  // only when set: older readers keep reading hint-free models
+  if (refine_blocks > 0) j["refine_blocks"] = refine_blocks;  // likewise
   return j.dump();
 }
 
@@ -127,6 +130,7 @@ ModelOptions ModelOptions::fromJson(const std::string& text) {
     o.prior_sigma = j.at("prior_sigma").get<double>();
     o.posterior_sigma_init = j.at("posterior_sigma_init").get<double>();
     o.hints = j.value("hints", false);
+    o.refine_blocks = j.value("refine_blocks", 0);
   } catch (const nlohmann::json::exception& e) {
     throw ConfigError(std::string("model options JSON is malformed: ") + e.what());
   }
@@ -140,7 +144,7 @@ bool ModelOptions::operator==(const ModelOptions& o) const {
          residual_blocks == o.residual_blocks && cost_volume_scale == o.cost_volume_scale &&
          max_disparity == o.max_disparity && hourglass_levels == o.hourglass_levels &&
          prior_sigma == o.prior_sigma && posterior_sigma_init == o.posterior_sigma_init &&
-         hints == o.hints;
+         hints == o.hints && refine_blocks == o.refine_blocks;
 }
 
 }  // namespace bayes_stereo::core

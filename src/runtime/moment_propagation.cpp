@@ -34,15 +34,15 @@ std::shared_ptr<M> child(const torch::nn::Module& net, const std::string& name) 
 }  // namespace
 
 Moments propagateConv(const Moments& x, const torch::Tensor& mu, const torch::Tensor& sigma,
-                      int64_t stride, int64_t padding) {
+                      int64_t stride, int64_t padding, int64_t dilation) {
   Moments y;
-  y.mean = convNd(x.mean, mu, stride, padding);
+  y.mean = convNd(x.mean, mu, stride, padding, dilation);
   const bool bayes = sigma.defined();
   if (!bayes && !x.var.defined()) return y;
   const auto mm = bayes ? mu * mu + sigma * sigma : mu * mu;
-  if (x.var.defined()) y.var = convNd(x.var, mm, stride, padding);
+  if (x.var.defined()) y.var = convNd(x.var, mm, stride, padding, dilation);
   if (bayes) {
-    auto t = convNd(x.mean * x.mean, sigma * sigma, stride, padding);
+    auto t = convNd(x.mean * x.mean, sigma * sigma, stride, padding, dilation);
     y.var = y.var.defined() ? y.var + t : t;
   }
   return y;
@@ -122,6 +122,7 @@ MomentPropagator::MomentPropagator(const GcNet& net) : options_(net->options()) 
     Layer l;
     l.stride = c->stride();
     l.padding = c->padding();
+    l.dilation = c->dilation();
     l.relu = relu;
     const auto sigma = c->bayesian() ? c->sigma().detach() : torch::Tensor();
     fold(l, c->weightMean().detach(), sigma, 0,
@@ -164,6 +165,17 @@ MomentPropagator::MomentPropagator(const GcNet& net) : options_(net->options()) 
   head_ = deconv("head", "", false);
   // The head's variance is needed for its cost channel (0) only, not averaged with the log scale.
   head_.w_fast = head_.w_mm.narrow(1, 0, 1).sum(0, true).contiguous();
+  if (options_.refine_blocks > 0) {
+    refine_.push_back(conv("refine.first", "", true));
+    for (int i = 0; i < 2 * options_.refine_blocks; ++i)
+      refine_.push_back(conv("refine.res" + std::to_string(i), "", true));
+    auto last = conv("refine.out", "", false);
+    // As the head: only the disparity residual's variance (output channel 0) is needed.
+    const auto wv = last.w_mm.narrow(0, 0, 1).sum(1, true);
+    last.w_fast =
+        (last.w_ss.defined() ? torch::cat({wv, last.w_ss.narrow(0, 0, 1)}, 1) : wv).contiguous();
+    refine_.push_back(last);
+  }
 }
 
 Moments MomentPropagator::apply(const Layer& l, const Moments& x) const {
@@ -173,14 +185,15 @@ Moments MomentPropagator::apply(const Layer& l, const Moments& x) const {
     y.mean = convTranspose3dS2(x.mean, l.w_mean);
     if (x.var.defined()) y.var = convTranspose3dS2(x.var, l.w_mm);
   } else {
-    y.mean = convNd(x.mean, l.w_mean, l.stride, l.padding);
+    y.mean = convNd(x.mean, l.w_mean, l.stride, l.padding, l.dilation);
     if (x.var.defined() && l.w_cat.defined()) {
       // conv(v, mu^2 + sigma^2) + conv(m^2, sigma^2) as one conv over [v, m^2].
-      y.var = convNd(torch::cat({x.var, x.mean * x.mean}, 1), l.w_cat, l.stride, l.padding);
+      y.var =
+          convNd(torch::cat({x.var, x.mean * x.mean}, 1), l.w_cat, l.stride, l.padding, l.dilation);
     } else if (x.var.defined()) {
-      y.var = convNd(x.var, l.w_mm, l.stride, l.padding);
+      y.var = convNd(x.var, l.w_mm, l.stride, l.padding, l.dilation);
     } else if (l.w_ss.defined()) {
-      y.var = convNd(x.mean * x.mean, l.w_ss, l.stride, l.padding);
+      y.var = convNd(x.mean * x.mean, l.w_ss, l.stride, l.padding, l.dilation);
     }
   }
   if (l.shift.defined()) y.mean.add_(channelView(l.shift, y.mean.dim() - 2));
@@ -194,15 +207,15 @@ Moments MomentPropagator::applyFast(const Layer& l, const Moments& x) const {
     y.mean = convTranspose3dS2(x.mean, l.w_mean);
     if (x.var.defined()) y.var = convTranspose3dS2(x.var, l.w_fast);
   } else {
-    y.mean = convNd(x.mean, l.w_mean, l.stride, l.padding);
+    y.mean = convNd(x.mean, l.w_mean, l.stride, l.padding, l.dilation);
     if (l.w_ss.defined()) {
       // One single-output conv over [v, m^2]: the propagated and the injected variance.
-      y.var =
-          x.var.defined()
-              ? convNd(torch::cat({x.var, x.mean * x.mean}, 1), l.w_fast, l.stride, l.padding)
-              : convNd(x.mean * x.mean, l.w_fast.narrow(1, 1, x.mean.size(1)), l.stride, l.padding);
+      y.var = x.var.defined() ? convNd(torch::cat({x.var, x.mean * x.mean}, 1), l.w_fast, l.stride,
+                                       l.padding, l.dilation)
+                              : convNd(x.mean * x.mean, l.w_fast.narrow(1, 1, x.mean.size(1)),
+                                       l.stride, l.padding, l.dilation);
     } else if (x.var.defined()) {
-      y.var = convNd(x.var, l.w_fast, l.stride, l.padding);
+      y.var = convNd(x.var, l.w_fast, l.stride, l.padding, l.dilation);
     }
   }
   if (l.shift.defined()) y.mean.add_(channelView(l.shift, y.mean.dim() - 2));
@@ -316,9 +329,40 @@ Moments MomentPropagator::run(const torch::Tensor& left, const torch::Tensor& ri
   auto d = propagateSoftArgmin(cost);
   const double hs = options_.headScale();
   torch::Tensor ls;
-  if (log_scale && options_.hasAleatoric()) ls = out.mean.select(1, 1).mean(1);
+  if ((log_scale || !refine_.empty()) && options_.hasAleatoric())
+    ls = out.mean.select(1, 1).mean(1);
   d.mean = d.mean * hs;
   d.var = d.var * (hs * hs);
+  if (!refine_.empty()) {
+    // As RefinementImpl::forward: the image is deterministic; the disparity input carries its
+    // variance, the log scale its mean only (docs/propagation.md). The residual's variance is
+    // added to the disparity's as for every residual sum (independent branches).
+    const int64_t hsi = options_.headScale();
+    const auto image =
+        hsi > 1 ? F::avg_pool2d(left, F::AvgPool2dFuncOptions(hsi).stride(hsi)) : left;
+    const double k = 1.0 / options_.max_disparity;
+    std::vector<torch::Tensor> parts{image, (d.mean * k).unsqueeze(1)};
+    if (ls.defined()) parts.push_back(ls.unsqueeze(1));
+    Moments r{torch::cat(parts, 1), {}};
+    const auto dv = (d.var * (k * k)).unsqueeze(1);
+    if (fast) {
+      r.var = dv / static_cast<double>(r.mean.size(1));  // the mean over the input channels
+    } else {
+      std::vector<torch::Tensor> vparts{torch::zeros_like(image), dv};
+      if (ls.defined()) vparts.push_back(torch::zeros_like(dv));
+      r.var = torch::cat(vparts, 1);
+    }
+    r = apply(refine_.front(), r);
+    for (size_t i = 1; i + 2 < refine_.size(); i += 2) {
+      auto y = apply(refine_[i], r);
+      y = apply(refine_[i + 1], y);
+      r = add(r, y);
+    }
+    const auto res = apply(refine_.back(), r);
+    d.mean = d.mean + res.mean.select(1, 0);
+    if (res.var.defined()) d.var = d.var + res.var.select(1, 0);
+    if (ls.defined()) ls = ls + res.mean.select(1, 1);
+  }
   if (hs > 1) {
     const auto size = std::vector<int64_t>{left.size(2), left.size(3)};
     auto up = [&](const torch::Tensor& t) {

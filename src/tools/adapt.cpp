@@ -26,6 +26,8 @@ void usage() {
          "      [--planned-examples 20000] [--kl-scale pixel|image] [--hint-dropout 0.2]\n"
          "      [--asym-jitter P] [--eraser P] [--checkpoint-minutes 5] [--log-every 50]\n"
          "      [--threads N] [--no-progress]\n"
+         "      [--refine-blocks N (add a fresh residual refinement of N blocks, 1-8)]\n"
+         "      [--refine-only (train the refinement alone; the rest stays frozen)]\n"
          "Pairs of a --pairs folder pair are matched by file name. A rosbag with the node's\n"
          "input topics: extract it first with `rosrun bayes_stereo bag_pairs`.\n"
          "Ctrl-C writes a checkpoint and exits; --resume continues.\n";
@@ -76,8 +78,9 @@ int main(int argc, char** argv) {
                "--eraser",
                "--checkpoint-minutes",
                "--log-every",
-               "--threads"},
-              {"--resume", "--no-progress"});
+               "--threads",
+               "--refine-blocks"},
+              {"--resume", "--no-progress", "--refine-only"});
     o.init = a.str("--model");
     o.out_dir = a.str("--out");
     o.steps = a.integer("--steps", 2000);
@@ -111,6 +114,8 @@ int main(int argc, char** argv) {
     o.checkpoint_minutes = a.real("--checkpoint-minutes", 5.0);
     o.log_every = static_cast<int>(a.integer("--log-every", 50));
     o.progress_bar = !a.has("--no-progress");
+    o.refine_blocks = static_cast<int>(a.integer("--refine-blocks", 0));
+    o.train.refine_only = a.has("--refine-only");
     const int threads =
         static_cast<int>(a.integer("--threads", std::max(1u, std::thread::hardware_concurrency())));
     if (threads < 1 || threads > 256) throw ConfigError("--threads must be in [1, 256]");

@@ -91,12 +91,16 @@ TEST(MomentPropagation, SoftArgminDeltaMethodMatchesSmallPerturbations) {
 }
 
 // A tiny GC-Net with non-trivial BatchNorms.
-GcNet tinyNet(double sigma, bool hints) {
+// With `refine` blocks, the refinement's last layer gets non-zero means (fresh, it is zero).
+GcNet tinyNet(double sigma, bool hints, int refine = 0) {
   torch::manual_seed(4);
   auto o = ModelOptions::tiny(Variant::kProbabilistic);
   o.hints = hints;
+  o.refine_blocks = refine;
   GcNet net(o);
   torch::NoGradGuard ng;
+  for (auto& p : net->named_parameters())
+    if (p.key() == "refine.out.weight_mu") p.value().normal_(0.0, 0.3);
   for (auto& b : net->named_buffers()) {
     if (b.key().find("running_mean") != std::string::npos) b.value().normal_(0.0, 0.1);
     if (b.key().find("running_var") != std::string::npos) b.value().uniform_(0.5, 1.5);
@@ -122,23 +126,24 @@ std::pair<torch::Tensor, torch::Tensor> tinyPair() {
 TEST(MomentPropagation, WithoutWeightNoiseTheMeanIsTheMeanPass) {
   // sigma -> 0: every variance vanishes and the propagated mean is the kMean forward (this pins
   // the topology and the BatchNorm folding).
-  for (bool hints : {false, true}) {
-    auto net = tinyNet(1e-30, hints);
+  for (const auto& [hints, refine] : {std::pair{false, 0}, {true, 0}, {false, 2}, {true, 1}}) {
+    auto net = tinyNet(1e-30, hints, refine);
     const auto [l, r] = tinyPair();
     c10::InferenceMode guard;
     SampleContext ctx;
     const auto hint = hints ? torch::full({1, 1, 32, 64}, 3.0f) : torch::Tensor();
     const auto ref = net->forward(l, r, ctx, hint);
     const auto p = MomentPropagator(net).forward(l, r, hint);
-    EXPECT_TRUE(torch::allclose(p.mean, ref.disparity, 1e-4, 1e-4)) << "hints " << hints;
+    EXPECT_TRUE(torch::allclose(p.mean, ref.disparity, 1e-4, 1e-4))
+        << "hints " << hints << " refine " << refine;
     EXPECT_LT(p.var.abs().max().item<double>(), 1e-12);
   }
 }
 
 // Pearson of the propagated sigma with a 300-sample MC sigma of the tiny network (sigma 0.02),
 // and the ratio of their mean variances.
-std::pair<double, double> againstMonteCarlo(bool fast) {
-  auto net = tinyNet(0.02, false);
+std::pair<double, double> againstMonteCarlo(bool fast, int refine = 0) {
+  auto net = tinyNet(0.02, false, refine);
   const auto [l, r] = tinyPair();
   c10::InferenceMode guard;
   const MomentPropagator prop(net);
@@ -151,8 +156,8 @@ std::pair<double, double> againstMonteCarlo(bool fast) {
   const auto mc_var = torch::stack(d).var(0, false);
   const double rho = pearson(p.var.sqrt(), mc_var.sqrt());
   const double ratio = (p.var.mean() / mc_var.mean()).item<double>();
-  std::cout << (fast ? "fast" : "full") << ": pearson(sigma) " << rho << ", mean variance ratio "
-            << ratio << "\n";
+  std::cout << (fast ? "fast" : "full") << " (refine " << refine << "): pearson(sigma) " << rho
+            << ", mean variance ratio " << ratio << "\n";
   return {rho, ratio};
 }
 
@@ -169,8 +174,8 @@ TEST(MomentPropagation, EpistemicVarianceCorrelatesWithMonteCarlo) {
 TEST(MomentPropagation, FastModeMeanIsTheMeanPassWithTheAleatoricHead) {
   // The channel-mean-field pass keeps the exact means at any sigma: its disparity and log scale
   // are the kMean forward's, and its variance vanishes with sigma.
-  for (bool hints : {false, true}) {
-    auto net = tinyNet(0.02, hints);
+  for (const auto& [hints, refine] : {std::pair{false, 0}, {true, 0}, {false, 2}, {true, 1}}) {
+    auto net = tinyNet(0.02, hints, refine);
     const auto [l, r] = tinyPair();
     c10::InferenceMode guard;
     SampleContext ctx;
@@ -178,12 +183,13 @@ TEST(MomentPropagation, FastModeMeanIsTheMeanPassWithTheAleatoricHead) {
     const auto ref = net->forward(l, r, ctx, hint);
     torch::Tensor log_scale;
     const auto p = MomentPropagator(net).forwardFast(l, r, hint, &log_scale);
-    EXPECT_TRUE(torch::allclose(p.mean, ref.disparity, 1e-4, 1e-4)) << "hints " << hints;
+    const std::string what = "hints " + std::to_string(hints) + " refine " + std::to_string(refine);
+    EXPECT_TRUE(torch::allclose(p.mean, ref.disparity, 1e-4, 1e-4)) << what;
     ASSERT_TRUE(log_scale.defined());
-    EXPECT_TRUE(torch::allclose(log_scale, ref.log_var, 1e-4, 1e-4)) << "hints " << hints;
+    EXPECT_TRUE(torch::allclose(log_scale, ref.log_var, 1e-4, 1e-4)) << what;
     EXPECT_GT(p.var.min().item<double>(), 0.0);
-    const auto q = MomentPropagator(tinyNet(1e-30, hints)).forwardFast(l, r, hint, nullptr);
-    EXPECT_LT(q.var.abs().max().item<double>(), 1e-12);
+    const auto q = MomentPropagator(tinyNet(1e-30, hints, refine)).forwardFast(l, r, hint, nullptr);
+    EXPECT_LT(q.var.abs().max().item<double>(), 1e-12) << what;
   }
 }
 
@@ -193,6 +199,18 @@ TEST(MomentPropagation, FastModeEpistemicVarianceCorrelatesWithMonteCarlo) {
   EXPECT_GT(rho, 0.7);
   EXPECT_GT(ratio, 1.0);
   EXPECT_LT(ratio, 4.0);
+}
+
+TEST(MomentPropagation, RefinedNetworkVarianceCorrelatesWithMonteCarlo) {
+  // The refinement's dilated Bayesian convs and its residual sum, in both modes.
+  const auto [rho, ratio] = againstMonteCarlo(false, 2);
+  const auto [rho_fast, ratio_fast] = againstMonteCarlo(true, 2);
+  EXPECT_GT(rho, 0.7);
+  EXPECT_GT(rho_fast, 0.6);
+  for (double q : {ratio, ratio_fast}) {
+    EXPECT_GT(q, 0.5);
+    EXPECT_LT(q, 5.0);
+  }
 }
 
 TEST(MomentPropagation, EstimatorModeRunsOnePassWithBothVariances) {

@@ -71,6 +71,9 @@ struct AdaptRunOptions {
   int synthetic_every = 2;    ///< every n-th step is a synthetic GT step (0 = none)
   double min_scale = 0.5;     ///< each step resizes its pair by a factor in [min, max]
   double max_scale = 1.0;
+  /// > 0: the init checkpoint (which has no refinement) gets a fresh one of this many blocks
+  /// (ModelOptions::refine_blocks) before the first step; a refined init must have this many.
+  int refine_blocks = 0;
   bool resume = false;
   double checkpoint_minutes = 5.0;
   int log_every = 50;

@@ -42,6 +42,9 @@ struct TrainOptions {
   double asymmetric_jitter = 0.0;  ///< chance that the right view gets its own colour jitter
   double eraser = 0.0;             ///< chance of 1-2 right-view rectangles filled with its mean
   double hint_dropout = 0.2;       ///< hinted models: chance that a step sees no hints at all
+  /// Train the refinement only (ModelOptions::refine_blocks > 0): every other parameter is
+  /// frozen (not in the optimiser, no gradient) and its BatchNorms stay in eval mode.
+  bool refine_only = false;
 
   void validate() const;
   double klDenominator() const;
@@ -94,6 +97,8 @@ class Trainer {
   void loadOptimizer(const std::string& path);
 
  private:
+  /// net_->train(), then the frozen part back to eval mode when refine_only.
+  void setTrainMode();
   TrainStepStats lossOf(const GcNetOutput& out, const torch::Tensor& gt, const torch::Tensor& mask,
                         bool with_kl, torch::Tensor* total);
   GcNet net_;

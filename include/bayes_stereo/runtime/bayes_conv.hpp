@@ -30,8 +30,9 @@ struct SampleContext {
 /// Parameter names are the checkpoint format and frozen.
 class BayesConvImpl : public torch::nn::Module {
  public:
+  /// Zero padding of dilation * (kernel / 2): stride 1 keeps the size for any dilation.
   BayesConvImpl(int dims, int64_t in, int64_t out, int64_t kernel, int64_t stride, bool bayesian,
-                double posterior_sigma_init);
+                double posterior_sigma_init, int64_t dilation = 1);
   /// input [B,C,H,W] (dims 2) or [B,C,D,H,W] (dims 3).
   torch::Tensor forward(const torch::Tensor& input, SampleContext& ctx);
   /// Closed-form KL(q || N(0, prior_sigma^2)) summed over the weights (0 when not Bayesian).
@@ -46,10 +47,13 @@ class BayesConvImpl : public torch::nn::Module {
   const torch::Tensor& weightMean() const { return mu_; }
   int64_t stride() const { return stride_; }
   int64_t padding() const { return padding_; }
+  int64_t dilation() const { return dilation_; }
+  /// Sets the posterior means to zero (a layer whose output starts at exactly 0).
+  void zeroMean();
 
  private:
   int dims_;
-  int64_t stride_, padding_;
+  int64_t stride_, padding_, dilation_;
   bool bayesian_;
   torch::Tensor mu_, rho_;  // rho_ undefined when not Bayesian
 };

@@ -19,9 +19,10 @@ bool fastOpsEnabled();
 void setBf16Conv3dEnabled(bool enabled);
 bool bf16Conv3dEnabled();
 
-/// \brief N-d convolution (input [B,C,H,W] or [B,C,D,H,W], weight [O,C,k...]), zero padding.
+/// \brief N-d convolution (input [B,C,H,W] or [B,C,D,H,W], weight [O,C,k...]), zero padding,
+/// the same stride, padding and dilation along every axis.
 torch::Tensor convNd(const torch::Tensor& input, const torch::Tensor& weight, int64_t stride,
-                     int64_t padding);
+                     int64_t padding, int64_t dilation = 1);
 
 /// \brief 3D transposed conv, kernel 3, stride 2, padding 1, output_padding 1 (output 2x input).
 /// weight [C_in, C_out, 3, 3, 3] as torch's conv_transpose3d. The fast path is a 2x2x2 conv to

@@ -29,6 +29,33 @@ class FeatureTowerImpl : public torch::nn::Module {
 };
 TORCH_MODULE(FeatureTower);
 
+/// \brief Residual refinement at the soft-argmin's resolution (ModelOptions::refine_blocks > 0).
+///
+/// Input channels: the left image (average-pooled to the head's resolution, 3), the disparity
+/// divided by max_disparity (1) and, with the aleatoric head, the log scale (1). A 3x3 Bayesian
+/// conv to F channels and ReLU, refine_blocks residual blocks (two dilated 3x3 Bayesian convs with
+/// ReLU, added to their input, as the feature tower's blocks; no BatchNorm), then a 3x3 Bayesian
+/// conv to 1 (or 2) channels: the residual of the disparity in px (and of the log scale). The last
+/// conv's means start at zero, so a fresh refinement passes its input through unchanged.
+class RefinementImpl : public torch::nn::Module {
+ public:
+  explicit RefinementImpl(const ModelOptions& o);
+  /// image [B,3,h,w]; in.disparity [B,h,w] px; in.log_var [B,h,w] when the model is aleatoric.
+  GcNetOutput forward(const torch::Tensor& image, const GcNetOutput& in, SampleContext& ctx);
+  /// Dilation of residual block `block` (both its convs): 1, 2, 4, 8, then 1.
+  static int64_t dilationOf(int block) { return block < 4 ? int64_t{1} << block : 1; }
+  /// The input's channel count: 4, or 5 with the aleatoric head.
+  int64_t inputChannels() const { return aleatoric_ ? 5 : 4; }
+
+ private:
+  bool aleatoric_;
+  double disparity_scale_;  // 1 / max_disparity
+  BayesConv first_{nullptr};
+  std::vector<BayesConv> res_;
+  BayesConv out_{nullptr};
+};
+TORCH_MODULE(Refinement);
+
 /// \brief Deterministic 3D transposed conv (kernel 3, stride 2), Glorot-initialised.
 class Deconv3dImpl : public torch::nn::Module {
  public:
@@ -81,6 +108,7 @@ class GcNetImpl : public torch::nn::Module {
   std::vector<Deconv3d> deconv_;
   std::vector<torch::nn::BatchNorm3d> deconv_bn_;
   Deconv3d head_{nullptr};
+  Refinement refine_{nullptr};  // only when options_.refine_blocks > 0
   std::vector<BayesConv> bayes_layers_;
 };
 TORCH_MODULE(GcNet);

@@ -19,7 +19,7 @@ struct Moments {
 /// independent of x and of each other: mean conv(m, mu), variance conv(v, mu^2 + sigma^2) +
 /// conv(m^2, sigma^2) (exact under those assumptions). `sigma` undefined = deterministic weights.
 Moments propagateConv(const Moments& x, const torch::Tensor& mu, const torch::Tensor& sigma,
-                      int64_t stride, int64_t padding);
+                      int64_t stride, int64_t padding, int64_t dilation = 1);
 
 /// \brief Moments of max(0, x) for x ~ N(m, v) (rectified Gaussian, closed form):
 /// E = m Phi(a) + s phi(a), Var = v [a^2 Phi Q + Phi + a phi (Q - Phi) - phi^2], a = m / s,
@@ -57,7 +57,7 @@ class MomentPropagator {
  private:
   struct Layer {
     bool transposed = false;  ///< Deconv3d (deterministic) instead of BayesConv
-    int64_t stride = 1, padding = 1;
+    int64_t stride = 1, padding = 1, dilation = 1;
     torch::Tensor w_mean;  ///< mu * a (a: the folded BatchNorm scale per output channel)
     torch::Tensor w_mm;    ///< (mu^2 + sigma^2) a^2: multiplies the input variance
     torch::Tensor w_ss;    ///< sigma^2 a^2: multiplies the input mean squared (undefined: 0)
@@ -76,6 +76,8 @@ class MomentPropagator {
   ModelOptions options_;
   std::vector<Layer> down_, res_, volume_, up_;
   Layer out_, head_;
+  // The residual refinement (options_.refine_blocks > 0): in, 2 per block, out.
+  std::vector<Layer> refine_;
 };
 
 }  // namespace bayes_stereo::core
