@@ -168,6 +168,9 @@ def main():
     write_zip(j("ck_residual_blocks_0.pt"), edit_meta(entries, setter(residual_blocks=0)))
     write_zip(j("ck_residual_blocks_8.pt"), edit_meta(entries, setter(residual_blocks=8)))
     write_zip(j("ck_hourglass_levels_9.pt"), edit_meta(entries, setter(hourglass_levels=9)))
+    write_zip(j("ck_refine_blocks_99.pt"), edit_meta(entries, setter(refine_blocks=99)))
+    write_zip(j("ck_refine_blocks_2.pt"), edit_meta(entries, setter(refine_blocks=2)))
+    write_zip(j("ck_refine_blocks_text.pt"), edit_meta(entries, setter(refine_blocks="four")))
     write_zip(j("ck_negative_features.pt"), edit_meta(entries, setter(features=-16)))
     write_zip(j("ck_variant_probabilistic.pt"), edit_meta(entries, setter(variant="probabilistic")))
     write_zip(j("ck_format_version_2.pt"),
