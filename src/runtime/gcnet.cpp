@@ -54,7 +54,7 @@ RefinementImpl::RefinementImpl(const ModelOptions& o)
     res_.push_back(
         register_module("res" + std::to_string(i),
                         BayesConv(2, o.features, o.features, 3, 1, bayes, s0, dilationOf(i / 2))));
-  out_ = register_module("out", BayesConv(2, o.features, aleatoric_ ? 2 : 1, 3, 1, bayes, s0));
+  out_ = register_module("out", BayesConv(2, o.features, 1, 3, 1, bayes, s0));
   out_->zeroMean();
 }
 
@@ -68,10 +68,8 @@ GcNetOutput RefinementImpl::forward(const torch::Tensor& image, const GcNetOutpu
     y = torch::relu(res_[i + 1](y, ctx));
     x = x + y;
   }
-  const auto r = out_(x, ctx);
-  GcNetOutput out;
-  out.disparity = in.disparity + r.select(1, 0);
-  if (aleatoric_) out.log_var = in.log_var + r.select(1, 1);
+  GcNetOutput out = in;  // the log scale passes unchanged
+  out.disparity = in.disparity + out_(x, ctx).select(1, 0);
   return out;
 }
 

@@ -336,7 +336,8 @@ Moments MomentPropagator::run(const torch::Tensor& left, const torch::Tensor& ri
   if (!refine_.empty()) {
     // As RefinementImpl::forward: the image is deterministic; the disparity input carries its
     // variance, the log scale its mean only (docs/propagation.md). The residual's variance is
-    // added to the disparity's as for every residual sum (independent branches).
+    // added to the disparity's as for every residual sum (independent branches); the log scale
+    // passes unchanged.
     const int64_t hsi = options_.headScale();
     const auto image =
         hsi > 1 ? F::avg_pool2d(left, F::AvgPool2dFuncOptions(hsi).stride(hsi)) : left;
@@ -361,7 +362,6 @@ Moments MomentPropagator::run(const torch::Tensor& left, const torch::Tensor& ri
     const auto res = apply(refine_.back(), r);
     d.mean = d.mean + res.mean.select(1, 0);
     if (res.var.defined()) d.var = d.var + res.var.select(1, 0);
-    if (ls.defined()) ls = ls + res.mean.select(1, 1);
   }
   if (hs > 1) {
     const auto size = std::vector<int64_t>{left.size(2), left.size(3)};

@@ -72,15 +72,15 @@ TEST(Issue8Refinement, WarmStartAddsAnIdentityRefinementThatCanLearn) {
   EXPECT_TRUE(torch::equal(a.log_var, b.log_var));
   // Its Bayesian convs count in the KL and the weight total (first, 2 x 2 block convs, out: 6 layers).
   const int64_t f = refined->options().features;
-  const int64_t extra = 5 * f * 9 + 4 * f * f * 9 + f * 2 * 9;
+  const int64_t extra = 5 * f * 9 + 4 * f * f * 9 + f * 9;
   EXPECT_EQ(refined->numBayesianWeights(), base->numBayesianWeights() + extra);
   EXPECT_GT((refined->kl() - base->kl()).item<double>(), 0.0);
-  // A non-zero last layer changes the disparity and the log scale.
+  // A non-zero last layer changes the disparity; the log scale passes unchanged.
   for (auto& p : refined->named_parameters())
     if (p.key() == "refine.out.weight_mu") p.value().normal_(0.0, 0.1);
   const auto c = refined->forward(l, r, ctx);
   EXPECT_GT((c.disparity - a.disparity).abs().max().item<double>(), 1e-4);
-  EXPECT_GT((c.log_var - a.log_var).abs().max().item<double>(), 1e-4);
+  EXPECT_TRUE(torch::equal(c.log_var, a.log_var));
 }
 
 TEST(Issue8Refinement, OptionsRoundTripAndOlderJsonHasNone) {

@@ -35,8 +35,10 @@ TORCH_MODULE(FeatureTower);
 /// divided by max_disparity (1) and, with the aleatoric head, the log scale (1). A 3x3 Bayesian
 /// conv to F channels and ReLU, refine_blocks residual blocks (two dilated 3x3 Bayesian convs with
 /// ReLU, added to their input, as the feature tower's blocks; no BatchNorm), then a 3x3 Bayesian
-/// conv to 1 (or 2) channels: the residual of the disparity in px (and of the log scale). The last
-/// conv's means start at zero, so a fresh refinement passes its input through unchanged.
+/// conv to 1 channel: the residual of the disparity in px. The log scale passes unchanged (a
+/// second output channel for its residual was tried: it learnt the synthetic steps' larger errors
+/// and tripled the mean aleatoric sigma on Middlebury, docs/recipe.md). The last conv's means
+/// start at zero, so a fresh refinement passes its input through unchanged.
 class RefinementImpl : public torch::nn::Module {
  public:
   explicit RefinementImpl(const ModelOptions& o);

@@ -40,7 +40,7 @@ struct ModelOptions {
   /// Residual refinement (StereoNet-style, Khamis et al. ECCV 2018) at the soft-argmin's
   /// resolution: this many residual blocks of two dilated 3x3 Bayesian 2D convs (dilations 1, 2,
   /// 4, 8, then 1) read the left image, the disparity and the log scale, and add a residual to
-  /// the disparity and to the log scale. 0 = none. Absent from older checkpoints (= 0).
+  /// the disparity. 0 = none. Absent from older checkpoints (= 0).
   int refine_blocks = 0;
 
   /// Throws ConfigError naming the field and the value when anything is out of range.
