@@ -311,6 +311,27 @@ TrainStepStats adaptOnRealPair(const AdaptRunOptions& o, const ModelOptions& mod
   });
 }
 
+/// The network to adapt: the checkpoint's, or with o.refine_blocks a copy with a fresh refinement
+/// (noted in `history`) when a new run starts from a checkpoint without one.
+GcNet networkToAdapt(const AdaptRunOptions& o, const LoadedNetwork& loaded, bool resuming,
+                     std::string& history) {
+  if (resuming || o.refine_blocks == 0) return loaded.net;
+  if (loaded.options.refine_blocks == o.refine_blocks) return loaded.net;
+  if (loaded.options.refine_blocks != 0)
+    throw ConfigError("adapt: --refine-blocks " + std::to_string(o.refine_blocks) + " but '" +
+                      o.init + "' already has a refinement of " +
+                      std::to_string(loaded.options.refine_blocks) + " blocks");
+  ModelOptions refined = loaded.options;
+  refined.refine_blocks = o.refine_blocks;
+  // The fresh refinement's initial weights come from one fixed seed, not --seed: runs that
+  // differ only in their data order start from the same weights and can be averaged.
+  torch::manual_seed(0);
+  GcNet net(refined);
+  warmStart(net, loaded.net);
+  history += "; refinement of " + std::to_string(o.refine_blocks) + " blocks added";
+  return net;
+}
+
 }  // namespace
 
 long long runAdaptation(const AdaptRunOptions& o, const std::atomic<bool>* stop) {
@@ -322,25 +343,10 @@ long long runAdaptation(const AdaptRunOptions& o, const std::atomic<bool>* stop)
                  state = dir / "state.json", log_path = dir / "adapt_log.csv";
   const bool resuming = o.resume && fs::exists(ckpt);
   auto loaded = loadCheckpoint(resuming ? ckpt.string() : o.init);
-  GcNet net = loaded.net;
-  if (!resuming && o.refine_blocks > 0) {
-    if (loaded.options.refine_blocks == 0) {
-      ModelOptions refined = loaded.options;
-      refined.refine_blocks = o.refine_blocks;
-      // The fresh refinement's initial weights come from one fixed seed, not --seed: runs that
-      // differ only in their data order start from the same weights and can be averaged.
-      torch::manual_seed(0);
-      net = GcNet(refined);
-      warmStart(net, loaded.net);
-    } else if (loaded.options.refine_blocks != o.refine_blocks) {
-      throw ConfigError("adapt: --refine-blocks " + std::to_string(o.refine_blocks) + " but '" +
-                        o.init + "' already has a refinement of " +
-                        std::to_string(loaded.options.refine_blocks) + " blocks");
-    }
-  }
+  std::string history = loaded.meta.training;
+  GcNet net = networkToAdapt(o, loaded, resuming, history);
   const ModelOptions model = net->options();
   long long start_step = loaded.meta.steps, done = 0;
-  std::string history = loaded.meta.training;
   if (resuming) {
     std::ifstream sin(state);
     if (!sin) throw InputError("adapt: '" + state.string() + "' is missing: cannot resume");
@@ -352,8 +358,6 @@ long long runAdaptation(const AdaptRunOptions& o, const std::atomic<bool>* stop)
   } else {
     fs::remove(log_path);
     history += "; adapted (" + o.command + ")";
-    if (net->options().refine_blocks != loaded.options.refine_blocks)
-      history += "; refinement of " + std::to_string(o.refine_blocks) + " blocks added";
   }
   TrainOptions topt = o.train;
   topt.warmup_from = start_step;

@@ -252,6 +252,41 @@ Moments MomentPropagator::forwardFast(const torch::Tensor& left, const torch::Te
   return run(left, right, hints, true, log_scale);
 }
 
+Moments MomentPropagator::refine(const torch::Tensor& left, Moments d, const torch::Tensor& ls,
+                                 bool fast) const {
+  auto apply = [&](const Layer& l, const Moments& x) {
+    return fast ? applyFast(l, x) : this->apply(l, x);
+  };
+  // As RefinementImpl::forward: the image is deterministic; the disparity input carries its
+  // variance, the log scale its mean only (docs/propagation.md). The residual's variance is
+  // added to the disparity's as for every residual sum (independent branches); the log scale
+  // passes unchanged.
+  const int64_t hsi = options_.headScale();
+  const auto image = hsi > 1 ? F::avg_pool2d(left, F::AvgPool2dFuncOptions(hsi).stride(hsi)) : left;
+  const double k = 1.0 / options_.max_disparity;
+  std::vector<torch::Tensor> parts{image, (d.mean * k).unsqueeze(1)};
+  if (ls.defined()) parts.push_back(ls.unsqueeze(1));
+  Moments r{torch::cat(parts, 1), {}};
+  const auto dv = (d.var * (k * k)).unsqueeze(1);
+  if (fast) {
+    r.var = dv / static_cast<double>(r.mean.size(1));  // the mean over the input channels
+  } else {
+    std::vector<torch::Tensor> vparts{torch::zeros_like(image), dv};
+    if (ls.defined()) vparts.push_back(torch::zeros_like(dv));
+    r.var = torch::cat(vparts, 1);
+  }
+  r = apply(refine_.front(), r);
+  for (size_t i = 1; i + 2 < refine_.size(); i += 2) {
+    auto y = apply(refine_[i], r);
+    y = apply(refine_[i + 1], y);
+    r = add(r, y);
+  }
+  const auto res = apply(refine_.back(), r);
+  d.mean = d.mean + res.mean.select(1, 0);
+  if (res.var.defined()) d.var = d.var + res.var.select(1, 0);
+  return d;
+}
+
 Moments MomentPropagator::run(const torch::Tensor& left, const torch::Tensor& right,
                               const torch::Tensor& hints, bool fast,
                               torch::Tensor* log_scale) const {
@@ -333,36 +368,7 @@ Moments MomentPropagator::run(const torch::Tensor& left, const torch::Tensor& ri
     ls = out.mean.select(1, 1).mean(1);
   d.mean = d.mean * hs;
   d.var = d.var * (hs * hs);
-  if (!refine_.empty()) {
-    // As RefinementImpl::forward: the image is deterministic; the disparity input carries its
-    // variance, the log scale its mean only (docs/propagation.md). The residual's variance is
-    // added to the disparity's as for every residual sum (independent branches); the log scale
-    // passes unchanged.
-    const int64_t hsi = options_.headScale();
-    const auto image =
-        hsi > 1 ? F::avg_pool2d(left, F::AvgPool2dFuncOptions(hsi).stride(hsi)) : left;
-    const double k = 1.0 / options_.max_disparity;
-    std::vector<torch::Tensor> parts{image, (d.mean * k).unsqueeze(1)};
-    if (ls.defined()) parts.push_back(ls.unsqueeze(1));
-    Moments r{torch::cat(parts, 1), {}};
-    const auto dv = (d.var * (k * k)).unsqueeze(1);
-    if (fast) {
-      r.var = dv / static_cast<double>(r.mean.size(1));  // the mean over the input channels
-    } else {
-      std::vector<torch::Tensor> vparts{torch::zeros_like(image), dv};
-      if (ls.defined()) vparts.push_back(torch::zeros_like(dv));
-      r.var = torch::cat(vparts, 1);
-    }
-    r = apply(refine_.front(), r);
-    for (size_t i = 1; i + 2 < refine_.size(); i += 2) {
-      auto y = apply(refine_[i], r);
-      y = apply(refine_[i + 1], y);
-      r = add(r, y);
-    }
-    const auto res = apply(refine_.back(), r);
-    d.mean = d.mean + res.mean.select(1, 0);
-    if (res.var.defined()) d.var = d.var + res.var.select(1, 0);
-  }
+  if (!refine_.empty()) d = refine(left, d, ls, fast);
   if (hs > 1) {
     const auto size = std::vector<int64_t>{left.size(2), left.size(3)};
     auto up = [&](const torch::Tensor& t) {

@@ -72,6 +72,9 @@ class MomentPropagator {
   Moments applyFast(const Layer& l, const Moments& x) const;
   Moments run(const torch::Tensor& left, const torch::Tensor& right, const torch::Tensor& hints,
               bool fast, torch::Tensor* log_scale) const;
+  /// The refinement's moments: d (px, px^2, at the head's resolution) refined, given the left
+  /// image at full resolution and the head's log scale (mean only; undefined without the head).
+  Moments refine(const torch::Tensor& left, Moments d, const torch::Tensor& ls, bool fast) const;
 
   ModelOptions options_;
   std::vector<Layer> down_, res_, volume_, up_;
