@@ -13,6 +13,7 @@
 #include "bayes_stereo/lab/training_session.hpp"
 #include "bayes_stereo/runtime/checkpoint.hpp"
 #include "bayes_stereo/runtime/error.hpp"
+#include "test_support.hpp"
 
 namespace bayes_stereo::core {
 namespace {
@@ -66,32 +67,11 @@ TEST(Issue8Adaptation, EurocRigRectifiesToTheCalibratedBaseline) {
 TEST(Issue8Adaptation, AdaptsATinyModelAndRecordsTheData) {
   const auto root = fs::temp_directory_path() / ("bayes_adapt_" + std::to_string(getpid()));
   fs::create_directories(root);
-  TrainRunOptions t;
-  t.model = ModelOptions::tiny(Variant::kProbabilistic);
-  t.train.crop_width = 64;
-  t.train.crop_height = 32;
-  t.out_dir = (root / "base").string();
-  t.steps = 1;
-  t.val_every = 0;
-  t.progress_bar = false;
-  ASSERT_EQ(runTraining(t), 1);
-
-  AdaptRunOptions o;
-  o.init = (root / "base" / "checkpoint.pt").string();
-  o.out_dir = (root / "adapted").string();
-  cv::Mat l(48, 96, CV_8UC3), r;
-  cv::RNG rng(2);
-  rng.fill(l, cv::RNG::UNIFORM, 0, 255);
-  const cv::Mat shift = (cv::Mat_<double>(2, 3) << 1, 0, -4, 0, 1, 0);
-  cv::warpAffine(l, r, shift, l.size());
-  o.pairs.push_back({"toy/a", l, r});
-  o.data_description = "toy pair";
-  o.train.crop_width = 64;
-  o.train.crop_height = 32;
+  auto o = test::toyAdaptation(test::trainTinyCheckpoint((root / "base").string()),
+                               (root / "adapted").string());
   o.train.learning_rate = 1e-4;
   o.steps = 3;
   o.synthetic_every = 3;
-  o.progress_bar = false;
   EXPECT_EQ(runAdaptation(o), 4);
   const auto a = loadCheckpoint(o.out_dir + "/checkpoint.pt");
   EXPECT_NE(a.meta.training.find("adapted on (no ground truth): toy pair"), std::string::npos);

@@ -14,6 +14,7 @@
 #include "bayes_stereo/runtime/error.hpp"
 #include "bayes_stereo/runtime/fast_ops.hpp"
 #include "bayes_stereo/runtime/gcnet.hpp"
+#include "test_support.hpp"
 
 namespace bayes_stereo::core {
 namespace {
@@ -70,7 +71,8 @@ TEST(Issue8Refinement, WarmStartAddsAnIdentityRefinementThatCanLearn) {
   const auto a = base->forward(l, r, ctx), b = refined->forward(l, r, ctx);
   EXPECT_TRUE(torch::equal(a.disparity, b.disparity));
   EXPECT_TRUE(torch::equal(a.log_var, b.log_var));
-  // Its Bayesian convs count in the KL and the weight total (first, 2 x 2 block convs, out: 6 layers).
+  // Its Bayesian convs count in the KL and the weight total (first, 2 x 2 block convs, out: 6
+  // layers).
   const int64_t f = refined->options().features;
   const int64_t extra = 5 * f * 9 + 4 * f * f * 9 + f * 9;
   EXPECT_EQ(refined->numBayesianWeights(), base->numBayesianWeights() + extra);
@@ -163,35 +165,14 @@ TEST(Issue8Refinement, RefineOnlyTrainsTheRefinementAndFreezesTheRest) {
 TEST(Issue8Refinement, AdaptAddsATrainedRefinementAndResumes) {
   const auto root = fs::temp_directory_path() / ("bayes_refine_adapt_" + std::to_string(getpid()));
   fs::create_directories(root);
-  TrainRunOptions t;
-  t.model = ModelOptions::tiny(Variant::kProbabilistic);
-  t.train.crop_width = 64;
-  t.train.crop_height = 32;
-  t.out_dir = (root / "base").string();
-  t.steps = 1;
-  t.val_every = 0;
-  t.progress_bar = false;
-  ASSERT_EQ(runTraining(t), 1);
-  const auto base = loadCheckpoint(t.out_dir + "/checkpoint.pt");
-
-  AdaptRunOptions o;
-  o.init = t.out_dir + "/checkpoint.pt";
-  o.out_dir = (root / "refined").string();
-  cv::Mat l(48, 96, CV_8UC3), r;
-  cv::RNG rng(2);
-  rng.fill(l, cv::RNG::UNIFORM, 0, 255);
-  const cv::Mat shift = (cv::Mat_<double>(2, 3) << 1, 0, -4, 0, 1, 0);
-  cv::warpAffine(l, r, shift, l.size());
-  o.pairs.push_back({"toy/a", l, r});
-  o.data_description = "toy pair";
-  o.train.crop_width = 64;
-  o.train.crop_height = 32;
+  const auto init = test::trainTinyCheckpoint((root / "base").string());
+  const auto base = loadCheckpoint(init);
+  auto o = test::toyAdaptation(init, (root / "refined").string());
   o.train.learning_rate = 1e-3;
   o.train.refine_only = true;
   o.refine_blocks = 2;
   o.steps = 3;
   o.synthetic_every = 2;
-  o.progress_bar = false;
   EXPECT_EQ(runAdaptation(o), 4);
   const auto a = loadCheckpoint(o.out_dir + "/checkpoint.pt");
   EXPECT_EQ(a.options.refine_blocks, 2);

@@ -8,10 +8,13 @@
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
+#include <opencv2/imgproc.hpp>
 #include <string>
 
+#include "bayes_stereo/lab/adaptation.hpp"
 #include "bayes_stereo/lab/dataset.hpp"
 #include "bayes_stereo/lab/synthetic_generator.hpp"
+#include "bayes_stereo/lab/training_session.hpp"
 #include "bayes_stereo/runtime/error.hpp"
 
 namespace bayes_stereo::core::test {
@@ -34,6 +37,40 @@ inline int runTool(const std::string& tool, const std::string& args) {
       std::string(BAYES_STEREO_TOOL_DIR) + "/" + tool + " " + args + " >/dev/null 2>&1";
   const int rc = std::system(cmd.c_str());
   return WIFEXITED(rc) ? WEXITSTATUS(rc) : -1;
+}
+
+/// Trains a tiny probabilistic model for one step (64x32 crops) into `dir`; returns the path of
+/// its checkpoint.pt.
+inline std::string trainTinyCheckpoint(const std::string& dir) {
+  TrainRunOptions t;
+  t.model = ModelOptions::tiny(Variant::kProbabilistic);
+  t.train.crop_width = 64;
+  t.train.crop_height = 32;
+  t.out_dir = dir;
+  t.steps = 1;
+  t.val_every = 0;
+  t.progress_bar = false;
+  EXPECT_EQ(runTraining(t), 1);
+  return dir + "/checkpoint.pt";
+}
+
+/// Adaptation of `init` into `out` on one 96x48 random-texture pair whose right view is the left
+/// shifted by 4 px ("toy/a", described as "toy pair"), 64x32 crops, no progress bar.
+inline AdaptRunOptions toyAdaptation(const std::string& init, const std::string& out) {
+  AdaptRunOptions o;
+  o.init = init;
+  o.out_dir = out;
+  cv::Mat l(48, 96, CV_8UC3), r;
+  cv::RNG rng(2);
+  rng.fill(l, cv::RNG::UNIFORM, 0, 255);
+  const cv::Mat shift = (cv::Mat_<double>(2, 3) << 1, 0, -4, 0, 1, 0);
+  cv::warpAffine(l, r, shift, l.size());
+  o.pairs.push_back({"toy/a", l, r});
+  o.data_description = "toy pair";
+  o.train.crop_width = 64;
+  o.train.crop_height = 32;
+  o.progress_bar = false;
+  return o;
 }
 
 /// A fresh folder per test (named after `prefix`, the test and the process), removed after it.
