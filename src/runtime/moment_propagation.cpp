@@ -169,12 +169,9 @@ MomentPropagator::MomentPropagator(const GcNet& net) : options_(net->options()) 
     refine_.push_back(conv("refine.first", "", true));
     for (int i = 0; i < 2 * options_.refine_blocks; ++i)
       refine_.push_back(conv("refine.res" + std::to_string(i), "", true));
-    auto last = conv("refine.out", "", false);
-    // As the head: only the disparity residual's variance (output channel 0) is needed.
-    const auto wv = last.w_mm.narrow(0, 0, 1).sum(1, true);
-    last.w_fast =
-        (last.w_ss.defined() ? torch::cat({wv, last.w_ss.narrow(0, 0, 1)}, 1) : wv).contiguous();
-    refine_.push_back(last);
+    // One output channel (the disparity residual): the channel mean field's variance weights
+    // are exact for it, so it needs no special case like the head's.
+    refine_.push_back(conv("refine.out", "", false));
   }
 }
 
