@@ -16,8 +16,12 @@ threads_per_worker: 1   # intra-op threads of each worker
 # of latency (propagation at 320x240: docs/benchmarks.md).
 frames_in_flight: 1
 seed: 0                 # base seed of the per-sample random streams (>= 0)
-# Guided models (SGBM-hinted cost volume, docs/accuracy.md): sgbm = hints from SGBM's left-right
-# checked pixels (~8 ms at 320x240), none = no hints. Ignored by models without hint channels.
+# Monte-Carlo draws: independent, or antithetic (samples 2k, 2k+1 mirror one draw about the
+# posterior mean: a less noisy mean disparity, a noisier epistemic variance; docs/recipe.md).
+mc_sampling: independent
+# Guided models (SGBM-hinted cost volume, docs/recipe.md): sgbm = hints from SGBM's left-right
+# checked pixels, the pair padded on the left so the leftmost columns get them too (~10 ms at
+# 320x240), none = no hints. Ignored by models without hint channels.
 hints: sgbm
 # 3D convolutions in bfloat16 (start-up only, process-wide for this package's convs): ~1.1-1.3x
 # faster on CPUs with avx512_bf16, disparities ~0.07 px from float (docs/benchmarks.md).

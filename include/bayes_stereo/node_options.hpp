@@ -47,6 +47,9 @@ struct NodeOptions {
   int seed = 0;  ///< base seed of the sample streams, >= 0
   /// Guided models (options().hints): "sgbm" (SGBM's confident pixels, as trained) or "none".
   std::string hints = "sgbm";
+  /// MC draws: "independent" (T independent weight samples) or "antithetic" (pairs of mirrored
+  /// samples; a less noisy mean, a noisier epistemic variance: docs/recipe.md, session 9).
+  std::string mc_sampling = "independent";
   /// 3D convolutions in bfloat16 (core::setBf16Conv3dEnabled, at start-up): faster, ~0.07 px.
   bool bf16_3d = false;
   bool approximate_sync = false;  ///< ApproximateTime instead of ExactTime synchronisation

@@ -64,6 +64,8 @@ void NodeOptions::validate() const {
           std::to_string(frames_in_flight), "must be in [1, 8]");
   require(seed >= 0, "seed", std::to_string(seed), "must be >= 0");
   require(hints == "sgbm" || hints == "none", "hints", "'" + hints + "'", "must be sgbm or none");
+  require(mc_sampling == "independent" || mc_sampling == "antithetic", "mc_sampling",
+          "'" + mc_sampling + "'", "must be independent or antithetic");
   require(queue_size >= 1 && queue_size <= 1000, "queue_size", std::to_string(queue_size),
           "must be in [1, 1000]");
   require(std::isfinite(max_stamp_skew) && max_stamp_skew >= 0.0, "max_stamp_skew",
@@ -89,6 +91,7 @@ core::SamplerOptions NodeOptions::samplerOptions() const {
   s.num_workers = num_workers;
   s.threads_per_worker = threads_per_worker;
   s.seed = static_cast<std::uint64_t>(seed);
+  s.antithetic = mc_sampling == "antithetic";
   s.input_scale = input_scale;
   return s;
 }
@@ -202,6 +205,7 @@ NodeOptions loadNodeOptions(const ros::NodeHandle& nh) {
   r.read("frames_in_flight", o.frames_in_flight);
   r.read("seed", o.seed);
   r.read("hints", o.hints);
+  r.read("mc_sampling", o.mc_sampling);
   r.read("bf16_3d", o.bf16_3d);
   r.read("approximate_sync", o.approximate_sync);
   r.read("queue_size", o.queue_size);

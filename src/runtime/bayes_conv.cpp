@@ -51,12 +51,15 @@ torch::Tensor BayesConvImpl::weightFor(SampleContext& ctx) const {
       return cache[i];
     }
     TORCH_CHECK(i == cache.size(), "BayesConv: weight cache out of order");
-    auto eps = at::randn(mu_.sizes(), ctx.generator, mu_.options().requires_grad(false));
-    cache.push_back(mu_ + sigma() * eps);
+    cache.push_back(drawWeights(ctx));
     return cache.back();
   }
+  return drawWeights(ctx);
+}
+
+torch::Tensor BayesConvImpl::drawWeights(SampleContext& ctx) const {
   auto eps = at::randn(mu_.sizes(), ctx.generator, mu_.options().requires_grad(false));
-  return mu_ + sigma() * eps;
+  return ctx.antithetic ? mu_ - sigma() * eps : mu_ + sigma() * eps;
 }
 
 torch::Tensor BayesConvImpl::forward(const torch::Tensor& x, SampleContext& ctx) {

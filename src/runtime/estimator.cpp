@@ -42,6 +42,19 @@ std::uint64_t sampleSeed(std::uint64_t seed, std::uint64_t index) {
   return z ^ (z >> 31);
 }
 
+std::string samplingName(bool antithetic) { return antithetic ? "antithetic" : "independent"; }
+
+bool parseSampling(const std::string& name) {
+  if (name == "antithetic") return true;
+  if (name == "independent") return false;
+  throw ConfigError("sampling = '" + name + "': expected antithetic or independent");
+}
+
+SampleDraw sampleDraw(std::uint64_t seed, std::uint64_t index, bool antithetic) {
+  if (!antithetic) return {sampleSeed(seed, index), false};
+  return {sampleSeed(seed, index / 2), index % 2 == 1};
+}
+
 void MonteCarloAccumulator::add(const cv::Mat& disparity, const cv::Mat& variance) {
   if (disparity.type() != CV_32FC1 || variance.type() != CV_32FC1 ||
       disparity.size() != variance.size())
@@ -135,13 +148,14 @@ void StereoEstimator::workerLoop(int /*worker_index*/) {
     const std::uint64_t job = job_id_;
     const int index = next_sample_++;
     if (next_sample_ >= job_samples_) seen_job = job_id_;
-    const std::uint64_t seed = sampleSeed(options_.seed, static_cast<std::uint64_t>(index));
+    const SampleDraw draw =
+        sampleDraw(options_.seed, static_cast<std::uint64_t>(index), options_.antithetic);
     ++in_flight_;
     lock.unlock();
     Slot slot{job, index, {}, {}};
     std::string error;
     try {
-      source_->predict(seed, slot.disparity, slot.variance);
+      source_->predict(draw, slot.disparity, slot.variance);
     } catch (const std::exception& e) {
       error = "sample " + std::to_string(index) + ": " + firstLine(e.what());
     } catch (...) {

@@ -1,6 +1,7 @@
 #include "bayes_stereo/runtime/hints.hpp"
 
 #include <opencv2/calib3d.hpp>
+#include <opencv2/core.hpp>
 #include <string>
 
 #include "bayes_stereo/runtime/error.hpp"
@@ -24,16 +25,24 @@ cv::Mat computeSgbmHints(const cv::Mat& left, const cv::Mat& right, int max_disp
     throw InputError("hints: need two non-empty CV_8UC1 or CV_8UC3 images of one size");
   const int nd = (max_disparity + 15) / 16 * 16;
   const int b = 5, c = left.channels();
-  // SGBM needs the image wider than its search range (and taller than a block): a smaller pair
-  // (a warm-up forward, a tiny ROI) simply gets no hints.
-  if (left.cols <= nd + b || left.rows <= b) return cv::Mat::zeros(left.size(), CV_32FC1);
+  // A pair smaller than a block (a warm-up forward, a tiny ROI) simply gets no hints.
+  if (left.cols <= b || left.rows <= b) return cv::Mat::zeros(left.size(), CV_32FC1);
   // disp12MaxDiff 1 turns the left-right check on; uniqueness and speckle filtering drop the
   // ambiguous matches: the hints are meant to be few and right.
   auto sgbm = cv::StereoSGBM::create(0, nd, b, 8 * c * b * b, 32 * c * b * b, 1, 63, 10, 100, 2,
                                      cv::StereoSGBM::MODE_SGBM_3WAY);
+  // OpenCV's SGBM gives no disparity in the leftmost nd columns (their search range would leave
+  // the right image). Both views are padded on the left by nd replicated columns, so the columns
+  // whose match is in view get hints too; matches into the padding are textureless there and
+  // fail the uniqueness and left-right checks. On Middlebury 2001-2006 this took the default
+  // model from 13.90% to 10.67% >3 px (docs/recipe.md, session 9).
   cv::Mat raw;
   try {
-    sgbm->compute(left, right, raw);  // CV_16S, 4 fractional bits; < 0 = invalid
+    cv::Mat lp, rp, padded;
+    cv::copyMakeBorder(left, lp, 0, 0, nd, 0, cv::BORDER_REPLICATE);
+    cv::copyMakeBorder(right, rp, 0, 0, nd, 0, cv::BORDER_REPLICATE);
+    sgbm->compute(lp, rp, padded);  // CV_16S, 4 fractional bits; < 0 = invalid
+    raw = padded(cv::Rect(nd, 0, left.cols, left.rows));
   } catch (const cv::Exception& e) {
     throw InputError(std::string("hints: SGBM failed on a ") + std::to_string(left.cols) + "x" +
                      std::to_string(left.rows) + " pair: " + e.err);

@@ -22,15 +22,15 @@ struct StereoModel::Impl {
   int rows = 0, cols = 0;
   std::mutex propagator_mutex;
   std::unique_ptr<MomentPropagator> propagator;  // built on the first propagate()
-  // MC: the weights drawn for each seed (sample i of every frame has the same seed), kept up to
+  // MC: the weights of each draw (sample i of every frame has the same draw), kept up to
   // kWeightCacheBytes so later frames replay them instead of drawing again.
   std::mutex weight_mutex;
-  std::map<std::uint64_t, std::shared_ptr<const std::vector<torch::Tensor>>> weights;
+  std::map<SampleDraw, std::shared_ptr<const std::vector<torch::Tensor>>> weights;
   size_t weight_bytes = 0;
 
-  /// One forward in `mode` (weights drawn from `seed` when sampled, replayed from the cache when
-  /// drawn before): the disparity (px) and aleatoric variance (px^2) of the prepared frame.
-  void forwardOnce(SampleMode mode, std::uint64_t seed, cv::Mat& disparity, cv::Mat& variance);
+  /// One forward in `mode` (weights drawn as `draw` says when sampled, replayed from the cache
+  /// when drawn before): the disparity (px) and aleatoric variance (px^2) of the prepared frame.
+  void forwardOnce(SampleMode mode, const SampleDraw& draw, cv::Mat& disparity, cv::Mat& variance);
 };
 
 StereoModel::StereoModel(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
@@ -135,17 +135,18 @@ void aleatoricToMat(const torch::Tensor& log_scale, int rows, int cols, cv::Mat&
 
 }  // namespace
 
-void StereoModel::Impl::forwardOnce(SampleMode mode, std::uint64_t seed, cv::Mat& disparity,
+void StereoModel::Impl::forwardOnce(SampleMode mode, const SampleDraw& draw, cv::Mat& disparity,
                                     cv::Mat& variance) {
   SampleContext ctx;
   ctx.mode = mode;
-  ctx.generator = at::make_generator<at::CPUGeneratorImpl>(seed);
+  ctx.generator = at::make_generator<at::CPUGeneratorImpl>(draw.seed);
+  ctx.antithetic = draw.antithetic;
   std::vector<torch::Tensor> drawn;  // this sample's weights
   bool cached = false;
   const bool use_cache = mode == SampleMode::kSampled && weightCacheEnabled();
   if (use_cache) {
     std::lock_guard<std::mutex> lock(weight_mutex);
-    if (auto it = weights.find(seed); it != weights.end()) {
+    if (auto it = weights.find(draw); it != weights.end()) {
       drawn = *it->second;  // tensor handles, not data
       cached = true;
     }
@@ -156,19 +157,19 @@ void StereoModel::Impl::forwardOnce(SampleMode mode, std::uint64_t seed, cv::Mat
     size_t bytes = 0;
     for (const auto& w : drawn) bytes += w.numel() * w.element_size();
     std::lock_guard<std::mutex> lock(weight_mutex);
-    if (weight_bytes + bytes <= kWeightCacheBytes && !weights.count(seed)) {
+    if (weight_bytes + bytes <= kWeightCacheBytes && !weights.count(draw)) {
       weight_bytes += bytes;
-      weights.emplace(seed, std::make_shared<const std::vector<torch::Tensor>>(drawn));
+      weights.emplace(draw, std::make_shared<const std::vector<torch::Tensor>>(drawn));
     }
   }
   toMat(out.disparity, rows, cols, disparity);
   aleatoricToMat(out.log_var, rows, cols, variance);
 }
 
-void StereoModel::predict(std::uint64_t seed, cv::Mat& disparity, cv::Mat& variance) const {
+void StereoModel::predict(const SampleDraw& draw, cv::Mat& disparity, cv::Mat& variance) const {
   if (!impl_->left.defined()) throw InputError("StereoModel::predict called before prepare()");
   c10::InferenceMode guard;
-  impl_->forwardOnce(stochastic() ? SampleMode::kSampled : SampleMode::kMean, seed, disparity,
+  impl_->forwardOnce(stochastic() ? SampleMode::kSampled : SampleMode::kMean, draw, disparity,
                      variance);
 }
 

@@ -39,6 +39,7 @@ void usage() {
          "         [--memory-budget-gb 8] [--hints sgbm|none (guided models; default sgbm)]\n"
          "         [--convergence] [--convergence-samples 1,2,4,8,16] [--convergence-repeats 3]\n"
          "         [--shifts noise,blur,invert,flip|all] [--noise-sigma 20] [--blur-sigma 2]\n"
+         "         [--sampling independent|antithetic (MC draws; default independent)]\n"
          "         [--uncertainty-mode mc|propagation] [--fidelity] [--fidelity-samples 8,16,64]\n"
          "         [--bf16-3d (3D convs in bfloat16: faster, ~0.07 px from float)]\n"
          "  KIND: middlebury2014 middlebury2001 kitti2012 kitti2015 sceneflow synthetic\n"
@@ -272,6 +273,7 @@ EvalConfig parseConfig(const CliArgs& a) {
       a.integer("--threads-per-worker", std::max(1, cores / so.num_workers), 1, 64));
   so.input_scale = a.real("--scale", defaultScale(c.kind), 0.05, 1.0);
   so.uncertainty_mode = parseUncertaintyMode(a.str("--uncertainty-mode", "mc"));
+  so.antithetic = parseSampling(a.str("--sampling", samplingName(so.antithetic)));
   c.fidelity = a.has("--fidelity");
   c.fid_t = a.integers("--fidelity-samples", {8, 16, 64}, 2, 1000);
   std::sort(c.fid_t.begin(), c.fid_t.end());
@@ -347,9 +349,10 @@ int minRange(const std::vector<ModelRun>& runs) {
 struct PassTotals {
   size_t n = 0;  ///< pairs evaluated
   ErrorAccumulator sgbm_dense, sgbm_valid;
-  double sgbm_ms = 0.0;                       ///< SGBM, summed over the pairs
-  int masked_pairs = 0;                       ///< pairs with an occlusion mask
-  long long gt_pixels = 0, range_pixels = 0;  ///< valid GT pixels; those also in the range
+  ErrorAccumulator padded_dense, padded_valid;  ///< SGBM with the hints' left padding (context)
+  double sgbm_ms = 0.0;                         ///< SGBM, summed over the pairs
+  int masked_pairs = 0;                         ///< pairs with an occlusion mask
+  long long gt_pixels = 0, range_pixels = 0;    ///< valid GT pixels; those also in the range
   std::vector<std::string> panel_files;
   DatasetSample conv_sample;  ///< the first pair, for --convergence
   cv::Mat conv_mask;
@@ -445,6 +448,11 @@ PassTotals evaluatePairs(const Dataset& dataset, const EvalConfig& c, double max
     p.sgbm_ms += sg.ms;
     p.sgbm_dense.add(fillFromLeft(sg.disparity, sg.valid), s.disparity, mask);
     p.sgbm_valid.add(sg.disparity, s.disparity, mask, sg.valid);
+    SgbmOptions padded_opt = sgbm_opt;
+    padded_opt.pad_left = true;
+    const SgbmResult pg = runSgbm(s.left, s.right, padded_opt);
+    p.padded_dense.add(fillFromLeft(pg.disparity, pg.valid), s.disparity, mask);
+    p.padded_valid.add(pg.disparity, s.disparity, mask, pg.valid);
     for (auto& r : runs)
       evaluateModel(r, s, mask, static_cast<long long>(i) < c.panels, c.panel_width, out,
                     p.panel_files);
@@ -486,6 +494,7 @@ nlohmann::json summaryJson(const EvalConfig& c, const PassTotals& p, double max_
   j["uncertainty_mode"] = uncertaintyModeName(c.so.uncertainty_mode);
   j["bf16_3d"] = c.bf16_3d;
   j["seed"] = c.so.seed;
+  j["sampling"] = samplingName(c.so.antithetic);
   j["mask"] = mask_text;
   j["predictive_distribution"] = "laplace (variance sigma^2, scale sigma / sqrt 2)";
   j["shifts"] = nlohmann::json::array();
@@ -519,7 +528,8 @@ void writePreface(Report& rep, const EvalConfig& c, const std::vector<ModelRun>&
          << f2(max_disp, 1) << " px, " << mask_text << "; " << p.range_pixels << " of "
          << p.gt_pixels << " GT pixels ("
          << f2(100.0 * p.range_pixels / std::max(1LL, p.gt_pixels), 1) << "%) are in range\n"
-         << "- T = " << c.so.num_samples << " samples, seed " << c.so.seed
+         << "- T = " << c.so.num_samples << " samples (" << samplingName(c.so.antithetic)
+         << " draws), seed " << c.so.seed
          << "; errors pooled over all pixels of all pairs (not per-image means)\n"
          << "- SGBM: OpenCV StereoSGBM MODE_SGBM_3WAY, blockSize 5, numDisparities "
          << sgbm_opt.num_disparities << ", P1 = 600, P2 = 2400, run in this evaluation\n";
@@ -848,7 +858,21 @@ void writeReport(const EvalConfig& c, const std::vector<ModelRun>& runs, const P
                   p.sgbm_ms / n, false);
   rep.csv << csvRow("SGBM", "dense_filled", sd, p.sgbm_ms / n, ",,,,,,,,,,,,,,,,,")
           << csvRow("SGBM", "valid_only", sv, p.sgbm_ms / n, ",,,,,,,,,,,,,,,,,");
-  rep.md << "\nDensity: share of the evaluated pixels with a disparity (the network is dense).\n"
+  const ErrorStats pd = p.padded_dense.stats(), pv = p.padded_valid.stats();
+  rep.md << mdRow("(context) SGBM left-padded like the hints (dense, filled from the left)", pd,
+                  p.sgbm_ms / n, false)
+         << mdRow("(context) SGBM left-padded (valid only, density " + f2(100.0 * pv.density(), 1) +
+                      "%)",
+                  pv, p.sgbm_ms / n, false);
+  rep.csv << csvRow("SGBM_padded", "dense_filled", pd, p.sgbm_ms / n, ",,,,,,,,,,,,,,,,,")
+          << csvRow("SGBM_padded", "valid_only", pv, p.sgbm_ms / n, ",,,,,,,,,,,,,,,,,");
+  rep.j["sgbm_padded"] = {{"dense", statsJson(pd, p.sgbm_ms / n)},
+                          {"valid_only", statsJson(pv, p.sgbm_ms / n)}};
+  rep.md << "\nDensity: share of the evaluated pixels with a disparity (the network is dense). "
+            "SGBM is OpenCV's as stereo_image_proc runs it: no disparity in the leftmost "
+            "numDisparities columns. The guided models' hints pad both views on the left by that "
+            "many replicated columns first; the left-padded SGBM rows show what that padding gives "
+            "SGBM itself (its ms/pair is not timed separately).\n"
          << rep.unc.str() << rep.cal.str() << rep.shift_md.str();
   for (const auto& note : rep.notes) rep.md << "\n" << note << "\n";
 
@@ -898,6 +922,7 @@ int main(int argc, char** argv) {
                "--blur-sigma",
                "--hints",
                "--uncertainty-mode",
+               "--sampling",
                "--fidelity-samples"},
               {"--convergence", "--fidelity", "--bf16-3d"});
     const EvalConfig c = parseConfig(a);

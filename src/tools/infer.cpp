@@ -37,6 +37,7 @@ void usage() {
          "      [--gt GT.pfm|GT.png [--gt-scale 1]] [--hints sgbm|none (guided models; default "
          "sgbm)]\n"
          "      [--uncertainty-mode mc|propagation] [--bf16-3d (3D convs in bfloat16)]\n"
+         "      [--sampling independent|antithetic (MC draws; default independent)]\n"
          "  M: a checkpoint (models/*.pt) or random:<variant>:<preset> (untrained weights)\n"
          "  writes disparity.pfm, aleatoric_variance.pfm, epistemic_variance.pfm,\n"
          "  variance.pfm, disparity.png, aleatoric_std.png, epistemic_std.png, summary.json\n";
@@ -134,6 +135,7 @@ InferConfig parseConfig(const CliArgs& a) {
       a.integer("--threads-per-worker", std::max(1, cores / so.num_workers), 1, 64));
   so.input_scale = a.real("--scale", 1.0, kMinScale, 1.0);
   so.uncertainty_mode = parseUncertaintyMode(a.str("--uncertainty-mode", "mc"));
+  so.antithetic = parseSampling(a.str("--sampling", samplingName(so.antithetic)));
   so.validate();
   c.hint_source = parseHintSource(a.str("--hints", "sgbm"));
   c.bf16_3d = a.has("--bf16-3d");
@@ -234,7 +236,7 @@ int main(int argc, char** argv) {
     CliArgs a(argc, argv,
               {"--left", "--right", "--model", "--samples", "--seed", "--workers",
                "--threads-per-worker", "--scale", "--out", "--gt", "--gt-scale",
-               "--memory-budget-gb", "--hints", "--uncertainty-mode"},
+               "--memory-budget-gb", "--hints", "--uncertainty-mode", "--sampling"},
               {"--bf16-3d"});
     const InferConfig c = parseConfig(a);
     setBf16Conv3dEnabled(c.bf16_3d);

@@ -14,13 +14,18 @@ namespace {
 // with disparity values_[k] and variance vars_[k]. Keyed by seed so it works from any thread.
 class StubSource : public SampleSource {
  public:
-  StubSource(std::vector<float> d, std::vector<float> v, std::uint64_t seed) : d_(d), v_(v) {
-    for (size_t i = 0; i < d.size(); ++i) seeds_.push_back(sampleSeed(seed, i));
+  StubSource(std::vector<float> d, std::vector<float> v, std::uint64_t seed,
+             bool antithetic = false)
+      : d_(d), v_(v) {
+    for (size_t i = 0; i < d.size(); ++i) draws_.push_back(sampleDraw(seed, i, antithetic));
   }
   void prepare(const cv::Mat& l, const cv::Mat&) override { size_ = l.size(); }
-  void predict(std::uint64_t seed, cv::Mat& d, cv::Mat& v) const override {
-    const size_t k = std::find(seeds_.begin(), seeds_.end(), seed) - seeds_.begin();
-    if (k >= d_.size()) throw InputError("unexpected seed");
+  void predict(const SampleDraw& draw, cv::Mat& d, cv::Mat& v) const override {
+    const auto same = [&](const SampleDraw& x) {
+      return x.seed == draw.seed && x.antithetic == draw.antithetic;
+    };
+    const size_t k = std::find_if(draws_.begin(), draws_.end(), same) - draws_.begin();
+    if (k >= d_.size()) throw InputError("unexpected draw");
     d = cv::Mat(size_, CV_32FC1, cv::Scalar(d_[k]));
     v = cv::Mat(size_, CV_32FC1, cv::Scalar(v_[k]));
     ++calls;
@@ -30,7 +35,7 @@ class StubSource : public SampleSource {
 
  private:
   std::vector<float> d_, v_;
-  std::vector<std::uint64_t> seeds_;
+  std::vector<SampleDraw> draws_;
   cv::Size size_;
 };
 

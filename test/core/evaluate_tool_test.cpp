@@ -72,15 +72,22 @@ TEST_F(EvaluateTool, WritesTablesPlotsAndSaneValues) {
   EXPECT_LT(sv.at("density").get<double>(), 1.0);  // the left border has no full search range
   EXPECT_DOUBLE_EQ(j.at("sgbm").at("dense").at("density").get<double>(), 1.0);
 
-  // table.csv: header, two model rows, SGBM dense and valid-only.
+  // The context rows of an SGBM left-padded like the hints: denser than OpenCV's own.
+  const auto& pv = j.at("sgbm_padded").at("valid_only");
+  EXPECT_GT(pv.at("density").get<double>(), sv.at("density").get<double>());
+  EXPECT_DOUBLE_EQ(j.at("sgbm_padded").at("dense").at("density").get<double>(), 1.0);
+
+  // table.csv: header, two model rows, SGBM dense and valid-only, the same left-padded.
   std::ifstream csv(out + "/table.csv");
   std::string line;
   std::vector<std::string> rows;
   while (std::getline(csv, line)) rows.push_back(line);
-  ASSERT_EQ(rows.size(), 5u);
+  ASSERT_EQ(rows.size(), 7u);
   EXPECT_EQ(rows[1].rfind("random_probabilistic_tiny,dense,", 0), 0u);
   EXPECT_EQ(rows[3].rfind("SGBM,dense_filled,", 0), 0u);
   EXPECT_EQ(rows[4].rfind("SGBM,valid_only,", 0), 0u);
+  EXPECT_EQ(rows[5].rfind("SGBM_padded,dense_filled,", 0), 0u);
+  EXPECT_EQ(rows[6].rfind("SGBM_padded,valid_only,", 0), 0u);
   std::stringstream md;
   md << std::ifstream(out + "/table.md").rdbuf();
   EXPECT_NE(md.str().find("| SGBM (valid only, density "), std::string::npos);

@@ -33,16 +33,45 @@ TEST(Issue8Hints, SgbmHintsAreSparseAndRightOnATexturedShift) {
     }
   EXPECT_GT(n, (h.cols - 40) * h.rows / 2);
   EXPECT_EQ(wrong, 0);
-  // No hint left of the search range's first full column.
-  for (int y = 0; y < h.rows; ++y) EXPECT_EQ(h.at<float>(y, 0), 0.0f);
+  // Inside the search range's width from the left edge (where OpenCV's SGBM alone gives nothing)
+  // the columns whose match is in view (x >= 7) get hints too, and they are right.
+  int band = 0, band_wrong = 0;
+  for (int y = 0; y < h.rows; ++y)
+    for (int x = 10; x < 32; ++x) {
+      const float d = h.at<float>(y, x);
+      if (d <= 0) continue;
+      ++band;
+      band_wrong += std::abs(d - 7.0f) > 1.0f;
+    }
+  EXPECT_GT(band, 22 * h.rows / 2);
+  EXPECT_EQ(band_wrong, 0);
 }
 
-TEST(Issue8Hints, APairNarrowerThanTheSearchRangeGetsNoHints) {
-  // The node's warm-up forward is 96x32 with D = 96: SGBM cannot run there (it asserted).
+TEST(Issue8Hints, APairNarrowerThanTheSearchRangeGetsHintsAndATinyOneNone) {
+  // The node's warm-up forward is 96x32 with D = 96 (SGBM on the unpadded pair asserted there).
   cv::Mat a(32, 96, CV_8UC3, cv::Scalar(10, 20, 30));
-  const cv::Mat h = computeSgbmHints(a, a, 96);
-  ASSERT_EQ(h.size(), a.size());
-  EXPECT_EQ(cv::countNonZero(h), 0);
+  const cv::Mat flat = computeSgbmHints(a, a, 96);
+  ASSERT_EQ(flat.size(), a.size());
+  EXPECT_EQ(cv::countNonZero(flat), 0);  // nothing to match on a flat image
+  cv::Mat left(32, 80, CV_8UC1), right;
+  cv::RNG rng(9);
+  rng.fill(left, cv::RNG::UNIFORM, 0, 255);
+  cv::GaussianBlur(left, left, cv::Size(3, 3), 0.8);
+  const cv::Mat shift = (cv::Mat_<double>(2, 3) << 1, 0, -5, 0, 1, 0);
+  cv::warpAffine(left, right, shift, left.size(), cv::INTER_NEAREST, cv::BORDER_REPLICATE);
+  const cv::Mat h = computeSgbmHints(left, right, 96);  // narrower than the search range
+  int n = 0, wrong = 0;
+  for (int y = 0; y < h.rows; ++y)
+    for (int x = 8; x < h.cols; ++x) {
+      const float d = h.at<float>(y, x);
+      if (d <= 0) continue;
+      ++n;
+      wrong += std::abs(d - 5.0f) > 1.0f;
+    }
+  EXPECT_GT(n, (h.cols - 8) * h.rows / 3);
+  EXPECT_EQ(wrong, 0);
+  cv::Mat tiny(4, 4, CV_8UC1, cv::Scalar(1));
+  EXPECT_EQ(cv::countNonZero(computeSgbmHints(tiny, tiny, 16)), 0);
 }
 
 TEST(Issue8Hints, BadInputsAreRefused) {

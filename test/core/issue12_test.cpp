@@ -205,7 +205,7 @@ class BrokenSource : public SampleSource {
  public:
   explicit BrokenSource(bool throws) : throws_(throws) {}
   void prepare(const cv::Mat& l, const cv::Mat&) override { size_ = l.size(); }
-  void predict(std::uint64_t, cv::Mat& d, cv::Mat& v) const override {
+  void predict(const SampleDraw&, cv::Mat& d, cv::Mat& v) const override {
     if (throws_) throw c10::Error({__func__, __FILE__, __LINE__}, "bad forward\nframe #0: x");
     d = cv::Mat(size_, CV_32FC1, cv::Scalar(NAN));
     v = cv::Mat(size_, CV_32FC1, cv::Scalar(1.0));
@@ -259,9 +259,9 @@ class FaultySource : public SampleSource {
     size_ = l.size();
     value_ = l.at<uchar>(0, 0);
   }
-  void predict(std::uint64_t seed, cv::Mat& d, cv::Mat& v) const override {
+  void predict(const SampleDraw& draw, cv::Mat& d, cv::Mat& v) const override {
     int k = 0;
-    while (sampleSeed(0, k) != seed) ++k;
+    while (sampleSeed(0, k) != draw.seed) ++k;
     ++calls;
     if (k == fail_at)
       throw c10::Error({__func__, __FILE__, __LINE__},

@@ -171,6 +171,17 @@ TEST(Sgbm, RecoversAConstantShiftOfATexture) {
   EXPECT_GT(good, 0.95 * valid);
   o.num_disparities = 20;
   EXPECT_THROW(runSgbm(left, right.clone(), o), ConfigError);
+  // Left-padded (as the hints): the columns whose match is in view (x >= 8) get disparities too.
+  o.num_disparities = 16;
+  o.pad_left = true;
+  const SgbmResult p = runSgbm(left, right.clone(), o);
+  ASSERT_EQ(p.disparity.size(), left.size());
+  int pvalid = 0, pgood = 0;
+  for (int y = 5; y < 43; ++y)
+    for (int x = 10; x < 16; ++x)
+      if (p.valid.at<uchar>(y, x)) ++pvalid, pgood += std::abs(p.disparity.at<float>(y, x) - 8) < 1;
+  EXPECT_GT(pvalid, 0.9 * 38 * 6);
+  EXPECT_GT(pgood, 0.95 * pvalid);
 }
 
 }  // namespace

@@ -245,7 +245,7 @@ TEST(MomentPropagation, EstimatorModeRunsOnePassWithBothVariances) {
 class NoPropagation : public SampleSource {
  public:
   void prepare(const cv::Mat&, const cv::Mat&) override {}
-  void predict(std::uint64_t, cv::Mat&, cv::Mat&) const override {}
+  void predict(const SampleDraw&, cv::Mat&, cv::Mat&) const override {}
   bool stochastic() const override { return true; }
 };
 

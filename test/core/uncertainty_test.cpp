@@ -77,12 +77,13 @@ class GaussianSource : public SampleSource {
   GaussianSource(float mu, float s, float aleatoric, double variance_scale = 1.0)
       : mu_(mu), s_(s), a_(aleatoric), scale_(variance_scale) {}
   void prepare(const cv::Mat& l, const cv::Mat&) override { size_ = l.size(); }
-  void predict(std::uint64_t seed, cv::Mat& d, cv::Mat& v) const override {
-    std::mt19937_64 rng(seed);
-    std::normal_distribution<float> n(mu_, s_);
+  void predict(const SampleDraw& draw, cv::Mat& d, cv::Mat& v) const override {
+    std::mt19937_64 rng(draw.seed);
+    std::normal_distribution<float> n(0.0f, s_);
+    const float sign = draw.antithetic ? -1.0f : 1.0f;  // mu -+ the same deviate
     d.create(size_, CV_32FC1);
     for (int y = 0; y < d.rows; ++y)
-      for (int x = 0; x < d.cols; ++x) d.at<float>(y, x) = n(rng);
+      for (int x = 0; x < d.cols; ++x) d.at<float>(y, x) = mu_ + sign * n(rng);
     v = cv::Mat(size_, CV_32FC1, cv::Scalar(a_));
   }
   bool stochastic() const override { return true; }

@@ -101,6 +101,7 @@ TEST(NodeOptions, DefaultsEqualConfigDefaultYaml) {
   EXPECT_EQ(num("frames_in_flight"), o.frames_in_flight);
   EXPECT_EQ(num("seed"), o.seed);
   EXPECT_EQ(yaml.at("hints"), o.hints);
+  EXPECT_EQ(yaml.at("mc_sampling"), o.mc_sampling);
   EXPECT_EQ(yaml.at("bf16_3d") == "true", o.bf16_3d);
   EXPECT_EQ(yaml.at("approximate_sync") == "true", o.approximate_sync);
   EXPECT_EQ(num("queue_size"), o.queue_size);
@@ -116,7 +117,7 @@ TEST(NodeOptions, DefaultsEqualConfigDefaultYaml) {
   EXPECT_EQ(num("diagnostic_period"), o.diagnostic_period);
   EXPECT_EQ(num("error_throttle"), o.error_throttle);
   EXPECT_EQ(num("max_stamp_skew"), o.max_stamp_skew);
-  EXPECT_EQ(yaml.size(), 23u) << "a key of default.yaml is not checked here";
+  EXPECT_EQ(yaml.size(), 24u) << "a key of default.yaml is not checked here";
 }
 
 TEST(NodeOptions, EveryBadValueNamesTheParameter) {
@@ -139,6 +140,12 @@ TEST(NodeOptions, EveryBadValueNamesTheParameter) {
   EXPECT_NE(bad([](auto& o) { o.frames_in_flight = 9; }).find("~frames_in_flight = 9"),
             std::string::npos);
   EXPECT_NE(bad([](auto& o) { o.seed = -1; }).find("~seed = -1"), std::string::npos);
+  EXPECT_NE(bad([](auto& o) { o.mc_sampling = "sobol"; }).find("~mc_sampling = 'sobol'"),
+            std::string::npos);
+  NodeOptions anti;
+  anti.mc_sampling = "antithetic";
+  EXPECT_TRUE(anti.samplerOptions().antithetic);
+  EXPECT_FALSE(NodeOptions().samplerOptions().antithetic);
   EXPECT_NE(bad([](auto& o) { o.queue_size = 0; }).find("~queue_size"), std::string::npos);
   EXPECT_NE(bad([](auto& o) { o.max_pending = 0; }).find("~max_pending = 0"), std::string::npos);
   EXPECT_NE(bad([](auto& o) { o.input_scale = 0.0; }).find("~input_scale = 0"), std::string::npos);

@@ -145,6 +145,10 @@ struct SgbmOptions {
   int num_disparities = 96;  ///< search range at the processing scale (px), multiple of 16
   int block_size = 5;        ///< matching block (px), odd
   double scale = 1.0;        ///< (0, 1]: the pair is resized by this before matching
+  /// Pad both views on the left by num_disparities replicated columns first (as the network's
+  /// hints do), so the leftmost columns get disparities too. false: OpenCV's SGBM as
+  /// stereo_image_proc runs it, the first num_disparities columns invalid.
+  bool pad_left = false;
   /// Throws ConfigError naming the field and the value.
   void validate() const;
 };

@@ -18,6 +18,9 @@ struct SampleContext {
   /// Flipout only: the batch is this many stacked copies of one set of examples (the two views
   /// of the shared feature tower), which must share their random signs.
   int64_t flipout_repeat = 1;
+  /// kSampled only: negate every standard-normal deviate drawn (the antithetic draw of the same
+  /// generator stream, W = mu - sigma * eps).
+  bool antithetic = false;
   /// kSampled only, optional: a per-seed cache of the drawn weights, one tensor per Bayesian layer
   /// in forward order. Layer i replays entry i when it exists, else draws and appends it, so a
   /// forward with a filled cache computes what the drawing forward did without the draws.
@@ -52,6 +55,8 @@ class BayesConvImpl : public torch::nn::Module {
   void zeroMean();
 
  private:
+  torch::Tensor drawWeights(SampleContext& ctx) const;  // mu +- sigma * eps, eps from ctx
+
   int dims_;
   int64_t stride_, padding_, dilation_;
   bool bayesian_;

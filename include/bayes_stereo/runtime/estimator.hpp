@@ -28,8 +28,12 @@ struct SamplerOptions {
   int num_samples = 8;         ///< T >= 1 Monte-Carlo predictions per frame
   int num_workers = 2;         ///< W >= 1 threads sharing one frame's T samples
   int threads_per_worker = 1;  ///< intra-op threads of each worker (>= 1)
-  std::uint64_t seed = 0;      ///< sample i of every frame draws from sampleSeed(seed, i)
-  double input_scale = 1.0;    ///< (0, 1]: the pair is resized by this before the network
+  std::uint64_t seed = 0;      ///< sample i of every frame draws sampleDraw(seed, i, antithetic)
+  /// Antithetic pairs: samples 2k and 2k+1 use the same deviates eps, with opposite signs
+  /// (W = mu + sigma * eps, mu - sigma * eps). Each is a posterior sample; the pair's mean has no
+  /// term linear in eps, so the T-sample mean (Eq. 1) is less noisy. false: T independent draws.
+  bool antithetic = false;
+  double input_scale = 1.0;  ///< (0, 1]: the pair is resized by this before the network
   /// kPropagation: one pass on the calling thread with num_workers * threads_per_worker intra-op
   /// threads (set on that thread); num_samples and seed are then unused.
   UncertaintyMode uncertainty_mode = UncertaintyMode::kMonteCarlo;
@@ -39,6 +43,15 @@ struct SamplerOptions {
 
 /// \brief Seed of sample `index` under base seed `seed` (SplitMix64 of both): independent streams.
 std::uint64_t sampleSeed(std::uint64_t seed, std::uint64_t index);
+
+/// \brief "antithetic" or "independent" (SamplerOptions::antithetic), as flags and parameters
+/// spell it; parseSampling() throws ConfigError naming the value for anything else.
+std::string samplingName(bool antithetic);
+bool parseSampling(const std::string& name);
+
+/// \brief The weight draw of sample `index`: {sampleSeed(seed, index), not antithetic}, or with
+/// `antithetic` {sampleSeed(seed, index / 2), index odd}, so samples 2k and 2k+1 are a pair.
+SampleDraw sampleDraw(std::uint64_t seed, std::uint64_t index, bool antithetic);
 
 /// \brief One frame's result, all CV_32FC1 at the input resolution (owned, not shared).
 struct StereoEstimate {
@@ -71,9 +84,9 @@ class MonteCarloAccumulator {
 
 /// \brief Runs T predictions of a SampleSource on a pool of W long-lived workers per frame.
 ///
-/// Output is bitwise identical for a given seed whatever W is: sample i uses sampleSeed(seed, i)
-/// and results are accumulated in index order. estimate() is not reentrant (one caller at a time);
-/// setNumSamples() may be called between frames from any thread.
+/// Output is bitwise identical for a given seed whatever W is: sample i uses sampleDraw(seed, i,
+/// antithetic) and results are accumulated in index order. estimate() is not reentrant (one caller
+/// at a time); setNumSamples() may be called between frames from any thread.
 class StereoEstimator {
  public:
   /// Starts the workers. Throws ConfigError on bad options.

@@ -5,6 +5,19 @@
 
 namespace bayes_stereo::core {
 
+/// \brief Which weights one Monte-Carlo prediction draws: the stream `seed`, and whether the
+/// draw is the antithetic one (every standard-normal deviate negated: W = mu - sigma * eps for the
+/// eps that `seed` gives). Both draws are samples of the posterior; a pair of them cancels the
+/// part of the prediction that is linear in eps (antithetic variates, docs/design.md).
+struct SampleDraw {
+  SampleDraw(std::uint64_t s = 0, bool a = false) : seed(s), antithetic(a) {}  // NOLINT: implicit
+  std::uint64_t seed;
+  bool antithetic;
+  bool operator<(const SampleDraw& o) const {
+    return seed != o.seed ? seed < o.seed : antithetic < o.antithetic;
+  }
+};
+
 /// \brief Something that yields Monte-Carlo predictions for one prepared stereo pair.
 ///
 /// The estimator calls prepare() from one thread, then predict() concurrently from its workers.
@@ -14,10 +27,10 @@ class SampleSource {
   virtual ~SampleSource() = default;
   /// Prepares the pair (CV_8UC1/3/4, same size, already scaled). Not thread-safe.
   virtual void prepare(const cv::Mat& left, const cv::Mat& right) = 0;
-  /// Prediction number `sample_index`: disparity (px) and aleatoric variance (px^2, uncalibrated:
-  /// before varianceScale()), both CV_32FC1 at the prepared size. Must depend only on (prepared
-  /// pair, seed), never on the calling thread. Thread-safe between prepare() calls.
-  virtual void predict(std::uint64_t seed, cv::Mat& disparity, cv::Mat& variance) const = 0;
+  /// One prediction with the weights of `draw`: disparity (px) and aleatoric variance (px^2,
+  /// uncalibrated: before varianceScale()), both CV_32FC1 at the prepared size. Must depend only
+  /// on (prepared pair, draw), never on the calling thread. Thread-safe between prepare() calls.
+  virtual void predict(const SampleDraw& draw, cv::Mat& disparity, cv::Mat& variance) const = 0;
   /// False when every prediction is the same (deterministic networks): the estimator runs one.
   virtual bool stochastic() const = 0;
   /// True when propagate() is implemented (UncertaintyMode::kPropagation).

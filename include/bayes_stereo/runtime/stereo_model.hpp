@@ -47,7 +47,7 @@ class StereoModel : public SampleSource {
   void prepare(const cv::Mat& left, const cv::Mat& right) override;
   /// Disparity (px) and the aleatoric variance (px^2) aleatoricVarianceFromLogScale(s) of the
   /// head's log Laplace scale s (0 for models without the head); uncalibrated (see varianceScale).
-  void predict(std::uint64_t seed, cv::Mat& disparity, cv::Mat& variance) const override;
+  void predict(const SampleDraw& draw, cv::Mat& disparity, cv::Mat& variance) const override;
   bool stochastic() const override;
   /// Sampling-free mode (docs/propagation.md): disparity and aleatoric variance of the
   /// mean-weights pass, epistemic variance (px^2) from propagating the weight posterior's variance
