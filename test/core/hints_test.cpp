@@ -13,38 +13,45 @@
 namespace bayes_stereo::core {
 namespace {
 
-TEST(Issue8Hints, SgbmHintsAreSparseAndRightOnATexturedShift) {
-  // A random texture shifted by 7 px: every hint SGBM keeps must be 7 px (+-1), and it keeps most.
-  cv::Mat left(96, 160, CV_8UC1), right;
-  cv::RNG rng(5);
+// A blurred random texture `left` (rows x cols, seed) and its view shifted by `shift` px.
+std::pair<cv::Mat, cv::Mat> shiftedTexture(int rows, int cols, int seed, double shift) {
+  cv::Mat left(rows, cols, CV_8UC1), right;
+  cv::RNG rng(seed);
   rng.fill(left, cv::RNG::UNIFORM, 0, 255);
   cv::GaussianBlur(left, left, cv::Size(3, 3), 0.8);
-  const cv::Mat shift = (cv::Mat_<double>(2, 3) << 1, 0, -7, 0, 1, 0);
-  cv::warpAffine(left, right, shift, left.size(), cv::INTER_NEAREST, cv::BORDER_REPLICATE);
+  const cv::Mat m = (cv::Mat_<double>(2, 3) << 1, 0, -shift, 0, 1, 0);
+  cv::warpAffine(left, right, m, left.size(), cv::INTER_NEAREST, cv::BORDER_REPLICATE);
+  return {left, right};
+}
+
+struct HintCount {
+  int n = 0, wrong = 0;  // hints in the columns, and those more than 1 px from `want`
+};
+HintCount countHints(const cv::Mat& h, int x0, int x1, float want) {
+  HintCount c;
+  for (int y = 0; y < h.rows; ++y)
+    for (int x = x0; x < x1; ++x) {
+      const float d = h.at<float>(y, x);
+      if (d <= 0) continue;
+      ++c.n;
+      c.wrong += std::abs(d - want) > 1.0f;
+    }
+  return c;
+}
+
+TEST(Issue8Hints, SgbmHintsAreSparseAndRightOnATexturedShift) {
+  // A random texture shifted by 7 px: every hint SGBM keeps must be 7 px (+-1), and it keeps most.
+  const auto [left, right] = shiftedTexture(96, 160, 5, 7);
   const cv::Mat h = computeSgbmHints(left, right, 32);
   ASSERT_EQ(h.type(), CV_32FC1);
-  int n = 0, wrong = 0;
-  for (int y = 0; y < h.rows; ++y)
-    for (int x = 40; x < h.cols; ++x) {
-      const float d = h.at<float>(y, x);
-      if (d <= 0) continue;
-      ++n;
-      wrong += std::abs(d - 7.0f) > 1.0f;
-    }
-  EXPECT_GT(n, (h.cols - 40) * h.rows / 2);
-  EXPECT_EQ(wrong, 0);
+  const HintCount all = countHints(h, 40, h.cols, 7.0f);
+  EXPECT_GT(all.n, (h.cols - 40) * h.rows / 2);
+  EXPECT_EQ(all.wrong, 0);
   // Inside the search range's width from the left edge (where OpenCV's SGBM alone gives nothing)
   // the columns whose match is in view (x >= 7) get hints too, and they are right.
-  int band = 0, band_wrong = 0;
-  for (int y = 0; y < h.rows; ++y)
-    for (int x = 10; x < 32; ++x) {
-      const float d = h.at<float>(y, x);
-      if (d <= 0) continue;
-      ++band;
-      band_wrong += std::abs(d - 7.0f) > 1.0f;
-    }
-  EXPECT_GT(band, 22 * h.rows / 2);
-  EXPECT_EQ(band_wrong, 0);
+  const HintCount band = countHints(h, 10, 32, 7.0f);
+  EXPECT_GT(band.n, 22 * h.rows / 2);
+  EXPECT_EQ(band.wrong, 0);
 }
 
 TEST(Issue8Hints, APairNarrowerThanTheSearchRangeGetsHintsAndATinyOneNone) {
@@ -53,23 +60,11 @@ TEST(Issue8Hints, APairNarrowerThanTheSearchRangeGetsHintsAndATinyOneNone) {
   const cv::Mat flat = computeSgbmHints(a, a, 96);
   ASSERT_EQ(flat.size(), a.size());
   EXPECT_EQ(cv::countNonZero(flat), 0);  // nothing to match on a flat image
-  cv::Mat left(32, 80, CV_8UC1), right;
-  cv::RNG rng(9);
-  rng.fill(left, cv::RNG::UNIFORM, 0, 255);
-  cv::GaussianBlur(left, left, cv::Size(3, 3), 0.8);
-  const cv::Mat shift = (cv::Mat_<double>(2, 3) << 1, 0, -5, 0, 1, 0);
-  cv::warpAffine(left, right, shift, left.size(), cv::INTER_NEAREST, cv::BORDER_REPLICATE);
+  const auto [left, right] = shiftedTexture(32, 80, 9, 5);
   const cv::Mat h = computeSgbmHints(left, right, 96);  // narrower than the search range
-  int n = 0, wrong = 0;
-  for (int y = 0; y < h.rows; ++y)
-    for (int x = 8; x < h.cols; ++x) {
-      const float d = h.at<float>(y, x);
-      if (d <= 0) continue;
-      ++n;
-      wrong += std::abs(d - 5.0f) > 1.0f;
-    }
-  EXPECT_GT(n, (h.cols - 8) * h.rows / 3);
-  EXPECT_EQ(wrong, 0);
+  const HintCount c = countHints(h, 8, h.cols, 5.0f);
+  EXPECT_GT(c.n, (h.cols - 8) * h.rows / 3);
+  EXPECT_EQ(c.wrong, 0);
   cv::Mat tiny(4, 4, CV_8UC1, cv::Scalar(1));
   EXPECT_EQ(cv::countNonZero(computeSgbmHints(tiny, tiny, 16)), 0);
 }

@@ -163,10 +163,15 @@ TEST(Sgbm, RecoversAConstantShiftOfATexture) {
   EXPECT_GT(r.ms, 0.0);
   // Columns x < numDisparities have no full search range: invalid.
   EXPECT_EQ(r.valid.at<uchar>(20, 2), 0);
-  int good = 0, valid = 0;
-  for (int y = 5; y < 43; ++y)
-    for (int x = 24; x < 100; ++x)
-      if (r.valid.at<uchar>(y, x)) ++valid, good += std::abs(r.disparity.at<float>(y, x) - 8) < 1;
+  // {valid, within 1 px of 8} over rows 5..42 of columns [x0, x1).
+  const auto count = [](const SgbmResult& s, int x0, int x1) {
+    int valid = 0, good = 0;
+    for (int y = 5; y < 43; ++y)
+      for (int x = x0; x < x1; ++x)
+        if (s.valid.at<uchar>(y, x)) ++valid, good += std::abs(s.disparity.at<float>(y, x) - 8) < 1;
+    return std::pair<int, int>{valid, good};
+  };
+  const auto [valid, good] = count(r, 24, 100);
   EXPECT_GT(valid, 0.9 * 38 * 76);
   EXPECT_GT(good, 0.95 * valid);
   o.num_disparities = 20;
@@ -176,10 +181,7 @@ TEST(Sgbm, RecoversAConstantShiftOfATexture) {
   o.pad_left = true;
   const SgbmResult p = runSgbm(left, right.clone(), o);
   ASSERT_EQ(p.disparity.size(), left.size());
-  int pvalid = 0, pgood = 0;
-  for (int y = 5; y < 43; ++y)
-    for (int x = 10; x < 16; ++x)
-      if (p.valid.at<uchar>(y, x)) ++pvalid, pgood += std::abs(p.disparity.at<float>(y, x) - 8) < 1;
+  const auto [pvalid, pgood] = count(p, 10, 16);
   EXPECT_GT(pvalid, 0.9 * 38 * 6);
   EXPECT_GT(pgood, 0.95 * pvalid);
 }
