@@ -18,6 +18,7 @@
   <arg name="bf16_3d" default="" doc="3D convolutions in bfloat16: faster, ~0.07 px from float (empty: params_file / config/default.yaml)"/>
   <arg name="queue_size" default="" doc="synchroniser queue (messages) (empty: params_file / config/default.yaml)"/>
   <arg name="hints" default="" doc="guided models: sgbm or none (empty: params_file / config/default.yaml)"/>
+  <arg name="mc_sampling" default="" doc="MC draws: independent or antithetic (empty: params_file / config/default.yaml)"/>
   <arg name="uncertainty_mode" default="" doc="mc (T samples) or propagation (one pass; empty: params_file / config/default.yaml)"/>
   <arg name="max_pending" default="" doc="frames waiting for the worker (newest replaces oldest) (empty: params_file / config/default.yaml)"/>
   <arg name="input_scale" default="" doc="(0, 1]: scale of the pair before the network (empty: params_file / config/default.yaml)"/>
@@ -56,6 +57,7 @@
     <param if="$(eval queue_size != '')" name="bayes_stereo/queue_size" type="int" value="$(arg queue_size)"/>
     <param if="$(eval max_pending != '')" name="bayes_stereo/max_pending" type="int" value="$(arg max_pending)"/>
     <param if="$(eval hints != '')" name="bayes_stereo/hints" type="str" value="$(arg hints)"/>
+    <param if="$(eval mc_sampling != '')" name="bayes_stereo/mc_sampling" type="str" value="$(arg mc_sampling)"/>
     <param if="$(eval uncertainty_mode != '')" name="bayes_stereo/uncertainty_mode" type="str" value="$(arg uncertainty_mode)"/>
     <param if="$(eval input_scale != '')" name="bayes_stereo/input_scale" type="double" value="$(arg input_scale)"/>
     <param if="$(eval max_input_pixels != '')" name="bayes_stereo/max_input_pixels" type="int" value="$(arg max_input_pixels)"/>

@@ -18,6 +18,7 @@
   <arg name="queue_size" default="" doc="synchroniser queue (messages)"/>
   <arg name="max_pending" default="" doc="frames waiting for the worker (newest replaces oldest)"/>
   <arg name="hints" default="" doc="guided models: sgbm or none"/>
+  <arg name="mc_sampling" default="" doc="MC draws: independent or antithetic"/>
   <arg name="uncertainty_mode" default="" doc="mc or propagation"/>
   <arg name="input_scale" default="" doc="(0, 1]: scale of the pair before the network"/>
   <arg name="max_input_pixels" default="" doc="pixel budget of the network input (0 = none)"/>
@@ -66,6 +67,7 @@
     <arg name="queue_size" value="$(arg queue_size)"/>
     <arg name="max_pending" value="$(arg max_pending)"/>
     <arg name="hints" value="$(arg hints)"/>
+    <arg name="mc_sampling" value="$(arg mc_sampling)"/>
     <arg name="uncertainty_mode" value="$(arg uncertainty_mode)"/>
     <arg name="input_scale" value="$(arg input_scale)"/>
     <arg name="max_input_pixels" value="$(arg max_input_pixels)"/>

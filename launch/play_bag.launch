@@ -11,6 +11,7 @@
   <arg name="frames_in_flight" default=""/>
   <arg name="max_pending" default=""/>
   <arg name="hints" default=""/>
+  <arg name="mc_sampling" default=""/>
   <arg name="uncertainty_mode" default=""/>
   <arg name="loop" default="false"/>
   <arg name="rviz" default="true"/>
@@ -28,6 +29,7 @@
     <arg name="frames_in_flight" value="$(arg frames_in_flight)"/>
     <arg name="max_pending" value="$(arg max_pending)"/>
     <arg name="hints" value="$(arg hints)"/>
+    <arg name="mc_sampling" value="$(arg mc_sampling)"/>
     <arg name="uncertainty_mode" value="$(arg uncertainty_mode)"/>
     <arg name="rviz" value="$(arg rviz)"/>
   </include>

@@ -94,7 +94,9 @@ for i, name in enumerate(names):
     qx, qy = x0 + (i % 2) * dw / 2, y0 + (i // 2) * dh / 2
     # the inner 60% of the quadrant (clear of the caption band and the borders)
     sat, sd = stats(int(qx + 0.2 * dw / 2), int(qy + 0.2 * dh / 2), int(0.6 * dw / 2), int(0.6 * dh / 2))
-    ok = sd > 0.03 and (i == 0 or sat > 0.25)
+    # A uniform panel (a broken pipeline) has std ~0. An informative sigma map can be flat in its
+    # centre: the default's aleatoric sigma there, with hints everywhere since session 9, is 0.029.
+    ok = sd > 0.01 and (i == 0 or sat > 0.25)
     print("  %-16s grey std %.3f, mean saturation %.3f: %s" % (name, sd, sat, "ok" if ok else "FAIL"))
     if not ok:
         failed.append(name)

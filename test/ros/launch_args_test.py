@@ -32,6 +32,8 @@ def non_default(key, value):
         return "random:probabilistic:tiny"
     if key == "hints":
         return "none"
+    if key == "mc_sampling":
+        return "antithetic"
     if key == "uncertainty_mode":
         return "propagation"
     if isinstance(value, bool):
@@ -65,7 +67,7 @@ class LaunchArgs(unittest.TestCase):
 
     def test_every_parameter_is_an_argument(self):
         wanted = {k: non_default(k, v) for k, v in DEFAULTS.items()}
-        self.assertEqual(len(wanted), 23, "a key of config/default.yaml is not covered")
+        self.assertEqual(len(wanted), 24, "a key of config/default.yaml is not covered")
         for name, launch in LAUNCH.items():
             with self.subTest(launch=name):
                 got = node_params(load(launch, wanted), "/stereo")
