@@ -16,12 +16,13 @@ threads_per_worker: 1   # intra-op threads of each worker
 # of latency (propagation at 320x240: docs/benchmarks.md).
 frames_in_flight: 1
 seed: 0                 # base seed of the per-sample random streams (>= 0)
-# Monte-Carlo draws: independent, or antithetic (samples 2k, 2k+1 mirror one draw about the
-# posterior mean: a less noisy mean disparity, a noisier epistemic variance; docs/recipe.md).
+# Monte-Carlo draws (start-up only): independent, or antithetic (samples 2k, 2k+1 mirror one draw
+# about the posterior mean: a less noisy mean disparity, a noisier epistemic variance; an odd T's
+# last sample is unpaired; docs/recipe.md).
 mc_sampling: independent
 # Guided models (SGBM-hinted cost volume, docs/recipe.md): sgbm = hints from SGBM's left-right
-# checked pixels, the pair padded on the left so the leftmost columns get them too (~10 ms at
-# 320x240), none = no hints. Ignored by models without hint channels.
+# checked pixels, the pair padded on the left so the leftmost columns get them too (SGBM on a
+# 416x240 pair at 320x240), none = no hints. Ignored by models without hint channels.
 hints: sgbm
 # 3D convolutions in bfloat16 (start-up only, process-wide for this package's convs): ~1.1-1.3x
 # faster on CPUs with avx512_bf16, disparities ~0.07 px from float (docs/benchmarks.md).

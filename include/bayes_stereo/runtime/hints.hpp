@@ -22,7 +22,8 @@ HintSource parseHintSource(const std::string& name);
 /// small speckle. Both views are padded on the left by the search range (replicated columns),
 /// so the leftmost columns get hints wherever their match is in view (OpenCV's SGBM leaves the
 /// first max_disparity columns empty). left/right: CV_8UC1 or CV_8UC3 of one size. Returns
-/// CV_32FC1 px at the input resolution, 0 where there is no hint. ~10 ms at 320x240 on one core.
+/// CV_32FC1 px at the input resolution, 0 where there is no hint. At 320x240 SGBM runs on a
+/// 416x240 pair: ~1.3x the ~8 ms of the unpadded one, on one core.
 /// Throws InputError on bad images, ConfigError on max_disparity outside [16, 1024].
 cv::Mat computeSgbmHints(const cv::Mat& left, const cv::Mat& right, int max_disparity);
 
