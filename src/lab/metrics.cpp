@@ -11,6 +11,7 @@
 #include <string>
 
 #include "bayes_stereo/runtime/error.hpp"
+#include "bayes_stereo/runtime/sgbm_padded.hpp"
 #include "bayes_stereo/runtime/uncertainty.hpp"
 
 namespace bayes_stereo::core {
@@ -297,17 +298,8 @@ SgbmResult runSgbm(const cv::Mat& left, const cv::Mat& right, const SgbmOptions&
   const int b = options.block_size;
   auto sgbm = cv::StereoSGBM::create(0, options.num_disparities, b, 8 * 3 * b * b, 32 * 3 * b * b,
                                      0, 0, 0, 0, 0, cv::StereoSGBM::MODE_SGBM_3WAY);
-  cv::Mat raw;
-  if (options.pad_left) {
-    const int nd = options.num_disparities;
-    cv::Mat lp, rp, padded;
-    cv::copyMakeBorder(l, lp, 0, 0, nd, 0, cv::BORDER_REPLICATE);
-    cv::copyMakeBorder(r, rp, 0, 0, nd, 0, cv::BORDER_REPLICATE);
-    sgbm->compute(lp, rp, padded);
-    raw = padded(cv::Rect(nd, 0, l.cols, l.rows));
-  } else {
-    sgbm->compute(l, r, raw);  // CV_16S, 4 fractional bits; negative = invalid
-  }
+  // CV_16S, 4 fractional bits; negative = invalid
+  const cv::Mat raw = computeLeftPadded(*sgbm, l, r, options.pad_left ? options.num_disparities : 0);
   cv::Mat disp(raw.size(), CV_32FC1), valid(raw.size(), CV_8UC1);
   const float k = static_cast<float>(1.0 / (16.0 * options.scale));
   for (int y = 0; y < raw.rows; ++y)

@@ -5,6 +5,7 @@
 #include <string>
 
 #include "bayes_stereo/runtime/error.hpp"
+#include "bayes_stereo/runtime/sgbm_padded.hpp"
 
 namespace bayes_stereo::core {
 
@@ -38,11 +39,7 @@ cv::Mat computeSgbmHints(const cv::Mat& left, const cv::Mat& right, int max_disp
   // model from 13.90% to 10.67% >3 px (docs/recipe.md, session 9).
   cv::Mat raw;
   try {
-    cv::Mat lp, rp, padded;
-    cv::copyMakeBorder(left, lp, 0, 0, nd, 0, cv::BORDER_REPLICATE);
-    cv::copyMakeBorder(right, rp, 0, 0, nd, 0, cv::BORDER_REPLICATE);
-    sgbm->compute(lp, rp, padded);  // CV_16S, 4 fractional bits; < 0 = invalid
-    raw = padded(cv::Rect(nd, 0, left.cols, left.rows));
+    raw = computeLeftPadded(*sgbm, left, right, nd);  // CV_16S, 4 fractional bits; < 0 = invalid
   } catch (const cv::Exception& e) {
     throw InputError(std::string("hints: SGBM failed on a ") + std::to_string(left.cols) + "x" +
                      std::to_string(left.rows) + " pair: " + e.err);
