@@ -299,7 +299,8 @@ SgbmResult runSgbm(const cv::Mat& left, const cv::Mat& right, const SgbmOptions&
   auto sgbm = cv::StereoSGBM::create(0, options.num_disparities, b, 8 * 3 * b * b, 32 * 3 * b * b,
                                      0, 0, 0, 0, 0, cv::StereoSGBM::MODE_SGBM_3WAY);
   // CV_16S, 4 fractional bits; negative = invalid
-  const cv::Mat raw = computeLeftPadded(*sgbm, l, r, options.pad_left ? options.num_disparities : 0);
+  const cv::Mat raw =
+      computeLeftPadded(*sgbm, l, r, options.pad_left ? options.num_disparities : 0);
   cv::Mat disp(raw.size(), CV_32FC1), valid(raw.size(), CV_8UC1);
   const float k = static_cast<float>(1.0 / (16.0 * options.scale));
   for (int y = 0; y < raw.rows; ++y)

@@ -26,6 +26,12 @@ bool useMkldnn(const torch::Tensor& input) {
          input.scalar_type() == torch::kFloat && at::hasMKLDNN();
 }
 
+// A bf16 3D input (GcNet's inference cost volume) when the 3D convs run in bf16 anyway.
+bool bf16Input(const torch::Tensor& input, const torch::Tensor& weight) {
+  return input.scalar_type() == torch::kBFloat16 && weight.dim() == 5 && input.device().is_cpu() &&
+         bf16Conv3dActive();
+}
+
 // Per output phase p along one axis, which of the 3 transposed-conv taps lands on input offset
 // 0 and 1 (-1 = none). Derived from o = 2 i - 1 + k: even o = 2m takes k=1 at i=m; odd o = 2m+1
 // takes k=2 at i=m and k=0 at i=m+1.
@@ -44,12 +50,16 @@ void setFastOpsEnabled(bool enabled) { g_fast_ops.store(enabled); }
 bool fastOpsEnabled() { return g_fast_ops.load(); }
 void setBf16Conv3dEnabled(bool enabled) { g_bf16_3d.store(enabled); }
 bool bf16Conv3dEnabled() { return g_bf16_3d.load(); }
+bool bf16Conv3dActive() {
+  return g_bf16_3d.load(std::memory_order_relaxed) && g_fast_ops.load(std::memory_order_relaxed) &&
+         at::hasMKLDNN();
+}
 
 torch::Tensor convNd(const torch::Tensor& input, const torch::Tensor& weight, int64_t stride,
                      int64_t padding, int64_t dilation) {
   const int64_t nd = weight.dim() - 2;
   std::vector<int64_t> st(nd, stride), pad(nd, padding), dil(nd, dilation);
-  if (useMkldnn(input)) {
+  if (useMkldnn(input) || bf16Input(input, weight)) {
     return mkldnnConv(input, weight, pad, st, dil);
   }
   std::vector<int64_t> out_pad(nd, 0);

@@ -130,6 +130,73 @@ torch::Tensor GcNetImpl::costVolume(const torch::Tensor& fl, const torch::Tensor
   return vol;
 }
 
+namespace {
+// out [B, total, D, h, w]: channels [0, C) left features, [C, 2C) right features shifted by d,
+// times mod [B, 1, D, h, w] where mod != nullptr; 0 where x < d.
+template <typename T>
+void writeVolume(const float* fl, const float* fr, const float* mod, T* out, int64_t b, int64_t c,
+                 int64_t total, int64_t levels, int64_t h, int64_t w) {
+  at::parallel_for(0, b * 2 * c * levels, 1, [&](int64_t begin, int64_t end) {
+    for (int64_t idx = begin; idx < end; ++idx) {
+      const int64_t d = idx % levels, ch = (idx / levels) % (2 * c), bi = idx / (levels * 2 * c);
+      const bool right = ch >= c;
+      const float* src = (right ? fr : fl) + (bi * c + (right ? ch - c : ch)) * h * w;
+      const float* m = mod ? mod + (bi * levels + d) * h * w : nullptr;
+      T* dst = out + ((bi * total + ch) * levels + d) * h * w;
+      const int64_t x0 = std::min(d, w), shift = right ? d : 0;
+      for (int64_t y = 0; y < h; ++y) {
+        const float* sr = src + y * w - shift;
+        T* o = dst + y * w;
+        for (int64_t x = 0; x < x0; ++x) o[x] = static_cast<T>(0.0f);
+        if (m) {
+          const float* mr = m + y * w;
+          for (int64_t x = x0; x < w; ++x) o[x] = static_cast<T>(sr[x] * mr[x]);
+        } else {
+          for (int64_t x = x0; x < w; ++x) o[x] = static_cast<T>(sr[x]);
+        }
+      }
+    }
+  });
+}
+}  // namespace
+
+torch::Tensor GcNetImpl::modulatedCostVolume(const torch::Tensor& fl, const torch::Tensor& fr,
+                                             int64_t levels, const torch::Tensor& modulation,
+                                             const torch::Tensor& extra, torch::ScalarType dtype) {
+  TORCH_CHECK(fl.dim() == 4 && fl.sizes() == fr.sizes() && fl.scalar_type() == torch::kFloat &&
+                  fr.scalar_type() == torch::kFloat && fl.device().is_cpu() && fr.device().is_cpu(),
+              "modulatedCostVolume: fl/fr must be float CPU [B,F,h,w] of one shape, got ",
+              fl.sizes(), " and ", fr.sizes());
+  TORCH_CHECK(!fl.requires_grad() && !fr.requires_grad(),
+              "modulatedCostVolume is not differentiable: use costVolume() when training");
+  TORCH_CHECK(dtype == torch::kFloat || dtype == torch::kBFloat16,
+              "modulatedCostVolume: dtype must be float or bfloat16");
+  TORCH_CHECK(levels >= 1, "modulatedCostVolume: levels must be >= 1, got ", levels);
+  const auto b = fl.size(0), c = fl.size(1), h = fl.size(2), w = fl.size(3);
+  const std::vector<int64_t> plane{b, 1, levels, h, w};
+  TORCH_CHECK(!modulation.defined() ||
+                  (modulation.sizes() == plane && modulation.scalar_type() == torch::kFloat),
+              "modulatedCostVolume: modulation must be float ", at::IntArrayRef(plane), ", got ",
+              modulation.sizes());
+  TORCH_CHECK(
+      !extra.defined() || (extra.dim() == 5 && extra.size(0) == b && extra.size(2) == levels &&
+                           extra.size(3) == h && extra.size(4) == w),
+      "modulatedCostVolume: extra must be [B,k,levels,h,w], got ", extra.sizes());
+  const int64_t k = extra.defined() ? extra.size(1) : 0, total = 2 * c + k;
+  auto out = torch::empty({b, total, levels, h, w}, fl.options().dtype(dtype));
+  const auto l = fl.contiguous(), r = fr.contiguous();
+  const auto m = modulation.defined() ? modulation.contiguous() : torch::Tensor();
+  const float* mp = m.defined() ? m.data_ptr<float>() : nullptr;
+  if (dtype == torch::kFloat)
+    writeVolume(l.data_ptr<float>(), r.data_ptr<float>(), mp, out.data_ptr<float>(), b, c, total,
+                levels, h, w);
+  else
+    writeVolume(l.data_ptr<float>(), r.data_ptr<float>(), mp, out.data_ptr<at::BFloat16>(), b, c,
+                total, levels, h, w);
+  if (k > 0) out.narrow(1, 2 * c, k).copy_(extra);
+  return out;
+}
+
 torch::Tensor GcNetImpl::hintVolume(const torch::Tensor& hints, int64_t scale, int64_t levels) {
   TORCH_CHECK(hints.dim() == 4 && hints.size(1) == 1, "GcNet: hints must be [B,1,H,W], got ",
               hints.sizes());
@@ -153,6 +220,14 @@ torch::Tensor GcNetImpl::hintModulation(const torch::Tensor& hint_volume) {
   const auto gauss = hint_volume.narrow(1, 0, 1), valid = hint_volume.narrow(1, 1, 1);
   return 1.0 - valid + kHintGain * gauss;
 }
+
+namespace {
+void checkHints(const torch::Tensor& hints, const torch::Tensor& left) {
+  TORCH_CHECK(hints.size(0) == left.size(0) && hints.size(2) == left.size(2) &&
+                  hints.size(3) == left.size(3),
+              "GcNet: hints ", hints.sizes(), " do not match the images ", left.sizes());
+}
+}  // namespace
 
 torch::Tensor GcNetImpl::conv3(BayesConv& c, torch::nn::BatchNorm3d& bn, const torch::Tensor& x,
                                SampleContext& ctx) {
@@ -178,32 +253,61 @@ GcNetOutput GcNetImpl::forward(const torch::Tensor& left, const torch::Tensor& r
   auto both = tower_(torch::cat({left, right}, 0), ctx);
   ctx.flipout_repeat = prev_repeat;
   const auto b = left.size(0);
-  auto vol = costVolume(both.narrow(0, 0, b), both.narrow(0, b, b), levels);
-  if (options_.hints) {
-    const auto s = options_.cost_volume_scale;
-    if (hints.defined()) {
-      TORCH_CHECK(
-          hints.size(0) == b && hints.size(2) == left.size(2) && hints.size(3) == left.size(3),
-          "GcNet: hints ", hints.sizes(), " do not match the images ", left.sizes());
-      // Poggi et al.'s feature modulation, F' = (1 - v + v k G(d)) F with k = 10, plus the hint
-      // channels themselves: a hinted block keeps only the features near its hint.
-      const auto hv = hintVolume(hints, s, levels);
-      vol = torch::cat({vol * hintModulation(hv), hv}, 1);
-    } else {
-      vol = torch::cat({vol, torch::zeros({b, 2, levels, vol.size(3), vol.size(4)}, vol.options())},
-                       1);
+  const auto fl = both.narrow(0, 0, b), fr = both.narrow(0, b, b);
+  // Inference (no gradient, weights drawn or at their mean): the volume and its modulation are
+  // written in one pass, in bf16 when the 3D convs run in bf16 (they would round it the same
+  // way), and the two hint channels stay apart. The convs that read the volume run as
+  // conv(features, W[:, :2F]) + conv(hints, W[:, 2F:]): oneDNN pads input channels to a multiple
+  // of 16, so 2F + 2 = 34 channels cost as 48 in one conv (docs/benchmarks.md, session 10).
+  // Training composes the same volume from differentiable ops.
+  const bool inference = !both.requires_grad() && ctx.mode != SampleMode::kFlipout;
+  torch::Tensor vol, vol_hints;  // vol_hints: inference only, undefined = all zero
+  if (inference) {
+    const auto dtype = bf16Conv3dActive() ? torch::kBFloat16 : torch::kFloat;
+    torch::Tensor mod;
+    if (options_.hints && hints.defined()) {
+      checkHints(hints, left);
+      vol_hints = hintVolume(hints, options_.cost_volume_scale, levels);
+      mod = hintModulation(vol_hints);
+    }
+    vol = modulatedCostVolume(fl, fr, levels, mod, {}, dtype);
+  } else {
+    vol = costVolume(fl, fr, levels);
+    if (options_.hints) {
+      if (hints.defined()) {
+        checkHints(hints, left);
+        // Poggi et al.'s feature modulation, F' = (1 - v + v k G(d)) F with k = 10, plus the
+        // hint channels themselves: a hinted block keeps only the features near its hint.
+        const auto hv = hintVolume(hints, options_.cost_volume_scale, levels);
+        vol = torch::cat({vol * hintModulation(hv), hv}, 1);
+      } else {
+        vol = torch::cat(
+            {vol, torch::zeros({b, 2, levels, vol.size(3), vol.size(4)}, vol.options())}, 1);
+      }
     }
   }
+  // The convs that read the volume (level 0's first, level 1's stride-2 one).
+  auto volumeConv = [&](size_t i) {
+    if (!inference) return conv3(conv_[i], bn_[i], vol, ctx);
+    const auto w = conv_[i]->weightFor(ctx);
+    const auto c = vol.size(1);
+    const auto& conv = conv_[i];
+    auto y = convNd(vol, w.narrow(1, 0, c), conv->stride(), conv->padding(), conv->dilation());
+    if (vol_hints.defined())
+      y.add_(convNd(vol_hints, w.narrow(1, c, vol_hints.size(1)), conv->stride(), conv->padding(),
+                    conv->dilation()));
+    return torch::relu(bn_[i](y));
+  };
 
   std::vector<torch::Tensor> skip(L + 1);
   size_t ci = 0;
   auto x = vol;
   for (int l = 0; l <= L; ++l) {
     if (l > 0) {
-      x = conv3(conv_[ci], bn_[ci], l == 1 ? vol : x, ctx);
+      x = l == 1 ? volumeConv(ci) : conv3(conv_[ci], bn_[ci], x, ctx);
       ++ci;
     }
-    auto y = conv3(conv_[ci], bn_[ci], l == 0 ? vol : x, ctx);
+    auto y = l == 0 ? volumeConv(ci) : conv3(conv_[ci], bn_[ci], x, ctx);
     ++ci;
     y = conv3(conv_[ci], bn_[ci], y, ctx);
     ++ci;

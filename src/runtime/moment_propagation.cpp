@@ -215,6 +215,10 @@ Moments MomentPropagator::applyFast(const Layer& l, const Moments& x) const {
       y.var = convNd(x.var, l.w_fast, l.stride, l.padding, l.dilation);
     }
   }
+  return finishFast(l, std::move(y));
+}
+
+Moments MomentPropagator::finishFast(const Layer& l, Moments y) const {
   if (l.shift.defined()) y.mean.add_(channelView(l.shift, y.mean.dim() - 2));
   if (y.var.defined()) y.var.clamp_min_(0.0);
   if (l.relu) {
@@ -314,25 +318,63 @@ Moments MomentPropagator::run(const torch::Tensor& left, const torch::Tensor& ri
 
   // Concatenation cost volume: the variances are concatenated like the means.
   Moments vol;
-  vol.mean = GcNetImpl::costVolume(x.mean.narrow(0, 0, b), x.mean.narrow(0, b, b), levels);
   vol.var = GcNetImpl::costVolume(x.var.narrow(0, 0, b), x.var.narrow(0, b, b), levels);
   // Fast: the channel-mean variance of the volume's 2F feature channels (half left, half right).
   if (fast) vol.var = vol.var.mean(1, true);
+  torch::Tensor hv, g;
+  const auto shape = std::vector<int64_t>{b, 2, levels, x.mean.size(2), x.mean.size(3)};
   if (options_.hints) {
     // As GcNet::forward: Poggi et al.'s modulation g = 1 - v + k G(d) is a deterministic factor
     // (mean * g, variance * g^2); the hint channels are deterministic inputs (zero variance).
-    const auto s = options_.cost_volume_scale;
-    const auto shape = std::vector<int64_t>{b, 2, levels, vol.mean.size(3), vol.mean.size(4)};
-    torch::Tensor hv;
     if (hints.defined()) {
-      hv = GcNetImpl::hintVolume(hints, s, levels);
-      const auto g = GcNetImpl::hintModulation(hv);
-      vol.mean = vol.mean * g;
+      hv = GcNetImpl::hintVolume(hints, options_.cost_volume_scale, levels);
+      g = GcNetImpl::hintModulation(hv);
       vol.var = vol.var * (g * g);
     } else {
-      hv = torch::zeros(shape, vol.mean.options());
+      hv = torch::zeros(shape, x.mean.options());
     }
-    vol.mean = torch::cat({vol.mean, hv}, 1);
+  }
+  const auto fl = x.mean.narrow(0, 0, b), fr = x.mean.narrow(0, b, b);
+  // One pass, no gradient: the two convs that read the volume take its 2F feature channels
+  // (times g), their squares (times g^2) and the hint channels as separate inputs, as GcNet's
+  // inference forward does: oneDNN pads 2F + 2 input channels to 48, and the volume's m^2 is
+  // then written once, not squared and concatenated by each of the two layers.
+  const int first_down = L > 0 ? 2 : -1;  // volume_: level 0 a, b; level 1 down, a, b; ...
+  const bool split = fast && !x.mean.requires_grad() && volume_.front().w_ss.defined() &&
+                     (first_down < 0 || volume_[first_down].w_ss.defined());
+  torch::Tensor feat, feat_sq, hint_ch;  // split only; hint_ch undefined = all zero
+  if (split) {
+    feat = GcNetImpl::modulatedCostVolume(fl, fr, levels, g, {});
+    feat_sq = GcNetImpl::modulatedCostVolume(fl * fl, fr * fr, levels,
+                                             g.defined() ? g * g : torch::Tensor(), {});
+    if (hints.defined() && options_.hints) hint_ch = hv;
+  }
+  auto volumeLayer = [&](const Layer& l) {
+    const auto c = feat.size(1);
+    Moments y;
+    y.mean = convNd(feat, l.w_mean.narrow(1, 0, c), l.stride, l.padding, l.dilation);
+    y.var = convNd(feat_sq, l.w_fast.narrow(1, 1, c), l.stride, l.padding, l.dilation);
+    // The channel-mean variance v (w_fast's channel 0) and the hint channels' m^2.
+    torch::Tensor small = vol.var, w_small = l.w_fast.narrow(1, 0, 1);
+    if (hint_ch.defined()) {
+      const auto k = hint_ch.size(1);
+      y.mean.add_(convNd(hint_ch, l.w_mean.narrow(1, c, k), l.stride, l.padding, l.dilation));
+      small = torch::cat({small, hint_ch * hint_ch}, 1);
+      w_small = torch::cat({w_small, l.w_fast.narrow(1, 1 + c, k)}, 1);
+    }
+    y.var.add_(convNd(small, w_small, l.stride, l.padding, l.dilation));
+    return finishFast(l, std::move(y));
+  };
+  // Without the split, the means (volume * g, hint channels) as one volume; in one pass when there
+  // is no gradient, as GcNet's inference forward.
+  if (!split && !x.mean.requires_grad()) {
+    vol.mean = GcNetImpl::modulatedCostVolume(fl, fr, levels, g, hv);
+  } else if (!split) {
+    vol.mean = GcNetImpl::costVolume(fl, fr, levels);
+    if (g.defined()) vol.mean = vol.mean * g;
+    if (hv.defined()) vol.mean = torch::cat({vol.mean, hv}, 1);
+  }
+  if (options_.hints) {
     if (fast) {
       const double f = static_cast<double>(2 * options_.features);
       vol.var = vol.var * (f / (f + 2.0));  // two more channels, of zero variance
@@ -345,8 +387,9 @@ Moments MomentPropagator::run(const torch::Tensor& left, const torch::Tensor& ri
   size_t ci = 0;
   Moments z = vol;
   for (int l = 0; l <= L; ++l) {
-    if (l > 0) z = apply(volume_[ci++], l == 1 ? vol : z);
-    auto y = apply(volume_[ci++], l == 0 ? vol : z);
+    if (l > 0)
+      z = l == 1 && split ? volumeLayer(volume_[ci++]) : apply(volume_[ci++], l == 1 ? vol : z);
+    auto y = l == 0 && split ? volumeLayer(volume_[ci++]) : apply(volume_[ci++], l == 0 ? vol : z);
     y = apply(volume_[ci++], y);
     skip[l] = y;
   }

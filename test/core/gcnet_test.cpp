@@ -3,6 +3,7 @@
 #include <gtest/gtest.h>
 
 #include "bayes_stereo/runtime/error.hpp"
+#include "bayes_stereo/runtime/fast_ops.hpp"
 
 namespace bayes_stereo::core {
 namespace {
@@ -65,6 +66,66 @@ TEST(GcNet, CostVolumePairsLeftXWithRightXMinusD) {
       EXPECT_EQ(v[0][0][d][0][x].item<float>(), x >= d ? x : 0);
       EXPECT_EQ(v[0][1][d][0][x].item<float>(), x >= d ? 100 + x - d : 0);
     }
+}
+
+// The one-pass inference volume is the composed training volume, to the bit: with and without
+// the modulation and extra channels, with a shift wider than the image, and rounded to bf16.
+TEST(GcNet, ModulatedCostVolumeEqualsComposedOps) {
+  torch::manual_seed(3);
+  const int64_t levels = 9, w = 7;  // levels > w: the last levels are all zero
+  auto fl = torch::randn({2, 3, 4, w}), fr = torch::randn({2, 3, 4, w});
+  auto mod = torch::rand({2, 1, levels, 4, w}) * 10, extra = torch::randn({2, 2, levels, 4, w});
+  const auto composed = torch::cat({GcNetImpl::costVolume(fl, fr, levels) * mod, extra}, 1);
+  const auto fused = GcNetImpl::modulatedCostVolume(fl, fr, levels, mod, extra);
+  ASSERT_EQ(fused.sizes(), composed.sizes());
+  EXPECT_TRUE(torch::equal(fused, composed));
+  EXPECT_GT(fused.abs().sum().item<double>(), 1.0);
+  EXPECT_TRUE(torch::equal(GcNetImpl::modulatedCostVolume(fl, fr, levels, {}, {}),
+                           GcNetImpl::costVolume(fl, fr, levels)));
+  const auto bf = GcNetImpl::modulatedCostVolume(fl, fr, levels, mod, extra, torch::kBFloat16);
+  EXPECT_EQ(bf.scalar_type(), torch::kBFloat16);
+  EXPECT_TRUE(torch::equal(bf, composed.to(torch::kBFloat16)));
+  // Misuse is refused: a wrong modulation shape, or features that need a gradient.
+  EXPECT_THROW(GcNetImpl::modulatedCostVolume(fl, fr, levels, torch::ones({2, 1, 3, 4, w}), {}),
+               c10::Error);
+  EXPECT_THROW(GcNetImpl::modulatedCostVolume(fl.clone().requires_grad_(), fr, levels, {}, {}),
+               c10::Error);
+}
+
+// Inference (no grad: the one-pass volume, bf16 when the 3D convs are, the hint channels'
+// convs apart) and the differentiable path give the same disparity for a guided network, in
+// float (up to the order of the float sums) and with bf16 3D convs (up to their rounding).
+TEST(GcNet, InferenceVolumeGivesTheTrainingPathsOutput) {
+  torch::manual_seed(4);
+  auto o = ModelOptions::tiny(Variant::kProbabilistic);
+  o.hints = true;
+  GcNet net(o);
+  net->eval();
+  const int64_t h = o.sizeMultiple(), w = 2 * o.sizeMultiple();
+  auto l = torch::randn({1, 3, h, w}), r = torch::randn({1, 3, h, w});
+  auto hints = torch::full({1, 1, h, w}, 3.0);
+  for (const bool bf16 : {false, true}) {
+    setBf16Conv3dEnabled(bf16);
+    SampleContext a, b;
+    a.mode = b.mode = SampleMode::kMean;
+    torch::Tensor with_grad, no_grad;
+    with_grad = net->forward(l, r, a, hints).disparity.detach();
+    {
+      torch::NoGradGuard ng;
+      no_grad = net->forward(l, r, b, hints).disparity;
+    }
+    const auto diff = (with_grad - no_grad).abs();
+    if (!bf16) {
+      EXPECT_LT(diff.max().item<double>(), 1e-4);
+    } else {
+      // bf16 convs round their output: the split conv rounds its two parts (measured here: mean
+      // 0.007 px, max 0.07 px; bf16 against float is of the same order, docs/benchmarks.md).
+      EXPECT_LT(diff.mean().item<double>(), 0.02);
+      EXPECT_LT(diff.max().item<double>(), 0.5);
+    }
+    EXPECT_GT(with_grad.abs().max().item<double>(), 0.5);  // a real disparity map, not zeros
+  }
+  setBf16Conv3dEnabled(false);
 }
 
 TEST(GcNet, RejectsBadInputShapes) {

@@ -18,9 +18,13 @@ bool fastOpsEnabled();
 /// forward runs. No effect without oneDNN (setFastOpsEnabled(false)).
 void setBf16Conv3dEnabled(bool enabled);
 bool bf16Conv3dEnabled();
+/// \brief True when CPU 3D convs will actually run in bf16: enabled, oneDNN on and available.
+/// A bf16 input to such a conv is then taken as it is (no second rounding).
+bool bf16Conv3dActive();
 
 /// \brief N-d convolution (input [B,C,H,W] or [B,C,D,H,W], weight [O,C,k...]), zero padding,
-/// the same stride, padding and dilation along every axis.
+/// the same stride, padding and dilation along every axis. A bfloat16 input is accepted for 3D
+/// convs when bf16Conv3dActive() (the output is float either way).
 torch::Tensor convNd(const torch::Tensor& input, const torch::Tensor& weight, int64_t stride,
                      int64_t padding, int64_t dilation = 1);
 

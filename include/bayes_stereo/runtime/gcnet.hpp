@@ -89,6 +89,17 @@ class GcNetImpl : public torch::nn::Module {
   const ModelOptions& options() const { return options_; }
   /// [B,2F,D/s,H/s,W/s] concatenation cost volume: level d pairs left x with right x - d.
   static torch::Tensor costVolume(const torch::Tensor& fl, const torch::Tensor& fr, int64_t levels);
+  /// \brief The 3D network's input in one pass, for inference: costVolume(fl, fr, levels) with its
+  /// 2F feature channels times `modulation` ([B,1,D/s,H/s,W/s], undefined = 1), followed by the
+  /// channels of `extra` ([B,k,D/s,H/s,W/s], undefined = none), as a `dtype` (kFloat or kBFloat16)
+  /// tensor. Equal, to the bit, to cat({costVolume(fl, fr, levels) * modulation, extra}, 1)
+  /// converted to `dtype` (the products are formed in float), without the intermediate volumes
+  /// (at 320x240 they cost ~15 ms of a ~70 ms sample). Not differentiable: fl and fr must not
+  /// require grad (training uses the composed ops). fl, fr: float [B,F,H/s,W/s] of one shape.
+  static torch::Tensor modulatedCostVolume(const torch::Tensor& fl, const torch::Tensor& fr,
+                                           int64_t levels, const torch::Tensor& modulation,
+                                           const torch::Tensor& extra,
+                                           torch::ScalarType dtype = torch::kFloat);
   /// [B,2,D/s,H/s,W/s] hint channels from full-resolution hints [B,1,H,W] (px, 0 = none): a unit
   /// Gaussian (std 1 level) around the block's mean hint, and the block's validity (1 when at least
   /// half of its s x s pixels are hinted and they agree within s px), both 0 where invalid.

@@ -70,6 +70,8 @@ class MomentPropagator {
   };
   Moments apply(const Layer& l, const Moments& x) const;
   Moments applyFast(const Layer& l, const Moments& x) const;
+  /// applyFast's tail: the folded BatchNorm shift, v >= 0, the linearised ReLU.
+  Moments finishFast(const Layer& l, Moments y) const;
   Moments run(const torch::Tensor& left, const torch::Tensor& right, const torch::Tensor& hints,
               bool fast, torch::Tensor* log_scale) const;
   /// The refinement's moments: d (px, px^2, at the head's resolution) refined, given the left
