@@ -94,7 +94,7 @@ class GcNetImpl : public torch::nn::Module {
   /// channels of `extra` ([B,k,D/s,H/s,W/s], undefined = none), as a `dtype` (kFloat or kBFloat16)
   /// tensor. Equal, to the bit, to cat({costVolume(fl, fr, levels) * modulation, extra}, 1)
   /// converted to `dtype` (the products are formed in float), without the intermediate volumes
-  /// (at 320x240 they cost ~15 ms of a ~70 ms sample). Not differentiable: fl and fr must not
+  /// (the composed ops write the volume three times). Not differentiable: fl and fr must not
   /// require grad (training uses the composed ops). fl, fr: float [B,F,H/s,W/s] of one shape.
   static torch::Tensor modulatedCostVolume(const torch::Tensor& fl, const torch::Tensor& fr,
                                            int64_t levels, const torch::Tensor& modulation,
