@@ -288,6 +288,64 @@ Moments MomentPropagator::refine(const torch::Tensor& left, Moments d, const tor
   return d;
 }
 
+namespace {
+// The 3D network's input moments (the tower's output x: both views as one batch).
+struct VolumeMoments {
+  Moments vol;                           // the volume's moments; vol.mean undefined when split
+  torch::Tensor feat, feat_sq, hint_ch;  // split only: f g, f^2 g^2, hint channels (undefined = 0)
+};
+
+VolumeMoments volumeMoments(const Moments& x, const torch::Tensor& hints, const ModelOptions& o,
+                            int64_t levels, bool fast, bool split) {
+  const auto b = x.mean.size(0) / 2;
+  VolumeMoments r;
+  Moments& vol = r.vol;
+  vol.var = GcNetImpl::costVolume(x.var.narrow(0, 0, b), x.var.narrow(0, b, b), levels);
+  // Fast: the channel-mean variance of the volume's 2F feature channels (half left, half right).
+  if (fast) vol.var = vol.var.mean(1, true);
+  torch::Tensor hv, g;
+  const auto shape = std::vector<int64_t>{b, 2, levels, x.mean.size(2), x.mean.size(3)};
+  if (o.hints) {
+    // As GcNet::forward: Poggi et al.'s modulation g = 1 - v + k G(d) is a deterministic factor
+    // (mean * g, variance * g^2); the hint channels are deterministic inputs (zero variance).
+    if (hints.defined()) {
+      hv = GcNetImpl::hintVolume(hints, o.cost_volume_scale, levels);
+      g = GcNetImpl::hintModulation(hv);
+      vol.var = vol.var * (g * g);
+    } else {
+      hv = torch::zeros(shape, x.mean.options());
+    }
+  }
+  const auto fl = x.mean.narrow(0, 0, b), fr = x.mean.narrow(0, b, b);
+  if (split) {
+    // One pass, no gradient: the two convs that read the volume take its 2F feature channels
+    // (times g), their squares (times g^2) and the hint channels as separate inputs, as GcNet's
+    // inference forward does: oneDNN pads 2F + 2 input channels to 48, and the volume's m^2 is
+    // then written once, not squared and concatenated by each of the two layers.
+    r.feat = GcNetImpl::modulatedCostVolume(fl, fr, levels, g, {});
+    r.feat_sq = GcNetImpl::modulatedCostVolume(fl * fl, fr * fr, levels,
+                                               g.defined() ? g * g : torch::Tensor(), {});
+    if (hints.defined() && o.hints) r.hint_ch = hv;
+  } else if (!x.mean.requires_grad()) {
+    // The means (volume * g, hint channels) as one volume, in one pass as GcNet's inference.
+    vol.mean = GcNetImpl::modulatedCostVolume(fl, fr, levels, g, hv);
+  } else {
+    vol.mean = GcNetImpl::costVolume(fl, fr, levels);
+    if (g.defined()) vol.mean = vol.mean * g;
+    if (hv.defined()) vol.mean = torch::cat({vol.mean, hv}, 1);
+  }
+  if (o.hints) {
+    if (fast) {
+      const double f = static_cast<double>(2 * o.features);
+      vol.var = vol.var * (f / (f + 2.0));  // two more channels, of zero variance
+    } else {
+      vol.var = torch::cat({vol.var, torch::zeros(shape, vol.var.options())}, 1);
+    }
+  }
+  return r;
+}
+}  // namespace
+
 Moments MomentPropagator::run(const torch::Tensor& left, const torch::Tensor& right,
                               const torch::Tensor& hints, bool fast,
                               torch::Tensor* log_scale) const {
@@ -302,7 +360,6 @@ Moments MomentPropagator::run(const torch::Tensor& left, const torch::Tensor& ri
               "MomentPropagator: H and W must be multiples of ", m);
   const int L = options_.hourglass_levels;
   const int64_t levels = options_.max_disparity / options_.cost_volume_scale;
-  const auto b = left.size(0);
 
   // 2D tower, both views as one batch (the same weights; see docs/propagation.md on the
   // correlation this ignores).
@@ -317,38 +374,12 @@ Moments MomentPropagator::run(const torch::Tensor& left, const torch::Tensor& ri
   if (!x.var.defined()) x.var = torch::zeros_like(fast ? x.mean.narrow(1, 0, 1) : x.mean);
 
   // Concatenation cost volume: the variances are concatenated like the means.
-  Moments vol;
-  vol.var = GcNetImpl::costVolume(x.var.narrow(0, 0, b), x.var.narrow(0, b, b), levels);
-  // Fast: the channel-mean variance of the volume's 2F feature channels (half left, half right).
-  if (fast) vol.var = vol.var.mean(1, true);
-  torch::Tensor hv, g;
-  const auto shape = std::vector<int64_t>{b, 2, levels, x.mean.size(2), x.mean.size(3)};
-  if (options_.hints) {
-    // As GcNet::forward: Poggi et al.'s modulation g = 1 - v + k G(d) is a deterministic factor
-    // (mean * g, variance * g^2); the hint channels are deterministic inputs (zero variance).
-    if (hints.defined()) {
-      hv = GcNetImpl::hintVolume(hints, options_.cost_volume_scale, levels);
-      g = GcNetImpl::hintModulation(hv);
-      vol.var = vol.var * (g * g);
-    } else {
-      hv = torch::zeros(shape, x.mean.options());
-    }
-  }
-  const auto fl = x.mean.narrow(0, 0, b), fr = x.mean.narrow(0, b, b);
-  // One pass, no gradient: the two convs that read the volume take its 2F feature channels
-  // (times g), their squares (times g^2) and the hint channels as separate inputs, as GcNet's
-  // inference forward does: oneDNN pads 2F + 2 input channels to 48, and the volume's m^2 is
-  // then written once, not squared and concatenated by each of the two layers.
   const int first_down = L > 0 ? 2 : -1;  // volume_: level 0 a, b; level 1 down, a, b; ...
   const bool split = fast && !x.mean.requires_grad() && volume_.front().w_ss.defined() &&
                      (first_down < 0 || volume_[first_down].w_ss.defined());
-  torch::Tensor feat, feat_sq, hint_ch;  // split only; hint_ch undefined = all zero
-  if (split) {
-    feat = GcNetImpl::modulatedCostVolume(fl, fr, levels, g, {});
-    feat_sq = GcNetImpl::modulatedCostVolume(fl * fl, fr * fr, levels,
-                                             g.defined() ? g * g : torch::Tensor(), {});
-    if (hints.defined() && options_.hints) hint_ch = hv;
-  }
+  auto in = volumeMoments(x, hints, options_, levels, fast, split);
+  Moments& vol = in.vol;
+  const auto &feat = in.feat, &feat_sq = in.feat_sq, &hint_ch = in.hint_ch;
   auto volumeLayer = [&](const Layer& l) {
     const auto c = feat.size(1);
     Moments y;
@@ -365,24 +396,6 @@ Moments MomentPropagator::run(const torch::Tensor& left, const torch::Tensor& ri
     y.var.add_(convNd(small, w_small, l.stride, l.padding, l.dilation));
     return finishFast(l, std::move(y));
   };
-  // Without the split, the means (volume * g, hint channels) as one volume; in one pass when there
-  // is no gradient, as GcNet's inference forward.
-  if (!split && !x.mean.requires_grad()) {
-    vol.mean = GcNetImpl::modulatedCostVolume(fl, fr, levels, g, hv);
-  } else if (!split) {
-    vol.mean = GcNetImpl::costVolume(fl, fr, levels);
-    if (g.defined()) vol.mean = vol.mean * g;
-    if (hv.defined()) vol.mean = torch::cat({vol.mean, hv}, 1);
-  }
-  if (options_.hints) {
-    if (fast) {
-      const double f = static_cast<double>(2 * options_.features);
-      vol.var = vol.var * (f / (f + 2.0));  // two more channels, of zero variance
-    } else {
-      vol.var = torch::cat({vol.var, torch::zeros(shape, vol.var.options())}, 1);
-    }
-  }
-
   std::vector<Moments> skip(L + 1);
   size_t ci = 0;
   Moments z = vol;
@@ -393,7 +406,7 @@ Moments MomentPropagator::run(const torch::Tensor& left, const torch::Tensor& ri
     y = apply(volume_[ci++], y);
     skip[l] = y;
   }
-  vol = Moments();
+  in = VolumeMoments();  // the volume's tensors are not needed any more
   z = skip[L];
   for (int i = 0; i < L; ++i) {
     z = add(apply(up_[i], z), skip[L - 1 - i]);
