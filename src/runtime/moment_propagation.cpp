@@ -291,8 +291,9 @@ Moments MomentPropagator::refine(const torch::Tensor& left, Moments d, const tor
 namespace {
 // The 3D network's input moments (the tower's output x: both views as one batch).
 struct VolumeMoments {
-  Moments vol;                           // the volume's moments; vol.mean undefined when split
-  torch::Tensor feat, feat_sq, hint_ch;  // split only: f g, f^2 g^2, hint channels (undefined = 0)
+  Moments vol;  // the volume's moments; vol.mean undefined when split
+  // Split only: f g, f^2 g^2, and the hint channels and their squares (undefined = all zero).
+  torch::Tensor feat, feat_sq, hint_ch, hint_sq;
 };
 
 VolumeMoments volumeMoments(const Moments& x, const torch::Tensor& hints, const ModelOptions& o,
@@ -325,14 +326,14 @@ VolumeMoments volumeMoments(const Moments& x, const torch::Tensor& hints, const 
     r.feat = GcNetImpl::modulatedCostVolume(fl, fr, levels, g, {});
     r.feat_sq = GcNetImpl::modulatedCostVolume(fl * fl, fr * fr, levels,
                                                g.defined() ? g * g : torch::Tensor(), {});
-    if (hints.defined() && o.hints) r.hint_ch = hv;
-  } else if (!x.mean.requires_grad()) {
-    // The means (volume * g, hint channels) as one volume, in one pass as GcNet's inference.
-    vol.mean = GcNetImpl::modulatedCostVolume(fl, fr, levels, g, hv);
+    if (hints.defined() && o.hints) {
+      r.hint_ch = hv;
+      r.hint_sq = hv * hv;
+    }
   } else {
-    vol.mean = GcNetImpl::costVolume(fl, fr, levels);
-    if (g.defined()) vol.mean = vol.mean * g;
-    if (hv.defined()) vol.mean = torch::cat({vol.mean, hv}, 1);
+    // The means (volume * g, hint channels) as one volume, in one pass as GcNet's inference
+    // (the propagator's weights are detached: nothing here needs a gradient).
+    vol.mean = GcNetImpl::modulatedCostVolume(fl, fr, levels, g, hv);
   }
   if (o.hints) {
     if (fast) {
@@ -375,11 +376,11 @@ Moments MomentPropagator::run(const torch::Tensor& left, const torch::Tensor& ri
 
   // Concatenation cost volume: the variances are concatenated like the means.
   const int first_down = L > 0 ? 2 : -1;  // volume_: level 0 a, b; level 1 down, a, b; ...
-  const bool split = fast && !x.mean.requires_grad() && volume_.front().w_ss.defined() &&
+  const bool split = fast && volume_.front().w_ss.defined() &&
                      (first_down < 0 || volume_[first_down].w_ss.defined());
   auto in = volumeMoments(x, hints, options_, levels, fast, split);
   Moments& vol = in.vol;
-  const auto &feat = in.feat, &feat_sq = in.feat_sq, &hint_ch = in.hint_ch;
+  const auto &feat = in.feat, &feat_sq = in.feat_sq, &hint_ch = in.hint_ch, &hint_sq = in.hint_sq;
   auto volumeLayer = [&](const Layer& l) {
     const auto c = feat.size(1);
     Moments y;
@@ -390,7 +391,7 @@ Moments MomentPropagator::run(const torch::Tensor& left, const torch::Tensor& ri
     if (hint_ch.defined()) {
       const auto k = hint_ch.size(1);
       y.mean.add_(convNd(hint_ch, l.w_mean.narrow(1, c, k), l.stride, l.padding, l.dilation));
-      small = torch::cat({small, hint_ch * hint_ch}, 1);
+      small = torch::cat({small, hint_sq}, 1);
       w_small = torch::cat({w_small, l.w_fast.narrow(1, 1 + c, k)}, 1);
     }
     y.var.add_(convNd(small, w_small, l.stride, l.padding, l.dilation));
