@@ -97,12 +97,12 @@ void DisparityNodelet::init() {
   pnh.param("process_wide_cpu_settings", process_wide, false);
   if (process_wide) core::configureCpuRuntime(/*single_arena=*/false);  // see cpu_runtime.hpp
   if (options_.bf16_3d) {
-    if (core::configureBf16Conv3d(true))
+    const auto support = core::configureBf16Conv3d(true);
+    if (support == core::Bf16Support::kNative)
       NODELET_INFO("bayes_stereo: 3D convolutions in bfloat16 (bf16_3d)");
     else
-      NODELET_WARN(
-          "bayes_stereo: bf16_3d on a CPU without avx512_bf16: oneDNN emulates bfloat16, which "
-          "is slower than float here; set bf16_3d false");
+      NODELET_WARN("bayes_stereo: bf16_3d: %s; set bf16_3d false",
+                   core::bf16Warning(support).c_str());
   }
   const std::string spec = resolveModelSpec(options_.model);
   // One model per lane: a model holds the pair its estimator prepared (SampleSource::prepare).

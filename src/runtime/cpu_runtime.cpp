@@ -41,9 +41,24 @@ bool configureCpuRuntime(bool single_arena) {
   return changed;
 }
 
-bool configureBf16Conv3d(bool enabled) {
+Bf16Support configureBf16Conv3d(bool enabled) {
   setBf16Conv3dEnabled(enabled);
-  return __builtin_cpu_supports("avx512bf16") != 0;
+  if (!bf16Conv3dSupported()) return Bf16Support::kNone;
+  return __builtin_cpu_supports("avx512bf16") != 0 ? Bf16Support::kNative : Bf16Support::kEmulated;
+}
+
+std::string bf16Warning(Bf16Support support) {
+  switch (support) {
+    case Bf16Support::kNone:
+      return "bf16 3D convolutions asked for, but this CPU cannot run oneDNN's bf16 convolutions "
+             "(they need avx512bw, avx512vl and avx512dq): they run in float";
+    case Bf16Support::kEmulated:
+      return "bf16 3D convolutions on a CPU without avx512_bf16: oneDNN emulates bfloat16, which "
+             "is slower than float here";
+    case Bf16Support::kNative:
+      break;
+  }
+  return "";
 }
 
 }  // namespace bayes_stereo::core

@@ -11,7 +11,7 @@ std::atomic<bool> g_bf16_3d{false};
 // oneDNN conv, in bf16 for 3D when enabled (the result is float either way).
 torch::Tensor mkldnnConv(const torch::Tensor& input, const torch::Tensor& weight,
                          at::IntArrayRef pad, at::IntArrayRef st, at::IntArrayRef dil) {
-  if (weight.dim() == 5 && g_bf16_3d.load(std::memory_order_relaxed)) {
+  if (weight.dim() == 5 && bf16Conv3dActive()) {
     return at::mkldnn_convolution(input.to(torch::kBFloat16).contiguous(),
                                   weight.to(torch::kBFloat16).contiguous(), c10::nullopt, pad, st,
                                   dil, 1)
@@ -50,9 +50,17 @@ void setFastOpsEnabled(bool enabled) { g_fast_ops.store(enabled); }
 bool fastOpsEnabled() { return g_fast_ops.load(); }
 void setBf16Conv3dEnabled(bool enabled) { g_bf16_3d.store(enabled); }
 bool bf16Conv3dEnabled() { return g_bf16_3d.load(); }
+bool bf16Conv3dSupported() {
+  // oneDNN's bf16 convolution in LibTorch 1.13 (mkldnn_bf16_device_check) needs these; without
+  // them at::mkldnn_convolution throws on a bf16 input.
+  static const bool supported = at::hasMKLDNN() && __builtin_cpu_supports("avx512bw") != 0 &&
+                                __builtin_cpu_supports("avx512vl") != 0 &&
+                                __builtin_cpu_supports("avx512dq") != 0;
+  return supported;
+}
 bool bf16Conv3dActive() {
   return g_bf16_3d.load(std::memory_order_relaxed) && g_fast_ops.load(std::memory_order_relaxed) &&
-         at::hasMKLDNN();
+         bf16Conv3dSupported();
 }
 
 torch::Tensor convNd(const torch::Tensor& input, const torch::Tensor& weight, int64_t stride,

@@ -372,12 +372,15 @@ int main(int argc, char** argv) {
         configureCpuRuntime(/*single_arena=*/!args.has("--rss-per-thread-arenas"));
         for (const auto& m : split(args.str("--uncertainty-mode", "mc")))
           c.modes.push_back(parseUncertaintyMode(m));
-        if (args.has("--bf16-3d")) setBf16Conv3dEnabled(true);
+        if (args.has("--bf16-3d")) {
+          if (const auto w = bf16Warning(configureBf16Conv3d(true)); !w.empty())
+            std::cerr << "benchmark: warning: " << w << "\n";
+        }
         if (args.has("--rss-probe"))
           return rssProbe(c.model_spec, c.sizes.at(0), c.samples.at(0), c.workers.at(0),
                           std::max(1, c.tpw_flag), args.has("--repeats") ? c.repeats : 2);
 
-        const bool bf16 = args.has("--bf16-3d");
+        const bool bf16 = args.has("--bf16-3d") && bf16Conv3dActive();
         std::ostringstream bf16_notes;
         auto model = StereoModel::load(c.model_spec);
         for (const auto& size : c.sizes) checkSgbmWidth(size, model->options().max_disparity);

@@ -178,7 +178,7 @@ nlohmann::json summaryJson(const InferConfig& c, const StereoModel& model, const
   j["samples_requested"] = so.num_samples;
   j["samples_run"] = r.samples;
   j["uncertainty_mode"] = uncertaintyModeName(so.uncertainty_mode);
-  j["bf16_3d"] = bf16Conv3dEnabled();
+  j["bf16_3d"] = bf16Conv3dActive();
   j["workers"] = so.num_workers;
   j["threads_per_worker"] = so.threads_per_worker;
   j["seed"] = so.seed;
@@ -239,7 +239,8 @@ int main(int argc, char** argv) {
                "--memory-budget-gb", "--hints", "--uncertainty-mode", "--sampling"},
               {"--bf16-3d"});
     const InferConfig c = parseConfig(a);
-    setBf16Conv3dEnabled(c.bf16_3d);
+    if (const auto w = bf16Warning(configureBf16Conv3d(c.bf16_3d)); c.bf16_3d && !w.empty())
+      std::cerr << "infer: warning: " << w << "\n";
     const cv::Mat left = readImage(c.left_path, "left"), right = readImage(c.right_path, "right");
     if (left.size() != right.size())
       throw InputError("left image '" + c.left_path + "' is " + std::to_string(left.cols) + "x" +

@@ -25,6 +25,22 @@ TEST(CpuRuntime, LargeTensorsStayInTheHeapInsteadOfFreshMmaps) {
   }
 }
 
+TEST(CpuRuntime, Bf16SupportMatchesTheCpuAndWarnsUnlessNative) {
+  const auto support = configureBf16Conv3d(true);
+  configureBf16Conv3d(false);
+  const bool dnn = __builtin_cpu_supports("avx512bw") && __builtin_cpu_supports("avx512vl") &&
+                   __builtin_cpu_supports("avx512dq");
+  if (!dnn) {
+    EXPECT_EQ(support, Bf16Support::kNone);
+  } else {
+    EXPECT_EQ(support, __builtin_cpu_supports("avx512bf16") ? Bf16Support::kNative
+                                                            : Bf16Support::kEmulated);
+  }
+  EXPECT_TRUE(bf16Warning(Bf16Support::kNative).empty());
+  EXPECT_NE(bf16Warning(Bf16Support::kNone).find("run in float"), std::string::npos);
+  EXPECT_NE(bf16Warning(Bf16Support::kEmulated).find("slower"), std::string::npos);
+}
+
 TEST(CpuRuntime, OpenBlasRunsOneThread) {
   // OpenBLAS's own pool spins in sched_yield beside LibTorch's threads (DEVELOPERS.md).
   using GetThreads = int (*)();

@@ -29,6 +29,29 @@ TEST(FastOps, Conv3dMatchesReference) {
   }
 }
 
+// A bf16 request is honoured only where oneDNN can serve it; elsewhere (an AVX2-only CPU) the
+// 3D convs stay in float instead of throwing from at::mkldnn_convolution.
+TEST(FastOps, Bf16RequestRunsBf16WhereSupportedAndFloatElsewhere) {
+  torch::manual_seed(2);
+  auto x = torch::randn({1, 6, 8, 12, 16});
+  auto w = torch::randn({5, 6, 3, 3, 3});
+  setBf16Conv3dEnabled(false);
+  const auto f32 = convNd(x, w, 1, 1);
+  setBf16Conv3dEnabled(true);
+  EXPECT_TRUE(bf16Conv3dEnabled());
+  EXPECT_EQ(bf16Conv3dActive(), bf16Conv3dSupported());
+  const auto asked = convNd(x, w, 1, 1);
+  setBf16Conv3dEnabled(false);
+  ASSERT_EQ(asked.scalar_type(), torch::kFloat);
+  const double diff = (asked - f32).abs().max().item<double>();
+  if (bf16Conv3dSupported()) {
+    EXPECT_GT(diff, 0.0);  // rounded to bf16: not the float result
+    EXPECT_LT(diff, 0.05 * f32.abs().max().item<double>());
+  } else {
+    EXPECT_EQ(diff, 0.0);  // float, bit for bit
+  }
+}
+
 TEST(FastOps, Conv2dMatchesReference) {
   torch::manual_seed(2);
   auto x = torch::randn({2, 3, 17, 22});

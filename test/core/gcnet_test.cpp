@@ -105,6 +105,7 @@ TEST(GcNet, InferenceVolumeGivesTheTrainingPathsOutput) {
   auto l = torch::randn({1, 3, h, w}), r = torch::randn({1, 3, h, w});
   auto hints = torch::full({1, 1, h, w}, 3.0);
   for (const bool bf16 : {false, true}) {
+    if (bf16 && !bf16Conv3dSupported()) continue;  // float only on this CPU (fast_ops_test)
     setBf16Conv3dEnabled(bf16);
     SampleContext a, b;
     a.mode = b.mode = SampleMode::kMean;

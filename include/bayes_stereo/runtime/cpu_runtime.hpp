@@ -1,5 +1,7 @@
 #pragma once
 
+#include <string>
+
 namespace bayes_stereo::core {
 
 /// \brief Process-wide CPU runtime settings: allocator tuning against the per-forward page-fault
@@ -18,8 +20,14 @@ bool configureCpuRuntime(bool single_arena = true);
 
 /// \brief Turns the 3D convolutions of this package into bfloat16 or back (setBf16Conv3dEnabled
 /// in fast_ops.hpp, without LibTorch's headers: the ROS layer's `bf16_3d`). Process-wide for this
-/// package's convolutions only; call it before the first forward. Returns whether the CPU has
-/// native bf16 (avx512_bf16); without it oneDNN emulates bf16, which is slower than float.
-bool configureBf16Conv3d(bool enabled);
+/// package's convolutions only; call it before the first forward. Returns what the CPU offers:
+/// native bf16 (avx512_bf16); bf16 that oneDNN emulates (avx512bw/vl/dq: slower than float); or
+/// none, and then the convolutions stay in float whatever was asked.
+enum class Bf16Support { kNone, kEmulated, kNative };
+Bf16Support configureBf16Conv3d(bool enabled);
+
+/// \brief One log line for a bf16 request the CPU serves badly (kEmulated) or not at all (kNone);
+/// empty for kNative.
+std::string bf16Warning(Bf16Support support);
 
 }  // namespace bayes_stereo::core

@@ -18,7 +18,11 @@ bool fastOpsEnabled();
 /// forward runs. No effect without oneDNN (setFastOpsEnabled(false)).
 void setBf16Conv3dEnabled(bool enabled);
 bool bf16Conv3dEnabled();
-/// \brief True when CPU 3D convs will actually run in bf16: enabled, oneDNN on and available.
+/// \brief True when this CPU can run oneDNN's bf16 convolutions at all (avx512bw, avx512vl and
+/// avx512dq, LibTorch 1.13's check); native bf16 arithmetic (avx512_bf16) is faster still.
+bool bf16Conv3dSupported();
+/// \brief True when CPU 3D convs will actually run in bf16: enabled, oneDNN on and available,
+/// and bf16Conv3dSupported(). Otherwise they run in float, whatever setBf16Conv3dEnabled said.
 /// A bf16 input to such a conv is then taken as it is (no second rounding).
 bool bf16Conv3dActive();
 
