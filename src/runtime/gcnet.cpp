@@ -3,6 +3,7 @@
 #include <cmath>
 
 #include "bayes_stereo/runtime/fast_ops.hpp"
+#include "bayes_stereo/runtime/volume_conv.hpp"
 
 namespace bayes_stereo::core {
 
@@ -254,23 +255,19 @@ GcNetOutput GcNetImpl::forward(const torch::Tensor& left, const torch::Tensor& r
   ctx.flipout_repeat = prev_repeat;
   const auto b = left.size(0);
   const auto fl = both.narrow(0, 0, b), fr = both.narrow(0, b, b);
-  // Inference (no gradient, weights drawn or at their mean): the volume and its modulation are
-  // written in one pass, in bf16 when the 3D convs run in bf16 (they would round it the same
-  // way), and the two hint channels stay apart. The convs that read the volume run as
-  // conv(features, W[:, :2F]) + conv(hints, W[:, 2F:]): oneDNN pads input channels to a multiple
-  // of 16, so 2F + 2 = 34 channels cost as 48 in one conv (docs/benchmarks.md, session 10).
-  // Training composes the same volume from differentiable ops.
+  // Inference (no gradient, weights drawn or at their mean): the volume is never built. The two
+  // convs that read it (level 0's first, level 1's stride-2 one) run as costVolumeConv3d on the
+  // 2D features (the volume's channel sums factor through a 1x1 projection: ~15x fewer
+  // operations, docs/benchmarks.md, session 11) plus, with hints, a conv of the two hint
+  // channels. Training composes the same volume from differentiable ops.
   const bool inference = !both.requires_grad() && ctx.mode != SampleMode::kFlipout;
-  torch::Tensor vol, vol_hints;  // vol_hints: inference only, undefined = all zero
+  torch::Tensor vol, vol_hints, mod;  // inference: vol undefined; vol_hints undefined = all zero
   if (inference) {
-    const auto dtype = bf16Conv3dActive() ? torch::kBFloat16 : torch::kFloat;
-    torch::Tensor mod;
     if (options_.hints && hints.defined()) {
       checkHints(hints, left);
       vol_hints = hintVolume(hints, options_.cost_volume_scale, levels);
-      mod = hintModulation(vol_hints);
+      mod = hintModulation(vol_hints).contiguous();
     }
-    vol = modulatedCostVolume(fl, fr, levels, mod, {}, dtype);
   } else {
     vol = costVolume(fl, fr, levels);
     if (options_.hints) {
@@ -290,9 +287,10 @@ GcNetOutput GcNetImpl::forward(const torch::Tensor& left, const torch::Tensor& r
   auto volumeConv = [&](size_t i) {
     if (!inference) return conv3(conv_[i], bn_[i], vol, ctx);
     const auto w = conv_[i]->weightFor(ctx);
-    const auto c = vol.size(1);
     const auto& conv = conv_[i];
-    auto y = convNd(vol, w.narrow(1, 0, c), conv->stride(), conv->padding(), conv->dilation());
+    const auto c = 2 * fl.size(1);
+    auto y = costVolumeConv3d(fl.contiguous(), fr.contiguous(), levels, mod, w.narrow(1, 0, c),
+                              conv->stride());
     if (vol_hints.defined())
       y.add_(convNd(vol_hints, w.narrow(1, c, vol_hints.size(1)), conv->stride(), conv->padding(),
                     conv->dilation()));

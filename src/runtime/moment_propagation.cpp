@@ -3,6 +3,7 @@
 #include <cmath>
 
 #include "bayes_stereo/runtime/fast_ops.hpp"
+#include "bayes_stereo/runtime/volume_conv.hpp"
 
 namespace bayes_stereo::core {
 
@@ -292,8 +293,10 @@ namespace {
 // The 3D network's input moments (the tower's output x: both views as one batch).
 struct VolumeMoments {
   Moments vol;  // the volume's moments; vol.mean undefined when split
-  // Split only: f g, f^2 g^2, and the hint channels and their squares (undefined = all zero).
-  torch::Tensor feat, feat_sq, hint_ch, hint_sq;
+  // Split only: the volume's feature channels as 2D features and modulation (f and g, f^2 and
+  // g^2, for costVolumeConv3d; g undefined = 1), and the hint channels and their squares
+  // (undefined = all zero).
+  torch::Tensor fl, fr, fl_sq, fr_sq, g, g_sq, hint_ch, hint_sq;
 };
 
 VolumeMoments volumeMoments(const Moments& x, const torch::Tensor& hints, const ModelOptions& o,
@@ -320,12 +323,16 @@ VolumeMoments volumeMoments(const Moments& x, const torch::Tensor& hints, const 
   const auto fl = x.mean.narrow(0, 0, b), fr = x.mean.narrow(0, b, b);
   if (split) {
     // One pass, no gradient: the two convs that read the volume take its 2F feature channels
-    // (times g), their squares (times g^2) and the hint channels as separate inputs, as GcNet's
-    // inference forward does: oneDNN pads 2F + 2 input channels to 48, and the volume's m^2 is
-    // then written once, not squared and concatenated by each of the two layers.
-    r.feat = GcNetImpl::modulatedCostVolume(fl, fr, levels, g, {});
-    r.feat_sq = GcNetImpl::modulatedCostVolume(fl * fl, fr * fr, levels,
-                                               g.defined() ? g * g : torch::Tensor(), {});
+    // (times g) and their squares (times g^2) as costVolumeConv3d of the 2D features, as
+    // GcNet's inference forward does (the volume is never built), and the hint channels apart.
+    r.fl = fl.contiguous();
+    r.fr = fr.contiguous();
+    r.fl_sq = r.fl * r.fl;
+    r.fr_sq = r.fr * r.fr;
+    if (g.defined()) {
+      r.g = g.contiguous();
+      r.g_sq = r.g * r.g;
+    }
     if (hints.defined() && o.hints) {
       r.hint_ch = hv;
       r.hint_sq = hv * hv;
@@ -380,12 +387,16 @@ Moments MomentPropagator::run(const torch::Tensor& left, const torch::Tensor& ri
                      (first_down < 0 || volume_[first_down].w_ss.defined());
   auto in = volumeMoments(x, hints, options_, levels, fast, split);
   Moments& vol = in.vol;
-  const auto &feat = in.feat, &feat_sq = in.feat_sq, &hint_ch = in.hint_ch, &hint_sq = in.hint_sq;
+  const auto &hint_ch = in.hint_ch, &hint_sq = in.hint_sq;
   auto volumeLayer = [&](const Layer& l) {
-    const auto c = feat.size(1);
+    const auto c = 2 * in.fl.size(1);
+    TORCH_CHECK(l.padding == 1 && l.dilation == 1,
+                "MomentPropagator: the volume's convs must be "
+                "3x3x3 with padding 1");
     Moments y;
-    y.mean = convNd(feat, l.w_mean.narrow(1, 0, c), l.stride, l.padding, l.dilation);
-    y.var = convNd(feat_sq, l.w_fast.narrow(1, 1, c), l.stride, l.padding, l.dilation);
+    y.mean = costVolumeConv3d(in.fl, in.fr, levels, in.g, l.w_mean.narrow(1, 0, c), l.stride);
+    y.var =
+        costVolumeConv3d(in.fl_sq, in.fr_sq, levels, in.g_sq, l.w_fast.narrow(1, 1, c), l.stride);
     // The channel-mean variance v (w_fast's channel 0) and the hint channels' m^2.
     torch::Tensor small = vol.var, w_small = l.w_fast.narrow(1, 0, 1);
     if (hint_ch.defined()) {

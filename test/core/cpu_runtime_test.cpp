@@ -33,8 +33,8 @@ TEST(CpuRuntime, Bf16SupportMatchesTheCpuAndWarnsUnlessNative) {
   if (!dnn) {
     EXPECT_EQ(support, Bf16Support::kNone);
   } else {
-    EXPECT_EQ(support, __builtin_cpu_supports("avx512bf16") ? Bf16Support::kNative
-                                                            : Bf16Support::kEmulated);
+    EXPECT_EQ(support,
+              __builtin_cpu_supports("avx512bf16") ? Bf16Support::kNative : Bf16Support::kEmulated);
   }
   EXPECT_TRUE(bf16Warning(Bf16Support::kNative).empty());
   EXPECT_NE(bf16Warning(Bf16Support::kNone).find("run in float"), std::string::npos);

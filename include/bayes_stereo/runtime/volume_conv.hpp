@@ -1,0 +1,29 @@
+#pragma once
+
+#include <torch/torch.h>
+
+namespace bayes_stereo::core {
+
+/// \brief conv3d(costVolume(fl, fr, levels) * modulation, weight) without building the volume:
+/// kernel 3, the given stride (1 or 2) along every axis, padding 1, no bias. Inference only
+/// (nothing here is differentiable).
+///
+/// The concatenation volume's voxel (c, d, y, x) is fl[c, y, x] (left channels) or
+/// fr[c, y, x - d] (right channels), times modulation[d, y, x], and 0 where x < d. The
+/// modulation does not depend on the channel, so the channel sum of every kernel tap is a 1x1
+/// projection of the 2D features, formed once: P_k = W[:, :F, k] fl and Q_k = W[:, F:, k] fr
+/// (two [O*27, F] x [F, H*W] products). Then
+///   out[o, d, y, x] = sum_k mod(d', y', x') [x' >= d'] (P_k[o, y', x'] + Q_k[o, y', x' - d'])
+/// with (d', y', x') the voxel tap k reads. That is 27 multiply-adds per output voxel instead of
+/// 27 * 2F: for the fast preset's level-0 conv (2F = 32) about 15x fewer operations than the
+/// conv on the volume (docs/benchmarks.md, session 11). The sums are float, in another order
+/// than a conv's, so the result equals the conv's up to float rounding.
+///
+/// fl, fr: float CPU [B, F, H, W] of one shape; modulation: float [B, 1, levels, H, W] or
+/// undefined (= 1); weight: float [O, 2F, 3, 3, 3]. Returns float [B, O, levels', H', W'] with
+/// n' = (n - 1) / stride + 1, as the conv's. Uses at::parallel_for over output channels.
+torch::Tensor costVolumeConv3d(const torch::Tensor& fl, const torch::Tensor& fr, int64_t levels,
+                               const torch::Tensor& modulation, const torch::Tensor& weight,
+                               int64_t stride);
+
+}  // namespace bayes_stereo::core
