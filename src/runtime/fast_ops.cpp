@@ -1,6 +1,8 @@
 #include "bayes_stereo/runtime/fast_ops.hpp"
 
+#include <algorithm>
 #include <atomic>
+#include <vector>
 
 namespace bayes_stereo::core {
 
@@ -63,8 +65,77 @@ bool bf16Conv3dActive() {
          bf16Conv3dSupported();
 }
 
+namespace {
+// One output channel of a 3x3x3 conv, padding 1, stride st, for output depth planes
+// [begin, end): in [C, D, H, W + 2] (x padded with a zero on either side), w [C, 27],
+// out [D', H', W']. Rows are accumulated at full width and subsampled (stride 2), so the inner
+// loop over x is contiguous; cloned for AVX2 + FMA as costVolumeConv3d's loop.
+__attribute__((target_clones("arch=x86-64-v3", "default"))) void singleOutputPlanes(
+    const float* in, const float* w, float* out, int64_t c, int64_t d, int64_t h, int64_t wd,
+    int64_t st, int64_t out_h, int64_t out_w, int64_t begin, int64_t end) {
+  const int64_t wp = wd + 2;
+  std::vector<float> row(static_cast<size_t>(wd));
+  for (int64_t od = begin; od < end; ++od) {
+    for (int64_t oy = 0; oy < out_h; ++oy) {
+      float* __restrict r = row.data();
+      std::fill(r, r + wd, 0.0f);
+      for (int64_t ci = 0; ci < c; ++ci) {
+        for (int64_t kd = 0; kd < 3; ++kd) {
+          const int64_t z = st * od + kd - 1;
+          if (z < 0 || z >= d) continue;
+          for (int64_t ky = 0; ky < 3; ++ky) {
+            const int64_t y = st * oy + ky - 1;
+            if (y < 0 || y >= h) continue;
+            const float* p = in + ((ci * d + z) * h + y) * wp;
+            const float* k = w + ci * 27 + (kd * 3 + ky) * 3;
+            const float k0 = k[0], k1 = k[1], k2 = k[2];
+            for (int64_t x = 0; x < wd; ++x) r[x] += k0 * p[x] + k1 * p[x + 1] + k2 * p[x + 2];
+          }
+        }
+      }
+      float* dst = out + (od * out_h + oy) * out_w;
+      for (int64_t ox = 0; ox < out_w; ++ox) dst[ox] = r[ox * st];
+    }
+  }
+}
+
+// convNd of a 3x3x3 kernel with one output channel, padding 1, no gradient: oneDNN pads the
+// output to a vector of channels (8 here) and the input likewise, so the propagation's
+// single-channel variance convs cost as much as the mean convs (a 9 -> 1 conv at the default's
+// level 0, 24x60x80: 21.7 ms, 8 -> 8 11.1 ms, one thread; docs/benchmarks.md, session 11).
+bool singleOutputConv(const torch::Tensor& input, const torch::Tensor& weight, int64_t padding,
+                      int64_t dilation) {
+  return weight.dim() == 5 && weight.size(0) == 1 && weight.size(2) == 3 && weight.size(3) == 3 &&
+         weight.size(4) == 3 && padding == 1 && dilation == 1 && input.dim() == 5 &&
+         input.scalar_type() == torch::kFloat && weight.scalar_type() == torch::kFloat &&
+         input.device().is_cpu() && weight.device().is_cpu() && !input.requires_grad() &&
+         !weight.requires_grad() && g_fast_ops.load(std::memory_order_relaxed);
+}
+
+torch::Tensor singleOutputConv3d(const torch::Tensor& input, const torch::Tensor& weight,
+                                 int64_t stride) {
+  const int64_t b = input.size(0), c = input.size(1), d = input.size(2), h = input.size(3),
+                wd = input.size(4);
+  TORCH_CHECK(weight.size(1) == c, "convNd: input has ", c, " channels, weight ", weight.sizes());
+  const int64_t od = (d - 1) / stride + 1, oh = (h - 1) / stride + 1, ow = (wd - 1) / stride + 1;
+  const auto padded = at::constant_pad_nd(input, {1, 1}).contiguous();  // x only
+  const auto w = weight.reshape({c, 27}).contiguous();
+  auto out = torch::empty({b, 1, od, oh, ow}, input.options());
+  for (int64_t bi = 0; bi < b; ++bi) {
+    const float* in = padded[bi].data_ptr<float>();
+    float* o = out[bi].data_ptr<float>();
+    at::parallel_for(0, od, 1, [&](int64_t begin, int64_t end) {
+      singleOutputPlanes(in, w.data_ptr<float>(), o, c, d, h, wd, stride, oh, ow, begin, end);
+    });
+  }
+  return out;
+}
+}  // namespace
+
 torch::Tensor convNd(const torch::Tensor& input, const torch::Tensor& weight, int64_t stride,
                      int64_t padding, int64_t dilation) {
+  if (singleOutputConv(input, weight, padding, dilation))
+    return singleOutputConv3d(input, weight, stride);
   const int64_t nd = weight.dim() - 2;
   std::vector<int64_t> st(nd, stride), pad(nd, padding), dil(nd, dilation);
   if (useMkldnn(input) || bf16Input(input, weight)) {

@@ -52,6 +52,24 @@ TEST(FastOps, Bf16RequestRunsBf16WhereSupportedAndFloatElsewhere) {
   }
 }
 
+// The propagation's variance convs have one output channel: a direct loop, not oneDNN.
+TEST(FastOps, SingleOutputConv3dMatchesReference) {
+  torch::manual_seed(5);
+  for (const auto& shape : std::vector<std::vector<int64_t>>{
+           {1, 9, 6, 7, 10}, {2, 3, 5, 4, 1}, {1, 17, 4, 6, 9}, {1, 1, 1, 1, 2}}) {
+    auto x = torch::randn(shape);
+    auto w = torch::randn({1, shape[1], 3, 3, 3});
+    for (int stride : {1, 2}) {
+      auto fast = convNd(x, w, stride, 1);
+      auto lib = torch::conv3d(x, w, {}, stride, 1);
+      ASSERT_EQ(fast.sizes(), lib.sizes());
+      EXPECT_GT(lib.abs().max().item<float>(), 0.5f);
+      EXPECT_LT((fast - lib).abs().max().item<float>(), 1e-4)
+          << "shape " << x.sizes() << " stride " << stride;
+    }
+  }
+}
+
 TEST(FastOps, Conv2dMatchesReference) {
   torch::manual_seed(2);
   auto x = torch::randn({2, 3, 17, 22});
