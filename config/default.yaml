@@ -25,7 +25,8 @@ mc_sampling: independent
 # 416x240 pair at 320x240), none = no hints. Ignored by models without hint channels.
 hints: sgbm
 # 3D convolutions in bfloat16 (start-up only, process-wide for this package's convs): ~1.1-1.3x
-# faster on CPUs with avx512_bf16, disparities ~0.07 px from float (docs/benchmarks.md).
+# faster on CPUs with avx512_bf16, disparities ~0.07 px from float (docs/benchmarks.md). A CPU
+# without avx512bw/vl/dq cannot run oneDNN's bf16 convs: there the node warns and runs float.
 bf16_3d: false
 
 # Input, as stereo_image_proc (image transport: ~image_transport, default raw).
