@@ -262,12 +262,17 @@ GcNetOutput GcNetImpl::forward(const torch::Tensor& left, const torch::Tensor& r
   // channels. Training composes the same volume from differentiable ops.
   const bool inference = !both.requires_grad() && ctx.mode != SampleMode::kFlipout;
   torch::Tensor vol, vol_hints, mod;  // inference: vol undefined; vol_hints undefined = all zero
+  torch::Tensor fl_c, fr_c;           // inference: the features as costVolumeConv3d reads them
   if (inference) {
     if (options_.hints && hints.defined()) {
       checkHints(hints, left);
       vol_hints = hintVolume(hints, options_.cost_volume_scale, levels);
-      mod = hintModulation(vol_hints).contiguous();
+      mod = hintModulation(vol_hints);
     }
+    // One masked, padded modulation and one contiguous copy of the features for both convs.
+    mod = costVolumeModulation(mod, b, levels, fl.size(2), fl.size(3));
+    fl_c = fl.contiguous();
+    fr_c = fr.contiguous();
   } else {
     vol = costVolume(fl, fr, levels);
     if (options_.hints) {
@@ -289,8 +294,7 @@ GcNetOutput GcNetImpl::forward(const torch::Tensor& left, const torch::Tensor& r
     const auto w = conv_[i]->weightFor(ctx);
     const auto& conv = conv_[i];
     const auto c = 2 * fl.size(1);
-    auto y = costVolumeConv3d(fl.contiguous(), fr.contiguous(), levels, mod, w.narrow(1, 0, c),
-                              conv->stride());
+    auto y = costVolumeConv3d(fl_c, fr_c, levels, mod, w.narrow(1, 0, c), conv->stride());
     if (vol_hints.defined())
       y.add_(convNd(vol_hints, w.narrow(1, c, vol_hints.size(1)), conv->stride(), conv->padding(),
                     conv->dilation()));

@@ -294,8 +294,8 @@ namespace {
 struct VolumeMoments {
   Moments vol;  // the volume's moments; vol.mean undefined when split
   // Split only: the volume's feature channels as 2D features and modulation (f and g, f^2 and
-  // g^2, for costVolumeConv3d; g undefined = 1), and the hint channels and their squares
-  // (undefined = all zero).
+  // g^2, g as costVolumeModulation() for costVolumeConv3d), and the hint channels and their
+  // squares (undefined = all zero).
   torch::Tensor fl, fr, fl_sq, fr_sq, g, g_sq, hint_ch, hint_sq;
 };
 
@@ -329,10 +329,9 @@ VolumeMoments volumeMoments(const Moments& x, const torch::Tensor& hints, const 
     r.fr = fr.contiguous();
     r.fl_sq = r.fl * r.fl;
     r.fr_sq = r.fr * r.fr;
-    if (g.defined()) {
-      r.g = g.contiguous();
-      r.g_sq = r.g * r.g;
-    }
+    const auto h = fl.size(2), w = fl.size(3);
+    r.g = costVolumeModulation(g, b, levels, h, w);
+    r.g_sq = costVolumeModulation(g.defined() ? g * g : torch::Tensor(), b, levels, h, w);
     if (hints.defined() && o.hints) {
       r.hint_ch = hv;
       r.hint_sq = hv * hv;

@@ -86,25 +86,17 @@ torch::Tensor costVolumeConv3d(const torch::Tensor& fl, const torch::Tensor& fr,
                   weight.size(3) == 3 && weight.size(4) == 3 &&
                   weight.scalar_type() == torch::kFloat && weight.device().is_cpu(),
               "costVolumeConv3d: weight must be float [O,", 2 * f, ",3,3,3], got ", weight.sizes());
-  const std::vector<int64_t> plane{b, 1, levels, h, w};
-  TORCH_CHECK(!modulation.defined() ||
-                  (modulation.sizes() == plane && modulation.scalar_type() == torch::kFloat),
-              "costVolumeConv3d: modulation must be float ", at::IntArrayRef(plane), ", got ",
-              modulation.sizes());
+  const std::vector<int64_t> plane{b, levels, h, w + 2};
+  TORCH_CHECK(modulation.sizes() == plane && modulation.scalar_type() == torch::kFloat &&
+                  modulation.is_contiguous(),
+              "costVolumeConv3d: modulation must be costVolumeModulation()'s contiguous float ",
+              at::IntArrayRef(plane), ", got ", modulation.sizes());
   torch::NoGradGuard no_grad;
   const int64_t o = weight.size(0);
   const Shape s{
       levels, h, w, stride, (levels - 1) / stride + 1, (h - 1) / stride + 1, (w - 1) / stride + 1};
   auto out = torch::empty({b, o, s.out_d, s.out_h, s.out_w}, fl.options());
   const auto wl = tapMatrix(weight, 0, f), wr = tapMatrix(weight, 1, f);
-  // The modulation times the volume's mask [x >= d], padded with a zero column on either side.
-  auto mod = torch::zeros({b, levels, h, w + 2}, fl.options());
-  const auto mask = (torch::arange(w).view({1, 1, w}) >= torch::arange(levels).view({levels, 1, 1}))
-                        .to(torch::kFloat);
-  if (modulation.defined())
-    mod.narrow(3, 1, w).copy_(modulation.select(1, 0) * mask);
-  else
-    mod.narrow(3, 1, w).copy_(mask.expand({b, levels, h, w}));
   const int64_t rows = o * 27, front = levels + 2, back = 2;
   PaddedMatrix p(rows, h * w, front, back), q(rows, h * w, front, back);
   for (int64_t bi = 0; bi < b; ++bi) {
@@ -112,13 +104,32 @@ torch::Tensor costVolumeConv3d(const torch::Tensor& fl, const torch::Tensor& fr,
     torch::mm_out(q.view, wr, fr[bi].reshape({f, h * w}));
     const float* pp = p.view.data_ptr<float>();
     const float* qp = q.view.data_ptr<float>();
-    const float* mp = mod[bi].data_ptr<float>();
+    const float* mp = modulation[bi].data_ptr<float>();
     float* op = out[bi].data_ptr<float>();
     at::parallel_for(0, o * s.out_h, 1, [&](int64_t begin, int64_t end) {
       accumulateRows(pp, qp, mp, op, s, begin, end);
     });
   }
   return out;
+}
+
+torch::Tensor costVolumeModulation(const torch::Tensor& modulation, int64_t b, int64_t levels,
+                                   int64_t h, int64_t w) {
+  const std::vector<int64_t> plane{b, 1, levels, h, w};
+  TORCH_CHECK(!modulation.defined() ||
+                  (modulation.sizes() == plane && modulation.scalar_type() == torch::kFloat),
+              "costVolumeModulation: modulation must be float ", at::IntArrayRef(plane), ", got ",
+              modulation.sizes());
+  torch::NoGradGuard no_grad;
+  auto mod = torch::zeros({b, levels, h, w + 2});
+  const auto mask = (torch::arange(w).view({1, 1, w}) >= torch::arange(levels).view({levels, 1, 1}))
+                        .to(torch::kFloat);
+  auto inner = mod.narrow(3, 1, w);
+  if (modulation.defined())
+    torch::mul_out(inner, modulation.select(1, 0), mask);
+  else
+    inner.copy_(mask.expand({b, levels, h, w}));
+  return mod;
 }
 
 }  // namespace bayes_stereo::core

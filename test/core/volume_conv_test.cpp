@@ -28,7 +28,8 @@ TEST(VolumeConv, EqualsTheConvOfTheModulatedVolume) {
       for (const bool modulated : {false, true}) {
         const auto m = modulated ? mod : torch::Tensor();
         const auto ref = referenceConv(fl, fr, levels, m, wt, stride);
-        const auto got = costVolumeConv3d(fl, fr, levels, m, wt, stride);
+        const auto got =
+            costVolumeConv3d(fl, fr, levels, costVolumeModulation(m, b, levels, h, w), wt, stride);
         ASSERT_EQ(got.sizes(), ref.sizes()) << "stride " << stride;
         const double scale = ref.abs().max().item<double>();
         EXPECT_GT(scale, 1.0);
@@ -43,11 +44,16 @@ TEST(VolumeConv, EqualsTheConvOfTheModulatedVolume) {
 TEST(VolumeConv, RejectsMismatchedInputs) {
   auto fl = torch::randn({1, 3, 4, 8}), fr = torch::randn({1, 3, 4, 8});
   auto wt = torch::randn({2, 6, 3, 3, 3});
-  EXPECT_THROW(costVolumeConv3d(fl, fr.narrow(3, 0, 7), 4, {}, wt, 1), c10::Error);
-  EXPECT_THROW(costVolumeConv3d(fl, fr, 4, {}, torch::randn({2, 5, 3, 3, 3}), 1), c10::Error);
-  EXPECT_THROW(costVolumeConv3d(fl, fr, 4, {}, wt, 3), c10::Error);
-  EXPECT_THROW(costVolumeConv3d(fl, fr, 0, {}, wt, 1), c10::Error);
-  EXPECT_THROW(costVolumeConv3d(fl, fr, 4, torch::ones({1, 1, 3, 4, 8}), wt, 1), c10::Error);
+  const auto mod = costVolumeModulation({}, 1, 4, 4, 8);
+  EXPECT_THROW(costVolumeConv3d(fl, fr.narrow(3, 0, 7), 4, mod, wt, 1), c10::Error);
+  EXPECT_THROW(costVolumeConv3d(fl, fr, 4, mod, torch::randn({2, 5, 3, 3, 3}), 1), c10::Error);
+  EXPECT_THROW(costVolumeConv3d(fl, fr, 4, mod, wt, 3), c10::Error);
+  EXPECT_THROW(costVolumeConv3d(fl, fr, 0, mod, wt, 1), c10::Error);
+  // A modulation prepared for other levels, or not prepared at all.
+  EXPECT_THROW(costVolumeConv3d(fl, fr, 4, costVolumeModulation({}, 1, 3, 4, 8), wt, 1),
+               c10::Error);
+  EXPECT_THROW(costVolumeConv3d(fl, fr, 4, torch::ones({1, 1, 4, 4, 8}), wt, 1), c10::Error);
+  EXPECT_THROW(costVolumeModulation(torch::ones({1, 1, 3, 4, 8}), 1, 4, 4, 8), c10::Error);
 }
 
 }  // namespace

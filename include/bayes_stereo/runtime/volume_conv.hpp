@@ -19,11 +19,18 @@ namespace bayes_stereo::core {
 /// conv on the volume (docs/benchmarks.md, session 11). The sums are float, in another order
 /// than a conv's, so the result equals the conv's up to float rounding.
 ///
-/// fl, fr: float CPU [B, F, H, W] of one shape; modulation: float [B, 1, levels, H, W] or
-/// undefined (= 1); weight: float [O, 2F, 3, 3, 3]. Returns float [B, O, levels', H', W'] with
-/// n' = (n - 1) / stride + 1, as the conv's. Uses at::parallel_for over output channels.
+/// fl, fr: float CPU [B, F, H, W] of one shape; modulation: costVolumeModulation() of the
+/// volume's modulation for these B, levels, H and W; weight: float [O, 2F, 3, 3, 3]. Returns
+/// float [B, O, levels', H', W'] with n' = (n - 1) / stride + 1, as the conv's. Uses
+/// at::parallel_for over output rows.
 torch::Tensor costVolumeConv3d(const torch::Tensor& fl, const torch::Tensor& fr, int64_t levels,
                                const torch::Tensor& modulation, const torch::Tensor& weight,
                                int64_t stride);
+
+/// \brief The modulation as costVolumeConv3d reads it: [B, levels, H, W + 2], the volume's
+/// modulation ([B, 1, levels, H, W] float, undefined = 1) times its mask [x >= d], with a zero
+/// column on either side. Formed once for all the convs that read one volume.
+torch::Tensor costVolumeModulation(const torch::Tensor& modulation, int64_t b, int64_t levels,
+                                   int64_t h, int64_t w);
 
 }  // namespace bayes_stereo::core
