@@ -1,5 +1,6 @@
 #include "bayes_stereo/runtime/moment_propagation.hpp"
 
+#include <algorithm>
 #include <cmath>
 
 #include "bayes_stereo/runtime/fast_ops.hpp"
@@ -219,14 +220,68 @@ Moments MomentPropagator::applyFast(const Layer& l, const Moments& x) const {
   return finishFast(l, std::move(y));
 }
 
+namespace {
+// linearisedRelu's loop over positions [begin, end) of one batch element: m [C, P] (shifted and
+// rectified in place), v [P] (clamped, times the share of channels with m + shift > 0).
+__attribute__((target_clones("arch=x86-64-v3", "default"))) void linearisedReluRange(
+    float* m, float* v, const float* shift, int64_t c, int64_t p, int64_t begin, int64_t end) {
+  constexpr int64_t kChunk = 512;
+  float count[kChunk];
+  const float inv_c = 1.0f / static_cast<float>(c);
+  for (int64_t i0 = begin; i0 < end; i0 += kChunk) {
+    const int64_t n = std::min(kChunk, end - i0);
+    std::fill(count, count + n, 0.0f);
+    for (int64_t ci = 0; ci < c; ++ci) {
+      float* __restrict row = m + ci * p + i0;
+      const float s = shift ? shift[ci] : 0.0f;
+      for (int64_t i = 0; i < n; ++i) {
+        const float x = row[i] + s;
+        count[i] += static_cast<float>(x > 0.0f);
+        row[i] = std::max(x, 0.0f);  // as torch::relu, NaN stays NaN
+      }
+    }
+    float* __restrict vr = v + i0;
+    for (int64_t i = 0; i < n; ++i) vr[i] = std::max(vr[i], 0.0f) * (count[i] * inv_c);
+  }
+}
+}  // namespace
+
+Moments linearisedRelu(Moments y, const torch::Tensor& shift) {
+  TORCH_CHECK(y.mean.defined() && y.mean.dim() >= 3, "linearisedRelu: mean must be [B,C,...]");
+  const int64_t b = y.mean.size(0), c = y.mean.size(1);
+  TORCH_CHECK(!shift.defined() || (shift.dim() == 1 && shift.size(0) == c),
+              "linearisedRelu: shift must be [", c, "], got ", shift.sizes());
+  const int64_t p = c > 0 ? y.mean.numel() / (b * c) : 0;
+  const bool fused = y.var.defined() && y.mean.scalar_type() == torch::kFloat &&
+                     y.var.scalar_type() == torch::kFloat && y.mean.is_contiguous() &&
+                     y.var.is_contiguous() && y.var.numel() == b * p && y.var.size(0) == b &&
+                     (!shift.defined() || shift.scalar_type() == torch::kFloat) && c > 0;
+  if (!fused) {
+    if (shift.defined()) y.mean.add_(channelView(shift, y.mean.dim() - 2));
+    if (y.var.defined()) {
+      y.var.clamp_min_(0.0);
+      y.var = y.var * (y.mean > 0).to(y.var.scalar_type()).mean(1, true);
+    }
+    y.mean = torch::relu(y.mean);
+    return y;
+  }
+  const auto sh = shift.defined() ? shift.contiguous() : torch::Tensor();
+  float* m = y.mean.data_ptr<float>();
+  float* v = y.var.data_ptr<float>();
+  const float* s = sh.defined() ? sh.data_ptr<float>() : nullptr;
+  for (int64_t bi = 0; bi < b; ++bi) {
+    at::parallel_for(0, p, 4096, [&](int64_t begin, int64_t end) {
+      linearisedReluRange(m + bi * c * p, v + bi * p, s, c, p, begin, end);
+    });
+  }
+  return y;
+}
+
 Moments MomentPropagator::finishFast(const Layer& l, Moments y) const {
+  // Linearised ReLU: Var relu(x) ~= 1[m > 0] v, averaged over the channels with v.
+  if (l.relu) return linearisedRelu(std::move(y), l.shift);
   if (l.shift.defined()) y.mean.add_(channelView(l.shift, y.mean.dim() - 2));
   if (y.var.defined()) y.var.clamp_min_(0.0);
-  if (l.relu) {
-    // Linearised ReLU: Var relu(x) ~= 1[m > 0] v, averaged over the channels with v.
-    if (y.var.defined()) y.var = y.var * (y.mean > 0).to(y.var.scalar_type()).mean(1, true);
-    y.mean = torch::relu(y.mean);
-  }
   return y;
 }
 

@@ -42,7 +42,8 @@ __attribute__((target_clones("arch=x86-64-v3", "default"))) void accumulateRows(
           const float *a1 = a0 + plane, *a2 = a1 + plane;
           const float* b0 = q + (o * 27 + k) * plane + y * w - d;  // right x - d
           const float *b1 = b0 + plane, *b2 = b1 + plane;
-          for (int64_t x = 0; x < w; ++x)
+          // Level d's modulation is 0 left of x = d: the taps of x < d - 1 add exact zeros.
+          for (int64_t x = std::max<int64_t>(0, d - 1); x < w; ++x)
             r[x] += m[x - 1] * (a0[x - 1] + b0[x - 1]) + m[x] * (a1[x] + b1[x]) +
                     m[x + 1] * (a2[x + 1] + b2[x + 1]);
         }

@@ -79,6 +79,46 @@ TEST(MomentPropagation, ReluMomentsAreTheRectifiedGaussian) {
   EXPECT_TRUE(torch::equal(propagateRelu({m, {}}).mean, torch::relu(m)));
 }
 
+TEST(MomentPropagation, LinearisedReluIsTheChannelShareOfTheVariance) {
+  // Hand values: 2 channels at 3 positions; shift +1 / -1; v = -1 is clamped to 0.
+  // Shifted means: [0.5, -2, 3] and [-0.5, 1, 0] -> positive shares 1/2, 1/2, 1/2.
+  Moments h{torch::tensor({-0.5f, -3.0f, 2.0f, 0.5f, 2.0f, 1.0f}).view({1, 2, 3}),
+            torch::tensor({4.0f, -1.0f, 2.0f}).view({1, 1, 3})};
+  const auto r = linearisedRelu(h, torch::tensor({1.0f, -1.0f}));
+  EXPECT_TRUE(torch::equal(r.mean.flatten(), torch::tensor({0.5f, 0.0f, 3.0f, 0.0f, 1.0f, 0.0f})));
+  EXPECT_TRUE(torch::equal(r.var.flatten(), torch::tensor({2.0f, 0.0f, 1.0f})));
+  // The fused loop against the tensor ops it replaces: 2D and 3D activations, odd sizes (the
+  // loop's chunk edges), with and without a shift, a NaN kept by the ReLU, and a non-contiguous
+  // mean (the fallback).
+  torch::manual_seed(3);
+  for (const auto& shape : std::vector<std::vector<int64_t>>{{2, 5, 37, 29}, {1, 8, 7, 13, 31}}) {
+    for (bool with_shift : {true, false}) {
+      const auto m = torch::randn(shape);
+      m.view(-1)[11] = std::nanf("");
+      auto vs = shape;
+      vs[1] = 1;
+      const auto v = torch::randn(vs);
+      const auto shift = with_shift ? torch::randn({shape[1]}) : torch::Tensor();
+      std::vector<int64_t> view(shape.size(), 1);
+      view[1] = shape[1];
+      const auto ms = with_shift ? m + shift.view(view) : m.clone();
+      const auto want_var = v.clamp_min(0.0) * (ms > 0).to(torch::kFloat).mean(1, true);
+      const auto want_mean = torch::relu(ms);
+      const auto got = linearisedRelu({m.clone(), v.clone()}, shift);
+      EXPECT_TRUE(torch::allclose(got.mean, want_mean, 0.0, 1e-6, /*equal_nan=*/true));
+      EXPECT_TRUE(std::isnan(got.mean.view(-1)[11].item<float>()));
+      EXPECT_TRUE(torch::allclose(got.var, want_var, 1e-6, 1e-7));
+      // The same values, not contiguous.
+      const auto strided = m.transpose(2, 3).contiguous().transpose(2, 3);
+      ASSERT_FALSE(strided.is_contiguous());
+      const auto slow = linearisedRelu({strided, v.clone()}, shift);
+      EXPECT_TRUE(torch::allclose(slow.mean, want_mean, 0.0, 1e-6, true));
+      EXPECT_TRUE(torch::allclose(slow.var, want_var, 1e-6, 1e-7));
+    }
+  }
+  EXPECT_THROW(linearisedRelu(h, torch::ones({3})), c10::Error);
+}
+
 TEST(MomentPropagation, SoftArgminDeltaMethodMatchesSmallPerturbations) {
   torch::manual_seed(3);
   const auto c = torch::randn({1, 6, 2, 3});

@@ -30,6 +30,13 @@ Moments propagateRelu(const Moments& x);
 /// cost moments [B,D,H,W]: Var ~= sum_k p_k^2 (k - d)^2 v_k, p = softmax(-E c) (levels units).
 Moments propagateSoftArgmin(const Moments& cost);
 
+/// \brief The channel mean field's ReLU (MomentPropagator::forwardFast): the mean plus a
+/// per-channel `shift` (undefined: none), the variance clamped at 0 and multiplied by the share
+/// of channels whose shifted mean is > 0 (Var relu(x) ~= 1[m > 0] v, linearised), the mean
+/// rectified. `y.mean` [B,C,...], `y.var` [B,1,...] (or undefined). One pass over contiguous
+/// float tensors, written in place; other inputs take the same result through tensor ops.
+Moments linearisedRelu(Moments y, const torch::Tensor& shift);
+
 /// \brief Sampling-free epistemic variance of a probabilistic GC-Net (docs/propagation.md):
 /// one pass that carries the mean and the variance of every activation under the Gaussian weight
 /// posterior through the whole network.
