@@ -54,6 +54,93 @@ __attribute__((target_clones("arch=x86-64-v3", "default"))) void accumulateRows(
   }
 }
 
+// Stride 2 reads, along y and x, only one parity of the input per kernel tap: x = 2 ox + kx - 1
+// is even for kx = 1 and odd for kx = 0, 2 (so is y), and the right view's x - d is even or odd
+// with kx - kd. So each tap's projection is needed on a quarter of the positions, and the
+// stride-2 path projects the parity-sampled features instead (ParityTaps), and reads them at
+// the output resolution: contiguous rows of out_w, no subsampling.
+//
+// A tap's source for one view: which parity plane (class cy * 2 + cx, of [out_h, out_w]) holds
+// the positions it reads, its row j within that plane's projection ([O * n_class] rows, o
+// outer), and the x offset of its reads relative to ox (right view: also minus od).
+struct TapSource {
+  int cls = 0;
+  int64_t row = 0, dx = 0;
+};
+
+// The 27 taps' sources for the left (x = 2 ox + kx - 1) and the right (x - d,
+// d = 2 od + kd - 1) view, and each class's tap count.
+struct ParityTaps {
+  TapSource left[27], right[27];
+  int64_t count_left[4] = {0, 0, 0, 0}, count_right[4] = {0, 0, 0, 0};
+  std::vector<int64_t> index_left[4], index_right[4];  // the taps of each class, ascending
+  ParityTaps() {
+    for (int kd = 0; kd < 3; ++kd)
+      for (int ky = 0; ky < 3; ++ky)
+        for (int kx = 0; kx < 3; ++kx) {
+          const int k = (kd * 3 + ky) * 3 + kx;
+          const int cy = (ky + 1) & 1;  // the parity of y = 2 oy + ky - 1
+          const int e = kx - kd;        // x - d = 2 (ox - od) + e
+          const int ex = e & 1;
+          const int cl = cy * 2 + ((kx + 1) & 1), cr = cy * 2 + ex;
+          left[k] = {cl, count_left[cl]++, kx == 0 ? -1 : 0};
+          right[k] = {cr, count_right[cr]++, (e - ex) / 2};
+          index_left[cl].push_back(k);
+          index_right[cr].push_back(k);
+        }
+  }
+};
+
+struct Stride2Shape {
+  int64_t levels, h, out_d, out_h, out_w;
+};
+
+// The stride-2 counterpart of accumulateRows for output rows (o, oy) in [begin, end): p[c], q[c]
+// the four parity classes' projections ([O * n_c, out_h * out_w], readable out_d + 2 floats
+// before and 2 after), mod: [levels, 4, out_h, out_w + 2], the modulation's parity planes with
+// a zero column on either side (x = -1 and past the end).
+__attribute__((target_clones("arch=x86-64-v3", "default"))) void accumulateRowsStride2(
+    const float* const* p, const float* const* q, const int64_t* rows_left,
+    const int64_t* rows_right, const ParityTaps& taps, const float* mod, float* out,
+    const Stride2Shape& s, int64_t begin, int64_t end) {
+  const int64_t ow = s.out_w, plane = s.out_h * ow, mw = ow + 2;
+  std::vector<float> row(static_cast<size_t>(ow));
+  for (int64_t idx = begin; idx < end; ++idx) {
+    const int64_t o = idx / s.out_h, oy = idx % s.out_h;
+    for (int64_t od = 0; od < s.out_d; ++od) {
+      float* __restrict r = row.data();
+      std::fill(r, r + ow, 0.0f);
+      for (int64_t kd = 0; kd < 3; ++kd) {
+        const int64_t d = 2 * od + kd - 1;
+        if (d < 0 || d >= s.levels) continue;
+        // Level d's modulation is 0 left of x = d: columns ox < (d - 1) / 2 add exact zeros.
+        const int64_t x0 = d > 0 ? (d - 1) / 2 : 0;
+        for (int64_t ky = 0; ky < 3; ++ky) {
+          const int64_t y = 2 * oy + ky - 1;
+          if (y < 0 || y >= s.h) continue;
+          const int64_t yy = y >> 1;  // the row within its parity plane
+          const float* a[3];
+          const float* b[3];
+          const float* m[3];
+          for (int64_t kx = 0; kx < 3; ++kx) {
+            const int64_t k = (kd * 3 + ky) * 3 + kx;
+            const TapSource& l = taps.left[k];
+            const TapSource& rt = taps.right[k];
+            a[kx] = p[l.cls] + (o * rows_left[l.cls] + l.row) * plane + yy * ow + l.dx;
+            b[kx] = q[rt.cls] + (o * rows_right[rt.cls] + rt.row) * plane + yy * ow + rt.dx - od;
+            m[kx] = mod + ((d * 4 + l.cls) * s.out_h + yy) * mw + 1 + l.dx;
+          }
+          const float *a0 = a[0], *a1 = a[1], *a2 = a[2], *b0 = b[0], *b1 = b[1], *b2 = b[2];
+          const float *m0 = m[0], *m1 = m[1], *m2 = m[2];
+          for (int64_t x = x0; x < ow; ++x)
+            r[x] += m0[x] * (a0[x] + b0[x]) + m1[x] * (a1[x] + b1[x]) + m2[x] * (a2[x] + b2[x]);
+        }
+      }
+      std::copy(r, r + ow, out + ((o * s.out_d + od) * s.out_h + oy) * ow);
+    }
+  }
+}
+
 // A [rows, cols] float matrix with `front` and `back` zeroed floats around it (the reads of
 // accumulateRows past a row's ends).
 struct PaddedMatrix {
@@ -69,6 +156,68 @@ struct PaddedMatrix {
 // [O, 2F, 3, 3, 3] -> the [O*27, F] matrix of one half (left: 0, right: 1), row o*27 + k.
 torch::Tensor tapMatrix(const torch::Tensor& weight, int64_t half, int64_t f) {
   return weight.narrow(1, half * f, f).permute({0, 2, 3, 4, 1}).reshape({-1, f}).contiguous();
+}
+
+// [C, H, W] -> the [C, out_h * out_w] samples at (2 Y + cy, 2 X + cx), zero where past the end.
+torch::Tensor paritySamples(const torch::Tensor& t, int64_t cy, int64_t cx, int64_t out_h,
+                            int64_t out_w) {
+  const int64_t h = t.size(-2), w = t.size(-1);
+  const auto src = t.slice(-2, cy, h, 2).slice(-1, cx, w, 2);
+  auto dst = torch::zeros({t.size(0), out_h, out_w});
+  dst.narrow(1, 0, src.size(1)).narrow(2, 0, src.size(2)).copy_(src);
+  return dst.view({t.size(0), out_h * out_w});
+}
+
+torch::Tensor costVolumeConv3dStride2(const torch::Tensor& fl, const torch::Tensor& fr,
+                                      int64_t levels, const torch::Tensor& modulation,
+                                      const torch::Tensor& weight) {
+  static const ParityTaps taps;
+  const int64_t b = fl.size(0), f = fl.size(1), h = fl.size(2), w = fl.size(3);
+  const int64_t o = weight.size(0);
+  const Stride2Shape s{levels, h, (levels - 1) / 2 + 1, (h - 1) / 2 + 1, (w - 1) / 2 + 1};
+  const int64_t plane = s.out_h * s.out_w, front = s.out_d + 2, back = 2;
+  auto out = torch::empty({b, o, s.out_d, s.out_h, s.out_w}, fl.options());
+  // Each class's rows of the two [O*27, F] tap matrices (o outer, its taps ascending).
+  torch::Tensor wl[4], wr[4];
+  const auto all_l = tapMatrix(weight, 0, f).view({o, 27, f});
+  const auto all_r = tapMatrix(weight, 1, f).view({o, 27, f});
+  for (int c = 0; c < 4; ++c) {
+    wl[c] = all_l.index_select(1, torch::tensor(taps.index_left[c])).reshape({-1, f});
+    wr[c] = all_r.index_select(1, torch::tensor(taps.index_right[c])).reshape({-1, f});
+  }
+  // The modulation's parity planes: [B, levels, 4, out_h, out_w + 2], x = -1 at column 0.
+  auto mod = torch::zeros({b, levels, 4, s.out_h, s.out_w + 2});
+  for (int c = 0; c < 4; ++c) {
+    const int64_t cy = c >> 1, cx = c & 1;
+    // modulation's column x + 1 holds x.
+    const auto src = modulation.slice(2, cy, h, 2).slice(3, 1 + cx, w + 1, 2);
+    mod.select(2, c).narrow(2, 0, src.size(2)).narrow(3, 1, src.size(3)).copy_(src);
+  }
+  std::vector<PaddedMatrix> p, q;
+  int64_t rows_left[4], rows_right[4];
+  for (int c = 0; c < 4; ++c) {
+    rows_left[c] = taps.count_left[c];
+    rows_right[c] = taps.count_right[c];
+    p.emplace_back(o * rows_left[c], plane, front, back);
+    q.emplace_back(o * rows_right[c], plane, front, back);
+  }
+  for (int64_t bi = 0; bi < b; ++bi) {
+    const float* pp[4];
+    const float* qp[4];
+    for (int c = 0; c < 4; ++c) {
+      const int64_t cy = c >> 1, cx = c & 1;
+      torch::mm_out(p[c].view, wl[c], paritySamples(fl[bi], cy, cx, s.out_h, s.out_w));
+      torch::mm_out(q[c].view, wr[c], paritySamples(fr[bi], cy, cx, s.out_h, s.out_w));
+      pp[c] = p[c].view.data_ptr<float>();
+      qp[c] = q[c].view.data_ptr<float>();
+    }
+    const float* mp = mod[bi].data_ptr<float>();
+    float* op = out[bi].data_ptr<float>();
+    at::parallel_for(0, o * s.out_h, 1, [&](int64_t begin, int64_t end) {
+      accumulateRowsStride2(pp, qp, rows_left, rows_right, taps, mp, op, s, begin, end);
+    });
+  }
+  return out;
 }
 
 }  // namespace
@@ -93,6 +242,7 @@ torch::Tensor costVolumeConv3d(const torch::Tensor& fl, const torch::Tensor& fr,
               "costVolumeConv3d: modulation must be costVolumeModulation()'s contiguous float ",
               at::IntArrayRef(plane), ", got ", modulation.sizes());
   torch::NoGradGuard no_grad;
+  if (stride == 2) return costVolumeConv3dStride2(fl, fr, levels, modulation, weight);
   const int64_t o = weight.size(0);
   const Shape s{
       levels, h, w, stride, (levels - 1) / stride + 1, (h - 1) / stride + 1, (w - 1) / stride + 1};

@@ -17,7 +17,9 @@ namespace bayes_stereo::core {
 /// with (d', y', x') the voxel tap k reads. That is 27 multiply-adds per output voxel instead of
 /// 27 * 2F: for the fast preset's level-0 conv (2F = 32) about 15x fewer operations than the
 /// conv on the volume (docs/benchmarks.md, session 11). The sums are float, in another order
-/// than a conv's, so the result equals the conv's up to float rounding.
+/// than a conv's, so the result equals the conv's up to float rounding. At stride 2 a tap reads
+/// one parity of y and x (of x - d for the right view), so the projections are formed on the
+/// parity-sampled features, a quarter of the positions, and read at the output resolution.
 ///
 /// fl, fr: float CPU [B, F, H, W] of one shape; modulation: costVolumeModulation() of the
 /// volume's modulation for these B, levels, H and W; weight: float [O, 2F, 3, 3, 3]. Returns
