@@ -99,14 +99,16 @@ __attribute__((target_clones("arch=x86-64-v3", "default"))) void singleOutputPla
   }
 }
 
-// convNd of a 3x3x3 kernel with one output channel, padding 1, no gradient: oneDNN pads the
-// output to a vector of channels (8 here) and the input likewise, so the propagation's
+// convNd of a 3x3x3 (or 3x3, 2D) kernel with one output channel, padding 1, no gradient: oneDNN
+// pads the output to a vector of channels (8 here) and the input likewise, so the propagation's
 // single-channel variance convs cost as much as the mean convs (a 9 -> 1 conv at the default's
-// level 0, 24x60x80: 21.7 ms, 8 -> 8 11.1 ms, one thread; docs/benchmarks.md, session 11).
+// level 0, 24x60x80: 21.7 ms, 8 -> 8 11.1 ms, one thread; docs/benchmarks.md, session 11; the
+// 2D tower's 17 -> 1 convs 0.9 ms against 0.76 ms for its 16 -> 16 ones, session 12).
 bool singleOutputConv(const torch::Tensor& input, const torch::Tensor& weight, int64_t padding,
                       int64_t dilation) {
-  return weight.dim() == 5 && weight.size(0) == 1 && weight.size(2) == 3 && weight.size(3) == 3 &&
-         weight.size(4) == 3 && padding == 1 && dilation == 1 && input.dim() == 5 &&
+  const int64_t nd = weight.dim();
+  return (nd == 5 || nd == 4) && input.dim() == nd && weight.size(0) == 1 && weight.size(2) == 3 &&
+         weight.size(3) == 3 && (nd == 4 || weight.size(4) == 3) && padding == 1 && dilation == 1 &&
          input.scalar_type() == torch::kFloat && weight.scalar_type() == torch::kFloat &&
          input.device().is_cpu() && weight.device().is_cpu() && !input.requires_grad() &&
          !weight.requires_grad() && g_fast_ops.load(std::memory_order_relaxed);
@@ -134,8 +136,14 @@ torch::Tensor singleOutputConv3d(const torch::Tensor& input, const torch::Tensor
 
 torch::Tensor convNd(const torch::Tensor& input, const torch::Tensor& weight, int64_t stride,
                      int64_t padding, int64_t dilation) {
-  if (singleOutputConv(input, weight, padding, dilation))
-    return singleOutputConv3d(input, weight, stride);
+  if (singleOutputConv(input, weight, padding, dilation)) {
+    if (weight.dim() == 5) return singleOutputConv3d(input, weight, stride);
+    // 2D: one plane of depth 1, the 3x3 kernel as the middle plane of a 3x3x3 one (the other
+    // two read outside the depth and are skipped).
+    auto w3 = torch::zeros({1, weight.size(1), 3, 3, 3});
+    w3.select(2, 1).copy_(weight);
+    return singleOutputConv3d(input.unsqueeze(2), w3, stride).squeeze(2);
+  }
   const int64_t nd = weight.dim() - 2;
   std::vector<int64_t> st(nd, stride), pad(nd, padding), dil(nd, dilation);
   if (useMkldnn(input) || bf16Input(input, weight)) {

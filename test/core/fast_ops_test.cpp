@@ -70,6 +70,29 @@ TEST(FastOps, SingleOutputConv3dMatchesReference) {
   }
 }
 
+TEST(FastOps, SingleOutputConv2dMatchesReference) {
+  // The 2D one-output-channel convs (the propagation tower's variance) take the same loop as a
+  // plane of depth 1; a dilated one (the refinement's) keeps the library's path.
+  torch::manual_seed(6);
+  for (const auto& shape : std::vector<std::vector<int64_t>>{
+           {2, 17, 9, 12}, {1, 3, 5, 1}, {1, 1, 1, 2}, {2, 4, 16, 15}}) {
+    auto x = torch::randn(shape);
+    auto w = torch::randn({1, shape[1], 3, 3});
+    for (int stride : {1, 2}) {
+      auto fast = convNd(x, w, stride, 1);
+      auto lib = torch::conv2d(x, w, {}, stride, 1);
+      ASSERT_EQ(fast.sizes(), lib.sizes());
+      EXPECT_GT(lib.abs().max().item<float>(), 1e-3f);  // not all zero
+      EXPECT_LT((fast - lib).abs().max().item<float>(), 1e-4)
+          << "shape " << x.sizes() << " stride " << stride;
+    }
+  }
+  auto x = torch::randn({1, 5, 11, 13});
+  auto w = torch::randn({1, 5, 3, 3});
+  auto dilated = convNd(x, w, 1, 2, 2);
+  EXPECT_LT((dilated - torch::conv2d(x, w, {}, 1, 2, 2)).abs().max().item<float>(), 1e-4);
+}
+
 TEST(FastOps, Conv2dMatchesReference) {
   torch::manual_seed(2);
   auto x = torch::randn({2, 3, 17, 22});
