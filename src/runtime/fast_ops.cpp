@@ -244,10 +244,76 @@ torch::Tensor convTranspose3dS2(const torch::Tensor& input, const torch::Tensor&
   return pixelShuffle3d(y);
 }
 
-torch::Tensor softArgmin(const torch::Tensor& cost) {
-  const auto prob = torch::softmax(-cost, 1);
-  const auto levels = torch::arange(cost.size(1), cost.options()).view({1, cost.size(1), 1, 1});
-  return (prob * levels).sum(1);
+namespace {
+// softArgminMoments' sums over positions [begin, end) of one batch element: p [levels, plane],
+// v the same shape or null; d, var [plane].
+__attribute__((target_clones("arch=x86-64-v3", "default"))) void softArgminRange(
+    const float* p, const float* v, float* d, float* var, int64_t levels, int64_t plane,
+    int64_t begin, int64_t end) {
+  constexpr int64_t kChunk = 256;
+  float mean[kChunk], acc[kChunk];
+  for (int64_t i0 = begin; i0 < end; i0 += kChunk) {
+    const int64_t n = std::min(kChunk, end - i0);
+    std::fill(mean, mean + n, 0.0f);
+    for (int64_t k = 0; k < levels; ++k) {
+      const float* __restrict pk = p + k * plane + i0;
+      const float fk = static_cast<float>(k);
+      for (int64_t i = 0; i < n; ++i) mean[i] += pk[i] * fk;
+    }
+    std::copy(mean, mean + n, d + i0);
+    if (!v) continue;
+    std::fill(acc, acc + n, 0.0f);
+    for (int64_t k = 0; k < levels; ++k) {
+      const float* __restrict pk = p + k * plane + i0;
+      const float* __restrict vk = v + k * plane + i0;
+      const float fk = static_cast<float>(k);
+      for (int64_t i = 0; i < n; ++i) {
+        const float g = pk[i] * (fk - mean[i]);
+        acc[i] += g * g * vk[i];
+      }
+    }
+    std::copy(acc, acc + n, var + i0);
+  }
 }
+}  // namespace
+
+std::pair<torch::Tensor, torch::Tensor> softArgminMoments(const torch::Tensor& cost,
+                                                          const torch::Tensor& cost_var) {
+  TORCH_CHECK(cost.dim() == 4, "softArgmin: cost must be [B, D, H, W], got ", cost.sizes());
+  TORCH_CHECK(!cost_var.defined() || cost_var.sizes() == cost.sizes(),
+              "softArgmin: the cost variance must be ", cost.sizes(), ", got ", cost_var.sizes());
+  const auto prob = torch::softmax(-cost, 1);
+  const bool fused =
+      prob.scalar_type() == torch::kFloat && prob.device().is_cpu() && !prob.requires_grad() &&
+      prob.is_contiguous() &&
+      (!cost_var.defined() || (cost_var.scalar_type() == torch::kFloat &&
+                               cost_var.device().is_cpu() && !cost_var.requires_grad()));
+  if (!fused) {
+    const auto k = torch::arange(cost.size(1), cost.options()).view({1, cost.size(1), 1, 1});
+    auto d = (prob * k).sum(1);
+    torch::Tensor var;
+    if (cost_var.defined()) {
+      const auto g = prob * (k - d.unsqueeze(1));
+      var = (g * g * cost_var).sum(1);
+    }
+    return {d, var};
+  }
+  const int64_t b = cost.size(0), levels = cost.size(1), plane = cost.size(2) * cost.size(3);
+  const auto v = cost_var.defined() ? cost_var.contiguous() : torch::Tensor();
+  auto d = torch::empty({b, cost.size(2), cost.size(3)}, prob.options());
+  auto var = v.defined() ? torch::empty_like(d) : torch::Tensor();
+  for (int64_t bi = 0; bi < b; ++bi) {
+    const float* pp = prob.data_ptr<float>() + bi * levels * plane;
+    const float* vp = v.defined() ? v.data_ptr<float>() + bi * levels * plane : nullptr;
+    float* dp = d.data_ptr<float>() + bi * plane;
+    float* varp = var.defined() ? var.data_ptr<float>() + bi * plane : nullptr;
+    at::parallel_for(0, plane, 2048, [&](int64_t begin, int64_t end) {
+      softArgminRange(pp, vp, dp, varp, levels, plane, begin, end);
+    });
+  }
+  return {d, var};
+}
+
+torch::Tensor softArgmin(const torch::Tensor& cost) { return softArgminMoments(cost, {}).first; }
 
 }  // namespace bayes_stereo::core

@@ -67,19 +67,11 @@ Moments propagateRelu(const Moments& x) {
 }
 
 Moments propagateSoftArgmin(const Moments& cost) {
-  const auto p = torch::softmax(-cost.mean, 1);
-  const auto k =
-      torch::arange(cost.mean.size(1), cost.mean.options()).view({1, cost.mean.size(1), 1, 1});
-  Moments d;
-  d.mean = (p * k).sum(1);
-  if (cost.var.defined()) {
-    // d = sum_k k p_k, dd/dc_j = -p_j (j - d): first-order (delta-method) variance, levels
-    // treated as independent.
-    const auto g = p * (k - d.mean.unsqueeze(1));
-    d.var = (g * g * cost.var).sum(1);
-  } else {
-    d.var = torch::zeros_like(d.mean);
-  }
+  // d = sum_k k p_k, dd/dc_j = -p_j (j - d): first-order (delta-method) variance, levels
+  // treated as independent (softArgminMoments).
+  auto [mean, var] = softArgminMoments(cost.mean, cost.var);
+  Moments d{mean, var};
+  if (!d.var.defined()) d.var = torch::zeros_like(d.mean);
   return d;
 }
 

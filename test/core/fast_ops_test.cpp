@@ -170,5 +170,36 @@ TEST(FastOps, SoftArgminOfOneHotCostReturnsItsIndex) {
   EXPECT_NEAR(softArgmin(cost).item<float>(), 4.0, 1e-4);
 }
 
+TEST(FastOps, SoftArgminMomentsFusedEqualsTheTensorFormula) {
+  // The fused loop (no gradient) against the formula, over sizes that cut the loop's chunks,
+  // a batch of 2, and a cost view that is not contiguous; with a gradient the same values come
+  // from tensor ops, and the gradient flows.
+  torch::manual_seed(7);
+  for (const auto& shape :
+       std::vector<std::vector<int64_t>>{{2, 5, 17, 31}, {1, 48, 9, 300}, {1, 1, 1, 1}}) {
+    const auto cost = torch::randn(shape) * 3.0, var = torch::rand(shape);
+    const auto p = torch::softmax(-cost, 1);
+    const auto k = torch::arange(shape[1], torch::kFloat).view({1, shape[1], 1, 1});
+    const auto d = (p * k).sum(1);
+    const auto g = p * (k - d.unsqueeze(1));
+    const auto want_var = (g * g * var).sum(1);
+    auto [fd, fv] = softArgminMoments(cost, var);
+    EXPECT_TRUE(torch::allclose(fd, d, 1e-5, 1e-5)) << cost.sizes();
+    EXPECT_TRUE(torch::allclose(fv, want_var, 1e-4, 1e-6)) << cost.sizes();
+    EXPECT_FALSE(softArgminMoments(cost, {}).second.defined());
+    EXPECT_TRUE(torch::allclose(softArgmin(cost), d, 1e-5, 1e-5));
+  }
+  const auto two = torch::randn({1, 2, 6, 7, 5});
+  EXPECT_TRUE(torch::allclose(softArgmin(two.select(1, 0)), softArgmin(two.select(1, 0).clone()),
+                              1e-6, 1e-6));
+  auto x = torch::randn({1, 6, 3, 4}, torch::requires_grad());
+  const auto y = softArgmin(x);
+  EXPECT_TRUE(y.requires_grad());
+  y.sum().backward();
+  EXPECT_GT(x.grad().abs().sum().item<float>(), 0.0f);
+  EXPECT_THROW(softArgminMoments(torch::zeros({1, 4, 2, 2}), torch::zeros({1, 3, 2, 2})),
+               c10::Error);
+}
+
 }  // namespace
 }  // namespace bayes_stereo::core

@@ -2,6 +2,8 @@
 
 #include <torch/torch.h>
 
+#include <utility>
+
 namespace bayes_stereo::core {
 
 /// \brief Routes convolutions through oneDNN (at::mkldnn_convolution, with autograd) on CPU.
@@ -44,5 +46,12 @@ torch::Tensor pixelShuffle3d(const torch::Tensor& input);
 /// \brief Soft-argmin along dim 1 of a cost volume [B, D, H, W]: sum_d d * softmax(-cost)_d.
 /// Returns [B, H, W] in volume levels (0..D-1).
 torch::Tensor softArgmin(const torch::Tensor& cost);
+
+/// \brief softArgmin(cost) and, when `cost_var` (the cost's variance, [B, D, H, W]) is defined,
+/// the delta-method variance of the soft-argmin, sum_k p_k^2 (k - d)^2 v_k with p the softmax
+/// (levels^2; undefined otherwise). After the softmax, one fused loop over the levels for float
+/// CPU tensors without gradient; tensor ops otherwise (training: differentiable).
+std::pair<torch::Tensor, torch::Tensor> softArgminMoments(const torch::Tensor& cost,
+                                                          const torch::Tensor& cost_var);
 
 }  // namespace bayes_stereo::core
