@@ -4,7 +4,8 @@
 # config/default.yaml and the shipped model. Samples the node's resident memory from /proc every
 # 0.2 s; the frame index of a sample is the player's rate x the time since the first frame.
 # Prints RSS at frame 100 and at the last frame, their ratio, and the node's counters
-# (received = processed + dropped).
+# (received = processed + dropped). The node runs on the bag's clock (--clock, /use_sim_time), so
+# its stamp->publish latency is in bag time: the wall-clock latency times --speed.
 # Also the issue-10 rate check: --speed 1 --mode propagation plays the bag at its own 10 Hz.
 #   scripts/soak.sh [--frames 1000] [--speed 10] [--mode mc|propagation] [--bf16]
 #                   [--in-flight N] [--workers W]
@@ -34,6 +35,9 @@ ros_scratch bayes_stereo_soak
 ros_default_model soak
 "$BIN/make_bag" --synthetic "$FRAMES" --rate 10 --size 320x240 --out "$TMP/soak.bag" >/dev/null
 ros_start_roscore
+# Bag time: the node's stamp->publish latency compares header stamps with ros::Time::now(), so
+# the bag is played with --clock and the node runs on that clock (as a ROS user plays a bag).
+rosparam set /use_sim_time true
 NODE_PARAMS="uncertainty_mode=$MODE bf16_3d=$BF16 frames_in_flight=$IN_FLIGHT" ros_start_node
 up() { rosservice list 2>/dev/null | grep -q '^/stereo/bayes_stereo/set_parameters$'; }
 for _ in $(seq 240); do up && break; sleep 0.5; done
@@ -53,7 +57,7 @@ rss() { awk '/^VmRSS:/ {print $2}' "/proc/$NODE_PID/status"; }
 MON=$!
 PIDS+=($MON)
 t_play=$SECONDS
-rosbag play -q -r "$SPEED" "$TMP/soak.bag" __name:=soak_player
+rosbag play -q --clock -r "$SPEED" "$TMP/soak.bag" __name:=soak_player
 echo "played $FRAMES frames at $(python3 -c "print(10 * $SPEED)") Hz in $((SECONDS - t_play)) s ($MODE, bf16_3d $BF16, frames_in_flight $IN_FLIGHT, num_workers $WORKERS)"
 sleep 5  # the frames in flight finish
 kill "$MON" 2>/dev/null || true
