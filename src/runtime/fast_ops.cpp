@@ -316,4 +316,26 @@ std::pair<torch::Tensor, torch::Tensor> softArgminMoments(const torch::Tensor& c
 
 torch::Tensor softArgmin(const torch::Tensor& cost) { return softArgminMoments(cost, {}).first; }
 
+namespace {
+__attribute__((target_clones("arch=x86-64-v3", "default"))) void affineReluPlane(float* x, float a,
+                                                                                 float b,
+                                                                                 int64_t n) {
+  for (int64_t i = 0; i < n; ++i) x[i] = std::max(a * x[i] + b, 0.0f);  // NaN stays NaN
+}
+}  // namespace
+
+bool affineReluInPlace(torch::Tensor& x, const std::vector<float>& scale,
+                       const std::vector<float>& shift) {
+  if (x.dim() < 2 || x.scalar_type() != torch::kFloat || !x.device().is_cpu() ||
+      !x.is_contiguous() || x.requires_grad() || x.size(1) != static_cast<int64_t>(scale.size()) ||
+      scale.size() != shift.size())
+    return false;
+  const int64_t c = x.size(1), planes = x.size(0) * c, n = planes > 0 ? x.numel() / planes : 0;
+  float* p = x.data_ptr<float>();
+  at::parallel_for(0, planes, 1, [&](int64_t begin, int64_t end) {
+    for (int64_t i = begin; i < end; ++i) affineReluPlane(p + i * n, scale[i % c], shift[i % c], n);
+  });
+  return true;
+}
+
 }  // namespace bayes_stereo::core

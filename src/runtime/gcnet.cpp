@@ -11,6 +11,29 @@ namespace F = torch::nn::functional;
 
 namespace {
 constexpr double kHintGain = 10.0;  // k of Poggi et al. (CVPR 2019)
+
+// relu(bn(x)). At inference (an eval-mode BatchNorm with running statistics, x a fresh float
+// activation without gradient) one in-place pass, x = max(a x + b, 0) with a = gamma /
+// sqrt(running_var + eps) and b = beta - running_mean a per channel; otherwise the modules.
+template <class BatchNorm>
+torch::Tensor bnRelu(BatchNorm& bn, torch::Tensor x) {
+  const auto& o = bn->options;
+  if (!bn->is_training() && o.affine() && o.track_running_stats() && !x.requires_grad() &&
+      bn->weight.scalar_type() == torch::kFloat) {
+    const torch::Tensor g = bn->weight.detach().contiguous(), beta = bn->bias.detach().contiguous();
+    const torch::Tensor rm = bn->running_mean.contiguous(), rv = bn->running_var.contiguous();
+    const float *pg = g.data_ptr<float>(), *pb = beta.data_ptr<float>();
+    const float *pm = rm.data_ptr<float>(), *pv = rv.data_ptr<float>();
+    const int64_t c = g.numel();
+    std::vector<float> a(static_cast<size_t>(c)), b(static_cast<size_t>(c));
+    for (int64_t i = 0; i < c; ++i) {
+      a[i] = static_cast<float>(pg[i] / std::sqrt(static_cast<double>(pv[i]) + o.eps()));
+      b[i] = pb[i] - pm[i] * a[i];
+    }
+    if (affineReluInPlace(x, a, b)) return x;
+  }
+  return torch::relu(bn(x));
+}
 }  // namespace
 
 FeatureTowerImpl::FeatureTowerImpl(const ModelOptions& o) {
@@ -37,10 +60,10 @@ FeatureTowerImpl::FeatureTowerImpl(const ModelOptions& o) {
 
 torch::Tensor FeatureTowerImpl::forward(const torch::Tensor& image, SampleContext& ctx) {
   auto x = image;
-  for (size_t i = 0; i < down_.size(); ++i) x = torch::relu(down_bn_[i](down_[i](x, ctx)));
+  for (size_t i = 0; i < down_.size(); ++i) x = bnRelu(down_bn_[i], down_[i](x, ctx));
   for (size_t i = 0; i + 1 < res_.size(); i += 2) {
-    auto y = torch::relu(res_bn_[i](res_[i](x, ctx)));
-    y = torch::relu(res_bn_[i + 1](res_[i + 1](y, ctx)));
+    auto y = bnRelu(res_bn_[i], res_[i](x, ctx));
+    y = bnRelu(res_bn_[i + 1], res_[i + 1](y, ctx));
     x = x + y;
   }
   return out_(x, ctx);  // no BN/ReLU on the last layer (GC-Net layer 18)
@@ -232,7 +255,7 @@ void checkHints(const torch::Tensor& hints, const torch::Tensor& left) {
 
 torch::Tensor GcNetImpl::conv3(BayesConv& c, torch::nn::BatchNorm3d& bn, const torch::Tensor& x,
                                SampleContext& ctx) {
-  return torch::relu(bn(c(x, ctx)));
+  return bnRelu(bn, c(x, ctx));
 }
 
 GcNetOutput GcNetImpl::forward(const torch::Tensor& left, const torch::Tensor& right,
@@ -298,7 +321,7 @@ GcNetOutput GcNetImpl::forward(const torch::Tensor& left, const torch::Tensor& r
     if (vol_hints.defined())
       y.add_(convNd(vol_hints, w.narrow(1, c, vol_hints.size(1)), conv->stride(), conv->padding(),
                     conv->dilation()));
-    return torch::relu(bn_[i](y));
+    return bnRelu(bn_[i], y);
   };
 
   std::vector<torch::Tensor> skip(L + 1);
@@ -318,7 +341,7 @@ GcNetOutput GcNetImpl::forward(const torch::Tensor& left, const torch::Tensor& r
   auto z = skip[L];
   for (int i = 0; i < L; ++i) {
     const int l = L - 1 - i;
-    z = torch::relu(deconv_bn_[i](deconv_[i](z))) + skip[l];
+    z = bnRelu(deconv_bn_[i], deconv_[i](z)) + skip[l];
   }
   auto out = head_(z);  // [B, 1|2, 2*levels, H/s*2, W/s*2]
 

@@ -201,5 +201,44 @@ TEST(FastOps, SoftArgminMomentsFusedEqualsTheTensorFormula) {
                c10::Error);
 }
 
+TEST(FastOps, AffineReluInPlaceIsTheEvalBatchNormAndRelu) {
+  torch::manual_seed(8);
+  auto x = torch::randn({2, 3, 4, 5, 7});
+  x.view(-1)[5] = std::nanf("");
+  const std::vector<float> a{0.5f, -2.0f, 1.5f}, b{0.1f, 0.3f, -0.2f};
+  const auto want = torch::relu(x * torch::tensor(a).view({1, 3, 1, 1, 1}) +
+                                torch::tensor(b).view({1, 3, 1, 1, 1}));
+  auto y = x.clone();
+  ASSERT_TRUE(affineReluInPlace(y, a, b));
+  EXPECT_TRUE(torch::allclose(y, want, 1e-6, 1e-6, /*equal_nan=*/true));
+  EXPECT_TRUE(std::isnan(y.view(-1)[5].item<float>()));
+  // Against the module: an eval-mode BatchNorm3d with running statistics.
+  torch::nn::BatchNorm3d bn(3);
+  bn->running_mean.uniform_(-1, 1);
+  bn->running_var.uniform_(0.5, 2);
+  {
+    torch::NoGradGuard no_grad;
+    bn->weight.uniform_(-2, 2);
+    bn->bias.uniform_(-1, 1);
+  }
+  bn->eval();
+  const auto z = torch::randn({1, 3, 6, 5, 4});
+  std::vector<float> sa(3), sb(3);
+  for (int c = 0; c < 3; ++c) {
+    sa[c] = bn->weight[c].item<float>() /
+            std::sqrt(bn->running_var[c].item<float>() + static_cast<float>(bn->options.eps()));
+    sb[c] = bn->bias[c].item<float>() - bn->running_mean[c].item<float>() * sa[c];
+  }
+  auto fused = z.clone();
+  ASSERT_TRUE(affineReluInPlace(fused, sa, sb));
+  EXPECT_TRUE(torch::allclose(fused, torch::relu(bn(z)).detach(), 1e-5, 1e-6));
+  // Refused (x untouched): a channel count that does not match, a non-contiguous tensor.
+  auto t = x.transpose(3, 4);
+  const auto before = t.clone();
+  EXPECT_FALSE(affineReluInPlace(t, a, b));
+  EXPECT_TRUE(torch::equal(t.nan_to_num(), before.nan_to_num()));
+  EXPECT_FALSE(affineReluInPlace(y, {1.0f}, {0.0f}));
+}
+
 }  // namespace
 }  // namespace bayes_stereo::core

@@ -3,6 +3,7 @@
 #include <torch/torch.h>
 
 #include <utility>
+#include <vector>
 
 namespace bayes_stereo::core {
 
@@ -53,5 +54,11 @@ torch::Tensor softArgmin(const torch::Tensor& cost);
 /// CPU tensors without gradient; tensor ops otherwise (training: differentiable).
 std::pair<torch::Tensor, torch::Tensor> softArgminMoments(const torch::Tensor& cost,
                                                           const torch::Tensor& cost_var);
+
+/// \brief x = max(scale[c] x + shift[c], 0) per channel c (dim 1), in place, one pass: an
+/// eval-mode BatchNorm and its ReLU at inference. Returns false, leaving x untouched, unless x
+/// is a contiguous float CPU tensor without gradient of scale.size() channels.
+bool affineReluInPlace(torch::Tensor& x, const std::vector<float>& scale,
+                       const std::vector<float>& shift);
 
 }  // namespace bayes_stereo::core
