@@ -61,4 +61,9 @@ std::string bf16Warning(Bf16Support support) {
   return "";
 }
 
+std::string requestBf16Conv3d(bool enabled) {
+  const auto support = configureBf16Conv3d(enabled);
+  return enabled ? bf16Warning(support) : std::string();
+}
+
 }  // namespace bayes_stereo::core

@@ -258,8 +258,24 @@ torch::Tensor GcNetImpl::conv3(BayesConv& c, torch::nn::BatchNorm3d& bn, const t
   return bnRelu(bn, c(x, ctx));
 }
 
+FrameInputs GcNetImpl::prepareFrame(const torch::Tensor& left, const torch::Tensor& hints) const {
+  torch::NoGradGuard no_grad;
+  const int64_t levels = options_.max_disparity / options_.cost_volume_scale;
+  const int64_t s = options_.cost_volume_scale;
+  FrameInputs f;
+  torch::Tensor g;
+  if (options_.hints && hints.defined()) {
+    checkHints(hints, left);
+    f.vol_hints = hintVolume(hints, s, levels);
+    g = hintModulation(f.vol_hints);
+  }
+  f.modulation = costVolumeModulation(g, left.size(0), levels, left.size(2) / s, left.size(3) / s);
+  return f;
+}
+
 GcNetOutput GcNetImpl::forward(const torch::Tensor& left, const torch::Tensor& right,
-                               SampleContext& ctx, const torch::Tensor& hints) {
+                               SampleContext& ctx, const torch::Tensor& hints,
+                               const FrameInputs* frame) {
   TORCH_CHECK(left.dim() == 4 && left.sizes() == right.sizes() && left.size(1) == 3,
               "GcNet: left/right must be [B,3,H,W] of one shape, got ", left.sizes(), " and ",
               right.sizes());
@@ -287,13 +303,12 @@ GcNetOutput GcNetImpl::forward(const torch::Tensor& left, const torch::Tensor& r
   torch::Tensor vol, vol_hints, mod;  // inference: vol undefined; vol_hints undefined = all zero
   torch::Tensor fl_c, fr_c;           // inference: the features as costVolumeConv3d reads them
   if (inference) {
-    if (options_.hints && hints.defined()) {
-      checkHints(hints, left);
-      vol_hints = hintVolume(hints, options_.cost_volume_scale, levels);
-      mod = hintModulation(vol_hints);
-    }
-    // One masked, padded modulation and one contiguous copy of the features for both convs.
-    mod = costVolumeModulation(mod, b, levels, fl.size(2), fl.size(3));
+    // The hint volume and the masked, padded modulation depend on the frame only (prepared once
+    // per frame by the caller, or here), and one contiguous copy of the features serves both
+    // convs.
+    const FrameInputs in = frame ? *frame : prepareFrame(left, hints);
+    vol_hints = in.vol_hints;
+    mod = in.modulation;
     fl_c = fl.contiguous();
     fr_c = fr.contiguous();
   } else {

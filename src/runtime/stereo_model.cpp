@@ -6,6 +6,7 @@
 #include <map>
 #include <mutex>
 #include <opencv2/core.hpp>
+#include <optional>
 
 #include "bayes_stereo/runtime/checkpoint.hpp"
 #include "bayes_stereo/runtime/error.hpp"
@@ -20,6 +21,10 @@ struct StereoModel::Impl {
   HintSource hint_source = HintSource::kSgbm;
   torch::Tensor left, right, hints;
   int rows = 0, cols = 0;
+  // The prepared frame's GcNet inputs that no weight draw changes, made by the first forward of
+  // the frame and shared by its samples (workers run forwardOnce side by side).
+  std::mutex frame_mutex;
+  std::optional<FrameInputs> frame;
   std::mutex propagator_mutex;
   std::unique_ptr<MomentPropagator> propagator;  // built on the first propagate()
   // MC: the weights of each draw (sample i of every frame has the same draw), kept up to
@@ -80,6 +85,8 @@ void StereoModel::prepare(const cv::Mat& left, const cv::Mat& right) {
         hintsToTensor(computeSgbmHints(left, right, impl_->loaded.options.max_disparity), m);
   impl_->rows = left.rows;
   impl_->cols = left.cols;
+  std::lock_guard<std::mutex> lock(impl_->frame_mutex);
+  impl_->frame.reset();
 }
 
 namespace {
@@ -152,7 +159,13 @@ void StereoModel::Impl::forwardOnce(SampleMode mode, const SampleDraw& draw, cv:
     }
     ctx.weight_cache = &drawn;
   }
-  auto out = loaded.net->forward(left, right, ctx, hints);
+  const FrameInputs* prepared = nullptr;
+  {
+    std::lock_guard<std::mutex> lock(frame_mutex);
+    if (!frame) frame = loaded.net->prepareFrame(left, hints);
+    prepared = &*frame;
+  }
+  auto out = loaded.net->forward(left, right, ctx, hints, prepared);
   if (use_cache && !cached) {
     size_t bytes = 0;
     for (const auto& w : drawn) bytes += w.numel() * w.element_size();

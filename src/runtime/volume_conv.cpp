@@ -8,33 +8,31 @@ namespace bayes_stereo::core {
 namespace {
 
 struct Shape {
-  int64_t levels, h, w, stride, out_d, out_h, out_w;
+  int64_t levels, h, w;
 };
 
-// Output rows (o, oy) in [begin, end), every d_out, of one batch element. p, q: [O, 27, h, w]
-// projections of the left and right features, readable (finite) for h*w + 2 floats after the
-// array and levels + 2 before it; mod: [levels, h, w + 2], the modulation times [x >= d], 0 at
-// x = -1 and x = w; out: [O, out_d, out_h, out_w]. The three taps along x are one pass over a
-// row, accumulated at full width and then subsampled, so the inner loop is contiguous and free
-// of bounds for either stride: out-of-range taps read a zero modulation (times a finite value).
-// (o, oy) outermost keeps the rows it reads (3 rows of 27 taps of p and q) in cache across d.
-// Cloned for AVX2 + FMA (x86-64-v3) and the baseline: the package is built for the baseline,
-// and this loop is where wider vectors pay.
+// Stride 1: output rows (o, y) in [begin, end), every level, of one batch element. p, q:
+// [O, 27, h, w] projections of the left and right features, readable (finite) for h*w + 2 floats
+// after the array and levels + 2 before it; mod: [levels, h, w + 2], the modulation times
+// [x >= d], 0 at x = -1 and x = w; out: [O, levels, h, w]. The three taps along x are one pass
+// over a row, so the inner loop is contiguous and free of bounds: out-of-range taps read a zero
+// modulation (times a finite value). (o, y) outermost keeps the rows it reads (3 rows of 27 taps
+// of p and q) in cache across the levels. Cloned for AVX2 + FMA (x86-64-v3) and the baseline:
+// the package is built for the baseline, and this loop is where wider vectors pay.
 __attribute__((target_clones("arch=x86-64-v3", "default"))) void accumulateRows(
     const float* p, const float* q, const float* mod, float* out, const Shape& s, int64_t begin,
     int64_t end) {
-  const int64_t h = s.h, w = s.w, st = s.stride, plane = h * w, wp = w + 2;
-  std::vector<float> row(static_cast<size_t>(w));
+  const int64_t h = s.h, w = s.w, plane = h * w, wp = w + 2;
   for (int64_t idx = begin; idx < end; ++idx) {
-    const int64_t o = idx / s.out_h, oy = idx % s.out_h;
-    for (int64_t od = 0; od < s.out_d; ++od) {
-      float* __restrict r = row.data();
+    const int64_t o = idx / h, oy = idx % h;
+    for (int64_t od = 0; od < s.levels; ++od) {
+      float* __restrict r = out + ((o * s.levels + od) * h + oy) * w;
       std::fill(r, r + w, 0.0f);
       for (int64_t kd = 0; kd < 3; ++kd) {
-        const int64_t d = st * od + kd - 1;
+        const int64_t d = od + kd - 1;
         if (d < 0 || d >= s.levels) continue;
         for (int64_t ky = 0; ky < 3; ++ky) {
-          const int64_t y = st * oy + ky - 1;
+          const int64_t y = oy + ky - 1;
           if (y < 0 || y >= h) continue;
           const float* m = mod + (d * h + y) * wp + 1;
           const int64_t k = (kd * 3 + ky) * 3;  // kx = 0
@@ -48,8 +46,6 @@ __attribute__((target_clones("arch=x86-64-v3", "default"))) void accumulateRows(
                     m[x + 1] * (a2[x + 1] + b2[x + 1]);
         }
       }
-      float* dst = out + ((o * s.out_d + od) * s.out_h + oy) * s.out_w;
-      for (int64_t ox = 0; ox < s.out_w; ++ox) dst[ox] = r[ox * st];
     }
   }
 }
@@ -73,8 +69,9 @@ struct TapSource {
 struct ParityTaps {
   TapSource left[27], right[27];
   int64_t count_left[4] = {0, 0, 0, 0}, count_right[4] = {0, 0, 0, 0};
-  std::vector<int64_t> index_left[4], index_right[4];  // the taps of each class, ascending
+  torch::Tensor index_left[4], index_right[4];  // the taps of each class, ascending (int64)
   ParityTaps() {
+    std::vector<int64_t> left_taps[4], right_taps[4];
     for (int kd = 0; kd < 3; ++kd)
       for (int ky = 0; ky < 3; ++ky)
         for (int kx = 0; kx < 3; ++kx) {
@@ -85,9 +82,13 @@ struct ParityTaps {
           const int cl = cy * 2 + ((kx + 1) & 1), cr = cy * 2 + ex;
           left[k] = {cl, count_left[cl]++, kx == 0 ? -1 : 0};
           right[k] = {cr, count_right[cr]++, (e - ex) / 2};
-          index_left[cl].push_back(k);
-          index_right[cr].push_back(k);
+          left_taps[cl].push_back(k);
+          right_taps[cr].push_back(k);
         }
+    for (int c = 0; c < 4; ++c) {
+      index_left[c] = torch::tensor(left_taps[c]);
+      index_right[c] = torch::tensor(right_taps[c]);
+    }
   }
 };
 
@@ -104,11 +105,10 @@ __attribute__((target_clones("arch=x86-64-v3", "default"))) void accumulateRowsS
     const int64_t* rows_right, const ParityTaps& taps, const float* mod, float* out,
     const Stride2Shape& s, int64_t begin, int64_t end) {
   const int64_t ow = s.out_w, plane = s.out_h * ow, mw = ow + 2;
-  std::vector<float> row(static_cast<size_t>(ow));
   for (int64_t idx = begin; idx < end; ++idx) {
     const int64_t o = idx / s.out_h, oy = idx % s.out_h;
     for (int64_t od = 0; od < s.out_d; ++od) {
-      float* __restrict r = row.data();
+      float* __restrict r = out + ((o * s.out_d + od) * s.out_h + oy) * ow;
       std::fill(r, r + ow, 0.0f);
       for (int64_t kd = 0; kd < 3; ++kd) {
         const int64_t d = 2 * od + kd - 1;
@@ -136,7 +136,6 @@ __attribute__((target_clones("arch=x86-64-v3", "default"))) void accumulateRowsS
             r[x] += m0[x] * (a0[x] + b0[x]) + m1[x] * (a1[x] + b1[x]) + m2[x] * (a2[x] + b2[x]);
         }
       }
-      std::copy(r, r + ow, out + ((o * s.out_d + od) * s.out_h + oy) * ow);
     }
   }
 }
@@ -182,8 +181,8 @@ torch::Tensor costVolumeConv3dStride2(const torch::Tensor& fl, const torch::Tens
   const auto all_l = tapMatrix(weight, 0, f).view({o, 27, f});
   const auto all_r = tapMatrix(weight, 1, f).view({o, 27, f});
   for (int c = 0; c < 4; ++c) {
-    wl[c] = all_l.index_select(1, torch::tensor(taps.index_left[c])).reshape({-1, f});
-    wr[c] = all_r.index_select(1, torch::tensor(taps.index_right[c])).reshape({-1, f});
+    wl[c] = all_l.index_select(1, taps.index_left[c]).reshape({-1, f});
+    wr[c] = all_r.index_select(1, taps.index_right[c]).reshape({-1, f});
   }
   // The modulation's parity planes: [B, levels, 4, out_h, out_w + 2], x = -1 at column 0.
   auto mod = torch::zeros({b, levels, 4, s.out_h, s.out_w + 2});
@@ -244,9 +243,8 @@ torch::Tensor costVolumeConv3d(const torch::Tensor& fl, const torch::Tensor& fr,
   torch::NoGradGuard no_grad;
   if (stride == 2) return costVolumeConv3dStride2(fl, fr, levels, modulation, weight);
   const int64_t o = weight.size(0);
-  const Shape s{
-      levels, h, w, stride, (levels - 1) / stride + 1, (h - 1) / stride + 1, (w - 1) / stride + 1};
-  auto out = torch::empty({b, o, s.out_d, s.out_h, s.out_w}, fl.options());
+  const Shape s{levels, h, w};
+  auto out = torch::empty({b, o, levels, h, w}, fl.options());
   const auto wl = tapMatrix(weight, 0, f), wr = tapMatrix(weight, 1, f);
   const int64_t rows = o * 27, front = levels + 2, back = 2;
   PaddedMatrix p(rows, h * w, front, back), q(rows, h * w, front, back);
@@ -257,7 +255,7 @@ torch::Tensor costVolumeConv3d(const torch::Tensor& fl, const torch::Tensor& fr,
     const float* qp = q.view.data_ptr<float>();
     const float* mp = modulation[bi].data_ptr<float>();
     float* op = out[bi].data_ptr<float>();
-    at::parallel_for(0, o * s.out_h, 1, [&](int64_t begin, int64_t end) {
+    at::parallel_for(0, o * h, 1, [&](int64_t begin, int64_t end) {
       accumulateRows(pp, qp, mp, op, s, begin, end);
     });
   }

@@ -372,10 +372,8 @@ int main(int argc, char** argv) {
         configureCpuRuntime(/*single_arena=*/!args.has("--rss-per-thread-arenas"));
         for (const auto& m : split(args.str("--uncertainty-mode", "mc")))
           c.modes.push_back(parseUncertaintyMode(m));
-        if (args.has("--bf16-3d")) {
-          if (const auto w = bf16Warning(configureBf16Conv3d(true)); !w.empty())
-            std::cerr << "benchmark: warning: " << w << "\n";
-        }
+        if (const auto w = requestBf16Conv3d(args.has("--bf16-3d")); !w.empty())
+          std::cerr << "benchmark: warning: " << w << "\n";
         if (args.has("--rss-probe"))
           return rssProbe(c.model_spec, c.sizes.at(0), c.samples.at(0), c.workers.at(0),
                           std::max(1, c.tpw_flag), args.has("--repeats") ? c.repeats : 2);

@@ -926,7 +926,7 @@ int main(int argc, char** argv) {
                "--fidelity-samples"},
               {"--convergence", "--fidelity", "--bf16-3d"});
     const EvalConfig c = parseConfig(a);
-    if (const auto w = bf16Warning(configureBf16Conv3d(c.bf16_3d)); c.bf16_3d && !w.empty())
+    if (const auto w = requestBf16Conv3d(c.bf16_3d); !w.empty())
       std::cerr << "evaluate: warning: " << w << "\n";
     const auto dataset = openDataset(c.kind, c.root);
     std::vector<ModelRun> runs = loadModels(c);

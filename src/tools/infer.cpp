@@ -239,7 +239,7 @@ int main(int argc, char** argv) {
                "--memory-budget-gb", "--hints", "--uncertainty-mode", "--sampling"},
               {"--bf16-3d"});
     const InferConfig c = parseConfig(a);
-    if (const auto w = bf16Warning(configureBf16Conv3d(c.bf16_3d)); c.bf16_3d && !w.empty())
+    if (const auto w = requestBf16Conv3d(c.bf16_3d); !w.empty())
       std::cerr << "infer: warning: " << w << "\n";
     const cv::Mat left = readImage(c.left_path, "left"), right = readImage(c.right_path, "right");
     if (left.size() != right.size())

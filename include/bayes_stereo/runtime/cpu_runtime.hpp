@@ -30,4 +30,8 @@ Bf16Support configureBf16Conv3d(bool enabled);
 /// empty for kNative.
 std::string bf16Warning(Bf16Support support);
 
+/// \brief configureBf16Conv3d(enabled), for a tool's --bf16-3d flag: the bf16Warning() to print
+/// when bf16 was asked for and the CPU serves it badly or not at all; empty otherwise.
+std::string requestBf16Conv3d(bool enabled);
+
 }  // namespace bayes_stereo::core

@@ -69,6 +69,14 @@ class Deconv3dImpl : public torch::nn::Module {
 };
 TORCH_MODULE(Deconv3d);
 
+/// \brief What an inference forward reads from the frame alone, not from the weights: the hint
+/// volume (undefined without hints) and the cost-volume convs' modulation (costVolumeModulation()
+/// of the hints' modulation, or of 1). The same for every Monte-Carlo sample of a frame: made
+/// once by GcNetImpl::prepareFrame() and passed to each forward().
+struct FrameInputs {
+  torch::Tensor vol_hints, modulation;
+};
+
 /// \brief (Probabilistic) GC-Net: features, concatenation cost volume, 3D encoder-decoder with
 /// skips, soft-argmin, optional log-variance volume. Module names are the checkpoint format.
 ///
@@ -80,8 +88,12 @@ class GcNetImpl : public torch::nn::Module {
   /// left, right [B,3,H,W], normalised, H and W multiples of options().sizeMultiple().
   /// hints [B,1,H,W] disparity hints in px at the input resolution, 0 = no hint; only read when
   /// options().hints (an undefined tensor = no hints at all).
+  /// `frame`: prepareFrame(left, hints), to reuse across the samples of one frame (an inference
+  /// forward makes it itself when null; training ignores it).
   GcNetOutput forward(const torch::Tensor& left, const torch::Tensor& right, SampleContext& ctx,
-                      const torch::Tensor& hints = {});
+                      const torch::Tensor& hints = {}, const FrameInputs* frame = nullptr);
+  /// The frame's inputs of an inference forward on `left`'s shape with these hints (as forward).
+  FrameInputs prepareFrame(const torch::Tensor& left, const torch::Tensor& hints) const;
   /// Sum of the closed-form KL of every Bayesian layer (0 for deterministic variants).
   torch::Tensor kl() const;
   /// Number of weights in Bayesian layers (each has a mean and a std).
