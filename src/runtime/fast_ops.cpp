@@ -1,5 +1,7 @@
 #include "bayes_stereo/runtime/fast_ops.hpp"
 
+#include <immintrin.h>
+
 #include <algorithm>
 #include <atomic>
 #include <vector>
@@ -134,6 +136,115 @@ torch::Tensor singleOutputConv3d(const torch::Tensor& input, const torch::Tensor
 }
 }  // namespace
 
+namespace {
+// A 3x3x3 conv, stride 1, padding 1, of at most 8 output channels (a multiple of 4), no gradient:
+// oneDNN runs these at ~35 GFLOP/s on one AVX2 core (its 8-channel blocks leave the 27-tap,
+// short-channel reduction mostly to reorders and loop overhead), this direct loop at ~70 (the
+// default's level-0 8 -> 8 conv at 24x60x80: 11 -> 5.5 ms; docs/benchmarks.md, session 13).
+bool directConv3d(const torch::Tensor& input, const torch::Tensor& weight, int64_t stride,
+                  int64_t padding, int64_t dilation) {
+  static const bool cpu = __builtin_cpu_supports("avx2") != 0 && __builtin_cpu_supports("fma") != 0;
+  return cpu && weight.dim() == 5 && input.dim() == 5 && weight.size(0) % 4 == 0 &&
+         weight.size(0) <= 8 && weight.size(1) == input.size(1) && weight.size(2) == 3 &&
+         weight.size(3) == 3 && weight.size(4) == 3 && stride == 1 && padding == 1 &&
+         dilation == 1 && input.scalar_type() == torch::kFloat &&
+         weight.scalar_type() == torch::kFloat && input.device().is_cpu() &&
+         weight.device().is_cpu() && !input.requires_grad() && !weight.requires_grad() &&
+         g_fast_ops.load(std::memory_order_relaxed) && !bf16Conv3dActive();
+}
+
+// Output channels [co0, co0 + 4) of the 8 * NV outputs of row (z, y) from x0 (the last `tail`
+// lanes masked off when tail > 0, NV = 1): in [C, D, H, W + 2] (x padded with a zero either
+// side), w [Co, C, 27], out [Co, D, H, W]. Taps outside the depth or height are skipped, so the
+// sum runs in the same order for every pixel and thread.
+template <int NV, bool kMasked>
+__attribute__((target("avx2,fma"))) inline void directConvBlock(const float* in, const float* w,
+                                                                float* out, int64_t c, int64_t d,
+                                                                int64_t h, int64_t wd, int64_t z,
+                                                                int64_t y, int64_t x0, int64_t co0,
+                                                                __m256i mask) {
+  constexpr int kCo = 4;
+  const int64_t wp = wd + 2;
+  __m256 acc[kCo][NV];
+  _Pragma("GCC unroll 4") for (int a = 0; a < kCo; ++a) {
+    _Pragma("GCC unroll 4") for (int v = 0; v < NV; ++v) acc[a][v] = _mm256_setzero_ps();
+  }
+  const int64_t kz0 = z == 0 ? 1 : 0, kz1 = z == d - 1 ? 2 : 3;
+  const int64_t ky0 = y == 0 ? 1 : 0, ky1 = y == h - 1 ? 2 : 3;
+  for (int64_t ci = 0; ci < c; ++ci) {
+    for (int64_t kz = kz0; kz < kz1; ++kz) {
+      for (int64_t ky = ky0; ky < ky1; ++ky) {
+        const float* row = in + ((ci * d + z + kz - 1) * h + y + ky - 1) * wp + x0;
+        const float* wt = w + (co0 * c + ci) * 27 + kz * 9 + ky * 3;
+        _Pragma("GCC unroll 3") for (int kx = 0; kx < 3; ++kx) {
+          __m256 iv[NV];
+          _Pragma("GCC unroll 4") for (int v = 0; v < NV; ++v) {
+            iv[v] = kMasked ? _mm256_maskload_ps(row + kx + 8 * v, mask)
+                            : _mm256_loadu_ps(row + kx + 8 * v);
+          }
+          _Pragma("GCC unroll 4") for (int a = 0; a < kCo; ++a) {
+            const __m256 wv = _mm256_broadcast_ss(wt + a * c * 27 + kx);
+            _Pragma("GCC unroll 4") for (int v = 0; v < NV; ++v) {
+              acc[a][v] = _mm256_fmadd_ps(iv[v], wv, acc[a][v]);
+            }
+          }
+        }
+      }
+    }
+  }
+  _Pragma("GCC unroll 4") for (int a = 0; a < kCo; ++a) {
+    float* dst = out + (((co0 + a) * d + z) * h + y) * wd + x0;
+    _Pragma("GCC unroll 4") for (int v = 0; v < NV; ++v) {
+      if (kMasked) {
+        _mm256_maskstore_ps(dst + 8 * v, mask, acc[a][v]);
+      } else {
+        _mm256_storeu_ps(dst + 8 * v, acc[a][v]);
+      }
+    }
+  }
+}
+
+// Depth planes [begin, end) of directConv3d's output, rows in blocks of 16 pixels (the fastest of
+// 8..48 measured; 8 accumulators of 4 channels x 2 vectors), then 8, then a masked tail.
+__attribute__((target("avx2,fma"))) void directConvPlanes(const float* in, const float* w,
+                                                          float* out, int64_t c, int64_t co,
+                                                          int64_t d, int64_t h, int64_t wd,
+                                                          int64_t begin, int64_t end) {
+  const int64_t tail = wd % 8;
+  alignas(32) int32_t lanes[8];
+  for (int i = 0; i < 8; ++i) lanes[i] = i < tail ? -1 : 0;
+  const __m256i mask = _mm256_load_si256(reinterpret_cast<const __m256i*>(lanes));
+  for (int64_t z = begin; z < end; ++z) {
+    for (int64_t y = 0; y < h; ++y) {
+      for (int64_t co0 = 0; co0 < co; co0 += 4) {
+        int64_t x = 0;
+        for (; x + 16 <= wd; x += 16)
+          directConvBlock<2, false>(in, w, out, c, d, h, wd, z, y, x, co0, mask);
+        for (; x + 8 <= wd; x += 8)
+          directConvBlock<1, false>(in, w, out, c, d, h, wd, z, y, x, co0, mask);
+        if (tail > 0) directConvBlock<1, true>(in, w, out, c, d, h, wd, z, y, x, co0, mask);
+      }
+    }
+  }
+}
+
+torch::Tensor directConv3dForward(const torch::Tensor& input, const torch::Tensor& weight) {
+  const int64_t b = input.size(0), c = input.size(1), d = input.size(2), h = input.size(3),
+                wd = input.size(4), co = weight.size(0);
+  const auto padded = at::constant_pad_nd(input, {1, 1}).contiguous();  // x only
+  const auto w = weight.contiguous();
+  auto out = torch::empty({b, co, d, h, wd}, input.options());
+  for (int64_t bi = 0; bi < b; ++bi) {
+    const float* in = padded[bi].data_ptr<float>();
+    float* o = out[bi].data_ptr<float>();
+    at::parallel_for(0, d, 1, [&](int64_t begin, int64_t end) {
+      directConvPlanes(in, w.data_ptr<float>(), o, c, co, d, h, wd, begin, end);
+    });
+  }
+  return out;
+}
+}  // namespace
+
 torch::Tensor convNd(const torch::Tensor& input, const torch::Tensor& weight, int64_t stride,
                      int64_t padding, int64_t dilation) {
   if (singleOutputConv(input, weight, padding, dilation)) {
@@ -143,6 +254,9 @@ torch::Tensor convNd(const torch::Tensor& input, const torch::Tensor& weight, in
     auto w3 = torch::zeros({1, weight.size(1), 3, 3, 3});
     w3.select(2, 1).copy_(weight);
     return singleOutputConv3d(input.unsqueeze(2), w3, stride).squeeze(2);
+  }
+  if (directConv3d(input, weight, stride, padding, dilation)) {
+    return directConv3dForward(input, weight);
   }
   const int64_t nd = weight.dim() - 2;
   std::vector<int64_t> st(nd, stride), pad(nd, padding), dil(nd, dilation);
@@ -242,6 +356,19 @@ torch::Tensor convTranspose3dS2(const torch::Tensor& input, const torch::Tensor&
   std::vector<int64_t> one(3, 1), zero(3, 0);
   auto y = mkldnnConv(padded, w8, zero, one, one);
   return pixelShuffle3d(y);
+}
+
+torch::Tensor convTranspose3dS2DepthMean(const torch::Tensor& input, const torch::Tensor& weight) {
+  TORCH_CHECK(input.dim() == 5 && weight.dim() == 5 && weight.size(0) == input.size(1) &&
+                  weight.size(1) == 1 && weight.size(2) == 3 && weight.size(3) == 3 &&
+                  weight.size(4) == 3,
+              "convTranspose3dS2DepthMean: input ", input.sizes(), ", weight ", weight.sizes());
+  // Output plane o = 2 i - 1 + k: every (i, k) lands inside [0, 2D) but (0, 0).
+  const auto w = weight.select(1, 0);                                       // [C, 3(k), 3, 3]
+  const auto w2 = torch::cat({w.sum(1), -w.select(1, 0)}, 0).unsqueeze(1);  // [2C, 1, 3, 3]
+  const auto x2 = torch::cat({input.sum(2), input.select(2, 0)}, 1);        // [B, 2C, H, W]
+  const auto sum = at::conv_transpose2d(x2, w2, {}, {2, 2}, {1, 1}, {1, 1});
+  return sum / static_cast<double>(2 * input.size(2));
 }
 
 namespace {

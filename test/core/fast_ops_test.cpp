@@ -70,6 +70,28 @@ TEST(FastOps, SingleOutputConv3dMatchesReference) {
   }
 }
 
+// Stride-1 3x3x3 convs of 4 or 8 output channels run as a direct AVX2 loop (where the CPU has
+// it): blocks of 16 and 8 pixels, a masked tail, depth and height borders, batches.
+TEST(FastOps, FewOutputChannelConv3dMatchesReference) {
+  torch::manual_seed(7);
+  for (const auto& shape : std::vector<std::vector<int64_t>>{{1, 8, 6, 7, 40},
+                                                             {2, 2, 5, 4, 13},
+                                                             {1, 16, 1, 1, 3},
+                                                             {1, 3, 2, 9, 24},
+                                                             {1, 1, 3, 3, 8}}) {
+    for (int64_t co : {4, 8}) {
+      auto x = torch::randn(shape);
+      auto w = torch::randn({co, shape[1], 3, 3, 3});
+      auto fast = convNd(x, w, 1, 1);
+      auto lib = torch::conv3d(x, w, {}, 1, 1);
+      ASSERT_EQ(fast.sizes(), lib.sizes());
+      EXPECT_GT(lib.abs().max().item<float>(), 0.5f);
+      EXPECT_LT((fast - lib).abs().max().item<float>(), 1e-4)
+          << "shape " << x.sizes() << " outputs " << co;
+    }
+  }
+}
+
 TEST(FastOps, SingleOutputConv2dMatchesReference) {
   // The 2D one-output-channel convs (the propagation tower's variance) take the same loop as a
   // plane of depth 1; a dilated one (the refinement's) keeps the library's path.
@@ -127,6 +149,22 @@ TEST(FastOps, TransposedConvGradientsMatchReference) {
   (torch::conv_transpose3d(x, w, {}, 2, 1, 1) * g).sum().backward();
   EXPECT_LT((gx - x.grad()).abs().max().item<float>(), 1e-4);
   EXPECT_LT((gw - w.grad()).abs().max().item<float>(), 1e-4);
+}
+
+TEST(FastOps, TransposedConvDepthMeanIsTheMeanOfTheVolume) {
+  torch::manual_seed(8);
+  for (const auto& shape : std::vector<std::vector<int64_t>>{{1, 8, 6, 5, 7}, {2, 3, 1, 4, 4}}) {
+    auto x = torch::randn(shape);
+    auto w = torch::randn({shape[1], 1, 3, 3, 3});
+    const auto volume = torch::conv_transpose3d(x, w, {}, 2, 1, 1).mean(2);
+    const auto mean = convTranspose3dS2DepthMean(x, w);
+    ASSERT_EQ(mean.sizes(), volume.sizes());
+    EXPECT_GT(volume.abs().max().item<float>(), 0.1f);
+    EXPECT_LT((mean - volume).abs().max().item<float>(), 1e-5) << "shape " << x.sizes();
+  }
+  EXPECT_THROW(
+      convTranspose3dS2DepthMean(torch::zeros({1, 2, 2, 2, 2}), torch::zeros({2, 2, 3, 3, 3})),
+      c10::Error);
 }
 
 TEST(FastOps, PixelShuffle3dPlacesPhases) {

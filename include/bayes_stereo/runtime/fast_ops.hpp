@@ -40,6 +40,13 @@ torch::Tensor convNd(const torch::Tensor& input, const torch::Tensor& weight, in
 /// 8*C_out channels (one per output phase) followed by a 3D pixel shuffle.
 torch::Tensor convTranspose3dS2(const torch::Tensor& input, const torch::Tensor& weight);
 
+/// \brief convTranspose3dS2(input, weight).mean(2) for a weight [C_in, 1, 3, 3, 3] of one output
+/// channel, without the volume: [B, 1, D, H, W] -> [B, 1, 2H, 2W]. The depth sum of a transposed
+/// conv is a 2D transposed conv of the input's depth sum (kernel summed over depth), less what
+/// depth tap 0 of input plane 0 would put at output plane -1. The aleatoric head's mean log
+/// variance at inference: a quarter of the head's work.
+torch::Tensor convTranspose3dS2DepthMean(const torch::Tensor& input, const torch::Tensor& weight);
+
 /// \brief [B, C*8, D, H, W] -> [B, C, 2D, 2H, 2W]; channel c*8 + (a*4 + b*2 + e) goes to phase
 /// (a, b, e) along (D, H, W).
 torch::Tensor pixelShuffle3d(const torch::Tensor& input);
