@@ -358,12 +358,19 @@ GcNetOutput GcNetImpl::forward(const torch::Tensor& left, const torch::Tensor& r
     const int l = L - 1 - i;
     z = bnRelu(deconv_bn_[i], deconv_[i](z)) + skip[l];
   }
-  auto out = head_(z);  // [B, 1|2, 2*levels, H/s*2, W/s*2]
-
   GcNetOutput res;
   const int hs = options_.headScale();
-  res.disparity = softArgmin(out.select(1, 0)) * static_cast<double>(hs);
-  if (options_.hasAleatoric()) res.log_var = out.select(1, 1).mean(1);
+  if (inference && options_.hasAleatoric()) {
+    // Only the log-variance volume's mean over disparity is read: formed without the volume.
+    const auto& w = head_->weight();  // [V, 2, 3, 3, 3]
+    const auto cost = convTranspose3dS2(z, w.narrow(1, 0, 1));
+    res.disparity = softArgmin(cost.select(1, 0)) * static_cast<double>(hs);
+    res.log_var = convTranspose3dS2DepthMean(z, w.narrow(1, 1, 1)).select(1, 0);
+  } else {
+    auto out = head_(z);  // [B, 1|2, 2*levels, H/s*2, W/s*2]
+    res.disparity = softArgmin(out.select(1, 0)) * static_cast<double>(hs);
+    if (options_.hasAleatoric()) res.log_var = out.select(1, 1).mean(1);
+  }
   if (refine_) {
     const auto image = hs > 1 ? F::avg_pool2d(left, F::AvgPool2dFuncOptions(hs).stride(hs)) : left;
     res = refine_->forward(image, res, ctx);

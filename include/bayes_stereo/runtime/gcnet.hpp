@@ -63,6 +63,7 @@ class Deconv3dImpl : public torch::nn::Module {
  public:
   Deconv3dImpl(int64_t in, int64_t out);
   torch::Tensor forward(const torch::Tensor& x);
+  const torch::Tensor& weight() const { return weight_; }
 
  private:
   torch::Tensor weight_;  // [in, out, 3, 3, 3]
