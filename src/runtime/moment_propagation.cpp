@@ -157,6 +157,7 @@ MomentPropagator::MomentPropagator(const GcNet& net) : options_(net->options()) 
     up_.push_back(deconv(p, p + "_bn", true));
   }
   head_ = deconv("head", "", false);
+  TORCH_INTERNAL_ASSERT(!head_.shift.defined(), "the head's moments are formed without a shift");
   // The head's variance is needed for its cost channel (0) only, not averaged with the log scale.
   head_.w_fast = head_.w_mm.narrow(1, 0, 1).sum(0, true).contiguous();
   if (options_.refine_blocks > 0) {
@@ -470,13 +471,21 @@ Moments MomentPropagator::run(const torch::Tensor& left, const torch::Tensor& ri
     z = add(apply(up_[i], z), skip[L - 1 - i]);
     skip[L - 1 - i] = Moments();
   }
-  const auto out = apply(head_, z);  // [B, 1|2, 2*levels, ...]
-  Moments cost{out.mean.select(1, 0), out.var.defined() ? out.var.select(1, 0) : torch::Tensor()};
+  // The head (no shift, no ReLU): its cost channel (0) with its variance. Of the log-scale channel
+  // only the mean over disparity is read, formed without the volume.
+  Moments cost;
+  cost.mean = convTranspose3dS2(z.mean, head_.w_mean.narrow(1, 0, 1)).select(1, 0);
+  if (z.var.defined()) {
+    // The fast mode's single variance channel takes the head's cost-channel weights summed over
+    // the input channels (w_fast).
+    const auto& w = fast ? head_.w_fast : head_.w_mm.narrow(1, 0, 1);
+    cost.var = convTranspose3dS2(z.var, w).clamp_min_(0.0).select(1, 0);
+  }
   auto d = propagateSoftArgmin(cost);
   const double hs = options_.headScale();
   torch::Tensor ls;
   if ((log_scale || !refine_.empty()) && options_.hasAleatoric())
-    ls = out.mean.select(1, 1).mean(1);
+    ls = convTranspose3dS2DepthMean(z.mean, head_.w_mean.narrow(1, 1, 1)).select(1, 0);
   d.mean = d.mean * hs;
   d.var = d.var * (hs * hs);
   if (!refine_.empty()) d = refine(left, d, ls, fast);
