@@ -25,6 +25,12 @@ torch::Tensor mkldnnConv(const torch::Tensor& input, const torch::Tensor& weight
                                 1);
 }
 
+// No autograd graph would be recorded: gradient mode off, or neither tensor requires one (a
+// module's parameter under torch::NoGradGuard still says requires_grad).
+bool noGradient(const torch::Tensor& input, const torch::Tensor& weight) {
+  return !at::GradMode::is_enabled() || (!input.requires_grad() && !weight.requires_grad());
+}
+
 bool useMkldnn(const torch::Tensor& input) {
   return g_fast_ops.load(std::memory_order_relaxed) && input.device().is_cpu() &&
          input.scalar_type() == torch::kFloat && at::hasMKLDNN();
@@ -149,7 +155,7 @@ bool directConv3d(const torch::Tensor& input, const torch::Tensor& weight, int64
          weight.size(3) == 3 && weight.size(4) == 3 && stride == 1 && padding == 1 &&
          dilation == 1 && input.scalar_type() == torch::kFloat &&
          weight.scalar_type() == torch::kFloat && input.device().is_cpu() &&
-         weight.device().is_cpu() && !input.requires_grad() && !weight.requires_grad() &&
+         weight.device().is_cpu() && noGradient(input, weight) &&
          g_fast_ops.load(std::memory_order_relaxed) && !bf16Conv3dActive();
 }
 
@@ -340,7 +346,143 @@ torch::Tensor pixelShuffle3d(const torch::Tensor& x) {
   return PixelShuffle3dFn::apply(x);
 }
 
+namespace {
+// convTranspose3dS2 of 1, 4 or 8 output channels on rows of a multiple of 8, no gradient, as a
+// direct AVX2 loop over each output's real taps (27 per 2x2x2 output block, where the phase conv
+// multiplies 64, and no pixel shuffle): the default's head (8 -> 1 at 24x60x80) ~5 -> ~2.5 ms,
+// its last decoder deconv (16 -> 8 at 12x30x40) ~4.5 -> ~2.2 ms, one thread (docs/benchmarks.md,
+// session 13).
+bool directConvTranspose3d(const torch::Tensor& input, const torch::Tensor& weight) {
+  static const bool cpu = __builtin_cpu_supports("avx2") != 0 && __builtin_cpu_supports("fma") != 0;
+  const int64_t co = weight.dim() == 5 ? weight.size(1) : 0;
+  return cpu && input.dim() == 5 && weight.dim() == 5 && weight.size(0) == input.size(1) &&
+         (co == 1 || co == 4 || co == 8) && weight.size(2) == 3 && weight.size(3) == 3 &&
+         weight.size(4) == 3 && input.size(4) % 8 == 0 && input.scalar_type() == torch::kFloat &&
+         weight.scalar_type() == torch::kFloat && input.device().is_cpu() &&
+         weight.device().is_cpu() && noGradient(input, weight) &&
+         g_fast_ops.load(std::memory_order_relaxed) && !bf16Conv3dActive();
+}
+
+// Per axis, output o = 2 m takes tap 1 of input m; o = 2 m + 1 takes tap 2 of m and tap 0 of
+// m + 1 (when m + 1 is inside).
+struct TransposedTaps {
+  int64_t in[2], k[2], n;
+  TransposedTaps(int64_t o, int64_t size) {
+    const int64_t m = o >> 1;
+    in[0] = m;
+    k[0] = (o & 1) != 0 ? 2 : 1;
+    n = 1;
+    if ((o & 1) != 0 && m + 1 < size) {
+      in[1] = m + 1;
+      k[1] = 0;
+      n = 2;
+    }
+  }
+};
+
+// Output channels [co0, co0 + NC) of output row (oz, oy), outputs [2 m0, 2 m0 + 16 NV): in
+// [C, D, H, W + 1] (x padded with a zero at the end), w [C, Co, 27], out [Co, 2D, 2H, 2W]. Even
+// x outputs read input x = m (tap 1), odd ones m (tap 2) and m + 1 (tap 0); kSplit keeps those two
+// in separate accumulators (one output channel: the FMA chains are the bound).
+template <int NC, int NV, bool kSplit>
+__attribute__((target("avx2,fma"))) inline void directConvTransposeBlock(
+    const float* in, const float* w, float* out, int64_t c, int64_t co, int64_t d, int64_t h,
+    int64_t wd, const TransposedTaps& tz, const TransposedTaps& ty, int64_t oz, int64_t oy,
+    int64_t m0, int64_t co0) {
+  const int64_t wp = wd + 1;
+  __m256 even[NC][NV], odd[NC][NV], odd1[NC][NV];
+  _Pragma("GCC unroll 8") for (int a = 0; a < NC; ++a) {
+    _Pragma("GCC unroll 4") for (int v = 0; v < NV; ++v) {
+      even[a][v] = _mm256_setzero_ps();
+      odd[a][v] = _mm256_setzero_ps();
+      odd1[a][v] = _mm256_setzero_ps();
+    }
+  }
+  for (int64_t ci = 0; ci < c; ++ci) {
+    for (int64_t i = 0; i < tz.n; ++i) {
+      for (int64_t j = 0; j < ty.n; ++j) {
+        const float* row = in + ((ci * d + tz.in[i]) * h + ty.in[j]) * wp + m0;
+        const float* wt = w + (ci * co + co0) * 27 + tz.k[i] * 9 + ty.k[j] * 3;
+        _Pragma("GCC unroll 4") for (int v = 0; v < NV; ++v) {
+          const __m256 x0 = _mm256_loadu_ps(row + 8 * v), x1 = _mm256_loadu_ps(row + 8 * v + 1);
+          _Pragma("GCC unroll 8") for (int a = 0; a < NC; ++a) {
+            const float* k = wt + a * 27;
+            even[a][v] = _mm256_fmadd_ps(x0, _mm256_broadcast_ss(k + 1), even[a][v]);
+            odd[a][v] = _mm256_fmadd_ps(x0, _mm256_broadcast_ss(k + 2), odd[a][v]);
+            if (kSplit) {
+              odd1[a][v] = _mm256_fmadd_ps(x1, _mm256_broadcast_ss(k), odd1[a][v]);
+            } else {
+              odd[a][v] = _mm256_fmadd_ps(x1, _mm256_broadcast_ss(k), odd[a][v]);
+            }
+          }
+        }
+      }
+    }
+  }
+  _Pragma("GCC unroll 8") for (int a = 0; a < NC; ++a) {
+    float* dst = out + (((co0 + a) * 2 * d + oz) * 2 * h + oy) * 2 * wd + 2 * m0;
+    _Pragma("GCC unroll 4") for (int v = 0; v < NV; ++v) {
+      const __m256 o = kSplit ? _mm256_add_ps(odd[a][v], odd1[a][v]) : odd[a][v];
+      // Interleave: [e0 o0 e1 o1 e4 o4 e5 o5], [e2 o2 e3 o3 e6 o6 e7 o7] -> 16 outputs in order.
+      const __m256 lo = _mm256_unpacklo_ps(even[a][v], o), hi = _mm256_unpackhi_ps(even[a][v], o);
+      _mm256_storeu_ps(dst + 16 * v, _mm256_permute2f128_ps(lo, hi, 0x20));
+      _mm256_storeu_ps(dst + 16 * v + 8, _mm256_permute2f128_ps(lo, hi, 0x31));
+    }
+  }
+}
+
+// Output depth planes [begin, end): one output channel in blocks of 32 x outputs (split chains),
+// 4 or 8 in blocks of 4 channels x 32 outputs; then 16 at a time (W is a multiple of 8).
+__attribute__((target("avx2,fma"))) void directConvTransposePlanes(const float* in, const float* w,
+                                                                   float* out, int64_t c,
+                                                                   int64_t co, int64_t d, int64_t h,
+                                                                   int64_t wd, int64_t begin,
+                                                                   int64_t end) {
+  for (int64_t oz = begin; oz < end; ++oz) {
+    const TransposedTaps tz(oz, d);
+    for (int64_t oy = 0; oy < 2 * h; ++oy) {
+      const TransposedTaps ty(oy, h);
+      if (co == 1) {
+        int64_t m = 0;
+        for (; m + 32 <= wd; m += 32)
+          directConvTransposeBlock<1, 4, true>(in, w, out, c, co, d, h, wd, tz, ty, oz, oy, m, 0);
+        for (; m < wd; m += 8)
+          directConvTransposeBlock<1, 1, true>(in, w, out, c, co, d, h, wd, tz, ty, oz, oy, m, 0);
+        continue;
+      }
+      for (int64_t co0 = 0; co0 < co; co0 += 4) {
+        int64_t m = 0;
+        for (; m + 16 <= wd; m += 16)
+          directConvTransposeBlock<4, 2, false>(in, w, out, c, co, d, h, wd, tz, ty, oz, oy, m,
+                                                co0);
+        for (; m < wd; m += 8)
+          directConvTransposeBlock<4, 1, false>(in, w, out, c, co, d, h, wd, tz, ty, oz, oy, m,
+                                                co0);
+      }
+    }
+  }
+}
+
+torch::Tensor directConvTranspose3dForward(const torch::Tensor& input,
+                                           const torch::Tensor& weight) {
+  const int64_t b = input.size(0), c = input.size(1), d = input.size(2), h = input.size(3),
+                wd = input.size(4), co = weight.size(1);
+  const auto padded = at::constant_pad_nd(input, {0, 1}).contiguous();  // x, at the far end
+  const auto w = weight.contiguous();
+  auto out = torch::empty({b, co, 2 * d, 2 * h, 2 * wd}, input.options());
+  for (int64_t bi = 0; bi < b; ++bi) {
+    const float* in = padded[bi].data_ptr<float>();
+    float* o = out[bi].data_ptr<float>();
+    at::parallel_for(0, 2 * d, 1, [&](int64_t begin, int64_t end) {
+      directConvTransposePlanes(in, w.data_ptr<float>(), o, c, co, d, h, wd, begin, end);
+    });
+  }
+  return out;
+}
+}  // namespace
+
 torch::Tensor convTranspose3dS2(const torch::Tensor& input, const torch::Tensor& weight) {
+  if (directConvTranspose3d(input, weight)) return directConvTranspose3dForward(input, weight);
   if (!useMkldnn(input)) {
     return at::conv_transpose3d(input, weight, {}, {2, 2, 2}, {1, 1, 1}, {1, 1, 1});
   }

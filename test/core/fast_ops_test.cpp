@@ -137,6 +137,24 @@ TEST(FastOps, TransposedConvMatchesReference) {
   EXPECT_LT((ref - lib).abs().max().item<float>(), 1e-4);
 }
 
+// 1, 4 or 8 output channels on rows of a multiple of 8: a direct AVX2 loop (where the CPU has it).
+TEST(FastOps, FewOutputChannelTransposedConvMatchesReference) {
+  torch::manual_seed(9);
+  for (const auto& shape : std::vector<std::vector<int64_t>>{
+           {1, 8, 3, 5, 48}, {2, 3, 2, 2, 8}, {1, 16, 1, 1, 16}, {1, 1, 4, 3, 40}}) {
+    for (int64_t co : {1, 4, 8}) {
+      auto x = torch::randn(shape);
+      auto w = torch::randn({shape[1], co, 3, 3, 3});
+      const auto lib = torch::conv_transpose3d(x, w, {}, 2, 1, 1);
+      const auto fast = convTranspose3dS2(x, w);
+      ASSERT_EQ(fast.sizes(), lib.sizes());
+      EXPECT_GT(lib.abs().max().item<float>(), 0.5f);
+      EXPECT_LT((fast - lib).abs().max().item<float>(), 1e-4)
+          << "shape " << x.sizes() << " outputs " << co;
+    }
+  }
+}
+
 TEST(FastOps, TransposedConvGradientsMatchReference) {
   torch::manual_seed(4);
   auto x = torch::randn({1, 3, 2, 3, 4}, torch::requires_grad());
