@@ -546,11 +546,116 @@ __attribute__((target_clones("arch=x86-64-v3", "default"))) void softArgminRange
 }
 }  // namespace
 
+namespace {
+// e^x for x <= 0 (Cephes' expf: 2^n e^r with |r| <= ln2 / 2 and a degree-5 polynomial, ~1 ulp);
+// x is clamped to [-87.3, 0], where 2^n stays a normal float.
+__attribute__((target("avx2,fma"))) inline __m256 expNonPositive(__m256 x) {
+  x = _mm256_max_ps(_mm256_min_ps(x, _mm256_setzero_ps()), _mm256_set1_ps(-87.3365447504f));
+  const __m256 n = _mm256_round_ps(_mm256_mul_ps(x, _mm256_set1_ps(1.44269504088896341f)),
+                                   _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
+  __m256 r = _mm256_fnmadd_ps(n, _mm256_set1_ps(0.693359375f), x);
+  r = _mm256_fnmadd_ps(n, _mm256_set1_ps(-2.12194440e-4f), r);
+  __m256 y = _mm256_set1_ps(1.9875691500e-4f);
+  y = _mm256_fmadd_ps(y, r, _mm256_set1_ps(1.3981999507e-3f));
+  y = _mm256_fmadd_ps(y, r, _mm256_set1_ps(8.3334519073e-3f));
+  y = _mm256_fmadd_ps(y, r, _mm256_set1_ps(4.1665795894e-2f));
+  y = _mm256_fmadd_ps(y, r, _mm256_set1_ps(1.6666665459e-1f));
+  y = _mm256_fmadd_ps(y, r, _mm256_set1_ps(5.0000001201e-1f));
+  y = _mm256_add_ps(_mm256_fmadd_ps(y, _mm256_mul_ps(r, r), r), _mm256_set1_ps(1.0f));
+  const __m256i e =
+      _mm256_slli_epi32(_mm256_add_epi32(_mm256_cvtps_epi32(n), _mm256_set1_epi32(127)), 23);
+  return _mm256_mul_ps(y, _mm256_castsi256_ps(e));
+}
+
+// softArgminMoments from the cost itself for pixels [i0, i0 + 8 NV) of one batch element: the
+// softmax of -cost (shifted by the pixel's least cost), its mean level and, with v, the
+// delta-method variance, in three passes over the levels; buf holds the exponentials
+// ([levels, 8 NV]) between the second and the third.
+template <int NV>
+__attribute__((target("avx2,fma"))) void softArgminBlock(const float* c, const float* v, float* d,
+                                                         float* var, int64_t levels, int64_t plane,
+                                                         int64_t i0, float* buf) {
+  __m256 lo[NV], sum[NV], first[NV];
+  _Pragma("GCC unroll 4") for (int j = 0; j < NV; ++j) lo[j] = _mm256_loadu_ps(c + i0 + 8 * j);
+  for (int64_t k = 1; k < levels; ++k) {
+    _Pragma("GCC unroll 4") for (int j = 0; j < NV; ++j) {
+      lo[j] = _mm256_min_ps(lo[j], _mm256_loadu_ps(c + k * plane + i0 + 8 * j));
+    }
+  }
+  _Pragma("GCC unroll 4") for (int j = 0; j < NV; ++j) {
+    sum[j] = _mm256_setzero_ps();
+    first[j] = _mm256_setzero_ps();
+  }
+  for (int64_t k = 0; k < levels; ++k) {
+    const __m256 fk = _mm256_set1_ps(static_cast<float>(k));
+    _Pragma("GCC unroll 4") for (int j = 0; j < NV; ++j) {
+      const __m256 e =
+          expNonPositive(_mm256_sub_ps(lo[j], _mm256_loadu_ps(c + k * plane + i0 + 8 * j)));
+      sum[j] = _mm256_add_ps(sum[j], e);
+      first[j] = _mm256_fmadd_ps(fk, e, first[j]);
+      if (v) _mm256_storeu_ps(buf + (k * NV + j) * 8, e);
+    }
+  }
+  __m256 inv[NV], mean[NV];
+  _Pragma("GCC unroll 4") for (int j = 0; j < NV; ++j) {
+    inv[j] = _mm256_div_ps(_mm256_set1_ps(1.0f), sum[j]);
+    mean[j] = _mm256_mul_ps(first[j], inv[j]);
+    _mm256_storeu_ps(d + i0 + 8 * j, mean[j]);
+  }
+  if (!v) return;
+  __m256 acc[NV];
+  _Pragma("GCC unroll 4") for (int j = 0; j < NV; ++j) acc[j] = _mm256_setzero_ps();
+  for (int64_t k = 0; k < levels; ++k) {
+    const __m256 fk = _mm256_set1_ps(static_cast<float>(k));
+    _Pragma("GCC unroll 4") for (int j = 0; j < NV; ++j) {
+      const __m256 p = _mm256_mul_ps(_mm256_loadu_ps(buf + (k * NV + j) * 8), inv[j]);
+      const __m256 g = _mm256_mul_ps(p, _mm256_sub_ps(fk, mean[j]));
+      acc[j] =
+          _mm256_fmadd_ps(_mm256_mul_ps(g, g), _mm256_loadu_ps(v + k * plane + i0 + 8 * j), acc[j]);
+    }
+  }
+  _Pragma("GCC unroll 4") for (int j = 0; j < NV; ++j) _mm256_storeu_ps(var + i0 + 8 * j, acc[j]);
+}
+
+// Pixels [begin, end) (multiples of 8) of one batch element, 16 at a time, then 8.
+__attribute__((target("avx2,fma"))) void softArgminFromCost(const float* c, const float* v,
+                                                            float* d, float* var, int64_t levels,
+                                                            int64_t plane, int64_t begin,
+                                                            int64_t end) {
+  std::vector<float> buf(v ? static_cast<size_t>(levels * 16) : 0);
+  int64_t i = begin;
+  for (; i + 16 <= end; i += 16) softArgminBlock<2>(c, v, d, var, levels, plane, i, buf.data());
+  for (; i < end; i += 8) softArgminBlock<1>(c, v, d, var, levels, plane, i, buf.data());
+}
+}  // namespace
+
 std::pair<torch::Tensor, torch::Tensor> softArgminMoments(const torch::Tensor& cost,
                                                           const torch::Tensor& cost_var) {
   TORCH_CHECK(cost.dim() == 4, "softArgmin: cost must be [B, D, H, W], got ", cost.sizes());
   TORCH_CHECK(!cost_var.defined() || cost_var.sizes() == cost.sizes(),
               "softArgmin: the cost variance must be ", cost.sizes(), ", got ", cost_var.sizes());
+  static const bool avx2 =
+      __builtin_cpu_supports("avx2") != 0 && __builtin_cpu_supports("fma") != 0;
+  if (avx2 && cost.scalar_type() == torch::kFloat && cost.device().is_cpu() &&
+      cost.is_contiguous() && (cost.size(2) * cost.size(3)) % 8 == 0 && noGradient(cost, cost) &&
+      (!cost_var.defined() || (cost_var.scalar_type() == torch::kFloat &&
+                               cost_var.device().is_cpu() && noGradient(cost_var, cost_var)))) {
+    // The softmax too, in one kernel: no probability volume.
+    const int64_t b = cost.size(0), levels = cost.size(1), plane = cost.size(2) * cost.size(3);
+    const auto v = cost_var.defined() ? cost_var.contiguous() : torch::Tensor();
+    auto d = torch::empty({b, cost.size(2), cost.size(3)}, cost.options());
+    auto var = v.defined() ? torch::empty_like(d) : torch::Tensor();
+    for (int64_t bi = 0; bi < b; ++bi) {
+      const float* cp = cost.data_ptr<float>() + bi * levels * plane;
+      const float* vp = v.defined() ? v.data_ptr<float>() + bi * levels * plane : nullptr;
+      float* dp = d.data_ptr<float>() + bi * plane;
+      float* varp = var.defined() ? var.data_ptr<float>() + bi * plane : nullptr;
+      at::parallel_for(0, plane / 8, 256, [&](int64_t begin, int64_t end) {
+        softArgminFromCost(cp, vp, dp, varp, levels, plane, begin * 8, end * 8);
+      });
+    }
+    return {d, var};
+  }
   const auto prob = torch::softmax(-cost, 1);
   const bool fused =
       prob.scalar_type() == torch::kFloat && prob.device().is_cpu() && !prob.requires_grad() &&

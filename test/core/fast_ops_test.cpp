@@ -227,13 +227,21 @@ TEST(FastOps, SoftArgminOfOneHotCostReturnsItsIndex) {
 }
 
 TEST(FastOps, SoftArgminMomentsFusedEqualsTheTensorFormula) {
-  // The fused loop (no gradient) against the formula, over sizes that cut the loop's chunks,
-  // a batch of 2, and a cost view that is not contiguous; with a gradient the same values come
-  // from tensor ops, and the gradient flows.
+  // The fused loops (no gradient) against the formula: the AVX2 kernel with its softmax (planes
+  // of a multiple of 8: blocks of 16 and 8 pixels; steep costs, whose exponentials underflow) and
+  // the loop after torch's softmax (other planes, sizes that cut its chunks); a batch of 2, and a
+  // cost view that is not contiguous. With a gradient the same values come from tensor ops, and
+  // the gradient flows.
   torch::manual_seed(7);
-  for (const auto& shape :
-       std::vector<std::vector<int64_t>>{{2, 5, 17, 31}, {1, 48, 9, 300}, {1, 1, 1, 1}}) {
-    const auto cost = torch::randn(shape) * 3.0, var = torch::rand(shape);
+  for (const auto& [shape, spread] :
+       std::vector<std::pair<std::vector<int64_t>, double>>{{{2, 5, 17, 31}, 3.0},
+                                                            {{1, 48, 9, 300}, 3.0},
+                                                            {{1, 1, 1, 1}, 3.0},
+                                                            {{2, 48, 8, 20}, 3.0},
+                                                            {{1, 7, 3, 8}, 40.0},
+                                                            {{1, 96, 2, 12}, 300.0},
+                                                            {{1, 1, 2, 4}, 3.0}}) {
+    const auto cost = torch::randn(shape) * spread, var = torch::rand(shape);
     const auto p = torch::softmax(-cost, 1);
     const auto k = torch::arange(shape[1], torch::kFloat).view({1, shape[1], 1, 1});
     const auto d = (p * k).sum(1);
