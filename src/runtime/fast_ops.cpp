@@ -509,7 +509,14 @@ torch::Tensor convTranspose3dS2DepthMean(const torch::Tensor& input, const torch
   const auto w = weight.select(1, 0);                                       // [C, 3(k), 3, 3]
   const auto w2 = torch::cat({w.sum(1), -w.select(1, 0)}, 0).unsqueeze(1);  // [2C, 1, 3, 3]
   const auto x2 = torch::cat({input.sum(2), input.select(2, 0)}, 1);        // [B, 2C, H, W]
-  const auto sum = at::conv_transpose2d(x2, w2, {}, {2, 2}, {1, 1}, {1, 1});
+  // As a 3D transposed conv of depth 1 with the kernel in its middle plane where the direct loop
+  // takes it (its output plane 0; plane 1 reads only zeros): LibTorch's 2D one took ~1 ms here.
+  auto w3 = torch::zeros({w2.size(0), 1, 3, 3, 3}, w2.options());
+  w3.select(2, 1).copy_(w2);
+  const auto x3 = x2.unsqueeze(2);
+  const auto sum = directConvTranspose3d(x3, w3)
+                       ? directConvTranspose3dForward(x3, w3).select(2, 0)
+                       : at::conv_transpose2d(x2, w2, {}, {2, 2}, {1, 1}, {1, 1});
   return sum / static_cast<double>(2 * input.size(2));
 }
 
@@ -689,6 +696,60 @@ std::pair<torch::Tensor, torch::Tensor> softArgminMoments(const torch::Tensor& c
 }
 
 torch::Tensor softArgmin(const torch::Tensor& cost) { return softArgminMoments(cost, {}).first; }
+
+namespace {
+// LibTorch's source coordinate (align_corners false): (dst + 0.5) in / out - 0.5, at least 0;
+// i0 = floor, i1 = the next (or i0 at the end), weights 1 - f and f.
+struct LinearTaps {
+  std::vector<int64_t> i0, i1;
+  std::vector<float> l0, l1;
+  LinearTaps(int64_t in, int64_t out) : i0(out), i1(out), l0(out), l1(out) {
+    const float scale = static_cast<float>(in) / static_cast<float>(out);
+    for (int64_t o = 0; o < out; ++o) {
+      const float src = std::max(scale * (static_cast<float>(o) + 0.5f) - 0.5f, 0.0f);
+      i0[o] = std::min(static_cast<int64_t>(src), in - 1);
+      i1[o] = i0[o] + (i0[o] < in - 1 ? 1 : 0);
+      l1[o] = src - static_cast<float>(i0[o]);
+      l0[o] = 1.0f - l1[o];
+    }
+  }
+};
+}  // namespace
+
+torch::Tensor upsampleBilinear(const torch::Tensor& t, int64_t h, int64_t w) {
+  TORCH_CHECK(t.dim() == 3 && h >= 1 && w >= 1, "upsampleBilinear: t must be [B, H, W], got ",
+              t.sizes(), " to ", h, "x", w);
+  if (t.scalar_type() != torch::kFloat || !t.device().is_cpu() ||
+      (at::GradMode::is_enabled() && t.requires_grad())) {
+    namespace F = torch::nn::functional;
+    return F::interpolate(t.unsqueeze(1), F::InterpolateFuncOptions()
+                                              .size(std::vector<int64_t>{h, w})
+                                              .mode(torch::kBilinear)
+                                              .align_corners(false))
+        .squeeze(1);
+  }
+  const auto src = t.contiguous();
+  const int64_t b = t.size(0), ih = t.size(1), iw = t.size(2);
+  const LinearTaps ty(ih, h), tx(iw, w);
+  auto out = torch::empty({b, h, w}, t.options());
+  const float* in = src.data_ptr<float>();
+  float* o = out.data_ptr<float>();
+  at::parallel_for(0, b * h, 16, [&](int64_t begin, int64_t end) {
+    for (int64_t r = begin; r < end; ++r) {
+      const int64_t bi = r / h, oy = r % h;
+      const float* r0 = in + (bi * ih + ty.i0[oy]) * iw;
+      const float* r1 = in + (bi * ih + ty.i1[oy]) * iw;
+      const float a = ty.l0[oy], c = ty.l1[oy];
+      float* dst = o + r * w;
+      for (int64_t ox = 0; ox < w; ++ox) {
+        const int64_t x0 = tx.i0[ox], x1 = tx.i1[ox];
+        dst[ox] = a * (tx.l0[ox] * r0[x0] + tx.l1[ox] * r0[x1]) +
+                  c * (tx.l0[ox] * r1[x0] + tx.l1[ox] * r1[x1]);
+      }
+    }
+  });
+  return out;
+}
 
 namespace {
 __attribute__((target_clones("arch=x86-64-v3", "default"))) void affineReluPlane(float* x, float a,

@@ -376,12 +376,8 @@ GcNetOutput GcNetImpl::forward(const torch::Tensor& left, const torch::Tensor& r
     res = refine_->forward(image, res, ctx);
   }
   if (hs > 1) {
-    const auto size = std::vector<int64_t>{left.size(2), left.size(3)};
     auto up = [&](const torch::Tensor& t) {
-      return F::interpolate(
-                 t.unsqueeze(1),
-                 F::InterpolateFuncOptions().size(size).mode(torch::kBilinear).align_corners(false))
-          .squeeze(1);
+      return upsampleBilinear(t, left.size(2), left.size(3));
     };
     res.disparity = up(res.disparity);
     if (res.log_var.defined()) res.log_var = up(res.log_var);

@@ -490,12 +490,8 @@ Moments MomentPropagator::run(const torch::Tensor& left, const torch::Tensor& ri
   d.var = d.var * (hs * hs);
   if (!refine_.empty()) d = refine(left, d, ls, fast);
   if (hs > 1) {
-    const auto size = std::vector<int64_t>{left.size(2), left.size(3)};
     auto up = [&](const torch::Tensor& t) {
-      return F::interpolate(
-                 t.unsqueeze(1),
-                 F::InterpolateFuncOptions().size(size).mode(torch::kBilinear).align_corners(false))
-          .squeeze(1);
+      return upsampleBilinear(t, left.size(2), left.size(3));
     };
     d.mean = up(d.mean);
     d.var = up(d.var).clamp_min(0.0);

@@ -171,7 +171,9 @@ TEST(FastOps, TransposedConvGradientsMatchReference) {
 
 TEST(FastOps, TransposedConvDepthMeanIsTheMeanOfTheVolume) {
   torch::manual_seed(8);
-  for (const auto& shape : std::vector<std::vector<int64_t>>{{1, 8, 6, 5, 7}, {2, 3, 1, 4, 4}}) {
+  // Rows of a multiple of 8 take the direct transposed-conv loop for the 2D part.
+  for (const auto& shape : std::vector<std::vector<int64_t>>{
+           {1, 8, 6, 5, 7}, {2, 3, 1, 4, 4}, {1, 8, 4, 3, 16}, {2, 2, 3, 2, 8}}) {
     auto x = torch::randn(shape);
     auto w = torch::randn({shape[1], 1, 3, 3, 3});
     const auto volume = torch::conv_transpose3d(x, w, {}, 2, 1, 1).mean(2);
@@ -263,6 +265,35 @@ TEST(FastOps, SoftArgminMomentsFusedEqualsTheTensorFormula) {
   EXPECT_GT(x.grad().abs().sum().item<float>(), 0.0f);
   EXPECT_THROW(softArgminMoments(torch::zeros({1, 4, 2, 2}), torch::zeros({1, 3, 2, 2})),
                c10::Error);
+}
+
+TEST(FastOps, UpsampleBilinearIsLibTorchsInterpolate) {
+  namespace F = torch::nn::functional;
+  torch::manual_seed(10);
+  for (const auto& [shape, size] :
+       std::vector<std::pair<std::vector<int64_t>, std::vector<int64_t>>>{
+           {{1, 120, 160}, {240, 320}},
+           {{2, 5, 7}, {10, 14}},
+           {{1, 6, 9}, {13, 20}},
+           {{1, 1, 1}, {3, 2}},
+           {{1, 8, 8}, {8, 8}},
+           {{1, 9, 12}, {4, 5}}}) {
+    const auto t = torch::randn(shape);
+    const auto want =
+        F::interpolate(
+            t.unsqueeze(1),
+            F::InterpolateFuncOptions().size(size).mode(torch::kBilinear).align_corners(false))
+            .squeeze(1);
+    const auto got = upsampleBilinear(t, size[0], size[1]);
+    ASSERT_EQ(got.sizes(), want.sizes());
+    EXPECT_LT((got - want).abs().max().item<float>(), 1e-5) << t.sizes() << " to " << size;
+  }
+  auto x = torch::randn({1, 3, 4}, torch::requires_grad());
+  const auto y = upsampleBilinear(x, 6, 8);
+  ASSERT_TRUE(y.requires_grad());
+  y.sum().backward();
+  EXPECT_GT(x.grad().abs().sum().item<float>(), 0.0f);
+  EXPECT_THROW(upsampleBilinear(torch::zeros({1, 1, 2, 2}), 4, 4), c10::Error);
 }
 
 TEST(FastOps, AffineReluInPlaceIsTheEvalBatchNormAndRelu) {

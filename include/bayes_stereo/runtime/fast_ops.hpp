@@ -62,6 +62,12 @@ torch::Tensor softArgmin(const torch::Tensor& cost);
 std::pair<torch::Tensor, torch::Tensor> softArgminMoments(const torch::Tensor& cost,
                                                           const torch::Tensor& cost_var);
 
+/// \brief F::interpolate(t.unsqueeze(1), {h, w}, bilinear, align_corners false).squeeze(1) for
+/// t [B, H, W]: the heads' upsampling to the image size. A direct loop for float CPU tensors
+/// without gradient (LibTorch's took ~0.5 ms per 160x120 -> 320x240 map, one thread); LibTorch's
+/// otherwise.
+torch::Tensor upsampleBilinear(const torch::Tensor& t, int64_t h, int64_t w);
+
 /// \brief x = max(scale[c] x + shift[c], 0) per channel c (dim 1), in place, one pass: an
 /// eval-mode BatchNorm and its ReLU at inference. Returns false, leaving x untouched, unless x
 /// is a contiguous float CPU tensor without gradient of scale.size() channels.
