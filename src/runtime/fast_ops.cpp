@@ -31,6 +31,20 @@ bool noGradient(const torch::Tensor& input, const torch::Tensor& weight) {
   return !at::GradMode::is_enabled() || (!input.requires_grad() && !weight.requires_grad());
 }
 
+// This CPU runs the direct AVX2 + FMA loops below (compiled for it whatever the baseline).
+bool hasAvx2Fma() {
+  static const bool yes = __builtin_cpu_supports("avx2") != 0 && __builtin_cpu_supports("fma") != 0;
+  return yes;
+}
+
+// Float CPU tensors without gradient, fast ops on: what every direct AVX2 loop needs (each adds
+// its shapes).
+bool directEligible(const torch::Tensor& a, const torch::Tensor& b) {
+  return hasAvx2Fma() && a.scalar_type() == torch::kFloat && b.scalar_type() == torch::kFloat &&
+         a.device().is_cpu() && b.device().is_cpu() && noGradient(a, b) &&
+         g_fast_ops.load(std::memory_order_relaxed);
+}
+
 bool useMkldnn(const torch::Tensor& input) {
   return g_fast_ops.load(std::memory_order_relaxed) && input.device().is_cpu() &&
          input.scalar_type() == torch::kFloat && at::hasMKLDNN();
@@ -149,14 +163,10 @@ namespace {
 // default's level-0 8 -> 8 conv at 24x60x80: 11 -> 5.5 ms; docs/benchmarks.md, session 13).
 bool directConv3d(const torch::Tensor& input, const torch::Tensor& weight, int64_t stride,
                   int64_t padding, int64_t dilation) {
-  static const bool cpu = __builtin_cpu_supports("avx2") != 0 && __builtin_cpu_supports("fma") != 0;
-  return cpu && weight.dim() == 5 && input.dim() == 5 && weight.size(0) % 4 == 0 &&
-         weight.size(0) <= 8 && weight.size(1) == input.size(1) && weight.size(2) == 3 &&
-         weight.size(3) == 3 && weight.size(4) == 3 && stride == 1 && padding == 1 &&
-         dilation == 1 && input.scalar_type() == torch::kFloat &&
-         weight.scalar_type() == torch::kFloat && input.device().is_cpu() &&
-         weight.device().is_cpu() && noGradient(input, weight) &&
-         g_fast_ops.load(std::memory_order_relaxed) && !bf16Conv3dActive();
+  return directEligible(input, weight) && !bf16Conv3dActive() && weight.dim() == 5 &&
+         input.dim() == 5 && weight.size(0) % 4 == 0 && weight.size(0) <= 8 &&
+         weight.size(1) == input.size(1) && weight.size(2) == 3 && weight.size(3) == 3 &&
+         weight.size(4) == 3 && stride == 1 && padding == 1 && dilation == 1;
 }
 
 // Output channels [co0, co0 + 4) of the 8 * NV outputs of row (z, y) from x0 (the last `tail`
@@ -353,14 +363,11 @@ namespace {
 // its last decoder deconv (16 -> 8 at 12x30x40) ~4.5 -> ~2.2 ms, one thread (docs/benchmarks.md,
 // session 13).
 bool directConvTranspose3d(const torch::Tensor& input, const torch::Tensor& weight) {
-  static const bool cpu = __builtin_cpu_supports("avx2") != 0 && __builtin_cpu_supports("fma") != 0;
   const int64_t co = weight.dim() == 5 ? weight.size(1) : 0;
-  return cpu && input.dim() == 5 && weight.dim() == 5 && weight.size(0) == input.size(1) &&
-         (co == 1 || co == 4 || co == 8) && weight.size(2) == 3 && weight.size(3) == 3 &&
-         weight.size(4) == 3 && input.size(4) % 8 == 0 && input.scalar_type() == torch::kFloat &&
-         weight.scalar_type() == torch::kFloat && input.device().is_cpu() &&
-         weight.device().is_cpu() && noGradient(input, weight) &&
-         g_fast_ops.load(std::memory_order_relaxed) && !bf16Conv3dActive();
+  return directEligible(input, weight) && !bf16Conv3dActive() && input.dim() == 5 &&
+         weight.dim() == 5 && weight.size(0) == input.size(1) && (co == 1 || co == 4 || co == 8) &&
+         weight.size(2) == 3 && weight.size(3) == 3 && weight.size(4) == 3 &&
+         input.size(4) % 8 == 0;
 }
 
 // Per axis, output o = 2 m takes tap 1 of input m; o = 2 m + 1 takes tap 2 of m and tap 0 of
@@ -641,12 +648,8 @@ std::pair<torch::Tensor, torch::Tensor> softArgminMoments(const torch::Tensor& c
   TORCH_CHECK(cost.dim() == 4, "softArgmin: cost must be [B, D, H, W], got ", cost.sizes());
   TORCH_CHECK(!cost_var.defined() || cost_var.sizes() == cost.sizes(),
               "softArgmin: the cost variance must be ", cost.sizes(), ", got ", cost_var.sizes());
-  static const bool avx2 =
-      __builtin_cpu_supports("avx2") != 0 && __builtin_cpu_supports("fma") != 0;
-  if (avx2 && cost.scalar_type() == torch::kFloat && cost.device().is_cpu() &&
-      cost.is_contiguous() && (cost.size(2) * cost.size(3)) % 8 == 0 && noGradient(cost, cost) &&
-      (!cost_var.defined() || (cost_var.scalar_type() == torch::kFloat &&
-                               cost_var.device().is_cpu() && noGradient(cost_var, cost_var)))) {
+  if (directEligible(cost, cost_var.defined() ? cost_var : cost) && cost.is_contiguous() &&
+      (cost.size(2) * cost.size(3)) % 8 == 0) {
     // The softmax too, in one kernel: no probability volume.
     const int64_t b = cost.size(0), levels = cost.size(1), plane = cost.size(2) * cost.size(3);
     const auto v = cost_var.defined() ? cost_var.contiguous() : torch::Tensor();
