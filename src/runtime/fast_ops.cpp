@@ -648,52 +648,47 @@ std::pair<torch::Tensor, torch::Tensor> softArgminMoments(const torch::Tensor& c
   TORCH_CHECK(cost.dim() == 4, "softArgmin: cost must be [B, D, H, W], got ", cost.sizes());
   TORCH_CHECK(!cost_var.defined() || cost_var.sizes() == cost.sizes(),
               "softArgmin: the cost variance must be ", cost.sizes(), ", got ", cost_var.sizes());
-  if (directEligible(cost, cost_var.defined() ? cost_var : cost) && cost.is_contiguous() &&
-      (cost.size(2) * cost.size(3)) % 8 == 0) {
-    // The softmax too, in one kernel: no probability volume.
-    const int64_t b = cost.size(0), levels = cost.size(1), plane = cost.size(2) * cost.size(3);
-    const auto v = cost_var.defined() ? cost_var.contiguous() : torch::Tensor();
-    auto d = torch::empty({b, cost.size(2), cost.size(3)}, cost.options());
-    auto var = v.defined() ? torch::empty_like(d) : torch::Tensor();
-    for (int64_t bi = 0; bi < b; ++bi) {
-      const float* cp = cost.data_ptr<float>() + bi * levels * plane;
-      const float* vp = v.defined() ? v.data_ptr<float>() + bi * levels * plane : nullptr;
-      float* dp = d.data_ptr<float>() + bi * plane;
-      float* varp = var.defined() ? var.data_ptr<float>() + bi * plane : nullptr;
-      at::parallel_for(0, plane / 8, 256, [&](int64_t begin, int64_t end) {
-        softArgminFromCost(cp, vp, dp, varp, levels, plane, begin * 8, end * 8);
-      });
+  // With AVX2 the softmax is in the kernel too (no probability volume); else after torch's.
+  const bool from_cost = directEligible(cost, cost_var.defined() ? cost_var : cost) &&
+                         cost.is_contiguous() && (cost.size(2) * cost.size(3)) % 8 == 0;
+  torch::Tensor prob;
+  if (!from_cost) {
+    prob = torch::softmax(-cost, 1);
+    const bool fused =
+        prob.scalar_type() == torch::kFloat && prob.device().is_cpu() && !prob.requires_grad() &&
+        prob.is_contiguous() &&
+        (!cost_var.defined() || (cost_var.scalar_type() == torch::kFloat &&
+                                 cost_var.device().is_cpu() && !cost_var.requires_grad()));
+    if (!fused) {
+      const auto k = torch::arange(cost.size(1), cost.options()).view({1, cost.size(1), 1, 1});
+      auto d = (prob * k).sum(1);
+      torch::Tensor var;
+      if (cost_var.defined()) {
+        const auto g = prob * (k - d.unsqueeze(1));
+        var = (g * g * cost_var).sum(1);
+      }
+      return {d, var};
     }
-    return {d, var};
   }
-  const auto prob = torch::softmax(-cost, 1);
-  const bool fused =
-      prob.scalar_type() == torch::kFloat && prob.device().is_cpu() && !prob.requires_grad() &&
-      prob.is_contiguous() &&
-      (!cost_var.defined() || (cost_var.scalar_type() == torch::kFloat &&
-                               cost_var.device().is_cpu() && !cost_var.requires_grad()));
-  if (!fused) {
-    const auto k = torch::arange(cost.size(1), cost.options()).view({1, cost.size(1), 1, 1});
-    auto d = (prob * k).sum(1);
-    torch::Tensor var;
-    if (cost_var.defined()) {
-      const auto g = prob * (k - d.unsqueeze(1));
-      var = (g * g * cost_var).sum(1);
-    }
-    return {d, var};
-  }
+  const auto& src = from_cost ? cost : prob;
   const int64_t b = cost.size(0), levels = cost.size(1), plane = cost.size(2) * cost.size(3);
   const auto v = cost_var.defined() ? cost_var.contiguous() : torch::Tensor();
-  auto d = torch::empty({b, cost.size(2), cost.size(3)}, prob.options());
+  auto d = torch::empty({b, cost.size(2), cost.size(3)}, src.options());
   auto var = v.defined() ? torch::empty_like(d) : torch::Tensor();
   for (int64_t bi = 0; bi < b; ++bi) {
-    const float* pp = prob.data_ptr<float>() + bi * levels * plane;
+    const float* sp = src.data_ptr<float>() + bi * levels * plane;
     const float* vp = v.defined() ? v.data_ptr<float>() + bi * levels * plane : nullptr;
     float* dp = d.data_ptr<float>() + bi * plane;
     float* varp = var.defined() ? var.data_ptr<float>() + bi * plane : nullptr;
-    at::parallel_for(0, plane, 2048, [&](int64_t begin, int64_t end) {
-      softArgminRange(pp, vp, dp, varp, levels, plane, begin, end);
-    });
+    if (from_cost) {
+      at::parallel_for(0, plane / 8, 256, [&](int64_t begin, int64_t end) {
+        softArgminFromCost(sp, vp, dp, varp, levels, plane, begin * 8, end * 8);
+      });
+    } else {
+      at::parallel_for(0, plane, 2048, [&](int64_t begin, int64_t end) {
+        softArgminRange(sp, vp, dp, varp, levels, plane, begin, end);
+      });
+    }
   }
   return {d, var};
 }
