@@ -650,7 +650,8 @@ std::pair<torch::Tensor, torch::Tensor> softArgminMoments(const torch::Tensor& c
               "softArgmin: the cost variance must be ", cost.sizes(), ", got ", cost_var.sizes());
   // With AVX2 the softmax is in the kernel too (no probability volume); else after torch's.
   const bool from_cost = directEligible(cost, cost_var.defined() ? cost_var : cost) &&
-                         cost.is_contiguous() && (cost.size(2) * cost.size(3)) % 8 == 0;
+                         cost.is_contiguous() && cost.size(1) >= 1 &&
+                         (cost.size(2) * cost.size(3)) % 8 == 0;
   torch::Tensor prob;
   if (!from_cost) {
     prob = torch::softmax(-cost, 1);
@@ -715,7 +716,8 @@ struct LinearTaps {
 }  // namespace
 
 torch::Tensor upsampleBilinear(const torch::Tensor& t, int64_t h, int64_t w) {
-  TORCH_CHECK(t.dim() == 3 && h >= 1 && w >= 1, "upsampleBilinear: t must be [B, H, W], got ",
+  TORCH_CHECK(t.dim() == 3 && t.size(1) >= 1 && t.size(2) >= 1 && h >= 1 && w >= 1,
+              "upsampleBilinear: t must be a non-empty [B, H, W] and the size positive, got ",
               t.sizes(), " to ", h, "x", w);
   if (t.scalar_type() != torch::kFloat || !t.device().is_cpu() ||
       (at::GradMode::is_enabled() && t.requires_grad())) {

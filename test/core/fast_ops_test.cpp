@@ -294,6 +294,8 @@ TEST(FastOps, UpsampleBilinearIsLibTorchsInterpolate) {
   y.sum().backward();
   EXPECT_GT(x.grad().abs().sum().item<float>(), 0.0f);
   EXPECT_THROW(upsampleBilinear(torch::zeros({1, 1, 2, 2}), 4, 4), c10::Error);
+  EXPECT_THROW(upsampleBilinear(torch::zeros({1, 0, 2}), 4, 4), c10::Error);
+  EXPECT_THROW(upsampleBilinear(torch::zeros({1, 2, 2}), 0, 4), c10::Error);
 }
 
 TEST(FastOps, AffineReluInPlaceIsTheEvalBatchNormAndRelu) {
