@@ -37,12 +37,25 @@ bool hasAvx2Fma() {
   return yes;
 }
 
-// Float CPU tensors without gradient, fast ops on: what every direct AVX2 loop needs (each adds
-// its shapes).
+// Float CPU tensors without gradient, fast ops on: what every direct loop of this file needs
+// (each adds its shapes, the AVX2 ones hasAvx2Fma()).
 bool directEligible(const torch::Tensor& a, const torch::Tensor& b) {
-  return hasAvx2Fma() && a.scalar_type() == torch::kFloat && b.scalar_type() == torch::kFloat &&
+  return a.scalar_type() == torch::kFloat && b.scalar_type() == torch::kFloat &&
          a.device().is_cpu() && b.device().is_cpu() && noGradient(a, b) &&
          g_fast_ops.load(std::memory_order_relaxed);
+}
+
+// Runs kernel(in, out, begin, end) over planes [0, planes) of each batch element of the
+// contiguous float `in` and `out`, the planes split across the intra-op threads (each output is
+// written by one thread: the same sums for any thread count).
+template <typename Kernel>
+void forEachPlane(const torch::Tensor& in, const torch::Tensor& out, int64_t planes,
+                  const Kernel& kernel) {
+  for (int64_t bi = 0; bi < in.size(0); ++bi) {
+    const float* i = in[bi].data_ptr<float>();
+    float* o = out[bi].data_ptr<float>();
+    at::parallel_for(0, planes, 1, [&](int64_t begin, int64_t end) { kernel(i, o, begin, end); });
+  }
 }
 
 bool useMkldnn(const torch::Tensor& input) {
@@ -59,14 +72,19 @@ bool bf16Input(const torch::Tensor& input, const torch::Tensor& weight) {
 // Per output phase p along one axis, which of the 3 transposed-conv taps lands on input offset
 // 0 and 1 (-1 = none). Derived from o = 2 i - 1 + k: even o = 2m takes k=1 at i=m; odd o = 2m+1
 // takes k=2 at i=m and k=0 at i=m+1.
-torch::Tensor phaseSelector() {
-  // S[p][offset][k]
-  auto s = torch::zeros({2, 2, 3});
-  auto a = s.accessor<float, 3>();
-  a[0][0][1] = 1.0f;
-  a[1][0][2] = 1.0f;
-  a[1][1][0] = 1.0f;
-  return s;
+constexpr int kPhaseTap[2][2] = {{1, -1}, {2, 0}};
+
+// For the phase conv's 2x2x2 kernels: per (phase a b e, offset i j k), phase major, the index of
+// its tap in a [27] kernel, or 27 for none (a zero appended to the kernel).
+torch::Tensor phaseGather() {
+  std::vector<int64_t> idx;
+  for (int p = 0; p < 8; ++p)
+    for (int i = 0; i < 8; ++i) {
+      const int ka = kPhaseTap[p >> 2][i >> 2], kb = kPhaseTap[(p >> 1) & 1][(i >> 1) & 1],
+                ke = kPhaseTap[p & 1][i & 1];
+      idx.push_back(ka < 0 || kb < 0 || ke < 0 ? 27 : (ka * 3 + kb) * 3 + ke);
+    }
+  return torch::tensor(idx);
 }
 }  // namespace
 
@@ -129,11 +147,9 @@ __attribute__((target_clones("arch=x86-64-v3", "default"))) void singleOutputPla
 bool singleOutputConv(const torch::Tensor& input, const torch::Tensor& weight, int64_t padding,
                       int64_t dilation) {
   const int64_t nd = weight.dim();
-  return (nd == 5 || nd == 4) && input.dim() == nd && weight.size(0) == 1 && weight.size(2) == 3 &&
-         weight.size(3) == 3 && (nd == 4 || weight.size(4) == 3) && padding == 1 && dilation == 1 &&
-         input.scalar_type() == torch::kFloat && weight.scalar_type() == torch::kFloat &&
-         input.device().is_cpu() && weight.device().is_cpu() && !input.requires_grad() &&
-         !weight.requires_grad() && g_fast_ops.load(std::memory_order_relaxed);
+  return directEligible(input, weight) && (nd == 5 || nd == 4) && input.dim() == nd &&
+         weight.size(0) == 1 && weight.size(2) == 3 && weight.size(3) == 3 &&
+         (nd == 4 || weight.size(4) == 3) && padding == 1 && dilation == 1;
 }
 
 torch::Tensor singleOutputConv3d(const torch::Tensor& input, const torch::Tensor& weight,
@@ -145,13 +161,9 @@ torch::Tensor singleOutputConv3d(const torch::Tensor& input, const torch::Tensor
   const auto padded = at::constant_pad_nd(input, {1, 1}).contiguous();  // x only
   const auto w = weight.reshape({c, 27}).contiguous();
   auto out = torch::empty({b, 1, od, oh, ow}, input.options());
-  for (int64_t bi = 0; bi < b; ++bi) {
-    const float* in = padded[bi].data_ptr<float>();
-    float* o = out[bi].data_ptr<float>();
-    at::parallel_for(0, od, 1, [&](int64_t begin, int64_t end) {
-      singleOutputPlanes(in, w.data_ptr<float>(), o, c, d, h, wd, stride, oh, ow, begin, end);
-    });
-  }
+  forEachPlane(padded, out, od, [&](const float* in, float* o, int64_t begin, int64_t end) {
+    singleOutputPlanes(in, w.data_ptr<float>(), o, c, d, h, wd, stride, oh, ow, begin, end);
+  });
   return out;
 }
 }  // namespace
@@ -163,8 +175,8 @@ namespace {
 // default's level-0 8 -> 8 conv at 24x60x80: 11 -> 5.5 ms; docs/benchmarks.md, session 13).
 bool directConv3d(const torch::Tensor& input, const torch::Tensor& weight, int64_t stride,
                   int64_t padding, int64_t dilation) {
-  return directEligible(input, weight) && !bf16Conv3dActive() && weight.dim() == 5 &&
-         input.dim() == 5 && weight.size(0) % 4 == 0 && weight.size(0) <= 8 &&
+  return hasAvx2Fma() && directEligible(input, weight) && !bf16Conv3dActive() &&
+         weight.dim() == 5 && input.dim() == 5 && weight.size(0) % 4 == 0 && weight.size(0) <= 8 &&
          weight.size(1) == input.size(1) && weight.size(2) == 3 && weight.size(3) == 3 &&
          weight.size(4) == 3 && stride == 1 && padding == 1 && dilation == 1;
 }
@@ -250,13 +262,9 @@ torch::Tensor directConv3dForward(const torch::Tensor& input, const torch::Tenso
   const auto padded = at::constant_pad_nd(input, {1, 1}).contiguous();  // x only
   const auto w = weight.contiguous();
   auto out = torch::empty({b, co, d, h, wd}, input.options());
-  for (int64_t bi = 0; bi < b; ++bi) {
-    const float* in = padded[bi].data_ptr<float>();
-    float* o = out[bi].data_ptr<float>();
-    at::parallel_for(0, d, 1, [&](int64_t begin, int64_t end) {
-      directConvPlanes(in, w.data_ptr<float>(), o, c, co, d, h, wd, begin, end);
-    });
-  }
+  forEachPlane(padded, out, d, [&](const float* in, float* o, int64_t begin, int64_t end) {
+    directConvPlanes(in, w.data_ptr<float>(), o, c, co, d, h, wd, begin, end);
+  });
   return out;
 }
 }  // namespace
@@ -364,24 +372,25 @@ namespace {
 // session 13).
 bool directConvTranspose3d(const torch::Tensor& input, const torch::Tensor& weight) {
   const int64_t co = weight.dim() == 5 ? weight.size(1) : 0;
-  return directEligible(input, weight) && !bf16Conv3dActive() && input.dim() == 5 &&
+  return hasAvx2Fma() && directEligible(input, weight) && !bf16Conv3dActive() && input.dim() == 5 &&
          weight.dim() == 5 && weight.size(0) == input.size(1) && (co == 1 || co == 4 || co == 8) &&
          weight.size(2) == 3 && weight.size(3) == 3 && weight.size(4) == 3 &&
          input.size(4) % 8 == 0;
 }
 
-// Per axis, output o = 2 m takes tap 1 of input m; o = 2 m + 1 takes tap 2 of m and tap 0 of
-// m + 1 (when m + 1 is inside).
+// Per axis, the taps of output o (kPhaseTap): input m = o / 2 at offset 0, and m + 1 at offset 1
+// when the phase has one there and m + 1 is inside.
 struct TransposedTaps {
   int64_t in[2], k[2], n;
   TransposedTaps(int64_t o, int64_t size) {
     const int64_t m = o >> 1;
+    const int p = static_cast<int>(o & 1);
     in[0] = m;
-    k[0] = (o & 1) != 0 ? 2 : 1;
+    k[0] = kPhaseTap[p][0];
     n = 1;
-    if ((o & 1) != 0 && m + 1 < size) {
+    if (kPhaseTap[p][1] >= 0 && m + 1 < size) {
       in[1] = m + 1;
-      k[1] = 0;
+      k[1] = kPhaseTap[p][1];
       n = 2;
     }
   }
@@ -477,13 +486,9 @@ torch::Tensor directConvTranspose3dForward(const torch::Tensor& input,
   const auto padded = at::constant_pad_nd(input, {0, 1}).contiguous();  // x, at the far end
   const auto w = weight.contiguous();
   auto out = torch::empty({b, co, 2 * d, 2 * h, 2 * wd}, input.options());
-  for (int64_t bi = 0; bi < b; ++bi) {
-    const float* in = padded[bi].data_ptr<float>();
-    float* o = out[bi].data_ptr<float>();
-    at::parallel_for(0, 2 * d, 1, [&](int64_t begin, int64_t end) {
-      directConvTransposePlanes(in, w.data_ptr<float>(), o, c, co, d, h, wd, begin, end);
-    });
-  }
+  forEachPlane(padded, out, 2 * d, [&](const float* in, float* o, int64_t begin, int64_t end) {
+    directConvTransposePlanes(in, w.data_ptr<float>(), o, c, co, d, h, wd, begin, end);
+  });
   return out;
 }
 }  // namespace
@@ -493,13 +498,16 @@ torch::Tensor convTranspose3dS2(const torch::Tensor& input, const torch::Tensor&
   if (!useMkldnn(input)) {
     return at::conv_transpose3d(input, weight, {}, {2, 2, 2}, {1, 1, 1}, {1, 1, 1});
   }
-  static const torch::Tensor sel = phaseSelector();
-  const auto s = sel.to(weight.dtype());
-  // W'[co, pa, pb, pe, ci, oa, ob, oe] = sum_k S[pa][oa][ka] S[pb][ob][kb] S[pe][oe][ke] w[ci, co,
-  // k]
-  auto w8 = torch::einsum("xiu,yjv,zkw,couvw->oxyzcijk", {s, s, s, weight});
+  // W'[co, phase, ci, offset] = w[ci, co, the phase's tap at that offset], 0 where none: a
+  // gather (differentiable), where an einsum with 0/1 selectors cost ~0.3 ms per 32 -> 32 layer.
+  static const torch::Tensor gather = phaseGather();
   const auto cout = weight.size(1), cin = weight.size(0);
-  w8 = w8.reshape({cout * 8, cin, 2, 2, 2});
+  const auto taps = torch::cat(
+      {weight.reshape({cin, cout, 27}), torch::zeros({cin, cout, 1}, weight.options())}, 2);
+  const auto w8 = taps.index_select(2, gather)
+                      .view({cin, cout, 8, 8})
+                      .permute({1, 2, 0, 3})
+                      .reshape({cout * 8, cin, 2, 2, 2});
   // Odd outputs read input i+1: pad one zero plane at the far end of each spatial axis.
   auto padded = torch::constant_pad_nd(input, {0, 1, 0, 1, 0, 1});
   std::vector<int64_t> one(3, 1), zero(3, 0);
@@ -649,18 +657,13 @@ std::pair<torch::Tensor, torch::Tensor> softArgminMoments(const torch::Tensor& c
   TORCH_CHECK(!cost_var.defined() || cost_var.sizes() == cost.sizes(),
               "softArgmin: the cost variance must be ", cost.sizes(), ", got ", cost_var.sizes());
   // With AVX2 the softmax is in the kernel too (no probability volume); else after torch's.
-  const bool from_cost = directEligible(cost, cost_var.defined() ? cost_var : cost) &&
-                         cost.is_contiguous() && cost.size(1) >= 1 &&
+  const bool eligible = directEligible(cost, cost_var.defined() ? cost_var : cost);
+  const bool from_cost = hasAvx2Fma() && eligible && cost.is_contiguous() && cost.size(1) >= 1 &&
                          (cost.size(2) * cost.size(3)) % 8 == 0;
   torch::Tensor prob;
   if (!from_cost) {
     prob = torch::softmax(-cost, 1);
-    const bool fused =
-        prob.scalar_type() == torch::kFloat && prob.device().is_cpu() && !prob.requires_grad() &&
-        prob.is_contiguous() &&
-        (!cost_var.defined() || (cost_var.scalar_type() == torch::kFloat &&
-                                 cost_var.device().is_cpu() && !cost_var.requires_grad()));
-    if (!fused) {
+    if (!eligible || !prob.is_contiguous()) {
       const auto k = torch::arange(cost.size(1), cost.options()).view({1, cost.size(1), 1, 1});
       auto d = (prob * k).sum(1);
       torch::Tensor var;
@@ -719,8 +722,7 @@ torch::Tensor upsampleBilinear(const torch::Tensor& t, int64_t h, int64_t w) {
   TORCH_CHECK(t.dim() == 3 && t.size(1) >= 1 && t.size(2) >= 1 && h >= 1 && w >= 1,
               "upsampleBilinear: t must be a non-empty [B, H, W] and the size positive, got ",
               t.sizes(), " to ", h, "x", w);
-  if (t.scalar_type() != torch::kFloat || !t.device().is_cpu() ||
-      (at::GradMode::is_enabled() && t.requires_grad())) {
+  if (!directEligible(t, t)) {
     namespace F = torch::nn::functional;
     return F::interpolate(t.unsqueeze(1), F::InterpolateFuncOptions()
                                               .size(std::vector<int64_t>{h, w})
