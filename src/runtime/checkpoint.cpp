@@ -29,6 +29,7 @@ void saveCheckpoint(const std::string& path, GcNet& net, const CheckpointMeta& m
   j["training"] = meta.training;
   j["steps"] = meta.steps;
   j["sigma_scale"] = meta.sigma_scale;
+  j["propagation_level_correlation"] = meta.propagation_level_correlation;
   j["options"] = nlohmann::json::parse(net->options().toJson());
   try {
     torch::serialize::OutputArchive ar;
@@ -196,6 +197,12 @@ LoadedNetwork loadCheckpoint(const std::string& path, const std::optional<ModelO
     if (!(std::isfinite(out.meta.sigma_scale) && out.meta.sigma_scale > 0.0))
       throw ModelLoadError("model file '" + path + "' has sigma_scale " +
                            std::to_string(out.meta.sigma_scale) + " (must be finite and > 0)");
+    if (j.contains("propagation_level_correlation"))
+      out.meta.propagation_level_correlation = j.at("propagation_level_correlation").get<double>();
+    const double l = out.meta.propagation_level_correlation;
+    if (!(std::isfinite(l) && l >= 0.0 && l <= 1000.0))
+      throw ModelLoadError("model file '" + path + "' has propagation_level_correlation " +
+                           std::to_string(l) + " (must be in [0, 1000])");
   } catch (const ModelLoadError&) {
     throw;
   } catch (const std::exception& e) {

@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <atomic>
+#include <cmath>
 #include <vector>
 
 namespace bayes_stereo::core {
@@ -536,13 +537,31 @@ torch::Tensor convTranspose3dS2DepthMean(const torch::Tensor& input, const torch
 }
 
 namespace {
+// acc[i] += sum_jk u_j[i] u_k[i] rho_|j-k| over levels j, k (|j - k| < taps) for i < n: u
+// [levels, stride] (level k's row at u + k * stride). The quadratic form of softArgminMoments'
+// correlated variance.
+__attribute__((target_clones("arch=x86-64-v3", "default"))) void correlatedSum(
+    const float* u, float* acc, int64_t levels, int64_t stride, int64_t n, const float* rho,
+    int64_t taps) {
+  for (int64_t k = 0; k < levels; ++k) {
+    const float* __restrict uk = u + k * stride;
+    for (int64_t i = 0; i < n; ++i) acc[i] += rho[0] * uk[i] * uk[i];
+    for (int64_t t = 1; t < taps && k + t < levels; ++t) {
+      const float* __restrict ut = u + (k + t) * stride;
+      const float r2 = 2.0f * rho[t];
+      for (int64_t i = 0; i < n; ++i) acc[i] += r2 * uk[i] * ut[i];
+    }
+  }
+}
+
 // softArgminMoments' sums over positions [begin, end) of one batch element: p [levels, plane],
 // v the same shape or null; d, var [plane].
 __attribute__((target_clones("arch=x86-64-v3", "default"))) void softArgminRange(
     const float* p, const float* v, float* d, float* var, int64_t levels, int64_t plane,
-    int64_t begin, int64_t end) {
+    int64_t begin, int64_t end, const float* rho, int64_t taps) {
   constexpr int64_t kChunk = 256;
   float mean[kChunk], acc[kChunk];
+  std::vector<float> u(taps > 1 ? static_cast<size_t>(levels * kChunk) : 0);
   for (int64_t i0 = begin; i0 < end; i0 += kChunk) {
     const int64_t n = std::min(kChunk, end - i0);
     std::fill(mean, mean + n, 0.0f);
@@ -554,6 +573,19 @@ __attribute__((target_clones("arch=x86-64-v3", "default"))) void softArgminRange
     std::copy(mean, mean + n, d + i0);
     if (!v) continue;
     std::fill(acc, acc + n, 0.0f);
+    if (taps > 1) {
+      for (int64_t k = 0; k < levels; ++k) {
+        const float* __restrict pk = p + k * plane + i0;
+        const float* __restrict vk = v + k * plane + i0;
+        float* __restrict uk = u.data() + k * kChunk;
+        const float fk = static_cast<float>(k);
+        for (int64_t i = 0; i < n; ++i)
+          uk[i] = pk[i] * (fk - mean[i]) * std::sqrt(std::max(vk[i], 0.0f));
+      }
+      correlatedSum(u.data(), acc, levels, kChunk, n, rho, taps);
+      for (int64_t i = 0; i < n; ++i) var[i0 + i] = std::max(acc[i], 0.0f);
+      continue;
+    }
     for (int64_t k = 0; k < levels; ++k) {
       const float* __restrict pk = p + k * plane + i0;
       const float* __restrict vk = v + k * plane + i0;
@@ -596,7 +628,8 @@ __attribute__((target("avx2,fma"))) inline __m256 expNonPositive(__m256 x) {
 template <int NV>
 __attribute__((target("avx2,fma"))) void softArgminBlock(const float* c, const float* v, float* d,
                                                          float* var, int64_t levels, int64_t plane,
-                                                         int64_t i0, float* buf) {
+                                                         int64_t i0, float* buf, const float* rho,
+                                                         int64_t taps) {
   __m256 lo[NV], sum[NV], first[NV];
   _Pragma("GCC unroll 4") for (int j = 0; j < NV; ++j) lo[j] = _mm256_loadu_ps(c + i0 + 8 * j);
   for (int64_t k = 1; k < levels; ++k) {
@@ -627,6 +660,39 @@ __attribute__((target("avx2,fma"))) void softArgminBlock(const float* c, const f
   if (!v) return;
   __m256 acc[NV];
   _Pragma("GCC unroll 4") for (int j = 0; j < NV; ++j) acc[j] = _mm256_setzero_ps();
+  if (taps > 1) {
+    // u_k = p_k (k - d) sqrt(v_k) in place of the exponentials, then its quadratic form.
+    for (int64_t k = 0; k < levels; ++k) {
+      const __m256 fk = _mm256_set1_ps(static_cast<float>(k));
+      _Pragma("GCC unroll 4") for (int j = 0; j < NV; ++j) {
+        float* bk = buf + (k * NV + j) * 8;
+        const __m256 p = _mm256_mul_ps(_mm256_loadu_ps(bk), inv[j]);
+        const __m256 s = _mm256_sqrt_ps(
+            _mm256_max_ps(_mm256_loadu_ps(v + k * plane + i0 + 8 * j), _mm256_setzero_ps()));
+        _mm256_storeu_ps(bk, _mm256_mul_ps(_mm256_mul_ps(p, _mm256_sub_ps(fk, mean[j])), s));
+      }
+    }
+    for (int64_t k = 0; k < levels; ++k) {
+      __m256 inner[NV];
+      _Pragma("GCC unroll 4") for (int j = 0; j < NV; ++j) {
+        inner[j] = _mm256_mul_ps(_mm256_set1_ps(rho[0]), _mm256_loadu_ps(buf + (k * NV + j) * 8));
+      }
+      for (int64_t t = 1; t < taps && k + t < levels; ++t) {
+        const __m256 r2 = _mm256_set1_ps(2.0f * rho[t]);
+        _Pragma("GCC unroll 4") for (int j = 0; j < NV; ++j) {
+          inner[j] = _mm256_fmadd_ps(r2, _mm256_loadu_ps(buf + ((k + t) * NV + j) * 8), inner[j]);
+        }
+      }
+      _Pragma("GCC unroll 4") for (int j = 0; j < NV; ++j) {
+        acc[j] = _mm256_fmadd_ps(_mm256_loadu_ps(buf + (k * NV + j) * 8), inner[j], acc[j]);
+      }
+    }
+    // A truncated Gaussian correlation need not be positive definite: clamp rounding below 0.
+    _Pragma("GCC unroll 4") for (int j = 0; j < NV; ++j) {
+      _mm256_storeu_ps(var + i0 + 8 * j, _mm256_max_ps(acc[j], _mm256_setzero_ps()));
+    }
+    return;
+  }
   for (int64_t k = 0; k < levels; ++k) {
     const __m256 fk = _mm256_set1_ps(static_cast<float>(k));
     _Pragma("GCC unroll 4") for (int j = 0; j < NV; ++j) {
@@ -643,19 +709,40 @@ __attribute__((target("avx2,fma"))) void softArgminBlock(const float* c, const f
 __attribute__((target("avx2,fma"))) void softArgminFromCost(const float* c, const float* v,
                                                             float* d, float* var, int64_t levels,
                                                             int64_t plane, int64_t begin,
-                                                            int64_t end) {
+                                                            int64_t end, const float* rho,
+                                                            int64_t taps) {
   std::vector<float> buf(v ? static_cast<size_t>(levels * 16) : 0);
   int64_t i = begin;
-  for (; i + 16 <= end; i += 16) softArgminBlock<2>(c, v, d, var, levels, plane, i, buf.data());
-  for (; i < end; i += 8) softArgminBlock<1>(c, v, d, var, levels, plane, i, buf.data());
+  for (; i + 16 <= end; i += 16)
+    softArgminBlock<2>(c, v, d, var, levels, plane, i, buf.data(), rho, taps);
+  for (; i < end; i += 8) softArgminBlock<1>(c, v, d, var, levels, plane, i, buf.data(), rho, taps);
 }
 }  // namespace
 
+std::vector<float> levelCorrelationTaps(double level_correlation, int64_t levels) {
+  TORCH_CHECK(level_correlation >= 0.0 && level_correlation <= 1000.0,
+              "softArgmin: the level correlation must be in [0, 1000] levels, got ",
+              level_correlation);
+  TORCH_CHECK(levels >= 1, "softArgmin: levels must be >= 1, got ", levels);
+  if (level_correlation == 0.0) return {1.0f};
+  const int64_t k =
+      std::min<int64_t>(levels - 1, static_cast<int64_t>(std::ceil(3.0 * level_correlation)));
+  std::vector<float> rho(static_cast<size_t>(k + 1));
+  for (int64_t t = 0; t <= k; ++t) {
+    const double x = static_cast<double>(t) / level_correlation;
+    rho[static_cast<size_t>(t)] = static_cast<float>(std::exp(-0.5 * x * x));
+  }
+  return rho;
+}
+
 std::pair<torch::Tensor, torch::Tensor> softArgminMoments(const torch::Tensor& cost,
-                                                          const torch::Tensor& cost_var) {
+                                                          const torch::Tensor& cost_var,
+                                                          double level_correlation) {
   TORCH_CHECK(cost.dim() == 4, "softArgmin: cost must be [B, D, H, W], got ", cost.sizes());
   TORCH_CHECK(!cost_var.defined() || cost_var.sizes() == cost.sizes(),
               "softArgmin: the cost variance must be ", cost.sizes(), ", got ", cost_var.sizes());
+  const std::vector<float> rho = levelCorrelationTaps(level_correlation, cost.size(1));
+  const auto taps = static_cast<int64_t>(rho.size());
   // With AVX2 the softmax is in the kernel too (no probability volume); else after torch's.
   const bool eligible = directEligible(cost, cost_var.defined() ? cost_var : cost);
   const bool from_cost = hasAvx2Fma() && eligible && cost.is_contiguous() && cost.size(1) >= 1 &&
@@ -667,7 +754,15 @@ std::pair<torch::Tensor, torch::Tensor> softArgminMoments(const torch::Tensor& c
       const auto k = torch::arange(cost.size(1), cost.options()).view({1, cost.size(1), 1, 1});
       auto d = (prob * k).sum(1);
       torch::Tensor var;
-      if (cost_var.defined()) {
+      if (cost_var.defined() && taps > 1) {
+        const auto u = prob * (k - d.unsqueeze(1)) * cost_var.clamp_min(0.0).sqrt();
+        const int64_t n = cost.size(1);
+        var = rho[0] * (u * u).sum(1);
+        for (int64_t t = 1; t < taps; ++t)
+          var = var + 2.0 * rho[static_cast<size_t>(t)] *
+                          (u.narrow(1, 0, n - t) * u.narrow(1, t, n - t)).sum(1);
+        var = var.clamp_min(0.0);
+      } else if (cost_var.defined()) {
         const auto g = prob * (k - d.unsqueeze(1));
         var = (g * g * cost_var).sum(1);
       }
@@ -686,11 +781,11 @@ std::pair<torch::Tensor, torch::Tensor> softArgminMoments(const torch::Tensor& c
     float* varp = var.defined() ? var.data_ptr<float>() + bi * plane : nullptr;
     if (from_cost) {
       at::parallel_for(0, plane / 8, 256, [&](int64_t begin, int64_t end) {
-        softArgminFromCost(sp, vp, dp, varp, levels, plane, begin * 8, end * 8);
+        softArgminFromCost(sp, vp, dp, varp, levels, plane, begin * 8, end * 8, rho.data(), taps);
       });
     } else {
       at::parallel_for(0, plane, 2048, [&](int64_t begin, int64_t end) {
-        softArgminRange(sp, vp, dp, varp, levels, plane, begin, end);
+        softArgminRange(sp, vp, dp, varp, levels, plane, begin, end, rho.data(), taps);
       });
     }
   }

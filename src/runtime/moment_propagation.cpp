@@ -66,10 +66,10 @@ Moments propagateRelu(const Moments& x) {
   return y;
 }
 
-Moments propagateSoftArgmin(const Moments& cost) {
-  // d = sum_k k p_k, dd/dc_j = -p_j (j - d): first-order (delta-method) variance, levels
-  // treated as independent (softArgminMoments).
-  auto [mean, var] = softArgminMoments(cost.mean, cost.var);
+Moments propagateSoftArgmin(const Moments& cost, double level_correlation) {
+  // d = sum_k k p_k, dd/dc_j = -p_j (j - d): first-order (delta-method) variance, the levels'
+  // perturbations correlated over level_correlation levels (0: independent; softArgminMoments).
+  auto [mean, var] = softArgminMoments(cost.mean, cost.var, level_correlation);
   Moments d{mean, var};
   if (!d.var.defined()) d.var = torch::zeros_like(d.mean);
   return d;
@@ -293,13 +293,14 @@ Moments add(const Moments& a, const Moments& b) {
 }  // namespace
 
 Moments MomentPropagator::forward(const torch::Tensor& left, const torch::Tensor& right,
-                                  const torch::Tensor& hints) const {
-  return run(left, right, hints, false, nullptr);
+                                  const torch::Tensor& hints, double level_correlation) const {
+  return run(left, right, hints, false, nullptr, level_correlation);
 }
 
 Moments MomentPropagator::forwardFast(const torch::Tensor& left, const torch::Tensor& right,
-                                      const torch::Tensor& hints, torch::Tensor* log_scale) const {
-  return run(left, right, hints, true, log_scale);
+                                      const torch::Tensor& hints, torch::Tensor* log_scale,
+                                      double level_correlation) const {
+  return run(left, right, hints, true, log_scale, level_correlation);
 }
 
 Moments MomentPropagator::refine(const torch::Tensor& left, Moments d, const torch::Tensor& ls,
@@ -402,8 +403,8 @@ VolumeMoments volumeMoments(const Moments& x, const torch::Tensor& hints, const 
 }  // namespace
 
 Moments MomentPropagator::run(const torch::Tensor& left, const torch::Tensor& right,
-                              const torch::Tensor& hints, bool fast,
-                              torch::Tensor* log_scale) const {
+                              const torch::Tensor& hints, bool fast, torch::Tensor* log_scale,
+                              double level_correlation) const {
   auto apply = [&](const Layer& l, const Moments& x) {
     return fast ? applyFast(l, x) : this->apply(l, x);
   };
@@ -481,7 +482,7 @@ Moments MomentPropagator::run(const torch::Tensor& left, const torch::Tensor& ri
     const auto& w = fast ? head_.w_fast : head_.w_mm.narrow(1, 0, 1);
     cost.var = convTranspose3dS2(z.var, w).clamp_min_(0.0).select(1, 0);
   }
-  auto d = propagateSoftArgmin(cost);
+  auto d = propagateSoftArgmin(cost, level_correlation);
   const double hs = options_.headScale();
   torch::Tensor ls;
   if ((log_scale || !refine_.empty()) && options_.hasAleatoric())

@@ -75,6 +75,13 @@ void StereoModel::setSigmaScale(double sigma_scale) {
   impl_->loaded.meta.sigma_scale = sigma_scale;
 }
 
+void StereoModel::setPropagationLevelCorrelation(double levels) {
+  if (!(std::isfinite(levels) && levels >= 0.0 && levels <= 1000.0))
+    throw ConfigError("the propagation level correlation must be in [0, 1000] levels, got " +
+                      std::to_string(levels));
+  impl_->loaded.meta.propagation_level_correlation = levels;
+}
+
 void StereoModel::prepare(const cv::Mat& left, const cv::Mat& right) {
   const int64_t m = impl_->loaded.options.sizeMultiple();
   impl_->left = imageToTensor(left, m);
@@ -208,14 +215,16 @@ void StereoModel::propagate(cv::Mat& disparity, cv::Mat& aleatoric, cv::Mat& epi
     // Disparity and aleatoric variance: the mean-weights pass, exactly as a kMean predict();
     // the epistemic variance from the full moment propagation (a second, ~4x dearer pass).
     impl_->forwardOnce(SampleMode::kMean, 0, disparity, aleatoric);
-    const auto m = prop->forward(impl_->left, impl_->right, impl_->hints);
+    const auto m = prop->forward(impl_->left, impl_->right, impl_->hints,
+                                 impl_->loaded.meta.propagation_level_correlation);
     toMat(m.var, impl_->rows, impl_->cols, epistemic);
     return;
   }
   // One pass: its means are the mean-weights forward, so the disparity and the aleatoric head are
   // those of a kMean predict() (up to the folded BatchNorm's rounding).
   torch::Tensor log_scale;
-  const auto m = prop->forwardFast(impl_->left, impl_->right, impl_->hints, &log_scale);
+  const auto m = prop->forwardFast(impl_->left, impl_->right, impl_->hints, &log_scale,
+                                   impl_->loaded.meta.propagation_level_correlation);
   toMat(m.mean, impl_->rows, impl_->cols, disparity);
   toMat(m.var, impl_->rows, impl_->cols, epistemic);
   aleatoricToMat(log_scale, impl_->rows, impl_->cols, aleatoric);

@@ -112,6 +112,7 @@ void usage() {
          "          [--uncertainty-mode mc[,propagation]] [--bf16-3d] [--train-steps N] "
          "[--no-rss]\n"
          "          [--write docs/benchmarks.md] [--memory-budget-gb 8]\n"
+         "          [--propagation-correlation L (head levels; default: the checkpoint's)]\n"
          "  M: checkpoint path or random:<variant>:<preset> (default random:probabilistic:fast)\n"
          "  The peak-RSS rows (unless --no-rss) run child processes: benchmark --rss-probe\n"
          "  [--rss-per-thread-arenas] (the node's allocator settings) --sizes WxH --samples T\n"
@@ -166,6 +167,8 @@ struct BenchConfig {
   int train_steps = 0;                ///< timed training steps; 0 = none
   double budget = 8e9;                ///< bytes
   std::vector<UncertaintyMode> modes;
+  /// --propagation-correlation (StereoModel::setPropagationLevelCorrelation); < 0: the model's.
+  double level_correlation = -1.0;
   bool runs(UncertaintyMode m) const {
     return std::find(modes.begin(), modes.end(), m) != modes.end();
   }
@@ -190,6 +193,8 @@ BenchConfig parseConfig(const CliArgs& args) {
   c.repeats = static_cast<int>(args.integer("--repeats", 3, 1, 1000));
   c.train_steps = static_cast<int>(args.integer("--train-steps", 0, 0, 100000));
   c.budget = args.real("--memory-budget-gb", 8.0, 0.1, 1e4) * 1e9;
+  if (args.has("--propagation-correlation"))
+    c.level_correlation = args.real("--propagation-correlation", 0.0, 0.0, 1000.0);
   if (args.has("--write")) ensureWritableFile("--write", args.str("--write"));
   return c;
 }
@@ -363,11 +368,11 @@ int main(int argc, char** argv) {
   return runToolMain(
       "benchmark", argc, argv, usage,
       [&]() -> int {
-        CliArgs args(
-            argc, argv,
-            {"--model", "--sizes", "--samples", "--workers", "--threads-per-worker", "--repeats",
-             "--train-steps", "--write", "--memory-budget-gb", "--uncertainty-mode"},
-            {"--no-rss", "--rss-probe", "--rss-per-thread-arenas", "--bf16-3d"});
+        CliArgs args(argc, argv,
+                     {"--model", "--sizes", "--samples", "--workers", "--threads-per-worker",
+                      "--repeats", "--train-steps", "--write", "--memory-budget-gb",
+                      "--uncertainty-mode", "--propagation-correlation"},
+                     {"--no-rss", "--rss-probe", "--rss-per-thread-arenas", "--bf16-3d"});
         BenchConfig c = parseConfig(args);
         configureCpuRuntime(/*single_arena=*/!args.has("--rss-per-thread-arenas"));
         for (const auto& m : split(args.str("--uncertainty-mode", "mc")))
@@ -381,6 +386,7 @@ int main(int argc, char** argv) {
         const bool bf16 = args.has("--bf16-3d") && bf16Conv3dActive();
         std::ostringstream bf16_notes;
         auto model = StereoModel::load(c.model_spec);
+        if (c.level_correlation >= 0.0) model->setPropagationLevelCorrelation(c.level_correlation);
         for (const auto& size : c.sizes) checkSgbmWidth(size, model->options().max_disparity);
         for (const auto& size : c.sizes)
           checkInputSize(

@@ -41,6 +41,7 @@ void usage() {
          "         [--shifts noise,blur,invert,flip|all] [--noise-sigma 20] [--blur-sigma 2]\n"
          "         [--sampling independent|antithetic (MC draws; default independent)]\n"
          "         [--uncertainty-mode mc|propagation] [--fidelity] [--fidelity-samples 8,16,64]\n"
+         "         [--propagation-correlation L (head levels; default: each checkpoint's)]\n"
          "         [--bf16-3d (3D convs in bfloat16: faster, ~0.07 px from float)]\n"
          "  KIND: middlebury2014 middlebury2001 kitti2012 kitti2015 sceneflow synthetic\n"
          "  M: a checkpoint (*.pt) or random:<variant>:<preset> (untrained weights)\n"
@@ -251,6 +252,8 @@ struct EvalConfig {
   DomainShiftOptions shift_opt;
   HintSource hint_source = HintSource::kSgbm;
   bool bf16_3d = false;  ///< --bf16-3d: 3D convs in bfloat16 (setBf16Conv3dEnabled)
+  /// --propagation-correlation (StereoModel::setPropagationLevelCorrelation); < 0: each model's.
+  double level_correlation = -1.0;
 };
 
 // Every flag but --max-disparity (its default needs the models), in the order the tool has always
@@ -296,6 +299,8 @@ EvalConfig parseConfig(const CliArgs& a) {
 
   c.hint_source = parseHintSource(a.str("--hints", "sgbm"));
   c.bf16_3d = a.has("--bf16-3d");
+  if (a.has("--propagation-correlation"))
+    c.level_correlation = a.real("--propagation-correlation", 0.0, 0.0, 1000.0);
   return c;
 }
 
@@ -327,6 +332,7 @@ std::vector<ModelRun> loadModels(const EvalConfig& c) {
     configureCpuRuntime();
     r.model = StereoModel::load(spec);
     r.model->setHintSource(c.hint_source);
+    if (c.level_correlation >= 0.0) r.model->setPropagationLevelCorrelation(c.level_correlation);
     r.label = modelLabel(spec);
     for (const auto& o : runs)
       if (o.label == r.label) r.label += "_" + std::to_string(runs.size());
@@ -923,7 +929,8 @@ int main(int argc, char** argv) {
                "--hints",
                "--uncertainty-mode",
                "--sampling",
-               "--fidelity-samples"},
+               "--fidelity-samples",
+               "--propagation-correlation"},
               {"--convergence", "--fidelity", "--bf16-3d"});
     const EvalConfig c = parseConfig(a);
     if (const auto w = requestBf16Conv3d(c.bf16_3d); !w.empty())

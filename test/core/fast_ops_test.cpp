@@ -2,6 +2,9 @@
 
 #include <gtest/gtest.h>
 
+#include <cmath>
+#include <vector>
+
 namespace bayes_stereo::core {
 namespace {
 
@@ -264,6 +267,51 @@ TEST(FastOps, SoftArgminMomentsFusedEqualsTheTensorFormula) {
   y.sum().backward();
   EXPECT_GT(x.grad().abs().sum().item<float>(), 0.0f);
   EXPECT_THROW(softArgminMoments(torch::zeros({1, 4, 2, 2}), torch::zeros({1, 3, 2, 2})),
+               c10::Error);
+}
+
+TEST(FastOps, SoftArgminCorrelatedVarianceIsTheQuadraticForm) {
+  // softArgminMoments with a level correlation l against u^T R u in double, u_k = p_k (k - d)
+  // sqrt(v_k), R_jk = exp(-(j - k)^2 / (2 l^2)) for |j - k| <= ceil(3 l): the AVX2 kernel (planes
+  // of a multiple of 8), the loop after torch's softmax (other planes) and, with a gradient,
+  // tensor ops. l = 0 is the independent-levels variance, bit for bit.
+  torch::manual_seed(11);
+  for (const auto& shape : std::vector<std::vector<int64_t>>{
+           {2, 5, 17, 31}, {1, 48, 8, 20}, {1, 7, 3, 8}, {1, 1, 2, 4}, {1, 48, 9, 30}}) {
+    const auto cost = torch::randn(shape) * 3.0, var = torch::rand(shape);
+    const int64_t n = shape[1];
+    const auto cd = cost.to(torch::kDouble), vd = var.to(torch::kDouble);
+    const auto p = torch::softmax(-cd, 1);
+    const auto k = torch::arange(n, torch::kDouble).view({1, n, 1, 1});
+    const auto d = (p * k).sum(1, true);
+    const auto u = p * (k - d) * vd.sqrt();
+    for (double l : {0.5, 2.0, 8.0, 1000.0}) {
+      const auto rho = levelCorrelationTaps(l, n);
+      auto r = torch::zeros({n, n}, torch::kDouble);
+      for (int64_t j = 0; j < n; ++j)
+        for (int64_t i = 0; i < n; ++i)
+          if (std::abs(i - j) < static_cast<int64_t>(rho.size()))
+            r[j][i] = std::exp(-0.5 * (i - j) * (i - j) / (l * l));
+      const auto want = torch::einsum("bjhw,jk,bkhw->bhw", {u, r, u}).clamp_min(0.0);
+      const auto got = softArgminMoments(cost, var, l).second.to(torch::kDouble);
+      const double tol = 1e-5 * want.abs().max().item<double>() + 1e-9;
+      EXPECT_TRUE(torch::allclose(got, want, 1e-3, tol)) << cost.sizes() << " l " << l;
+      const auto graded = softArgminMoments(cost.clone().requires_grad_(), var, l).second;
+      EXPECT_TRUE(torch::allclose(graded.detach().to(torch::kDouble), want, 1e-3, tol))
+          << cost.sizes() << " l " << l << " (tensor ops)";
+    }
+    EXPECT_TRUE(torch::equal(softArgminMoments(cost, var, 0.0).second,
+                             softArgminMoments(cost, var).second));
+  }
+  EXPECT_EQ(levelCorrelationTaps(0.0, 10), std::vector<float>{1.0f});
+  const auto taps = levelCorrelationTaps(2.0, 48);
+  ASSERT_EQ(taps.size(), 7u);  // |t| <= ceil(3 l)
+  EXPECT_FLOAT_EQ(taps[0], 1.0f);
+  EXPECT_FLOAT_EQ(taps[2], static_cast<float>(std::exp(-0.5)));
+  EXPECT_EQ(levelCorrelationTaps(2.0, 4).size(), 4u);  // at most levels - 1
+  for (double bad : {-1.0, 1000.5, std::nan("")})
+    EXPECT_THROW(levelCorrelationTaps(bad, 8), c10::Error) << bad;
+  EXPECT_THROW(softArgminMoments(torch::zeros({1, 4, 2, 2}), torch::ones({1, 4, 2, 2}), -2.0),
                c10::Error);
 }
 

@@ -3,13 +3,18 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <filesystem>
 #include <iostream>
+#include <nlohmann/json.hpp>
+#include <opencv2/core.hpp>
 #include <utility>
 #include <vector>
 
+#include "bayes_stereo/runtime/checkpoint.hpp"
 #include "bayes_stereo/runtime/error.hpp"
 #include "bayes_stereo/runtime/estimator.hpp"
 #include "bayes_stereo/runtime/fast_ops.hpp"
+#include "bayes_stereo/runtime/image_tensor.hpp"
 #include "bayes_stereo/runtime/stereo_model.hpp"
 
 namespace bayes_stereo::core {
@@ -128,6 +133,29 @@ TEST(MomentPropagation, SoftArgminDeltaMethodMatchesSmallPerturbations) {
   const auto x = c + v.sqrt() * torch::randn({40000, 6, 2, 3});
   const auto d = softArgmin(x);
   EXPECT_TRUE(torch::allclose(d.var(0, false, true), p.var, 0.05, 1e-9));
+}
+
+TEST(MomentPropagation, SoftArgminCorrelatedDeltaMethodMatchesCorrelatedPerturbations) {
+  // Small cost perturbations correlated along the levels, Corr(j, k) = exp(-(j - k)^2 / (2 l^2))
+  // (l = 1.5 over 6 levels: no truncation): the soft-argmin's variance over 40,000 draws is the
+  // correlated delta method's, and not the independent one's.
+  torch::manual_seed(6);
+  const int64_t n = 6;
+  const double l = 1.5;
+  const auto c = torch::randn({1, n, 2, 3});
+  const auto v = torch::rand({1, n, 2, 3}) * 1e-4 + 1e-5;
+  auto r = torch::empty({n, n}, torch::kDouble);
+  for (int64_t j = 0; j < n; ++j)
+    for (int64_t k = 0; k < n; ++k) r[j][k] = std::exp(-0.5 * (j - k) * (j - k) / (l * l));
+  const auto chol = torch::linalg::cholesky(r + 1e-9 * torch::eye(n, torch::kDouble));
+  const auto z = torch::matmul(torch::randn({40000, 2, 3, n}, torch::kDouble), chol.t());
+  const auto x = c + v.sqrt() * z.permute({0, 3, 1, 2}).to(torch::kFloat);
+  const auto mc = softArgmin(x).var(0, false, true);
+  const auto p = propagateSoftArgmin({c, v}, l);
+  EXPECT_TRUE(torch::allclose(p.mean, softArgmin(c), 1e-5, 1e-6));
+  EXPECT_TRUE(torch::allclose(mc, p.var, 0.05, 1e-9)) << mc << p.var;
+  const auto independent = propagateSoftArgmin({c, v});
+  EXPECT_GT(((independent.var - mc).abs() / mc).max().item<double>(), 0.2);
 }
 
 // A tiny GC-Net with non-trivial BatchNorms.
@@ -280,6 +308,63 @@ TEST(MomentPropagation, EstimatorModeRunsOnePassWithBothVariances) {
   EXPECT_EQ(parseUncertaintyMode("propagation"), UncertaintyMode::kPropagation);
   EXPECT_EQ(uncertaintyModeName(UncertaintyMode::kMonteCarlo), "mc");
   EXPECT_THROW(parseUncertaintyMode("sampling"), ConfigError);
+}
+
+TEST(MomentPropagation, LevelCorrelationIsCheckpointMetadataThatReachesThePass) {
+  const auto dir = std::filesystem::temp_directory_path() / "bayes_stereo_level_correlation";
+  std::filesystem::create_directories(dir);
+  auto net = tinyNet(0.05, false);
+  CheckpointMeta meta;
+  meta.name = "lc";
+  meta.propagation_level_correlation = 3.5;
+  const std::string path = (dir / "lc.pt").string();
+  saveCheckpoint(path, net, meta);
+  EXPECT_DOUBLE_EQ(loadCheckpoint(path).meta.propagation_level_correlation, 3.5);
+  // Older files (no key) get the default; values outside [0, 1000] are refused.
+  for (const std::string& extra : {std::string(), std::string("-1"), std::string("1001")}) {
+    nlohmann::json j;
+    j["format_version"] = 1;
+    j["name"] = "old";
+    j["random_weights"] = false;
+    j["training"] = "";
+    j["steps"] = 1;
+    j["options"] = nlohmann::json::parse(net->options().toJson());
+    if (!extra.empty()) j["propagation_level_correlation"] = std::stod(extra);
+    torch::serialize::OutputArchive ar;
+    net->save(ar);
+    ar.write("bayes_stereo_meta", c10::IValue(j.dump()));
+    const std::string p = (dir / ("old" + extra + ".pt")).string();
+    ar.save_to(p);
+    if (extra.empty())
+      EXPECT_DOUBLE_EQ(loadCheckpoint(p).meta.propagation_level_correlation,
+                       kDefaultPropagationLevelCorrelation);
+    else
+      EXPECT_THROW(loadCheckpoint(p), ModelLoadError) << extra;
+  }
+  // StereoModel::propagate uses the stored value, and setPropagationLevelCorrelation replaces it.
+  cv::Mat left(32, 64, CV_8UC3), right(32, 64, CV_8UC3);
+  cv::randu(left, 0, 255);
+  cv::randu(right, 0, 255);
+  auto model = StereoModel::load(path);
+  model->prepare(left, right);
+  const int64_t m = model->options().sizeMultiple();
+  const auto lt = imageToTensor(left, m), rt = imageToTensor(right, m);
+  auto epistemicAt = [&](double level_correlation) {
+    c10::InferenceMode guard;
+    const auto t = MomentPropagator(net).forwardFast(lt, rt, {}, nullptr, level_correlation);
+    return cv::Mat(32, 64, CV_32FC1, t.var.contiguous().data_ptr<float>()).clone();
+  };
+  cv::Mat d, a, e;
+  model->propagate(d, a, e);
+  const cv::Mat at35 = epistemicAt(3.5), at0 = epistemicAt(0.0);
+  EXPECT_LT(cv::norm(e - at35, cv::NORM_INF), 1e-6 * cv::norm(at35, cv::NORM_INF));
+  EXPECT_GT(cv::norm(at0 - at35, cv::NORM_INF), 0.01 * cv::norm(at35, cv::NORM_INF));
+  model->setPropagationLevelCorrelation(0.0);
+  model->propagate(d, a, e);
+  EXPECT_LT(cv::norm(e - at0, cv::NORM_INF), 1e-6 * cv::norm(at0, cv::NORM_INF));
+  EXPECT_THROW(model->setPropagationLevelCorrelation(-1.0), ConfigError);
+  EXPECT_THROW(model->setPropagationLevelCorrelation(std::nan("")), ConfigError);
+  std::filesystem::remove_all(dir);
 }
 
 class NoPropagation : public SampleSource {

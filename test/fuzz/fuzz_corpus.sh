@@ -75,6 +75,9 @@ case_ ck_negative_features 2 "features" "$I" "${P[@]}" --model "$C/ck_negative_f
 case_ ck_variant_probabilistic 2 "has no record" "$I" "${P[@]}" --model "$C/ck_variant_probabilistic.pt"
 case_ ck_format_version_2 2 "format version 2" "$I" "${P[@]}" --model "$C/ck_format_version_2.pt"
 case_ ck_metadata_not_json 2 "malformed metadata" "$I" "${P[@]}" --model "$C/ck_metadata_not_json.pt"
+case_ ck_level_correlation_negative 2 "propagation_level_correlation -3" "$I" "${P[@]}" --model "$C/ck_level_correlation_negative.pt"
+case_ ck_level_correlation_text 2 "malformed metadata" "$I" "${P[@]}" --model "$C/ck_level_correlation_text.pt"
+case_ flag_propagation_correlation_negative 2 "--propagation-correlation" "$I" "${P[@]}" --model "$G" --propagation-correlation -1
 case_ ck_options_missing 2 "malformed metadata" "$I" "${P[@]}" --model "$C/ck_options_missing.pt"
 case_ ck_no_records 2 "" "$I" "${P[@]}" --model "$C/ck_no_records.pt"
 case_ ck_truncated_file 2 "not a readable" "$I" "${P[@]}" --model "$C/ck_truncated_file.pt"

@@ -176,6 +176,10 @@ def main():
     write_zip(j("ck_format_version_2.pt"),
               edit_meta(entries, lambda m: m.__setitem__("format_version", 2)))
     write_zip(j("ck_metadata_not_json.pt"), edit_meta(entries, lambda m: "{not json"))
+    write_zip(j("ck_level_correlation_negative.pt"),
+              edit_meta(entries, lambda m: m.__setitem__("propagation_level_correlation", -3)))
+    write_zip(j("ck_level_correlation_text.pt"),
+              edit_meta(entries, lambda m: m.__setitem__("propagation_level_correlation", "eight")))
     write_zip(j("ck_options_missing.pt"), edit_meta(entries, lambda m: m.pop("options")))
     write_zip(j("ck_no_records.pt"), [(n, d) for n, d in entries if (n, d) not in recs])
     with open(base, "rb") as f:

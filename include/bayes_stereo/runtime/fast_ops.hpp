@@ -56,11 +56,20 @@ torch::Tensor pixelShuffle3d(const torch::Tensor& input);
 torch::Tensor softArgmin(const torch::Tensor& cost);
 
 /// \brief softArgmin(cost) and, when `cost_var` (the cost's variance, [B, D, H, W]) is defined,
-/// the delta-method variance of the soft-argmin, sum_k p_k^2 (k - d)^2 v_k with p the softmax
-/// (levels^2; undefined otherwise). After the softmax, one fused loop over the levels for float
-/// CPU tensors without gradient; tensor ops otherwise (training: differentiable).
+/// the delta-method variance of the soft-argmin (levels^2; undefined otherwise). With
+/// u_k = p_k (k - d) sqrt(v_k) (p the softmax) it is sum_jk u_j u_k rho(j - k): the levels' cost
+/// perturbations correlated with rho(t) = exp(-t^2 / (2 l^2)), l = `level_correlation` in levels,
+/// truncated at |t| <= ceil(3 l). l = 0: independent levels, sum_k p_k^2 (k - d)^2 v_k
+/// (docs/propagation.md). After the softmax, one fused loop over the levels for float CPU
+/// tensors without gradient; tensor ops otherwise (training: differentiable). Throws
+/// c10::Error unless 0 <= l <= 1000.
 std::pair<torch::Tensor, torch::Tensor> softArgminMoments(const torch::Tensor& cost,
-                                                          const torch::Tensor& cost_var);
+                                                          const torch::Tensor& cost_var,
+                                                          double level_correlation = 0.0);
+
+/// \brief The correlation rho(t) = exp(-t^2 / (2 l^2)) of softArgminMoments for t = 0..K,
+/// K = min(ceil(3 l), levels - 1); {1} for l = 0.
+std::vector<float> levelCorrelationTaps(double level_correlation, int64_t levels);
 
 /// \brief F::interpolate(t.unsqueeze(1), {h, w}, bilinear, align_corners false).squeeze(1) for
 /// t [B, H, W]: the heads' upsampling to the image size. A direct loop for float CPU tensors

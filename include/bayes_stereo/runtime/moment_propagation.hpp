@@ -27,8 +27,11 @@ Moments propagateConv(const Moments& x, const torch::Tensor& mu, const torch::Te
 Moments propagateRelu(const Moments& x);
 
 /// \brief Mean and delta-method variance of the soft-argmin sum_k k softmax(-c)_k along dim 1 of
-/// cost moments [B,D,H,W]: Var ~= sum_k p_k^2 (k - d)^2 v_k, p = softmax(-E c) (levels units).
-Moments propagateSoftArgmin(const Moments& cost);
+/// cost moments [B,D,H,W] (levels units): Var ~= sum_jk u_j u_k rho(j - k) with
+/// u_k = p_k (k - d) sqrt(v_k), p = softmax(-E c), and the levels' cost perturbations correlated
+/// with rho(t) = exp(-t^2 / (2 l^2)), l = `level_correlation` levels (softArgminMoments). l = 0:
+/// independent levels, Var ~= sum_k p_k^2 (k - d)^2 v_k.
+Moments propagateSoftArgmin(const Moments& cost, double level_correlation = 0.0);
 
 /// \brief The channel mean field's ReLU (MomentPropagator::forwardFast): the mean plus a
 /// per-channel `shift` (undefined: none), the variance clamped at 0 and multiplied by the share
@@ -49,8 +52,10 @@ class MomentPropagator {
   explicit MomentPropagator(const GcNet& net);
   /// Inputs as GcNetImpl::forward. Returns the propagated disparity moments [B,H,W] at the input
   /// resolution, px and px^2 (mean: the propagated mean, not the mean-weights disparity).
+  /// `level_correlation`: propagateSoftArgmin's l, in levels of the head's volume (the
+  /// soft-argmin's; 0: independent levels).
   Moments forward(const torch::Tensor& left, const torch::Tensor& right,
-                  const torch::Tensor& hints = {}) const;
+                  const torch::Tensor& hints = {}, double level_correlation = 0.0) const;
 
   /// \brief The fast approximation (docs/propagation.md, "channel mean field"): the means are
   /// the mean-weights forward exactly (ReLU linearised: Var relu(x) ~= 1[m > 0] v), and each
@@ -59,7 +64,8 @@ class MomentPropagator {
   /// mean is then the mean-weights disparity) and, for models with the aleatoric head, its log
   /// Laplace scale [B,H,W] in `log_scale` (as GcNetImpl::forward's log_var).
   Moments forwardFast(const torch::Tensor& left, const torch::Tensor& right,
-                      const torch::Tensor& hints, torch::Tensor* log_scale) const;
+                      const torch::Tensor& hints, torch::Tensor* log_scale,
+                      double level_correlation = 0.0) const;
 
  private:
   struct Layer {
@@ -80,7 +86,7 @@ class MomentPropagator {
   /// applyFast's tail: the folded BatchNorm shift, v >= 0, the linearised ReLU.
   Moments finishFast(const Layer& l, Moments y) const;
   Moments run(const torch::Tensor& left, const torch::Tensor& right, const torch::Tensor& hints,
-              bool fast, torch::Tensor* log_scale) const;
+              bool fast, torch::Tensor* log_scale, double level_correlation) const;
   /// The refinement's moments: d (px, px^2, at the head's resolution) refined, given the left
   /// image at full resolution and the head's log scale (mean only; undefined without the head).
   Moments refine(const torch::Tensor& left, Moments d, const torch::Tensor& ls, bool fast) const;

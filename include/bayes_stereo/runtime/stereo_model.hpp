@@ -10,6 +10,11 @@
 
 namespace bayes_stereo::core {
 
+/// \brief The propagation mode's correlation length of the cost perturbations along the head's
+/// disparity levels (propagateSoftArgmin's l) for checkpoints that do not store one: the value
+/// fitted against MC on the synthetic val split for the default model (docs/propagation.md).
+constexpr double kDefaultPropagationLevelCorrelation = 8.0;
+
 /// \brief Provenance stored in a checkpoint beside the options.
 struct CheckpointMeta {
   int format_version = 1;
@@ -20,6 +25,9 @@ struct CheckpointMeta {
   /// Post-hoc factor on every sigma (variances x sigma_scale^2), fitted by `calibrate` on the
   /// synthetic val split; optional in the file (absent = 1). Finite, > 0.
   double sigma_scale = 1.0;
+  /// Propagation mode: the correlation length (head levels, in [0, 1000]; 0 = independent
+  /// levels) of the soft-argmin's delta method; optional in the file (absent = the default).
+  double propagation_level_correlation = kDefaultPropagationLevelCorrelation;
 };
 
 /// \brief A (probabilistic) GC-Net ready for inference, as a SampleSource. LibTorch stays behind
@@ -59,6 +67,9 @@ class StereoModel : public SampleSource {
   /// Replaces meta().sigma_scale (finite, > 0, else ConfigError). Not thread-safe: call between
   /// frames, never while an estimator runs on this model.
   void setSigmaScale(double sigma_scale);
+  /// Replaces meta().propagation_level_correlation (in [0, 1000], else ConfigError). Not
+  /// thread-safe, as setSigmaScale().
+  void setPropagationLevelCorrelation(double levels);
   void initWorkerThread(int threads) const override;
 
  private:
