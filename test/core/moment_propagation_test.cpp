@@ -16,6 +16,7 @@
 #include "bayes_stereo/runtime/fast_ops.hpp"
 #include "bayes_stereo/runtime/image_tensor.hpp"
 #include "bayes_stereo/runtime/stereo_model.hpp"
+#include "test_support.hpp"
 
 namespace bayes_stereo::core {
 namespace {
@@ -322,19 +323,10 @@ TEST(MomentPropagation, LevelCorrelationIsCheckpointMetadataThatReachesThePass) 
   EXPECT_DOUBLE_EQ(loadCheckpoint(path).meta.propagation_level_correlation, 3.5);
   // Older files (no key) get the default; values outside [0, 1000] are refused.
   for (const std::string& extra : {std::string(), std::string("-1"), std::string("1001")}) {
-    nlohmann::json j;
-    j["format_version"] = 1;
-    j["name"] = "old";
-    j["random_weights"] = false;
-    j["training"] = "";
-    j["steps"] = 1;
-    j["options"] = nlohmann::json::parse(net->options().toJson());
+    nlohmann::json j = nlohmann::json::object();
     if (!extra.empty()) j["propagation_level_correlation"] = std::stod(extra);
-    torch::serialize::OutputArchive ar;
-    net->save(ar);
-    ar.write("bayes_stereo_meta", c10::IValue(j.dump()));
     const std::string p = (dir / ("old" + extra + ".pt")).string();
-    ar.save_to(p);
+    test::saveCheckpointWithMeta(p, net, j);
     if (extra.empty())
       EXPECT_DOUBLE_EQ(loadCheckpoint(p).meta.propagation_level_correlation,
                        kDefaultPropagationLevelCorrelation);

@@ -8,6 +8,7 @@
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
+#include <nlohmann/json.hpp>
 #include <opencv2/imgproc.hpp>
 #include <string>
 
@@ -16,8 +17,28 @@
 #include "bayes_stereo/lab/synthetic_generator.hpp"
 #include "bayes_stereo/lab/training_session.hpp"
 #include "bayes_stereo/runtime/error.hpp"
+#include "bayes_stereo/runtime/gcnet.hpp"
 
 namespace bayes_stereo::core::test {
+
+/// Writes `net` to `path` as a checkpoint whose metadata holds only the keys of the first format
+/// (version 1, name "old", options) plus `extra`: a file written before later keys existed, or
+/// one edited by hand.
+inline void saveCheckpointWithMeta(const std::string& path, GcNet& net,
+                                   const nlohmann::json& extra) {
+  nlohmann::json j;
+  j["format_version"] = 1;
+  j["name"] = "old";
+  j["random_weights"] = false;
+  j["training"] = "";
+  j["steps"] = 1;
+  j["options"] = nlohmann::json::parse(net->options().toJson());
+  j.update(extra);
+  torch::serialize::OutputArchive ar;
+  net->save(ar);
+  ar.write("bayes_stereo_meta", c10::IValue(j.dump()));
+  ar.save_to(path);
+}
 
 /// Expects `f` to throw InputError whose message contains `needle`.
 template <typename F>

@@ -15,6 +15,7 @@
 #include "bayes_stereo/runtime/estimator.hpp"
 #include "bayes_stereo/runtime/image_tensor.hpp"
 #include "bayes_stereo/runtime/stereo_model.hpp"
+#include "test_support.hpp"
 
 namespace bayes_stereo::core {
 namespace {
@@ -235,19 +236,10 @@ TEST_F(Issue9Checkpoint, SigmaScaleRoundTripsAndDefaultsToOne) {
 
   // A checkpoint written before issue 9 (no sigma_scale key) loads with 1; a bad value is refused.
   for (const std::string& extra : {std::string(), std::string("-1"), std::string("0")}) {
-    nlohmann::json j;
-    j["format_version"] = 1;
-    j["name"] = "old";
-    j["random_weights"] = false;
-    j["training"] = "before issue 9";
-    j["steps"] = 5;
-    j["options"] = nlohmann::json::parse(net->options().toJson());
+    nlohmann::json j = nlohmann::json::object();
     if (!extra.empty()) j["sigma_scale"] = std::stod(extra);
-    torch::serialize::OutputArchive ar;
-    net->save(ar);
-    ar.write("bayes_stereo_meta", c10::IValue(j.dump()));
     const std::string p = path("old" + extra + ".pt");
-    ar.save_to(p);
+    test::saveCheckpointWithMeta(p, net, j);
     if (extra.empty()) {
       EXPECT_DOUBLE_EQ(loadCheckpoint(p).meta.sigma_scale, 1.0);
       EXPECT_DOUBLE_EQ(StereoModel::load(p)->varianceScale(), 1.0);
