@@ -30,6 +30,7 @@ void saveCheckpoint(const std::string& path, GcNet& net, const CheckpointMeta& m
   j["steps"] = meta.steps;
   j["sigma_scale"] = meta.sigma_scale;
   j["propagation_level_correlation"] = meta.propagation_level_correlation;
+  j["propagation_variance_scale"] = meta.propagation_variance_scale;
   j["options"] = nlohmann::json::parse(net->options().toJson());
   try {
     torch::serialize::OutputArchive ar;
@@ -203,6 +204,12 @@ LoadedNetwork loadCheckpoint(const std::string& path, const std::optional<ModelO
     if (!(std::isfinite(l) && l >= 0.0 && l <= 1000.0))
       throw ModelLoadError("model file '" + path + "' has propagation_level_correlation " +
                            std::to_string(l) + " (must be in [0, 1000])");
+    if (j.contains("propagation_variance_scale"))
+      out.meta.propagation_variance_scale = j.at("propagation_variance_scale").get<double>();
+    const double k = out.meta.propagation_variance_scale;
+    if (!(std::isfinite(k) && k > 0.0 && k <= 1e6))
+      throw ModelLoadError("model file '" + path + "' has propagation_variance_scale " +
+                           std::to_string(k) + " (must be in (0, 1e6])");
   } catch (const ModelLoadError&) {
     throw;
   } catch (const std::exception& e) {

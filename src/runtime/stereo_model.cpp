@@ -82,6 +82,13 @@ void StereoModel::setPropagationLevelCorrelation(double levels) {
   impl_->loaded.meta.propagation_level_correlation = levels;
 }
 
+void StereoModel::setPropagationVarianceScale(double scale) {
+  if (!(std::isfinite(scale) && scale > 0.0 && scale <= 1e6))
+    throw ConfigError("the propagation variance scale must be finite and in (0, 1e6], got " +
+                      std::to_string(scale));
+  impl_->loaded.meta.propagation_variance_scale = scale;
+}
+
 void StereoModel::prepare(const cv::Mat& left, const cv::Mat& right) {
   const int64_t m = impl_->loaded.options.sizeMultiple();
   impl_->left = imageToTensor(left, m);
@@ -217,7 +224,8 @@ void StereoModel::propagate(cv::Mat& disparity, cv::Mat& aleatoric, cv::Mat& epi
     impl_->forwardOnce(SampleMode::kMean, 0, disparity, aleatoric);
     const auto m = prop->forward(impl_->left, impl_->right, impl_->hints,
                                  impl_->loaded.meta.propagation_level_correlation);
-    toMat(m.var, impl_->rows, impl_->cols, epistemic);
+    toMat(m.var * impl_->loaded.meta.propagation_variance_scale, impl_->rows, impl_->cols,
+          epistemic);
     return;
   }
   // One pass: its means are the mean-weights forward, so the disparity and the aleatoric head are
@@ -226,7 +234,7 @@ void StereoModel::propagate(cv::Mat& disparity, cv::Mat& aleatoric, cv::Mat& epi
   const auto m = prop->forwardFast(impl_->left, impl_->right, impl_->hints, &log_scale,
                                    impl_->loaded.meta.propagation_level_correlation);
   toMat(m.mean, impl_->rows, impl_->cols, disparity);
-  toMat(m.var, impl_->rows, impl_->cols, epistemic);
+  toMat(m.var * impl_->loaded.meta.propagation_variance_scale, impl_->rows, impl_->cols, epistemic);
   aleatoricToMat(log_scale, impl_->rows, impl_->cols, aleatoric);
 }
 

@@ -113,6 +113,7 @@ void usage() {
          "[--no-rss]\n"
          "          [--write docs/benchmarks.md] [--memory-budget-gb 8]\n"
          "          [--propagation-correlation L (head levels; default: the checkpoint's)]\n"
+         "          [--propagation-variance-scale K (default: the checkpoint's)]\n"
          "  M: checkpoint path or random:<variant>:<preset> (default random:probabilistic:fast)\n"
          "  The peak-RSS rows (unless --no-rss) run child processes: benchmark --rss-probe\n"
          "  [--rss-per-thread-arenas] (the node's allocator settings) --sizes WxH --samples T\n"
@@ -169,6 +170,8 @@ struct BenchConfig {
   std::vector<UncertaintyMode> modes;
   /// --propagation-correlation (StereoModel::setPropagationLevelCorrelation); < 0: the model's.
   double level_correlation = -1.0;
+  /// --propagation-variance-scale (StereoModel::setPropagationVarianceScale); <= 0: the model's.
+  double variance_scale = -1.0;
   bool runs(UncertaintyMode m) const {
     return std::find(modes.begin(), modes.end(), m) != modes.end();
   }
@@ -195,6 +198,8 @@ BenchConfig parseConfig(const CliArgs& args) {
   c.budget = args.real("--memory-budget-gb", 8.0, 0.1, 1e4) * 1e9;
   if (args.has("--propagation-correlation"))
     c.level_correlation = args.real("--propagation-correlation", 0.0, 0.0, 1000.0);
+  if (args.has("--propagation-variance-scale"))
+    c.variance_scale = args.real("--propagation-variance-scale", 1.0, 1e-6, 1e6);
   if (args.has("--write")) ensureWritableFile("--write", args.str("--write"));
   return c;
 }
@@ -368,11 +373,12 @@ int main(int argc, char** argv) {
   return runToolMain(
       "benchmark", argc, argv, usage,
       [&]() -> int {
-        CliArgs args(argc, argv,
-                     {"--model", "--sizes", "--samples", "--workers", "--threads-per-worker",
-                      "--repeats", "--train-steps", "--write", "--memory-budget-gb",
-                      "--uncertainty-mode", "--propagation-correlation"},
-                     {"--no-rss", "--rss-probe", "--rss-per-thread-arenas", "--bf16-3d"});
+        CliArgs args(
+            argc, argv,
+            {"--model", "--sizes", "--samples", "--workers", "--threads-per-worker", "--repeats",
+             "--train-steps", "--write", "--memory-budget-gb", "--uncertainty-mode",
+             "--propagation-correlation", "--propagation-variance-scale"},
+            {"--no-rss", "--rss-probe", "--rss-per-thread-arenas", "--bf16-3d"});
         BenchConfig c = parseConfig(args);
         configureCpuRuntime(/*single_arena=*/!args.has("--rss-per-thread-arenas"));
         for (const auto& m : split(args.str("--uncertainty-mode", "mc")))
@@ -387,6 +393,7 @@ int main(int argc, char** argv) {
         std::ostringstream bf16_notes;
         auto model = StereoModel::load(c.model_spec);
         if (c.level_correlation >= 0.0) model->setPropagationLevelCorrelation(c.level_correlation);
+        if (c.variance_scale > 0.0) model->setPropagationVarianceScale(c.variance_scale);
         for (const auto& size : c.sizes) checkSgbmWidth(size, model->options().max_disparity);
         for (const auto& size : c.sizes)
           checkInputSize(

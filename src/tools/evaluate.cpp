@@ -42,6 +42,7 @@ void usage() {
          "         [--sampling independent|antithetic (MC draws; default independent)]\n"
          "         [--uncertainty-mode mc|propagation] [--fidelity] [--fidelity-samples 8,16,64]\n"
          "         [--propagation-correlation L (head levels; default: each checkpoint's)]\n"
+         "         [--propagation-variance-scale K (default: each checkpoint's)]\n"
          "         [--bf16-3d (3D convs in bfloat16: faster, ~0.07 px from float)]\n"
          "  KIND: middlebury2014 middlebury2001 kitti2012 kitti2015 sceneflow synthetic\n"
          "  M: a checkpoint (*.pt) or random:<variant>:<preset> (untrained weights)\n"
@@ -254,6 +255,8 @@ struct EvalConfig {
   bool bf16_3d = false;  ///< --bf16-3d: 3D convs in bfloat16 (setBf16Conv3dEnabled)
   /// --propagation-correlation (StereoModel::setPropagationLevelCorrelation); < 0: each model's.
   double level_correlation = -1.0;
+  /// --propagation-variance-scale (StereoModel::setPropagationVarianceScale); <= 0: each model's.
+  double variance_scale = -1.0;
 };
 
 // Every flag but --max-disparity (its default needs the models), in the order the tool has always
@@ -301,6 +304,8 @@ EvalConfig parseConfig(const CliArgs& a) {
   c.bf16_3d = a.has("--bf16-3d");
   if (a.has("--propagation-correlation"))
     c.level_correlation = a.real("--propagation-correlation", 0.0, 0.0, 1000.0);
+  if (a.has("--propagation-variance-scale"))
+    c.variance_scale = a.real("--propagation-variance-scale", 1.0, 1e-6, 1e6);
   return c;
 }
 
@@ -333,6 +338,7 @@ std::vector<ModelRun> loadModels(const EvalConfig& c) {
     r.model = StereoModel::load(spec);
     r.model->setHintSource(c.hint_source);
     if (c.level_correlation >= 0.0) r.model->setPropagationLevelCorrelation(c.level_correlation);
+    if (c.variance_scale > 0.0) r.model->setPropagationVarianceScale(c.variance_scale);
     r.label = modelLabel(spec);
     for (const auto& o : runs)
       if (o.label == r.label) r.label += "_" + std::to_string(runs.size());
@@ -930,7 +936,8 @@ int main(int argc, char** argv) {
                "--uncertainty-mode",
                "--sampling",
                "--fidelity-samples",
-               "--propagation-correlation"},
+               "--propagation-correlation",
+               "--propagation-variance-scale"},
               {"--convergence", "--fidelity", "--bf16-3d"});
     const EvalConfig c = parseConfig(a);
     if (const auto w = requestBf16Conv3d(c.bf16_3d); !w.empty())

@@ -39,6 +39,8 @@ void usage() {
          "      [--uncertainty-mode mc|propagation] [--bf16-3d (3D convs in bfloat16)]\n"
          "      [--sampling independent|antithetic (MC draws; default independent)]\n"
          "      [--propagation-correlation L (head levels; default: the checkpoint's)]\n"
+         "      [--propagation-variance-scale K (on the propagated epistemic variance; default:\n"
+         "       the checkpoint's)]\n"
          "  M: a checkpoint (models/*.pt) or random:<variant>:<preset> (untrained weights)\n"
          "  writes disparity.pfm, aleatoric_variance.pfm, epistemic_variance.pfm,\n"
          "  variance.pfm, disparity.png, aleatoric_std.png, epistemic_std.png, summary.json\n";
@@ -117,6 +119,8 @@ struct InferConfig {
   bool bf16_3d = false;   ///< --bf16-3d: 3D convs in bfloat16 (setBf16Conv3dEnabled)
   /// --propagation-correlation (StereoModel::setPropagationLevelCorrelation); < 0: the model's.
   double level_correlation = -1.0;
+  /// --propagation-variance-scale (StereoModel::setPropagationVarianceScale); <= 0: the model's.
+  double variance_scale = -1.0;
 };
 
 // Every flag but --gt (read with the images), in the order the tool has always read them, so the
@@ -146,6 +150,8 @@ InferConfig parseConfig(const CliArgs& a) {
   c.budget = a.real("--memory-budget-gb", kDefaultBudgetGb, 0.1, 1e4) * 1e9;
   if (a.has("--propagation-correlation"))
     c.level_correlation = a.real("--propagation-correlation", 0.0, 0.0, 1000.0);
+  if (a.has("--propagation-variance-scale"))
+    c.variance_scale = a.real("--propagation-variance-scale", 1.0, 1e-6, 1e6);
   ensureWritableDir("--out", c.out_dir);  // before the work, not after it
   return c;
 }
@@ -238,12 +244,12 @@ void printSummary(const nlohmann::json& j, const StereoEstimate& r, cv::Size siz
 
 int main(int argc, char** argv) {
   return runToolMain("infer", argc, argv, usage, [&]() -> int {
-    CliArgs a(
-        argc, argv,
-        {"--left", "--right", "--model", "--samples", "--seed", "--workers", "--threads-per-worker",
-         "--scale", "--out", "--gt", "--gt-scale", "--memory-budget-gb", "--hints",
-         "--uncertainty-mode", "--sampling", "--propagation-correlation"},
-        {"--bf16-3d"});
+    CliArgs a(argc, argv,
+              {"--left", "--right", "--model", "--samples", "--seed", "--workers",
+               "--threads-per-worker", "--scale", "--out", "--gt", "--gt-scale",
+               "--memory-budget-gb", "--hints", "--uncertainty-mode", "--sampling",
+               "--propagation-correlation", "--propagation-variance-scale"},
+              {"--bf16-3d"});
     const InferConfig c = parseConfig(a);
     if (const auto w = requestBf16Conv3d(c.bf16_3d); !w.empty())
       std::cerr << "infer: warning: " << w << "\n";
@@ -260,6 +266,7 @@ int main(int argc, char** argv) {
     auto model = StereoModel::load(c.model_spec);
     model->setHintSource(c.hint_source);
     if (c.level_correlation >= 0.0) model->setPropagationLevelCorrelation(c.level_correlation);
+    if (c.variance_scale > 0.0) model->setPropagationVarianceScale(c.variance_scale);
     checkInputSize(model->options(), left.size(), c.so.input_scale, c.so.num_workers, c.budget,
                    "left image '" + c.left_path + "'");
     StereoEstimator est(model, c.so);

@@ -311,29 +311,37 @@ TEST(MomentPropagation, EstimatorModeRunsOnePassWithBothVariances) {
   EXPECT_THROW(parseUncertaintyMode("sampling"), ConfigError);
 }
 
-TEST(MomentPropagation, LevelCorrelationIsCheckpointMetadataThatReachesThePass) {
+TEST(MomentPropagation, LevelCorrelationAndVarianceScaleAreCheckpointMetadataThatReachThePass) {
   const auto dir = std::filesystem::temp_directory_path() / "bayes_stereo_level_correlation";
   std::filesystem::create_directories(dir);
   auto net = tinyNet(0.05, false);
   CheckpointMeta meta;
   meta.name = "lc";
   meta.propagation_level_correlation = 3.5;
+  meta.propagation_variance_scale = 2.5;
   const std::string path = (dir / "lc.pt").string();
   saveCheckpoint(path, net, meta);
   EXPECT_DOUBLE_EQ(loadCheckpoint(path).meta.propagation_level_correlation, 3.5);
+  EXPECT_DOUBLE_EQ(loadCheckpoint(path).meta.propagation_variance_scale, 2.5);
   // Older files (no key) get the default; values outside [0, 1000] are refused.
-  for (const std::string& extra : {std::string(), std::string("-1"), std::string("1001")}) {
-    nlohmann::json j = nlohmann::json::object();
-    if (!extra.empty()) j["propagation_level_correlation"] = std::stod(extra);
-    const std::string p = (dir / ("old" + extra + ".pt")).string();
-    test::saveCheckpointWithMeta(p, net, j);
-    if (extra.empty())
-      EXPECT_DOUBLE_EQ(loadCheckpoint(p).meta.propagation_level_correlation,
-                       kDefaultPropagationLevelCorrelation);
-    else
-      EXPECT_THROW(loadCheckpoint(p), ModelLoadError) << extra;
+  const std::vector<std::pair<std::string, double>> bad{{"propagation_level_correlation", -1.0},
+                                                        {"propagation_level_correlation", 1001.0},
+                                                        {"propagation_variance_scale", 0.0},
+                                                        {"propagation_variance_scale", -2.0},
+                                                        {"propagation_variance_scale", 2e6}};
+  const std::string old = (dir / "old.pt").string();
+  test::saveCheckpointWithMeta(old, net, nlohmann::json::object());
+  EXPECT_DOUBLE_EQ(loadCheckpoint(old).meta.propagation_level_correlation,
+                   kDefaultPropagationLevelCorrelation);
+  EXPECT_DOUBLE_EQ(loadCheckpoint(old).meta.propagation_variance_scale,
+                   kDefaultPropagationVarianceScale);
+  for (size_t i = 0; i < bad.size(); ++i) {
+    const std::string p = (dir / ("bad" + std::to_string(i) + ".pt")).string();
+    test::saveCheckpointWithMeta(p, net, {{bad[i].first, bad[i].second}});
+    EXPECT_THROW(loadCheckpoint(p), ModelLoadError) << bad[i].first << " " << bad[i].second;
   }
-  // StereoModel::propagate uses the stored value, and setPropagationLevelCorrelation replaces it.
+  // StereoModel::propagate uses the stored values (the variance times the scale), and the setters
+  // replace them.
   cv::Mat left(32, 64, CV_8UC3), right(32, 64, CV_8UC3);
   cv::randu(left, 0, 255);
   cv::randu(right, 0, 255);
@@ -349,13 +357,16 @@ TEST(MomentPropagation, LevelCorrelationIsCheckpointMetadataThatReachesThePass) 
   cv::Mat d, a, e;
   model->propagate(d, a, e);
   const cv::Mat at35 = epistemicAt(3.5), at0 = epistemicAt(0.0);
-  EXPECT_LT(cv::norm(e - at35, cv::NORM_INF), 1e-6 * cv::norm(at35, cv::NORM_INF));
+  EXPECT_LT(cv::norm(e - 2.5 * at35, cv::NORM_INF), 1e-6 * cv::norm(at35, cv::NORM_INF));
   EXPECT_GT(cv::norm(at0 - at35, cv::NORM_INF), 0.01 * cv::norm(at35, cv::NORM_INF));
   model->setPropagationLevelCorrelation(0.0);
+  model->setPropagationVarianceScale(1.0);
   model->propagate(d, a, e);
   EXPECT_LT(cv::norm(e - at0, cv::NORM_INF), 1e-6 * cv::norm(at0, cv::NORM_INF));
   EXPECT_THROW(model->setPropagationLevelCorrelation(-1.0), ConfigError);
   EXPECT_THROW(model->setPropagationLevelCorrelation(std::nan("")), ConfigError);
+  EXPECT_THROW(model->setPropagationVarianceScale(0.0), ConfigError);
+  EXPECT_THROW(model->setPropagationVarianceScale(std::nan("")), ConfigError);
   std::filesystem::remove_all(dir);
 }
 

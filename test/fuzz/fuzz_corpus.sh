@@ -76,6 +76,8 @@ case_ ck_variant_probabilistic 2 "has no record" "$I" "${P[@]}" --model "$C/ck_v
 case_ ck_format_version_2 2 "format version 2" "$I" "${P[@]}" --model "$C/ck_format_version_2.pt"
 case_ ck_metadata_not_json 2 "malformed metadata" "$I" "${P[@]}" --model "$C/ck_metadata_not_json.pt"
 case_ ck_level_correlation_negative 2 "propagation_level_correlation -3" "$I" "${P[@]}" --model "$C/ck_level_correlation_negative.pt"
+case_ ck_variance_scale_zero 2 "propagation_variance_scale 0" "$I" "${P[@]}" --model "$C/ck_variance_scale_zero.pt"
+case_ flag_propagation_variance_scale_zero 2 "--propagation-variance-scale" "$I" "${P[@]}" --model "$G" --propagation-variance-scale 0
 case_ ck_level_correlation_text 2 "malformed metadata" "$I" "${P[@]}" --model "$C/ck_level_correlation_text.pt"
 case_ flag_propagation_correlation_negative 2 "--propagation-correlation" "$I" "${P[@]}" --model "$G" --propagation-correlation -1
 case_ ck_options_missing 2 "malformed metadata" "$I" "${P[@]}" --model "$C/ck_options_missing.pt"

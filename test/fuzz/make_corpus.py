@@ -178,6 +178,8 @@ def main():
     write_zip(j("ck_metadata_not_json.pt"), edit_meta(entries, lambda m: "{not json"))
     write_zip(j("ck_level_correlation_negative.pt"),
               edit_meta(entries, lambda m: m.__setitem__("propagation_level_correlation", -3)))
+    write_zip(j("ck_variance_scale_zero.pt"),
+              edit_meta(entries, lambda m: m.__setitem__("propagation_variance_scale", 0)))
     write_zip(j("ck_level_correlation_text.pt"),
               edit_meta(entries, lambda m: m.__setitem__("propagation_level_correlation", "eight")))
     write_zip(j("ck_options_missing.pt"), edit_meta(entries, lambda m: m.pop("options")))

@@ -14,6 +14,10 @@ namespace bayes_stereo::core {
 /// disparity levels (propagateSoftArgmin's l) for checkpoints that do not store one: the value
 /// fitted against MC on the synthetic val split for the default model (docs/propagation.md).
 constexpr double kDefaultPropagationLevelCorrelation = 8.0;
+/// \brief The factor on the propagation mode's epistemic variance for checkpoints that do not
+/// store one: MC T=64's pooled mean variance over the propagated one's (l = 8) on the synthetic
+/// val split, for the default model (docs/propagation.md, "The variance's scale").
+constexpr double kDefaultPropagationVarianceScale = 7.74;
 
 /// \brief Provenance stored in a checkpoint beside the options.
 struct CheckpointMeta {
@@ -28,6 +32,9 @@ struct CheckpointMeta {
   /// Propagation mode: the correlation length (head levels, in [0, 1000]; 0 = independent
   /// levels) of the soft-argmin's delta method; optional in the file (absent = the default).
   double propagation_level_correlation = kDefaultPropagationLevelCorrelation;
+  /// Propagation mode: the factor on the propagated epistemic variance (finite, in (0, 1e6]);
+  /// optional in the file (absent = the default).
+  double propagation_variance_scale = kDefaultPropagationVarianceScale;
 };
 
 /// \brief A (probabilistic) GC-Net ready for inference, as a SampleSource. LibTorch stays behind
@@ -70,6 +77,9 @@ class StereoModel : public SampleSource {
   /// Replaces meta().propagation_level_correlation (in [0, 1000], else ConfigError). Not
   /// thread-safe, as setSigmaScale().
   void setPropagationLevelCorrelation(double levels);
+  /// Replaces meta().propagation_variance_scale (finite, in (0, 1e6], else ConfigError). Not
+  /// thread-safe, as setSigmaScale().
+  void setPropagationVarianceScale(double scale);
   void initWorkerThread(int threads) const override;
 
  private:
