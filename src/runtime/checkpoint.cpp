@@ -200,16 +200,13 @@ LoadedNetwork loadCheckpoint(const std::string& path, const std::optional<ModelO
                            std::to_string(out.meta.sigma_scale) + " (must be finite and > 0)");
     if (j.contains("propagation_level_correlation"))
       out.meta.propagation_level_correlation = j.at("propagation_level_correlation").get<double>();
-    const double l = out.meta.propagation_level_correlation;
-    if (!(std::isfinite(l) && l >= 0.0 && l <= 1000.0))
-      throw ModelLoadError("model file '" + path + "' has propagation_level_correlation " +
-                           std::to_string(l) + " (must be in [0, 1000])");
     if (j.contains("propagation_variance_scale"))
       out.meta.propagation_variance_scale = j.at("propagation_variance_scale").get<double>();
-    const double k = out.meta.propagation_variance_scale;
-    if (!(std::isfinite(k) && k > 0.0 && k <= 1e6))
-      throw ModelLoadError("model file '" + path + "' has propagation_variance_scale " +
-                           std::to_string(k) + " (must be in (0, 1e6])");
+    try {
+      checkPropagationSettings(out.meta);
+    } catch (const ConfigError& e) {
+      throw ModelLoadError("model file '" + path + "' has " + e.what());
+    }
   } catch (const ModelLoadError&) {
     throw;
   } catch (const std::exception& e) {

@@ -7,6 +7,7 @@
 #include <mutex>
 #include <opencv2/core.hpp>
 #include <optional>
+#include <sstream>
 
 #include "bayes_stereo/runtime/checkpoint.hpp"
 #include "bayes_stereo/runtime/error.hpp"
@@ -75,18 +76,30 @@ void StereoModel::setSigmaScale(double sigma_scale) {
   impl_->loaded.meta.sigma_scale = sigma_scale;
 }
 
+void checkPropagationSettings(const CheckpointMeta& meta) {
+  const double l = meta.propagation_level_correlation, k = meta.propagation_variance_scale;
+  std::ostringstream why;
+  if (!(std::isfinite(l) && l >= 0.0 && l <= kMaxPropagationLevelCorrelation))
+    why << "propagation_level_correlation " << l << " (must be in [0, "
+        << kMaxPropagationLevelCorrelation << "] levels)";
+  else if (!(std::isfinite(k) && k > 0.0 && k <= kMaxPropagationVarianceScale))
+    why << "propagation_variance_scale " << k << " (must be in (0, " << kMaxPropagationVarianceScale
+        << "])";
+  if (!why.str().empty()) throw ConfigError(why.str());
+}
+
 void StereoModel::setPropagationLevelCorrelation(double levels) {
-  if (!(std::isfinite(levels) && levels >= 0.0 && levels <= 1000.0))
-    throw ConfigError("the propagation level correlation must be in [0, 1000] levels, got " +
-                      std::to_string(levels));
-  impl_->loaded.meta.propagation_level_correlation = levels;
+  CheckpointMeta m = impl_->loaded.meta;
+  m.propagation_level_correlation = levels;
+  checkPropagationSettings(m);
+  impl_->loaded.meta = m;
 }
 
 void StereoModel::setPropagationVarianceScale(double scale) {
-  if (!(std::isfinite(scale) && scale > 0.0 && scale <= 1e6))
-    throw ConfigError("the propagation variance scale must be finite and in (0, 1e6], got " +
-                      std::to_string(scale));
-  impl_->loaded.meta.propagation_variance_scale = scale;
+  CheckpointMeta m = impl_->loaded.meta;
+  m.propagation_variance_scale = scale;
+  checkPropagationSettings(m);
+  impl_->loaded.meta = m;
 }
 
 void StereoModel::prepare(const cv::Mat& left, const cv::Mat& right) {
@@ -224,8 +237,8 @@ void StereoModel::propagate(cv::Mat& disparity, cv::Mat& aleatoric, cv::Mat& epi
     impl_->forwardOnce(SampleMode::kMean, 0, disparity, aleatoric);
     const auto m = prop->forward(impl_->left, impl_->right, impl_->hints,
                                  impl_->loaded.meta.propagation_level_correlation);
-    toMat(m.var * impl_->loaded.meta.propagation_variance_scale, impl_->rows, impl_->cols,
-          epistemic);
+    toMat(m.var, impl_->rows, impl_->cols, epistemic);
+    epistemic *= impl_->loaded.meta.propagation_variance_scale;  // in place, no second map
     return;
   }
   // One pass: its means are the mean-weights forward, so the disparity and the aleatoric head are
@@ -234,7 +247,8 @@ void StereoModel::propagate(cv::Mat& disparity, cv::Mat& aleatoric, cv::Mat& epi
   const auto m = prop->forwardFast(impl_->left, impl_->right, impl_->hints, &log_scale,
                                    impl_->loaded.meta.propagation_level_correlation);
   toMat(m.mean, impl_->rows, impl_->cols, disparity);
-  toMat(m.var * impl_->loaded.meta.propagation_variance_scale, impl_->rows, impl_->cols, epistemic);
+  toMat(m.var, impl_->rows, impl_->cols, epistemic);
+  epistemic *= impl_->loaded.meta.propagation_variance_scale;
   aleatoricToMat(log_scale, impl_->rows, impl_->cols, aleatoric);
 }
 

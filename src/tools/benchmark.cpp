@@ -197,9 +197,11 @@ BenchConfig parseConfig(const CliArgs& args) {
   c.train_steps = static_cast<int>(args.integer("--train-steps", 0, 0, 100000));
   c.budget = args.real("--memory-budget-gb", 8.0, 0.1, 1e4) * 1e9;
   if (args.has("--propagation-correlation"))
-    c.level_correlation = args.real("--propagation-correlation", 0.0, 0.0, 1000.0);
+    c.level_correlation =
+        args.real("--propagation-correlation", 0.0, 0.0, kMaxPropagationLevelCorrelation);
   if (args.has("--propagation-variance-scale"))
-    c.variance_scale = args.real("--propagation-variance-scale", 1.0, 1e-6, 1e6);
+    c.variance_scale =
+        args.real("--propagation-variance-scale", 1.0, 1e-6, kMaxPropagationVarianceScale);
   if (args.has("--write")) ensureWritableFile("--write", args.str("--write"));
   return c;
 }

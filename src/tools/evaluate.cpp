@@ -303,9 +303,11 @@ EvalConfig parseConfig(const CliArgs& a) {
   c.hint_source = parseHintSource(a.str("--hints", "sgbm"));
   c.bf16_3d = a.has("--bf16-3d");
   if (a.has("--propagation-correlation"))
-    c.level_correlation = a.real("--propagation-correlation", 0.0, 0.0, 1000.0);
+    c.level_correlation =
+        a.real("--propagation-correlation", 0.0, 0.0, kMaxPropagationLevelCorrelation);
   if (a.has("--propagation-variance-scale"))
-    c.variance_scale = a.real("--propagation-variance-scale", 1.0, 1e-6, 1e6);
+    c.variance_scale =
+        a.real("--propagation-variance-scale", 1.0, 1e-6, kMaxPropagationVarianceScale);
   return c;
 }
 

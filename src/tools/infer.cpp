@@ -149,9 +149,11 @@ InferConfig parseConfig(const CliArgs& a) {
   c.gt_scale = a.real("--gt-scale", 1.0, 1e-6, 1e6);
   c.budget = a.real("--memory-budget-gb", kDefaultBudgetGb, 0.1, 1e4) * 1e9;
   if (a.has("--propagation-correlation"))
-    c.level_correlation = a.real("--propagation-correlation", 0.0, 0.0, 1000.0);
+    c.level_correlation =
+        a.real("--propagation-correlation", 0.0, 0.0, kMaxPropagationLevelCorrelation);
   if (a.has("--propagation-variance-scale"))
-    c.variance_scale = a.real("--propagation-variance-scale", 1.0, 1e-6, 1e6);
+    c.variance_scale =
+        a.real("--propagation-variance-scale", 1.0, 1e-6, kMaxPropagationVarianceScale);
   ensureWritableDir("--out", c.out_dir);  // before the work, not after it
   return c;
 }

@@ -18,6 +18,9 @@ constexpr double kDefaultPropagationLevelCorrelation = 8.0;
 /// store one: MC T=64's pooled mean variance over the propagated one's (l = 8) on the synthetic
 /// val split, for the default model (docs/propagation.md, "The variance's scale").
 constexpr double kDefaultPropagationVarianceScale = 7.74;
+/// \brief The largest accepted propagation level correlation (head levels) and variance scale.
+constexpr double kMaxPropagationLevelCorrelation = 1000.0;
+constexpr double kMaxPropagationVarianceScale = 1e6;
 
 /// \brief Provenance stored in a checkpoint beside the options.
 struct CheckpointMeta {
@@ -36,6 +39,12 @@ struct CheckpointMeta {
   /// optional in the file (absent = the default).
   double propagation_variance_scale = kDefaultPropagationVarianceScale;
 };
+
+/// \brief Throws ConfigError naming the field and its value unless
+/// meta.propagation_level_correlation is in [0, kMaxPropagationLevelCorrelation] and
+/// meta.propagation_variance_scale in (0, kMaxPropagationVarianceScale]. The one check of both,
+/// for loadCheckpoint() and the StereoModel setters.
+void checkPropagationSettings(const CheckpointMeta& meta);
 
 /// \brief A (probabilistic) GC-Net ready for inference, as a SampleSource. LibTorch stays behind
 /// this header, so the ROS layer can include it cheaply.
