@@ -11,8 +11,25 @@
 #include <sstream>
 
 #include "bayes_stereo/runtime/error.hpp"
+#include "bayes_stereo/runtime/stereo_model.hpp"
 
 namespace bayes_stereo::core {
+
+PropagationFlags PropagationFlags::read(const CliArgs& a) {
+  PropagationFlags f;
+  if (a.has("--propagation-correlation"))
+    f.level_correlation =
+        a.real("--propagation-correlation", 0.0, 0.0, kMaxPropagationLevelCorrelation);
+  if (a.has("--propagation-variance-scale"))
+    f.variance_scale =
+        a.real("--propagation-variance-scale", 1.0, 1e-6, kMaxPropagationVarianceScale);
+  return f;
+}
+
+void PropagationFlags::applyTo(StereoModel& model) const {
+  if (level_correlation >= 0.0) model.setPropagationLevelCorrelation(level_correlation);
+  if (variance_scale > 0.0) model.setPropagationVarianceScale(variance_scale);
+}
 
 CliArgs::CliArgs(int argc, char** argv, const std::set<std::string>& value_flags,
                  const std::set<std::string>& switches) {

@@ -168,10 +168,7 @@ struct BenchConfig {
   int train_steps = 0;                ///< timed training steps; 0 = none
   double budget = 8e9;                ///< bytes
   std::vector<UncertaintyMode> modes;
-  /// --propagation-correlation (StereoModel::setPropagationLevelCorrelation); < 0: the model's.
-  double level_correlation = -1.0;
-  /// --propagation-variance-scale (StereoModel::setPropagationVarianceScale); <= 0: the model's.
-  double variance_scale = -1.0;
+  PropagationFlags propagation;  ///< --propagation-correlation, --propagation-variance-scale
   bool runs(UncertaintyMode m) const {
     return std::find(modes.begin(), modes.end(), m) != modes.end();
   }
@@ -196,12 +193,7 @@ BenchConfig parseConfig(const CliArgs& args) {
   c.repeats = static_cast<int>(args.integer("--repeats", 3, 1, 1000));
   c.train_steps = static_cast<int>(args.integer("--train-steps", 0, 0, 100000));
   c.budget = args.real("--memory-budget-gb", 8.0, 0.1, 1e4) * 1e9;
-  if (args.has("--propagation-correlation"))
-    c.level_correlation =
-        args.real("--propagation-correlation", 0.0, 0.0, kMaxPropagationLevelCorrelation);
-  if (args.has("--propagation-variance-scale"))
-    c.variance_scale =
-        args.real("--propagation-variance-scale", 1.0, 1e-6, kMaxPropagationVarianceScale);
+  c.propagation = PropagationFlags::read(args);
   if (args.has("--write")) ensureWritableFile("--write", args.str("--write"));
   return c;
 }
@@ -394,8 +386,7 @@ int main(int argc, char** argv) {
         const bool bf16 = args.has("--bf16-3d") && bf16Conv3dActive();
         std::ostringstream bf16_notes;
         auto model = StereoModel::load(c.model_spec);
-        if (c.level_correlation >= 0.0) model->setPropagationLevelCorrelation(c.level_correlation);
-        if (c.variance_scale > 0.0) model->setPropagationVarianceScale(c.variance_scale);
+        c.propagation.applyTo(*model);
         for (const auto& size : c.sizes) checkSgbmWidth(size, model->options().max_disparity);
         for (const auto& size : c.sizes)
           checkInputSize(

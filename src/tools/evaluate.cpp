@@ -252,11 +252,8 @@ struct EvalConfig {
   std::vector<DomainShift> shifts;  ///< without kNone: the clean pass always runs
   DomainShiftOptions shift_opt;
   HintSource hint_source = HintSource::kSgbm;
-  bool bf16_3d = false;  ///< --bf16-3d: 3D convs in bfloat16 (setBf16Conv3dEnabled)
-  /// --propagation-correlation (StereoModel::setPropagationLevelCorrelation); < 0: each model's.
-  double level_correlation = -1.0;
-  /// --propagation-variance-scale (StereoModel::setPropagationVarianceScale); <= 0: each model's.
-  double variance_scale = -1.0;
+  bool bf16_3d = false;          ///< --bf16-3d: 3D convs in bfloat16 (setBf16Conv3dEnabled)
+  PropagationFlags propagation;  ///< --propagation-correlation, --propagation-variance-scale
 };
 
 // Every flag but --max-disparity (its default needs the models), in the order the tool has always
@@ -302,12 +299,7 @@ EvalConfig parseConfig(const CliArgs& a) {
 
   c.hint_source = parseHintSource(a.str("--hints", "sgbm"));
   c.bf16_3d = a.has("--bf16-3d");
-  if (a.has("--propagation-correlation"))
-    c.level_correlation =
-        a.real("--propagation-correlation", 0.0, 0.0, kMaxPropagationLevelCorrelation);
-  if (a.has("--propagation-variance-scale"))
-    c.variance_scale =
-        a.real("--propagation-variance-scale", 1.0, 1e-6, kMaxPropagationVarianceScale);
+  c.propagation = PropagationFlags::read(a);
   return c;
 }
 
@@ -339,8 +331,7 @@ std::vector<ModelRun> loadModels(const EvalConfig& c) {
     configureCpuRuntime();
     r.model = StereoModel::load(spec);
     r.model->setHintSource(c.hint_source);
-    if (c.level_correlation >= 0.0) r.model->setPropagationLevelCorrelation(c.level_correlation);
-    if (c.variance_scale > 0.0) r.model->setPropagationVarianceScale(c.variance_scale);
+    c.propagation.applyTo(*r.model);
     r.label = modelLabel(spec);
     for (const auto& o : runs)
       if (o.label == r.label) r.label += "_" + std::to_string(runs.size());

@@ -114,13 +114,10 @@ struct InferConfig {
   std::string left_path, right_path, model_spec, out_dir;
   SamplerOptions so;
   HintSource hint_source = HintSource::kSgbm;
-  double gt_scale = 1.0;  ///< ground-truth file value per px
-  double budget = 0.0;    ///< memory budget (bytes)
-  bool bf16_3d = false;   ///< --bf16-3d: 3D convs in bfloat16 (setBf16Conv3dEnabled)
-  /// --propagation-correlation (StereoModel::setPropagationLevelCorrelation); < 0: the model's.
-  double level_correlation = -1.0;
-  /// --propagation-variance-scale (StereoModel::setPropagationVarianceScale); <= 0: the model's.
-  double variance_scale = -1.0;
+  double gt_scale = 1.0;         ///< ground-truth file value per px
+  double budget = 0.0;           ///< memory budget (bytes)
+  bool bf16_3d = false;          ///< --bf16-3d: 3D convs in bfloat16 (setBf16Conv3dEnabled)
+  PropagationFlags propagation;  ///< --propagation-correlation, --propagation-variance-scale
 };
 
 // Every flag but --gt (read with the images), in the order the tool has always read them, so the
@@ -148,12 +145,7 @@ InferConfig parseConfig(const CliArgs& a) {
   c.bf16_3d = a.has("--bf16-3d");
   c.gt_scale = a.real("--gt-scale", 1.0, 1e-6, 1e6);
   c.budget = a.real("--memory-budget-gb", kDefaultBudgetGb, 0.1, 1e4) * 1e9;
-  if (a.has("--propagation-correlation"))
-    c.level_correlation =
-        a.real("--propagation-correlation", 0.0, 0.0, kMaxPropagationLevelCorrelation);
-  if (a.has("--propagation-variance-scale"))
-    c.variance_scale =
-        a.real("--propagation-variance-scale", 1.0, 1e-6, kMaxPropagationVarianceScale);
+  c.propagation = PropagationFlags::read(a);
   ensureWritableDir("--out", c.out_dir);  // before the work, not after it
   return c;
 }
@@ -267,8 +259,7 @@ int main(int argc, char** argv) {
     configureCpuRuntime();
     auto model = StereoModel::load(c.model_spec);
     model->setHintSource(c.hint_source);
-    if (c.level_correlation >= 0.0) model->setPropagationLevelCorrelation(c.level_correlation);
-    if (c.variance_scale > 0.0) model->setPropagationVarianceScale(c.variance_scale);
+    c.propagation.applyTo(*model);
     checkInputSize(model->options(), left.size(), c.so.input_scale, c.so.num_workers, c.budget,
                    "left image '" + c.left_path + "'");
     StereoEstimator est(model, c.so);

@@ -8,6 +8,8 @@
 
 namespace bayes_stereo::core {
 
+class StereoModel;
+
 /// \brief Minimal `--flag value` / `--switch` parser shared by the command-line tools.
 ///
 /// Unknown flags, missing values and unparsable numbers throw ConfigError naming the flag; the
@@ -56,6 +58,17 @@ void ensureWritableFile(const std::string& flag, const std::string& file);
 /// the message>", and a status: 2 for core::Error (bad flags, files, models: the user's to fix),
 /// for cv::Exception ("OpenCV: ...", a file OpenCV could not handle) and for std::bad_alloc ("out
 /// of memory (<oom_hint>)"); 1 for anything else ("unexpected error: ...").
+/// \brief `--propagation-correlation L` and `--propagation-variance-scale K` as infer, evaluate
+/// and benchmark read them (bounded as checkPropagationSettings bounds the checkpoint's values);
+/// absent flags leave the model's own values.
+struct PropagationFlags {
+  double level_correlation = -1.0;  ///< < 0: absent
+  double variance_scale = -1.0;     ///< <= 0: absent
+  static PropagationFlags read(const CliArgs& a);
+  /// The StereoModel setters for the flags given.
+  void applyTo(StereoModel& model) const;
+};
+
 int runToolMain(const std::string& tool, int argc, char** argv, void (*usage)(),
                 const std::function<int()>& body,
                 const std::string& oom_hint = "lower --scale or --workers");
