@@ -235,6 +235,14 @@ void StereoEstimator::runSamples(const SamplerOptions& opts, StereoEstimate& out
   if (!source_->stochastic()) out.epistemic_variance.setTo(0.0f);
 }
 
+void StereoEstimator::setCallerThreads(int threads) {
+  // Only when it changes: LibTorch's set_num_threads also rebuilds its pthreadpool.
+  if (caller_thread_ == std::this_thread::get_id() && caller_threads_ == threads) return;
+  source_->initWorkerThread(threads);
+  caller_thread_ = std::this_thread::get_id();
+  caller_threads_ = threads;
+}
+
 StereoEstimate StereoEstimator::estimate(const cv::Mat& left_in, const cv::Mat& right_in) {
   const auto t0 = std::chrono::steady_clock::now();
   checkImage(left_in, "left");
@@ -252,6 +260,14 @@ StereoEstimate StereoEstimator::estimate(const cv::Mat& left_in, const cv::Mat& 
     cv::resize(left_in, left, scaled, 0, 0, cv::INTER_AREA);
     cv::resize(right_in, right, scaled, 0, 0, cv::INTER_AREA);
   }
+  // The calling thread's intra-op threads: in propagation mode it runs the pass with the
+  // threads of all the workers; in MC mode the workers own the cores, and it keeps one, because
+  // OpenMP's idle threads busy-wait for a while after each parallel region: a caller with two
+  // threads had its idle one spinning beside the workers, ~3% of the cores in a T=8 frame
+  // (docs/benchmarks.md, session 15).
+  const bool propagation =
+      opts.uncertainty_mode == UncertaintyMode::kPropagation && source_->stochastic();
+  setCallerThreads(propagation ? opts.num_workers * opts.threads_per_worker : 1);
   try {
     source_->prepare(left, right);
   } catch (const Error&) {
@@ -261,12 +277,8 @@ StereoEstimate StereoEstimator::estimate(const cv::Mat& left_in, const cv::Mat& 
   }
 
   StereoEstimate out;
-  if (opts.uncertainty_mode == UncertaintyMode::kPropagation && source_->stochastic()) {
+  if (propagation) {
     // One sampling-free pass on this thread, with the intra-op threads of all the workers.
-    if (propagation_thread_ != std::this_thread::get_id()) {
-      source_->initWorkerThread(opts.num_workers * opts.threads_per_worker);
-      propagation_thread_ = std::this_thread::get_id();
-    }
     try {
       source_->propagate(out.disparity, out.aleatoric_variance, out.epistemic_variance);
     } catch (const Error&) {

@@ -3,6 +3,8 @@
 #include <gtest/gtest.h>
 
 #include <atomic>
+#include <mutex>
+#include <thread>
 
 #include "bayes_stereo/runtime/error.hpp"
 #include "bayes_stereo/runtime/stereo_model.hpp"
@@ -158,6 +160,46 @@ TEST(Estimator, DeterministicVariantsHaveExactlyZeroEpistemic) {
   EXPECT_EQ(cv::countNonZero(g.aleatoric_variance), 0);
   const auto a = runTiny("random:gcnet_aleatoric:tiny", 1, 1, 0);
   EXPECT_GT(cv::countNonZero(a.aleatoric_variance), 0);
+}
+
+// Records which intra-op thread counts were set on the test's (the calling) thread.
+class ThreadCountSource : public StubSource {
+ public:
+  ThreadCountSource() : StubSource({1, 2, 3, 4}, {1, 1, 1, 1}, 0) {}
+  bool supportsPropagation() const override { return true; }
+  void propagate(cv::Mat& d, cv::Mat& a, cv::Mat& e) const override {
+    d = cv::Mat(2, 2, CV_32FC1, cv::Scalar(1));
+    a = d.clone();
+    e = d.clone();
+  }
+  void initWorkerThread(int threads) const override {
+    std::lock_guard<std::mutex> lock(mutex_);
+    if (std::this_thread::get_id() == caller) on_caller.push_back(threads);
+  }
+  std::thread::id caller = std::this_thread::get_id();
+  mutable std::vector<int> on_caller;
+  mutable std::mutex mutex_;
+};
+
+TEST(Estimator, CallerKeepsOneIntraOpThreadInMcModeAndAllOfThemInPropagation) {
+  // In MC mode the workers own the cores: a caller with more threads leaves an OpenMP thread
+  // busy-waiting beside them after its own parallel regions (docs/benchmarks.md, session 15).
+  auto src = std::make_shared<ThreadCountSource>();
+  SamplerOptions so;
+  so.num_samples = 4;
+  so.num_workers = 2;
+  so.threads_per_worker = 3;
+  StereoEstimator est(src, so);
+  est.estimate(grey(2, 2), grey(2, 2));
+  est.estimate(grey(2, 2), grey(2, 2));
+  EXPECT_EQ(src->on_caller, std::vector<int>({1}));  // set once, not on every frame
+  est.setUncertaintyMode(UncertaintyMode::kPropagation);
+  est.estimate(grey(2, 2), grey(2, 2));
+  EXPECT_EQ(src->on_caller, std::vector<int>({1, 6}));
+  est.setUncertaintyMode(UncertaintyMode::kMonteCarlo);
+  const auto r = est.estimate(grey(2, 2), grey(2, 2));
+  EXPECT_EQ(src->on_caller, std::vector<int>({1, 6, 1}));
+  EXPECT_NEAR(r.disparity.at<float>(0, 0), 2.5f, 1e-6);  // the four samples' mean
 }
 
 TEST(Estimator, SampleSeedsAreDistinct) {

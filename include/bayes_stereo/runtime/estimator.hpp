@@ -110,6 +110,7 @@ class StereoEstimator {
  private:
   void workerLoop(int worker_index);
   void runSamples(const SamplerOptions& opts, StereoEstimate& out);  // the T predictions
+  void setCallerThreads(int threads);  // the calling thread's intra-op threads
 
   std::shared_ptr<SampleSource> source_;
   SamplerOptions options_;  // guarded by mutex_ for num_samples
@@ -128,9 +129,11 @@ class StereoEstimator {
     int index;
     cv::Mat disparity, variance;
   };
-  std::vector<Slot> finished_;          // out-of-order results waiting for the reducer
-  std::string worker_error_;            // first failure of the current job ("" = none)
-  std::thread::id propagation_thread_;  // the caller whose thread count propagation set
+  std::vector<Slot> finished_;  // out-of-order results waiting for the reducer
+  std::string worker_error_;    // first failure of the current job ("" = none)
+  // The calling thread whose intra-op thread count setCallerThreads() set last, and to what.
+  std::thread::id caller_thread_;
+  int caller_threads_ = 0;
 };
 
 }  // namespace bayes_stereo::core

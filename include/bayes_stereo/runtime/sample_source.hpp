@@ -41,7 +41,9 @@ class SampleSource {
   /// Post-hoc calibration factor (> 0) the estimator multiplies both the aleatoric and the
   /// epistemic variance of every frame by (a checkpoint's sigma_scale^2); 1 = uncalibrated.
   virtual double varianceScale() const { return 1.0; }
-  /// Called once on each worker thread when it starts (sets the per-thread intra-op thread count).
+  /// Sets the calling thread's intra-op thread count: once on each worker thread when it starts,
+  /// and on the estimator's calling thread whenever its count must change (one in MC mode, the
+  /// workers' total in propagation mode).
   virtual void initWorkerThread(int threads) const { (void)threads; }
 };
 
