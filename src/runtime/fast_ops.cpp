@@ -501,7 +501,13 @@ torch::Tensor convTranspose3dS2(const torch::Tensor& input, const torch::Tensor&
   }
   // W'[co, phase, ci, offset] = w[ci, co, the phase's tap at that offset], 0 where none: a
   // gather (differentiable), where an einsum with 0/1 selectors cost ~0.3 ms per 32 -> 32 layer.
-  static const torch::Tensor gather = phaseGather();
+  // A normal tensor even when first made under c10::InferenceMode (infer's forward): an
+  // inference tensor cannot be saved for a later training step's backward, which index_select
+  // does with its index (found by a test order that ran inference first).
+  static const torch::Tensor gather = [] {
+    c10::InferenceMode normal(false);
+    return phaseGather();
+  }();
   const auto cout = weight.size(1), cin = weight.size(0);
   const auto taps = torch::cat(
       {weight.reshape({cin, cout, 27}), torch::zeros({cin, cout, 1}, weight.options())}, 2);
