@@ -1,5 +1,7 @@
 #include "bayes_stereo/runtime/volume_conv.hpp"
 
+#include <immintrin.h>
+
 #include <algorithm>
 #include <vector>
 
@@ -40,6 +42,120 @@ __attribute__((target_clones("arch=x86-64-v3", "default"))) void accumulateRows(
           const float *a1 = a0 + plane, *a2 = a1 + plane;
           const float* b0 = q + (o * 27 + k) * plane + y * w - d;  // right x - d
           const float *b1 = b0 + plane, *b2 = b1 + plane;
+          // Level d's modulation is 0 left of x = d: the taps of x < d - 1 add exact zeros.
+          for (int64_t x = std::max<int64_t>(0, d - 1); x < w; ++x)
+            r[x] += m[x - 1] * (a0[x - 1] + b0[x - 1]) + m[x] * (a1[x] + b1[x]) +
+                    m[x + 1] * (a2[x + 1] + b2[x + 1]);
+        }
+      }
+    }
+  }
+}
+
+bool hasAvx2Fma() {
+  static const bool yes = __builtin_cpu_supports("avx2") != 0 && __builtin_cpu_supports("fma") != 0;
+  return yes;
+}
+
+// The fused stride-1 path (AVX2 + FMA). For output row (o, oy), tap k = (kd * 3 + ky) * 3 + kx
+// reads row y = oy + ky - 1 of its projections only, and no other output row reads that row of
+// tap k. So the 27 rows of each view's projections one output row needs are formed just before
+// it, into rows of a small buffer that stays in L1, instead of two [O*27, H*W] products written
+// to memory and read back (each projection row is still formed once). Left rows: w floats with
+// one zero float either side (the taps x - 1 and x + 1); right rows: two zero floats either side
+// (x - 1 - d reaches -2 at the first column a level reads).
+constexpr int64_t kLeftFront = 1, kRightFront = 2;
+
+// dst[t][x] = sum_c wk[t][c] f[c * plane + x], x in [0, w), for N <= 3 taps t that read the same
+// feature row: 16 columns at a time in 2N accumulators (each feature load serves the N taps).
+template <int N>
+__attribute__((target("avx2,fma"))) void projectTaps(const float* f, int64_t plane, int64_t nf,
+                                                     int64_t w, const float* const* wk,
+                                                     float* const* dst) {
+  int64_t x = 0;
+  for (; x + 16 <= w; x += 16) {
+    __m256 lo[N], hi[N];
+    for (int t = 0; t < N; ++t) lo[t] = hi[t] = _mm256_setzero_ps();
+    for (int64_t c = 0; c < nf; ++c) {
+      const float* fc = f + c * plane + x;
+      const __m256 v0 = _mm256_loadu_ps(fc), v1 = _mm256_loadu_ps(fc + 8);
+      for (int t = 0; t < N; ++t) {
+        const __m256 wt = _mm256_broadcast_ss(wk[t] + c);
+        lo[t] = _mm256_fmadd_ps(wt, v0, lo[t]);
+        hi[t] = _mm256_fmadd_ps(wt, v1, hi[t]);
+      }
+    }
+    for (int t = 0; t < N; ++t) {
+      _mm256_storeu_ps(dst[t] + x, lo[t]);
+      _mm256_storeu_ps(dst[t] + x + 8, hi[t]);
+    }
+  }
+  for (; x + 8 <= w; x += 8) {
+    __m256 acc[N];
+    for (int t = 0; t < N; ++t) acc[t] = _mm256_setzero_ps();
+    for (int64_t c = 0; c < nf; ++c) {
+      const __m256 v = _mm256_loadu_ps(f + c * plane + x);
+      for (int t = 0; t < N; ++t)
+        acc[t] = _mm256_fmadd_ps(_mm256_broadcast_ss(wk[t] + c), v, acc[t]);
+    }
+    for (int t = 0; t < N; ++t) _mm256_storeu_ps(dst[t] + x, acc[t]);
+  }
+  for (; x < w; ++x)
+    for (int t = 0; t < N; ++t) {
+      float acc = 0.0f;
+      for (int64_t c = 0; c < nf; ++c) acc = std::fma(wk[t][c], f[c * plane + x], acc);
+      dst[t][x] = acc;
+    }
+}
+
+// Output rows (o, oy) in [begin, end) of one batch element, as accumulateRows, with each row's
+// projections formed in `rows` (27 left rows of w + 2 floats, then 27 right rows of w + 4, pads
+// zero). fl, fr: [F, h, w]; wl, wr: the [O*27, F] tap matrices; mod and out as accumulateRows.
+__attribute__((target("avx2,fma"))) void accumulateRowsFused(const float* fl, const float* fr,
+                                                             const float* wl, const float* wr,
+                                                             int64_t nf, const float* mod,
+                                                             float* out, const Shape& s,
+                                                             int64_t begin, int64_t end) {
+  const int64_t h = s.h, w = s.w, plane = h * w, wp = w + 2;
+  const int64_t left_len = w + 2 * kLeftFront, right_len = w + 2 * kRightFront;
+  std::vector<float> rows(static_cast<size_t>(27 * (left_len + right_len)), 0.0f);
+  float* const left = rows.data();
+  float* const right = left + 27 * left_len;
+  for (int64_t idx = begin; idx < end; ++idx) {
+    const int64_t o = idx / h, oy = idx % h;
+    for (int64_t ky = 0; ky < 3; ++ky) {
+      const int64_t y = oy + ky - 1;
+      if (y < 0 || y >= h) continue;
+      for (int64_t kd = 0; kd < 3; ++kd) {
+        const int64_t k = (kd * 3 + ky) * 3;  // kx = 0
+        const float* wkl[3] = {wl + (o * 27 + k) * nf, wl + (o * 27 + k + 1) * nf,
+                               wl + (o * 27 + k + 2) * nf};
+        const float* wkr[3] = {wr + (o * 27 + k) * nf, wr + (o * 27 + k + 1) * nf,
+                               wr + (o * 27 + k + 2) * nf};
+        float* dl[3] = {left + k * left_len + kLeftFront, left + (k + 1) * left_len + kLeftFront,
+                        left + (k + 2) * left_len + kLeftFront};
+        float* dr[3] = {right + k * right_len + kRightFront,
+                        right + (k + 1) * right_len + kRightFront,
+                        right + (k + 2) * right_len + kRightFront};
+        projectTaps<3>(fl + y * w, plane, nf, w, wkl, dl);
+        projectTaps<3>(fr + y * w, plane, nf, w, wkr, dr);
+      }
+    }
+    for (int64_t od = 0; od < s.levels; ++od) {
+      float* __restrict r = out + ((o * s.levels + od) * h + oy) * w;
+      std::fill(r, r + w, 0.0f);
+      for (int64_t kd = 0; kd < 3; ++kd) {
+        const int64_t d = od + kd - 1;
+        if (d < 0 || d >= s.levels) continue;
+        for (int64_t ky = 0; ky < 3; ++ky) {
+          const int64_t y = oy + ky - 1;
+          if (y < 0 || y >= h) continue;
+          const float* m = mod + (d * h + y) * wp + 1;
+          const int64_t k = (kd * 3 + ky) * 3;  // kx = 0
+          const float* a0 = left + k * left_len + kLeftFront;
+          const float *a1 = a0 + left_len, *a2 = a1 + left_len;
+          const float* b0 = right + k * right_len + kRightFront - d;  // right x - d
+          const float *b1 = b0 + right_len, *b2 = b1 + right_len;
           // Level d's modulation is 0 left of x = d: the taps of x < d - 1 add exact zeros.
           for (int64_t x = std::max<int64_t>(0, d - 1); x < w; ++x)
             r[x] += m[x - 1] * (a0[x - 1] + b0[x - 1]) + m[x] * (a1[x] + b1[x]) +
@@ -140,6 +256,99 @@ __attribute__((target_clones("arch=x86-64-v3", "default"))) void accumulateRowsS
   }
 }
 
+// The fused stride-2 path (AVX2 + FMA): accumulateRowsStride2 with each output row's 27 + 27
+// projection rows formed just before it from the parity-sampled features, as
+// accumulateRowsFused does at stride 1. fs_left[c], fs_right[c]: class c's samples
+// ([F, out_h * out_w]); wl, wr: [O, 27, F]; `groups`: the taps of each (ky, view) that read one
+// feature row (one class), in threes. Left rows: out_w floats with one zero float either side;
+// right rows: two either side.
+struct TapGroups {
+  // For ky and view (0 left, 1 right): up to 4 groups of up to 3 taps reading one class.
+  std::vector<std::vector<int>> of[3][2];
+  explicit TapGroups(const ParityTaps& taps) {
+    for (int ky = 0; ky < 3; ++ky)
+      for (int view = 0; view < 2; ++view) {
+        std::vector<int> by_class[4];
+        for (int kd = 0; kd < 3; ++kd)
+          for (int kx = 0; kx < 3; ++kx) {
+            const int k = (kd * 3 + ky) * 3 + kx;
+            by_class[(view == 0 ? taps.left[k] : taps.right[k]).cls].push_back(k);
+          }
+        for (auto& c : by_class)
+          for (size_t i = 0; i < c.size(); i += 3)
+            of[ky][view].emplace_back(c.begin() + i, c.begin() + std::min(c.size(), i + 3));
+      }
+  }
+};
+
+__attribute__((target("avx2,fma"))) void accumulateRowsStride2Fused(
+    const float* const* fs_left, const float* const* fs_right, const float* wl, const float* wr,
+    int64_t nf, const ParityTaps& taps, const TapGroups& groups, const float* mod, float* out,
+    const Stride2Shape& s, int64_t begin, int64_t end) {
+  const int64_t ow = s.out_w, plane = s.out_h * ow, mw = ow + 2;
+  const int64_t left_len = ow + 2 * kLeftFront, right_len = ow + 2 * kRightFront;
+  std::vector<float> rows(static_cast<size_t>(27 * (left_len + right_len)), 0.0f);
+  float* const left = rows.data();
+  float* const right = left + 27 * left_len;
+  for (int64_t idx = begin; idx < end; ++idx) {
+    const int64_t o = idx / s.out_h, oy = idx % s.out_h;
+    for (int64_t ky = 0; ky < 3; ++ky) {
+      const int64_t y = 2 * oy + ky - 1;
+      if (y < 0 || y >= s.h) continue;
+      const int64_t yy = y >> 1;
+      for (int view = 0; view < 2; ++view) {
+        for (const auto& g : groups.of[ky][view]) {
+          const TapSource& src = view == 0 ? taps.left[g[0]] : taps.right[g[0]];
+          const float* f = (view == 0 ? fs_left : fs_right)[src.cls] + yy * ow;
+          const float* wk[3];
+          float* dst[3];
+          for (size_t t = 0; t < g.size(); ++t) {
+            wk[t] = (view == 0 ? wl : wr) + (o * 27 + g[t]) * nf;
+            dst[t] = view == 0 ? left + g[t] * left_len + kLeftFront
+                               : right + g[t] * right_len + kRightFront;
+          }
+          if (g.size() == 3)
+            projectTaps<3>(f, plane, nf, ow, wk, dst);
+          else if (g.size() == 2)
+            projectTaps<2>(f, plane, nf, ow, wk, dst);
+          else
+            projectTaps<1>(f, plane, nf, ow, wk, dst);
+        }
+      }
+    }
+    for (int64_t od = 0; od < s.out_d; ++od) {
+      float* __restrict r = out + ((o * s.out_d + od) * s.out_h + oy) * ow;
+      std::fill(r, r + ow, 0.0f);
+      for (int64_t kd = 0; kd < 3; ++kd) {
+        const int64_t d = 2 * od + kd - 1;
+        if (d < 0 || d >= s.levels) continue;
+        // Level d's modulation is 0 left of x = d: columns ox < (d - 1) / 2 add exact zeros.
+        const int64_t x0 = d > 0 ? (d - 1) / 2 : 0;
+        for (int64_t ky = 0; ky < 3; ++ky) {
+          const int64_t y = 2 * oy + ky - 1;
+          if (y < 0 || y >= s.h) continue;
+          const int64_t yy = y >> 1;  // the row within its parity plane
+          const float* a[3];
+          const float* b[3];
+          const float* m[3];
+          for (int64_t kx = 0; kx < 3; ++kx) {
+            const int64_t k = (kd * 3 + ky) * 3 + kx;
+            const TapSource& l = taps.left[k];
+            const TapSource& rt = taps.right[k];
+            a[kx] = left + k * left_len + kLeftFront + l.dx;
+            b[kx] = right + k * right_len + kRightFront + rt.dx - od;
+            m[kx] = mod + ((d * 4 + l.cls) * s.out_h + yy) * mw + 1 + l.dx;
+          }
+          const float *a0 = a[0], *a1 = a[1], *a2 = a[2], *b0 = b[0], *b1 = b[1], *b2 = b[2];
+          const float *m0 = m[0], *m1 = m[1], *m2 = m[2];
+          for (int64_t x = x0; x < ow; ++x)
+            r[x] += m0[x] * (a0[x] + b0[x]) + m1[x] * (a1[x] + b1[x]) + m2[x] * (a2[x] + b2[x]);
+        }
+      }
+    }
+  }
+}
+
 // A [rows, cols] float matrix with `front` and `back` zeroed floats around it (the reads of
 // accumulateRows past a row's ends).
 struct PaddedMatrix {
@@ -176,14 +385,8 @@ torch::Tensor costVolumeConv3dStride2(const torch::Tensor& fl, const torch::Tens
   const Stride2Shape s{levels, h, (levels - 1) / 2 + 1, (h - 1) / 2 + 1, (w - 1) / 2 + 1};
   const int64_t plane = s.out_h * s.out_w, front = s.out_d + 2, back = 2;
   auto out = torch::empty({b, o, s.out_d, s.out_h, s.out_w}, fl.options());
-  // Each class's rows of the two [O*27, F] tap matrices (o outer, its taps ascending).
-  torch::Tensor wl[4], wr[4];
   const auto all_l = tapMatrix(weight, 0, f).view({o, 27, f});
   const auto all_r = tapMatrix(weight, 1, f).view({o, 27, f});
-  for (int c = 0; c < 4; ++c) {
-    wl[c] = all_l.index_select(1, taps.index_left[c]).reshape({-1, f});
-    wr[c] = all_r.index_select(1, taps.index_right[c]).reshape({-1, f});
-  }
   // The modulation's parity planes: [B, levels, 4, out_h, out_w + 2], x = -1 at column 0.
   auto mod = torch::zeros({b, levels, 4, s.out_h, s.out_w + 2});
   for (int c = 0; c < 4; ++c) {
@@ -191,6 +394,33 @@ torch::Tensor costVolumeConv3dStride2(const torch::Tensor& fl, const torch::Tens
     // modulation's column x + 1 holds x.
     const auto src = modulation.slice(2, cy, h, 2).slice(3, 1 + cx, w + 1, 2);
     mod.select(2, c).narrow(2, 0, src.size(2)).narrow(3, 1, src.size(3)).copy_(src);
+  }
+  if (hasAvx2Fma()) {
+    static const TapGroups groups(taps);
+    const float *pl = all_l.data_ptr<float>(), *pr = all_r.data_ptr<float>();
+    for (int64_t bi = 0; bi < b; ++bi) {
+      torch::Tensor sl[4], sr[4];
+      const float* fsl[4];
+      const float* fsr[4];
+      for (int c = 0; c < 4; ++c) {
+        sl[c] = paritySamples(fl[bi], c >> 1, c & 1, s.out_h, s.out_w);
+        sr[c] = paritySamples(fr[bi], c >> 1, c & 1, s.out_h, s.out_w);
+        fsl[c] = sl[c].data_ptr<float>();
+        fsr[c] = sr[c].data_ptr<float>();
+      }
+      const float* mp = mod[bi].data_ptr<float>();
+      float* op = out[bi].data_ptr<float>();
+      at::parallel_for(0, o * s.out_h, 1, [&](int64_t begin, int64_t end) {
+        accumulateRowsStride2Fused(fsl, fsr, pl, pr, f, taps, groups, mp, op, s, begin, end);
+      });
+    }
+    return out;
+  }
+  // Each class's rows of the two [O*27, F] tap matrices (o outer, its taps ascending).
+  torch::Tensor wl[4], wr[4];
+  for (int c = 0; c < 4; ++c) {
+    wl[c] = all_l.index_select(1, taps.index_left[c]).reshape({-1, f});
+    wr[c] = all_r.index_select(1, taps.index_right[c]).reshape({-1, f});
   }
   std::vector<PaddedMatrix> p, q;
   int64_t rows_left[4], rows_right[4];
@@ -246,6 +476,19 @@ torch::Tensor costVolumeConv3d(const torch::Tensor& fl, const torch::Tensor& fr,
   const Shape s{levels, h, w};
   auto out = torch::empty({b, o, levels, h, w}, fl.options());
   const auto wl = tapMatrix(weight, 0, f), wr = tapMatrix(weight, 1, f);
+  if (hasAvx2Fma()) {
+    const float *pl = wl.data_ptr<float>(), *pr = wr.data_ptr<float>();
+    for (int64_t bi = 0; bi < b; ++bi) {
+      const auto l = fl[bi].contiguous(), r = fr[bi].contiguous();
+      const float *lp = l.data_ptr<float>(), *rp = r.data_ptr<float>();
+      const float* mp = modulation[bi].data_ptr<float>();
+      float* op = out[bi].data_ptr<float>();
+      at::parallel_for(0, o * h, 1, [&](int64_t begin, int64_t end) {
+        accumulateRowsFused(lp, rp, pl, pr, f, mp, op, s, begin, end);
+      });
+    }
+    return out;
+  }
   const int64_t rows = o * 27, front = levels + 2, back = 2;
   PaddedMatrix p(rows, h * w, front, back), q(rows, h * w, front, back);
   for (int64_t bi = 0; bi < b; ++bi) {
