@@ -103,7 +103,9 @@ TEST(GcNet, InferenceVolumeGivesTheTrainingPathsOutput) {
   net->eval();
   const int64_t h = o.sizeMultiple(), w = 2 * o.sizeMultiple();
   auto l = torch::randn({1, 3, h, w}), r = torch::randn({1, 3, h, w});
+  // Hinted blocks and blocks without hints (the validity channel is 0 there).
   auto hints = torch::full({1, 1, h, w}, 3.0);
+  hints.narrow(3, 0, w / 2).narrow(2, 0, h / 2).zero_();
   for (const bool bf16 : {false, true}) {
     if (bf16 && !bf16Conv3dSupported()) continue;  // float only on this CPU (fast_ops_test)
     setBf16Conv3dEnabled(bf16);

@@ -20,6 +20,9 @@ namespace bayes_stereo::core {
 /// than a conv's, so the result equals the conv's up to float rounding. At stride 2 a tap reads
 /// one parity of y and x (of x - d for the right view), so the projections are formed on the
 /// parity-sampled features, a quarter of the positions, and read at the output resolution.
+/// With AVX2 + FMA the projection rows one output row reads (27 per view; no other output row
+/// reads them) are formed just before it into a small buffer instead of as the two products,
+/// which were written to memory and read back (docs/benchmarks.md, session 15).
 ///
 /// fl, fr: float CPU [B, F, H, W] of one shape; modulation: costVolumeModulation() of the
 /// volume's modulation for these B, levels, H and W; weight: float [O, 2F, 3, 3, 3]. Returns
