@@ -141,26 +141,58 @@ __attribute__((target("avx2,fma"))) void accumulateRowsFused(const float* fl, co
         projectTaps<3>(fr + y * w, plane, nf, w, wkr, dr);
       }
     }
+    const int64_t w8 = w - w % 8;
     for (int64_t od = 0; od < s.levels; ++od) {
-      float* __restrict r = out + ((o * s.levels + od) * h + oy) * w;
-      std::fill(r, r + w, 0.0f);
+      // The (kd, ky) taps inside the volume: their modulation row, the kx = 0 projection rows
+      // (kx = 1, 2 follow at one row length each) and their level.
+      struct Tap {
+        const float *m, *a, *b;
+        int64_t d;
+      } tap[9];
+      int n = 0;
       for (int64_t kd = 0; kd < 3; ++kd) {
         const int64_t d = od + kd - 1;
         if (d < 0 || d >= s.levels) continue;
         for (int64_t ky = 0; ky < 3; ++ky) {
           const int64_t y = oy + ky - 1;
           if (y < 0 || y >= h) continue;
-          const float* m = mod + (d * h + y) * wp + 1;
           const int64_t k = (kd * 3 + ky) * 3;  // kx = 0
-          const float* a0 = left + k * left_len + kLeftFront;
-          const float *a1 = a0 + left_len, *a2 = a1 + left_len;
-          const float* b0 = right + k * right_len + kRightFront - d;  // right x - d
-          const float *b1 = b0 + right_len, *b2 = b1 + right_len;
-          // Level d's modulation is 0 left of x = d: the taps of x < d - 1 add exact zeros.
-          for (int64_t x = std::max<int64_t>(0, d - 1); x < w; ++x)
-            r[x] += m[x - 1] * (a0[x - 1] + b0[x - 1]) + m[x] * (a1[x] + b1[x]) +
-                    m[x + 1] * (a2[x + 1] + b2[x + 1]);
+          tap[n++] = {mod + (d * h + y) * wp + 1, left + k * left_len + kLeftFront,
+                      right + k * right_len + kRightFront - d /* right x - d */, d};
         }
+      }
+      float* r = out + ((o * s.levels + od) * h + oy) * w;
+      // Eight columns at a time, summed over the taps in a register. Level d's modulation is 0
+      // left of x = d: a block wholly left of x = d - 1 adds exact zeros and is skipped, and in
+      // a block that straddles it the taps left of it add exact zeros (finite reads: the
+      // buffer's pads, or its previous rows).
+      for (int64_t x = 0; x < w8; x += 8) {
+        __m256 acc = _mm256_setzero_ps();
+        for (int t = 0; t < n; ++t) {
+          if (x + 8 <= tap[t].d - 1) continue;
+          const float *m = tap[t].m + x, *a = tap[t].a + x, *b = tap[t].b + x;
+          acc = _mm256_fmadd_ps(_mm256_loadu_ps(m - 1),
+                                _mm256_add_ps(_mm256_loadu_ps(a - 1), _mm256_loadu_ps(b - 1)), acc);
+          acc = _mm256_fmadd_ps(
+              _mm256_loadu_ps(m),
+              _mm256_add_ps(_mm256_loadu_ps(a + left_len), _mm256_loadu_ps(b + right_len)), acc);
+          acc = _mm256_fmadd_ps(_mm256_loadu_ps(m + 1),
+                                _mm256_add_ps(_mm256_loadu_ps(a + 2 * left_len + 1),
+                                              _mm256_loadu_ps(b + 2 * right_len + 1)),
+                                acc);
+        }
+        _mm256_storeu_ps(r + x, acc);
+      }
+      for (int64_t x = w8; x < w; ++x) {
+        float acc = 0.0f;
+        for (int t = 0; t < n; ++t) {
+          if (x < tap[t].d - 1) continue;
+          const float *m = tap[t].m + x, *a = tap[t].a + x, *b = tap[t].b + x;
+          acc = std::fma(m[-1], a[-1] + b[-1], acc);
+          acc = std::fma(m[0], a[left_len] + b[right_len], acc);
+          acc = std::fma(m[1], a[2 * left_len + 1] + b[2 * right_len + 1], acc);
+        }
+        r[x] = acc;
       }
     }
   }
@@ -316,34 +348,59 @@ __attribute__((target("avx2,fma"))) void accumulateRowsStride2Fused(
         }
       }
     }
+    const int64_t w8 = ow - ow % 8;
     for (int64_t od = 0; od < s.out_d; ++od) {
-      float* __restrict r = out + ((o * s.out_d + od) * s.out_h + oy) * ow;
-      std::fill(r, r + ow, 0.0f);
+      // The (kd, ky) taps inside the volume: for each kx its modulation and projection rows,
+      // and the first column x0 whose taps can be nonzero.
+      struct Tap {
+        const float *m[3], *a[3], *b[3];
+        int64_t x0;
+      } tap[9];
+      int n = 0;
       for (int64_t kd = 0; kd < 3; ++kd) {
         const int64_t d = 2 * od + kd - 1;
         if (d < 0 || d >= s.levels) continue;
-        // Level d's modulation is 0 left of x = d: columns ox < (d - 1) / 2 add exact zeros.
-        const int64_t x0 = d > 0 ? (d - 1) / 2 : 0;
         for (int64_t ky = 0; ky < 3; ++ky) {
           const int64_t y = 2 * oy + ky - 1;
           if (y < 0 || y >= s.h) continue;
           const int64_t yy = y >> 1;  // the row within its parity plane
-          const float* a[3];
-          const float* b[3];
-          const float* m[3];
+          Tap& t = tap[n++];
+          // Level d's modulation is 0 left of x = d: columns ox < (d - 1) / 2 add exact zeros.
+          t.x0 = d > 0 ? (d - 1) / 2 : 0;
           for (int64_t kx = 0; kx < 3; ++kx) {
             const int64_t k = (kd * 3 + ky) * 3 + kx;
             const TapSource& l = taps.left[k];
             const TapSource& rt = taps.right[k];
-            a[kx] = left + k * left_len + kLeftFront + l.dx;
-            b[kx] = right + k * right_len + kRightFront + rt.dx - od;
-            m[kx] = mod + ((d * 4 + l.cls) * s.out_h + yy) * mw + 1 + l.dx;
+            t.a[kx] = left + k * left_len + kLeftFront + l.dx;
+            t.b[kx] = right + k * right_len + kRightFront + rt.dx - od;
+            t.m[kx] = mod + ((d * 4 + l.cls) * s.out_h + yy) * mw + 1 + l.dx;
           }
-          const float *a0 = a[0], *a1 = a[1], *a2 = a[2], *b0 = b[0], *b1 = b[1], *b2 = b[2];
-          const float *m0 = m[0], *m1 = m[1], *m2 = m[2];
-          for (int64_t x = x0; x < ow; ++x)
-            r[x] += m0[x] * (a0[x] + b0[x]) + m1[x] * (a1[x] + b1[x]) + m2[x] * (a2[x] + b2[x]);
         }
+      }
+      float* r = out + ((o * s.out_d + od) * s.out_h + oy) * ow;
+      // Eight columns at a time, summed over the taps in a register; a block wholly left of a
+      // tap's x0 is skipped, and in one that straddles it the columns left of it add exact
+      // zeros (finite reads: the buffer's pads or its previous rows).
+      for (int64_t x = 0; x < w8; x += 8) {
+        __m256 acc = _mm256_setzero_ps();
+        for (int i = 0; i < n; ++i) {
+          const Tap& t = tap[i];
+          if (x + 8 <= t.x0) continue;
+          for (int kx = 0; kx < 3; ++kx)
+            acc = _mm256_fmadd_ps(
+                _mm256_loadu_ps(t.m[kx] + x),
+                _mm256_add_ps(_mm256_loadu_ps(t.a[kx] + x), _mm256_loadu_ps(t.b[kx] + x)), acc);
+        }
+        _mm256_storeu_ps(r + x, acc);
+      }
+      for (int64_t x = w8; x < ow; ++x) {
+        float acc = 0.0f;
+        for (int i = 0; i < n; ++i) {
+          const Tap& t = tap[i];
+          if (x < t.x0) continue;
+          for (int kx = 0; kx < 3; ++kx) acc = std::fma(t.m[kx][x], t.a[kx][x] + t.b[kx][x], acc);
+        }
+        r[x] = acc;
       }
     }
   }
