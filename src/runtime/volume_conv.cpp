@@ -13,6 +13,21 @@ struct Shape {
   int64_t levels, h, w;
 };
 
+// Calls f(k, d, y) for the (kd, ky) taps of stride-1 output (od, oy) that read inside the
+// volume: k the tap index of kx = 0 ((kd * 3 + ky) * 3), d and y the level and row it reads.
+template <class F>
+inline void forEachInsideTap(int64_t od, int64_t oy, int64_t levels, int64_t h, F&& f) {
+  for (int64_t kd = 0; kd < 3; ++kd) {
+    const int64_t d = od + kd - 1;
+    if (d < 0 || d >= levels) continue;
+    for (int64_t ky = 0; ky < 3; ++ky) {
+      const int64_t y = oy + ky - 1;
+      if (y < 0 || y >= h) continue;
+      f((kd * 3 + ky) * 3, d, y);
+    }
+  }
+}
+
 // Stride 1: output rows (o, y) in [begin, end), every level, of one batch element. p, q:
 // [O, 27, h, w] projections of the left and right features, readable (finite) for h*w + 2 floats
 // after the array and levels + 2 before it; mod: [levels, h, w + 2], the modulation times
@@ -30,24 +45,17 @@ __attribute__((target_clones("arch=x86-64-v3", "default"))) void accumulateRows(
     for (int64_t od = 0; od < s.levels; ++od) {
       float* __restrict r = out + ((o * s.levels + od) * h + oy) * w;
       std::fill(r, r + w, 0.0f);
-      for (int64_t kd = 0; kd < 3; ++kd) {
-        const int64_t d = od + kd - 1;
-        if (d < 0 || d >= s.levels) continue;
-        for (int64_t ky = 0; ky < 3; ++ky) {
-          const int64_t y = oy + ky - 1;
-          if (y < 0 || y >= h) continue;
-          const float* m = mod + (d * h + y) * wp + 1;
-          const int64_t k = (kd * 3 + ky) * 3;  // kx = 0
-          const float* a0 = p + (o * 27 + k) * plane + y * w;
-          const float *a1 = a0 + plane, *a2 = a1 + plane;
-          const float* b0 = q + (o * 27 + k) * plane + y * w - d;  // right x - d
-          const float *b1 = b0 + plane, *b2 = b1 + plane;
-          // Level d's modulation is 0 left of x = d: the taps of x < d - 1 add exact zeros.
-          for (int64_t x = std::max<int64_t>(0, d - 1); x < w; ++x)
-            r[x] += m[x - 1] * (a0[x - 1] + b0[x - 1]) + m[x] * (a1[x] + b1[x]) +
-                    m[x + 1] * (a2[x + 1] + b2[x + 1]);
-        }
-      }
+      forEachInsideTap(od, oy, s.levels, h, [&](int64_t k, int64_t d, int64_t y) {
+        const float* m = mod + (d * h + y) * wp + 1;
+        const float* a0 = p + (o * 27 + k) * plane + y * w;
+        const float *a1 = a0 + plane, *a2 = a1 + plane;
+        const float* b0 = q + (o * 27 + k) * plane + y * w - d;  // right x - d
+        const float *b1 = b0 + plane, *b2 = b1 + plane;
+        // Level d's modulation is 0 left of x = d: the taps of x < d - 1 add exact zeros.
+        for (int64_t x = std::max<int64_t>(0, d - 1); x < w; ++x)
+          r[x] += m[x - 1] * (a0[x - 1] + b0[x - 1]) + m[x] * (a1[x] + b1[x]) +
+                  m[x + 1] * (a2[x + 1] + b2[x + 1]);
+      });
     }
   }
 }
@@ -150,17 +158,10 @@ __attribute__((target("avx2,fma"))) void accumulateRowsFused(const float* fl, co
         int64_t d;
       } tap[9];
       int n = 0;
-      for (int64_t kd = 0; kd < 3; ++kd) {
-        const int64_t d = od + kd - 1;
-        if (d < 0 || d >= s.levels) continue;
-        for (int64_t ky = 0; ky < 3; ++ky) {
-          const int64_t y = oy + ky - 1;
-          if (y < 0 || y >= h) continue;
-          const int64_t k = (kd * 3 + ky) * 3;  // kx = 0
-          tap[n++] = {mod + (d * h + y) * wp + 1, left + k * left_len + kLeftFront,
-                      right + k * right_len + kRightFront - d /* right x - d */, d};
-        }
-      }
+      forEachInsideTap(od, oy, s.levels, h, [&](int64_t k, int64_t d, int64_t y) {
+        tap[n++] = {mod + (d * h + y) * wp + 1, left + k * left_len + kLeftFront,
+                    right + k * right_len + kRightFront - d /* right x - d */, d};
+      });
       float* r = out + ((o * s.levels + od) * h + oy) * w;
       // Eight columns at a time, summed over the taps in a register. Level d's modulation is 0
       // left of x = d: a block wholly left of x = d - 1 adds exact zeros and is skipped, and in
