@@ -22,10 +22,9 @@ using namespace bayes_stereo::core;
 namespace {
 void usage() {
   std::cout
-      << "calibrate --model M --out OUT.pt [--count 50] [--samples 8] [--objective coverage|nll]\n"
-         "          [--width 320] [--height 240] [--seed 0] [--workers W] "
-         "[--threads-per-worker N]\n"
-         "          [--report FILE.json]\n"
+      << "calibrate --model M --out OUT.pt [--target sigma|propagation] [--count 50]\n"
+         "          [--samples 8] [--objective coverage|nll] [--width 320] [--height 240]\n"
+         "          [--seed 0] [--workers W] [--threads-per-worker N] [--report FILE.json]\n"
          "  Runs M on the first --count pairs of the synthetic val split (make_synthetic --split "
          "val,\n"
          "  no photometric augmentation, as training validates), fits one factor c on the "
@@ -34,7 +33,11 @@ void usage() {
          "nominal|\n"
          "  coverage of the 5%..95% central intervals is smallest; nll: maximum likelihood), and\n"
          "  writes M with sigma_scale = c to OUT.pt (OUT may be M). M: a checkpoint or\n"
-         "  random:<variant>:<preset>. Any sigma_scale already in M is ignored (refitted).\n";
+         "  random:<variant>:<preset>. Any sigma_scale already in M is ignored (refitted).\n"
+         "  --target propagation: instead fits the propagation mode's variance scale at M's level\n"
+         "  correlation (docs/propagation.md): MC's epistemic variance (--samples, default 64)\n"
+         "  summed over every pixel of the val pairs, over the propagation's with scale 1; writes\n"
+         "  M with propagation_variance_scale set (sigma_scale unchanged).\n";
 }
 
 nlohmann::json statsJson(const CalibrationStats& c) {
@@ -45,18 +48,83 @@ nlohmann::json statsJson(const CalibrationStats& c) {
           {"nll", c.nll},
           {"mean_abs_coverage_error", c.mean_abs_coverage_error}};
 }
+// The val split as calibrate reads it: no photometric augmentation, disparities inside the
+// model's range.
+SyntheticOptions valOptions(const CliArgs& a, const ModelOptions& model) {
+  SyntheticOptions syn;
+  syn.width = static_cast<int>(a.integer("--width", syn.width));
+  syn.height = static_cast<int>(a.integer("--height", syn.height));
+  syn.max_disparity = static_cast<float>(model.max_disparity) * 0.95f;
+  syn.photometric_augmentation = false;
+  return syn;
+}
+
+// --target propagation: K = sum of MC's epistemic variance / sum of the propagation's at K = 1,
+// over every pixel of the val pairs (scripts/fit_propagation.sh's pooled ratio), stored in a copy.
+int fitPropagationScale(const CliArgs& a, const std::string& spec, const std::string& out_path,
+                        const SamplerOptions& so, long long count, LoadedNetwork& loaded,
+                        const std::shared_ptr<StereoModel>& model) {
+  model->setPropagationVarianceScale(1.0);  // fit the raw pass
+  const SyntheticOptions syn = valOptions(a, model->options());
+  const SyntheticGenerator gen(syn);
+  SamplerOptions sp = so;
+  sp.uncertainty_mode = UncertaintyMode::kPropagation;
+  StereoEstimator mc(model, so), prop(model, sp);
+  double sum_mc = 0.0, sum_prop = 0.0;
+  for (long long i = 0; i < count; ++i) {
+    const StereoSample s = gen.generate(splitSeed(Split::kVal, static_cast<std::uint64_t>(i)));
+    sum_mc += cv::sum(mc.estimate(s.left, s.right).epistemic_variance)[0];
+    sum_prop += cv::sum(prop.estimate(s.left, s.right).epistemic_variance)[0];
+    if ((i + 1) % 10 == 0 || i + 1 == count)
+      std::cerr << "calibrate: " << (i + 1) << "/" << count << "\n";
+  }
+  if (!(sum_prop > 0.0 && sum_mc > 0.0))
+    throw ModelError("calibrate: the epistemic variance is 0 on the val pairs (MC sum " +
+                     std::to_string(sum_mc) + ", propagation sum " + std::to_string(sum_prop) +
+                     "): no scale to fit");
+  const double k = sum_mc / sum_prop;
+  CheckpointMeta meta = loaded.meta;
+  meta.propagation_variance_scale = k;
+  checkPropagationSettings(meta);  // a ratio past the bound is refused, not stored
+  std::ostringstream note;
+  note << "; propagation_variance_scale " << k << " fitted by calibrate (" << count
+       << " synthetic val pairs " << syn.width << "x" << syn.height << ", MC T " << so.num_samples
+       << ", level correlation " << meta.propagation_level_correlation << ")";
+  meta.training += note.str();
+  saveCheckpoint(out_path, loaded.net, meta);
+  nlohmann::json j;
+  j["model"] = spec;
+  j["out"] = out_path;
+  j["target"] = "propagation";
+  j["pairs"] = count;
+  j["samples"] = so.num_samples;
+  j["propagation_level_correlation"] = meta.propagation_level_correlation;
+  j["propagation_variance_scale"] = k;
+  j["epistemic_variance_sum_mc"] = sum_mc;
+  j["epistemic_variance_sum_propagation"] = sum_prop;
+  if (a.has("--report")) std::ofstream(a.str("--report")) << j.dump(2) << "\n";
+  std::printf(
+      "calibrate: propagation_variance_scale %.4f at level correlation %g on %lld val pairs "
+      "(MC T=%d) -> %s\n",
+      k, meta.propagation_level_correlation, count, so.num_samples, out_path.c_str());
+  return 0;
+}
 }  // namespace
 
 int main(int argc, char** argv) {
   return runToolMain("calibrate", argc, argv, usage, [&]() -> int {
     CliArgs a(argc, argv,
-              {"--model", "--out", "--count", "--samples", "--objective", "--width", "--height",
-               "--seed", "--workers", "--threads-per-worker", "--report"},
+              {"--model", "--out", "--target", "--count", "--samples", "--objective", "--width",
+               "--height", "--seed", "--workers", "--threads-per-worker", "--report"},
               {});
     const std::string spec = a.str("--model"), out_path = a.str("--out");
     const long long count = a.integer("--count", 50);
     if (count < 1 || count > 100000)
       throw ConfigError("--count must be in [1, 100000], got " + std::to_string(count));
+    const std::string target = a.str("--target", "sigma");
+    if (target != "sigma" && target != "propagation")
+      throw ConfigError("--target must be sigma or propagation, got '" + target + "'");
+    const bool propagation = target == "propagation";
     const std::string objective_name = a.str("--objective", "coverage");
     CalibrationObjective objective;
     if (objective_name == "coverage")
@@ -67,7 +135,7 @@ int main(int argc, char** argv) {
       throw ConfigError("--objective must be coverage or nll, got '" + objective_name + "'");
     const int cores = std::max(1u, std::thread::hardware_concurrency());
     SamplerOptions so;
-    so.num_samples = static_cast<int>(a.integer("--samples", 8));
+    so.num_samples = static_cast<int>(a.integer("--samples", propagation ? 64 : 8));
     so.seed = static_cast<std::uint64_t>(a.integer("--seed", 0));
     so.num_workers = static_cast<int>(a.integer("--workers", std::min(2, cores)));
     so.threads_per_worker =
@@ -77,16 +145,18 @@ int main(int argc, char** argv) {
     LoadedNetwork loaded =
         spec.rfind("random:", 0) == 0 ? randomNetwork(spec) : loadCheckpoint(spec);
     auto model = StereoModel::load(spec);
+    if (propagation) {
+      if (!model->stochastic())
+        throw ConfigError("model '" + spec + "' (" + variantName(model->options().variant) +
+                          ") has no weight posterior: no propagation to calibrate");
+      return fitPropagationScale(a, spec, out_path, so, count, loaded, model);
+    }
     model->setSigmaScale(1.0);  // fit the raw network
     if (!model->options().hasAleatoric() && !model->options().isBayesian())
       throw ConfigError("model '" + spec + "' (" + variantName(model->options().variant) +
                         ") predicts no variance: nothing to calibrate");
 
-    SyntheticOptions syn;
-    syn.width = static_cast<int>(a.integer("--width", syn.width));
-    syn.height = static_cast<int>(a.integer("--height", syn.height));
-    syn.max_disparity = static_cast<float>(model->options().max_disparity) * 0.95f;
-    syn.photometric_augmentation = false;
+    const SyntheticOptions syn = valOptions(a, model->options());
     const SyntheticGenerator gen(syn);
     StereoEstimator est(model, so);
     ErrorAccumulator acc;

@@ -11,6 +11,8 @@
 #include "bayes_stereo/lab/dataset.hpp"
 #include "bayes_stereo/lab/synthetic_generator.hpp"
 #include "bayes_stereo/runtime/checkpoint.hpp"
+#include "bayes_stereo/runtime/estimator.hpp"
+#include "bayes_stereo/runtime/stereo_model.hpp"
 #include "test_support.hpp"
 
 namespace bayes_stereo::core {
@@ -109,6 +111,52 @@ TEST_F(CalibrateTool, BadFlagsExitWithCode2) {
                                           "--blur-sigma 0 --out " +
                                           p("o")),
             2);
+}
+
+// --target propagation stores the variance scale that makes the propagation's pooled epistemic
+// variance MC's on the val pairs it was fitted on, and leaves sigma_scale alone.
+TEST_F(CalibrateTool, PropagationTargetStoresTheScaleThatMatchesMcOnItsPairs) {
+  ASSERT_EQ(test::runTool("calibrate", "--model random:probabilistic:tiny --out " + p("prop.pt") +
+                                           " --target propagation --count 2 --samples 8"
+                                           " --width 64 --height 32 --workers 1"),
+            0);
+  const auto loaded = loadCheckpoint(p("prop.pt"));
+  const double k = loaded.meta.propagation_variance_scale;
+  EXPECT_GT(k, 0.0);
+  EXPECT_NE(k, kDefaultPropagationVarianceScale);  // fitted, not the default
+  EXPECT_DOUBLE_EQ(loaded.meta.sigma_scale, 1.0);
+  EXPECT_NE(loaded.meta.training.find("propagation_variance_scale"), std::string::npos);
+
+  // The same val pairs (calibrate's options) through the stored checkpoint: MC T=8 with the
+  // same seed, and the propagation with the stored scale, pool to the same variance.
+  auto model = StereoModel::load(p("prop.pt"));
+  SyntheticOptions syn;
+  syn.width = 64;
+  syn.height = 32;
+  syn.max_disparity = static_cast<float>(model->options().max_disparity) * 0.95f;
+  syn.photometric_augmentation = false;
+  const SyntheticGenerator gen(syn);
+  SamplerOptions so;
+  so.num_samples = 8;
+  so.num_workers = 1;
+  SamplerOptions sp = so;
+  sp.uncertainty_mode = UncertaintyMode::kPropagation;
+  StereoEstimator mc(model, so), prop(model, sp);
+  double sum_mc = 0.0, sum_prop = 0.0;
+  for (int i = 0; i < 2; ++i) {
+    const StereoSample s = gen.generate(splitSeed(Split::kVal, i));
+    sum_mc += cv::sum(mc.estimate(s.left, s.right).epistemic_variance)[0];
+    sum_prop += cv::sum(prop.estimate(s.left, s.right).epistemic_variance)[0];
+  }
+  ASSERT_GT(sum_mc, 0.0);
+  EXPECT_NEAR(sum_prop / sum_mc, 1.0, 1e-4);
+
+  EXPECT_NE(test::runTool("calibrate", "--model random:probabilistic:tiny --out " + p("x.pt") +
+                                           " --target variance --count 1"),
+            0);
+  EXPECT_NE(test::runTool("calibrate",
+                          "--model random:gcnet:tiny --out " + p("x.pt") + " --target propagation"),
+            0);
 }
 
 }  // namespace
