@@ -32,12 +32,6 @@ bool noGradient(const torch::Tensor& input, const torch::Tensor& weight) {
   return !at::GradMode::is_enabled() || (!input.requires_grad() && !weight.requires_grad());
 }
 
-// This CPU runs the direct AVX2 + FMA loops below (compiled for it whatever the baseline).
-bool hasAvx2Fma() {
-  static const bool yes = __builtin_cpu_supports("avx2") != 0 && __builtin_cpu_supports("fma") != 0;
-  return yes;
-}
-
 // Float CPU tensors without gradient, fast ops on: what every direct loop of this file needs
 // (each adds its shapes, the AVX2 ones hasAvx2Fma()).
 bool directEligible(const torch::Tensor& a, const torch::Tensor& b) {
@@ -88,6 +82,11 @@ torch::Tensor phaseGather() {
   return torch::tensor(idx);
 }
 }  // namespace
+
+bool hasAvx2Fma() {
+  static const bool yes = __builtin_cpu_supports("avx2") != 0 && __builtin_cpu_supports("fma") != 0;
+  return yes;
+}
 
 void setFastOpsEnabled(bool enabled) { g_fast_ops.store(enabled); }
 bool fastOpsEnabled() { return g_fast_ops.load(); }

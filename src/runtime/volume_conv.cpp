@@ -5,6 +5,8 @@
 #include <algorithm>
 #include <vector>
 
+#include "bayes_stereo/runtime/fast_ops.hpp"
+
 namespace bayes_stereo::core {
 
 namespace {
@@ -58,11 +60,6 @@ __attribute__((target_clones("arch=x86-64-v3", "default"))) void accumulateRows(
       });
     }
   }
-}
-
-bool hasAvx2Fma() {
-  static const bool yes = __builtin_cpu_supports("avx2") != 0 && __builtin_cpu_supports("fma") != 0;
-  return yes;
 }
 
 // The fused stride-1 path (AVX2 + FMA). For output row (o, oy), tap k = (kd * 3 + ky) * 3 + kx

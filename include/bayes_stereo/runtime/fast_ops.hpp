@@ -29,6 +29,10 @@ bool bf16Conv3dSupported();
 /// A bf16 input to such a conv is then taken as it is (no second rounding).
 bool bf16Conv3dActive();
 
+/// \brief True when this CPU runs the direct AVX2 + FMA loops (fast_ops.cpp, volume_conv.cpp),
+/// compiled for it whatever the baseline.
+bool hasAvx2Fma();
+
 /// \brief N-d convolution (input [B,C,H,W] or [B,C,D,H,W], weight [O,C,k...]), zero padding,
 /// the same stride, padding and dilation along every axis. A bfloat16 input is accepted for 3D
 /// convs when bf16Conv3dActive() (the output is float either way).
