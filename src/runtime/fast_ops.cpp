@@ -7,11 +7,14 @@
 #include <cmath>
 #include <vector>
 
+#include "bayes_stereo/runtime/winograd_conv.hpp"
+
 namespace bayes_stereo::core {
 
 namespace {
 std::atomic<bool> g_fast_ops{true};
 std::atomic<bool> g_bf16_3d{false};
+std::atomic<bool> g_winograd{true};
 
 // oneDNN conv, in bf16 for 3D when enabled (the result is float either way).
 torch::Tensor mkldnnConv(const torch::Tensor& input, const torch::Tensor& weight,
@@ -91,6 +94,8 @@ bool hasAvx2Fma() {
 void setFastOpsEnabled(bool enabled) { g_fast_ops.store(enabled); }
 bool fastOpsEnabled() { return g_fast_ops.load(); }
 void setBf16Conv3dEnabled(bool enabled) { g_bf16_3d.store(enabled); }
+void setWinogradEnabled(bool enabled) { g_winograd.store(enabled); }
+bool winogradEnabled() { return g_winograd.load(); }
 bool bf16Conv3dEnabled() { return g_bf16_3d.load(); }
 bool bf16Conv3dSupported() {
   // oneDNN's bf16 convolution in LibTorch 1.13 (mkldnn_bf16_device_check) needs these; without
@@ -278,6 +283,13 @@ torch::Tensor convNd(const torch::Tensor& input, const torch::Tensor& weight, in
     auto w3 = torch::zeros({1, weight.size(1), 3, 3, 3});
     w3.select(2, 1).copy_(weight);
     return singleOutputConv3d(input.unsqueeze(2), w3, stride).squeeze(2);
+  }
+  // Measured against the paths below at the default's shapes (320x240, one thread,
+  // docs/benchmarks.md, session 16): 8 -> 8 at 24x60x80 1.2x, 16 -> 16 at 12x30x40 1.8x,
+  // 32 -> 32 at 6x15x20 1.2x, the tower's 2D 16 -> 16 at 60x80 1.8x faster.
+  if (g_winograd.load(std::memory_order_relaxed) && hasAvx2Fma() && directEligible(input, weight) &&
+      !bf16Conv3dActive() && winogradShapeOk(input, weight, stride, padding, dilation)) {
+    return winogradConv3x3(input, weight);
   }
   if (directConv3d(input, weight, stride, padding, dilation)) {
     return directConv3dForward(input, weight);

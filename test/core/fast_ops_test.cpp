@@ -74,25 +74,32 @@ TEST(FastOps, SingleOutputConv3dMatchesReference) {
 }
 
 // Stride-1 3x3x3 convs of 4 or 8 output channels run as a direct AVX2 loop (where the CPU has
-// it): blocks of 16 and 8 pixels, a masked tail, depth and height borders, batches.
+// it): blocks of 16 and 8 pixels, a masked tail, depth and height borders, batches. Rows of a
+// multiple of 4 go to winogradConv3x3 unless it is switched off: both ways here.
 TEST(FastOps, FewOutputChannelConv3dMatchesReference) {
   torch::manual_seed(7);
-  for (const auto& shape : std::vector<std::vector<int64_t>>{{1, 8, 6, 7, 40},
-                                                             {2, 2, 5, 4, 13},
-                                                             {1, 16, 1, 1, 3},
-                                                             {1, 3, 2, 9, 24},
-                                                             {1, 1, 3, 3, 8}}) {
-    for (int64_t co : {4, 8}) {
-      auto x = torch::randn(shape);
-      auto w = torch::randn({co, shape[1], 3, 3, 3});
-      auto fast = convNd(x, w, 1, 1);
-      auto lib = torch::conv3d(x, w, {}, 1, 1);
-      ASSERT_EQ(fast.sizes(), lib.sizes());
-      EXPECT_GT(lib.abs().max().item<float>(), 0.5f);
-      EXPECT_LT((fast - lib).abs().max().item<float>(), 1e-4)
-          << "shape " << x.sizes() << " outputs " << co;
+  for (const bool winograd : {false, true})
+    for (const auto& shape : std::vector<std::vector<int64_t>>{{1, 8, 6, 7, 40},
+                                                               {2, 2, 5, 4, 13},
+                                                               {1, 16, 1, 1, 3},
+                                                               {1, 3, 2, 9, 24},
+                                                               {1, 1, 3, 3, 8}}) {
+      setWinogradEnabled(winograd);
+      for (int64_t co : {4, 8}) {
+        auto x = torch::randn(shape);
+        auto w = torch::randn({co, shape[1], 3, 3, 3});
+        auto fast = convNd(x, w, 1, 1);
+        auto lib = torch::conv3d(x, w, {}, 1, 1);
+        ASSERT_EQ(fast.sizes(), lib.sizes());
+        const float scale = lib.abs().max().item<float>();
+        EXPECT_GT(scale, 0.5f);
+        // The transforms' rounding is relative (WinogradConv.MatchesLibTorch); outputs reach ~50.
+        const float tol = winograd ? 2e-5f * scale : 1e-4f;
+        EXPECT_LT((fast - lib).abs().max().item<float>(), tol)
+            << "shape " << x.sizes() << " outputs " << co << " winograd " << winograd;
+      }
     }
-  }
+  setWinogradEnabled(true);
 }
 
 TEST(FastOps, SingleOutputConv2dMatchesReference) {

@@ -29,6 +29,13 @@ bool bf16Conv3dSupported();
 /// A bf16 input to such a conv is then taken as it is (no second rounding).
 bool bf16Conv3dActive();
 
+/// \brief Runs convNd's stride-1 3x3(x3) convs of a multiple of 4 output channels on rows of a
+/// multiple of 4 as winogradConv3x3 (F(4,3) along x: half the multiply-adds) where the direct
+/// paths would take them, no gradient and AVX2 + FMA. Process-wide; default enabled. Not meant
+/// to be flipped while a forward runs. Off: oneDNN or the direct loop, as before.
+void setWinogradEnabled(bool enabled);
+bool winogradEnabled();
+
 /// \brief True when this CPU runs the direct AVX2 + FMA loops (fast_ops.cpp, volume_conv.cpp),
 /// compiled for it whatever the baseline.
 bool hasAvx2Fma();

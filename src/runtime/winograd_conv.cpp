@@ -1,0 +1,266 @@
+#include "bayes_stereo/runtime/winograd_conv.hpp"
+
+#include <immintrin.h>
+
+#include <algorithm>
+#include <cstring>
+#include <vector>
+
+namespace bayes_stereo::core {
+
+// F(4,3) along x: 4 outputs of a 3-tap row from 6 inputs d = in[4t-1 .. 4t+4],
+// y = A^T [(G g) . (B^T d)], with Lavin & Gray's matrices (interpolation points 0, +-1, +-2, inf):
+//   B^T = [4 0 -5 0 1 0; 0 -4 -4 1 1 0; 0 4 -4 -1 1 0; 0 -2 -1 2 1 0; 0 2 -1 -2 1 0; 0 4 0 -5 0 1]
+//   G   = [1/4 0 0; -1/6 -1/6 -1/6; -1/6 1/6 -1/6; 1/24 1/12 1/6; 1/24 -1/12 1/6; 0 0 1]
+//   A^T = [1 1 1 1 1 0; 0 1 -1 2 -2 0; 0 1 1 4 4 0; 0 1 -1 8 -8 1]
+// The 3x3 (or 3x3x3) kernel's other axes stay direct sums, so a kernel row (kz, ky) costs 6
+// multiply-adds per 4 outputs and input channel, where the direct sum costs 12.
+//
+// Layouts. U, the transformed input: [B][C][Zp][6][Pp], Zp = D + 2 planes for 3D (a zero plane
+// either side) or 1 for 2D, and per plane and component the rows y' = 0 .. H+1 (zero rows 0 and
+// H+1) of nt = W/4 tiles each, flattened: p = y' nt + t, then zeros to Pp. Output p = y nt + t
+// reads p + ky nt for kernel row ky; its 4 outputs are out[4 p + r] of the [H, W] plane, as
+// W = 4 nt. V, the transformed weights: [6][Co/4][C][KZ][3][4], 4 output channels innermost for
+// broadcasting, one component's weights together.
+
+bool winogradShapeOk(const torch::Tensor& input, const torch::Tensor& weight, int64_t stride,
+                     int64_t padding, int64_t dilation) {
+  const int64_t nd = weight.dim();
+  if ((nd != 4 && nd != 5) || input.dim() != nd || stride != 1 || padding != 1 || dilation != 1)
+    return false;
+  if (input.scalar_type() != torch::kFloat || weight.scalar_type() != torch::kFloat ||
+      !input.device().is_cpu() || !weight.device().is_cpu())
+    return false;
+  for (int64_t i = 2; i < nd; ++i)
+    if (weight.size(i) != 3) return false;
+  return weight.size(0) % 4 == 0 && weight.size(0) > 0 && weight.size(1) == input.size(1) &&
+         input.size(nd - 1) % 4 == 0 && input.size(nd - 1) > 0 && input.size(nd - 2) > 0 &&
+         input.numel() > 0;
+}
+
+namespace {
+constexpr int kAlpha = 6;   // transformed components per tile
+constexpr int kTile = 4;    // outputs per tile
+constexpr int kBlock = 16;  // tiles the accumulators hold per component (2 vectors)
+
+// [tile k][i] for 8 tiles in four vectors (a[q] = tiles 2q, 2q+1) -> d[i] = component i of the
+// 8 tiles, tile order 0..7.
+__attribute__((target("avx2,fma"))) inline void transpose8x4(const __m256 a[4], __m256 d[4]) {
+  const __m256 r0 = _mm256_permute2f128_ps(a[0], a[2], 0x20);  // tiles 0 | 4
+  const __m256 r2 = _mm256_permute2f128_ps(a[1], a[3], 0x20);  // tiles 2 | 6
+  const __m256 r1 = _mm256_permute2f128_ps(a[0], a[2], 0x31);  // tiles 1 | 5
+  const __m256 r3 = _mm256_permute2f128_ps(a[1], a[3], 0x31);  // tiles 3 | 7
+  const __m256 t0 = _mm256_unpacklo_ps(r0, r1), t1 = _mm256_unpackhi_ps(r0, r1);
+  const __m256 t2 = _mm256_unpacklo_ps(r2, r3), t3 = _mm256_unpackhi_ps(r2, r3);
+  d[0] = _mm256_shuffle_ps(t0, t2, 0x44);
+  d[1] = _mm256_shuffle_ps(t0, t2, 0xEE);
+  d[2] = _mm256_shuffle_ps(t1, t3, 0x44);
+  d[3] = _mm256_shuffle_ps(t1, t3, 0xEE);
+}
+
+// The inverse: y[r] = output r of 8 tiles -> four vectors of 8 consecutive outputs
+// (o[q] = tiles 2q, 2q+1).
+__attribute__((target("avx2,fma"))) inline void transpose4x8(const __m256 y[4], __m256 o[4]) {
+  const __m256 t0 = _mm256_unpacklo_ps(y[0], y[1]), t1 = _mm256_unpackhi_ps(y[0], y[1]);
+  const __m256 t2 = _mm256_unpacklo_ps(y[2], y[3]), t3 = _mm256_unpackhi_ps(y[2], y[3]);
+  const __m256 u0 = _mm256_shuffle_ps(t0, t2, 0x44);  // tiles 0 | 4
+  const __m256 u1 = _mm256_shuffle_ps(t0, t2, 0xEE);  // tiles 1 | 5
+  const __m256 u2 = _mm256_shuffle_ps(t1, t3, 0x44);  // tiles 2 | 6
+  const __m256 u3 = _mm256_shuffle_ps(t1, t3, 0xEE);  // tiles 3 | 7
+  o[0] = _mm256_permute2f128_ps(u0, u1, 0x20);
+  o[1] = _mm256_permute2f128_ps(u2, u3, 0x20);
+  o[2] = _mm256_permute2f128_ps(u0, u1, 0x31);
+  o[3] = _mm256_permute2f128_ps(u2, u3, 0x31);
+}
+
+// One input row of W = 4 nt floats -> its 6 component rows u[j * pp + t], t < nt (and up to 7
+// entries past nt, which the caller's later rows overwrite). `pad` is a scratch row of
+// 4 nt + 40 floats.
+__attribute__((target("avx2,fma"))) void transformRow(const float* row, int64_t nt, float* u,
+                                                      int64_t pp, float* pad) {
+  const int64_t w = kTile * nt;
+  pad[0] = 0.0f;  // x = -1
+  std::memcpy(pad + 1, row, sizeof(float) * static_cast<size_t>(w));
+  std::fill(pad + 1 + w, pad + w + 40, 0.0f);
+  const __m256 c2 = _mm256_set1_ps(2.0f), c4 = _mm256_set1_ps(4.0f), c5 = _mm256_set1_ps(5.0f);
+  for (int64_t t = 0; t < nt; t += 8) {
+    const float* s = pad + kTile * t;  // x = 4t - 1
+    __m256 a[4], d[4], e[4];
+    for (int q = 0; q < 4; ++q) a[q] = _mm256_loadu_ps(s + 8 * q);
+    transpose8x4(a, d);  // d[i] = in[4t - 1 + i]
+    for (int q = 0; q < 4; ++q) a[q] = _mm256_loadu_ps(s + 4 + 8 * q);
+    transpose8x4(a, e);  // e[0] = in[4t + 3] (d4), e[1] = in[4t + 4] (d5)
+    const __m256 d0 = d[0], d1 = d[1], d2 = d[2], d3 = d[3], d4 = e[0], d5 = e[1];
+    const __m256 u0 = _mm256_add_ps(_mm256_fnmadd_ps(c5, d2, _mm256_mul_ps(c4, d0)), d4);
+    const __m256 u1 = _mm256_fnmadd_ps(c4, _mm256_add_ps(d1, d2), _mm256_add_ps(d3, d4));
+    const __m256 u2 = _mm256_fmadd_ps(c4, _mm256_sub_ps(d1, d2), _mm256_sub_ps(d4, d3));
+    const __m256 u3 = _mm256_fmadd_ps(c2, _mm256_sub_ps(d3, d1), _mm256_sub_ps(d4, d2));
+    const __m256 u4 = _mm256_fmadd_ps(c2, _mm256_sub_ps(d1, d3), _mm256_sub_ps(d4, d2));
+    const __m256 u5 = _mm256_add_ps(_mm256_fnmadd_ps(c5, d3, _mm256_mul_ps(c4, d1)), d5);
+    float* o = u + t;
+    _mm256_storeu_ps(o, u0);
+    _mm256_storeu_ps(o + pp, u1);
+    _mm256_storeu_ps(o + 2 * pp, u2);
+    _mm256_storeu_ps(o + 3 * pp, u3);
+    _mm256_storeu_ps(o + 4 * pp, u4);
+    _mm256_storeu_ps(o + 5 * pp, u5);
+  }
+}
+
+// U plane (b, ci, zp): rows y' = 0 .. h+1, zero rows at the borders (and the whole plane when
+// `src` is null: a depth border), then zeros to pp.
+void transformPlane(const float* src, int64_t h, int64_t nt, float* u, int64_t pp, float* pad) {
+  const int64_t w = kTile * nt;
+  for (int64_t yp = 0; yp < h + 2; ++yp) {
+    if (src == nullptr || yp == 0 || yp == h + 1) {
+      for (int j = 0; j < kAlpha; ++j)
+        std::fill(u + j * pp + yp * nt, u + j * pp + (yp + 1) * nt, 0.0f);
+    } else {
+      transformRow(src + (yp - 1) * w, nt, u + yp * nt, pp, pad);
+    }
+  }
+  for (int j = 0; j < kAlpha; ++j) std::fill(u + j * pp + (h + 2) * nt, u + (j + 1) * pp, 0.0f);
+}
+
+// Outputs p in [p0, p1) of every output channel of plane z, p1 - p0 <= kChunk: U of one batch
+// element, V as above, out of one batch element ([Co][D][H*W]), m a scratch of
+// Co * kAlpha * kChunk floats (64-byte aligned). Component by component, the 16-tile blocks of
+// the chunk run in order: the 3 KZ C rows they read stream through L1 (a block re-reads most
+// of the previous block's lines, ky nt apart), and every group of 4 output channels reads them
+// while they are there. Tiles past p1 are computed from U's zeros (or the next rows) and not
+// stored.
+constexpr int64_t kChunk = 320;  // tiles
+
+template <int KZ>
+__attribute__((target("avx2,fma"))) void winogradChunk(const float* u, const float* v, float* out,
+                                                       int64_t c, int64_t groups, int64_t zp_count,
+                                                       int64_t pp, int64_t nt, int64_t z,
+                                                       int64_t p0, int64_t p1, int64_t plane_out,
+                                                       float* m) {
+  const int64_t n = p1 - p0, blocks = (n + kBlock - 1) / kBlock;
+  for (int j = 0; j < kAlpha; ++j) {
+    for (int64_t blk = 0; blk < blocks; ++blk) {
+      const int64_t q = p0 + blk * kBlock;
+      for (int64_t cb = 0; cb < groups; ++cb) {
+        __m256 acc[4][2];
+        for (int a = 0; a < 4; ++a) acc[a][0] = acc[a][1] = _mm256_setzero_ps();
+        for (int64_t ci = 0; ci < c; ++ci) {
+          const float* ub = u + ((ci * zp_count + z) * kAlpha + j) * pp + q;
+          const float* vb = v + ((j * groups + cb) * c + ci) * KZ * 3 * 4;
+          _Pragma("GCC unroll 3") for (int kz = 0; kz < KZ; ++kz) {
+            _Pragma("GCC unroll 3") for (int ky = 0; ky < 3; ++ky) {
+              const float* up = ub + kz * kAlpha * pp + ky * nt;
+              const float* vp = vb + (kz * 3 + ky) * 4;
+              const __m256 x0 = _mm256_loadu_ps(up), x1 = _mm256_loadu_ps(up + 8);
+              _Pragma("GCC unroll 4") for (int a = 0; a < 4; ++a) {
+                const __m256 wv = _mm256_broadcast_ss(vp + a);
+                acc[a][0] = _mm256_fmadd_ps(x0, wv, acc[a][0]);
+                acc[a][1] = _mm256_fmadd_ps(x1, wv, acc[a][1]);
+              }
+            }
+          }
+        }
+        for (int a = 0; a < 4; ++a) {
+          float* mb = m + ((4 * cb + a) * kAlpha + j) * kChunk + blk * kBlock;
+          _mm256_store_ps(mb, acc[a][0]);
+          _mm256_store_ps(mb + 8, acc[a][1]);
+        }
+      }
+    }
+  }
+  const __m256 c2 = _mm256_set1_ps(2.0f), c4 = _mm256_set1_ps(4.0f), c8 = _mm256_set1_ps(8.0f);
+  for (int64_t o = 0; o < 4 * groups; ++o) {
+    const float* mo = m + o * kAlpha * kChunk;  // component j at + j kChunk
+    float* dst = out + o * plane_out + kTile * p0;
+    for (int64_t t = 0; t < n; t += 8) {
+      __m256 mj[kAlpha];
+      for (int j = 0; j < kAlpha; ++j) mj[j] = _mm256_load_ps(mo + j * kChunk + t);
+      const __m256 s12 = _mm256_add_ps(mj[1], mj[2]), d12 = _mm256_sub_ps(mj[1], mj[2]);
+      const __m256 s34 = _mm256_add_ps(mj[3], mj[4]), d34 = _mm256_sub_ps(mj[3], mj[4]);
+      __m256 y[4], r[4];
+      y[0] = _mm256_add_ps(_mm256_add_ps(mj[0], s12), s34);
+      y[1] = _mm256_fmadd_ps(c2, d34, d12);
+      y[2] = _mm256_fmadd_ps(c4, s34, s12);
+      y[3] = _mm256_add_ps(_mm256_fmadd_ps(c8, d34, d12), mj[5]);
+      transpose4x8(y, r);
+      float* q = dst + kTile * t;
+      if (t + 8 <= n) {
+        for (int i = 0; i < 4; ++i) _mm256_storeu_ps(q + 8 * i, r[i]);
+      } else {
+        alignas(32) float tmp[32];
+        for (int i = 0; i < 4; ++i) _mm256_store_ps(tmp + 8 * i, r[i]);
+        std::memcpy(q, tmp, sizeof(float) * static_cast<size_t>(kTile * (n - t)));
+      }
+    }
+  }
+}
+}  // namespace
+
+torch::Tensor winogradConv3x3(const torch::Tensor& input, const torch::Tensor& weight) {
+  TORCH_CHECK(winogradShapeOk(input, weight, 1, 1, 1),
+              "winogradConv3x3: needs float CPU [B,C,(D,)H,W] with W % 4 == 0 and a 3x3(x3) "
+              "weight of a multiple of 4 outputs, got ",
+              input.sizes(), " and ", weight.sizes());
+  const bool three_d = weight.dim() == 5;
+  const int kz_taps = three_d ? 3 : 1;
+  const auto x = input.contiguous();
+  const int64_t b = x.size(0), c = x.size(1), d = three_d ? x.size(2) : 1;
+  const int64_t h = x.size(-2), w = x.size(-1), co = weight.size(0), nt = w / kTile;
+  const int64_t zp_count = d + kz_taps - 1;
+  const int64_t pp = ((h + 2) * nt + kBlock + 7) / 8 * 8;  // reads reach (h + 2) nt + 15
+  // The weights: V[j][cb][ci][kz][ky][a] = sum_k G[j][k] w[4 cb + a][ci][kz][ky][k].
+  const int64_t groups = weight.size(0) / 4;
+  static constexpr float kG[kAlpha][3] = {{0.25f, 0.0f, 0.0f},
+                                          {-1.0f / 6, -1.0f / 6, -1.0f / 6},
+                                          {-1.0f / 6, 1.0f / 6, -1.0f / 6},
+                                          {1.0f / 24, 1.0f / 12, 1.0f / 6},
+                                          {1.0f / 24, -1.0f / 12, 1.0f / 6},
+                                          {0.0f, 0.0f, 1.0f}};
+  const auto wc = weight.contiguous();
+  const float* wp = wc.data_ptr<float>();
+  std::vector<float> v(static_cast<size_t>(co * c * kz_taps * 3 * kAlpha));
+  for (int64_t o = 0; o < co; ++o)
+    for (int64_t ci = 0; ci < c; ++ci)
+      for (int kz = 0; kz < kz_taps; ++kz)
+        for (int ky = 0; ky < 3; ++ky) {
+          const float* g = wp + ((o * c + ci) * kz_taps + kz) * 9 + ky * 3;
+          for (int j = 0; j < kAlpha; ++j)
+            v[(((j * groups + o / 4) * c + ci) * kz_taps + kz) * 3 * 4 + ky * 4 + o % 4] =
+                kG[j][0] * g[0] + kG[j][1] * g[1] + kG[j][2] * g[2];
+        }
+  auto u = torch::empty({b, c, zp_count, kAlpha, pp}, x.options());
+  float* up = u.data_ptr<float>();
+  const float* xp = x.data_ptr<float>();
+  const int64_t plane_in = h * w;
+  at::parallel_for(0, b * c * zp_count, 1, [&](int64_t begin, int64_t end) {
+    std::vector<float> pad(static_cast<size_t>(w + 40));
+    for (int64_t i = begin; i < end; ++i) {
+      const int64_t zp = i % zp_count, bc = i / zp_count;
+      const int64_t z = three_d ? zp - 1 : zp;
+      const float* src = z >= 0 && z < d ? xp + (bc * d + z) * plane_in : nullptr;
+      transformPlane(src, h, nt, up + i * kAlpha * pp, pp, pad.data());
+    }
+  });
+  auto out = three_d ? torch::empty({b, co, d, h, w}, x.options())
+                     : torch::empty({b, co, h, w}, x.options());
+  float* op = out.data_ptr<float>();
+  const int64_t tiles = h * nt, chunks = (tiles + kChunk - 1) / kChunk;
+  at::parallel_for(0, b * d * chunks, 1, [&](int64_t begin, int64_t end) {
+    auto mt = torch::empty({co * kAlpha * kChunk}, x.options());  // 64-byte aligned (c10)
+    float* m = mt.data_ptr<float>();
+    for (int64_t i = begin; i < end; ++i) {
+      // z fastest: consecutive planes share two of their three U planes' chunk rows in L2.
+      const int64_t z = i % d, ch = (i / d) % chunks, bi = i / (chunks * d);
+      const int64_t p0 = ch * kChunk, p1 = std::min(tiles, p0 + kChunk);
+      const float* ub = up + bi * c * zp_count * kAlpha * pp;
+      float* ob = op + (bi * co * d + z) * plane_in;  // channel stride d * plane_in
+      if (three_d)
+        winogradChunk<3>(ub, v.data(), ob, c, groups, zp_count, pp, nt, z, p0, p1, d * plane_in, m);
+      else
+        winogradChunk<1>(ub, v.data(), ob, c, groups, zp_count, pp, nt, z, p0, p1, d * plane_in, m);
+    }
+  });
+  return out;
+}
+
+}  // namespace bayes_stereo::core
