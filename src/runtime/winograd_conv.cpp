@@ -16,11 +16,16 @@ namespace bayes_stereo::core {
 // The 3x3 (or 3x3x3) kernel's other axes stay direct sums, so a kernel row (kz, ky) costs 6
 // multiply-adds per 4 outputs and input channel, where the direct sum costs 12.
 //
-// Layouts. U, the transformed input: [B][C][Zp][6][Pp], Zp = D + 2 planes for 3D (a zero plane
-// either side) or 1 for 2D, and per plane and component the rows y' = 0 .. H+1 (zero rows 0 and
-// H+1) of nt = W/4 tiles each, flattened: p = y' nt + t, then zeros to Pp. Output p = y nt + t
-// reads p + ky nt for kernel row ky; its 4 outputs are out[4 p + r] of the [H, W] plane, as
-// W = 4 nt. V, the transformed weights: [6][Co/4][C][KZ][3][4], 4 output channels innermost for
+// Layouts. U, the transformed input, is made per task and never whole: a task takes a band of
+// output rows [y0, y1) of one batch element and a range of depth planes, and keeps the KZ
+// transformed input planes its current output plane reads (a ring: plane zp in slot zp % KZ),
+// each [C][6][Sp]: per channel and component the band's rows y' = y0 .. y1+1 (y' = input row + 1,
+// zero rows at y' = 0 and H+1, zero planes outside the depth) of nt = W/4 tiles each,
+// flattened: p = (y' - y0) nt + t, then zeros to Sp. Output tile p = (y - y0) nt + t reads
+// p + ky nt for kernel row ky; its 4 outputs are out[4 (y0 nt + p) + r] of the [H, W] plane, as
+// W = 4 nt. The band (<= kChunk tiles) keeps the ring in L2 (the default's level 0:
+// 3 x 8 x 6 x 376 floats, 216 KB), where a whole transformed input would go through memory.
+// V, the transformed weights: [6][Co/4][C][KZ][3][4], 4 output channels innermost for
 // broadcasting, one component's weights together.
 
 bool winogradShapeOk(const torch::Tensor& input, const torch::Tensor& weight, int64_t stride,
@@ -107,49 +112,51 @@ __attribute__((target("avx2,fma"))) void transformRow(const float* row, int64_t 
   }
 }
 
-// U plane (b, ci, zp): rows y' = 0 .. h+1, zero rows at the borders (and the whole plane when
-// `src` is null: a depth border), then zeros to pp.
-void transformPlane(const float* src, int64_t h, int64_t nt, float* u, int64_t pp, float* pad) {
+// One channel's band of a U plane: padded rows y' in [y0, y1 + 2) of the input plane `src`
+// ([h][4 nt]; null: a depth border, all zero) into u[j * sp + (y' - y0) nt + t], then zeros to
+// sp. Rows go in order, so a row's stores past its nt tiles land in rows written after it.
+void transformBand(const float* src, int64_t h, int64_t nt, int64_t y0, int64_t y1, float* u,
+                   int64_t sp, float* pad) {
   const int64_t w = kTile * nt;
-  for (int64_t yp = 0; yp < h + 2; ++yp) {
+  for (int64_t yp = y0; yp < y1 + 2; ++yp) {
+    float* row = u + (yp - y0) * nt;
     if (src == nullptr || yp == 0 || yp == h + 1) {
-      for (int j = 0; j < kAlpha; ++j)
-        std::fill(u + j * pp + yp * nt, u + j * pp + (yp + 1) * nt, 0.0f);
+      for (int j = 0; j < kAlpha; ++j) std::fill(row + j * sp, row + j * sp + nt, 0.0f);
     } else {
-      transformRow(src + (yp - 1) * w, nt, u + yp * nt, pp, pad);
+      transformRow(src + (yp - 1) * w, nt, row, sp, pad);
     }
   }
-  for (int j = 0; j < kAlpha; ++j) std::fill(u + j * pp + (h + 2) * nt, u + (j + 1) * pp, 0.0f);
+  const int64_t used = (y1 - y0 + 2) * nt;
+  for (int j = 0; j < kAlpha; ++j) std::fill(u + j * sp + used, u + (j + 1) * sp, 0.0f);
 }
 
-// Outputs p in [p0, p1) of every output channel of plane z, p1 - p0 <= kChunk: U of one batch
-// element, V as above, out of one batch element ([Co][D][H*W]), m a scratch of
-// Co * kAlpha * kChunk floats (64-byte aligned). Component by component, the 16-tile blocks of
-// the chunk run in order: the 3 KZ C rows they read stream through L1 (a block re-reads most
-// of the previous block's lines, ky nt apart), and every group of 4 output channels reads them
-// while they are there. Tiles past p1 are computed from U's zeros (or the next rows) and not
-// stored.
-constexpr int64_t kChunk = 320;  // tiles
+// The n tiles of one band of every output channel of one plane: planes[kz] the U ring slots it
+// reads ([C][6][sp]), V as above, out at the band's first output of channel 0 (channel stride
+// plane_out), m a scratch of Co * 6 * mcap floats (64-byte aligned, mcap >= n rounded up to 16).
+// Component by component, the 16-tile blocks run in order: the KZ C rows they read stream through
+// L1 (a block re-reads most of the previous block's lines, ky nt apart), and every group of 4
+// output channels reads them while they are there. Tiles past n are computed from the band's
+// zeros and not stored.
+constexpr int64_t kChunk = 320;  // tiles of a band, at least one row
 
 template <int KZ>
-__attribute__((target("avx2,fma"))) void winogradChunk(const float* u, const float* v, float* out,
-                                                       int64_t c, int64_t groups, int64_t zp_count,
-                                                       int64_t pp, int64_t nt, int64_t z,
-                                                       int64_t p0, int64_t p1, int64_t plane_out,
-                                                       float* m) {
-  const int64_t n = p1 - p0, blocks = (n + kBlock - 1) / kBlock;
+__attribute__((target("avx2,fma"))) void winogradBand(const float* const* planes, const float* v,
+                                                      float* out, int64_t c, int64_t groups,
+                                                      int64_t sp, int64_t nt, int64_t n,
+                                                      int64_t plane_out, float* m, int64_t mcap) {
+  const int64_t blocks = (n + kBlock - 1) / kBlock;
   for (int j = 0; j < kAlpha; ++j) {
     for (int64_t blk = 0; blk < blocks; ++blk) {
-      const int64_t q = p0 + blk * kBlock;
+      const int64_t q = blk * kBlock;
       for (int64_t cb = 0; cb < groups; ++cb) {
         __m256 acc[4][2];
         for (int a = 0; a < 4; ++a) acc[a][0] = acc[a][1] = _mm256_setzero_ps();
         for (int64_t ci = 0; ci < c; ++ci) {
-          const float* ub = u + ((ci * zp_count + z) * kAlpha + j) * pp + q;
+          const int64_t off = (ci * kAlpha + j) * sp + q;
           const float* vb = v + ((j * groups + cb) * c + ci) * KZ * 3 * 4;
           _Pragma("GCC unroll 3") for (int kz = 0; kz < KZ; ++kz) {
             _Pragma("GCC unroll 3") for (int ky = 0; ky < 3; ++ky) {
-              const float* up = ub + kz * kAlpha * pp + ky * nt;
+              const float* up = planes[kz] + off + ky * nt;
               const float* vp = vb + (kz * 3 + ky) * 4;
               const __m256 x0 = _mm256_loadu_ps(up), x1 = _mm256_loadu_ps(up + 8);
               _Pragma("GCC unroll 4") for (int a = 0; a < 4; ++a) {
@@ -161,7 +168,7 @@ __attribute__((target("avx2,fma"))) void winogradChunk(const float* u, const flo
           }
         }
         for (int a = 0; a < 4; ++a) {
-          float* mb = m + ((4 * cb + a) * kAlpha + j) * kChunk + blk * kBlock;
+          float* mb = m + ((4 * cb + a) * kAlpha + j) * mcap + q;
           _mm256_store_ps(mb, acc[a][0]);
           _mm256_store_ps(mb + 8, acc[a][1]);
         }
@@ -170,11 +177,11 @@ __attribute__((target("avx2,fma"))) void winogradChunk(const float* u, const flo
   }
   const __m256 c2 = _mm256_set1_ps(2.0f), c4 = _mm256_set1_ps(4.0f), c8 = _mm256_set1_ps(8.0f);
   for (int64_t o = 0; o < 4 * groups; ++o) {
-    const float* mo = m + o * kAlpha * kChunk;  // component j at + j kChunk
-    float* dst = out + o * plane_out + kTile * p0;
+    const float* mo = m + o * kAlpha * mcap;  // component j at + j mcap
+    float* dst = out + o * plane_out;
     for (int64_t t = 0; t < n; t += 8) {
       __m256 mj[kAlpha];
-      for (int j = 0; j < kAlpha; ++j) mj[j] = _mm256_load_ps(mo + j * kChunk + t);
+      for (int j = 0; j < kAlpha; ++j) mj[j] = _mm256_load_ps(mo + j * mcap + t);
       const __m256 s12 = _mm256_add_ps(mj[1], mj[2]), d12 = _mm256_sub_ps(mj[1], mj[2]);
       const __m256 s34 = _mm256_add_ps(mj[3], mj[4]), d34 = _mm256_sub_ps(mj[3], mj[4]);
       __m256 y[4], r[4];
@@ -206,8 +213,6 @@ torch::Tensor winogradConv3x3(const torch::Tensor& input, const torch::Tensor& w
   const auto x = input.contiguous();
   const int64_t b = x.size(0), c = x.size(1), d = three_d ? x.size(2) : 1;
   const int64_t h = x.size(-2), w = x.size(-1), co = weight.size(0), nt = w / kTile;
-  const int64_t zp_count = d + kz_taps - 1;
-  const int64_t pp = ((h + 2) * nt + kBlock + 7) / 8 * 8;  // reads reach (h + 2) nt + 15
   // The weights: V[j][cb][ci][kz][ky][a] = sum_k G[j][k] w[4 cb + a][ci][kz][ky][k].
   const int64_t groups = weight.size(0) / 4;
   static constexpr float kG[kAlpha][3] = {{0.25f, 0.0f, 0.0f},
@@ -228,36 +233,55 @@ torch::Tensor winogradConv3x3(const torch::Tensor& input, const torch::Tensor& w
             v[(((j * groups + o / 4) * c + ci) * kz_taps + kz) * 3 * 4 + ky * 4 + o % 4] =
                 kG[j][0] * g[0] + kG[j][1] * g[1] + kG[j][2] * g[2];
         }
-  auto u = torch::empty({b, c, zp_count, kAlpha, pp}, x.options());
-  float* up = u.data_ptr<float>();
-  const float* xp = x.data_ptr<float>();
-  const int64_t plane_in = h * w;
-  at::parallel_for(0, b * c * zp_count, 1, [&](int64_t begin, int64_t end) {
-    std::vector<float> pad(static_cast<size_t>(w + 40));
-    for (int64_t i = begin; i < end; ++i) {
-      const int64_t zp = i % zp_count, bc = i / zp_count;
-      const int64_t z = three_d ? zp - 1 : zp;
-      const float* src = z >= 0 && z < d ? xp + (bc * d + z) * plane_in : nullptr;
-      transformPlane(src, h, nt, up + i * kAlpha * pp, pp, pad.data());
-    }
-  });
+  // Bands of rows of at most kChunk tiles (at least one row); with fewer bands x batch than
+  // threads, the depth is split too (each part transforms its own KZ - 1 halo planes). Either
+  // way every output is summed in the same order: the bits do not depend on the split.
+  const int64_t rows = std::min(h, std::max<int64_t>(1, kChunk / nt));
+  const int64_t bands = (h + rows - 1) / rows;
+  const int64_t sp = ((rows + 2) * nt + kBlock + 7) / 8 * 8;  // reads reach (rows + 2) nt + 15
+  const int64_t mcap = (rows * nt + kBlock - 1) / kBlock * kBlock;
+  const int64_t threads = at::get_num_threads(), base = b * bands;
+  const int64_t parts = base >= threads ? 1 : std::min(d, (threads + base - 1) / base);
   auto out = three_d ? torch::empty({b, co, d, h, w}, x.options())
                      : torch::empty({b, co, h, w}, x.options());
   float* op = out.data_ptr<float>();
-  const int64_t tiles = h * nt, chunks = (tiles + kChunk - 1) / kChunk;
-  at::parallel_for(0, b * d * chunks, 1, [&](int64_t begin, int64_t end) {
-    auto mt = torch::empty({co * kAlpha * kChunk}, x.options());  // 64-byte aligned (c10)
+  const float* xp = x.data_ptr<float>();
+  const int64_t plane_in = h * w;
+  at::parallel_for(0, base * parts, 1, [&](int64_t begin, int64_t end) {
+    // c10's allocator: 64-byte aligned
+    auto ring = torch::empty({kz_taps, c, kAlpha, sp}, x.options());
+    auto mt = torch::empty({co * kAlpha * mcap}, x.options());
+    std::vector<float> pad(static_cast<size_t>(w + 40));
+    float* rp = ring.data_ptr<float>();
     float* m = mt.data_ptr<float>();
     for (int64_t i = begin; i < end; ++i) {
-      // z fastest: consecutive planes share two of their three U planes' chunk rows in L2.
-      const int64_t z = i % d, ch = (i / d) % chunks, bi = i / (chunks * d);
-      const int64_t p0 = ch * kChunk, p1 = std::min(tiles, p0 + kChunk);
-      const float* ub = up + bi * c * zp_count * kAlpha * pp;
-      float* ob = op + (bi * co * d + z) * plane_in;  // channel stride d * plane_in
-      if (three_d)
-        winogradChunk<3>(ub, v.data(), ob, c, groups, zp_count, pp, nt, z, p0, p1, d * plane_in, m);
-      else
-        winogradChunk<1>(ub, v.data(), ob, c, groups, zp_count, pp, nt, z, p0, p1, d * plane_in, m);
+      const int64_t part = i % parts, band = (i / parts) % bands, bi = i / (parts * bands);
+      const int64_t y0 = band * rows, y1 = std::min(h, y0 + rows);
+      const int64_t z0 = part * d / parts, z1 = (part + 1) * d / parts;
+      int64_t held[3] = {-1, -1, -1};  // the U plane in each ring slot
+      for (int64_t z = z0; z < z1; ++z) {
+        const float* planes[3];
+        for (int kz = 0; kz < kz_taps; ++kz) {
+          const int64_t zp = z + kz, slot = zp % kz_taps;  // zp: padded plane (input zp - 1 in 3D)
+          float* dst = rp + slot * c * kAlpha * sp;
+          if (held[slot] != zp) {
+            const int64_t zin = three_d ? zp - 1 : zp;
+            for (int64_t ci = 0; ci < c; ++ci) {
+              const float* src =
+                  zin >= 0 && zin < d ? xp + ((bi * c + ci) * d + zin) * plane_in : nullptr;
+              transformBand(src, h, nt, y0, y1, dst + ci * kAlpha * sp, sp, pad.data());
+            }
+            held[slot] = zp;
+          }
+          planes[kz] = dst;
+        }
+        float* ob = op + (bi * co * d + z) * plane_in + kTile * y0 * nt;  // channel stride d HW
+        const int64_t n = (y1 - y0) * nt;
+        if (three_d)
+          winogradBand<3>(planes, v.data(), ob, c, groups, sp, nt, n, d * plane_in, m, mcap);
+        else
+          winogradBand<1>(planes, v.data(), ob, c, groups, sp, nt, n, d * plane_in, m, mcap);
+      }
     }
   });
   return out;
