@@ -12,6 +12,11 @@ find_package(OpenCV 4 REQUIRED COMPONENTS core imgproc imgcodecs calib3d)
 find_package(Eigen3 REQUIRED)
 find_package(nlohmann_json REQUIRED)
 find_package(Threads REQUIRED)
+# LibTorch's at::parallel_for is a header template: compiled without OpenMP (no _OPENMP) it runs
+# its body on the calling thread, so every direct loop of the runtime (fast_ops, volume_conv,
+# winograd_conv, ...) ran on one core whatever at::set_num_threads said. Torch's own kernels
+# use libgomp already; this gives our loops the same thread pool (docs/benchmarks.md, session 16).
+find_package(OpenMP REQUIRED COMPONENTS CXX)
 
 # ---------------------------------------------------------------------------------------------
 # ROS: catkin package declaration (the ROS layer section below adds messages/cfg/targets)
@@ -55,7 +60,7 @@ endfunction()
 
 bayes_core_library(bayes_stereo_runtime runtime)
 target_link_libraries(bayes_stereo_runtime PUBLIC ${TORCH_LIBRARIES} ${OpenCV_LIBS} Eigen3::Eigen
-  nlohmann_json::nlohmann_json Threads::Threads)
+  nlohmann_json::nlohmann_json Threads::Threads OpenMP::OpenMP_CXX)
 # torch/torch.h costs ~30 s per file here: compile it once.
 target_precompile_headers(bayes_stereo_runtime PRIVATE <torch/torch.h>)
 
