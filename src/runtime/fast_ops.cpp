@@ -291,6 +291,12 @@ torch::Tensor convNd(const torch::Tensor& input, const torch::Tensor& weight, in
       !bf16Conv3dActive() && winogradShapeOk(input, weight, stride, padding, dilation)) {
     return winogradConv3x3(input, weight);
   }
+  // GC-Net's first layer (5x5, stride 2) as a 3x3 conv on the space-to-depth input: 2D
+  // [2,3,240,320] -> 16, 2.0x faster than oneDNN's, one thread (session 16).
+  if (g_winograd.load(std::memory_order_relaxed) && hasAvx2Fma() && directEligible(input, weight) &&
+      !bf16Conv3dActive() && winograd5x5Stride2ShapeOk(input, weight, stride, padding, dilation)) {
+    return winogradConv5x5Stride2(input, weight);
+  }
   if (directConv3d(input, weight, stride, padding, dilation)) {
     return directConv3dForward(input, weight);
   }

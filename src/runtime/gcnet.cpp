@@ -34,6 +34,15 @@ torch::Tensor bnRelu(BatchNorm& bn, torch::Tensor x) {
   }
   return torch::relu(bn(x));
 }
+
+// y + skip, into y where no gradient is recorded (y a fresh activation: the residual and skip
+// sums at inference, ~0.4 ms a sample of allocation and writes at level 0). The same bits.
+torch::Tensor addSkip(torch::Tensor y, const torch::Tensor& skip) {
+  if (y.requires_grad() || skip.requires_grad() || y.sizes() != skip.sizes() ||
+      y.scalar_type() != skip.scalar_type())
+    return y + skip;
+  return y.add_(skip);
+}
 }  // namespace
 
 FeatureTowerImpl::FeatureTowerImpl(const ModelOptions& o) {
@@ -64,7 +73,7 @@ torch::Tensor FeatureTowerImpl::forward(const torch::Tensor& image, SampleContex
   for (size_t i = 0; i + 1 < res_.size(); i += 2) {
     auto y = bnRelu(res_bn_[i], res_[i](x, ctx));
     y = bnRelu(res_bn_[i + 1], res_[i + 1](y, ctx));
-    x = x + y;
+    x = addSkip(y, x);
   }
   return out_(x, ctx);  // no BN/ReLU on the last layer (GC-Net layer 18)
 }
@@ -356,7 +365,7 @@ GcNetOutput GcNetImpl::forward(const torch::Tensor& left, const torch::Tensor& r
   auto z = skip[L];
   for (int i = 0; i < L; ++i) {
     const int l = L - 1 - i;
-    z = bnRelu(deconv_bn_[i], deconv_[i](z)) + skip[l];
+    z = addSkip(bnRelu(deconv_bn_[i], deconv_[i](z)), skip[l]);
   }
   GcNetOutput res;
   const int hs = options_.headScale();

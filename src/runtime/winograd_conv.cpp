@@ -287,4 +287,51 @@ torch::Tensor winogradConv3x3(const torch::Tensor& input, const torch::Tensor& w
   return out;
 }
 
+bool winograd5x5Stride2ShapeOk(const torch::Tensor& input, const torch::Tensor& weight,
+                               int64_t stride, int64_t padding, int64_t dilation) {
+  if (weight.dim() != 4 || input.dim() != 4 || stride != 2 || padding != 2 || dilation != 1)
+    return false;
+  if (input.scalar_type() != torch::kFloat || weight.scalar_type() != torch::kFloat ||
+      !input.device().is_cpu() || !weight.device().is_cpu())
+    return false;
+  return weight.size(2) == 5 && weight.size(3) == 5 && weight.size(0) % 4 == 0 &&
+         weight.size(0) > 0 && weight.size(1) == input.size(1) && input.size(2) % 2 == 0 &&
+         input.size(3) % 8 == 0 && input.numel() > 0;
+}
+
+torch::Tensor winogradConv5x5Stride2(const torch::Tensor& input, const torch::Tensor& weight) {
+  TORCH_CHECK(winograd5x5Stride2ShapeOk(input, weight, 2, 2, 1),
+              "winogradConv5x5Stride2: needs float CPU [B,C,H,W] with H even, W % 8 == 0 and a "
+              "5x5 weight of a multiple of 4 outputs, got ",
+              input.sizes(), " and ", weight.sizes());
+  const auto x = input.contiguous();
+  const int64_t b = x.size(0), c = x.size(1), h = x.size(2), w = x.size(3), co = weight.size(0);
+  const int64_t hh = h / 2, wh = w / 2;
+  // Output (Y, X) reads input rows 2Y + ky - 2, ky = 2(a + 1) + p for a in {-1, 0, 1}: phase p of
+  // space-to-depth row Y + a (ky = 5 is the padding's zero), and likewise along x.
+  const auto w3 = torch::constant_pad_nd(weight, {0, 1, 0, 1})
+                      .view({co, c, 3, 2, 3, 2})
+                      .permute({0, 1, 3, 5, 2, 4})
+                      .reshape({co, 4 * c, 3, 3});
+  auto s2d = torch::empty({b, 4 * c, hh, wh}, x.options());
+  const float* xp = x.data_ptr<float>();
+  float* sp = s2d.data_ptr<float>();
+  // LibTorch's pixel_unshuffle took ~0.9 ms on GC-Net's [2,3,240,320], this ~0.1.
+  at::parallel_for(0, b * c * hh, 1, [&](int64_t begin, int64_t end) {
+    for (int64_t i = begin; i < end; ++i) {
+      const int64_t y = i % hh, bc = i / hh;
+      for (int p = 0; p < 2; ++p) {
+        const float* src = xp + (bc * h + 2 * y + p) * w;
+        float* d0 = sp + ((bc * 4 + 2 * p) * hh + y) * wh;
+        float* d1 = d0 + hh * wh;  // q = 1
+        for (int64_t xx = 0; xx < wh; ++xx) {
+          d0[xx] = src[2 * xx];
+          d1[xx] = src[2 * xx + 1];
+        }
+      }
+    }
+  });
+  return winogradConv3x3(s2d, w3);
+}
+
 }  // namespace bayes_stereo::core

@@ -63,6 +63,33 @@ TEST(WinogradConv, MatchesLibTorch) {
   }
 }
 
+// GC-Net's first layer through the space-to-depth input: LibTorch's 5x5 stride-2 conv within
+// rounding, on GC-Net's shape (batch 2, 3 channels) scaled down, more channels, one row pair.
+TEST(WinogradConv, FiveByFiveStride2MatchesLibTorch) {
+  if (!hasAvx2Fma()) GTEST_SKIP() << "needs AVX2 + FMA";
+  torch::manual_seed(14);
+  for (const auto& [xs, co] : std::vector<std::pair<std::vector<int64_t>, int64_t>>{
+           {{2, 3, 24, 32}, 16}, {{1, 5, 2, 8}, 4}, {{1, 3, 10, 48}, 8}}) {
+    auto x = torch::randn(xs);
+    auto w = torch::randn({co, xs[1], 5, 5});
+    const auto want = torch::conv2d(x, w, {}, 2, 2);
+    const auto got = winogradConv5x5Stride2(x, w);
+    ASSERT_EQ(got.sizes(), want.sizes());
+    const double scale = want.abs().max().item<double>();
+    EXPECT_GT(scale, 0.5);
+    EXPECT_LT((got - want).abs().max().item<double>(), 2e-5 * scale) << "input " << x.sizes();
+  }
+  auto x = torch::randn({1, 3, 8, 16});
+  auto w = torch::randn({4, 3, 5, 5});
+  EXPECT_TRUE(winograd5x5Stride2ShapeOk(x, w, 2, 2, 1));
+  EXPECT_FALSE(winograd5x5Stride2ShapeOk(x, w, 1, 2, 1));                            // stride
+  EXPECT_FALSE(winograd5x5Stride2ShapeOk(torch::randn({1, 3, 8, 12}), w, 2, 2, 1));  // W % 8
+  EXPECT_FALSE(winograd5x5Stride2ShapeOk(torch::randn({1, 3, 7, 16}), w, 2, 2, 1));  // odd H
+  EXPECT_FALSE(winograd5x5Stride2ShapeOk(x, torch::randn({6, 3, 5, 5}), 2, 2, 1));   // 6 outputs
+  EXPECT_FALSE(winograd5x5Stride2ShapeOk(x, torch::randn({4, 3, 3, 3}), 2, 1, 1));   // 3x3
+  EXPECT_THROW(winogradConv5x5Stride2(torch::randn({1, 3, 8, 12}), w), c10::Error);
+}
+
 // Each output is summed by one thread in one order: any thread count, the same bits.
 TEST(WinogradConv, ThreadCountDoesNotChangeTheBits) {
   if (!hasAvx2Fma()) GTEST_SKIP() << "needs AVX2 + FMA";

@@ -19,4 +19,16 @@ bool winogradShapeOk(const torch::Tensor& input, const torch::Tensor& weight, in
 /// transforms' (~1e-6 relative; the tests bound it against torch::conv3d).
 torch::Tensor winogradConv3x3(const torch::Tensor& input, const torch::Tensor& weight);
 
+/// \brief True when winogradConv5x5Stride2 takes this conv: float CPU [B,C,H,W], weight
+/// [O,C,5,5], stride 2, padding 2, dilation 1, O a multiple of 4, H even and W a multiple of 8.
+bool winograd5x5Stride2ShapeOk(const torch::Tensor& input, const torch::Tensor& weight,
+                               int64_t stride, int64_t padding, int64_t dilation);
+
+/// \brief A 5x5, stride-2, padding-2 2D conv (GC-Net's first layer) as a 3x3 stride-1 conv on
+/// the input's 2x2 space-to-depth [B,4C,H/2,W/2] (channel 4c + 2p + q = pixel (2Y+p, 2X+q) of
+/// channel c), its kernel the 5x5 one padded to 6x6 and split by phase, run by
+/// winogradConv3x3: 108 multiply-adds a pixel's output channel where the direct conv has 75,
+/// halved. The same conv up to rounding. Needs AVX2 + FMA and winograd5x5Stride2ShapeOk.
+torch::Tensor winogradConv5x5Stride2(const torch::Tensor& input, const torch::Tensor& weight);
+
 }  // namespace bayes_stereo::core
