@@ -285,17 +285,11 @@ torch::Tensor convNd(const torch::Tensor& input, const torch::Tensor& weight, in
     return singleOutputConv3d(input.unsqueeze(2), w3, stride).squeeze(2);
   }
   // Measured against the paths below at the default's shapes (320x240, one thread,
-  // docs/benchmarks.md, session 16): 8 -> 8 at 24x60x80 1.2x, 16 -> 16 at 12x30x40 1.8x,
-  // 32 -> 32 at 6x15x20 1.2x, the tower's 2D 16 -> 16 at 60x80 1.8x faster.
-  if (g_winograd.load(std::memory_order_relaxed) && hasAvx2Fma() && directEligible(input, weight) &&
-      !bf16Conv3dActive() && winogradShapeOk(input, weight, stride, padding, dilation)) {
-    return winogradConv3x3(input, weight);
-  }
-  // GC-Net's first layer (5x5, stride 2) as a 3x3 conv on the space-to-depth input: 2D
-  // [2,3,240,320] -> 16, 2.0x faster than oneDNN's, one thread (session 16).
-  if (g_winograd.load(std::memory_order_relaxed) && hasAvx2Fma() && directEligible(input, weight) &&
-      !bf16Conv3dActive() && winograd5x5Stride2ShapeOk(input, weight, stride, padding, dilation)) {
-    return winogradConv5x5Stride2(input, weight);
+  // docs/benchmarks.md, session 16): 8 -> 8 at 24x60x80 1.5x, 16 -> 16 at 12x30x40 1.8x,
+  // 32 -> 32 at 6x15x20 1.2x, the tower's 2D 16 -> 16 at 60x80 1.7x faster; its first layer
+  // (5x5, stride 2, [2,3,240,320] -> 16) 2.0x.
+  if (winogradServes(input, weight, stride, padding, dilation)) {
+    return winogradConv(input, weight, stride);
   }
   if (directConv3d(input, weight, stride, padding, dilation)) {
     return directConv3dForward(input, weight);

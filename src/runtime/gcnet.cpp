@@ -4,6 +4,7 @@
 
 #include "bayes_stereo/runtime/fast_ops.hpp"
 #include "bayes_stereo/runtime/volume_conv.hpp"
+#include "bayes_stereo/runtime/winograd_conv.hpp"
 
 namespace bayes_stereo::core {
 
@@ -12,27 +13,55 @@ namespace F = torch::nn::functional;
 namespace {
 constexpr double kHintGain = 10.0;  // k of Poggi et al. (CVPR 2019)
 
-// relu(bn(x)). At inference (an eval-mode BatchNorm with running statistics, x a fresh float
-// activation without gradient) one in-place pass, x = max(a x + b, 0) with a = gamma /
-// sqrt(running_var + eps) and b = beta - running_mean a per channel; otherwise the modules.
+// An eval-mode BatchNorm with running statistics, for a float activation without gradient, as
+// one affine map per channel: bn(x) = a x + b, a = gamma / sqrt(running_var + eps),
+// b = beta - running_mean a. False where the module must run (training, other dtypes).
+template <class BatchNorm>
+bool bnAffine(BatchNorm& bn, const torch::Tensor& x, std::vector<float>& a, std::vector<float>& b) {
+  const auto& o = bn->options;
+  if (bn->is_training() || !o.affine() || !o.track_running_stats() || x.requires_grad() ||
+      bn->weight.scalar_type() != torch::kFloat || x.scalar_type() != torch::kFloat)
+    return false;
+  const torch::Tensor g = bn->weight.detach().contiguous(), beta = bn->bias.detach().contiguous();
+  const torch::Tensor rm = bn->running_mean.contiguous(), rv = bn->running_var.contiguous();
+  const float *pg = g.data_ptr<float>(), *pb = beta.data_ptr<float>();
+  const float *pm = rm.data_ptr<float>(), *pv = rv.data_ptr<float>();
+  const int64_t c = g.numel();
+  a.resize(static_cast<size_t>(c));
+  b.resize(static_cast<size_t>(c));
+  for (int64_t i = 0; i < c; ++i) {
+    a[i] = static_cast<float>(pg[i] / std::sqrt(static_cast<double>(pv[i]) + o.eps()));
+    b[i] = pb[i] - pm[i] * a[i];
+  }
+  return true;
+}
+
+// relu(bn(x)): at inference one in-place pass x = max(a x + b, 0); otherwise the modules.
 template <class BatchNorm>
 torch::Tensor bnRelu(BatchNorm& bn, torch::Tensor x) {
-  const auto& o = bn->options;
-  if (!bn->is_training() && o.affine() && o.track_running_stats() && !x.requires_grad() &&
-      bn->weight.scalar_type() == torch::kFloat) {
-    const torch::Tensor g = bn->weight.detach().contiguous(), beta = bn->bias.detach().contiguous();
-    const torch::Tensor rm = bn->running_mean.contiguous(), rv = bn->running_var.contiguous();
-    const float *pg = g.data_ptr<float>(), *pb = beta.data_ptr<float>();
-    const float *pm = rm.data_ptr<float>(), *pv = rv.data_ptr<float>();
-    const int64_t c = g.numel();
-    std::vector<float> a(static_cast<size_t>(c)), b(static_cast<size_t>(c));
-    for (int64_t i = 0; i < c; ++i) {
-      a[i] = static_cast<float>(pg[i] / std::sqrt(static_cast<double>(pv[i]) + o.eps()));
-      b[i] = pb[i] - pm[i] * a[i];
-    }
-    if (affineReluInPlace(x, a, b)) return x;
-  }
+  std::vector<float> a, b;
+  if (bnAffine(bn, x, a, b) && affineReluInPlace(x, a, b)) return x;
   return torch::relu(bn(x));
+}
+
+// relu(bn(conv(x))) for a conv Winograd serves at inference: the BatchNorm and the ReLU in the
+// conv's output pass (~0.2 ms a pass at level 0), the same bits as the separate ops.
+// Otherwise the conv and bnRelu. The conv's weight is drawn once either way.
+template <class BatchNorm>
+torch::Tensor convBnRelu(BayesConv& conv, BatchNorm& bn, const torch::Tensor& x,
+                         SampleContext& ctx) {
+  if (ctx.mode == SampleMode::kFlipout) return bnRelu(bn, conv(x, ctx));
+  const auto w = conv->weightFor(ctx);
+  std::vector<float> a, b;
+  if (winogradServes(x, w, conv->stride(), conv->padding(), conv->dilation()) &&
+      bnAffine(bn, x, a, b)) {
+    ConvEpilogue ep;
+    ep.scale = &a;
+    ep.shift = &b;
+    ep.relu = true;
+    return winogradConv(x, w, conv->stride(), ep);
+  }
+  return bnRelu(bn, convNd(x, w, conv->stride(), conv->padding(), conv->dilation()));
 }
 
 // y + skip, into y where no gradient is recorded (y a fresh activation: the residual and skip
@@ -69,10 +98,10 @@ FeatureTowerImpl::FeatureTowerImpl(const ModelOptions& o) {
 
 torch::Tensor FeatureTowerImpl::forward(const torch::Tensor& image, SampleContext& ctx) {
   auto x = image;
-  for (size_t i = 0; i < down_.size(); ++i) x = bnRelu(down_bn_[i], down_[i](x, ctx));
+  for (size_t i = 0; i < down_.size(); ++i) x = convBnRelu(down_[i], down_bn_[i], x, ctx);
   for (size_t i = 0; i + 1 < res_.size(); i += 2) {
-    auto y = bnRelu(res_bn_[i], res_[i](x, ctx));
-    y = bnRelu(res_bn_[i + 1], res_[i + 1](y, ctx));
+    auto y = convBnRelu(res_[i], res_bn_[i], x, ctx);
+    y = convBnRelu(res_[i + 1], res_bn_[i + 1], y, ctx);
     x = addSkip(y, x);
   }
   return out_(x, ctx);  // no BN/ReLU on the last layer (GC-Net layer 18)
@@ -264,7 +293,7 @@ void checkHints(const torch::Tensor& hints, const torch::Tensor& left) {
 
 torch::Tensor GcNetImpl::conv3(BayesConv& c, torch::nn::BatchNorm3d& bn, const torch::Tensor& x,
                                SampleContext& ctx) {
-  return bnRelu(bn, c(x, ctx));
+  return convBnRelu(c, bn, x, ctx);
 }
 
 FrameInputs GcNetImpl::prepareFrame(const torch::Tensor& left, const torch::Tensor& hints) const {
@@ -342,9 +371,21 @@ GcNetOutput GcNetImpl::forward(const torch::Tensor& left, const torch::Tensor& r
     const auto& conv = conv_[i];
     const auto c = 2 * fl.size(1);
     auto y = costVolumeConv3d(fl_c, fr_c, levels, mod, w.narrow(1, 0, c), conv->stride());
-    if (vol_hints.defined())
-      y.add_(convNd(vol_hints, w.narrow(1, c, vol_hints.size(1)), conv->stride(), conv->padding(),
-                    conv->dilation()));
+    if (!vol_hints.defined()) return bnRelu(bn_[i], y);
+    // The hint channels' conv, added into y with the BatchNorm and ReLU in its output pass
+    // where Winograd serves it (level 0).
+    const auto wh = w.narrow(1, c, vol_hints.size(1));
+    std::vector<float> a, bb;
+    if (winogradServes(vol_hints, wh, conv->stride(), conv->padding(), conv->dilation()) &&
+        bnAffine(bn_[i], y, a, bb) && y.is_contiguous()) {
+      ConvEpilogue ep;
+      ep.add = y;
+      ep.scale = &a;
+      ep.shift = &bb;
+      ep.relu = true;
+      return winogradConv(vol_hints, wh, conv->stride(), ep);
+    }
+    y.add_(convNd(vol_hints, wh, conv->stride(), conv->padding(), conv->dilation()));
     return bnRelu(bn_[i], y);
   };
 

@@ -6,6 +6,8 @@
 #include <cstring>
 #include <vector>
 
+#include "bayes_stereo/runtime/fast_ops.hpp"
+
 namespace bayes_stereo::core {
 
 // F(4,3) along x: 4 outputs of a 3-tap row from 6 inputs d = in[4t-1 .. 4t+4],
@@ -139,11 +141,19 @@ void transformBand(const float* src, int64_t h, int64_t nt, int64_t y0, int64_t 
 // zeros and not stored.
 constexpr int64_t kChunk = 320;  // tiles of a band, at least one row
 
+struct Epilogue {
+  bool accumulate = false;       // add into the output's values
+  const float* scale = nullptr;  // then scale[o] * y + shift[o], max(., 0) when relu
+  const float* shift = nullptr;
+  bool relu = false;
+};
+
 template <int KZ>
 __attribute__((target("avx2,fma"))) void winogradBand(const float* const* planes, const float* v,
                                                       float* out, int64_t c, int64_t groups,
                                                       int64_t sp, int64_t nt, int64_t n,
-                                                      int64_t plane_out, float* m, int64_t mcap) {
+                                                      int64_t plane_out, float* m, int64_t mcap,
+                                                      const Epilogue& ep) {
   const int64_t blocks = (n + kBlock - 1) / kBlock;
   for (int j = 0; j < kAlpha; ++j) {
     for (int64_t blk = 0; blk < blocks; ++blk) {
@@ -179,6 +189,9 @@ __attribute__((target("avx2,fma"))) void winogradBand(const float* const* planes
   for (int64_t o = 0; o < 4 * groups; ++o) {
     const float* mo = m + o * kAlpha * mcap;  // component j at + j mcap
     float* dst = out + o * plane_out;
+    const __m256 scale = _mm256_set1_ps(ep.scale ? ep.scale[o] : 1.0f);
+    const __m256 shift = _mm256_set1_ps(ep.shift ? ep.shift[o] : 0.0f);
+    const __m256 zero = _mm256_setzero_ps();
     for (int64_t t = 0; t < n; t += 8) {
       __m256 mj[kAlpha];
       for (int j = 0; j < kAlpha; ++j) mj[j] = _mm256_load_ps(mo + j * mcap + t);
@@ -191,19 +204,38 @@ __attribute__((target("avx2,fma"))) void winogradBand(const float* const* planes
       y[3] = _mm256_add_ps(_mm256_fmadd_ps(c8, d34, d12), mj[5]);
       transpose4x8(y, r);
       float* q = dst + kTile * t;
-      if (t + 8 <= n) {
+      const bool full = t + 8 <= n;
+      const size_t bytes = sizeof(float) * static_cast<size_t>(kTile * (full ? 8 : n - t));
+      alignas(32) float tmp[32];
+      if (ep.accumulate) {
+        // out + conv, as y.add_(conv) would add: IEEE addition commutes, the same bits
+        if (!full) std::memcpy(tmp, q, bytes);
+        for (int i = 0; i < 4; ++i)
+          r[i] =
+              _mm256_add_ps(full ? _mm256_loadu_ps(q + 8 * i) : _mm256_load_ps(tmp + 8 * i), r[i]);
+      }
+      if (ep.scale) {
+        // as affineReluPlane's a * x + b (contracted to one FMA) and std::max(., 0): max_ps
+        // returns its second operand for a NaN, so a NaN stays NaN
+        for (int i = 0; i < 4; ++i) {
+          r[i] = _mm256_fmadd_ps(scale, r[i], shift);
+          if (ep.relu) r[i] = _mm256_max_ps(zero, r[i]);
+        }
+      }
+      if (full) {
         for (int i = 0; i < 4; ++i) _mm256_storeu_ps(q + 8 * i, r[i]);
       } else {
-        alignas(32) float tmp[32];
         for (int i = 0; i < 4; ++i) _mm256_store_ps(tmp + 8 * i, r[i]);
-        std::memcpy(q, tmp, sizeof(float) * static_cast<size_t>(kTile * (n - t)));
+        std::memcpy(q, tmp, bytes);
       }
     }
   }
 }
 }  // namespace
 
-torch::Tensor winogradConv3x3(const torch::Tensor& input, const torch::Tensor& weight) {
+namespace {
+torch::Tensor conv3x3(const torch::Tensor& input, const torch::Tensor& weight,
+                      const ConvEpilogue& epilogue) {
   TORCH_CHECK(winogradShapeOk(input, weight, 1, 1, 1),
               "winogradConv3x3: needs float CPU [B,C,(D,)H,W] with W % 4 == 0 and a 3x3(x3) "
               "weight of a multiple of 4 outputs, got ",
@@ -242,8 +274,30 @@ torch::Tensor winogradConv3x3(const torch::Tensor& input, const torch::Tensor& w
   const int64_t mcap = (rows * nt + kBlock - 1) / kBlock * kBlock;
   const int64_t threads = at::get_num_threads(), base = b * bands;
   const int64_t parts = base >= threads ? 1 : std::min(d, (threads + base - 1) / base);
-  auto out = three_d ? torch::empty({b, co, d, h, w}, x.options())
-                     : torch::empty({b, co, h, w}, x.options());
+  Epilogue ep;
+  torch::Tensor out;
+  if (epilogue.add.defined()) {
+    TORCH_CHECK(epilogue.add.scalar_type() == torch::kFloat && epilogue.add.is_contiguous() &&
+                    epilogue.add.dim() == x.dim() && epilogue.add.size(0) == b &&
+                    epilogue.add.size(1) == co && epilogue.add.size(-1) == w &&
+                    epilogue.add.size(-2) == h && (!three_d || epilogue.add.size(2) == d),
+                "winogradConv: the tensor to add into must be the output's shape, contiguous "
+                "float, got ",
+                epilogue.add.sizes());
+    out = epilogue.add;
+    ep.accumulate = true;
+  } else {
+    out = three_d ? torch::empty({b, co, d, h, w}, x.options())
+                  : torch::empty({b, co, h, w}, x.options());
+  }
+  if (epilogue.scale) {
+    TORCH_CHECK(epilogue.shift && static_cast<int64_t>(epilogue.scale->size()) == co &&
+                    static_cast<int64_t>(epilogue.shift->size()) == co,
+                "winogradConv: scale and shift need one value per output channel (", co, ")");
+    ep.scale = epilogue.scale->data();
+    ep.shift = epilogue.shift->data();
+    ep.relu = epilogue.relu;
+  }
   float* op = out.data_ptr<float>();
   const float* xp = x.data_ptr<float>();
   const int64_t plane_in = h * w;
@@ -278,13 +332,18 @@ torch::Tensor winogradConv3x3(const torch::Tensor& input, const torch::Tensor& w
         float* ob = op + (bi * co * d + z) * plane_in + kTile * y0 * nt;  // channel stride d HW
         const int64_t n = (y1 - y0) * nt;
         if (three_d)
-          winogradBand<3>(planes, v.data(), ob, c, groups, sp, nt, n, d * plane_in, m, mcap);
+          winogradBand<3>(planes, v.data(), ob, c, groups, sp, nt, n, d * plane_in, m, mcap, ep);
         else
-          winogradBand<1>(planes, v.data(), ob, c, groups, sp, nt, n, d * plane_in, m, mcap);
+          winogradBand<1>(planes, v.data(), ob, c, groups, sp, nt, n, d * plane_in, m, mcap, ep);
       }
     }
   });
   return out;
+}
+}  // namespace
+
+torch::Tensor winogradConv3x3(const torch::Tensor& input, const torch::Tensor& weight) {
+  return conv3x3(input, weight, {});
 }
 
 bool winograd5x5Stride2ShapeOk(const torch::Tensor& input, const torch::Tensor& weight,
@@ -299,7 +358,9 @@ bool winograd5x5Stride2ShapeOk(const torch::Tensor& input, const torch::Tensor& 
          input.size(3) % 8 == 0 && input.numel() > 0;
 }
 
-torch::Tensor winogradConv5x5Stride2(const torch::Tensor& input, const torch::Tensor& weight) {
+namespace {
+torch::Tensor conv5x5Stride2(const torch::Tensor& input, const torch::Tensor& weight,
+                             const ConvEpilogue& epilogue) {
   TORCH_CHECK(winograd5x5Stride2ShapeOk(input, weight, 2, 2, 1),
               "winogradConv5x5Stride2: needs float CPU [B,C,H,W] with H even, W % 8 == 0 and a "
               "5x5 weight of a multiple of 4 outputs, got ",
@@ -331,7 +392,26 @@ torch::Tensor winogradConv5x5Stride2(const torch::Tensor& input, const torch::Te
       }
     }
   });
-  return winogradConv3x3(s2d, w3);
+  return conv3x3(s2d, w3, epilogue);
+}
+}  // namespace
+
+torch::Tensor winogradConv5x5Stride2(const torch::Tensor& input, const torch::Tensor& weight) {
+  return conv5x5Stride2(input, weight, {});
+}
+
+bool winogradServes(const torch::Tensor& input, const torch::Tensor& weight, int64_t stride,
+                    int64_t padding, int64_t dilation) {
+  if (!winogradEnabled() || !fastOpsEnabled() || !hasAvx2Fma() || bf16Conv3dActive()) return false;
+  if (at::GradMode::is_enabled() && (input.requires_grad() || weight.requires_grad())) return false;
+  return winogradShapeOk(input, weight, stride, padding, dilation) ||
+         winograd5x5Stride2ShapeOk(input, weight, stride, padding, dilation);
+}
+
+torch::Tensor winogradConv(const torch::Tensor& input, const torch::Tensor& weight, int64_t stride,
+                           const ConvEpilogue& epilogue) {
+  TORCH_CHECK(stride == 1 || stride == 2, "winogradConv: stride must be 1 or 2, got ", stride);
+  return stride == 1 ? conv3x3(input, weight, epilogue) : conv5x5Stride2(input, weight, epilogue);
 }
 
 }  // namespace bayes_stereo::core

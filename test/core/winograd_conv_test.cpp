@@ -90,6 +90,57 @@ TEST(WinogradConv, FiveByFiveStride2MatchesLibTorch) {
   EXPECT_THROW(winogradConv5x5Stride2(torch::randn({1, 3, 8, 12}), w), c10::Error);
 }
 
+// The fused epilogue (add into a tensor, eval BatchNorm, ReLU) gives the bits of the separate
+// ops GcNet ran before: y.add_(conv), then affineReluInPlace. Band tails (W = 36: 9 tiles a
+// row) and the stride-2 5x5 path included.
+TEST(WinogradConv, EpilogueEqualsTheSeparateOps) {
+  if (!hasAvx2Fma()) GTEST_SKIP() << "needs AVX2 + FMA";
+  torch::manual_seed(15);
+  torch::NoGradGuard no_grad;
+  struct Case {
+    std::vector<int64_t> x, w;
+    int64_t stride;
+  };
+  for (const auto& c : std::vector<Case>{{{1, 3, 4, 5, 36}, {8, 3, 3, 3, 3}, 1},
+                                         {{2, 6, 7, 40}, {4, 6, 3, 3}, 1},
+                                         {{2, 3, 12, 16}, {8, 3, 5, 5}, 2}}) {
+    auto x = torch::randn(c.x);
+    auto w = torch::randn(c.w);
+    ASSERT_TRUE(winogradServes(x, w, c.stride, c.stride == 1 ? 1 : 2, 1));
+    const auto conv = winogradConv(x, w, c.stride);
+    std::vector<float> a, b;
+    for (int64_t o = 0; o < c.w[0]; ++o) {
+      a.push_back(0.5f + 0.25f * o);
+      b.push_back(o % 2 ? -0.75f : 0.5f);
+    }
+    auto sep = torch::randn(conv.sizes());
+    auto add = sep.clone();
+    sep.add_(conv);
+    ASSERT_TRUE(affineReluInPlace(sep, a, b));
+    ConvEpilogue ep;
+    ep.add = add;
+    ep.scale = &a;
+    ep.shift = &b;
+    ep.relu = true;
+    const auto fused = winogradConv(x, w, c.stride, ep);
+    EXPECT_EQ(fused.data_ptr(), add.data_ptr());  // written into the tensor added to
+    EXPECT_TRUE(torch::equal(fused, sep)) << "input " << x.sizes();
+    EXPECT_GT((sep == 0).sum().item<int64_t>(), 0);  // the ReLU cut some
+    // Without the add: the affine map and ReLU of the conv alone.
+    auto plain = conv.clone();
+    ASSERT_TRUE(affineReluInPlace(plain, a, b));
+    ConvEpilogue bn_only;
+    bn_only.scale = &a;
+    bn_only.shift = &b;
+    bn_only.relu = true;
+    EXPECT_TRUE(torch::equal(winogradConv(x, w, c.stride, bn_only), plain));
+  }
+  ConvEpilogue bad;
+  bad.add = torch::zeros({1, 4, 2, 2});
+  EXPECT_THROW(winogradConv(torch::randn({1, 2, 2, 8}), torch::randn({4, 2, 3, 3}), 1, bad),
+               c10::Error);
+}
+
 // Each output is summed by one thread in one order: any thread count, the same bits.
 TEST(WinogradConv, ThreadCountDoesNotChangeTheBits) {
   if (!hasAvx2Fma()) GTEST_SKIP() << "needs AVX2 + FMA";

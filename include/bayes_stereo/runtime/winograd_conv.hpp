@@ -2,6 +2,8 @@
 
 #include <torch/torch.h>
 
+#include <vector>
+
 namespace bayes_stereo::core {
 
 /// \brief True when winogradConv3x3 takes this conv: float CPU tensors, a 3x3 (2D) or 3x3x3 (3D)
@@ -30,5 +32,27 @@ bool winograd5x5Stride2ShapeOk(const torch::Tensor& input, const torch::Tensor& 
 /// winogradConv3x3: 108 multiply-adds a pixel's output channel where the direct conv has 75,
 /// halved. The same conv up to rounding. Needs AVX2 + FMA and winograd5x5Stride2ShapeOk.
 torch::Tensor winogradConv5x5Stride2(const torch::Tensor& input, const torch::Tensor& weight);
+
+/// \brief What a fused conv does with its result before storing it, per output channel o:
+/// y = conv (+ add's value, written into `add` itself when defined), then y = scale[o] y +
+/// shift[o] when scale is given (an eval BatchNorm), then max(y, 0) when relu. The same bits
+/// as the separate ops (y.add_(conv), affineReluInPlace).
+struct ConvEpilogue {
+  torch::Tensor add;                          ///< contiguous float of the output's shape
+  const std::vector<float>* scale = nullptr;  ///< [O]; with shift
+  const std::vector<float>* shift = nullptr;  ///< [O]
+  bool relu = false;
+};
+
+/// \brief True when convNd(input, weight, stride, padding, dilation) runs as winogradConv: a
+/// winogradShapeOk (stride 1) or winograd5x5Stride2ShapeOk conv, no gradient recorded, fast ops
+/// and Winograd enabled, AVX2 + FMA, no bf16.
+bool winogradServes(const torch::Tensor& input, const torch::Tensor& weight, int64_t stride,
+                    int64_t padding, int64_t dilation);
+
+/// \brief winogradConv3x3 (stride 1) or winogradConv5x5Stride2 (stride 2) with an epilogue.
+/// For convs winogradServes.
+torch::Tensor winogradConv(const torch::Tensor& input, const torch::Tensor& weight, int64_t stride,
+                           const ConvEpilogue& epilogue = {});
 
 }  // namespace bayes_stereo::core
