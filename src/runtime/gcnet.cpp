@@ -64,6 +64,27 @@ torch::Tensor convBnRelu(BayesConv& conv, BatchNorm& bn, const torch::Tensor& x,
   return bnRelu(bn, convNd(x, w, conv->stride(), conv->padding(), conv->dilation()));
 }
 
+// relu(bn(y + conv(x))) at inference, y a fresh activation (the hint channels' conv added to
+// the cost-volume conv's output): where Winograd serves the conv, the sum, the BatchNorm and
+// the ReLU in its output pass, written into y (level 0); otherwise y.add_(conv) and bnRelu.
+// The same bits either way.
+template <class BatchNorm>
+torch::Tensor addConvBnRelu(torch::Tensor y, const BayesConv& conv, BatchNorm& bn,
+                            const torch::Tensor& x, const torch::Tensor& w) {
+  std::vector<float> a, b;
+  if (winogradServes(x, w, conv->stride(), conv->padding(), conv->dilation()) &&
+      bnAffine(bn, y, a, b) && y.is_contiguous()) {
+    ConvEpilogue ep;
+    ep.add = y;
+    ep.scale = &a;
+    ep.shift = &b;
+    ep.relu = true;
+    return winogradConv(x, w, conv->stride(), ep);
+  }
+  y.add_(convNd(x, w, conv->stride(), conv->padding(), conv->dilation()));
+  return bnRelu(bn, y);
+}
+
 // y + skip, into y where no gradient is recorded (y a fresh activation: the residual and skip
 // sums at inference, ~0.4 ms a sample of allocation and writes at level 0). The same bits.
 torch::Tensor addSkip(torch::Tensor y, const torch::Tensor& skip) {
@@ -372,21 +393,7 @@ GcNetOutput GcNetImpl::forward(const torch::Tensor& left, const torch::Tensor& r
     const auto c = 2 * fl.size(1);
     auto y = costVolumeConv3d(fl_c, fr_c, levels, mod, w.narrow(1, 0, c), conv->stride());
     if (!vol_hints.defined()) return bnRelu(bn_[i], y);
-    // The hint channels' conv, added into y with the BatchNorm and ReLU in its output pass
-    // where Winograd serves it (level 0).
-    const auto wh = w.narrow(1, c, vol_hints.size(1));
-    std::vector<float> a, bb;
-    if (winogradServes(vol_hints, wh, conv->stride(), conv->padding(), conv->dilation()) &&
-        bnAffine(bn_[i], y, a, bb) && y.is_contiguous()) {
-      ConvEpilogue ep;
-      ep.add = y;
-      ep.scale = &a;
-      ep.shift = &bb;
-      ep.relu = true;
-      return winogradConv(vol_hints, wh, conv->stride(), ep);
-    }
-    y.add_(convNd(vol_hints, wh, conv->stride(), conv->padding(), conv->dilation()));
-    return bnRelu(bn_[i], y);
+    return addConvBnRelu(y, conv, bn_[i], vol_hints, w.narrow(1, c, vol_hints.size(1)));
   };
 
   std::vector<torch::Tensor> skip(L + 1);
