@@ -54,6 +54,13 @@ fi
 size="$(timeout 30 rostopic echo -n 1 /stereo/viz/overview/width)"
 width="$(echo "$size" | head -1)"
 height="$(timeout 30 rostopic echo -n 1 /stereo/viz/overview/height | head -1)"
+# rostopic's own subscription starts the pipeline too, so the overviews can come before rviz
+# (software GL) has mapped its windows: on a loaded machine it had not, 4 s later (session 16).
+# Wait for its render windows (below), up to 90 s, then a few rendered frames.
+for _ in $(seq 1 90); do
+  [ "$(xwininfo -root -tree | grep -c 'has no name): ()')" -ge 2 ] && break
+  sleep 1
+done
 sleep 4
 import -window root "$SHOT"
 echo "test_rviz: screenshot $SHOT (overview ${width}x${height})"
