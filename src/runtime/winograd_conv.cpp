@@ -209,7 +209,10 @@ __attribute__((target("avx2,fma"))) void winogradBand(const float* const* planes
       alignas(32) float tmp[32];
       if (ep.accumulate) {
         // out + conv, as y.add_(conv) would add: IEEE addition commutes, the same bits
-        if (!full) std::memcpy(tmp, q, bytes);
+        if (!full) {
+          std::fill(tmp, tmp + 32, 0.0f);  // the lanes past the row's end: never stored
+          std::memcpy(tmp, q, bytes);
+        }
         for (int i = 0; i < 4; ++i)
           r[i] =
               _mm256_add_ps(full ? _mm256_loadu_ps(q + 8 * i) : _mm256_load_ps(tmp + 8 * i), r[i]);
