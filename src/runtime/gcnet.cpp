@@ -44,45 +44,33 @@ torch::Tensor bnRelu(BatchNorm& bn, torch::Tensor x) {
   return torch::relu(bn(x));
 }
 
-// relu(bn(conv(x))) for a conv Winograd serves at inference: the BatchNorm and the ReLU in the
-// conv's output pass (~0.2 ms a pass at level 0), the same bits as the separate ops.
-// Otherwise the conv and bnRelu. The conv's weight is drawn once either way.
+// relu(bn(conv(x, w) [+ add])) at inference, add a fresh activation (the hint channels' conv
+// is added to the cost-volume conv's output). Where Winograd serves the conv, the sum, the
+// BatchNorm and the ReLU run in its output pass (~0.2 ms a pass at level 0), written into add
+// when given; otherwise add.add_(conv) and bnRelu. The same bits either way.
+template <class BatchNorm>
+torch::Tensor convAddBnRelu(const BayesConv& conv, BatchNorm& bn, const torch::Tensor& x,
+                            const torch::Tensor& w, torch::Tensor add = {}) {
+  std::vector<float> a, b;
+  if (winogradServes(x, w, conv->stride(), conv->padding(), conv->dilation()) &&
+      bnAffine(bn, add.defined() ? add : x, a, b) && (!add.defined() || add.is_contiguous())) {
+    ConvEpilogue ep;
+    ep.add = add;
+    ep.scale = &a;
+    ep.shift = &b;
+    ep.relu = true;
+    return winogradConv(x, w, conv->stride(), ep);
+  }
+  auto y = convNd(x, w, conv->stride(), conv->padding(), conv->dilation());
+  return bnRelu(bn, add.defined() ? add.add_(y) : y);
+}
+
+// relu(bn(conv(x))), the conv's weight drawn once: Flipout (training) through the module.
 template <class BatchNorm>
 torch::Tensor convBnRelu(BayesConv& conv, BatchNorm& bn, const torch::Tensor& x,
                          SampleContext& ctx) {
   if (ctx.mode == SampleMode::kFlipout) return bnRelu(bn, conv(x, ctx));
-  const auto w = conv->weightFor(ctx);
-  std::vector<float> a, b;
-  if (winogradServes(x, w, conv->stride(), conv->padding(), conv->dilation()) &&
-      bnAffine(bn, x, a, b)) {
-    ConvEpilogue ep;
-    ep.scale = &a;
-    ep.shift = &b;
-    ep.relu = true;
-    return winogradConv(x, w, conv->stride(), ep);
-  }
-  return bnRelu(bn, convNd(x, w, conv->stride(), conv->padding(), conv->dilation()));
-}
-
-// relu(bn(y + conv(x))) at inference, y a fresh activation (the hint channels' conv added to
-// the cost-volume conv's output): where Winograd serves the conv, the sum, the BatchNorm and
-// the ReLU in its output pass, written into y (level 0); otherwise y.add_(conv) and bnRelu.
-// The same bits either way.
-template <class BatchNorm>
-torch::Tensor addConvBnRelu(torch::Tensor y, const BayesConv& conv, BatchNorm& bn,
-                            const torch::Tensor& x, const torch::Tensor& w) {
-  std::vector<float> a, b;
-  if (winogradServes(x, w, conv->stride(), conv->padding(), conv->dilation()) &&
-      bnAffine(bn, y, a, b) && y.is_contiguous()) {
-    ConvEpilogue ep;
-    ep.add = y;
-    ep.scale = &a;
-    ep.shift = &b;
-    ep.relu = true;
-    return winogradConv(x, w, conv->stride(), ep);
-  }
-  y.add_(convNd(x, w, conv->stride(), conv->padding(), conv->dilation()));
-  return bnRelu(bn, y);
+  return convAddBnRelu(conv, bn, x, conv->weightFor(ctx));
 }
 
 // y + skip, into y where no gradient is recorded (y a fresh activation: the residual and skip
@@ -393,7 +381,7 @@ GcNetOutput GcNetImpl::forward(const torch::Tensor& left, const torch::Tensor& r
     const auto c = 2 * fl.size(1);
     auto y = costVolumeConv3d(fl_c, fr_c, levels, mod, w.narrow(1, 0, c), conv->stride());
     if (!vol_hints.defined()) return bnRelu(bn_[i], y);
-    return addConvBnRelu(y, conv, bn_[i], vol_hints, w.narrow(1, c, vol_hints.size(1)));
+    return convAddBnRelu(conv, bn_[i], vol_hints, w.narrow(1, c, vol_hints.size(1)), y);
   };
 
   std::vector<torch::Tensor> skip(L + 1);

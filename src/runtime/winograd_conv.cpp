@@ -30,19 +30,33 @@ namespace bayes_stereo::core {
 // V, the transformed weights: [6][Co/4][C][KZ][3][4], 4 output channels innermost for
 // broadcasting, one component's weights together.
 
+namespace {
+bool floatCpu(const torch::Tensor& t) {
+  return t.scalar_type() == torch::kFloat && t.device().is_cpu();
+}
+}  // namespace
+
 bool winogradShapeOk(const torch::Tensor& input, const torch::Tensor& weight, int64_t stride,
                      int64_t padding, int64_t dilation) {
   const int64_t nd = weight.dim();
   if ((nd != 4 && nd != 5) || input.dim() != nd || stride != 1 || padding != 1 || dilation != 1)
     return false;
-  if (input.scalar_type() != torch::kFloat || weight.scalar_type() != torch::kFloat ||
-      !input.device().is_cpu() || !weight.device().is_cpu())
-    return false;
+  if (!floatCpu(input) || !floatCpu(weight)) return false;
   for (int64_t i = 2; i < nd; ++i)
     if (weight.size(i) != 3) return false;
   return weight.size(0) % 4 == 0 && weight.size(0) > 0 && weight.size(1) == input.size(1) &&
          input.size(nd - 1) % 4 == 0 && input.size(nd - 1) > 0 && input.size(nd - 2) > 0 &&
          input.numel() > 0;
+}
+
+bool winograd5x5Stride2ShapeOk(const torch::Tensor& input, const torch::Tensor& weight,
+                               int64_t stride, int64_t padding, int64_t dilation) {
+  if (weight.dim() != 4 || input.dim() != 4 || stride != 2 || padding != 2 || dilation != 1)
+    return false;
+  if (!floatCpu(input) || !floatCpu(weight)) return false;
+  return weight.size(2) == 5 && weight.size(3) == 5 && weight.size(0) % 4 == 0 &&
+         weight.size(0) > 0 && weight.size(1) == input.size(1) && input.size(2) % 2 == 0 &&
+         input.size(3) % 8 == 0 && input.numel() > 0;
 }
 
 namespace {
@@ -234,15 +248,14 @@ __attribute__((target("avx2,fma"))) void winogradBand(const float* const* planes
     }
   }
 }
-}  // namespace
 
-namespace {
 torch::Tensor conv3x3(const torch::Tensor& input, const torch::Tensor& weight,
                       const ConvEpilogue& epilogue) {
   TORCH_CHECK(winogradShapeOk(input, weight, 1, 1, 1),
               "winogradConv3x3: needs float CPU [B,C,(D,)H,W] with W % 4 == 0 and a 3x3(x3) "
               "weight of a multiple of 4 outputs, got ",
               input.sizes(), " and ", weight.sizes());
+  TORCH_CHECK(hasAvx2Fma(), "winogradConv: this CPU has no AVX2 + FMA");
   const bool three_d = weight.dim() == 5;
   const int kz_taps = three_d ? 3 : 1;
   const auto x = input.contiguous();
@@ -343,25 +356,7 @@ torch::Tensor conv3x3(const torch::Tensor& input, const torch::Tensor& weight,
   });
   return out;
 }
-}  // namespace
 
-torch::Tensor winogradConv3x3(const torch::Tensor& input, const torch::Tensor& weight) {
-  return conv3x3(input, weight, {});
-}
-
-bool winograd5x5Stride2ShapeOk(const torch::Tensor& input, const torch::Tensor& weight,
-                               int64_t stride, int64_t padding, int64_t dilation) {
-  if (weight.dim() != 4 || input.dim() != 4 || stride != 2 || padding != 2 || dilation != 1)
-    return false;
-  if (input.scalar_type() != torch::kFloat || weight.scalar_type() != torch::kFloat ||
-      !input.device().is_cpu() || !weight.device().is_cpu())
-    return false;
-  return weight.size(2) == 5 && weight.size(3) == 5 && weight.size(0) % 4 == 0 &&
-         weight.size(0) > 0 && weight.size(1) == input.size(1) && input.size(2) % 2 == 0 &&
-         input.size(3) % 8 == 0 && input.numel() > 0;
-}
-
-namespace {
 torch::Tensor conv5x5Stride2(const torch::Tensor& input, const torch::Tensor& weight,
                              const ConvEpilogue& epilogue) {
   TORCH_CHECK(winograd5x5Stride2ShapeOk(input, weight, 2, 2, 1),
@@ -398,6 +393,10 @@ torch::Tensor conv5x5Stride2(const torch::Tensor& input, const torch::Tensor& we
   return conv3x3(s2d, w3, epilogue);
 }
 }  // namespace
+
+torch::Tensor winogradConv3x3(const torch::Tensor& input, const torch::Tensor& weight) {
+  return conv3x3(input, weight, {});
+}
 
 torch::Tensor winogradConv5x5Stride2(const torch::Tensor& input, const torch::Tensor& weight) {
   return conv5x5Stride2(input, weight, {});

@@ -9,6 +9,20 @@
 namespace bayes_stereo::core {
 namespace {
 
+// On a CPU without AVX2 + FMA (the kernels are compiled for it only) convNd never routes here,
+// keeps LibTorch's results, and a direct call is refused with an error instead of faulting.
+void expectRefusedWithoutAvx2() {
+  ASSERT_FALSE(hasAvx2Fma());
+  torch::NoGradGuard no_grad;
+  auto x = torch::randn({1, 4, 3, 6, 8});
+  auto w = torch::randn({4, 4, 3, 3, 3});
+  EXPECT_FALSE(winogradServes(x, w, 1, 1, 1));
+  EXPECT_THROW(winogradConv3x3(x, w), c10::Error);
+  EXPECT_THROW(winogradConv5x5Stride2(torch::randn({1, 3, 8, 16}), torch::randn({4, 3, 5, 5})),
+               c10::Error);
+  EXPECT_LT((convNd(x, w, 1, 1) - torch::conv3d(x, w, {}, 1, 1)).abs().max().item<double>(), 1e-4);
+}
+
 torch::Tensor reference(const torch::Tensor& x, const torch::Tensor& w) {
   return x.dim() == 5 ? torch::conv3d(x, w, {}, 1, 1) : torch::conv2d(x, w, {}, 1, 1);
 }
@@ -17,7 +31,7 @@ torch::Tensor reference(const torch::Tensor& x, const torch::Tensor& w) {
 // out[x] = in[x-1] + 2 in[x] + 3 in[x+1] with zero padding: [8 14 20 11]; the 4 outputs come from
 // one tile of the transform.
 TEST(WinogradConv, OneTileGivesTheHandComputedRow) {
-  if (!hasAvx2Fma()) GTEST_SKIP() << "needs AVX2 + FMA";
+  if (!hasAvx2Fma()) return expectRefusedWithoutAvx2();
   auto x = torch::tensor({1.0f, 2.0f, 3.0f, 4.0f}).view({1, 1, 1, 4});
   auto w = torch::zeros({4, 1, 3, 3});
   w[0][0][1] = torch::tensor({1.0f, 2.0f, 3.0f});
@@ -37,7 +51,7 @@ TEST(WinogradConv, OneTileGivesTheHandComputedRow) {
 // tiles than a chunk of 320 (40x40), depth 1 and 2, batches, 2D and 3D, 4 to 32 outputs.
 // Tolerance: 2e-5 of the largest output (the transforms' rounding measured <= 4e-6).
 TEST(WinogradConv, MatchesLibTorch) {
-  if (!hasAvx2Fma()) GTEST_SKIP() << "needs AVX2 + FMA";
+  if (!hasAvx2Fma()) return expectRefusedWithoutAvx2();
   torch::manual_seed(11);
   struct Case {
     std::vector<int64_t> x;
@@ -66,7 +80,7 @@ TEST(WinogradConv, MatchesLibTorch) {
 // GC-Net's first layer through the space-to-depth input: LibTorch's 5x5 stride-2 conv within
 // rounding, on GC-Net's shape (batch 2, 3 channels) scaled down, more channels, one row pair.
 TEST(WinogradConv, FiveByFiveStride2MatchesLibTorch) {
-  if (!hasAvx2Fma()) GTEST_SKIP() << "needs AVX2 + FMA";
+  if (!hasAvx2Fma()) return expectRefusedWithoutAvx2();
   torch::manual_seed(14);
   for (const auto& [xs, co] : std::vector<std::pair<std::vector<int64_t>, int64_t>>{
            {{2, 3, 24, 32}, 16}, {{1, 5, 2, 8}, 4}, {{1, 3, 10, 48}, 8}}) {
@@ -94,7 +108,7 @@ TEST(WinogradConv, FiveByFiveStride2MatchesLibTorch) {
 // ops GcNet ran before: y.add_(conv), then affineReluInPlace. Band tails (W = 36: 9 tiles a
 // row) and the stride-2 5x5 path included.
 TEST(WinogradConv, EpilogueEqualsTheSeparateOps) {
-  if (!hasAvx2Fma()) GTEST_SKIP() << "needs AVX2 + FMA";
+  if (!hasAvx2Fma()) return expectRefusedWithoutAvx2();
   torch::manual_seed(15);
   torch::NoGradGuard no_grad;
   struct Case {
@@ -143,7 +157,7 @@ TEST(WinogradConv, EpilogueEqualsTheSeparateOps) {
 
 // Each output is summed by one thread in one order: any thread count, the same bits.
 TEST(WinogradConv, ThreadCountDoesNotChangeTheBits) {
-  if (!hasAvx2Fma()) GTEST_SKIP() << "needs AVX2 + FMA";
+  if (!hasAvx2Fma()) return expectRefusedWithoutAvx2();
   torch::manual_seed(12);
   auto x = torch::randn({1, 8, 5, 30, 40});
   auto w = torch::randn({8, 8, 3, 3, 3});
@@ -173,7 +187,7 @@ TEST(WinogradConv, ShapesItDoesNotServeAreRefused) {
 // convNd takes it for the shapes it serves (the same bits as calling it), and the switch puts
 // the previous path back (the direct loop here: within rounding, not the same bits).
 TEST(WinogradConv, ConvNdRoutesThroughItUnlessSwitchedOff) {
-  if (!hasAvx2Fma()) GTEST_SKIP() << "needs AVX2 + FMA";
+  if (!hasAvx2Fma()) return expectRefusedWithoutAvx2();
   torch::manual_seed(13);
   torch::NoGradGuard no_grad;
   auto x = torch::randn({1, 8, 4, 9, 24});

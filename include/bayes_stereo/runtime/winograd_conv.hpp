@@ -16,9 +16,10 @@ bool winogradShapeOk(const torch::Tensor& input, const torch::Tensor& weight, in
 /// [O,C,3,3(,3)], as Winograd's minimal filtering F(4,3) along x (Lavin & Gray, CVPR 2016): each
 /// row of 4 outputs takes 6 multiplies per kernel row where the direct sum takes 12, so the
 /// conv does half the multiply-adds, plus the input and output transforms. Needs AVX2 + FMA and
-/// winogradShapeOk; no autograd. Each output is written by one thread with the same sum order,
-/// so the result is the same for any thread count. Rounding differs from a direct sum by the
-/// transforms' (~1e-6 relative; the tests bound it against torch::conv3d).
+/// winogradShapeOk (throws c10::Error naming what is missing otherwise); no autograd. Each output
+/// is written by one thread with the same sum order, so the result is the same for any thread
+/// count. Rounding differs from a direct sum by the transforms' (~1e-6 relative; the tests bound it
+/// against torch::conv3d).
 torch::Tensor winogradConv3x3(const torch::Tensor& input, const torch::Tensor& weight);
 
 /// \brief True when winogradConv5x5Stride2 takes this conv: float CPU [B,C,H,W], weight
@@ -30,7 +31,8 @@ bool winograd5x5Stride2ShapeOk(const torch::Tensor& input, const torch::Tensor& 
 /// the input's 2x2 space-to-depth [B,4C,H/2,W/2] (channel 4c + 2p + q = pixel (2Y+p, 2X+q) of
 /// channel c), its kernel the 5x5 one padded to 6x6 and split by phase, run by
 /// winogradConv3x3: 108 multiply-adds a pixel's output channel where the direct conv has 75,
-/// halved. The same conv up to rounding. Needs AVX2 + FMA and winograd5x5Stride2ShapeOk.
+/// halved. The same conv up to rounding. Needs AVX2 + FMA and winograd5x5Stride2ShapeOk
+/// (throws c10::Error otherwise).
 torch::Tensor winogradConv5x5Stride2(const torch::Tensor& input, const torch::Tensor& weight);
 
 /// \brief What a fused conv does with its result before storing it, per output channel o:
