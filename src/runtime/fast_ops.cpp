@@ -15,6 +15,7 @@ namespace {
 std::atomic<bool> g_fast_ops{true};
 std::atomic<bool> g_bf16_3d{false};
 std::atomic<bool> g_winograd{true};
+std::atomic<bool> g_avx512{true};
 
 // oneDNN conv, in bf16 for 3D when enabled (the result is float either way).
 torch::Tensor mkldnnConv(const torch::Tensor& input, const torch::Tensor& weight,
@@ -90,6 +91,14 @@ bool hasAvx2Fma() {
   static const bool yes = __builtin_cpu_supports("avx2") != 0 && __builtin_cpu_supports("fma") != 0;
   return yes;
 }
+
+bool hasAvx512() {
+  static const bool yes = hasAvx2Fma() && __builtin_cpu_supports("avx512f") != 0;
+  return yes;
+}
+void setAvx512Enabled(bool enabled) { g_avx512.store(enabled); }
+bool avx512Enabled() { return g_avx512.load(); }
+bool avx512Active() { return hasAvx512() && g_avx512.load(std::memory_order_relaxed); }
 
 void setFastOpsEnabled(bool enabled) { g_fast_ops.store(enabled); }
 bool fastOpsEnabled() { return g_fast_ops.load(); }
@@ -459,6 +468,80 @@ __attribute__((target("avx2,fma"))) inline void directConvTransposeBlock(
   }
 }
 
+// directConvTransposeBlock with 16-float vectors (AVX-512F): outputs [2 m0, 2 m0 + 32 NV), each
+// from the same multiply-adds in the same order, so the same bits.
+template <int NC, int NV, bool kSplit>
+__attribute__((target("avx512f,avx2,fma"))) inline void directConvTransposeBlock512(
+    const float* in, const float* w, float* out, int64_t c, int64_t co, int64_t d, int64_t h,
+    int64_t wd, const TransposedTaps& tz, const TransposedTaps& ty, int64_t oz, int64_t oy,
+    int64_t m0, int64_t co0) {
+  const int64_t wp = wd + 1;
+  __m512 even[NC][NV], odd[NC][NV], odd1[NC][NV];
+  _Pragma("GCC unroll 8") for (int a = 0; a < NC; ++a) {
+    _Pragma("GCC unroll 4") for (int v = 0; v < NV; ++v) {
+      even[a][v] = _mm512_setzero_ps();
+      odd[a][v] = _mm512_setzero_ps();
+      odd1[a][v] = _mm512_setzero_ps();
+    }
+  }
+  for (int64_t ci = 0; ci < c; ++ci) {
+    for (int64_t i = 0; i < tz.n; ++i) {
+      for (int64_t j = 0; j < ty.n; ++j) {
+        const float* row = in + ((ci * d + tz.in[i]) * h + ty.in[j]) * wp + m0;
+        const float* wt = w + (ci * co + co0) * 27 + tz.k[i] * 9 + ty.k[j] * 3;
+        _Pragma("GCC unroll 4") for (int v = 0; v < NV; ++v) {
+          const __m512 x0 = _mm512_loadu_ps(row + 16 * v), x1 = _mm512_loadu_ps(row + 16 * v + 1);
+          _Pragma("GCC unroll 8") for (int a = 0; a < NC; ++a) {
+            const float* k = wt + a * 27;
+            even[a][v] = _mm512_fmadd_ps(x0, _mm512_set1_ps(k[1]), even[a][v]);
+            odd[a][v] = _mm512_fmadd_ps(x0, _mm512_set1_ps(k[2]), odd[a][v]);
+            if (kSplit) {
+              odd1[a][v] = _mm512_fmadd_ps(x1, _mm512_set1_ps(k[0]), odd1[a][v]);
+            } else {
+              odd[a][v] = _mm512_fmadd_ps(x1, _mm512_set1_ps(k[0]), odd[a][v]);
+            }
+          }
+        }
+      }
+    }
+  }
+  // Interleave even and odd outputs: lanes [e0 o0 e1 o1 ... e7 o7], [e8 o8 ... e15 o15].
+  const __m512i lo_idx = _mm512_set_epi32(23, 7, 22, 6, 21, 5, 20, 4, 19, 3, 18, 2, 17, 1, 16, 0);
+  const __m512i hi_idx =
+      _mm512_set_epi32(31, 15, 30, 14, 29, 13, 28, 12, 27, 11, 26, 10, 25, 9, 24, 8);
+  _Pragma("GCC unroll 8") for (int a = 0; a < NC; ++a) {
+    float* dst = out + (((co0 + a) * 2 * d + oz) * 2 * h + oy) * 2 * wd + 2 * m0;
+    _Pragma("GCC unroll 4") for (int v = 0; v < NV; ++v) {
+      const __m512 o = kSplit ? _mm512_add_ps(odd[a][v], odd1[a][v]) : odd[a][v];
+      _mm512_storeu_ps(dst + 32 * v, _mm512_permutex2var_ps(even[a][v], lo_idx, o));
+      _mm512_storeu_ps(dst + 32 * v + 16, _mm512_permutex2var_ps(even[a][v], hi_idx, o));
+    }
+  }
+}
+
+// One output row (oz, oy) of directConvTransposePlanes with 16-float vectors where they fit
+// (AVX-512F): returns the first input column m it left to the 8-float blocks.
+__attribute__((target("avx512f,avx2,fma"))) int64_t directConvTransposeRow512(
+    const float* in, const float* w, float* out, int64_t c, int64_t co, int64_t d, int64_t h,
+    int64_t wd, const TransposedTaps& tz, const TransposedTaps& ty, int64_t oz, int64_t oy) {
+  int64_t m = 0;
+  if (co == 1) {
+    for (; m + 64 <= wd; m += 64)
+      directConvTransposeBlock512<1, 4, true>(in, w, out, c, co, d, h, wd, tz, ty, oz, oy, m, 0);
+    for (; m + 16 <= wd; m += 16)
+      directConvTransposeBlock512<1, 1, true>(in, w, out, c, co, d, h, wd, tz, ty, oz, oy, m, 0);
+    return m;
+  }
+  const int64_t m32 = wd - wd % 32, m16 = wd - wd % 16;
+  for (int64_t co0 = 0; co0 < co; co0 += 4) {
+    for (m = 0; m < m32; m += 32)
+      directConvTransposeBlock512<4, 2, false>(in, w, out, c, co, d, h, wd, tz, ty, oz, oy, m, co0);
+    for (; m < m16; m += 16)
+      directConvTransposeBlock512<4, 1, false>(in, w, out, c, co, d, h, wd, tz, ty, oz, oy, m, co0);
+  }
+  return m16;
+}
+
 // Output depth planes [begin, end): one output channel in blocks of 32 x outputs (split chains),
 // 4 or 8 in blocks of 4 channels x 32 outputs; then 16 at a time (W is a multiple of 8).
 __attribute__((target("avx2,fma"))) void directConvTransposePlanes(const float* in, const float* w,
@@ -470,8 +553,11 @@ __attribute__((target("avx2,fma"))) void directConvTransposePlanes(const float* 
     const TransposedTaps tz(oz, d);
     for (int64_t oy = 0; oy < 2 * h; ++oy) {
       const TransposedTaps ty(oy, h);
+      const int64_t m_wide =
+          avx512Active() ? directConvTransposeRow512(in, w, out, c, co, d, h, wd, tz, ty, oz, oy)
+                         : 0;
       if (co == 1) {
-        int64_t m = 0;
+        int64_t m = m_wide;
         for (; m + 32 <= wd; m += 32)
           directConvTransposeBlock<1, 4, true>(in, w, out, c, co, d, h, wd, tz, ty, oz, oy, m, 0);
         for (; m < wd; m += 8)
@@ -479,7 +565,7 @@ __attribute__((target("avx2,fma"))) void directConvTransposePlanes(const float* 
         continue;
       }
       for (int64_t co0 = 0; co0 < co; co0 += 4) {
-        int64_t m = 0;
+        int64_t m = m_wide;
         for (; m + 16 <= wd; m += 16)
           directConvTransposeBlock<4, 2, false>(in, w, out, c, co, d, h, wd, tz, ty, oz, oy, m,
                                                 co0);

@@ -113,6 +113,98 @@ __attribute__((target("avx2,fma"))) void projectTaps(const float* f, int64_t pla
     }
 }
 
+// projectTaps 32 and 16 columns at a time in 16-float vectors (AVX-512F), the rest as
+// projectTaps does: each column is the same multiply-adds in the same order, the same bits.
+template <int N>
+__attribute__((target("avx512f,avx2,fma"))) void projectTaps512(const float* f, int64_t plane,
+                                                                int64_t nf, int64_t w,
+                                                                const float* const* wk,
+                                                                float* const* dst) {
+  int64_t x = 0;
+  for (; x + 32 <= w; x += 32) {
+    __m512 lo[N], hi[N];
+    for (int t = 0; t < N; ++t) lo[t] = hi[t] = _mm512_setzero_ps();
+    for (int64_t c = 0; c < nf; ++c) {
+      const float* fc = f + c * plane + x;
+      const __m512 v0 = _mm512_loadu_ps(fc), v1 = _mm512_loadu_ps(fc + 16);
+      for (int t = 0; t < N; ++t) {
+        const __m512 wt = _mm512_set1_ps(wk[t][c]);
+        lo[t] = _mm512_fmadd_ps(wt, v0, lo[t]);
+        hi[t] = _mm512_fmadd_ps(wt, v1, hi[t]);
+      }
+    }
+    for (int t = 0; t < N; ++t) {
+      _mm512_storeu_ps(dst[t] + x, lo[t]);
+      _mm512_storeu_ps(dst[t] + x + 16, hi[t]);
+    }
+  }
+  for (; x + 16 <= w; x += 16) {
+    __m512 acc[N];
+    for (int t = 0; t < N; ++t) acc[t] = _mm512_setzero_ps();
+    for (int64_t c = 0; c < nf; ++c) {
+      const __m512 v = _mm512_loadu_ps(f + c * plane + x);
+      for (int t = 0; t < N; ++t) acc[t] = _mm512_fmadd_ps(_mm512_set1_ps(wk[t][c]), v, acc[t]);
+    }
+    for (int t = 0; t < N; ++t) _mm512_storeu_ps(dst[t] + x, acc[t]);
+  }
+  if (x == w) return;
+  const float* rest_w[N];
+  float* rest_dst[N];
+  for (int t = 0; t < N; ++t) {
+    rest_w[t] = wk[t];
+    rest_dst[t] = dst[t] + x;
+  }
+  projectTaps<N>(f + x, plane, nf, w - x, rest_w, rest_dst);
+}
+
+// The projection rows of N <= 3 taps that read one feature row, 16 floats at a time where the
+// AVX-512 loops run.
+template <int N>
+__attribute__((target("avx2,fma"))) inline void projectRow(const float* f, int64_t plane,
+                                                           int64_t nf, int64_t w,
+                                                           const float* const* wk,
+                                                           float* const* dst) {
+  if (avx512Active())
+    projectTaps512<N>(f, plane, nf, w, wk, dst);
+  else
+    projectTaps<N>(f, plane, nf, w, wk, dst);
+}
+
+// One stride-1 tap of an output row as accumulateRowsFused sums it: its modulation row, the
+// kx = 0 projection rows (kx = 1, 2 follow at one row length each) and its level.
+struct RowTap {
+  const float *m, *a, *b;
+  int64_t d;
+};
+
+// Columns [0, w16) of an output row, 16 at a time (AVX-512F): accumulateRowsFused's 8-column
+// sums over the same taps in the same order. A 16-column block skips a tap only where it lies
+// wholly left of x = d - 1; in the blocks that straddle it, the taps' columns left of it add
+// exact zeros (a zero modulation times a finite value), so every column has the bits of the
+// 8-column loop.
+__attribute__((target("avx512f,avx2,fma"))) void accumulateRow512(const RowTap* tap, int n,
+                                                                  float* r, int64_t w16,
+                                                                  int64_t left_len,
+                                                                  int64_t right_len) {
+  for (int64_t x = 0; x < w16; x += 16) {
+    __m512 acc = _mm512_setzero_ps();
+    for (int t = 0; t < n; ++t) {
+      if (x + 16 <= tap[t].d - 1) continue;
+      const float *m = tap[t].m + x, *a = tap[t].a + x, *b = tap[t].b + x;
+      acc = _mm512_fmadd_ps(_mm512_loadu_ps(m - 1),
+                            _mm512_add_ps(_mm512_loadu_ps(a - 1), _mm512_loadu_ps(b - 1)), acc);
+      acc = _mm512_fmadd_ps(
+          _mm512_loadu_ps(m),
+          _mm512_add_ps(_mm512_loadu_ps(a + left_len), _mm512_loadu_ps(b + right_len)), acc);
+      acc = _mm512_fmadd_ps(_mm512_loadu_ps(m + 1),
+                            _mm512_add_ps(_mm512_loadu_ps(a + 2 * left_len + 1),
+                                          _mm512_loadu_ps(b + 2 * right_len + 1)),
+                            acc);
+    }
+    _mm512_storeu_ps(r + x, acc);
+  }
+}
+
 // Output rows (o, oy) in [begin, end) of one batch element, as accumulateRows, with each row's
 // projections formed in `rows` (27 left rows of w + 2 floats, then 27 right rows of w + 4, pads
 // zero). fl, fr: [F, h, w]; wl, wr: the [O*27, F] tap matrices; mod and out as accumulateRows.
@@ -142,18 +234,14 @@ __attribute__((target("avx2,fma"))) void accumulateRowsFused(const float* fl, co
         float* dr[3] = {right + k * right_len + kRightFront,
                         right + (k + 1) * right_len + kRightFront,
                         right + (k + 2) * right_len + kRightFront};
-        projectTaps<3>(fl + y * w, plane, nf, w, wkl, dl);
-        projectTaps<3>(fr + y * w, plane, nf, w, wkr, dr);
+        projectRow<3>(fl + y * w, plane, nf, w, wkl, dl);
+        projectRow<3>(fr + y * w, plane, nf, w, wkr, dr);
       }
     }
     const int64_t w8 = w - w % 8;
     for (int64_t od = 0; od < s.levels; ++od) {
-      // The (kd, ky) taps inside the volume: their modulation row, the kx = 0 projection rows
-      // (kx = 1, 2 follow at one row length each) and their level.
-      struct Tap {
-        const float *m, *a, *b;
-        int64_t d;
-      } tap[9];
+      // The (kd, ky) taps inside the volume.
+      RowTap tap[9];
       int n = 0;
       forEachInsideTap(od, oy, s.levels, h, [&](int64_t k, int64_t d, int64_t y) {
         tap[n++] = {mod + (d * h + y) * wp + 1, left + k * left_len + kLeftFront,
@@ -164,7 +252,12 @@ __attribute__((target("avx2,fma"))) void accumulateRowsFused(const float* fl, co
       // left of x = d: a block wholly left of x = d - 1 adds exact zeros and is skipped, and in
       // a block that straddles it the taps left of it add exact zeros (finite reads: the
       // buffer's pads, or its previous rows).
-      for (int64_t x = 0; x < w8; x += 8) {
+      int64_t x8 = 0;
+      if (avx512Active()) {
+        x8 = w - w % 16;
+        accumulateRow512(tap, n, r, x8, left_len, right_len);
+      }
+      for (int64_t x = x8; x < w8; x += 8) {
         __m256 acc = _mm256_setzero_ps();
         for (int t = 0; t < n; ++t) {
           if (x + 8 <= tap[t].d - 1) continue;
@@ -311,6 +404,34 @@ struct TapGroups {
   }
 };
 
+// One stride-2 tap of an output row (kd, ky inside the volume): for each kx its modulation and
+// projection rows, and the first column x0 whose taps can be nonzero.
+struct Stride2Tap {
+  const float *m[3], *a[3], *b[3];
+  int64_t x0;
+};
+
+// Columns [0, w16) of a stride-2 output row, 16 at a time (AVX-512F): the 8-column sums of
+// accumulateRowsStride2Fused over the same taps in the same order, a tap skipped only where the
+// block lies wholly left of its x0 (elsewhere its columns left of x0 add exact zeros): the same
+// bits.
+__attribute__((target("avx512f,avx2,fma"))) void accumulateRowStride2_512(const Stride2Tap* tap,
+                                                                          int n, float* r,
+                                                                          int64_t w16) {
+  for (int64_t x = 0; x < w16; x += 16) {
+    __m512 acc = _mm512_setzero_ps();
+    for (int i = 0; i < n; ++i) {
+      const Stride2Tap& t = tap[i];
+      if (x + 16 <= t.x0) continue;
+      for (int kx = 0; kx < 3; ++kx)
+        acc = _mm512_fmadd_ps(
+            _mm512_loadu_ps(t.m[kx] + x),
+            _mm512_add_ps(_mm512_loadu_ps(t.a[kx] + x), _mm512_loadu_ps(t.b[kx] + x)), acc);
+    }
+    _mm512_storeu_ps(r + x, acc);
+  }
+}
+
 __attribute__((target("avx2,fma"))) void accumulateRowsStride2Fused(
     const float* const* fs_left, const float* const* fs_right, const float* wl, const float* wr,
     int64_t nf, const ParityTaps& taps, const TapGroups& groups, const float* mod, float* out,
@@ -338,22 +459,18 @@ __attribute__((target("avx2,fma"))) void accumulateRowsStride2Fused(
                                : right + g[t] * right_len + kRightFront;
           }
           if (g.size() == 3)
-            projectTaps<3>(f, plane, nf, ow, wk, dst);
+            projectRow<3>(f, plane, nf, ow, wk, dst);
           else if (g.size() == 2)
-            projectTaps<2>(f, plane, nf, ow, wk, dst);
+            projectRow<2>(f, plane, nf, ow, wk, dst);
           else
-            projectTaps<1>(f, plane, nf, ow, wk, dst);
+            projectRow<1>(f, plane, nf, ow, wk, dst);
         }
       }
     }
     const int64_t w8 = ow - ow % 8;
     for (int64_t od = 0; od < s.out_d; ++od) {
-      // The (kd, ky) taps inside the volume: for each kx its modulation and projection rows,
-      // and the first column x0 whose taps can be nonzero.
-      struct Tap {
-        const float *m[3], *a[3], *b[3];
-        int64_t x0;
-      } tap[9];
+      // The (kd, ky) taps inside the volume.
+      Stride2Tap tap[9];
       int n = 0;
       for (int64_t kd = 0; kd < 3; ++kd) {
         const int64_t d = 2 * od + kd - 1;
@@ -362,7 +479,7 @@ __attribute__((target("avx2,fma"))) void accumulateRowsStride2Fused(
           const int64_t y = 2 * oy + ky - 1;
           if (y < 0 || y >= s.h) continue;
           const int64_t yy = y >> 1;  // the row within its parity plane
-          Tap& t = tap[n++];
+          Stride2Tap& t = tap[n++];
           // Level d's modulation is 0 left of x = d: columns ox < (d - 1) / 2 add exact zeros.
           t.x0 = d > 0 ? (d - 1) / 2 : 0;
           for (int64_t kx = 0; kx < 3; ++kx) {
@@ -379,10 +496,15 @@ __attribute__((target("avx2,fma"))) void accumulateRowsStride2Fused(
       // Eight columns at a time, summed over the taps in a register; a block wholly left of a
       // tap's x0 is skipped, and in one that straddles it the columns left of it add exact
       // zeros (finite reads: the buffer's pads or its previous rows).
-      for (int64_t x = 0; x < w8; x += 8) {
+      int64_t x8 = 0;
+      if (avx512Active()) {
+        x8 = ow - ow % 16;
+        accumulateRowStride2_512(tap, n, r, x8);
+      }
+      for (int64_t x = x8; x < w8; x += 8) {
         __m256 acc = _mm256_setzero_ps();
         for (int i = 0; i < n; ++i) {
-          const Tap& t = tap[i];
+          const Stride2Tap& t = tap[i];
           if (x + 8 <= t.x0) continue;
           for (int kx = 0; kx < 3; ++kx)
             acc = _mm256_fmadd_ps(
@@ -394,7 +516,7 @@ __attribute__((target("avx2,fma"))) void accumulateRowsStride2Fused(
       for (int64_t x = w8; x < ow; ++x) {
         float acc = 0.0f;
         for (int i = 0; i < n; ++i) {
-          const Tap& t = tap[i];
+          const Stride2Tap& t = tap[i];
           if (x < t.x0) continue;
           for (int kx = 0; kx < 3; ++kx) acc = std::fma(t.m[kx][x], t.a[kx][x] + t.b[kx][x], acc);
         }

@@ -148,7 +148,7 @@ void transformBand(const float* src, int64_t h, int64_t nt, int64_t y0, int64_t 
 
 // The n tiles of one band of every output channel of one plane: planes[kz] the U ring slots it
 // reads ([C][6][sp]), V as above, out at the band's first output of channel 0 (channel stride
-// plane_out), m a scratch of Co * 6 * mcap floats (64-byte aligned, mcap >= n rounded up to 16).
+// plane_out), m a scratch of Co * 6 * mcap floats (64-byte aligned, mcap >= n rounded up to 32).
 // Component by component, the 16-tile blocks run in order: the KZ C rows they read stream through
 // L1 (a block re-reads most of the previous block's lines, ky nt apart), and every group of 4
 // output channels reads them while they are there. Tiles past n are computed from the band's
@@ -162,12 +162,14 @@ struct Epilogue {
   bool relu = false;
 };
 
+// The products of one band: m[((4 cb + a) * 6 + j) * mcap + t] = sum over ci, kz, ky of
+// planes[kz][(ci * 6 + j) * sp + t + ky nt] * V[j][cb][ci][kz][ky][a], for the tiles t of the
+// 16-tile blocks that cover n.
 template <int KZ>
-__attribute__((target("avx2,fma"))) void winogradBand(const float* const* planes, const float* v,
-                                                      float* out, int64_t c, int64_t groups,
-                                                      int64_t sp, int64_t nt, int64_t n,
-                                                      int64_t plane_out, float* m, int64_t mcap,
-                                                      const Epilogue& ep) {
+__attribute__((target("avx2,fma"))) void bandProducts(const float* const* planes, const float* v,
+                                                      int64_t c, int64_t groups, int64_t sp,
+                                                      int64_t nt, int64_t n, float* m,
+                                                      int64_t mcap) {
   const int64_t blocks = (n + kBlock - 1) / kBlock;
   for (int j = 0; j < kAlpha; ++j) {
     for (int64_t blk = 0; blk < blocks; ++blk) {
@@ -199,6 +201,60 @@ __attribute__((target("avx2,fma"))) void winogradBand(const float* const* planes
       }
     }
   }
+}
+
+// bandProducts 32 tiles at a time in 16-float vectors (AVX-512F). Every product is the same
+// fused multiply-add, in the same order per tile, as bandProducts': the same bits. Reads reach
+// tile 31 of the last block (sp and mcap leave room for it).
+template <int KZ>
+__attribute__((target("avx512f"))) void bandProducts512(const float* const* planes, const float* v,
+                                                        int64_t c, int64_t groups, int64_t sp,
+                                                        int64_t nt, int64_t n, float* m,
+                                                        int64_t mcap) {
+  constexpr int64_t kWide = 2 * kBlock;
+  const int64_t blocks = (n + kWide - 1) / kWide;
+  for (int j = 0; j < kAlpha; ++j) {
+    for (int64_t blk = 0; blk < blocks; ++blk) {
+      const int64_t q = blk * kWide;
+      for (int64_t cb = 0; cb < groups; ++cb) {
+        __m512 acc[4][2];
+        for (int a = 0; a < 4; ++a) acc[a][0] = acc[a][1] = _mm512_setzero_ps();
+        for (int64_t ci = 0; ci < c; ++ci) {
+          const int64_t off = (ci * kAlpha + j) * sp + q;
+          const float* vb = v + ((j * groups + cb) * c + ci) * KZ * 3 * 4;
+          _Pragma("GCC unroll 3") for (int kz = 0; kz < KZ; ++kz) {
+            _Pragma("GCC unroll 3") for (int ky = 0; ky < 3; ++ky) {
+              const float* up = planes[kz] + off + ky * nt;
+              const float* vp = vb + (kz * 3 + ky) * 4;
+              const __m512 x0 = _mm512_loadu_ps(up), x1 = _mm512_loadu_ps(up + 16);
+              _Pragma("GCC unroll 4") for (int a = 0; a < 4; ++a) {
+                const __m512 wv = _mm512_set1_ps(vp[a]);
+                acc[a][0] = _mm512_fmadd_ps(x0, wv, acc[a][0]);
+                acc[a][1] = _mm512_fmadd_ps(x1, wv, acc[a][1]);
+              }
+            }
+          }
+        }
+        for (int a = 0; a < 4; ++a) {
+          float* mb = m + ((4 * cb + a) * kAlpha + j) * mcap + q;
+          _mm512_store_ps(mb, acc[a][0]);
+          _mm512_store_ps(mb + 16, acc[a][1]);
+        }
+      }
+    }
+  }
+}
+
+template <int KZ>
+__attribute__((target("avx2,fma"))) void winogradBand(const float* const* planes, const float* v,
+                                                      float* out, int64_t c, int64_t groups,
+                                                      int64_t sp, int64_t nt, int64_t n,
+                                                      int64_t plane_out, float* m, int64_t mcap,
+                                                      const Epilogue& ep) {
+  if (avx512Active())
+    bandProducts512<KZ>(planes, v, c, groups, sp, nt, n, m, mcap);
+  else
+    bandProducts<KZ>(planes, v, c, groups, sp, nt, n, m, mcap);
   const __m256 c2 = _mm256_set1_ps(2.0f), c4 = _mm256_set1_ps(4.0f), c8 = _mm256_set1_ps(8.0f);
   for (int64_t o = 0; o < 4 * groups; ++o) {
     const float* mo = m + o * kAlpha * mcap;  // component j at + j mcap
@@ -286,8 +342,9 @@ torch::Tensor conv3x3(const torch::Tensor& input, const torch::Tensor& weight,
   // way every output is summed in the same order: the bits do not depend on the split.
   const int64_t rows = std::min(h, std::max<int64_t>(1, kChunk / nt));
   const int64_t bands = (h + rows - 1) / rows;
-  const int64_t sp = ((rows + 2) * nt + kBlock + 7) / 8 * 8;  // reads reach (rows + 2) nt + 15
-  const int64_t mcap = (rows * nt + kBlock - 1) / kBlock * kBlock;
+  // Reads reach (rows + 2) nt + 31 (bandProducts512's 32-tile blocks; bandProducts' reach 15).
+  const int64_t sp = ((rows + 2) * nt + 2 * kBlock + 7) / 8 * 8;
+  const int64_t mcap = (rows * nt + 2 * kBlock - 1) / (2 * kBlock) * (2 * kBlock);
   const int64_t threads = at::get_num_threads(), base = b * bands;
   const int64_t parts = base >= threads ? 1 : std::min(d, (threads + base - 1) / base);
   Epilogue ep;

@@ -109,15 +109,16 @@ void usage() {
   std::cout
       << "benchmark [--model M] [--sizes 256x128,320x240,640x480] [--samples 1,8,50]\n"
          "          [--workers 1,2] [--threads-per-worker N] [--repeats 3]\n"
-         "          [--uncertainty-mode mc[,propagation]] [--bf16-3d] [--train-steps N] "
-         "[--no-rss]\n"
+         "          [--uncertainty-mode mc[,propagation]] [--bf16-3d] [--no-avx512]\n"
+         "          [--train-steps N] [--no-rss]\n"
          "          [--write docs/benchmarks.md] [--memory-budget-gb 8]\n"
          "          [--propagation-correlation L (head levels; default: the checkpoint's)]\n"
          "          [--propagation-variance-scale K (default: the checkpoint's)]\n"
          "  M: checkpoint path or random:<variant>:<preset> (default random:probabilistic:fast)\n"
          "  The peak-RSS rows (unless --no-rss) run child processes: benchmark --rss-probe\n"
          "  [--rss-per-thread-arenas] (the node's allocator settings) --sizes WxH --samples T\n"
-         "  [--repeats FRAMES (default 2)].\n";
+         "  [--repeats FRAMES (default 2)].\n"
+         "  --no-avx512: the AVX2 loops even where the CPU has AVX-512F (the same bits).\n";
 }
 
 int rssProbe(const std::string& model, cv::Size size, int samples, int workers, int tpw,
@@ -207,6 +208,11 @@ void writeHeader(std::ostringstream& md, int argc, char** argv, const BenchConfi
   md << "Made by `benchmark";
   for (int i = 1; i < argc; ++i) md << " " << argv[i];
   md << "` on " << cpuModel() << ", " << c.cores << " cores, " << un.sysname << " " << un.release
+     << " ("
+     << (avx512Active() ? "AVX-512 loops"
+         : hasAvx2Fma() ? "AVX2 loops"
+                        : "baseline loops")
+     << ")"
      << ". Model `" << c.model_spec << "` (variant " << variantName(opt.variant) << ", preset "
      << opt.preset << ", D=" << opt.max_disparity << ", F=" << opt.features << ", volume at 1/"
      << opt.cost_volume_scale << ").\n\n";
@@ -372,9 +378,10 @@ int main(int argc, char** argv) {
             {"--model", "--sizes", "--samples", "--workers", "--threads-per-worker", "--repeats",
              "--train-steps", "--write", "--memory-budget-gb", "--uncertainty-mode",
              "--propagation-correlation", "--propagation-variance-scale"},
-            {"--no-rss", "--rss-probe", "--rss-per-thread-arenas", "--bf16-3d"});
+            {"--no-rss", "--rss-probe", "--rss-per-thread-arenas", "--bf16-3d", "--no-avx512"});
         BenchConfig c = parseConfig(args);
         configureCpuRuntime(/*single_arena=*/!args.has("--rss-per-thread-arenas"));
+        if (args.has("--no-avx512")) setAvx512Enabled(false);
         for (const auto& m : split(args.str("--uncertainty-mode", "mc")))
           c.modes.push_back(parseUncertaintyMode(m));
         if (const auto w = requestBf16Conv3d(args.has("--bf16-3d")); !w.empty())

@@ -40,6 +40,17 @@ bool winogradEnabled();
 /// compiled for it whatever the baseline.
 bool hasAvx2Fma();
 
+/// \brief Runs the widest of those loops 16 floats at a time with AVX-512F where the CPU has it
+/// (the Winograd products, the cost-volume convs' projections and sums): every output is the same
+/// multiply-adds in the same order as in the AVX2 loops, so the bits do not change. Process-wide;
+/// default enabled. Not meant to be flipped while a forward runs. Off: the AVX2 loops.
+void setAvx512Enabled(bool enabled);
+bool avx512Enabled();
+/// \brief True when this CPU has AVX-512F as well as AVX2 + FMA.
+bool hasAvx512();
+/// \brief avx512Enabled() && hasAvx512(): the AVX-512 loops run.
+bool avx512Active();
+
 /// \brief N-d convolution (input [B,C,H,W] or [B,C,D,H,W], weight [O,C,k...]), zero padding,
 /// the same stride, padding and dilation along every axis. A bfloat16 input is accepted for 3D
 /// convs when bf16Conv3dActive() (the output is float either way).
