@@ -37,6 +37,7 @@
   <arg name="manager" default="" doc="load into this nodelet manager instead of a standalone node"/>
   <arg name="process_wide_cpu_settings" default="false" doc="with manager: let the nodelet tune malloc and OpenBLAS for the whole manager process (DEVELOPERS.md; ~4x faster frames)"/>
   <arg name="required" default="true" doc="stop the launch when the standalone node exits"/>
+  <arg name="omp_wait_policy" default="passive" doc="standalone node: OpenMP threads waiting for work sleep (passive) or spin (active). Passive: propagation frames ~32% faster beside another busy process, up to ~16% slower on an idle machine (docs/benchmarks.md, session 17). With manager: set OMP_WAIT_POLICY on the manager process"/>
   <!-- Absolute and without a trailing slash, whatever was given ('stereo', '/stereo/'). -->
   <arg name="ns" value="$(eval '/' + camera.strip('/'))"/>
 
@@ -73,7 +74,10 @@
     <param name="bayes_stereo/image_transport" value="$(arg image_transport)"/>
 
     <node if="$(eval manager == '')" pkg="bayes_stereo" type="bayes_stereo_node" name="bayes_stereo"
-          output="screen" required="$(arg required)"/>
+          output="screen" required="$(arg required)">
+      <!-- read by libgomp when the process starts: a node parameter would come too late -->
+      <env name="OMP_WAIT_POLICY" value="$(arg omp_wait_policy)"/>
+    </node>
     <node unless="$(eval manager == '')" pkg="nodelet" type="nodelet" name="bayes_stereo"
           args="load bayes_stereo/disparity $(arg manager)" output="screen"/>
   </group>

@@ -33,13 +33,17 @@
   <arg name="max_stamp_skew" default="" doc="s: approximate_sync drops left/right sets further apart (0 = no limit)"/>
   <arg name="image_transport" default="raw"/>
   <arg name="rviz" default="false"/>
+  <arg name="omp_wait_policy" default="passive" doc="the manager's OpenMP threads waiting for work sleep (passive) or spin (active): see bayes_stereo.launch"/>
   <!-- Absolute: the manager is named from the image_proc nodelets' namespaces (camera/left). -->
   <arg name="ns" value="$(eval '/' + camera.strip('/'))"/>
   <arg name="manager" value="$(eval ns.rstrip('/') + '/bayes_stereo_manager')"/>
 
   <group ns="$(arg ns)">
     <node pkg="nodelet" type="nodelet" name="bayes_stereo_manager" args="manager" output="screen"
-          required="true"/>
+          required="true">
+      <!-- read by libgomp when the process starts -->
+      <env name="OMP_WAIT_POLICY" value="$(arg omp_wait_policy)"/>
+    </node>
     <!-- image_proc per side: image_raw -> image_rect (and image_rect_color) -->
     <include file="$(find image_proc)/launch/image_proc.launch" ns="left">
       <arg name="manager" value="$(arg manager)"/>

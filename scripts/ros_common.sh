@@ -65,6 +65,7 @@ ros_start_roscore() {
 
 # bayes_stereo_node as /stereo/bayes_stereo with config/default.yaml plus MODEL, SAMPLES,
 # WORKERS and the NAME=VALUE words of NODE_PARAMS; sets NODE_PID, logs to $TMP/node.log.
+# OMP_WAIT_POLICY: passive unless the caller's environment sets it.
 ros_start_node() {
   rosparam load "$ROOT/config/default.yaml" /stereo/bayes_stereo
   rosparam set /stereo/bayes_stereo/model "$MODEL"
@@ -74,7 +75,9 @@ ros_start_node() {
   for kv in ${NODE_PARAMS:-}; do  # NAME=VALUE words, e.g. NODE_PARAMS="uncertainty_mode=propagation"
     rosparam set "/stereo/bayes_stereo/${kv%%=*}" "${kv#*=}"
   done
-  "$BIN/bayes_stereo_node" __ns:=/stereo __name:=bayes_stereo >"$TMP/node.log" 2>&1 &
+  # OpenMP's wait policy as bayes_stereo.launch sets it (its omp_wait_policy argument)
+  OMP_WAIT_POLICY="${OMP_WAIT_POLICY:-passive}" \
+    "$BIN/bayes_stereo_node" __ns:=/stereo __name:=bayes_stereo >"$TMP/node.log" 2>&1 &
   NODE_PID=$!
   PIDS+=($NODE_PID)
 }

@@ -149,10 +149,10 @@ void transformBand(const float* src, int64_t h, int64_t nt, int64_t y0, int64_t 
 // The n tiles of one band of every output channel of one plane: planes[kz] the U ring slots it
 // reads ([C][6][sp]), V as above, out at the band's first output of channel 0 (channel stride
 // plane_out), m a scratch of Co * 6 * mcap floats (64-byte aligned, mcap >= n rounded up to 32).
-// Component by component, the 16-tile blocks run in order: the KZ C rows they read stream through
-// L1 (a block re-reads most of the previous block's lines, ky nt apart), and every group of 4
-// output channels reads them while they are there. Tiles past n are computed from the band's
-// zeros and not stored.
+// Component by component, the 16-tile blocks (32 with AVX-512F) run in order: the KZ C rows they
+// read stream through L1 (a block re-reads most of the previous block's lines, ky nt apart), and
+// every group of 4 output channels reads them while they are there. Tiles past n are computed from
+// the band's zeros and not stored.
 constexpr int64_t kChunk = 320;  // tiles of a band, at least one row
 
 struct Epilogue {

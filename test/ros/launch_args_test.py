@@ -113,6 +113,18 @@ class LaunchArgs(unittest.TestCase):
                     self.assertEqual(got[key], value, "%s: %s" % (name, key))
                 self.assertEqual(got["num_samples"], DEFAULTS["num_samples"])
 
+    def test_omp_wait_policy_on_the_process_that_computes(self):
+        # The standalone node (rectified) and the manager (raw) get OMP_WAIT_POLICY, passive unless
+        # the argument says otherwise; the nodelet loader of the raw file is not the process.
+        worker = {"rectified": "/stereo/bayes_stereo", "raw": "/stereo/bayes_stereo_manager"}
+        for name, launch in LAUNCH.items():
+            for policy in (None, "active"):
+                with self.subTest(launch=name, policy=policy):
+                    args = {} if policy is None else {"omp_wait_policy": policy}
+                    nodes = {n.namespace + n.name: n for n in load(launch, args).nodes}
+                    env = dict(nodes[worker[name]].env_args)
+                    self.assertEqual(env.get("OMP_WAIT_POLICY"), policy or "passive")
+
     def test_relative_camera_namespace(self):
         for camera in ("stereo", "/stereo", "/stereo/", "rig/stereo"):
             ns = "/" + camera.strip("/")
