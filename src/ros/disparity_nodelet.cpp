@@ -132,12 +132,13 @@ void DisparityNodelet::init() {
         model_name_.c_str());
   NODELET_INFO(
       "bayes_stereo: model '%s' (%s, D = %d px), T = %d, %d frame(s) in flight x %d worker(s) x "
-      "%d thread(s), max_pending %d, %s sync, pixel budget max_input_pixels %d (input_scale %g)",
+      "%d thread(s), max_pending %d, %s sync, pixel budget max_input_pixels %d (input_scale %g), "
+      "%s",
       model_name_.c_str(), core::variantName(model_->options().variant).c_str(),
       model_->options().max_disparity, runtime_.num_samples, options_.frames_in_flight,
       options_.num_workers, options_.threads_per_worker, options_.max_pending,
       options_.approximate_sync ? "approximate" : "exact", options_.max_input_pixels,
-      options_.input_scale);
+      options_.input_scale, core::cpuLoopsSummary().c_str());
 
   publish_context_.max_disparity = model_->options().max_disparity;
   publish_context_.model_name = model_name_;

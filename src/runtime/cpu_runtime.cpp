@@ -3,6 +3,7 @@
 #include <dlfcn.h>
 #include <malloc.h>
 
+#include <cstdlib>
 #include <mutex>
 
 #include "bayes_stereo/runtime/fast_ops.hpp"
@@ -64,6 +65,14 @@ std::string bf16Warning(Bf16Support support) {
 std::string requestBf16Conv3d(bool enabled) {
   const auto support = configureBf16Conv3d(enabled);
   return enabled ? bf16Warning(support) : std::string();
+}
+
+std::string cpuLoopsSummary() {
+  std::string s = avx512Active() ? "AVX-512 loops" : hasAvx2Fma() ? "AVX2 loops" : "baseline loops";
+  const char* policy = std::getenv("OMP_WAIT_POLICY");
+  s += policy != nullptr && *policy != '\0' ? std::string("; OMP_WAIT_POLICY ") + policy
+                                            : std::string("; OMP_WAIT_POLICY unset (spinning)");
+  return s;
 }
 
 }  // namespace bayes_stereo::core

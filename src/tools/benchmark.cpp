@@ -208,11 +208,7 @@ void writeHeader(std::ostringstream& md, int argc, char** argv, const BenchConfi
   md << "Made by `benchmark";
   for (int i = 1; i < argc; ++i) md << " " << argv[i];
   md << "` on " << cpuModel() << ", " << c.cores << " cores, " << un.sysname << " " << un.release
-     << " ("
-     << (avx512Active() ? "AVX-512 loops"
-         : hasAvx2Fma() ? "AVX2 loops"
-                        : "baseline loops")
-     << ")"
+     << " (" << cpuLoopsSummary() << ")"
      << ". Model `" << c.model_spec << "` (variant " << variantName(opt.variant) << ", preset "
      << opt.preset << ", D=" << opt.max_disparity << ", F=" << opt.features << ", volume at 1/"
      << opt.cost_volume_scale << ").\n\n";

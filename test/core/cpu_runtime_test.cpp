@@ -6,8 +6,11 @@
 #include <malloc.h>
 #include <torch/torch.h>
 
+#include <cstdlib>
+#include <string>
 #include <thread>
 
+#include "bayes_stereo/runtime/fast_ops.hpp"
 #include "bayes_stereo/runtime/stereo_model.hpp"
 
 namespace bayes_stereo::core {
@@ -60,6 +63,24 @@ TEST(CpuRuntime, WorkerThreadsGetTheirOwnIntraOpThreadCount) {
   });
   t.join();
   EXPECT_EQ(seen, 3);
+}
+
+// The startup log names the loops that run and OpenMP's wait policy as the process has it.
+TEST(CpuRuntime, LoopsSummaryNamesTheLoopsAndTheWaitPolicy) {
+  const std::string loops = avx512Active() ? "AVX-512 loops"
+                            : hasAvx2Fma() ? "AVX2 loops"
+                                           : "baseline loops";
+  const char* policy = std::getenv("OMP_WAIT_POLICY");
+  const std::string want =
+      loops + (policy != nullptr && *policy != '\0' ? std::string("; OMP_WAIT_POLICY ") + policy
+                                                    : "; OMP_WAIT_POLICY unset (spinning)");
+  EXPECT_EQ(cpuLoopsSummary(), want);
+  if (hasAvx512()) {
+    setAvx512Enabled(false);
+    EXPECT_EQ(cpuLoopsSummary().rfind("AVX2 loops;", 0), 0u) << cpuLoopsSummary();
+    setAvx512Enabled(true);
+    EXPECT_EQ(cpuLoopsSummary().rfind("AVX-512 loops;", 0), 0u) << cpuLoopsSummary();
+  }
 }
 
 }  // namespace

@@ -104,11 +104,12 @@ TEST(Euroc, RawFramesThroughTheRawLaunchFile) {
 
   // Outputs of one frame, matched by stamp (each output is published before the frame counts as
   // processed; transport may still be on its way, hence the waits).
+  const size_t delivered = disparities.waitForCount(static_cast<size_t>(processed), 10.0);
   const auto all = disparities.all();
   auto of = [](Collector<sensor_msgs::Image>& c, const ros::Time& stamp) {
     return c.waitFor([&](const sensor_msgs::Image& m) { return m.header.stamp == stamp; }, 10.0);
   };
-  EXPECT_EQ(static_cast<long long>(disparities.count()), processed);
+  EXPECT_EQ(static_cast<long long>(delivered), processed);
   ASSERT_FALSE(all.empty());
   for (const auto& d : all) {
     SCOPED_TRACE(d->header.stamp.toNSec());

@@ -106,9 +106,12 @@ TEST(Load, ThreeHundredFramesAtTenTimesRealTime) {
   EXPECT_GE(lost + diagInt(*settled, diag_node, "dropped: unsynchronised"), 2 * kFrames / 50);
   EXPECT_GT(processed, 0);
 
-  // Published in order, one output per processed frame.
+  // Published in order, one output per processed frame. The node publishes a frame before it
+  // counts it, but its diagnostics and its outputs are two connections: the last outputs can
+  // still be on their way when the settled diagnostics arrive (seen: 258 of 259).
+  const size_t delivered = outputs.waitForCount(static_cast<size_t>(processed), 5.0);
   const auto all = outputs.all();
-  EXPECT_EQ(static_cast<long long>(outputs.count()), processed);
+  EXPECT_EQ(static_cast<long long>(delivered), processed);
   for (size_t i = 1; i < all.size(); ++i)
     EXPECT_LT(all[i - 1]->header.stamp, all[i]->header.stamp) << "out of order at " << i;
 

@@ -220,6 +220,12 @@ class Collector {
     std::lock_guard<std::mutex> lock(mutex_);
     items_.clear();
   }
+  /// count() once it reaches `n`, or after `timeout_s` (what arrived by then).
+  size_t waitForCount(size_t n, double timeout_s) {
+    std::unique_lock<std::mutex> lock(mutex_);
+    cv_.wait_for(lock, std::chrono::duration<double>(timeout_s), [&] { return count_ >= n; });
+    return count_;
+  }
   size_t count() const {
     std::lock_guard<std::mutex> lock(mutex_);
     return count_;

@@ -34,4 +34,9 @@ std::string bf16Warning(Bf16Support support);
 /// when bf16 was asked for and the CPU serves it badly or not at all; empty otherwise.
 std::string requestBf16Conv3d(bool enabled);
 
+/// \brief Which of this package's loops run here, and how OpenMP's idle threads wait, for a
+/// startup log: "AVX-512 loops", "AVX2 loops" or "baseline loops" (fast_ops.hpp: avx512Active(),
+/// hasAvx2Fma()), then "; OMP_WAIT_POLICY <value>" or "; OMP_WAIT_POLICY unset (spinning)".
+std::string cpuLoopsSummary();
+
 }  // namespace bayes_stereo::core
