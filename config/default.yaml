@@ -24,9 +24,11 @@ mc_sampling: independent
 # checked pixels, the pair padded on the left so the leftmost columns get them too (SGBM on a
 # 416x240 pair at 320x240), none = no hints. Ignored by models without hint channels.
 hints: sgbm
-# 3D convolutions in bfloat16 (start-up only, process-wide for this package's convs): ~1.1-1.3x
-# faster on CPUs with avx512_bf16, disparities ~0.07 px from float (docs/benchmarks.md). A CPU
-# without avx512bw/vl/dq cannot run oneDNN's bf16 convs: there the node warns and runs float.
+# 3D convolutions in bfloat16 through oneDNN (start-up only, process-wide for this package's
+# convs), disparities ~0.07 px from float. It turns off the float Winograd and direct loops, which
+# are now faster: on a Zen 5 CPU with avx512_bf16 a T=8 frame took 131-133 ms with it and 98-99 ms
+# without (docs/benchmarks.md, session 17). A CPU without avx512bw/vl/dq cannot run oneDNN's bf16
+# convs: there the node warns and runs float.
 bf16_3d: false
 
 # Input, as stereo_image_proc (image transport: ~image_transport, default raw).
