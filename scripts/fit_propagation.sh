@@ -23,6 +23,9 @@ fail() {
   exit 1
 }
 [ -x "$BIN/evaluate" ] || fail "build first (scripts/build.sh)"
+# Its second step reads the maps with numpy, which scripts/setup.sh does not install.
+/usr/bin/python3 -c "import numpy" 2>/dev/null ||
+  fail "needs numpy for /usr/bin/python3: apt-get install python3-numpy"
 export MALLOC_MMAP_MAX_="${MALLOC_MMAP_MAX_:-0}" MALLOC_TRIM_THRESHOLD_="${MALLOC_TRIM_THRESHOLD_:-4000000000}"
 rm -rf "$OUT"
 mkdir -p "$OUT"
