@@ -70,8 +70,9 @@ std::string requestBf16Conv3d(bool enabled) {
 std::string cpuLoopsSummary() {
   std::string s = avx512Active() ? "AVX-512 loops" : hasAvx2Fma() ? "AVX2 loops" : "baseline loops";
   const char* policy = std::getenv("OMP_WAIT_POLICY");
-  s += policy != nullptr && *policy != '\0' ? std::string("; OMP_WAIT_POLICY ") + policy
-                                            : std::string("; OMP_WAIT_POLICY unset (spinning)");
+  s += policy != nullptr && *policy != '\0'
+           ? std::string("; OMP_WAIT_POLICY ") + policy
+           : std::string("; OMP_WAIT_POLICY unset (spin, then sleep)");
   return s;
 }
 

@@ -549,13 +549,13 @@ __attribute__((target("avx2,fma"))) void directConvTransposePlanes(const float* 
                                                                    int64_t co, int64_t d, int64_t h,
                                                                    int64_t wd, int64_t begin,
                                                                    int64_t end) {
+  const bool wide = avx512Active();  // read once: every row of the task takes the same loops
   for (int64_t oz = begin; oz < end; ++oz) {
     const TransposedTaps tz(oz, d);
     for (int64_t oy = 0; oy < 2 * h; ++oy) {
       const TransposedTaps ty(oy, h);
       const int64_t m_wide =
-          avx512Active() ? directConvTransposeRow512(in, w, out, c, co, d, h, wd, tz, ty, oz, oy)
-                         : 0;
+          wide ? directConvTransposeRow512(in, w, out, c, co, d, h, wd, tz, ty, oz, oy) : 0;
       if (co == 1) {
         int64_t m = m_wide;
         for (; m + 32 <= wd; m += 32)

@@ -157,14 +157,14 @@ __attribute__((target("avx512f,avx2,fma"))) void projectTaps512(const float* f, 
   projectTaps<N>(f + x, plane, nf, w - x, rest_w, rest_dst);
 }
 
-// The projection rows of N <= 3 taps that read one feature row, 16 floats at a time where the
-// AVX-512 loops run.
+// The projection rows of N <= 3 taps that read one feature row, 16 floats at a time when
+// `wide` (the AVX-512 loops run).
 template <int N>
-__attribute__((target("avx2,fma"))) inline void projectRow(const float* f, int64_t plane,
+__attribute__((target("avx2,fma"))) inline void projectRow(bool wide, const float* f, int64_t plane,
                                                            int64_t nf, int64_t w,
                                                            const float* const* wk,
                                                            float* const* dst) {
-  if (avx512Active())
+  if (wide)
     projectTaps512<N>(f, plane, nf, w, wk, dst);
   else
     projectTaps<N>(f, plane, nf, w, wk, dst);
@@ -213,6 +213,7 @@ __attribute__((target("avx2,fma"))) void accumulateRowsFused(const float* fl, co
                                                              int64_t nf, const float* mod,
                                                              float* out, const Shape& s,
                                                              int64_t begin, int64_t end) {
+  const bool wide = avx512Active();  // read once: every row of the task takes the same loops
   const int64_t h = s.h, w = s.w, plane = h * w, wp = w + 2;
   const int64_t left_len = w + 2 * kLeftFront, right_len = w + 2 * kRightFront;
   std::vector<float> rows(static_cast<size_t>(27 * (left_len + right_len)), 0.0f);
@@ -234,8 +235,8 @@ __attribute__((target("avx2,fma"))) void accumulateRowsFused(const float* fl, co
         float* dr[3] = {right + k * right_len + kRightFront,
                         right + (k + 1) * right_len + kRightFront,
                         right + (k + 2) * right_len + kRightFront};
-        projectRow<3>(fl + y * w, plane, nf, w, wkl, dl);
-        projectRow<3>(fr + y * w, plane, nf, w, wkr, dr);
+        projectRow<3>(wide, fl + y * w, plane, nf, w, wkl, dl);
+        projectRow<3>(wide, fr + y * w, plane, nf, w, wkr, dr);
       }
     }
     const int64_t w8 = w - w % 8;
@@ -253,7 +254,7 @@ __attribute__((target("avx2,fma"))) void accumulateRowsFused(const float* fl, co
       // a block that straddles it the taps left of it add exact zeros (finite reads: the
       // buffer's pads, or its previous rows).
       int64_t x8 = 0;
-      if (avx512Active()) {
+      if (wide) {
         x8 = w - w % 16;
         accumulateRow512(tap, n, r, x8, left_len, right_len);
       }
@@ -436,6 +437,7 @@ __attribute__((target("avx2,fma"))) void accumulateRowsStride2Fused(
     const float* const* fs_left, const float* const* fs_right, const float* wl, const float* wr,
     int64_t nf, const ParityTaps& taps, const TapGroups& groups, const float* mod, float* out,
     const Stride2Shape& s, int64_t begin, int64_t end) {
+  const bool wide = avx512Active();  // read once: every row of the task takes the same loops
   const int64_t ow = s.out_w, plane = s.out_h * ow, mw = ow + 2;
   const int64_t left_len = ow + 2 * kLeftFront, right_len = ow + 2 * kRightFront;
   std::vector<float> rows(static_cast<size_t>(27 * (left_len + right_len)), 0.0f);
@@ -459,11 +461,11 @@ __attribute__((target("avx2,fma"))) void accumulateRowsStride2Fused(
                                : right + g[t] * right_len + kRightFront;
           }
           if (g.size() == 3)
-            projectRow<3>(f, plane, nf, ow, wk, dst);
+            projectRow<3>(wide, f, plane, nf, ow, wk, dst);
           else if (g.size() == 2)
-            projectRow<2>(f, plane, nf, ow, wk, dst);
+            projectRow<2>(wide, f, plane, nf, ow, wk, dst);
           else
-            projectRow<1>(f, plane, nf, ow, wk, dst);
+            projectRow<1>(wide, f, plane, nf, ow, wk, dst);
         }
       }
     }
@@ -497,7 +499,7 @@ __attribute__((target("avx2,fma"))) void accumulateRowsStride2Fused(
       // tap's x0 is skipped, and in one that straddles it the columns left of it add exact
       // zeros (finite reads: the buffer's pads or its previous rows).
       int64_t x8 = 0;
-      if (avx512Active()) {
+      if (wide) {
         x8 = ow - ow % 16;
         accumulateRowStride2_512(tap, n, r, x8);
       }

@@ -207,10 +207,11 @@ __attribute__((target("avx2,fma"))) void bandProducts(const float* const* planes
 // fused multiply-add, in the same order per tile, as bandProducts': the same bits. Reads reach
 // tile 31 of the last block (sp and mcap leave room for it).
 template <int KZ>
-__attribute__((target("avx512f"))) void bandProducts512(const float* const* planes, const float* v,
-                                                        int64_t c, int64_t groups, int64_t sp,
-                                                        int64_t nt, int64_t n, float* m,
-                                                        int64_t mcap) {
+__attribute__((target("avx512f,avx2,fma"))) void bandProducts512(const float* const* planes,
+                                                                 const float* v, int64_t c,
+                                                                 int64_t groups, int64_t sp,
+                                                                 int64_t nt, int64_t n, float* m,
+                                                                 int64_t mcap) {
   constexpr int64_t kWide = 2 * kBlock;
   const int64_t blocks = (n + kWide - 1) / kWide;
   for (int j = 0; j < kAlpha; ++j) {

@@ -7,6 +7,7 @@
 #include <vector>
 
 #include "bayes_stereo/runtime/fast_ops.hpp"
+#include "bayes_stereo/runtime/gcnet.hpp"
 #include "bayes_stereo/runtime/stereo_model.hpp"
 #include "bayes_stereo/runtime/volume_conv.hpp"
 #include "bayes_stereo/runtime/winograd_conv.hpp"
@@ -43,9 +44,16 @@ TEST(Avx512Loops, RunExactlyWhereTheCpuHasAvx512fAndTheSwitchIsOn) {
 }
 
 // Widths around the 16- and 32-float blocks (4 .. 84 columns: tiles fewer than a vector, tails
-// of 4, 8 and 16), one to several bands, 2D and 3D, 4 to 32 outputs, with the epilogue.
+// of 4, 8 and 16), one to several bands, 2D and 3D, 4 to 32 outputs, with the epilogue; each
+// result also against LibTorch's conv (2e-5 of its largest output, as WinogradConv.*). Without
+// AVX2 + FMA neither loop exists: the conv is refused and the wide loops are never active.
 TEST(Avx512Loops, WinogradConvGivesTheAvx2Bits) {
-  if (!hasAvx2Fma()) GTEST_SKIP() << "no AVX2 + FMA: the Winograd conv does not run here";
+  if (!hasAvx2Fma()) {
+    EXPECT_FALSE(avx512Active());
+    EXPECT_THROW(winogradConv3x3(torch::randn({1, 4, 3, 6, 8}), torch::randn({4, 4, 3, 3, 3})),
+                 c10::Error);
+    return;
+  }
   torch::manual_seed(21);
   torch::NoGradGuard no_grad;
   const std::vector<std::pair<std::vector<int64_t>, int64_t>> cases{
@@ -59,6 +67,9 @@ TEST(Avx512Loops, WinogradConvGivesTheAvx2Bits) {
     auto w = torch::randn(ws);
     const auto [wide, narrow] = bothPaths([&] { return winogradConv3x3(x, w); });
     EXPECT_TRUE(torch::equal(wide, narrow)) << x.sizes() << " -> " << co;
+    const auto ref = x.dim() == 5 ? torch::conv3d(x, w, {}, 1, 1) : torch::conv2d(x, w, {}, 1, 1);
+    EXPECT_LT((wide - ref).abs().max().item<double>(), 2e-5 * ref.abs().max().item<double>())
+        << x.sizes() << " -> " << co;
     // the fused epilogue: add into, BatchNorm affine, ReLU
     std::vector<float> scale(co), shift(co);
     for (int64_t i = 0; i < co; ++i) {
@@ -79,9 +90,9 @@ TEST(Avx512Loops, WinogradConvGivesTheAvx2Bits) {
 }
 
 // Stride 1 and 2, widths that leave 8-column tails (40 -> 20 at stride 2, 24, 36) or none (80),
-// levels past the width, and a hint-like modulation (zeros, ones and peaks).
+// levels past the width, and a hint-like modulation (zeros, ones and peaks); each result also
+// against the conv of the modulated volume (1e-5 of its largest output, as VolumeConv.*).
 TEST(Avx512Loops, CostVolumeConvGivesTheAvx2Bits) {
-  if (!hasAvx2Fma()) GTEST_SKIP() << "no AVX2 + FMA: the fused cost-volume loops do not run here";
   torch::manual_seed(22);
   for (const auto& [levels, h, w] : std::vector<std::tuple<int64_t, int64_t, int64_t>>{
            {24, 60, 80}, {24, 30, 40}, {12, 6, 24}, {40, 5, 36}, {6, 4, 8}, {20, 3, 17}}) {
@@ -97,14 +108,17 @@ TEST(Avx512Loops, CostVolumeConvGivesTheAvx2Bits) {
           bothPaths([&] { return costVolumeConv3d(fl, fr, levels, m, wt, stride); });
       EXPECT_TRUE(torch::equal(wide, narrow))
           << "levels " << levels << " h " << h << " w " << w << " stride " << stride;
+      const auto ref =
+          torch::conv3d(GcNetImpl::costVolume(fl, fr, levels) * mod, wt, {}, stride, 1);
+      EXPECT_LT((wide - ref).abs().max().item<double>(), 1e-5 * ref.abs().max().item<double>())
+          << "levels " << levels << " h " << h << " w " << w << " stride " << stride;
     }
   }
 }
 
-// The direct transposed conv (1, 4 and 8 outputs) on widths of 8 .. 80: 64-, 32- and 16-column
-// blocks and their 8-column tails.
+// The direct transposed conv (1, 4 and 8 outputs) on widths of 8 .. 88: 64-, 32- and 16-column
+// blocks and their 8-column tails; each result also against LibTorch's transposed conv.
 TEST(Avx512Loops, TransposedConvGivesTheAvx2Bits) {
-  if (!hasAvx2Fma()) GTEST_SKIP() << "no AVX2 + FMA: the direct transposed conv does not run here";
   torch::manual_seed(23);
   torch::NoGradGuard no_grad;
   for (const int64_t co : {1, 4, 8}) {

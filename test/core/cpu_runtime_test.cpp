@@ -67,20 +67,23 @@ TEST(CpuRuntime, WorkerThreadsGetTheirOwnIntraOpThreadCount) {
 
 // The startup log names the loops that run and OpenMP's wait policy as the process has it.
 TEST(CpuRuntime, LoopsSummaryNamesTheLoopsAndTheWaitPolicy) {
-  const std::string loops = avx512Active() ? "AVX-512 loops"
-                            : hasAvx2Fma() ? "AVX2 loops"
-                                           : "baseline loops";
-  const char* policy = std::getenv("OMP_WAIT_POLICY");
-  const std::string want =
-      loops + (policy != nullptr && *policy != '\0' ? std::string("; OMP_WAIT_POLICY ") + policy
-                                                    : "; OMP_WAIT_POLICY unset (spinning)");
-  EXPECT_EQ(cpuLoopsSummary(), want);
-  if (hasAvx512()) {
-    setAvx512Enabled(false);
-    EXPECT_EQ(cpuLoopsSummary().rfind("AVX2 loops;", 0), 0u) << cpuLoopsSummary();
-    setAvx512Enabled(true);
-    EXPECT_EQ(cpuLoopsSummary().rfind("AVX-512 loops;", 0), 0u) << cpuLoopsSummary();
-  }
+  const char* before = std::getenv("OMP_WAIT_POLICY");
+  const std::string saved = before ? before : "";
+  const std::string prefix = avx512Active() ? "AVX-512 loops"
+                             : hasAvx2Fma() ? "AVX2 loops"
+                                            : "baseline loops";
+  ASSERT_EQ(setenv("OMP_WAIT_POLICY", "passive", 1), 0);
+  EXPECT_EQ(cpuLoopsSummary(), prefix + "; OMP_WAIT_POLICY passive");
+  ASSERT_EQ(unsetenv("OMP_WAIT_POLICY"), 0);
+  EXPECT_EQ(cpuLoopsSummary(), prefix + "; OMP_WAIT_POLICY unset (spin, then sleep)");
+  if (before) setenv("OMP_WAIT_POLICY", saved.c_str(), 1);
+  // On a CPU with AVX-512F the switch changes the name; without it, it stays.
+  setAvx512Enabled(false);
+  EXPECT_EQ(cpuLoopsSummary().rfind(hasAvx2Fma() ? "AVX2 loops;" : "baseline loops;", 0), 0u)
+      << cpuLoopsSummary();
+  setAvx512Enabled(true);
+  EXPECT_EQ(cpuLoopsSummary().rfind(prefix + ";", 0), 0u) << cpuLoopsSummary();
+  EXPECT_EQ(prefix == "AVX-512 loops", hasAvx512());
 }
 
 }  // namespace

@@ -36,7 +36,8 @@ std::string requestBf16Conv3d(bool enabled);
 
 /// \brief Which of this package's loops run here, and how OpenMP's idle threads wait, for a
 /// startup log: "AVX-512 loops", "AVX2 loops" or "baseline loops" (fast_ops.hpp: avx512Active(),
-/// hasAvx2Fma()), then "; OMP_WAIT_POLICY <value>" or "; OMP_WAIT_POLICY unset (spinning)".
+/// hasAvx2Fma()), then "; OMP_WAIT_POLICY <value>" or "; OMP_WAIT_POLICY unset (spin, then sleep)"
+/// (libgomp's default).
 std::string cpuLoopsSummary();
 
 }  // namespace bayes_stereo::core

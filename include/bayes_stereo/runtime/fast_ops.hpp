@@ -41,9 +41,10 @@ bool winogradEnabled();
 bool hasAvx2Fma();
 
 /// \brief Runs the widest of those loops 16 floats at a time with AVX-512F where the CPU has it
-/// (the Winograd products, the cost-volume convs' projections and sums): every output is the same
-/// multiply-adds in the same order as in the AVX2 loops, so the bits do not change. Process-wide;
-/// default enabled. Not meant to be flipped while a forward runs. Off: the AVX2 loops.
+/// (the Winograd products, the cost-volume convs' projections and sums, the direct transposed
+/// conv): every output is the same multiply-adds in the same order as in the AVX2 loops, so the
+/// bits do not change. Process-wide; default enabled. Each loop reads the switch once, as it
+/// starts; not meant to be flipped while a forward runs. Off: the AVX2 loops.
 void setAvx512Enabled(bool enabled);
 bool avx512Enabled();
 /// \brief True when this CPU has AVX-512F as well as AVX2 + FMA.
