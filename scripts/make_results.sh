@@ -182,6 +182,12 @@ for p in prob:
         "ratio %.2f; AUC %.4f vs aleatoric %.4f" % (m["ratio_combined"], m["auc_combined"],
                                                    m["auc_aleatoric"]),
         m["ratio_combined"] <= 2.0 and m["auc_combined"] < m["auc_aleatoric"])
+    if "ratio_combined_if_calibrated" in m:
+        row("(context) Middlebury: `%s` combined-sigma ratio that a perfectly calibrated sigma "
+            "of the same sharpness would reach, at most 2.0" % p,
+            "ratio %.2f (expected >3 px %.1f%%)" % (m["ratio_combined_if_calibrated"],
+                                                  100 * m["bad3_expected_if_calibrated"]),
+            m["ratio_combined_if_calibrated"] <= 2.0)
 L.append("\n(Real sets for the epistemic target: Middlebury and KITTI; FlyingThings3D is listed "
          "but is synthetic, the training domain of the paper.)\n")
 for s in sets:

@@ -53,18 +53,14 @@ std::vector<size_t> keepOrder(const std::vector<float>& key, std::uint64_t seed)
   return idx;
 }
 
-SparsificationCurve curveFromOrder(const std::vector<float>& abs_error,
-                                   const std::vector<size_t>& order, SparsifyMetric metric,
-                                   int steps) {
+void checkSteps(int steps) {
   if (steps < 1)
     throw ConfigError("sparsification steps must be >= 1, got " + std::to_string(steps));
-  const size_t n = order.size();
-  // prefix[k] = metric sum of the k most certain pixels.
-  std::vector<double> prefix(n + 1, 0.0);
-  for (size_t k = 0; k < n; ++k) {
-    const float e = abs_error[order[k]];
-    prefix[k + 1] = prefix[k] + (metric == SparsifyMetric::kBad3 ? (e > 3.0f ? 1.0 : 0.0) : e);
-  }
+}
+
+// The curve of prefix sums: prefix[k] = metric sum of the k most certain pixels.
+SparsificationCurve curveFromPrefix(const std::vector<double>& prefix, int steps) {
+  const size_t n = prefix.size() - 1;
   SparsificationCurve c;
   for (int i = 0; i < steps; ++i) {
     const double d = 1.0 - static_cast<double>(i) / steps;
@@ -78,6 +74,19 @@ SparsificationCurve curveFromOrder(const std::vector<float>& abs_error,
   auc += c.value.back() * c.density.back();
   c.auc = auc;
   return c;
+}
+
+SparsificationCurve curveFromOrder(const std::vector<float>& abs_error,
+                                   const std::vector<size_t>& order, SparsifyMetric metric,
+                                   int steps) {
+  checkSteps(steps);
+  const size_t n = order.size();
+  std::vector<double> prefix(n + 1, 0.0);
+  for (size_t k = 0; k < n; ++k) {
+    const float e = abs_error[order[k]];
+    prefix[k + 1] = prefix[k] + (metric == SparsifyMetric::kBad3 ? (e > 3.0f ? 1.0 : 0.0) : e);
+  }
+  return curveFromPrefix(prefix, steps);
 }
 }  // namespace
 
@@ -157,6 +166,32 @@ double optimalBadAuc(double eps) {
     throw ConfigError("error rate eps must be in [0, 1], got " + std::to_string(eps));
   if (eps >= 1.0) return 1.0;
   return eps + (1.0 - eps) * std::log1p(-eps);
+}
+
+ExpectedSparsification calibratedSparsify(const std::vector<float>& sigma, double threshold,
+                                          int steps) {
+  if (sigma.empty()) throw InputError("sparsification needs at least one pixel, got none");
+  checkSteps(steps);
+  if (!(std::isfinite(threshold) && threshold > 0.0))
+    throw ConfigError("error threshold must be finite and > 0 px, got " +
+                      std::to_string(threshold));
+  // Exceedance probabilities are a decreasing function of sigma, so ties in sigma are ties in
+  // p and the order among them does not change the curve: no seed needed.
+  std::vector<size_t> order = keepOrder(sigma, 0);
+  const size_t n = order.size();
+  std::vector<double> prefix(n + 1, 0.0);
+  for (size_t k = 0; k < n; ++k) {
+    const double s = sigma[order[k]];
+    const double p = s > 0.0 && std::isfinite(s) ? std::exp(-std::sqrt(2.0) * threshold / s)
+                                                 : (s > 0.0 ? 1.0 : 0.0);
+    prefix[k + 1] = prefix[k] + p;
+  }
+  ExpectedSparsification out;
+  out.curve = curveFromPrefix(prefix, steps);
+  out.eps = prefix[n] / static_cast<double>(n);
+  const double opt = optimalBadAuc(std::min(1.0, out.eps));
+  out.ratio = opt > 0.0 ? out.curve.auc / opt : 0.0;
+  return out;
 }
 
 double badRateAtDensity(const std::vector<float>& abs_error, const std::vector<float>& sigma,

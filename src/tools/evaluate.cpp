@@ -519,9 +519,12 @@ constexpr char kCsvHeader[] =
     "method,row,bad1_percent,bad3_percent,bad5_percent,mae_px,rmse_px,"
     "mean_sigma_aleatoric_px,mean_sigma_epistemic_px,density,ms_per_pair,"
     "auc_combined,auc_aleatoric,auc_epistemic,auc_random,auc_optimum,ratio_combined,"
-    "ratio_aleatoric,bad3_at_sgbm_density_percent,sigma_scale,coverage1_combined,"
+    "ratio_aleatoric,ratio_combined_if_calibrated,bad3_at_sgbm_density_percent,sigma_scale,"
+    "coverage1_combined,"
     "coverage2_combined,nll_combined,coverage1_aleatoric,coverage2_aleatoric,"
     "nll_aleatoric,coverage1_epistemic,coverage2_epistemic,nll_epistemic\n";
+// The uncertainty columns of a row without sigmas (SGBM, or a model with no evaluated pixel).
+constexpr char kNoUncertaintyCsv[] = ",,,,,,,,,,,,,,,,,,";
 
 // table.md up to the header of Table 1: the settings and one line per model.
 void writePreface(Report& rep, const EvalConfig& c, const std::vector<ModelRun>& runs,
@@ -557,12 +560,16 @@ void writeSectionHeaders(Report& rep, const EvalConfig& c, double sgbm_density) 
   rep.unc << "\n## Uncertainty quality (sparsification of the >3 px error)\n\n"
           << "AUC: area under the >3 px rate (fraction) vs kept density, pixels removed by "
              "decreasing sigma; random order = the overall rate; optimum = eps + (1 - eps) ln(1 - "
-             "eps). Ratio = AUC / optimum (1 is perfect). Last columns: the >3 px rate of the "
+             "eps). Ratio = AUC / optimum (1 is perfect). If calibrated: the combined ratio that "
+             "sorting by the same sigma would reach if the errors followed the stated Laplace with "
+             "that sigma (expected values, the expected >3 px rate in brackets): the ratio a "
+             "perfectly calibrated sigma of this sharpness gives. Last columns: the >3 px rate of "
+             "the "
           << f2(100.0 * sgbm_density, 1)
           << "% most certain pixels (SGBM's valid density) vs SGBM valid-only.\n\n"
           << "| model | AUC combined | AUC aleatoric | AUC epistemic | AUC random | AUC optimum | "
-             "ratio combined | ratio aleatoric | >3 px % at SGBM density | SGBM valid-only >3 px % "
-             "|\n|---|---|---|---|---|---|---|---|---|---|\n";
+             "ratio combined | ratio aleatoric | ratio combined if calibrated | >3 px % at SGBM "
+             "density | SGBM valid-only >3 px % |\n|---|---|---|---|---|---|---|---|---|---|---|\n";
   rep.cal << "\n## Calibration\n\n"
           << "Stated predictive distribution: a Laplace centred on the disparity with variance "
              "sigma^2 (scale b = sigma / sqrt 2; the aleatoric head models a Laplace residual), so "
@@ -608,10 +615,13 @@ std::string writeSparsificationAuc(Report& rep, const ModelRun& r, const ErrorSt
       sgbm_density > 0 ? badRateAtDensity(e, r.acc.sigmaCombined(), sgbm_density, 3.0, c.so.seed)
                        : 0.0;
   auto ratio = [&](double auc) { return opt > 0 ? auc / opt : 0.0; };
+  const ExpectedSparsification cal = calibratedSparsify(r.acc.sigmaCombined(), 3.0, c.steps);
   rep.unc << "| `" << r.label << "` | " << f2(cc.auc, 4) << " | " << f2(ca.auc, 4) << " | "
           << f2(ce.auc, 4) << " | " << f2(eps, 4) << " | " << f2(opt, 4) << " | "
-          << f2(ratio(cc.auc)) << " | " << f2(ratio(ca.auc)) << " | " << f2(100.0 * at_sgbm)
-          << " | " << f2(sv.bad3) << " |\n";
+          << f2(ratio(cc.auc)) << " | " << f2(ratio(ca.auc)) << " | "
+          << (cal.eps > 0.0 ? f2(cal.ratio) + " (" + f2(100.0 * cal.eps, 1) + "%)"
+                            : std::string("- (sigma 0)"))
+          << " | " << f2(100.0 * at_sgbm) << " | " << f2(sv.bad3) << " |\n";
   mj["auc_combined"] = cc.auc;
   mj["auc_aleatoric"] = ca.auc;
   mj["auc_epistemic"] = ce.auc;
@@ -619,11 +629,13 @@ std::string writeSparsificationAuc(Report& rep, const ModelRun& r, const ErrorSt
   mj["auc_optimum"] = opt;
   mj["ratio_combined"] = ratio(cc.auc);
   mj["ratio_aleatoric"] = ratio(ca.auc);
+  mj["ratio_combined_if_calibrated"] = cal.ratio;
+  mj["bad3_expected_if_calibrated"] = cal.eps;
   mj["bad3_at_sgbm_density_percent"] = 100.0 * at_sgbm;
   return std::to_string(cc.auc) + "," + std::to_string(ca.auc) + "," + std::to_string(ce.auc) +
          "," + std::to_string(eps) + "," + std::to_string(opt) + "," +
          std::to_string(ratio(cc.auc)) + "," + std::to_string(ratio(ca.auc)) + "," +
-         std::to_string(100.0 * at_sgbm);
+         std::to_string(cal.ratio) + "," + std::to_string(100.0 * at_sgbm);
 }
 
 // Calibration rows and reliability_*.png of one model; appends its calibration CSV columns to
@@ -759,7 +771,7 @@ void writeModel(Report& rep, const ModelRun& r, const EvalConfig& c, const Error
   mj["training_steps"] = r.model->meta().steps;
   mj["hints"] = hintSourceName(r.model->hintSource());
   mj["random_weights"] = r.model->meta().random_weights;
-  std::string ucsv = ",,,,,,,,,,,,,,,,,";
+  std::string ucsv = kNoUncertaintyCsv;
   if (st.pixels > 0) {
     ucsv = writeSparsificationAuc(rep, r, st, c, sv, mj);
     const std::string rp = writeCalibration(rep, r, c.kind, out, mj, ucsv);
@@ -861,16 +873,16 @@ void writeReport(const EvalConfig& c, const std::vector<ModelRun>& runs, const P
   rep.md << mdRow("SGBM (dense, invalid filled from the left)", sd, p.sgbm_ms / n, false)
          << mdRow("SGBM (valid only, density " + f2(100.0 * sgbm_density, 1) + "%)", sv,
                   p.sgbm_ms / n, false);
-  rep.csv << csvRow("SGBM", "dense_filled", sd, p.sgbm_ms / n, ",,,,,,,,,,,,,,,,,")
-          << csvRow("SGBM", "valid_only", sv, p.sgbm_ms / n, ",,,,,,,,,,,,,,,,,");
+  rep.csv << csvRow("SGBM", "dense_filled", sd, p.sgbm_ms / n, kNoUncertaintyCsv)
+          << csvRow("SGBM", "valid_only", sv, p.sgbm_ms / n, kNoUncertaintyCsv);
   const ErrorStats pd = p.padded_dense.stats(), pv = p.padded_valid.stats();
   rep.md << mdRow("(context) SGBM left-padded like the hints (dense, filled from the left)", pd,
                   p.sgbm_ms / n, false)
          << mdRow("(context) SGBM left-padded (valid only, density " + f2(100.0 * pv.density(), 1) +
                       "%)",
                   pv, p.sgbm_ms / n, false);
-  rep.csv << csvRow("SGBM_padded", "dense_filled", pd, p.sgbm_ms / n, ",,,,,,,,,,,,,,,,,")
-          << csvRow("SGBM_padded", "valid_only", pv, p.sgbm_ms / n, ",,,,,,,,,,,,,,,,,");
+  rep.csv << csvRow("SGBM_padded", "dense_filled", pd, p.sgbm_ms / n, kNoUncertaintyCsv)
+          << csvRow("SGBM_padded", "valid_only", pv, p.sgbm_ms / n, kNoUncertaintyCsv);
   rep.j["sgbm_padded"] = {{"dense", statsJson(pd, p.sgbm_ms / n)},
                           {"valid_only", statsJson(pv, p.sgbm_ms / n)}};
   rep.md << "\nDensity: share of the evaluated pixels with a disparity (the network is dense). "

@@ -88,7 +88,7 @@ TEST_F(CalibrateTool, FitsStoresAndEvaluateReportsBeforeAfterAndShifts) {
     if (fields == 0) fields = f;
     EXPECT_EQ(f, fields) << line;
   }
-  EXPECT_EQ(fields, 29u);
+  EXPECT_EQ(fields, 30u);  // 30 since ratio_combined_if_calibrated (issue 9)
 }
 
 TEST_F(CalibrateTool, BadFlagsExitWithCode2) {

@@ -135,6 +135,60 @@ TEST(Sparsification, BadArgumentsThrow) {
   EXPECT_DOUBLE_EQ(optimalBadAuc(1.0), 1.0);
 }
 
+// Issue 9: the ratio a perfectly calibrated sigma of the same sharpness would reach.
+TEST(CalibratedSparsification, TwoSigmaGroupsMatchTheClosedForm) {
+  // Half the pixels at sigma 1, half at 4: P(|e| > 3) = e^{-3 sqrt 2 / sigma} under the Laplace.
+  std::vector<float> s(1000, 1.0f);
+  s.resize(2000, 4.0f);
+  const double p1 = std::exp(-3.0 * std::sqrt(2.0) / 1.0),
+               p4 = std::exp(-3.0 * std::sqrt(2.0) / 4.0);
+  const ExpectedSparsification x = calibratedSparsify(s, 3.0, 2);
+  ASSERT_EQ(x.curve.value.size(), 2u);
+  EXPECT_NEAR(x.curve.value[0], 0.5 * (p1 + p4), 1e-12);  // density 1: everything
+  EXPECT_NEAR(x.curve.value[1], p1, 1e-12);               // density 0.5: the sigma-1 half kept
+  const double auc = 0.5 * (x.curve.value[0] + x.curve.value[1]) * 0.5 + x.curve.value[1] * 0.5;
+  EXPECT_NEAR(x.curve.auc, auc, 1e-12);
+  EXPECT_NEAR(x.eps, 0.5 * (p1 + p4), 1e-12);
+  EXPECT_NEAR(x.ratio, auc / optimalBadAuc(0.5 * (p1 + p4)), 1e-12);
+}
+
+TEST(CalibratedSparsification, AgreesWithErrorsDrawnFromTheStatedLaplace) {
+  // Errors drawn from Laplace(b = sigma / sqrt 2): the realised curve must match the expected
+  // one. Tolerance: >= 2,000 pixels per kept subset, rate std <= 0.011, averaged over 100.
+  std::mt19937_64 rng(3);
+  std::uniform_real_distribution<float> u(0.3f, 8.0f);
+  std::exponential_distribution<double> ex(1.0);
+  std::vector<float> s(200000), e(s.size());
+  for (size_t i = 0; i < s.size(); ++i) {
+    s[i] = u(rng);
+    e[i] = static_cast<float>(ex(rng) * s[i] / std::sqrt(2.0));  // |Laplace| = exponential(b)
+  }
+  const ExpectedSparsification x = calibratedSparsify(s);
+  const SparsificationCurve real = sparsify(e, s, SparsifyMetric::kBad3);
+  EXPECT_NEAR(x.curve.auc, real.auc, 3e-3);
+  double rate = 0.0;
+  for (float v : e) rate += v > 3.0f;
+  EXPECT_NEAR(x.eps, rate / e.size(), 3e-3);
+  // Sorting by a calibrated sigma still misses the optimum: the error is random given sigma.
+  EXPECT_GT(x.ratio, 1.2);
+  EXPECT_NEAR(x.ratio, real.auc / optimalBadAuc(rate / e.size()), 0.05);
+}
+
+TEST(CalibratedSparsification, ConstantOrZeroSigmaAndBadArguments) {
+  const std::vector<float> c(500, 2.0f);
+  const double p = std::exp(-1.5 * std::sqrt(2.0));
+  const ExpectedSparsification x = calibratedSparsify(c);
+  for (double v : x.curve.value) EXPECT_NEAR(v, p, 1e-12);  // nothing to sort: a flat curve
+  EXPECT_NEAR(x.ratio, p / optimalBadAuc(p), 1e-9);
+  const ExpectedSparsification z = calibratedSparsify(std::vector<float>(10, 0.0f));
+  EXPECT_DOUBLE_EQ(z.eps, 0.0);  // sigma 0: never off by more than 3 px under its own claim
+  EXPECT_DOUBLE_EQ(z.ratio, 0.0);
+  EXPECT_THROW(calibratedSparsify({}), InputError);
+  EXPECT_THROW(calibratedSparsify({1.f}, 3.0, 0), ConfigError);
+  EXPECT_THROW(calibratedSparsify({1.f}, 0.0), ConfigError);
+  EXPECT_THROW(calibratedSparsify({1.f}, std::nan("")), ConfigError);
+}
+
 TEST(Sgbm, FillFromLeftCopiesTheLeftNeighbourAndTheFirstValidAtRowStart) {
   const cv::Mat d = (cv::Mat_<float>(3, 5) << 0, 2, 0, 0, 5,  //
                      7, 0, 8, 0, 0,                           //

@@ -85,6 +85,22 @@ SparsificationCurve oracleSparsify(const std::vector<float>& abs_error, Sparsify
 /// `eps` in [0, 1]: eps + (1 - eps) ln(1 - eps) (1 at eps = 1). Throws ConfigError outside [0, 1].
 double optimalBadAuc(double eps);
 
+/// \brief What sorting by `sigma` would reach if sigma were perfectly calibrated: the errors drawn
+/// from the stated Laplace (variance sigma^2), so that pixel i exceeds `threshold` px with
+/// probability p_i = e^{-sqrt 2 threshold / sigma_i} (0 where sigma is 0). Expected values, no
+/// sampling: the curve of the mean p_i of the kept pixels (removed by decreasing sigma, same
+/// densities and AUC rule as sparsify()), its expected error rate eps = mean p_i, and the ratio
+/// AUC / optimalBadAuc(eps). A ratio well above 1 means sigma is too flat to separate the bad
+/// pixels even where it is right on average. Throws InputError when `sigma` is empty,
+/// ConfigError when steps < 1 or threshold <= 0.
+struct ExpectedSparsification {
+  SparsificationCurve curve;
+  double eps = 0.0;    ///< expected > threshold rate (fraction)
+  double ratio = 0.0;  ///< curve.auc / optimalBadAuc(eps); 0 when eps is 0
+};
+ExpectedSparsification calibratedSparsify(const std::vector<float>& sigma, double threshold = 3.0,
+                                          int steps = 100);
+
 /// \brief The > `threshold` px error rate (fraction) of the `density` (0, 1] share of pixels with
 /// the lowest sigma (ties broken as in sparsify()). Throws InputError / ConfigError as sparsify().
 double badRateAtDensity(const std::vector<float>& abs_error, const std::vector<float>& sigma,
