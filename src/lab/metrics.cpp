@@ -175,9 +175,9 @@ ExpectedSparsification calibratedSparsify(const std::vector<float>& sigma, doubl
   if (!(std::isfinite(threshold) && threshold > 0.0))
     throw ConfigError("error threshold must be finite and > 0 px, got " +
                       std::to_string(threshold));
-  // Exceedance probabilities are a decreasing function of sigma, so ties in sigma are ties in
-  // p and the order among them does not change the curve: no seed needed.
-  std::vector<size_t> order = keepOrder(sigma, 0);
+  // The exceedance probability is a function of sigma alone (increasing), so ties in sigma are
+  // ties in p and the order among them does not change the curve: no seed needed.
+  const std::vector<size_t> order = keepOrder(sigma, 0);
   const size_t n = order.size();
   std::vector<double> prefix(n + 1, 0.0);
   for (size_t k = 0; k < n; ++k) {
