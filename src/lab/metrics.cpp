@@ -175,17 +175,16 @@ ExpectedSparsification calibratedSparsify(const std::vector<float>& sigma, doubl
   if (!(std::isfinite(threshold) && threshold > 0.0))
     throw ConfigError("error threshold must be finite and > 0 px, got " +
                       std::to_string(threshold));
-  // The exceedance probability is a function of sigma alone (increasing), so ties in sigma are
-  // ties in p and the order among them does not change the curve: no seed needed.
-  const std::vector<size_t> order = keepOrder(sigma, 0);
-  const size_t n = order.size();
+  // p_i = e^{-sqrt 2 t / sigma_i} increases with sigma (1 at +inf, 0 at 0 or NaN), so the
+  // kept order (increasing sigma) is increasing p: sort the probabilities themselves. Ties in
+  // sigma are ties in p, so no seeded tie order is needed.
+  const double k = std::sqrt(2.0) * threshold;
+  std::vector<double> p(sigma.size());
+  for (size_t i = 0; i < p.size(); ++i) p[i] = sigma[i] > 0.0f ? std::exp(-k / sigma[i]) : 0.0;
+  std::sort(p.begin(), p.end());
+  const size_t n = p.size();
   std::vector<double> prefix(n + 1, 0.0);
-  for (size_t k = 0; k < n; ++k) {
-    const double s = sigma[order[k]];
-    const double p = s > 0.0 && std::isfinite(s) ? std::exp(-std::sqrt(2.0) * threshold / s)
-                                                 : (s > 0.0 ? 1.0 : 0.0);
-    prefix[k + 1] = prefix[k] + p;
-  }
+  for (size_t i = 0; i < n; ++i) prefix[i + 1] = prefix[i] + p[i];
   ExpectedSparsification out;
   out.curve = curveFromPrefix(prefix, steps);
   out.eps = prefix[n] / static_cast<double>(n);
