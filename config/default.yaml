@@ -43,6 +43,10 @@ input_scale: 1.0        # (0, 1]: the pair is scaled by this before the network 
 max_input_pixels: 76800
 
 # Outputs (dynamic_reconfigure: max_sigma, viz_*).
+# Outgoing queue per output topic (messages): when a subscriber falls behind, roscpp drops the
+# oldest queued output beyond this many. Small keeps a live robot's outputs fresh; a recorder that
+# must keep every frame (rosbag record on a loaded machine) wants more.
+publish_queue_size: 2
 max_sigma: 2.0          # px: disparity_confident and depth_confident mark pixels whose sigma exceeds this invalid
 viz_auto_range: true    # viz/*: running-percentile ranges (disparity 2-98%, sigmas 1-90%) instead of the fixed ones below
 viz_disparity_min: 0.0  # px

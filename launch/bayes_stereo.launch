@@ -17,6 +17,7 @@
   <arg name="approximate_sync" default="" doc="ApproximateTime instead of ExactTime (empty: params_file / config/default.yaml)"/>
   <arg name="bf16_3d" default="" doc="3D convolutions in bfloat16: faster, ~0.07 px from float (empty: params_file / config/default.yaml)"/>
   <arg name="queue_size" default="" doc="synchroniser queue (messages) (empty: params_file / config/default.yaml)"/>
+  <arg name="publish_queue_size" default="" doc="outgoing queue per output topic (messages) (empty: params_file / config/default.yaml)"/>
   <arg name="hints" default="" doc="guided models: sgbm or none (empty: params_file / config/default.yaml)"/>
   <arg name="mc_sampling" default="" doc="MC draws: independent or antithetic (empty: params_file / config/default.yaml)"/>
   <arg name="uncertainty_mode" default="" doc="mc (T samples) or propagation (one pass; empty: params_file / config/default.yaml)"/>
@@ -56,6 +57,7 @@
     <param if="$(eval approximate_sync != '')" name="bayes_stereo/approximate_sync" type="bool" value="$(arg approximate_sync)"/>
     <param if="$(eval bf16_3d != '')" name="bayes_stereo/bf16_3d" type="bool" value="$(arg bf16_3d)"/>
     <param if="$(eval queue_size != '')" name="bayes_stereo/queue_size" type="int" value="$(arg queue_size)"/>
+    <param if="$(eval publish_queue_size != '')" name="bayes_stereo/publish_queue_size" type="int" value="$(arg publish_queue_size)"/>
     <param if="$(eval max_pending != '')" name="bayes_stereo/max_pending" type="int" value="$(arg max_pending)"/>
     <param if="$(eval hints != '')" name="bayes_stereo/hints" type="str" value="$(arg hints)"/>
     <param if="$(eval mc_sampling != '')" name="bayes_stereo/mc_sampling" type="str" value="$(arg mc_sampling)"/>

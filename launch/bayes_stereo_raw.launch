@@ -16,6 +16,7 @@
   <arg name="approximate_sync" default="" doc="ApproximateTime instead of ExactTime"/>
   <arg name="bf16_3d" default="" doc="3D convolutions in bfloat16 (faster, ~0.07 px from float)"/>
   <arg name="queue_size" default="" doc="synchroniser queue (messages)"/>
+  <arg name="publish_queue_size" default="" doc="outgoing queue per output topic (messages)"/>
   <arg name="max_pending" default="" doc="frames waiting for the worker (newest replaces oldest)"/>
   <arg name="hints" default="" doc="guided models: sgbm or none"/>
   <arg name="mc_sampling" default="" doc="MC draws: independent or antithetic"/>
@@ -69,6 +70,7 @@
     <arg name="approximate_sync" value="$(arg approximate_sync)"/>
     <arg name="bf16_3d" value="$(arg bf16_3d)"/>
     <arg name="queue_size" value="$(arg queue_size)"/>
+    <arg name="publish_queue_size" value="$(arg publish_queue_size)"/>
     <arg name="max_pending" value="$(arg max_pending)"/>
     <arg name="hints" value="$(arg hints)"/>
     <arg name="mc_sampling" value="$(arg mc_sampling)"/>

@@ -40,8 +40,9 @@ struct PublishContext {
 /// worker: the adaptive viz ranges are its state); anySubscribers() from any thread.
 class DisparityPublisher {
  public:
-  /// Advertises every output on `nh` / `it`; `cb` / `icb` run when a subscriber comes or goes.
-  void advertise(ros::NodeHandle& nh, image_transport::ImageTransport& it,
+  /// Advertises every output on `nh` / `it` with an outgoing queue of `queue_size` messages;
+  /// `cb` / `icb` run when a subscriber comes or goes.
+  void advertise(ros::NodeHandle& nh, image_transport::ImageTransport& it, int queue_size,
                  const ros::SubscriberStatusCallback& cb,
                  const image_transport::SubscriberStatusCallback& icb);
   /// True while any output has a subscriber.

@@ -54,6 +54,9 @@ struct NodeOptions {
   bool bf16_3d = false;
   bool approximate_sync = false;  ///< ApproximateTime instead of ExactTime synchronisation
   int queue_size = 5;             ///< synchroniser queue, messages, >= 1
+  /// Outgoing queue of every output topic, messages, >= 1: when a subscriber's connection falls
+  /// behind, roscpp drops the oldest queued message beyond this many.
+  int publish_queue_size = 2;
   /// s, >= 0: under approximate_sync, a left/right set whose stamps differ by more is dropped
   /// (unsynchronised) instead of processed; 0 = no limit. Exact sync needs equal stamps anyway.
   double max_stamp_skew = 0.5;

@@ -200,7 +200,7 @@ void DisparityNodelet::init() {
   std::lock_guard<std::mutex> lock(connect_mutex_);
   ros::SubscriberStatusCallback cb = boost::bind(&DisparityNodelet::connectCb, this);
   image_transport::SubscriberStatusCallback icb = boost::bind(&DisparityNodelet::connectCb, this);
-  publisher_.advertise(nh, *it_, cb, icb);
+  publisher_.advertise(nh, *it_, options_.publish_queue_size, cb, icb);
 }
 
 void DisparityNodelet::warmUpPipeline() {

@@ -47,22 +47,23 @@ sensor_msgs::ImagePtr bgr8(const cv::Mat& m, const std_msgs::Header& header) {
 }  // namespace
 
 void DisparityPublisher::advertise(ros::NodeHandle& nh, image_transport::ImageTransport& it,
-                                   const ros::SubscriberStatusCallback& cb,
+                                   int queue_size, const ros::SubscriberStatusCallback& cb,
                                    const image_transport::SubscriberStatusCallback& icb) {
-  disparity_ = nh.advertise<stereo_msgs::DisparityImage>("disparity", 2, cb, cb);
-  confident_ = nh.advertise<stereo_msgs::DisparityImage>("disparity_confident", 2, cb, cb);
-  bundle_ = nh.advertise<DisparityUncertainty>("disparity_uncertainty", 2, cb, cb);
-  points_ = nh.advertise<sensor_msgs::PointCloud2>("points2", 2, cb, cb);
-  aleatoric_ = it.advertise("aleatoric_variance", 2, icb, icb);
-  epistemic_ = it.advertise("epistemic_variance", 2, icb, icb);
-  variance_ = it.advertise("variance", 2, icb, icb);
-  viz_disparity_ = it.advertise("viz/disparity", 2, icb, icb);
-  viz_aleatoric_ = it.advertise("viz/aleatoric_std", 2, icb, icb);
-  viz_epistemic_ = it.advertise("viz/epistemic_std", 2, icb, icb);
-  viz_overview_ = it.advertise("viz/overview", 2, icb, icb);
-  depth_ = it.advertise("depth", 2, icb, icb);
-  depth_variance_ = it.advertise("depth_variance", 2, icb, icb);
-  depth_confident_ = it.advertise("depth_confident", 2, icb, icb);
+  const auto q = static_cast<uint32_t>(queue_size);
+  disparity_ = nh.advertise<stereo_msgs::DisparityImage>("disparity", q, cb, cb);
+  confident_ = nh.advertise<stereo_msgs::DisparityImage>("disparity_confident", q, cb, cb);
+  bundle_ = nh.advertise<DisparityUncertainty>("disparity_uncertainty", q, cb, cb);
+  points_ = nh.advertise<sensor_msgs::PointCloud2>("points2", q, cb, cb);
+  aleatoric_ = it.advertise("aleatoric_variance", q, icb, icb);
+  epistemic_ = it.advertise("epistemic_variance", q, icb, icb);
+  variance_ = it.advertise("variance", q, icb, icb);
+  viz_disparity_ = it.advertise("viz/disparity", q, icb, icb);
+  viz_aleatoric_ = it.advertise("viz/aleatoric_std", q, icb, icb);
+  viz_epistemic_ = it.advertise("viz/epistemic_std", q, icb, icb);
+  viz_overview_ = it.advertise("viz/overview", q, icb, icb);
+  depth_ = it.advertise("depth", q, icb, icb);
+  depth_variance_ = it.advertise("depth_variance", q, icb, icb);
+  depth_confident_ = it.advertise("depth_confident", q, icb, icb);
 }
 
 bool DisparityPublisher::anySubscribers() const {

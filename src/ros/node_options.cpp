@@ -68,6 +68,8 @@ void NodeOptions::validate() const {
           "'" + mc_sampling + "'", "must be independent or antithetic");
   require(queue_size >= 1 && queue_size <= 1000, "queue_size", std::to_string(queue_size),
           "must be in [1, 1000]");
+  require(publish_queue_size >= 1 && publish_queue_size <= 1000, "publish_queue_size",
+          std::to_string(publish_queue_size), "must be in [1, 1000]");
   require(std::isfinite(max_stamp_skew) && max_stamp_skew >= 0.0, "max_stamp_skew",
           num(max_stamp_skew), "must be >= 0 s (0 = no limit)");
   require(max_pending >= 1 && max_pending <= 100, "max_pending", std::to_string(max_pending),
@@ -209,6 +211,7 @@ NodeOptions loadNodeOptions(const ros::NodeHandle& nh) {
   r.read("bf16_3d", o.bf16_3d);
   r.read("approximate_sync", o.approximate_sync);
   r.read("queue_size", o.queue_size);
+  r.read("publish_queue_size", o.publish_queue_size);
   r.read("max_stamp_skew", o.max_stamp_skew);
   r.read("max_pending", o.max_pending);
   r.read("input_scale", o.input_scale);

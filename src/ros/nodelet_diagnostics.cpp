@@ -30,6 +30,7 @@ void addParameters(diagnostic_updater::DiagnosticStatusWrapper& stat, const Node
   stat.add("param bf16_3d", options.bf16_3d);
   stat.add("param approximate_sync", options.approximate_sync);
   stat.add("param queue_size", options.queue_size);
+  stat.add("param publish_queue_size", options.publish_queue_size);
   stat.add("param max_stamp_skew", options.max_stamp_skew);
   stat.add("param max_pending", options.max_pending);
   stat.add("param input_scale", options.input_scale);

@@ -108,7 +108,10 @@ TEST(Load, ThreeHundredFramesAtTenTimesRealTime) {
 
   // Published in order, one output per processed frame. The node publishes a frame before it
   // counts it, but its diagnostics and its outputs are two connections: the last outputs can
-  // still be on their way when the settled diagnostics arrive (seen: 258 of 259).
+  // still be on their way when the settled diagnostics arrive (seen: 258 of 259). The .test files
+  // raise the outgoing queue (default 2), or roscpp may drop an output the node did publish when
+  // this process falls behind (seen once under CPU load: 116 of 117).
+  EXPECT_EQ(diagInt(*settled, diag_node, "param publish_queue_size"), 1000);
   const size_t delivered = outputs.waitForCount(static_cast<size_t>(processed), 5.0);
   const auto all = outputs.all();
   EXPECT_EQ(static_cast<long long>(delivered), processed);

@@ -105,6 +105,7 @@ TEST(NodeOptions, DefaultsEqualConfigDefaultYaml) {
   EXPECT_EQ(yaml.at("bf16_3d") == "true", o.bf16_3d);
   EXPECT_EQ(yaml.at("approximate_sync") == "true", o.approximate_sync);
   EXPECT_EQ(num("queue_size"), o.queue_size);
+  EXPECT_EQ(num("publish_queue_size"), o.publish_queue_size);
   EXPECT_EQ(num("max_pending"), o.max_pending);
   EXPECT_EQ(num("input_scale"), o.input_scale);
   EXPECT_EQ(num("max_input_pixels"), o.max_input_pixels);
@@ -117,7 +118,7 @@ TEST(NodeOptions, DefaultsEqualConfigDefaultYaml) {
   EXPECT_EQ(num("diagnostic_period"), o.diagnostic_period);
   EXPECT_EQ(num("error_throttle"), o.error_throttle);
   EXPECT_EQ(num("max_stamp_skew"), o.max_stamp_skew);
-  EXPECT_EQ(yaml.size(), 24u) << "a key of default.yaml is not checked here";
+  EXPECT_EQ(yaml.size(), 25u) << "a key of default.yaml is not checked here";
 }
 
 TEST(NodeOptions, EveryBadValueNamesTheParameter) {
@@ -147,6 +148,8 @@ TEST(NodeOptions, EveryBadValueNamesTheParameter) {
   EXPECT_TRUE(anti.samplerOptions().antithetic);
   EXPECT_FALSE(NodeOptions().samplerOptions().antithetic);
   EXPECT_NE(bad([](auto& o) { o.queue_size = 0; }).find("~queue_size"), std::string::npos);
+  EXPECT_NE(bad([](auto& o) { o.publish_queue_size = 0; }).find("~publish_queue_size = 0"),
+            std::string::npos);
   EXPECT_NE(bad([](auto& o) { o.max_pending = 0; }).find("~max_pending = 0"), std::string::npos);
   EXPECT_NE(bad([](auto& o) { o.input_scale = 0.0; }).find("~input_scale = 0"), std::string::npos);
   EXPECT_NE(bad([](auto& o) { o.max_input_pixels = 10; }).find("~max_input_pixels = 10"),
