@@ -96,6 +96,7 @@ void SyntheticOptions::validate() const {
   requireProbability(slanted_probability, "slanted_probability");
   require(max_slant >= 0.0f && max_slant < 0.9f, "max_slant", max_slant, "must be in [0, 0.9)");
   requireProbability(textureless_probability, "textureless_probability");
+  requireProbability(camouflage_probability, "camouflage_probability");
   requireProbability(natural_texture_probability, "natural_texture_probability");
   require(brightness >= 0.0f && brightness <= 1.0f, "brightness", brightness, "must be in [0, 1]");
   require(contrast >= 0.0f && contrast < 1.0f, "contrast", contrast, "must be in [0, 1)");
@@ -516,13 +517,17 @@ cv::Mat naturalCrop(Rng& rng, const cv::Mat& img, cv::Size size) {
   return out;
 }
 
+cv::Mat flatTexture(Rng& rng, cv::Size size, const cv::Vec3d& colour) {
+  cv::Mat flat(size, CV_8UC3, cv::Scalar(colour));
+  addFineNoise(rng, flat, uniform(rng, 0.0, 0.7));
+  return flat;
+}
+
+// flat_colour: a flat texture of that colour (a camouflage layer) instead of a random texture.
 cv::Mat makeTextureUnfiltered(Rng& rng, cv::Size size, const SyntheticOptions& o,
-                              const std::vector<cv::Mat>* photos) {
-  if (chance(rng, o.textureless_probability)) {
-    cv::Mat flat(size, CV_8UC3, cv::Scalar(randomColour(rng)));
-    addFineNoise(rng, flat, uniform(rng, 0.0, 0.7));
-    return flat;
-  }
+                              const std::vector<cv::Mat>* photos, const cv::Vec3d* flat_colour) {
+  if (flat_colour) return flatTexture(rng, size, *flat_colour);
+  if (chance(rng, o.textureless_probability)) return flatTexture(rng, size, randomColour(rng));
   if (photos && !photos->empty() && chance(rng, o.natural_texture_probability)) {
     const auto& img =
         (*photos)[static_cast<size_t>(uniformInt(rng, 0, static_cast<int>(photos->size()) - 1))];
@@ -562,8 +567,8 @@ cv::Mat makeTextureUnfiltered(Rng& rng, cv::Size size, const SyntheticOptions& o
 constexpr double kTextureBlurSigma = 0.7;  // px
 
 cv::Mat makeTexture(Rng& rng, cv::Size size, const SyntheticOptions& o,
-                    const std::vector<cv::Mat>* photos) {
-  cv::Mat t = makeTextureUnfiltered(rng, size, o, photos);
+                    const std::vector<cv::Mat>* photos, const cv::Vec3d* flat_colour = nullptr) {
+  cv::Mat t = makeTextureUnfiltered(rng, size, o, photos, flat_colour);
   cv::GaussianBlur(t, t, cv::Size(0, 0), kTextureBlurSigma, kTextureBlurSigma, cv::BORDER_REFLECT);
   return t;
 }
@@ -666,6 +671,14 @@ std::vector<SceneLayer> SyntheticGenerator::scene(std::uint64_t seed) const {
   const int Wc = W + static_cast<int>(std::ceil(D)) + 2;
   const std::vector<cv::Mat>* photos = textures_ ? textures_.get() : nullptr;
   std::vector<SceneLayer> layers;
+  // Camouflage draws from its own stream too (and only when enabled), so that scenes stay the
+  // same bit for bit at camouflage_probability 0.
+  Rng camo(splitmix64(seed ^ 0xC4A0F1A6EULL));
+  const bool camouflage = o.camouflage_probability > 0.0f && chance(camo, o.camouflage_probability);
+  const cv::Vec3d camo_colour = camouflage ? randomColour(camo) : cv::Vec3d();
+  auto flatColour = [&]() -> const cv::Vec3d* {
+    return camouflage && chance(camo, kCamouflageFlatShare) ? &camo_colour : nullptr;
+  };
 
   // Background: far and covering everything either camera sees.
   SceneLayer bg;
@@ -679,7 +692,7 @@ std::vector<SceneLayer> SyntheticGenerator::scene(std::uint64_t seed) const {
   // Textures draw from their own streams, so the geometry of a seed does not depend on the
   // texture options (photos or not, how many random numbers a texture takes).
   Rng bg_tex(splitmix64(rng()));
-  bg.texture = makeTexture(bg_tex, bg.box.size(), o, photos);
+  bg.texture = makeTexture(bg_tex, bg.box.size(), o, photos, flatColour());
   const double bg_max = planeMax(bg.plane, bg.box);
   layers.push_back(std::move(bg));
 
@@ -717,7 +730,7 @@ std::vector<SceneLayer> SyntheticGenerator::scene(std::uint64_t seed) const {
       cv::fillPoly(l.mask, std::vector<std::vector<cv::Point>>{local[h]}, cv::Scalar(0), cv::LINE_8,
                    kShift);
     Rng tex(splitmix64(rng()));
-    l.texture = makeTexture(tex, box.size(), o, photos);
+    l.texture = makeTexture(tex, box.size(), o, photos, flatColour());
     if (cv::countNonZero(l.mask) == 0) continue;
     layers.push_back(std::move(l));
   }

@@ -29,7 +29,9 @@ void TrainOptions::validate() const {
   for (const auto& [name, p] :
        {std::pair<const char*, double>{"asymmetric_jitter", asymmetric_jitter},
         {"eraser", eraser},
-        {"hint_dropout", hint_dropout}})
+        {"hint_dropout", hint_dropout},
+        {"textureless", textureless},
+        {"camouflage", camouflage}})
     if (!(p >= 0.0 && p <= 1.0))
       throw ConfigError(std::string("TrainOptions.") + name + " = " + std::to_string(p) +
                         ": must be a probability in [0, 1]");

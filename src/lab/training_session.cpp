@@ -278,9 +278,11 @@ long long runTraining(const TrainRunOptions& o, const std::atomic<bool>* stop) {
   so.width = o.train.crop_width;
   so.height = o.train.crop_height;
   so.max_disparity = static_cast<float>(o.model.max_disparity) * 0.95f;
-  SyntheticGenerator gen(so);
-  SyntheticOptions vo = so;
+  SyntheticOptions vo = so;  // validation: the generator's own scene mix, always
   vo.photometric_augmentation = false;
+  so.textureless_probability = static_cast<float>(o.train.textureless);
+  so.camouflage_probability = static_cast<float>(o.train.camouflage);
+  SyntheticGenerator gen(so);
   SyntheticGenerator val_gen(vo);
 
   const bool new_log = !fs::exists(log_path);

@@ -20,6 +20,7 @@ namespace {
 constexpr const char* kUsage =
     "usage: make_synthetic --out DIR --count N [--split train|val|test] [--first K]\n"
     "                      [--width W --height H --max-disparity D]\n"
+    "                      [--textureless P] [--camouflage P]\n"
     "                      [--no-augmentation] [--no-natural-textures] [--benchmark]\n"
     "Writes samples K..K+N-1 of the split as DIR/NNNNNN/{left.png,right.png,disparity.pfm,\n"
     "occlusion.png} (NNNNNN = sample index; seed = splitSeed(split, index)).\n"
@@ -39,10 +40,10 @@ int main(int argc, char** argv) {
   core::Split split = core::Split::kTrain;
   bool benchmark = false;
   try {
-    const core::CliArgs a(
-        argc, argv,
-        {"--out", "--count", "--first", "--split", "--width", "--height", "--max-disparity"},
-        {"--no-augmentation", "--no-natural-textures", "--benchmark"});
+    const core::CliArgs a(argc, argv,
+                          {"--out", "--count", "--first", "--split", "--width", "--height",
+                           "--max-disparity", "--textureless", "--camouflage"},
+                          {"--no-augmentation", "--no-natural-textures", "--benchmark"});
     benchmark = a.has("--benchmark");
     options.photometric_augmentation = !a.has("--no-augmentation");
     options.natural_textures = !a.has("--no-natural-textures");
@@ -57,6 +58,10 @@ int main(int argc, char** argv) {
     // Clamped into float's range (NaN stays NaN); validate() then rejects a bad value by name.
     options.max_disparity = static_cast<float>(
         std::clamp(a.real("--max-disparity", options.max_disparity), -1e30, 1e30));
+    options.textureless_probability = static_cast<float>(
+        std::clamp(a.real("--textureless", options.textureless_probability), -1e30, 1e30));
+    options.camouflage_probability = static_cast<float>(
+        std::clamp(a.real("--camouflage", options.camouflage_probability), -1e30, 1e30));
     if (first + count > static_cast<long long>(core::kSplitSeedRange))
       throw core::ConfigError("--first + --count must not exceed " +
                               std::to_string(core::kSplitSeedRange));

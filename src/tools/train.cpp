@@ -27,6 +27,8 @@ void usage() {
          "  Recipe: [--lr-final LR (cosine decay from --decay-start to --steps)] [--decay-start "
          "STEP]\n"
          "      [--warmup N (linear lr warm-up after --init-from)] [--asym-jitter P] [--eraser P]\n"
+         "      [--textureless 0.15 (flat layers)] [--camouflage 0 (scenes of flat layers in one "
+         "colour)]\n"
          "      [--hints (SGBM-guided cost volume)] [--hint-dropout 0.2]\n"
          "  Warm start: [--init-from CKPT (weights and step count; fresh optimiser)] "
          "[--reset-posterior]\n"
@@ -63,6 +65,8 @@ int main(int argc, char** argv) {
                "--warmup",
                "--asym-jitter",
                "--eraser",
+               "--textureless",
+               "--camouflage",
                "--hint-dropout",
                "--init-from",
                "--kl-weight"},
@@ -78,6 +82,8 @@ int main(int argc, char** argv) {
     o.train.warmup_steps = a.integer("--warmup", 0);
     o.train.asymmetric_jitter = a.real("--asym-jitter", 0.0);
     o.train.eraser = a.real("--eraser", 0.0);
+    o.train.textureless = a.real("--textureless", 0.15);
+    o.train.camouflage = a.real("--camouflage", 0.0);
     o.train.hint_dropout = a.real("--hint-dropout", 0.2);
     o.init_from = a.str("--init-from", "");
     o.reset_posterior = a.has("--reset-posterior");

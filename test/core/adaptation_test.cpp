@@ -10,6 +10,7 @@
 #include <string>
 #include <vector>
 
+#include "bayes_stereo/lab/synthetic_generator.hpp"
 #include "bayes_stereo/lab/training_session.hpp"
 #include "bayes_stereo/runtime/checkpoint.hpp"
 #include "bayes_stereo/runtime/error.hpp"
@@ -141,6 +142,26 @@ TEST(Issue9KlScale, PerImageDividesByExamplesOnly) {
   EXPECT_THROW(parseKlScale("batch"), ConfigError);
   t.eraser = 1.5;
   EXPECT_THROW(t.validate(), ConfigError);
+}
+
+TEST(TrainSceneMix, DefaultsAreTheGeneratorsAndBadValuesAreNamed) {
+  const TrainOptions t;
+  // The defaults train on the generator's own mix (the shipped models' scenes).
+  EXPECT_EQ(static_cast<float>(t.textureless), SyntheticOptions{}.textureless_probability);
+  EXPECT_EQ(static_cast<float>(t.camouflage), SyntheticOptions{}.camouflage_probability);
+  EXPECT_EQ(t.camouflage, 0.0);
+  for (const auto& [field, value] :
+       {std::pair<const char*, double>{"textureless", 1.5}, {"camouflage", -0.25}}) {
+    TrainOptions bad;
+    (std::string(field) == "textureless" ? bad.textureless : bad.camouflage) = value;
+    try {
+      bad.validate();
+      ADD_FAILURE() << "no ConfigError for " << field;
+    } catch (const ConfigError& e) {
+      EXPECT_NE(std::string(e.what()).find(std::string("TrainOptions.") + field), std::string::npos)
+          << e.what();
+    }
+  }
 }
 
 }  // namespace

@@ -84,6 +84,8 @@ TEST(SyntheticOptions, ValidateNamesFieldAndValue) {
       {[](SyntheticOptions& o) { o.slanted_probability = 1.5f; }, "slanted_probability = 1.5"},
       {[](SyntheticOptions& o) { o.textureless_probability = -0.1f; },
        "textureless_probability = -0.1"},
+      {[](SyntheticOptions& o) { o.camouflage_probability = 1.25f; },
+       "camouflage_probability = 1.25"},
       {[](SyntheticOptions& o) { o.contrast = 1.0f; }, "contrast = 1"},
       {[](SyntheticOptions& o) { o.noise_sigma = -1.0f; }, "noise_sigma = -1"},
       {[](SyntheticOptions& o) { o.max_object_size = 0.01f; }, "max_object_size = 0.01"},
@@ -456,6 +458,51 @@ TEST(SyntheticGenerator, TexturelessAndTexturedRegionsExist) {
   }
   EXPECT_GT(flat, total / 50);      // > 2% texture-less
   EXPECT_GT(textured, total / 10);  // > 10% strongly textured
+}
+
+// Per-channel mean and the largest per-channel std of a layer's texture (its whole box).
+std::pair<cv::Scalar, double> textureStats(const SceneLayer& l) {
+  cv::Scalar mean, sd;
+  cv::meanStdDev(l.texture, mean, sd);
+  return {mean, std::max({sd[0], sd[1], sd[2]})};
+}
+
+TEST(SyntheticGenerator, CamouflageScenesShareOneFlatColourAndKeepTheGeometry) {
+  SyntheticOptions plain = cleanOptions();
+  plain.textureless_probability = 0.0f;  // only camouflage makes flat layers here
+  SyntheticOptions camo = plain;
+  camo.camouflage_probability = 1.0f;
+  const SyntheticGenerator gp(plain), gc(camo);
+  long flat_plain = 0, flat_camo = 0, layers = 0;
+  std::vector<cv::Scalar> scene_colours;
+  for (std::uint64_t seed = 0; seed < 20; ++seed) {
+    const auto lp = gp.scene(seed), lc = gc.scene(seed);
+    ASSERT_EQ(lp.size(), lc.size()) << seed;
+    std::vector<cv::Scalar> flats;
+    for (size_t i = 0; i < lc.size(); ++i) {
+      // Same geometry: camouflage draws from its own stream.
+      EXPECT_EQ(lp[i].box, lc[i].box);
+      EXPECT_TRUE(sameBytes(lp[i].mask, lc[i].mask));
+      EXPECT_EQ(lp[i].plane.c, lc[i].plane.c);
+      const auto [mean, sd] = textureStats(lc[i]);
+      if (sd < 1.0) flats.push_back(mean);
+      flat_plain += textureStats(lp[i]).second < 1.0;
+    }
+    flat_camo += static_cast<long>(flats.size());
+    layers += static_cast<long>(lc.size());
+    for (const cv::Scalar& m : flats)  // one colour per scene (the fine noise averages out)
+      for (int c = 0; c < 3; ++c) EXPECT_NEAR(m[c], flats[0][c], 1.5) << "seed " << seed;
+    if (!flats.empty()) scene_colours.push_back(flats[0]);
+  }
+  // About kCamouflageFlatShare of the layers are flat; without camouflage none are.
+  EXPECT_GT(flat_camo, 0.35 * layers);
+  EXPECT_LT(flat_camo, 0.65 * layers);
+  EXPECT_LT(flat_plain, 0.05 * layers);
+  // The colour changes from scene to scene.
+  ASSERT_GE(scene_colours.size(), 10u);
+  EXPECT_GT(
+      cv::norm(scene_colours[0] - scene_colours[1]) + cv::norm(scene_colours[1] - scene_colours[2]),
+      10.0);
 }
 
 TEST(SyntheticNaturalTextures, SkipsEvaluationDataAndTinyImages) {

@@ -35,7 +35,12 @@ struct SyntheticOptions {
   float slanted_probability = 0.5f;  ///< chance that a plane is slanted (else fronto-parallel)
   float max_slant = 0.2f;            ///< max |dd/dx| and |dd/dy| of a slanted plane (px/px), < 0.9
   float textureless_probability = 0.15f;  ///< chance that a layer is a flat, texture-less colour
-  bool natural_textures = true;           ///< use photos from natural_texture_dir (when it has any)
+  /// Chance that a scene is a "camouflage" scene: there every layer, the background included, is
+  /// flat with probability kCamouflageFlatShare (else drawn as usual), and all those flat layers
+  /// share one colour, so where two of them meet no edge shows (a white object before a white
+  /// wall): nothing there can be matched. 0 leaves every scene as before, bit for bit.
+  float camouflage_probability = 0.0f;
+  bool natural_textures = true;  ///< use photos from natural_texture_dir (when it has any)
   /// Folder of *.jpg / *.png photos (not recursive). Files whose name contains "aloe" (the
   /// Middlebury evaluation pair shipped with OpenCV) and images under 64 px a side are skipped.
   std::string natural_texture_dir = "/usr/share/doc/opencv-doc/examples/data";
@@ -53,6 +58,9 @@ struct SyntheticOptions {
   /// Throws ConfigError naming the field and the value when anything is out of range.
   void validate() const;
 };
+
+/// \brief In a camouflage scene, the chance that a layer is flat in the scene's shared colour.
+constexpr double kCamouflageFlatShare = 0.5;
 
 /// \brief One rendered stereo pair with dense ground truth. The matrices own their data.
 struct StereoSample {

@@ -42,6 +42,10 @@ struct TrainOptions {
   double asymmetric_jitter = 0.0;  ///< chance that the right view gets its own colour jitter
   double eraser = 0.0;             ///< chance of 1-2 right-view rectangles filled with its mean
   double hint_dropout = 0.2;       ///< hinted models: chance that a step sees no hints at all
+  /// Training scenes only (validation keeps the generator's defaults): chance that a layer is
+  /// flat (SyntheticOptions::textureless_probability) and that a scene is a camouflage scene.
+  double textureless = 0.15;
+  double camouflage = 0.0;
   /// Train the refinement only (ModelOptions::refine_blocks > 0): every other parameter is
   /// frozen (not in the optimiser, no gradient) and its BatchNorms stay in eval mode.
   bool refine_only = false;
