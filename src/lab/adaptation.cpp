@@ -366,11 +366,7 @@ long long runAdaptation(const AdaptRunOptions& o, const std::atomic<bool>* stop)
   trainer.setSteps(loaded.meta.steps);
   if (resuming && fs::exists(optim)) trainer.loadOptimizer(optim.string());
 
-  SyntheticOptions so;
-  so.width = o.train.crop_width;
-  so.height = o.train.crop_height;
-  so.max_disparity = static_cast<float>(model.max_disparity) * 0.95f;
-  SyntheticGenerator gen(so);
+  const SyntheticGenerator gen(trainingSceneOptions(o.train, model.max_disparity));
 
   const bool new_log = !fs::exists(log_path);
   std::ofstream log(log_path, std::ios::app);

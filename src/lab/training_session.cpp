@@ -125,6 +125,16 @@ std::string isoNow() {
 
 }  // namespace
 
+SyntheticOptions trainingSceneOptions(const TrainOptions& train, int max_disparity) {
+  SyntheticOptions so;
+  so.width = train.crop_width;
+  so.height = train.crop_height;
+  so.max_disparity = static_cast<float>(max_disparity) * 0.95f;
+  so.textureless_probability = static_cast<float>(train.textureless);
+  so.camouflage_probability = static_cast<float>(train.camouflage);
+  return so;
+}
+
 TrainingBatch syntheticTrainingBatch(const SyntheticGenerator& gen, const ModelOptions& model,
                                      const TrainOptions& train, long long step) {
   const auto k = static_cast<std::uint64_t>(step);
@@ -274,16 +284,13 @@ long long runTraining(const TrainRunOptions& o, const std::atomic<bool>* stop) {
   history += (history.empty() ? "" : "; ") + isoNow() + ": " + o.command + " (from step " +
              std::to_string(step) + ")";
 
-  SyntheticOptions so;
-  so.width = o.train.crop_width;
-  so.height = o.train.crop_height;
-  so.max_disparity = static_cast<float>(o.model.max_disparity) * 0.95f;
-  SyntheticOptions vo = so;  // validation: the generator's own scene mix, always
+  const SyntheticGenerator gen(trainingSceneOptions(o.train, o.model.max_disparity));
+  // Validation: the same crop, the generator's own scene mix (always), no photometric jitter.
+  SyntheticOptions vo = trainingSceneOptions(o.train, o.model.max_disparity);
+  vo.textureless_probability = SyntheticOptions().textureless_probability;
+  vo.camouflage_probability = SyntheticOptions().camouflage_probability;
   vo.photometric_augmentation = false;
-  so.textureless_probability = static_cast<float>(o.train.textureless);
-  so.camouflage_probability = static_cast<float>(o.train.camouflage);
-  SyntheticGenerator gen(so);
-  SyntheticGenerator val_gen(vo);
+  const SyntheticGenerator val_gen(vo);
 
   const bool new_log = !fs::exists(log_path);
   std::ofstream log(log_path, std::ios::app);

@@ -25,6 +25,7 @@ void usage() {
          "      [--scale-range 0.5,1.0] [--crop 256x128] [--euroc-every 1] [--seed 0]\n"
          "      [--planned-examples 20000] [--kl-scale pixel|image] [--hint-dropout 0.2]\n"
          "      [--asym-jitter P] [--eraser P] [--checkpoint-minutes 5] [--log-every 50]\n"
+         "      [--textureless 0.15] [--camouflage 0] (scene mix of the synthetic steps)\n"
          "      [--threads N] [--no-progress]\n"
          "      [--refine-blocks N (add a fresh residual refinement of N blocks, 1-8)]\n"
          "      [--refine-only (train the refinement alone; the rest stays frozen)]\n"
@@ -76,6 +77,8 @@ int main(int argc, char** argv) {
                "--hint-dropout",
                "--asym-jitter",
                "--eraser",
+               "--textureless",
+               "--camouflage",
                "--checkpoint-minutes",
                "--log-every",
                "--threads",
@@ -95,6 +98,8 @@ int main(int argc, char** argv) {
     o.train.hint_dropout = a.real("--hint-dropout", 0.2);
     o.train.asymmetric_jitter = a.real("--asym-jitter", 0.0);
     o.train.eraser = a.real("--eraser", 0.0);
+    o.train.textureless = a.real("--textureless", o.train.textureless);
+    o.train.camouflage = a.real("--camouflage", o.train.camouflage);
     const std::string crop = a.str("--crop", "256x128");
     const auto x = crop.find('x');
     if (x == std::string::npos) throw ConfigError("--crop " + crop + ": expected WxH");

@@ -82,8 +82,8 @@ int main(int argc, char** argv) {
     o.train.warmup_steps = a.integer("--warmup", 0);
     o.train.asymmetric_jitter = a.real("--asym-jitter", 0.0);
     o.train.eraser = a.real("--eraser", 0.0);
-    o.train.textureless = a.real("--textureless", 0.15);
-    o.train.camouflage = a.real("--camouflage", 0.0);
+    o.train.textureless = a.real("--textureless", o.train.textureless);
+    o.train.camouflage = a.real("--camouflage", o.train.camouflage);
     o.train.hint_dropout = a.real("--hint-dropout", 0.2);
     o.init_from = a.str("--init-from", "");
     o.reset_posterior = a.has("--reset-posterior");

@@ -150,6 +150,16 @@ TEST(TrainSceneMix, DefaultsAreTheGeneratorsAndBadValuesAreNamed) {
   EXPECT_EQ(static_cast<float>(t.textureless), SyntheticOptions{}.textureless_probability);
   EXPECT_EQ(static_cast<float>(t.camouflage), SyntheticOptions{}.camouflage_probability);
   EXPECT_EQ(t.camouflage, 0.0);
+  TrainOptions mix;
+  mix.textureless = 0.3;
+  mix.camouflage = 0.2;
+  mix.crop_width = 320;
+  const SyntheticOptions so = trainingSceneOptions(mix, 192);  // what train and adapt render
+  EXPECT_EQ(so.textureless_probability, 0.3f);
+  EXPECT_EQ(so.camouflage_probability, 0.2f);
+  EXPECT_EQ(so.width, 320);
+  EXPECT_EQ(so.height, mix.crop_height);
+  EXPECT_FLOAT_EQ(so.max_disparity, 0.95f * 192);
   for (const auto& [field, value] :
        {std::pair<const char*, double>{"textureless", 1.5}, {"camouflage", -0.25}}) {
     TrainOptions bad;

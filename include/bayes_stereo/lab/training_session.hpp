@@ -38,6 +38,10 @@ struct TrainingBatch {
   torch::Tensor left, right, gt, mask, hints;
 };
 
+/// \brief The generator options of the training scenes: the recipe's crop and scene mix
+/// (TrainOptions::textureless, camouflage), disparities below 0.95 x `max_disparity`.
+SyntheticOptions trainingSceneOptions(const TrainOptions& train, int max_disparity);
+
 /// \brief The training example of `step`: train-split scene `step`, the recipe's augmentation and
 /// (hinted models) SGBM hints unless dropped, all drawn from (train.seed, step).
 TrainingBatch syntheticTrainingBatch(const SyntheticGenerator& gen, const ModelOptions& model,
