@@ -302,8 +302,9 @@ TrainStepStats adaptOnRealPair(const AdaptRunOptions& o, const ModelOptions& mod
       total = total + o.photometric_weight * ph;
     }
     if (o.proxy_weight > 0) {
-      auto px = model.hasAleatoric() ? kendallLoss(out.disparity, out.log_var, proxy, proxy_mask)
-                                     : maskedL1(out.disparity, proxy, proxy_mask);
+      auto px = model.hasAleatoric() && !o.proxy_l1
+                    ? kendallLoss(out.disparity, out.log_var, proxy, proxy_mask)
+                    : maskedL1(out.disparity, proxy, proxy_mask);
       losses.proxy = px.item<double>();
       total = total + o.proxy_weight * px;
     }
@@ -386,6 +387,7 @@ long long runAdaptation(const AdaptRunOptions& o, const std::atomic<bool>* stop)
     j["adapted_on"] = o.data_description;
     j["photometric_weight"] = o.photometric_weight;
     j["proxy_weight"] = o.proxy_weight;
+    j["proxy_l1"] = o.proxy_l1;
     j["synthetic_every"] = o.synthetic_every;
     std::ofstream(state) << j.dump(2) << "\n";
     log.flush();

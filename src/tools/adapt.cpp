@@ -22,6 +22,7 @@ void usage() {
          "      [--steps 2000 (adaptation steps)] [--resume] [--lr 1e-4] [--warmup 100]\n"
          "      [--lr-final LR --decay-start N (cosine decay to LR from the run's N-th step)]\n"
          "      [--photometric 1.0] [--proxy 1.0] [--synthetic-every 2 (0 = real pairs only)]\n"
+         "      [--proxy-l1 (proxy term on the disparity only; sigma from the synthetic steps)]\n"
          "      [--scale-range 0.5,1.0] [--crop 256x128] [--euroc-every 1] [--seed 0]\n"
          "      [--planned-examples 20000] [--kl-scale pixel|image] [--hint-dropout 0.2]\n"
          "      [--asym-jitter P] [--eraser P] [--checkpoint-minutes 5] [--log-every 50]\n"
@@ -83,7 +84,7 @@ int main(int argc, char** argv) {
                "--log-every",
                "--threads",
                "--refine-blocks"},
-              {"--resume", "--no-progress", "--refine-only"});
+              {"--resume", "--no-progress", "--refine-only", "--proxy-l1"});
     o.init = a.str("--model");
     o.out_dir = a.str("--out");
     o.steps = a.integer("--steps", 2000);
@@ -113,6 +114,7 @@ int main(int argc, char** argv) {
       throw ConfigError("--crop " + crop + ": at most 2048x2048");
     o.photometric_weight = a.real("--photometric", 1.0);
     o.proxy_weight = a.real("--proxy", 1.0);
+    o.proxy_l1 = a.has("--proxy-l1");
     o.synthetic_every = static_cast<int>(a.integer("--synthetic-every", 2));
     std::tie(o.min_scale, o.max_scale) =
         parseRange("--scale-range", a.str("--scale-range", "0.5,1.0"));

@@ -116,6 +116,42 @@ TEST(Issue8Adaptation, AdaptsATinyModelAndRecordsTheData) {
   fs::remove_all(root);
 }
 
+TEST(Issue9ProxyL1, RealStepsLeaveTheAleatoricHeadAlone) {
+  // Real steps only, proxy term only: with proxy_l1 no gradient reaches the log-variance output
+  // channel of the (deterministic) head, so its weights stay exactly as loaded; with Kendall's
+  // loss on the proxy they move.
+  const auto root = fs::temp_directory_path() / ("bayes_proxyl1_" + std::to_string(getpid()));
+  fs::create_directories(root);
+  const std::string base = test::trainTinyCheckpoint((root / "base").string());
+  auto headLogVar = [](const std::string& ckpt) {
+    const auto loaded = loadCheckpoint(ckpt);
+    for (const auto& p : loaded.net->named_parameters())
+      if (p.key() == "head.weight") return p.value().narrow(1, 1, 1).clone();
+    ADD_FAILURE() << "no head.weight in " << ckpt;
+    return torch::Tensor();
+  };
+  const torch::Tensor before = headLogVar(base);
+  ASSERT_TRUE(before.defined());
+  std::vector<double> change;
+  for (bool l1 : {true, false}) {
+    auto o = test::toyAdaptation(base, (root / (l1 ? "l1" : "kendall")).string());
+    o.train.learning_rate = 1e-3;
+    o.steps = 3;
+    o.synthetic_every = 0;
+    o.photometric_weight = 0.0;
+    o.proxy_l1 = l1;
+    ASSERT_EQ(runAdaptation(o), 4);
+    change.push_back(
+        (headLogVar(o.out_dir + "/checkpoint.pt") - before).abs().max().item<double>());
+    std::ifstream state(o.out_dir + "/state.json");
+    const std::string js((std::istreambuf_iterator<char>(state)), std::istreambuf_iterator<char>());
+    EXPECT_NE(js.find(std::string("\"proxy_l1\": ") + (l1 ? "true" : "false")), std::string::npos);
+  }
+  EXPECT_EQ(change[0], 0.0);   // proxy_l1
+  EXPECT_GT(change[1], 1e-6);  // Kendall's loss on the proxy
+  fs::remove_all(root);
+}
+
 TEST(Issue8Recipe, LearningRateScheduleWarmsUpAndDecays) {
   TrainOptions t;
   t.learning_rate = 1e-3;

@@ -68,8 +68,12 @@ struct AdaptRunOptions {
   long long steps = 2000;  ///< adaptation steps of this run (after the init's steps)
   double photometric_weight = 1.0;
   double proxy_weight = 1.0;  ///< SGBM (left-right checked) proxy labels, Kendall/L1
-  int synthetic_every = 2;    ///< every n-th step is a synthetic GT step (0 = none)
-  double min_scale = 0.5;     ///< each step resizes its pair by a factor in [min, max]
+  /// The proxy term as L1 on the disparity even for an aleatoric model. The proxy labels are the
+  /// hints the model is fed, so Kendall's loss on them cannot tell a wrong hint from a right one;
+  /// with this the aleatoric head learns from the synthetic steps (true GT) only.
+  bool proxy_l1 = false;
+  int synthetic_every = 2;  ///< every n-th step is a synthetic GT step (0 = none)
+  double min_scale = 0.5;   ///< each step resizes its pair by a factor in [min, max]
   double max_scale = 1.0;
   /// > 0: the init checkpoint (which has no refinement) gets a fresh one of this many blocks
   /// (ModelOptions::refine_blocks) before the first step; a refined init must have this many.
