@@ -567,7 +567,7 @@ cv::Mat makeTextureUnfiltered(Rng& rng, cv::Size size, const SyntheticOptions& o
 constexpr double kTextureBlurSigma = 0.7;  // px
 
 cv::Mat makeTexture(Rng& rng, cv::Size size, const SyntheticOptions& o,
-                    const std::vector<cv::Mat>* photos, const cv::Vec3d* flat_colour = nullptr) {
+                    const std::vector<cv::Mat>* photos, const cv::Vec3d* flat_colour) {
   cv::Mat t = makeTextureUnfiltered(rng, size, o, photos, flat_colour);
   cv::GaussianBlur(t, t, cv::Size(0, 0), kTextureBlurSigma, kTextureBlurSigma, cv::BORDER_REFLECT);
   return t;
@@ -671,10 +671,10 @@ std::vector<SceneLayer> SyntheticGenerator::scene(std::uint64_t seed) const {
   const int Wc = W + static_cast<int>(std::ceil(D)) + 2;
   const std::vector<cv::Mat>* photos = textures_ ? textures_.get() : nullptr;
   std::vector<SceneLayer> layers;
-  // Camouflage draws from its own stream too (and only when enabled), so that scenes stay the
-  // same bit for bit at camouflage_probability 0.
+  // Camouflage draws from its own stream too, so that scenes stay the same bit for bit at
+  // camouflage_probability 0 (chance(_, 0) is never true).
   Rng camo(splitmix64(seed ^ 0xC4A0F1A6EULL));
-  const bool camouflage = o.camouflage_probability > 0.0f && chance(camo, o.camouflage_probability);
+  const bool camouflage = chance(camo, o.camouflage_probability);
   const cv::Vec3d camo_colour = camouflage ? randomColour(camo) : cv::Vec3d();
   auto flatColour = [&]() -> const cv::Vec3d* {
     return camouflage && chance(camo, kCamouflageFlatShare) ? &camo_colour : nullptr;

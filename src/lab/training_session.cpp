@@ -284,9 +284,10 @@ long long runTraining(const TrainRunOptions& o, const std::atomic<bool>* stop) {
   history += (history.empty() ? "" : "; ") + isoNow() + ": " + o.command + " (from step " +
              std::to_string(step) + ")";
 
-  const SyntheticGenerator gen(trainingSceneOptions(o.train, o.model.max_disparity));
+  const SyntheticOptions so = trainingSceneOptions(o.train, o.model.max_disparity);
+  const SyntheticGenerator gen(so);
   // Validation: the same crop, the generator's own scene mix (always), no photometric jitter.
-  SyntheticOptions vo = trainingSceneOptions(o.train, o.model.max_disparity);
+  SyntheticOptions vo = so;
   vo.textureless_probability = SyntheticOptions().textureless_probability;
   vo.camouflage_probability = SyntheticOptions().camouflage_probability;
   vo.photometric_augmentation = false;

@@ -55,13 +55,14 @@ int main(int argc, char** argv) {
     // The generator's own ranges are checked by options.validate(), which names the option.
     options.width = static_cast<int>(a.integer("--width", options.width, 1, 1 << 20));
     options.height = static_cast<int>(a.integer("--height", options.height, 1, 1 << 20));
-    // Clamped into float's range (NaN stays NaN); validate() then rejects a bad value by name.
-    options.max_disparity = static_cast<float>(
-        std::clamp(a.real("--max-disparity", options.max_disparity), -1e30, 1e30));
-    options.textureless_probability = static_cast<float>(
-        std::clamp(a.real("--textureless", options.textureless_probability), -1e30, 1e30));
-    options.camouflage_probability = static_cast<float>(
-        std::clamp(a.real("--camouflage", options.camouflage_probability), -1e30, 1e30));
+    // Float flags are clamped into float's range (NaN stays NaN); validate() then rejects a bad
+    // value by name.
+    auto realAsFloat = [&](const char* flag, float fallback) {
+      return static_cast<float>(std::clamp(a.real(flag, fallback), -1e30, 1e30));
+    };
+    options.max_disparity = realAsFloat("--max-disparity", options.max_disparity);
+    options.textureless_probability = realAsFloat("--textureless", options.textureless_probability);
+    options.camouflage_probability = realAsFloat("--camouflage", options.camouflage_probability);
     if (first + count > static_cast<long long>(core::kSplitSeedRange))
       throw core::ConfigError("--first + --count must not exceed " +
                               std::to_string(core::kSplitSeedRange));
