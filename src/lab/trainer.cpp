@@ -30,6 +30,7 @@ void TrainOptions::validate() const {
        {std::pair<const char*, double>{"asymmetric_jitter", asymmetric_jitter},
         {"eraser", eraser},
         {"hint_dropout", hint_dropout},
+        {"hint_corruption", hint_corruption},
         {"textureless", textureless},
         {"camouflage", camouflage}})
     if (!(p >= 0.0 && p <= 1.0))

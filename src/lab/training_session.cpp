@@ -82,7 +82,9 @@ void augmentPair(StereoSample& s, const TrainOptions& t, std::uint64_t seed) {
   }
 }
 
-Batch toBatch(const StereoSample& s, const ModelOptions& m, bool with_hints) {
+// corruption_seed != 0: the hints get one wrong region (corruptHints).
+Batch toBatch(const StereoSample& s, const ModelOptions& m, bool with_hints,
+              std::uint64_t corruption_seed = 0) {
   Batch b;
   b.left = imageToTensor(s.left, m.sizeMultiple());
   b.right = imageToTensor(s.right, m.sizeMultiple());
@@ -92,8 +94,12 @@ Batch toBatch(const StereoSample& s, const ModelOptions& m, bool with_hints) {
   // Supervise every pixel with a disparity inside the network's range (as FlyingThings3D
   // training does: occluded pixels included).
   b.mask = ((b.gt > 0) & (b.gt < static_cast<float>(m.max_disparity))).to(torch::kFloat);
-  if (with_hints)
-    b.hints = hintsToTensor(computeSgbmHints(s.left, s.right, m.max_disparity), m.sizeMultiple());
+  if (with_hints) {
+    cv::Mat hints = computeSgbmHints(s.left, s.right, m.max_disparity);
+    if (corruption_seed != 0)
+      corruptHints(hints, static_cast<float>(m.max_disparity), corruption_seed);
+    b.hints = hintsToTensor(hints, m.sizeMultiple());
+  }
   return b;
 }
 
@@ -135,6 +141,26 @@ SyntheticOptions trainingSceneOptions(const TrainOptions& train, int max_dispari
   return so;
 }
 
+void corruptHints(cv::Mat& hints, float max_disparity, std::uint64_t seed) {
+  if (hints.type() != CV_32FC1) throw InputError("corruptHints: hints must be CV_32FC1");
+  std::mt19937_64 rng(seed);
+  std::uniform_real_distribution<double> u(0.0, 1.0);
+  const double cx = u(rng) * hints.cols, cy = u(rng) * hints.rows;
+  const double ax = hints.cols * (0.125 + u(rng) * (1.0 / 3.0 - 0.125));
+  const double ay = hints.rows * (0.125 + u(rng) * (1.0 / 3.0 - 0.125));
+  const float offset = static_cast<float>((3.0 + 13.0 * u(rng)) * (u(rng) < 0.5 ? -1.0 : 1.0));
+  for (int y = 0; y < hints.rows; ++y) {
+    float* h = hints.ptr<float>(y);
+    const double dy = (y - cy) / ay;
+    for (int x = 0; x < hints.cols; ++x) {
+      const double dx = (x - cx) / ax;
+      if (h[x] <= 0.0f || dx * dx + dy * dy > 1.0) continue;
+      const float moved = h[x] + offset;
+      h[x] = (moved > 0.0f && moved < max_disparity) ? moved : 0.0f;
+    }
+  }
+}
+
 TrainingBatch syntheticTrainingBatch(const SyntheticGenerator& gen, const ModelOptions& model,
                                      const TrainOptions& train, long long step) {
   const auto k = static_cast<std::uint64_t>(step);
@@ -144,7 +170,12 @@ TrainingBatch syntheticTrainingBatch(const SyntheticGenerator& gen, const ModelO
   const bool hints_now =
       model.hints && (std::mt19937_64(aug_seed ^ 0x68696e74ULL)() % 1000000) >=
                          static_cast<std::uint64_t>(train.hint_dropout * 1000000);
-  return toBatch(sample, model, hints_now);
+  // Its own stream, so the rest of the example is the same with and without corruption.
+  std::mt19937_64 corrupt_rng(aug_seed ^ 0x636f7272ULL);
+  const bool corrupt =
+      hints_now && train.hint_corruption > 0.0 &&
+      std::uniform_real_distribution<double>(0.0, 1.0)(corrupt_rng) < train.hint_corruption;
+  return toBatch(sample, model, hints_now, corrupt ? corrupt_rng() | 1ULL : 0);
 }
 
 std::string progressBar(long long done, long long total) {

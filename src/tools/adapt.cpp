@@ -25,6 +25,7 @@ void usage() {
          "      [--proxy-l1 (proxy term on the disparity only; sigma from the synthetic steps)]\n"
          "      [--scale-range 0.5,1.0] [--crop 256x128] [--euroc-every 1] [--seed 0]\n"
          "      [--planned-examples 20000] [--kl-scale pixel|image] [--hint-dropout 0.2]\n"
+         "      [--hint-corruption 0 (synthetic steps: chance of one region of wrong hints)]\n"
          "      [--asym-jitter P] [--eraser P] [--checkpoint-minutes 5] [--log-every 50]\n"
          "      [--textureless 0.15] [--camouflage 0] (scene mix of the synthetic steps)\n"
          "      [--threads N] [--no-progress]\n"
@@ -80,6 +81,7 @@ int main(int argc, char** argv) {
                "--eraser",
                "--textureless",
                "--camouflage",
+               "--hint-corruption",
                "--checkpoint-minutes",
                "--log-every",
                "--threads",
@@ -101,6 +103,7 @@ int main(int argc, char** argv) {
     o.train.eraser = a.real("--eraser", 0.0);
     o.train.textureless = a.real("--textureless", o.train.textureless);
     o.train.camouflage = a.real("--camouflage", o.train.camouflage);
+    o.train.hint_corruption = a.real("--hint-corruption", 0.0);
     const std::string crop = a.str("--crop", "256x128");
     const auto x = crop.find('x');
     if (x == std::string::npos) throw ConfigError("--crop " + crop + ": expected WxH");

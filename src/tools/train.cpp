@@ -30,6 +30,7 @@ void usage() {
          "      [--textureless 0.15 (flat layers)] [--camouflage 0 (scenes of flat layers in one "
          "colour)]\n"
          "      [--hints (SGBM-guided cost volume)] [--hint-dropout 0.2]\n"
+         "      [--hint-corruption 0 (chance of one region of wrong hints, right GT)]\n"
          "  Warm start: [--init-from CKPT (weights and step count; fresh optimiser)] "
          "[--reset-posterior]\n"
          "Ctrl-C writes a checkpoint and exits; --resume continues bit for bit.\n";
@@ -67,6 +68,7 @@ int main(int argc, char** argv) {
                "--eraser",
                "--textureless",
                "--camouflage",
+               "--hint-corruption",
                "--hint-dropout",
                "--init-from",
                "--kl-weight"},
@@ -84,6 +86,7 @@ int main(int argc, char** argv) {
     o.train.eraser = a.real("--eraser", 0.0);
     o.train.textureless = a.real("--textureless", o.train.textureless);
     o.train.camouflage = a.real("--camouflage", o.train.camouflage);
+    o.train.hint_corruption = a.real("--hint-corruption", 0.0);
     o.train.hint_dropout = a.real("--hint-dropout", 0.2);
     o.init_from = a.str("--init-from", "");
     o.reset_posterior = a.has("--reset-posterior");

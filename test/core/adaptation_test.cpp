@@ -6,6 +6,7 @@
 #include <filesystem>
 #include <fstream>
 #include <opencv2/imgproc.hpp>
+#include <set>
 #include <sstream>
 #include <string>
 #include <vector>
@@ -208,6 +209,109 @@ TEST(TrainSceneMix, DefaultsAreTheGeneratorsAndBadValuesAreNamed) {
           << e.what();
     }
   }
+}
+
+TEST(HintCorruption, OneEllipseOfHintsMovesByOneOffsetAndTheRestStays) {
+  // Hints of 40 px everywhere except a hint-less stripe: per seed, the moved hints form one
+  // ellipse (a convex region per row), all by the same offset of 3-16 px, and nothing else moves.
+  cv::Mat base(128, 256, CV_32FC1, cv::Scalar(40.0f));
+  base.colRange(100, 110).setTo(0.0f);
+  int moved_seeds = 0, negative = 0, positive = 0;
+  for (std::uint64_t seed = 1; seed <= 40; ++seed) {
+    cv::Mat h = base.clone();
+    corruptHints(h, 96.0f, seed);
+    cv::Mat again = base.clone();
+    corruptHints(again, 96.0f, seed);
+    ASSERT_EQ(cv::countNonZero(h != again), 0) << "not a function of the seed";
+    std::set<float> offsets;
+    int changed = 0;
+    for (int y = 0; y < h.rows; ++y) {
+      int first = -1, last = -1;
+      for (int x = 0; x < h.cols; ++x) {
+        const float b = base.at<float>(y, x), v = h.at<float>(y, x);
+        if (b == 0.0f) {
+          EXPECT_EQ(v, 0.0f) << "a hint appeared at " << x << "," << y;
+          continue;
+        }
+        if (v == b) continue;
+        ++changed;
+        offsets.insert(v - b);
+        if (first < 0) first = x;
+        last = x;
+      }
+      // Convex per row: every hinted pixel between the first and last moved one moved too.
+      for (int x = std::max(first, 0); first >= 0 && x <= last; ++x)
+        if (base.at<float>(y, x) != 0.0f) EXPECT_NE(h.at<float>(y, x), 40.0f) << x << "," << y;
+    }
+    ASSERT_LE(offsets.size(), 1u) << "seed " << seed << ": more than one offset";
+    if (changed == 0) continue;
+    ++moved_seeds;
+    const float off = *offsets.begin();
+    EXPECT_GE(std::abs(off), 3.0f);
+    EXPECT_LE(std::abs(off), 16.0f);
+    (off < 0 ? negative : positive) += 1;
+    // At most the largest ellipse: pi (w/3) (h/3).
+    EXPECT_LE(changed, 3.1416 * (256 / 3.0) * (128 / 3.0) + 256);
+  }
+  EXPECT_GE(moved_seeds, 38);  // the ellipse's centre is inside the image
+  EXPECT_GT(negative, 5);
+  EXPECT_GT(positive, 5);
+}
+
+TEST(HintCorruption, MovedHintsOutsideTheRangeAreDroppedAndBadInputIsNamed) {
+  for (const float value : {1.0f, 94.0f}) {  // any offset of 3+ px leaves (0, 96) on one side
+    int dropped = 0;
+    for (std::uint64_t seed = 1; seed <= 40; ++seed) {
+      cv::Mat h(64, 64, CV_32FC1, cv::Scalar(value));
+      corruptHints(h, 96.0f, seed);
+      double lo, hi;
+      cv::minMaxLoc(h, &lo, &hi);
+      EXPECT_GE(lo, 0.0);
+      EXPECT_LT(hi, 96.0);
+      dropped += cv::countNonZero(h == 0.0f) > 0;
+    }
+    EXPECT_GT(dropped, 5) << "hints of " << value << " px never dropped";
+  }
+  cv::Mat wrong(8, 8, CV_8UC1, cv::Scalar(3));
+  EXPECT_THROW(corruptHints(wrong, 96.0f, 1), InputError);
+  TrainOptions bad;
+  bad.hint_corruption = 1.5;
+  try {
+    bad.validate();
+    ADD_FAILURE() << "no ConfigError for hint_corruption 1.5";
+  } catch (const ConfigError& e) {
+    EXPECT_NE(std::string(e.what()).find("TrainOptions.hint_corruption"), std::string::npos);
+  }
+}
+
+TEST(HintCorruption, TrainingBatchesKeepImagesAndGtAndMoveSomeHints) {
+  // A hinted model's synthetic steps: with hint_corruption 1 every hinted step has wrong hints
+  // in one region, while the images, the GT and the other steps' draws stay the same.
+  ModelOptions m = ModelOptions::fromPreset("tiny", Variant::kProbabilistic);
+  m.hints = true;
+  TrainOptions plain, corrupt;
+  plain.hint_dropout = corrupt.hint_dropout = 0.0;
+  corrupt.hint_corruption = 1.0;
+  const SyntheticGenerator gen(trainingSceneOptions(plain, m.max_disparity));
+  int differing = 0;
+  for (long long step = 0; step < 6; ++step) {
+    const TrainingBatch a = syntheticTrainingBatch(gen, m, plain, step);
+    const TrainingBatch b = syntheticTrainingBatch(gen, m, corrupt, step);
+    EXPECT_TRUE(torch::equal(a.left, b.left));
+    EXPECT_TRUE(torch::equal(a.right, b.right));
+    EXPECT_TRUE(torch::equal(a.gt, b.gt));
+    ASSERT_TRUE(a.hints.defined() && b.hints.defined());
+    differing += !torch::equal(a.hints, b.hints);
+    // Where both have a hint and they differ, the difference is one offset of 3-16 px.
+    const auto both = (a.hints > 0) & (b.hints > 0) & (a.hints != b.hints);
+    if (both.any().item<bool>()) {
+      const auto diff = (b.hints - a.hints).masked_select(both);
+      EXPECT_NEAR(diff.min().item<float>(), diff.max().item<float>(), 1e-4);
+      EXPECT_GE(diff.abs().min().item<float>(), 3.0f - 1e-4);
+      EXPECT_LE(diff.abs().max().item<float>(), 16.0f + 1e-4);
+    }
+  }
+  EXPECT_GE(differing, 5);
 }
 
 }  // namespace

@@ -42,6 +42,10 @@ struct TrainOptions {
   double asymmetric_jitter = 0.0;  ///< chance that the right view gets its own colour jitter
   double eraser = 0.0;             ///< chance of 1-2 right-view rectangles filled with its mean
   double hint_dropout = 0.2;       ///< hinted models: chance that a step sees no hints at all
+  /// Hinted models: chance that a synthetic step's hints are wrong in one region (an ellipse of
+  /// 1/8 to 1/3 of the image's width and height whose hints are all shifted by one offset of
+  /// 3-16 px, either sign), while images and ground truth stay right (corruptHints()).
+  double hint_corruption = 0.0;
   /// Training scenes only (validation keeps the generator's defaults): chance that a layer is
   /// flat (SyntheticOptions::textureless_probability) and that a scene is a camouflage scene.
   double textureless = 0.15;

@@ -42,8 +42,15 @@ struct TrainingBatch {
 /// (TrainOptions::textureless, camouflage), disparities below 0.95 x `max_disparity`.
 SyntheticOptions trainingSceneOptions(const TrainOptions& train, int max_disparity);
 
+/// \brief Makes the hints (CV_32FC1 px, 0 = none) wrong in one region, drawn from `seed`: an
+/// ellipse centred anywhere in the image, its semi-axes 1/8 to 1/3 of the width and height,
+/// where every hint moves by one offset of 3 to 16 px of either sign; a moved hint outside
+/// (0, max_disparity) is dropped (0). Hints outside the ellipse are unchanged.
+void corruptHints(cv::Mat& hints, float max_disparity, std::uint64_t seed);
+
 /// \brief The training example of `step`: train-split scene `step`, the recipe's augmentation and
-/// (hinted models) SGBM hints unless dropped, all drawn from (train.seed, step).
+/// (hinted models) SGBM hints unless dropped, with one wrong region of them by chance
+/// (TrainOptions::hint_corruption), all drawn from (train.seed, step).
 TrainingBatch syntheticTrainingBatch(const SyntheticGenerator& gen, const ModelOptions& model,
                                      const TrainOptions& train, long long step);
 
