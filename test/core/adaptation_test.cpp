@@ -240,8 +240,11 @@ TEST(HintCorruption, OneEllipseOfHintsMovesByOneOffsetAndTheRestStays) {
         last = x;
       }
       // Convex per row: every hinted pixel between the first and last moved one moved too.
-      for (int x = std::max(first, 0); first >= 0 && x <= last; ++x)
-        if (base.at<float>(y, x) != 0.0f) EXPECT_NE(h.at<float>(y, x), 40.0f) << x << "," << y;
+      for (int x = std::max(first, 0); first >= 0 && x <= last; ++x) {
+        if (base.at<float>(y, x) != 0.0f) {
+          EXPECT_NE(h.at<float>(y, x), 40.0f) << x << "," << y;
+        }
+      }
     }
     ASSERT_LE(offsets.size(), 1u) << "seed " << seed << ": more than one offset";
     if (changed == 0) continue;
