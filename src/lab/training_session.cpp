@@ -148,7 +148,9 @@ void corruptHints(cv::Mat& hints, float max_disparity, std::uint64_t seed) {
   const double cx = u(rng) * hints.cols, cy = u(rng) * hints.rows;
   const double ax = hints.cols * (0.125 + u(rng) * (1.0 / 3.0 - 0.125));
   const double ay = hints.rows * (0.125 + u(rng) * (1.0 / 3.0 - 0.125));
-  const float offset = static_cast<float>((3.0 + 13.0 * u(rng)) * (u(rng) < 0.5 ? -1.0 : 1.0));
+  // Two statements: the order of two draws inside one expression is unspecified in C++.
+  const double magnitude = 3.0 + 13.0 * u(rng);
+  const float offset = static_cast<float>(u(rng) < 0.5 ? -magnitude : magnitude);
   for (int y = 0; y < hints.rows; ++y) {
     float* h = hints.ptr<float>(y);
     const double dy = (y - cy) / ay;
