@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Issue 13's house rules, checked on the source tree and the built binaries.
+"""The house rules, checked on the source tree and the built binaries.
 
 check_structure.py [DEVEL_LIB_DIR]   (DEVEL_LIB_DIR: build/.ws/devel/lib; skips the link checks
                                       when absent)
@@ -10,6 +10,9 @@ check_structure.py [DEVEL_LIB_DIR]   (DEVEL_LIB_DIR: build/.ws/devel/lib; skips 
 3. What the robot runs links the runtime library only: the nodelet library, the node and the
    runtime library itself do not load libbayes_stereo_lab.so (ldd).
 4. Neither core library includes a ROS header (the build refuses it too).
+5. No line of what a user reads (README.md, docs/ outside docs/history/, src, include, test,
+   config, launch, msg, cfg, scripts, models/README.md) names a working session or an issue by
+   its number: those pages say what is; dated records live in docs/history/.
 Prints every violation and "structure: N checks, M violations"; exits 1 on any violation.
 """
 import collections
@@ -109,6 +112,25 @@ for top in ("src/runtime", "src/lab", "include/bayes_stereo/runtime", "include/b
         for i, line in enumerate(open(p), 1):
             if ros_include.search(line):
                 violations.append(f"{rel(p)}:{i}: ROS include in the ROS-free core")
+
+# 5. no session or issue numbers outside docs/history/ (the pattern is built from pieces so that
+# this file does not match it)
+numbered = re.compile("(" + "sess" + "ion|" + "iss" + "ue) ?#?[0-9]", re.IGNORECASE)
+user_files = [os.path.join(ROOT, "README.md"), os.path.join(ROOT, "models", "README.md")]
+for top in ("docs", "src", "include", "test", "config", "launch", "msg", "cfg", "scripts"):
+    user_files += [p for p in sources(top, "")
+                   if not rel(p).startswith(os.path.join("docs", "history") + os.sep)]
+for p in user_files:
+    if not os.path.isfile(p):
+        continue
+    with open(p, "rb") as f:
+        data = f.read()
+    if b"\0" in data:
+        continue  # binary (a PNG, a model): no lines to read
+    checks += 1
+    for i, line in enumerate(data.decode("utf-8", errors="replace").splitlines(), 1):
+        if numbered.search(line):
+            violations.append(f"{rel(p)}:{i}: names a session or issue number")
 
 for v in violations:
     print("VIOLATION " + v)
