@@ -4,7 +4,7 @@
 # under it. About 25 minutes on a 2-core machine, so not in ./scripts/test.sh: run it before
 # submitting any change to the checkpoint loader, the estimator or a file reader.
 #
-# scripts/sanitize.sh [GTEST_FILTER [FUZZ_FILTER]]   e.g. scripts/sanitize.sh 'Issue12*:Checkpoint*' ck_
+# scripts/sanitize.sh [GTEST_FILTER [FUZZ_FILTER]]   e.g. scripts/sanitize.sh 'UntrustedInput*:Checkpoint*' ck_
 # Exits non-zero on any sanitizer report or test failure.
 set -uo pipefail
 ROOT="$(cd "$(dirname "$0")/.." && pwd)"

@@ -29,7 +29,7 @@ std::string sharedData() {
   return "/work/shared/data";
 }
 
-TEST(Issue8Adaptation, WarpWithTheTrueDisparityReconstructsTheLeftView) {
+TEST(Adaptation, WarpWithTheTrueDisparityReconstructsTheLeftView) {
   // right(x) = left(x + 3): warping right by d = 3 gives left back where x - 3 is inside.
   auto left = torch::rand({1, 3, 16, 32});
   auto right = torch::zeros_like(left);
@@ -52,7 +52,7 @@ TEST(Issue8Adaptation, WarpWithTheTrueDisparityReconstructsTheLeftView) {
   EXPECT_NEAR(ssim3x3(left, left).mean().item<double>(), 1.0, 1e-5);
 }
 
-TEST(Issue8Adaptation, EurocRigRectifiesToTheCalibratedBaseline) {
+TEST(Adaptation, EurocRigRectifiesToTheCalibratedBaseline) {
   const auto mav0 = sharedData() + "/euroc_micro/mav0";
   ASSERT_TRUE(fs::exists(mav0)) << "EuRoC excerpt missing under " << mav0;
   const auto rig = eurocRectification(mav0);
@@ -66,7 +66,7 @@ TEST(Issue8Adaptation, EurocRigRectifiesToTheCalibratedBaseline) {
   EXPECT_THROW(eurocRectification(sharedData() + "/nonexistent"), InputError);
 }
 
-TEST(Issue8Adaptation, AdaptsATinyModelAndRecordsTheData) {
+TEST(Adaptation, AdaptsATinyModelAndRecordsTheData) {
   const auto root = fs::temp_directory_path() / ("bayes_adapt_" + std::to_string(getpid()));
   fs::create_directories(root);
   auto o = test::toyAdaptation(test::trainTinyCheckpoint((root / "base").string()),
@@ -117,7 +117,7 @@ TEST(Issue8Adaptation, AdaptsATinyModelAndRecordsTheData) {
   fs::remove_all(root);
 }
 
-TEST(Issue9ProxyL1, RealStepsLeaveTheAleatoricHeadAlone) {
+TEST(ProxyL1, RealStepsLeaveTheAleatoricHeadAlone) {
   // Real steps only, proxy term only: with proxy_l1 no gradient reaches the log-variance output
   // channel of the (deterministic) head, so its weights stay exactly as loaded; with Kendall's
   // loss on the proxy they move.
@@ -153,7 +153,7 @@ TEST(Issue9ProxyL1, RealStepsLeaveTheAleatoricHeadAlone) {
   fs::remove_all(root);
 }
 
-TEST(Issue8Recipe, LearningRateScheduleWarmsUpAndDecays) {
+TEST(TrainRecipe, LearningRateScheduleWarmsUpAndDecays) {
   TrainOptions t;
   t.learning_rate = 1e-3;
   t.lr_final = 1e-5;
@@ -169,7 +169,7 @@ TEST(Issue8Recipe, LearningRateScheduleWarmsUpAndDecays) {
   EXPECT_DOUBLE_EQ(t.learningRateAt(199, 200), 1e-3);  // constant
 }
 
-TEST(Issue9KlScale, PerImageDividesByExamplesOnly) {
+TEST(KlScale, PerImageDividesByExamplesOnly) {
   TrainOptions t;
   t.planned_examples = 20000;
   EXPECT_DOUBLE_EQ(t.klDenominator(), 20000.0 * 256 * 128);

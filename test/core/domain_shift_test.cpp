@@ -52,7 +52,7 @@ double photometricError(const DatasetSample& s, const cv::Mat& mask, int* count 
   return n ? sum / n : 1e9;
 }
 
-TEST(Issue9DomainShift, FlippedPairHasTheSameGeometry) {
+TEST(DomainShift, FlippedPairHasTheSameGeometry) {
   for (std::uint64_t seed : {1u, 2u, 3u}) {
     const DatasetSample s = syntheticPair(seed);
     const DatasetSample f = applyShift(s, DomainShift::kFlip, {});
@@ -95,7 +95,7 @@ TEST(Issue9DomainShift, FlippedPairHasTheSameGeometry) {
   }
 }
 
-TEST(Issue9DomainShift, ConstantDisparityWarpIsExact) {
+TEST(DomainShift, ConstantDisparityWarpIsExact) {
   // Fronto-parallel d = 5.25: right pixel x_r has d 5.25 wherever a left pixel lands.
   cv::Mat d(3, 40, CV_32FC1, cv::Scalar(5.25f)), valid(3, 40, CV_8UC1, cv::Scalar(255)), rv, rs;
   const cv::Mat r = warpDisparityToRight(d, valid, cv::Mat(), rv, rs);
@@ -117,7 +117,7 @@ TEST(Issue9DomainShift, ConstantDisparityWarpIsExact) {
   EXPECT_FLOAT_EQ(r2.at<float>(0, 30), 2.0f);
 }
 
-TEST(Issue9DomainShift, PhotometricShiftsKeepTheGroundTruth) {
+TEST(DomainShift, PhotometricShiftsKeepTheGroundTruth) {
   const DatasetSample s = syntheticPair(7);
   for (DomainShift sh : allShifts()) {
     if (sh == DomainShift::kFlip) continue;
@@ -145,7 +145,7 @@ TEST(Issue9DomainShift, PhotometricShiftsKeepTheGroundTruth) {
   EXPECT_EQ(applyShift(s, DomainShift::kNone, {}).name, s.name);
 }
 
-TEST(Issue9DomainShift, NamesAndBadOptions) {
+TEST(DomainShift, NamesAndBadOptions) {
   for (DomainShift sh : allShifts()) EXPECT_EQ(parseShift(shiftName(sh)), sh);
   EXPECT_EQ(parseShift("none"), DomainShift::kNone);
   EXPECT_THROW(parseShift("fog"), ConfigError);

@@ -39,7 +39,7 @@ HintCount countHints(const cv::Mat& h, int x0, int x1, float want) {
   return c;
 }
 
-TEST(Issue8Hints, SgbmHintsAreSparseAndRightOnATexturedShift) {
+TEST(Hints, SgbmHintsAreSparseAndRightOnATexturedShift) {
   // A random texture shifted by 7 px: every hint SGBM keeps must be 7 px (+-1), and it keeps most.
   const auto [left, right] = shiftedTexture(96, 160, 5, 7);
   const cv::Mat h = computeSgbmHints(left, right, 32);
@@ -54,7 +54,7 @@ TEST(Issue8Hints, SgbmHintsAreSparseAndRightOnATexturedShift) {
   EXPECT_EQ(band.wrong, 0);
 }
 
-TEST(Issue8Hints, APairNarrowerThanTheSearchRangeGetsHintsAndATinyOneNone) {
+TEST(Hints, APairNarrowerThanTheSearchRangeGetsHintsAndATinyOneNone) {
   // The node's warm-up forward is 96x32 with D = 96 (SGBM on the unpadded pair asserted there).
   cv::Mat a(32, 96, CV_8UC3, cv::Scalar(10, 20, 30));
   const cv::Mat flat = computeSgbmHints(a, a, 96);
@@ -69,7 +69,7 @@ TEST(Issue8Hints, APairNarrowerThanTheSearchRangeGetsHintsAndATinyOneNone) {
   EXPECT_EQ(cv::countNonZero(computeSgbmHints(tiny, tiny, 16)), 0);
 }
 
-TEST(Issue8Hints, BadInputsAreRefused) {
+TEST(Hints, BadInputsAreRefused) {
   cv::Mat a(32, 32, CV_8UC1, cv::Scalar(1)), b(32, 48, CV_8UC1, cv::Scalar(1));
   EXPECT_THROW(computeSgbmHints(a, b, 32), InputError);
   EXPECT_THROW(computeSgbmHints(a, a, 4), ConfigError);
@@ -78,7 +78,7 @@ TEST(Issue8Hints, BadInputsAreRefused) {
   EXPECT_THROW(parseHintSource("lidar"), ConfigError);
 }
 
-TEST(Issue8Hints, HintVolumeIsAGaussianAroundTheBlockMean) {
+TEST(Hints, HintVolumeIsAGaussianAroundTheBlockMean) {
   // 8x8 image, scale 4: block (0,0) all 8 px -> level 2; block (0,1) a quarter hinted -> invalid.
   auto h = torch::zeros({1, 1, 8, 8});
   h.index_put_({0, 0, torch::indexing::Slice(0, 4), torch::indexing::Slice(0, 4)}, 8.0);
@@ -98,7 +98,7 @@ TEST(Issue8Hints, HintVolumeIsAGaussianAroundTheBlockMean) {
   EXPECT_EQ(GcNetImpl::hintVolume(mixed, 4, 8)[0][1].sum().item<double>(), 0.0);
 }
 
-TEST(Issue8Hints, WarmStartIntoAHintedNetworkKeepsItsOutputWithoutHints) {
+TEST(Hints, WarmStartIntoAHintedNetworkKeepsItsOutputWithoutHints) {
   torch::manual_seed(1);
   auto base = ModelOptions::tiny(Variant::kProbabilistic);
   GcNet from(base);
@@ -129,7 +129,7 @@ TEST(Issue8Hints, WarmStartIntoAHintedNetworkKeepsItsOutputWithoutHints) {
   EXPECT_THROW(warmStart(wrong, from), ModelLoadError);
 }
 
-TEST(Issue8Hints, OptionsRoundTripAndOldJsonMeansNoHints) {
+TEST(Hints, OptionsRoundTripAndOldJsonMeansNoHints) {
   auto o = ModelOptions::fast(Variant::kProbabilistic);
   EXPECT_EQ(ModelOptions::fromJson(o.toJson()), o);
   EXPECT_EQ(o.toJson().find("hints"), std::string::npos);  // old readers keep reading it

@@ -36,7 +36,7 @@ ModelOptions refinedTiny(int blocks) {
   return o;
 }
 
-TEST(Issue8Refinement, DilatedConvIsTorchsDilatedConvAndKeepsTheSize) {
+TEST(Refinement, DilatedConvIsTorchsDilatedConvAndKeepsTheSize) {
   torch::manual_seed(3);
   const auto x = torch::randn({1, 2, 12, 17});
   for (int64_t dil : {1, 2, 4, 8}) {
@@ -56,7 +56,7 @@ TEST(Issue8Refinement, DilatedConvIsTorchsDilatedConvAndKeepsTheSize) {
   EXPECT_EQ(RefinementImpl::dilationOf(4), 1);
 }
 
-TEST(Issue8Refinement, WarmStartAddsAnIdentityRefinementThatCanLearn) {
+TEST(Refinement, WarmStartAddsAnIdentityRefinementThatCanLearn) {
   torch::manual_seed(1);
   GcNet base(ModelOptions::tiny(Variant::kProbabilistic));
   GcNet refined(refinedTiny(2));
@@ -85,7 +85,7 @@ TEST(Issue8Refinement, WarmStartAddsAnIdentityRefinementThatCanLearn) {
   EXPECT_TRUE(torch::equal(c.log_var, a.log_var));
 }
 
-TEST(Issue8Refinement, OptionsRoundTripAndOlderJsonHasNone) {
+TEST(Refinement, OptionsRoundTripAndOlderJsonHasNone) {
   const auto o = refinedTiny(3);
   const auto back = ModelOptions::fromJson(o.toJson());
   EXPECT_EQ(back.refine_blocks, 3);
@@ -104,7 +104,7 @@ TEST(Issue8Refinement, OptionsRoundTripAndOlderJsonHasNone) {
   }
 }
 
-TEST(Issue8Refinement, CheckpointRoundTripKeepsTheRefinedOutputs) {
+TEST(Refinement, CheckpointRoundTripKeepsTheRefinedOutputs) {
   torch::manual_seed(2);
   GcNet net(refinedTiny(1));
   for (auto& p : net->named_parameters())
@@ -126,7 +126,7 @@ TEST(Issue8Refinement, CheckpointRoundTripKeepsTheRefinedOutputs) {
       torch::equal(net->forward(l, r, ctx).disparity, loaded.net->forward(l, r, ctx).disparity));
 }
 
-TEST(Issue8Refinement, RefineOnlyTrainsTheRefinementAndFreezesTheRest) {
+TEST(Refinement, RefineOnlyTrainsTheRefinementAndFreezesTheRest) {
   torch::manual_seed(5);
   GcNet net(refinedTiny(1));
   for (auto& p : net->named_parameters())
@@ -162,7 +162,7 @@ TEST(Issue8Refinement, RefineOnlyTrainsTheRefinementAndFreezesTheRest) {
   EXPECT_THROW(Trainer(plain, t), ConfigError);
 }
 
-TEST(Issue8Refinement, AdaptAddsATrainedRefinementAndResumes) {
+TEST(Refinement, AdaptAddsATrainedRefinementAndResumes) {
   const auto root = fs::temp_directory_path() / ("bayes_refine_adapt_" + std::to_string(getpid()));
   fs::create_directories(root);
   const auto init = test::trainTinyCheckpoint((root / "base").string());

@@ -22,7 +22,7 @@ namespace {
 
 namespace fs = std::filesystem;
 
-TEST(Issue9Units, AleatoricVarianceIsTheLaplaceVariance) {
+TEST(LaplaceUnits, AleatoricVarianceIsTheLaplaceVariance) {
   // s = log b: b = e^s, Laplace variance 2 b^2 = 2 e^{2s}.
   EXPECT_DOUBLE_EQ(aleatoricVarianceFromLogScale(0.0), 2.0);
   EXPECT_NEAR(aleatoricVarianceFromLogScale(std::log(4.0)), 32.0, 1e-12);  // b = 4 px: 32 px^2
@@ -36,7 +36,7 @@ TEST(Issue9Units, AleatoricVarianceIsTheLaplaceVariance) {
   EXPECT_THROW(aleatoricVarianceFromLogScale(cv::Mat(2, 2, CV_64FC1), v), InputError);
 }
 
-TEST(Issue9Units, LossMinimumIsTheLaplaceScale) {
+TEST(LaplaceUnits, LossMinimumIsTheLaplaceScale) {
   // The trained head: s minimises E[0.5 e^{-s} |r| + 0.5 s] at e^s = E|r|. For a Laplace(b)
   // residual E|r| = b, so the published variance at the optimum is 2 b^2 = Var(r).
   const double b = 3.0, mean_abs = b;
@@ -49,7 +49,7 @@ TEST(Issue9Units, LossMinimumIsTheLaplaceScale) {
   EXPECT_NEAR(aleatoricVarianceFromLogScale(best_s), 2.0 * b * b, 0.01);
 }
 
-TEST(Issue9Units, LaplaceIntervals) {
+TEST(LaplaceUnits, LaplaceIntervals) {
   EXPECT_NEAR(laplaceCoverage(1.0), 1.0 - std::exp(-std::sqrt(2.0)), 1e-15);
   EXPECT_NEAR(laplaceCoverage(1.0), 0.7569, 1e-4);
   EXPECT_NEAR(laplaceCoverage(2.0), 0.9409, 1e-4);
@@ -59,7 +59,7 @@ TEST(Issue9Units, LaplaceIntervals) {
   EXPECT_NEAR(laplaceScaleFromVariance(8.0), 2.0, 1e-15);
 }
 
-TEST(Issue9Units, DepthSigmaClosedForm) {
+TEST(LaplaceUnits, DepthSigmaClosedForm) {
   // z = f T / d; |dz/dd| = f T / d^2 = z^2 / (f T). f = 500 px, T = 0.12 m, d = 20 px:
   // z = 3 m, sigma_d = 0.5 px -> sigma_z = 9 / 60 * 0.5 = 0.075 m.
   const double f = 500, t = 0.12, d = 20, z = f * t / d;
@@ -96,7 +96,7 @@ class GaussianSource : public SampleSource {
   cv::Size size_;
 };
 
-TEST(Issue9MonteCarlo, Eq2RecoversTheKnownVariancesAtLargeT) {
+TEST(MonteCarloVariance, Eq2RecoversTheKnownVariancesAtLargeT) {
   // T = 4000 samples of N(7, 1.5^2): the sample variance has a relative std of sqrt(2 / T) =
   // 2.2% per pixel; averaged over 8x8 independent pixels 0.28%, far inside the 2% asked.
   auto src = std::make_shared<GaussianSource>(7.0f, 1.5f, 0.8f);
@@ -118,7 +118,7 @@ TEST(Issue9MonteCarlo, Eq2RecoversTheKnownVariancesAtLargeT) {
   EXPECT_GT(std::abs(epi / (1.4 * 1.4) - 1.0), 0.02);
 }
 
-TEST(Issue9Calibration, VarianceScaleMultipliesBothTerms) {
+TEST(Calibration, VarianceScaleMultipliesBothTerms) {
   // varianceScale 4 (sigma_scale 2): both published variances x4, the sum stays their sum.
   auto src = std::make_shared<GaussianSource>(3.0f, 1.0f, 0.5f, 4.0);
   auto raw = std::make_shared<GaussianSource>(3.0f, 1.0f, 0.5f, 1.0);
@@ -137,7 +137,7 @@ TEST(Issue9Calibration, VarianceScaleMultipliesBothTerms) {
   EXPECT_EQ(cv::norm(ea.disparity, eb.disparity, cv::NORM_INF), 0.0);
 }
 
-TEST(Issue9Calibration, StatsAgainstHandComputedValues) {
+TEST(Calibration, StatsAgainstHandComputedValues) {
   // sigma 1 everywhere, errors {0.5, 1.0, 1.5, 3.0}: |e| <= 1 for 2 of 4, <= 2 for 3 of 4.
   // NLL with b = 1 / sqrt 2: ln(sqrt 2) + sqrt 2 |e|, mean = 0.34657 + 1.41421 * 1.5 = 2.46789.
   const std::vector<float> e{0.5f, 1.0f, 1.5f, 3.0f}, s(4, 1.0f);
@@ -171,7 +171,7 @@ void laplaceErrors(size_t n, std::vector<float>& abs_error, std::vector<float>& 
   }
 }
 
-TEST(Issue9Calibration, CalibratedLaplaceSigmaMeetsNominalAndFitsFindTheScale) {
+TEST(Calibration, CalibratedLaplaceSigmaMeetsNominalAndFitsFindTheScale) {
   std::vector<float> e, s;
   laplaceErrors(200000, e, s);
   const auto c = calibrationStats(e, s);
@@ -198,14 +198,14 @@ TEST(Issue9Calibration, CalibratedLaplaceSigmaMeetsNominalAndFitsFindTheScale) {
   EXPECT_LT(calibrationStats(e, half, 2.0).nll, calibrationStats(e, half, 2.5).nll);
 }
 
-TEST(Issue9Calibration, BadInputsThrow) {
+TEST(Calibration, BadInputsThrow) {
   EXPECT_THROW(calibrationStats({}, {}), InputError);
   EXPECT_THROW(calibrationStats({1.0f}, {1.0f, 2.0f}), InputError);
   EXPECT_THROW(calibrationStats({1.0f}, {1.0f}, 0.0), ConfigError);
   EXPECT_THROW(reliabilityCurve({1.0f}, {1.0f}, -1.0), ConfigError);
 }
 
-class Issue9Checkpoint : public ::testing::Test {
+class CalibratedCheckpoint : public ::testing::Test {
  protected:
   void SetUp() override {
     dir_ = fs::temp_directory_path() /
@@ -218,7 +218,7 @@ class Issue9Checkpoint : public ::testing::Test {
   fs::path dir_;
 };
 
-TEST_F(Issue9Checkpoint, SigmaScaleRoundTripsAndDefaultsToOne) {
+TEST_F(CalibratedCheckpoint, SigmaScaleRoundTripsAndDefaultsToOne) {
   torch::manual_seed(3);
   GcNet net(ModelOptions::tiny(Variant::kGcNetAleatoric));
   net->eval();
@@ -249,7 +249,7 @@ TEST_F(Issue9Checkpoint, SigmaScaleRoundTripsAndDefaultsToOne) {
   }
 }
 
-TEST_F(Issue9Checkpoint, ModelPublishesTheLaplaceVarianceOfItsHead) {
+TEST_F(CalibratedCheckpoint, ModelPublishesTheLaplaceVarianceOfItsHead) {
   // End to end on a saved network (an "old" checkpoint: the head's output is unchanged, only its
   // reading): StereoModel::predict's variance = 2 e^{2s} of the network's own s.
   torch::manual_seed(4);

@@ -1,4 +1,4 @@
-// Issue 13 (the refactor into runtime and lab libraries) must not change behaviour: `infer` with a
+// The refactor into runtime and lab libraries must not have changed behaviour: `infer` with a
 // fixed seed gives bitwise-identical outputs before and after. The fixture holds a 64-bit FNV-1a
 // hash of every output map's floats, recorded before the refactor, and the CPU signature it was
 // recorded on (oneDNN's kernels differ between instruction sets, so bits are only comparable on
@@ -23,7 +23,7 @@ namespace {
 
 namespace fs = std::filesystem;
 
-const char* kFixture = BAYES_STEREO_SOURCE_DIR "/test/fixtures/issue13_infer_checksum.json";
+const char* kFixture = BAYES_STEREO_SOURCE_DIR "/test/fixtures/infer_checksum.json";
 // A guided probabilistic model the project keeps unchanged (the default may be retrained).
 const char* kModel = BAYES_STEREO_SOURCE_DIR "/models/fast_probabilistic_guided_pixelkl.pt";
 
@@ -54,8 +54,8 @@ std::string cpuSignature() {
   return model.substr(model.find(':') + 1) + " / flags " + hex(fnv1a(bytes));
 }
 
-TEST(Issue13, InferIsBitwiseIdenticalToTheRecordedRun) {
-  const fs::path dir = fs::temp_directory_path() / ("bayes_issue13_" + std::to_string(getpid()));
+TEST(InferChecksum, InferIsBitwiseIdenticalToTheRecordedRun) {
+  const fs::path dir = fs::temp_directory_path() / ("bayes_infer_checksum_" + std::to_string(getpid()));
   fs::create_directories(dir);
   cv::Mat big(96, 168, CV_8UC3);
   cv::RNG rng(13);

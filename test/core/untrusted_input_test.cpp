@@ -1,4 +1,4 @@
-// Issue 12: nothing a file or a flag contains may crash, read out of bounds or allocate tens of
+// Nothing a file or a flag contains may crash, read out of bounds or allocate tens of
 // GB. The checkpoint loader trusts nothing; the estimator cancels a failed frame.
 #include <gtest/gtest.h>
 #include <unistd.h>
@@ -24,11 +24,11 @@ namespace {
 
 namespace fs = std::filesystem;
 
-class Issue12 : public ::testing::Test {
+class UntrustedInput : public ::testing::Test {
  protected:
   void SetUp() override {
     dir_ = fs::temp_directory_path() /
-           ("bayes_issue12_" + std::to_string(getpid()) + "_" +
+           ("bayes_untrusted_input_" + std::to_string(getpid()) + "_" +
             ::testing::UnitTest::GetInstance()->current_test_info()->name());
     fs::create_directories(dir_);
   }
@@ -42,7 +42,7 @@ class Issue12 : public ::testing::Test {
     j["format_version"] = 1;
     j["name"] = name;
     j["random_weights"] = false;
-    j["training"] = "issue 12 test";
+    j["training"] = "untrusted input test";
     j["steps"] = 1;
     j["options"] = options_json;
     torch::serialize::OutputArchive ar;
@@ -70,7 +70,7 @@ bool contains(const std::string& s, const std::string& needle) {
   return s.find(needle) != std::string::npos;
 }
 
-TEST_F(Issue12, ShippedModelsLoadBitIdenticallyToLibTorchsOwnLoader) {
+TEST_F(UntrustedInput, ShippedModelsLoadBitIdenticallyToLibTorchsOwnLoader) {
   int checked = 0;
   for (const auto& entry : fs::recursive_directory_iterator(BAYES_STEREO_SOURCE_DIR "/models")) {
     if (entry.path().extension() != ".pt" || entry.path().filename() == "optimizer.pt") continue;
@@ -96,7 +96,7 @@ TEST_F(Issue12, ShippedModelsLoadBitIdenticallyToLibTorchsOwnLoader) {
   EXPECT_GE(checked, 4);  // models/fast_probabilistic.pt and the three checkpoint.pt
 }
 
-TEST_F(Issue12, MetadataBeyondTheBoundsIsRefusedBeforeTheNetworkIsBuilt) {
+TEST_F(UntrustedInput, MetadataBeyondTheBoundsIsRefusedBeforeTheNetworkIsBuilt) {
   torch::manual_seed(1);
   GcNet net(ModelOptions::tiny(Variant::kGcNet));
   auto o = json(ModelOptions::tiny(Variant::kGcNet));
@@ -120,7 +120,7 @@ TEST_F(Issue12, MetadataBeyondTheBoundsIsRefusedBeforeTheNetworkIsBuilt) {
   EXPECT_THROW(checkCheckpointBounds(big), ConfigError);
 }
 
-TEST_F(Issue12, MetadataThatDisagreesWithTheTensorsIsRefusedNamingTheRecord) {
+TEST_F(UntrustedInput, MetadataThatDisagreesWithTheTensorsIsRefusedNamingTheRecord) {
   torch::manual_seed(1);
   const auto tiny = ModelOptions::tiny(Variant::kProbabilistic);  // 1 residual block
   GcNet net(tiny);
@@ -148,7 +148,7 @@ TEST_F(Issue12, MetadataThatDisagreesWithTheTensorsIsRefusedNamingTheRecord) {
   EXPECT_EQ(loadError(write("ok.pt", net, json(tiny))), "");
 }
 
-TEST_F(Issue12, NonFiniteWeightsAndNegativeVariancesAreRefused) {
+TEST_F(UntrustedInput, NonFiniteWeightsAndNegativeVariancesAreRefused) {
   const auto tiny = ModelOptions::tiny(Variant::kProbabilistic);
   for (const std::string name : {"features.out.weight_mu", "head.weight", "volume0_a.weight_rho"}) {
     torch::manual_seed(1);
@@ -178,7 +178,7 @@ TEST_F(Issue12, NonFiniteWeightsAndNegativeVariancesAreRefused) {
 
 // A record whose data is shorter than its shape (as a hand-edited or truncated-inside file has):
 // the shape says 4x4x3x3 floats, the storage holds `bytes`.
-TEST_F(Issue12, ZeroLengthAndShortRecordsAreRefusedNotReadOutOfBounds) {
+TEST_F(UntrustedInput, ZeroLengthAndShortRecordsAreRefusedNotReadOutOfBounds) {
   const auto tiny = ModelOptions::tiny(Variant::kProbabilistic);
   for (int64_t floats : {0, 4}) {
     torch::manual_seed(1);
@@ -217,7 +217,7 @@ class BrokenSource : public SampleSource {
   cv::Size size_;
 };
 
-TEST_F(Issue12, WarmUpRefusesAModelThatCannotRun) {
+TEST_F(UntrustedInput, WarmUpRefusesAModelThatCannotRun) {
   auto good = StereoModel::load("random:probabilistic:tiny:3");
   EXPECT_NO_THROW(warmUpModel(*good));
   const auto o = ModelOptions::fast(Variant::kGcNet);
@@ -235,7 +235,7 @@ TEST_F(Issue12, WarmUpRefusesAModelThatCannotRun) {
   }
 }
 
-TEST_F(Issue12, RandomSpecOverridesAreParsedStrictly) {
+TEST_F(UntrustedInput, RandomSpecOverridesAreParsedStrictly) {
   auto expectConfig = [](const std::string& spec, const std::string& needle) {
     try {
       randomNetwork(spec);
@@ -282,7 +282,7 @@ class FaultySource : public SampleSource {
 
 cv::Mat grey(int value) { return cv::Mat(4, 6, CV_8UC1, cv::Scalar(value)); }
 
-TEST(Issue12Estimator, AFailedSampleCancelsTheFrameAndIsReportedAsAModelError) {
+TEST(FrameCancellation, AFailedSampleCancelsTheFrameAndIsReportedAsAModelError) {
   auto src = std::make_shared<FaultySource>();
   SamplerOptions so;
   so.num_samples = 200;
@@ -313,7 +313,7 @@ TEST(Issue12Estimator, AFailedSampleCancelsTheFrameAndIsReportedAsAModelError) {
   EXPECT_NEAR(r.epistemic_variance.at<float>(0, 0), 2.0 / 3.0, 1e-5);
 }
 
-TEST(Issue12Estimator, AFailedReduceCancelsTheFrameAndIsReportedAsAModelError) {
+TEST(FrameCancellation, AFailedReduceCancelsTheFrameAndIsReportedAsAModelError) {
   auto src = std::make_shared<FaultySource>();
   SamplerOptions so;
   so.num_samples = 200;
@@ -338,7 +338,7 @@ TEST(Issue12Estimator, AFailedReduceCancelsTheFrameAndIsReportedAsAModelError) {
   EXPECT_THROW(est.estimate(grey(1), cv::Mat(5, 6, CV_8UC1)), InputError);
 }
 
-TEST(Issue12Cli, FlagsAreBoundedBeforeUse) {
+TEST(CliFlagBounds, FlagsAreBoundedBeforeUse) {
   std::vector<std::string> words = {"tool", "--workers", "0", "--samples", "4294967297", "--scale",
                                     "1e-9", "--sizes",   "",  "--nan",     "nan"};
   std::vector<char*> argv;
@@ -359,7 +359,7 @@ TEST(Issue12Cli, FlagsAreBoundedBeforeUse) {
   EXPECT_THROW(ensureWritableDir("--out", "/dev/null/sub"), InputError);
 }
 
-TEST(Issue12Budget, HugeImagesAreRefusedWithTheSizeThatFits) {
+TEST(MemoryBudget, HugeImagesAreRefusedWithTheSizeThatFits) {
   const auto fast = ModelOptions::fast(Variant::kProbabilistic);
   // ~0.78 GB per megapixel per forward for the fast preset (the issue's measurement).
   EXPECT_NEAR(forwardBytes(fast, 1024, 1024) / 1e9 / (1024 * 1024 / 1e6), 0.78, 0.03);
@@ -376,7 +376,7 @@ TEST(Issue12Budget, HugeImagesAreRefusedWithTheSizeThatFits) {
   EXPECT_THROW(checkInputSize(fast, {640, 480}, 1e-9, 2, 8e9, "x"), InputError);
 }
 
-TEST_F(Issue12, PfmHeadersWithCrLfAndHugeDimensionsAreHandled) {
+TEST_F(UntrustedInput, PfmHeadersWithCrLfAndHugeDimensionsAreHandled) {
   const float px[4] = {1.0f, 2.0f, 3.0f, 4.0f};
   {
     std::ofstream out(path("crlf.pfm"), std::ios::binary);
