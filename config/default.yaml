@@ -18,16 +18,16 @@ frames_in_flight: 1
 seed: 0                 # base seed of the per-sample random streams (>= 0)
 # Monte-Carlo draws (start-up only): independent, or antithetic (samples 2k, 2k+1 mirror one draw
 # about the posterior mean: a less noisy mean disparity, a noisier epistemic variance; an odd T's
-# last sample is unpaired; docs/recipe.md).
+# last sample is unpaired; docs/history/2026-12-accuracy-recipe.md).
 mc_sampling: independent
-# Guided models (SGBM-hinted cost volume, docs/recipe.md): sgbm = hints from SGBM's left-right
+# Guided models (SGBM-hinted cost volume, docs/design.md): sgbm = hints from SGBM's left-right
 # checked pixels, the pair padded on the left so the leftmost columns get them too (SGBM on a
 # 416x240 pair at 320x240), none = no hints. Ignored by models without hint channels.
 hints: sgbm
 # 3D convolutions in bfloat16 through oneDNN (start-up only, process-wide for this package's
 # convs), disparities ~0.07 px from float. It turns off the float Winograd and direct loops, which
 # are now faster: on a Zen 5 CPU with avx512_bf16 a T=8 frame took 131-133 ms with it and 98-99 ms
-# without (docs/benchmarks.md, session 17). A CPU without avx512bw/vl/dq cannot run oneDNN's bf16
+# without (docs/benchmarks.md). A CPU without avx512bw/vl/dq cannot run oneDNN's bf16
 # convs: there the node warns and runs float.
 bf16_3d: false
 

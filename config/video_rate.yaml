@@ -1,4 +1,4 @@
-# Video-rate uncertainty on a 2-core CPU (issue 10; docs/benchmarks.md): loaded over
+# Video-rate uncertainty on a 2-core CPU (docs/benchmarks.md): loaded over
 # config/default.yaml with
 #   roslaunch bayes_stereo bayes_stereo.launch params_file:=$(rospack find bayes_stereo)/config/video_rate.yaml
 # Both variances from one sampling-free pass per frame (docs/propagation.md) and two frames estimated

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Real-rig benchmark (not a test; issue 11): the raw EuRoC MAV excerpt (95 frames of 752x480
+# Real-rig benchmark (not a test): the raw EuRoC MAV excerpt (95 frames of 752x480
 # mono8, 20 Hz) made into a bag (make_bag --euroc) and played at RATE Hz through
 # bayes_stereo_raw.launch camera:=/stereo with the defaults (plus any NAME:=VALUE arguments).
 # A subscriber on depth starts the lazy pipeline. Prints the node's counters and latencies and the

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 9's ablation of the Bayesian knobs: for each model, mean epistemic sigma on synthetic val,
+# Ablation of the Bayesian knobs: for each model, mean epistemic sigma on synthetic val,
 # Middlebury 2001-2006, KITTI 2012 and FlyingThings3D, the controlled domain shifts on Middlebury
 # (evaluate --shifts), accuracy and calibration; one evaluate call per set (same SGBM rows).
 #   scripts/kl_ablation.sh OUT.md NAME=RUN_DIR_OR_CKPT ...
@@ -33,7 +33,7 @@ S = {k: json.load(open(os.path.join(tmp, k, "summary.json"))) for k in ["mb", "k
 def cmd(path):
     f = os.path.join(path, "command.txt")
     return open(f).read().strip() if os.path.isfile(f) else "(checkpoint %s)" % path
-L = ["# Ablation of the Bayesian knobs (issue 9)\n",
+L = ["# Ablation of the Bayesian knobs\n",
      "Made by `scripts/kl_ablation.sh` (T=%s; Middlebury 2001-2006: %d pairs; KITTI 2012: %d; "
      "FlyingThings3D: %d; synthetic val split: %d). Mean epistemic sigma in px; shifts on Middlebury "
      "as evaluate --shifts all (ratio = shifted / clean mean epistemic sigma).\n" % (

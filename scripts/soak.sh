@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Soak test (issue 12; a benchmark, not a CI test): FRAMES synthetic 320x240 frames stamped at
+# Soak test (a benchmark, not a CI test): FRAMES synthetic 320x240 frames stamped at
 # 10 Hz, played at SPEEDx (default 1000 frames at 10x = 100 Hz) through bayes_stereo_node with
 # config/default.yaml and the shipped model. Samples the node's resident memory from /proc every
 # 0.2 s; the frame index of a sample is the player's rate x the time since the first frame.

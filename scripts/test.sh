@@ -48,7 +48,7 @@ else
   failures+=("core_tests")
 fi
 
-# Fuzz corpus (issue 12): malformed files and flags through the tools, each case its own test.
+# Fuzz corpus: malformed files and flags through the tools, each case its own test.
 failed_before=$failed
 run fuzz_corpus test/fuzz/fuzz_corpus.sh "$BIN"
 fuzz_ok=$((failed == failed_before ? 1 : 0))
@@ -65,7 +65,7 @@ if compgen -G "test/ros/*.test" >/dev/null; then
   set +u
   # shellcheck disable=SC1091
   source "$WS/devel/setup.bash"
-  # Issue 13: every tool's --help / unknown flag / malformed number contract (the ROS tools need
+  # Every tool's --help / unknown flag / malformed number contract (the ROS tools need
   # the environment above), and the house rules (function length, header/implementation names,
   # the node and the nodelet linking the runtime library only).
   run cli_contract test/cli/cli_contract.sh "$BIN"

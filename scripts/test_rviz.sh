@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# rviz screenshot test (run by scripts/test.sh; issue 11): Debian's rviz with the shipped
+# rviz screenshot test (run by scripts/test.sh): Debian's rviz with the shipped
 # rviz/bayes_stereo.rviz under Xvfb with software GL, while raw EuRoC frames (make_bag --euroc)
 # play through bayes_stereo_raw.launch rviz:=true with the defaults. Takes a screenshot into
 # build/rviz/rviz_screenshot.png (kept for people to look at) and checks that each of the four
@@ -55,7 +55,7 @@ size="$(timeout 30 rostopic echo -n 1 /stereo/viz/overview/width)"
 width="$(echo "$size" | head -1)"
 height="$(timeout 30 rostopic echo -n 1 /stereo/viz/overview/height | head -1)"
 # rostopic's own subscription starts the pipeline too, so the overviews can come before rviz
-# (software GL) has mapped its windows: on a loaded machine it had not, 4 s later (session 16).
+# (software GL) has mapped its windows: on a loaded machine it had not, 4 s later.
 # Wait for its render windows (below), up to 90 s, then a few rendered frames.
 for _ in $(seq 1 90); do
   [ "$(xwininfo -root -tree | grep -c 'has no name): ()')" -ge 2 ] && break
@@ -102,7 +102,7 @@ for i, name in enumerate(names):
     # the inner 60% of the quadrant (clear of the caption band and the borders)
     sat, sd = stats(int(qx + 0.2 * dw / 2), int(qy + 0.2 * dh / 2), int(0.6 * dw / 2), int(0.6 * dh / 2))
     # A uniform panel (a broken pipeline) has std ~0. An informative sigma map can be flat in its
-    # centre: the default's aleatoric sigma there, with hints everywhere since session 9, is 0.029.
+    # centre: the default's aleatoric sigma there, with left-padded hints everywhere, is 0.029.
     ok = sd > 0.01 and (i == 0 or sat > 0.25)
     print("  %-16s grey std %.3f, mean saturation %.3f: %s" % (name, sd, sat, "ok" if ok else "FAIL"))
     if not ok:

@@ -49,8 +49,9 @@ namespace {
 
 using Batch = TrainingBatch;
 
-// Asymmetric colour jitter and the "eraser" on the right view (the recipe of issue 8): the
-// network must match across unequal exposures and infer occluded-like regions from context.
+// Asymmetric colour jitter and the "eraser" on the right view (the accuracy recipe,
+// docs/history/2026-12-accuracy-recipe.md): the network must match across unequal exposures and
+// infer occluded-like regions from context.
 void augmentPair(StereoSample& s, const TrainOptions& t, std::uint64_t seed) {
   std::mt19937_64 rng(seed);
   std::uniform_real_distribution<double> u(0.0, 1.0);

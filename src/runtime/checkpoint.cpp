@@ -100,11 +100,11 @@ int64_t bytesNeeded(const torch::Tensor& t) {
   return (last + 1) * static_cast<int64_t>(t.element_size());
 }
 
-// Bytes actually allocated for a storage read from an archive. LibTorch sizes a loaded storage
-// by the element count in data.pkl, not by its data record: a record shorter than that count
-// says would be read past its end (issue 12: a 16-byte block read as 9216 bytes). The record is
-// read into one block from LibTorch's CPU allocator (posix_memalign), whose usable size glibc
-// knows (ASan reports the exact request). 0 for a null pointer (a zero-length record).
+// Bytes actually allocated for a storage read from an archive. LibTorch sizes a loaded storage by
+// the element count in data.pkl, not by its data record: a record shorter than that count says
+// would be read past its end (a malformed file once had a 16-byte block read as 9216 bytes). The
+// record is read into one block from LibTorch's CPU allocator (posix_memalign), whose usable size
+// glibc knows (ASan reports the exact request). 0 for a null pointer (a zero-length record).
 size_t allocatedBytes(const void* data) {
   static const bool malloc_backed = [] {
     // The probe guards the assumption: LibTorch's CPU allocator hands out glibc blocks.

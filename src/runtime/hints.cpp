@@ -36,7 +36,8 @@ cv::Mat computeSgbmHints(const cv::Mat& left, const cv::Mat& right, int max_disp
   // the right image). Both views are padded on the left by nd replicated columns, so the columns
   // whose match is in view get hints too; matches into the padding are textureless there and
   // fail the uniqueness and left-right checks. On Middlebury 2001-2006 this took the default
-  // model from 13.90% to 10.67% >3 px (docs/recipe.md, session 9).
+  // model from 13.90% to 10.67% >3 px (docs/history/2026-12-accuracy-recipe.md, "hints in the
+  // leftmost columns").
   cv::Mat raw;
   try {
     raw = computeLeftPadded(*sgbm, left, right, nd);  // CV_16S, 4 fractional bits; < 0 = invalid

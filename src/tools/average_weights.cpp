@@ -1,4 +1,4 @@
-// average_weights: stochastic weight averaging of checkpoints of one run (issue 8). Writes one
+// average_weights: stochastic weight averaging of checkpoints of one run. Writes one
 // checkpoint whose weights are the mean of the given ones (lab/weight_averaging.hpp).
 #include <filesystem>
 #include <iostream>

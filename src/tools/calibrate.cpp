@@ -1,5 +1,5 @@
 // calibrate: fits the post-hoc sigma scale of a checkpoint on the synthetic val split (never on
-// evaluation data) and writes a copy of the checkpoint with it in the metadata (issue 9). The
+// evaluation data) and writes a copy of the checkpoint with it in the metadata. The
 // model then multiplies every published variance by sigma_scale^2.
 #include <cstdio>
 #include <fstream>

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 13's command-line contract, the same for every tool (all parse with CliArgs): --help
+# The command-line contract, the same for every tool (all parse with CliArgs): --help
 # prints the usage on stdout and exits 0; an unknown flag and a malformed number each exit 2
 # with exactly one line on stderr, naming the flag. Each case runs under a timeout, stdin
 # /dev/null. The ROS tools (bag_pairs, bench_core, demo_report, make_bag) need the ROS

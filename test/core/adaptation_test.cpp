@@ -1,4 +1,4 @@
-// Self-supervised adaptation (issue 8): warping, photometric loss, EuRoC rectification, a run.
+// Self-supervised adaptation: warping, photometric loss, EuRoC rectification, a run.
 #include "bayes_stereo/lab/adaptation.hpp"
 
 #include <gtest/gtest.h>

@@ -1,4 +1,4 @@
-// End to end (issue 9): `calibrate` writes sigma_scale into a checkpoint copy; `evaluate` reports
+// End to end: `calibrate` writes sigma_scale into a checkpoint copy; `evaluate` reports
 // calibration (raw and calibrated) and the domain-shift table.
 #include <gtest/gtest.h>
 
@@ -88,7 +88,7 @@ TEST_F(CalibrateTool, FitsStoresAndEvaluateReportsBeforeAfterAndShifts) {
     if (fields == 0) fields = f;
     EXPECT_EQ(f, fields) << line;
   }
-  EXPECT_EQ(fields, 30u);  // 30 since ratio_combined_if_calibrated (issue 9)
+  EXPECT_EQ(fields, 30u);  // 30 since ratio_combined_if_calibrated
 }
 
 TEST_F(CalibrateTool, BadFlagsExitWithCode2) {

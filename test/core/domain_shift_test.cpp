@@ -1,4 +1,4 @@
-// Issue 9: the controlled domain shifts keep the ground truth; the flipped pair is a valid pair.
+// The controlled domain shifts keep the ground truth; the flipped pair is a valid pair.
 #include "bayes_stereo/lab/domain_shift.hpp"
 
 #include <gtest/gtest.h>

@@ -1,4 +1,4 @@
-// Guided matching (issue 8): SGBM hints, the hint volume and warm starts into a hinted network.
+// Guided matching: SGBM hints, the hint volume and warm starts into a hinted network.
 #include "bayes_stereo/runtime/hints.hpp"
 
 #include <gtest/gtest.h>

@@ -1,4 +1,4 @@
-// Plots of the evaluation (issue 3): size, non-trivial content, argument checks.
+// Plots of the evaluation: size, non-trivial content, argument checks.
 #include "bayes_stereo/lab/plots.hpp"
 
 #include <gtest/gtest.h>

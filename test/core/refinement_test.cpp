@@ -1,4 +1,4 @@
-// The residual refinement (issue 8): dilated Bayesian convs, identity at the start, a warm start
+// The residual refinement: dilated Bayesian convs, identity at the start, a warm start
 // that adds it, training it alone, checkpoints and adaptation with it.
 #include <gtest/gtest.h>
 #include <unistd.h>

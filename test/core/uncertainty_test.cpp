@@ -1,4 +1,4 @@
-// Issue 9: the units of every variance, Eq. 2 by Monte Carlo, calibration metrics, the post-hoc
+// The units of every variance, Eq. 2 by Monte Carlo, calibration metrics, the post-hoc
 // sigma scale and the depth sigma.
 #include "bayes_stereo/runtime/uncertainty.hpp"
 
@@ -209,7 +209,7 @@ class CalibratedCheckpoint : public ::testing::Test {
  protected:
   void SetUp() override {
     dir_ = fs::temp_directory_path() /
-           ("bayes_issue9_" + std::to_string(::testing::UnitTest::GetInstance()->random_seed()) +
+           ("bayes_calib_" + std::to_string(::testing::UnitTest::GetInstance()->random_seed()) +
             "_" + ::testing::UnitTest::GetInstance()->current_test_info()->name());
     fs::create_directories(dir_);
   }
@@ -234,7 +234,8 @@ TEST_F(CalibratedCheckpoint, SigmaScaleRoundTripsAndDefaultsToOne) {
   EXPECT_THROW(m->setSigmaScale(0.0), ConfigError);
   EXPECT_THROW(m->setSigmaScale(std::nan("")), ConfigError);
 
-  // A checkpoint written before issue 9 (no sigma_scale key) loads with 1; a bad value is refused.
+  // A checkpoint written before calibration existed (no sigma_scale key) loads with 1; a bad
+  // value is refused.
   for (const std::string& extra : {std::string(), std::string("-1"), std::string("0")}) {
     nlohmann::json j = nlohmann::json::object();
     if (!extra.empty()) j["sigma_scale"] = std::stod(extra);

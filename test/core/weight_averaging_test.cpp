@@ -1,4 +1,4 @@
-// Stochastic weight averaging of checkpoints (issue 8): values, metadata and refusals.
+// Stochastic weight averaging of checkpoints: values, metadata and refusals.
 #include "bayes_stereo/lab/weight_averaging.hpp"
 
 #include <gtest/gtest.h>

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 12's fuzz corpus: malformed checkpoints, PFM/PNG/calib.txt files and CLI flags through
+# The fuzz corpus: malformed checkpoints, PFM/PNG/calib.txt files and CLI flags through
 # the tools. Each case expects its exact exit code and, for an error, exactly one line on stderr,
 # under a 4 GB address-space cap and a timeout. A case found once stays here for good.
 #

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Writes issue 12's malformed-input corpus into OUT (generated, so nothing large is committed).
+"""Writes the malformed-input corpus into OUT (generated, so nothing large is committed).
 
 make_corpus.py OUT BASE_CHECKPOINT PROB_CHECKPOINT
 

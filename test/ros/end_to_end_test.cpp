@@ -259,7 +259,7 @@ TEST(EndToEnd, ApproximateSync) {
   ASSERT_TRUE(b) << "approximate sync produced nothing from 2 ms apart stamps";
   EXPECT_TRUE(approx.published(b->header.stamp)) << "output stamp must be the left image's";
 
-  // Issue 12: a set further apart than max_stamp_skew is logged and counted, not processed.
+  // A set further apart than max_stamp_skew is logged and counted, not processed.
   Collector<DisparityUncertainty> keep(*nh, "approx/disparity_uncertainty");  // lazy node: listen
   ASSERT_TRUE(approx.waitForSubscribers(true, kTimeout));
   const char* node = "approx/bayes_stereo: disparity";
@@ -334,7 +334,7 @@ TEST(EndToEnd, BadInputIsDroppedLoggedAndCounted) {
   add("not rectified", "bad_camera_info", "not rectified", [](Scenario& s) { s.zero_p = true; });
   add("NaN", "bad_camera_info", "NaN", [](Scenario& s) { s.nan_k = true; });
   add("empty", "empty_image", "left image is empty", [](Scenario& s) { s.empty = true; });
-  // Issue 12: exact sync never pairs them; the drop says how far apart the streams are.
+  // Exact sync never pairs them; the drop says how far apart the streams are.
   add("stamps 1 s apart", "unsynchronised", "the newest right/image_rect is +1.",
       [](Scenario& s) { s.right_stamp_offset = 1.0; });
 

@@ -1,4 +1,4 @@
-// Real rig (test/ros/euroc.test, issue 11): raw EuRoC MAV frames, rectified by image_proc inside
+// Real rig (test/ros/euroc.test): raw EuRoC MAV frames, rectified by image_proc inside
 // bayes_stereo_raw.launch, through the default model. Checks the DisparityImage's f and T against
 // the calibration, REP-118 depth against disparity (Z d = f T), finite non-negative variances, the
 // frame accounting, and that launch arguments reached the node (its diagnostics list every

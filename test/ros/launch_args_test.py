@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Launch files pass every node parameter through (test/ros/launch_args.test, issue 11).
+"""Launch files pass every node parameter through (test/ros/launch_args.test).
 
 bayes_stereo.launch and bayes_stereo_raw.launch are resolved with roslaunch's own XML loader (the
 code `roslaunch` runs; nothing is started) with every key of config/default.yaml given a

@@ -175,7 +175,7 @@ TEST(NodeOptions, ScaleKeepsThePixelBudget) {
   EXPECT_DOUBLE_EQ(o.scaleFor(4000, 3000), 1.0);
 }
 
-// Online by default (issue 11): the default budget puts every input from 320x240 to 1280x720 at
+// Online by default: the default budget puts every input from 320x240 to 1280x720 at
 // <= 320x240 network pixels, i.e. ~274 ms per frame at T = 8 on 2 workers (>= 3 Hz).
 TEST(NodeOptions, DefaultBudgetKeepsTheNodeOnline) {
   const NodeOptions o;
@@ -197,7 +197,7 @@ TEST(NodeOptions, DefaultBudgetKeepsTheNodeOnline) {
               NodeOptions::expectedFrameMs({320, 240}, 8, 2), 1e-9);
 }
 
-// The epistemic panel was black (issue 11): a fixed 2 px range over ~0.05 px values. The running
+// The epistemic panel was black once: a fixed 2 px range over ~0.05 px values. The running
 // percentile range follows the data.
 TEST(Viz, RunningRangeFollowsPercentilesAndSmooths) {
   cv::Mat v(1, 101, CV_32FC1);
@@ -342,7 +342,7 @@ TEST(Converter, CameraInfoChecks) {
             std::string::npos);
 }
 
-// A 12-bit camera delivering mono16 (issue 11): >> 8 would leave 16 grey levels; the full-range
+// A 12-bit camera delivering mono16: >> 8 would leave 16 grey levels; the full-range
 // conversion keeps every one of 256 distinct levels of a 0..4095 ramp.
 TEST(Converter, Mono16KeepsTheFullRangeOfA12BitCamera) {
   auto m16 = image(sensor_msgs::image_encodings::MONO16, 256, 1, 2);
@@ -418,7 +418,7 @@ TEST(Converter, BinningAndRoiCameraInfo) {
   EXPECT_NE(what.find("different cy"), std::string::npos) << what;
 }
 
-// Swapped cameras (issue 11) gave negative Z; a baseline <= 0 is now rejected, naming which
+// Swapped cameras once gave negative Z; a baseline <= 0 is now rejected, naming which
 // camera_info is the left and which the right.
 TEST(Converter, NonPositiveBaselineIsRejectedNamingTheCameras) {
   auto l = info(64, 32, 50, 32, 16, 0), r = info(64, 32, 50, 32, 16, +5);

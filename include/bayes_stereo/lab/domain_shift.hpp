@@ -9,7 +9,7 @@
 namespace bayes_stereo::core {
 
 /// \brief A controlled change of a stereo pair that moves it away from the training domain while
-/// keeping its ground truth (issue 9's domain-shift test).
+/// keeping its ground truth (the domain-shift evaluation).
 enum class DomainShift {
   kNone,    ///< the pair as it is
   kNoise,   ///< additive Gaussian noise, independent per view and pixel

@@ -37,8 +37,8 @@ TORCH_MODULE(FeatureTower);
 /// ReLU, added to their input, as the feature tower's blocks; no BatchNorm), then a 3x3 Bayesian
 /// conv to 1 channel: the residual of the disparity in px. The log scale passes unchanged (a
 /// second output channel for its residual was tried: it learnt the synthetic steps' larger errors
-/// and tripled the mean aleatoric sigma on Middlebury, docs/recipe.md). The last conv's means
-/// start at zero, so a fresh refinement passes its input through unchanged.
+/// and tripled the mean aleatoric sigma on Middlebury, docs/history/2026-12-accuracy-recipe.md).
+/// The last conv's means start at zero, so a fresh refinement passes its input through unchanged.
 class RefinementImpl : public torch::nn::Module {
  public:
   explicit RefinementImpl(const ModelOptions& o);

@@ -12,7 +12,7 @@ namespace bayes_stereo::core {
 /// after any input scaling; padded to o.sizeMultiple() as the network pads it).
 ///
 /// Proportional to the cost volume: (D/s) levels x (H/s) x (W/s) voxels x (2F + V) channels,
-/// with a factor calibrated on the fast preset (issue 12: ~0.78 GB per megapixel per forward).
+/// with a factor calibrated on the fast preset (measured: ~0.78 GB per megapixel per forward).
 /// An estimate for refusing inputs that cannot fit, not an exact figure.
 double forwardBytes(const ModelOptions& o, int width, int height);
 

@@ -4,7 +4,7 @@
 
 namespace bayes_stereo::core {
 
-// Units of the uncertainty outputs, in one place (issue 9). LibTorch-free: the ROS layer may
+// Units of the uncertainty outputs, in one place. LibTorch-free: the ROS layer may
 // include it.
 //
 // The aleatoric head outputs s per pixel and is trained with the Laplace negative log-likelihood

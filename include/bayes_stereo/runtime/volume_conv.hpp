@@ -16,13 +16,13 @@ namespace bayes_stereo::core {
 ///   out[o, d, y, x] = sum_k mod(d', y', x') [x' >= d'] (P_k[o, y', x'] + Q_k[o, y', x' - d'])
 /// with (d', y', x') the voxel tap k reads. That is 27 multiply-adds per output voxel instead of
 /// 27 * 2F: for the fast preset's level-0 conv (2F = 32) about 15x fewer operations than the
-/// conv on the volume (docs/benchmarks.md, session 11). The sums are float, in another order
+/// conv on the volume (docs/history/2026-12-speed-log.md). The sums are float, in another order
 /// than a conv's, so the result equals the conv's up to float rounding. At stride 2 a tap reads
 /// one parity of y and x (of x - d for the right view), so the projections are formed on the
 /// parity-sampled features, a quarter of the positions, and read at the output resolution.
 /// With AVX2 + FMA the projection rows one output row reads (27 per view; no other output row
 /// reads them) are formed just before it into a small buffer instead of as the two products,
-/// which were written to memory and read back (docs/benchmarks.md, session 15).
+/// which were written to memory and read back (docs/history/2026-12-speed-log.md).
 ///
 /// fl, fr: float CPU [B, F, H, W] of one shape; modulation: costVolumeModulation() of the
 /// volume's modulation for these B, levels, H and W; weight: float [O, 2F, 3, 3, 3]. Returns
