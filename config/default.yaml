@@ -38,7 +38,7 @@ max_stamp_skew: 0.5     # s: approximate_sync drops left/right sets further apar
 max_pending: 1          # frames waiting for the worker; a newer frame replaces the oldest waiting one
 input_scale: 1.0        # (0, 1]: the pair is scaled by this before the network (outputs stay full size)
 # Pixel budget of the network input (px; 0 = none): larger pairs are scaled to fit. 76800 = 320x240
-# keeps the default model online on a 2-core CPU (~3.6 Hz at T = 8, 2 workers; docs/benchmarks.md)
+# keeps the default model online on a 2-core CPU (~3.6 Hz at T = 8, 2 workers; docs/online.md)
 # for any input (752x480 -> 347x221, 1280x720 -> 370x208). Raise it on a faster machine.
 max_input_pixels: 76800
 

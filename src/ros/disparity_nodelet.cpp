@@ -495,7 +495,7 @@ void DisparityNodelet::logFrameSize(const cv::Size& input, double scale, const R
   NODELET_INFO(
       "bayes_stereo: input %dx%d -> network %dx%d (scale %.3f; input_scale %g, "
       "max_input_pixels %d), T = %d, %d worker(s): expected ~%.0f ms per frame on the "
-      "2-core reference machine (docs/benchmarks.md)",
+      "2-core reference machine (docs/online.md)",
       input.width, input.height, net.width, net.height, scale, options_.input_scale,
       options_.max_input_pixels, rt.num_samples, options_.num_workers,
       NodeOptions::expectedFrameMs(net, rt.num_samples, options_.num_workers));

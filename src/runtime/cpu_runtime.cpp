@@ -16,7 +16,7 @@ bool configureCpuRuntime(bool single_arena) {
   std::call_once(once, [&] {
     // LibTorch frees and re-maps its multi-MB activations every forward; with glibc's default
     // mmap threshold each one costs a page-fault storm (~40% of a forward here). Keep freed memory
-    // in the heap instead (docs/benchmarks.md has the measurement).
+    // in the heap instead (docs/history/2026-12-speed-log.md has the measurement).
     changed = mallopt(M_MMAP_THRESHOLD, 1 << 30) == 1;
     changed = (mallopt(M_TRIM_THRESHOLD, 1 << 30) == 1) && changed;
     changed = (mallopt(M_TOP_PAD, 64 << 20) == 1) && changed;
