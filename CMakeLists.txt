@@ -15,7 +15,7 @@ find_package(Threads REQUIRED)
 # LibTorch's at::parallel_for is a header template: compiled without OpenMP (no _OPENMP) it runs
 # its body on the calling thread, so every direct loop of the runtime (fast_ops, volume_conv,
 # winograd_conv, ...) ran on one core whatever at::set_num_threads said. Torch's own kernels
-# use libgomp already; this gives our loops the same thread pool (docs/benchmarks.md, session 16).
+# use libgomp already; this gives our loops the same thread pool (docs/history/2026-12-speed-log.md).
 find_package(OpenMP REQUIRED COMPONENTS CXX)
 
 # ---------------------------------------------------------------------------------------------

@@ -86,18 +86,18 @@ L = ["# Results: disparity error and uncertainty quality\n",
      ("**These are early checkpoints of models still training** (steps below; the paper trains "
       "for far longer), so the absolute figures say little about the method yet.\n"
       if min(m["training_steps"] for m in S["middlebury2001"]["models"].values()) < 20000 else
-      "The models ran at least the 20,000 steps of issue 3 (steps below, `models/README.md`); the paper trains "
+      "The models ran at least the 20,000 steps the accuracy targets ask for (steps below, `models/README.md`); the paper trains "
       "~300,000 steps on a GPU, on FlyingThings3D rather than our generator.\n"),
      "| model | variant | training steps |", "|---|---|---|"]
 for k, m in any_models.items():
     L.append("| `%s` | %s | %d |" % (k, m["variant"], m["training_steps"]))
 L.append("")
-# Targets of issue 3, measured.
+# The accuracy targets, measured.
 mb = S["middlebury2001"]
 prob = [k for k, m in any_models.items() if m["variant"] == "probabilistic"]
 det = [k for k, m in any_models.items() if m["variant"] == "gcnet"]
 notes = []
-L += ["## Targets (issue 3), as measured here\n", "| target | measured | met |", "|---|---|---|"]
+L += ["## Accuracy targets, as measured here\n", "| target | measured | met |", "|---|---|---|"]
 def row(t, v, ok): L.append("| %s | %s | %s |" % (t, v, "yes" if ok else "**no**"))
 for p in prob:
     m = mb["models"][p]
@@ -149,8 +149,8 @@ for p in prob:
                                                       md["rmse_px"]),
             m["mae_px"] <= md["mae_px"] and m["rmse_px"] <= md["rmse_px"])
 for n in notes: L.append("\n" + n)
-# Targets of issue 9 (calibration, epistemic scale), measured.
-L += ["\n## Targets (issue 9: variances that are variances), as measured here\n",
+# The calibration and epistemic-scale targets, measured.
+L += ["\n## Targets for the variances (variances that are variances), as measured here\n",
       "Predictive distribution: a Laplace with variance sigma^2 (nominal +-1 sigma 75.7%, "
       "+-2 sigma 94.1%); the shipped sigma includes the checkpoint's `sigma_scale` (1 when absent).\n",
       "| target | measured | met |", "|---|---|---|"]

@@ -48,7 +48,7 @@ struct NodeOptions {
   /// Guided models (options().hints): "sgbm" (SGBM's confident pixels, as trained) or "none".
   std::string hints = "sgbm";
   /// MC draws: "independent" (T independent weight samples) or "antithetic" (pairs of mirrored
-  /// samples; a less noisy mean, a noisier epistemic variance: docs/recipe.md, session 9).
+  /// samples; a less noisy mean, a noisier epistemic variance: docs/history/2026-12-accuracy-recipe.md, "hints in the leftmost columns").
   std::string mc_sampling = "independent";
   /// 3D convolutions in bfloat16 (core::setBf16Conv3dEnabled, at start-up): faster, ~0.07 px.
   bool bf16_3d = false;

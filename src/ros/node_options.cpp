@@ -99,19 +99,11 @@ core::SamplerOptions NodeOptions::samplerOptions() const {
 }
 
 double NodeOptions::scaleFor(int width, int height) const {
-  double scale = input_scale;
-  const double pixels = static_cast<double>(width) * height;
-  if (max_input_pixels > 0 && pixels * scale * scale > max_input_pixels)
-    scale = std::sqrt(max_input_pixels / pixels);
-  return std::min(1.0, scale);
+  return core::budgetScale(width, height, input_scale, max_input_pixels);
 }
 
 cv::Size NodeOptions::networkSize(int width, int height) const {
-  const double scale = scaleFor(width, height);
-  if (scale == 1.0) return {width, height};
-  // As core::StereoEstimator::estimate resizes the pair.
-  return {std::max(1, static_cast<int>(std::lround(width * scale))),
-          std::max(1, static_cast<int>(std::lround(height * scale)))};
+  return core::scaledSize({width, height}, scaleFor(width, height));
 }
 
 double NodeOptions::expectedFrameMs(const cv::Size& net, int samples, int workers) {

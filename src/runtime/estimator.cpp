@@ -31,6 +31,10 @@ void SamplerOptions::validate() const {
   if (!(input_scale > 0.0 && input_scale <= 1.0))
     throw ConfigError("SamplerOptions.input_scale = " + std::to_string(input_scale) +
                       ": must be in (0, 1]");
+  if (max_input_pixels != 0 && (max_input_pixels < 1024 || max_input_pixels > 100'000'000))
+    throw ConfigError("SamplerOptions.max_input_pixels = " + std::to_string(max_input_pixels) +
+                      ": must be 0 (no budget) or in [1024, 1e8] px");
+  joint_bilateral.validate();
 }
 
 std::uint64_t sampleSeed(std::uint64_t seed, std::uint64_t index) {
@@ -253,10 +257,10 @@ StereoEstimate StereoEstimator::estimate(const cv::Mat& left_in, const cv::Mat& 
                      std::to_string(right_in.rows));
   const SamplerOptions opts = options();
   cv::Mat left = left_in, right = right_in;
-  const double scale = opts.input_scale;
+  const double scale =
+      budgetScale(left_in.cols, left_in.rows, opts.input_scale, opts.max_input_pixels);
   if (scale != 1.0) {
-    const cv::Size scaled(std::max(1, static_cast<int>(std::lround(left_in.cols * scale))),
-                          std::max(1, static_cast<int>(std::lround(left_in.rows * scale))));
+    const cv::Size scaled = scaledSize(left_in.size(), scale);
     cv::resize(left_in, left, scaled, 0, 0, cv::INTER_AREA);
     cv::resize(right_in, right, scaled, 0, 0, cv::INTER_AREA);
   }
@@ -264,7 +268,7 @@ StereoEstimate StereoEstimator::estimate(const cv::Mat& left_in, const cv::Mat& 
   // threads of all the workers; in MC mode the workers own the cores, and it keeps one, because
   // OpenMP's idle threads busy-wait for a while after each parallel region: a caller with two
   // threads had its idle one spinning beside the workers, ~3% of the cores in a T=8 frame
-  // (docs/benchmarks.md, session 15).
+  // (docs/history/2026-12-speed-log.md).
   const bool propagation =
       opts.uncertainty_mode == UncertaintyMode::kPropagation && source_->stochastic();
   setCallerThreads(propagation ? opts.num_workers * opts.threads_per_worker : 1);
@@ -303,16 +307,16 @@ StereoEstimate StereoEstimator::estimate(const cv::Mat& left_in, const cv::Mat& 
     out.variance = out.aleatoric_variance + out.epistemic_variance;
   }
   if (scale != 1.0) {
-    const cv::Size full = left_in.size();
-    const double inv = 1.0 / scale;
-    cv::resize(out.disparity, out.disparity, full, 0, 0, cv::INTER_LINEAR);
-    out.disparity *= inv;
-    for (cv::Mat* m : {&out.aleatoric_variance, &out.epistemic_variance}) {
-      cv::resize(*m, *m, full, 0, 0, cv::INTER_LINEAR);
-      *m *= inv * inv;
-    }
+    // Back to the input size: disparities x 1/scale, variances as the interpolation mixture's.
+    DisparityMaps m{out.disparity, out.aleatoric_variance, out.epistemic_variance};
+    m = upsampleMixture(m, left_in.size(), 1.0 / scale, opts.upsampling, left_in, left,
+                        opts.joint_bilateral);
+    out.disparity = m.disparity;
+    out.aleatoric_variance = m.aleatoric_variance;
+    out.epistemic_variance = m.epistemic_variance;
     out.variance = out.aleatoric_variance + out.epistemic_variance;
   }
+  out.scale = scale;
   out.total_ms =
       std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
   out.ms_per_sample = out.total_ms / out.samples;

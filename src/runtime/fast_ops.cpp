@@ -156,8 +156,8 @@ __attribute__((target_clones("arch=x86-64-v3", "default"))) void singleOutputPla
 // convNd of a 3x3x3 (or 3x3, 2D) kernel with one output channel, padding 1, no gradient: oneDNN
 // pads the output to a vector of channels (8 here) and the input likewise, so the propagation's
 // single-channel variance convs cost as much as the mean convs (a 9 -> 1 conv at the default's
-// level 0, 24x60x80: 21.7 ms, 8 -> 8 11.1 ms, one thread; docs/benchmarks.md, session 11; the
-// 2D tower's 17 -> 1 convs 0.9 ms against 0.76 ms for its 16 -> 16 ones, session 12).
+// level 0, 24x60x80: 21.7 ms, 8 -> 8 11.1 ms, one thread; docs/history/2026-12-speed-log.md; the
+// 2D tower's 17 -> 1 convs 0.9 ms against 0.76 ms for its 16 -> 16 ones).
 bool singleOutputConv(const torch::Tensor& input, const torch::Tensor& weight, int64_t padding,
                       int64_t dilation) {
   const int64_t nd = weight.dim();
@@ -186,7 +186,7 @@ namespace {
 // A 3x3x3 conv, stride 1, padding 1, of at most 8 output channels (a multiple of 4), no gradient:
 // oneDNN runs these at ~35 GFLOP/s on one AVX2 core (its 8-channel blocks leave the 27-tap,
 // short-channel reduction mostly to reorders and loop overhead), this direct loop at ~70 (the
-// default's level-0 8 -> 8 conv at 24x60x80: 11 -> 5.5 ms; docs/benchmarks.md, session 13).
+// default's level-0 8 -> 8 conv at 24x60x80: 11 -> 5.5 ms; docs/history/2026-12-speed-log.md).
 bool directConv3d(const torch::Tensor& input, const torch::Tensor& weight, int64_t stride,
                   int64_t padding, int64_t dilation) {
   return hasAvx2Fma() && directEligible(input, weight) && !bf16Conv3dActive() &&
@@ -294,7 +294,7 @@ torch::Tensor convNd(const torch::Tensor& input, const torch::Tensor& weight, in
     return singleOutputConv3d(input.unsqueeze(2), w3, stride).squeeze(2);
   }
   // Measured against the paths below at the default's shapes (320x240, one thread,
-  // docs/benchmarks.md, session 16): 8 -> 8 at 24x60x80 1.5x, 16 -> 16 at 12x30x40 1.8x,
+  // docs/history/2026-12-speed-log.md): 8 -> 8 at 24x60x80 1.5x, 16 -> 16 at 12x30x40 1.8x,
   // 32 -> 32 at 6x15x20 1.2x, the tower's 2D 16 -> 16 at 60x80 1.7x faster; its first layer
   // (5x5, stride 2, [2,3,240,320] -> 16) 2.0x.
   if (winogradServes(input, weight, stride, padding, dilation)) {
@@ -389,8 +389,8 @@ namespace {
 // convTranspose3dS2 of 1, 4 or 8 output channels on rows of a multiple of 8, no gradient, as a
 // direct AVX2 loop over each output's real taps (27 per 2x2x2 output block, where the phase conv
 // multiplies 64, and no pixel shuffle): the default's head (8 -> 1 at 24x60x80) ~5 -> ~2.5 ms,
-// its last decoder deconv (16 -> 8 at 12x30x40) ~4.5 -> ~2.2 ms, one thread (docs/benchmarks.md,
-// session 13).
+// its last decoder deconv (16 -> 8 at 12x30x40) ~4.5 -> ~2.2 ms, one thread
+// (docs/history/2026-12-speed-log.md).
 bool directConvTranspose3d(const torch::Tensor& input, const torch::Tensor& weight) {
   const int64_t co = weight.dim() == 5 ? weight.size(1) : 0;
   return hasAvx2Fma() && directEligible(input, weight) && !bf16Conv3dActive() && input.dim() == 5 &&

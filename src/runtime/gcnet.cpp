@@ -344,7 +344,7 @@ GcNetOutput GcNetImpl::forward(const torch::Tensor& left, const torch::Tensor& r
   // Inference (no gradient, weights drawn or at their mean): the volume is never built. The two
   // convs that read it (level 0's first, level 1's stride-2 one) run as costVolumeConv3d on the
   // 2D features (the volume's channel sums factor through a 1x1 projection: ~15x fewer
-  // operations, docs/benchmarks.md, session 11) plus, with hints, a conv of the two hint
+  // operations, docs/history/2026-12-speed-log.md) plus, with hints, a conv of the two hint
   // channels. Training composes the same volume from differentiable ops.
   const bool inference = !both.requires_grad() && ctx.mode != SampleMode::kFlipout;
   torch::Tensor vol, vol_hints, mod;  // inference: vol undefined; vol_hints undefined = all zero

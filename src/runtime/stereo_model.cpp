@@ -130,7 +130,7 @@ void toMat(const torch::Tensor& t, int rows, int cols, cv::Mat& out) {
 namespace {
 // 16 MiB: the fast preset's ~1.3 MB per sample, so T <= 12 is replayed whole. The cache buys
 // little speed (docs/benchmarks.md) and at 64 MiB it was what grew with T: peak RSS at 640x480,
-// W=2, T=2 812 MiB, T=50 893 MiB with a 64 MiB cache, 777 MiB without (session 6).
+// W=2, T=2 812 MiB, T=50 893 MiB with a 64 MiB cache, 777 MiB without (docs/history/2026-12-speed-log.md).
 constexpr size_t kWeightCacheBytes = size_t{16} << 20;
 
 // BAYES_STEREO_WEIGHT_CACHE=0 turns the cache off (for measuring what it saves;

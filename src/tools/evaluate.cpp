@@ -1,5 +1,5 @@
 // evaluate: error table (paper Table 1), uncertainty quality and plots of one or more models
-// against an SGBM baseline computed in the same run, on a dataset with ground truth (issue 3).
+// against an SGBM baseline computed in the same run, on a dataset with ground truth.
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
@@ -16,6 +16,7 @@
 #include "bayes_stereo/lab/colormap.hpp"
 #include "bayes_stereo/lab/dataset.hpp"
 #include "bayes_stereo/lab/domain_shift.hpp"
+#include "bayes_stereo/lab/grid_measure.hpp"
 #include "bayes_stereo/lab/metrics.hpp"
 #include "bayes_stereo/lab/plots.hpp"
 #include "bayes_stereo/runtime/cpu_runtime.hpp"
@@ -44,10 +45,17 @@ void usage() {
          "         [--propagation-correlation L (head levels; default: each checkpoint's)]\n"
          "         [--propagation-variance-scale K (default: each checkpoint's)]\n"
          "         [--bf16-3d (3D convs in bfloat16: faster, ~0.07 px from float)]\n"
+         "         [--max-input-pixels N (the node's pixel budget; 0 = none)]\n"
+         "         [--upsampling bilinear|joint_bilateral] [--jbu-sigma-colour 12] "
+         "[--jbu-sigma-space 1]\n"
          "  KIND: middlebury2014 middlebury2001 kitti2012 kitti2015 sceneflow synthetic\n"
          "  M: a checkpoint (*.pt) or random:<variant>:<preset> (untrained weights)\n"
          "  S: input scale before the network and SGBM (default per dataset: 1.0 for\n"
-         "     middlebury2001 and synthetic, 0.5 for the others)\n"
+         "     middlebury2001 and synthetic, 0.5 for the others; 1.0 with --max-input-pixels)\n"
+         "  --max-input-pixels N: each pair is scaled for the network as the node scales it\n"
+         "     (min(S, sqrt(N / pixels))), its outputs upsampled to the pair's own size as the\n"
+         "     node does (--upsampling) and scored against the GT at that size; SGBM runs at the\n"
+         "     pair's full size (S). 76800 is the node's default\n"
          "  D: evaluate only GT < D px (default: the smallest model range / S)\n"
          "  --shifts: also evaluate every pair under these controlled domain shifts (noise: "
          "Gaussian,\n"
@@ -120,7 +128,9 @@ struct ModelRun {
   std::unique_ptr<StereoEstimator> estimator;
   ErrorAccumulator acc;
   std::vector<ErrorAccumulator> shift_acc;  // one per --shifts entry
+  GridAccumulator grid_d, grid_a, grid_e;  // disparity, aleatoric and epistemic sigma
   double ms_sum = 0.0;
+  double scale_sum = 0.0;  // the pairs' network scales (budgetScale), summed
   int pairs = 0;
   int samples_run = 0;
 };
@@ -156,11 +166,11 @@ std::string mdRow(const std::string& name, const ErrorStats& s, double ms, bool 
 }
 
 std::string csvRow(const std::string& name, const std::string& kind, const ErrorStats& s, double ms,
-                   const std::string& uncertainty) {
+                   const std::string& uncertainty, const std::string& grid) {
   std::ostringstream o;
   o << name << "," << kind << "," << s.bad1 << "," << s.bad3 << "," << s.bad5 << "," << s.mae << ","
     << s.rmse << "," << s.mean_sigma_aleatoric << "," << s.mean_sigma_epistemic << ","
-    << s.density() << "," << ms << "," << uncertainty << "\n";
+    << s.density() << "," << ms << "," << uncertainty << "," << grid << "\n";
   return o.str();
 }
 
@@ -253,6 +263,7 @@ struct EvalConfig {
   DomainShiftOptions shift_opt;
   HintSource hint_source = HintSource::kSgbm;
   bool bf16_3d = false;          ///< --bf16-3d: 3D convs in bfloat16 (setBf16Conv3dEnabled)
+  double sgbm_scale = 1.0;       ///< SGBM's input scale: --scale
   PropagationFlags propagation;  ///< --propagation-correlation, --propagation-variance-scale
 };
 
@@ -274,7 +285,15 @@ EvalConfig parseConfig(const CliArgs& a) {
   so.num_workers = static_cast<int>(a.integer("--workers", std::min(2, cores), 1, 64));
   so.threads_per_worker = static_cast<int>(
       a.integer("--threads-per-worker", std::max(1, cores / so.num_workers), 1, 64));
-  so.input_scale = a.real("--scale", defaultScale(c.kind), 0.05, 1.0);
+  so.max_input_pixels = a.integer("--max-input-pixels", 0, 0, 100'000'000);
+  so.input_scale =
+      a.real("--scale", so.max_input_pixels > 0 ? 1.0 : defaultScale(c.kind), 0.05, 1.0);
+  c.sgbm_scale = so.input_scale;
+  so.upsampling = parseUpsampleMethod(a.str("--upsampling", "bilinear"));
+  so.joint_bilateral.sigma_colour =
+      a.real("--jbu-sigma-colour", so.joint_bilateral.sigma_colour, 1e-3, 1000.0);
+  so.joint_bilateral.sigma_space =
+      a.real("--jbu-sigma-space", so.joint_bilateral.sigma_space, 1e-3, 16.0);
   so.uncertainty_mode = parseUncertaintyMode(a.str("--uncertainty-mode", "mc"));
   so.antithetic = parseSampling(a.str("--sampling", samplingName(so.antithetic)));
   c.fidelity = a.has("--fidelity");
@@ -356,6 +375,7 @@ struct PassTotals {
   ErrorAccumulator sgbm_dense, sgbm_valid;
   ErrorAccumulator padded_dense, padded_valid;  ///< SGBM with the hints' left padding (context)
   double sgbm_ms = 0.0;                         ///< SGBM, summed over the pairs
+  GridAccumulator sgbm_grid;                    ///< SGBM's dense disparity
   int masked_pairs = 0;                         ///< pairs with an occlusion mask
   long long gt_pixels = 0, range_pixels = 0;    ///< valid GT pixels; those also in the range
   std::vector<std::string> panel_files;
@@ -376,12 +396,21 @@ cv::Mat countedMask(const DatasetSample& s, double max_disp, PassTotals& p) {
   return mask;
 }
 
+// The grid ratios of `map` into `acc` where it is large enough to measure.
+void addGrid(GridAccumulator& acc, const cv::Mat& map) {
+  if (map.rows >= 32 && map.cols >= 32) acc.add(gridRatios(map));
+}
+
 // One model on one pair: its errors, its time and, with `panel`, its panel_*.png.
 void evaluateModel(ModelRun& r, const DatasetSample& s, const cv::Mat& mask, bool panel,
                    int panel_width, const fs::path& out, std::vector<std::string>& panel_files) {
   const StereoEstimate e = r.estimator->estimate(s.left, s.right);
   r.acc.add(e.disparity, s.disparity, mask, cv::Mat(), e.aleatoric_variance, e.epistemic_variance);
+  addGrid(r.grid_d, e.disparity);
+  addGrid(r.grid_a, sqrtOf(e.aleatoric_variance));
+  if (r.model->stochastic()) addGrid(r.grid_e, sqrtOf(e.epistemic_variance));
   r.ms_sum += e.total_ms;
+  r.scale_sum += e.scale;
   r.samples_run = e.samples;
   ++r.pairs;
   if (panel) {
@@ -445,13 +474,17 @@ PassTotals evaluatePairs(const Dataset& dataset, const EvalConfig& c, double max
   p.n = c.limit > 0 ? std::min<size_t>(dataset.size(), c.limit) : dataset.size();
   for (size_t i = 0; i < p.n; ++i) {
     DatasetSample s = dataset.load(i);
+    const double scale =
+        budgetScale(s.left.cols, s.left.rows, c.so.input_scale, c.so.max_input_pixels);
     for (const auto& r : runs)
-      checkInputSize(r.model->options(), s.left.size(), c.so.input_scale, c.so.num_workers,
-                     c.budget, "pair '" + s.name + "'");
+      checkInputSize(r.model->options(), s.left.size(), scale, c.so.num_workers, c.budget,
+                     "pair '" + s.name + "'");
     const cv::Mat mask = countedMask(s, max_disp, p);
     const SgbmResult sg = runSgbm(s.left, s.right, sgbm_opt);
     p.sgbm_ms += sg.ms;
-    p.sgbm_dense.add(fillFromLeft(sg.disparity, sg.valid), s.disparity, mask);
+    const cv::Mat sgbm_filled = fillFromLeft(sg.disparity, sg.valid);
+    p.sgbm_dense.add(sgbm_filled, s.disparity, mask);
+    addGrid(p.sgbm_grid, sgbm_filled);
     p.sgbm_valid.add(sg.disparity, s.disparity, mask, sg.valid);
     SgbmOptions padded_opt = sgbm_opt;
     padded_opt.pad_left = true;
@@ -472,7 +505,7 @@ PassTotals evaluatePairs(const Dataset& dataset, const EvalConfig& c, double max
 /// The outputs under construction: table.md (with its later sections apart), table.csv and
 /// summary.json.
 struct Report {
-  std::ostringstream md, csv, unc, cal, shift_md;
+  std::ostringstream md, csv, unc, cal, shift_md, grid;
   std::vector<std::string> notes;
   nlohmann::json j;
 };
@@ -494,6 +527,9 @@ nlohmann::json summaryJson(const EvalConfig& c, const PassTotals& p, double max_
   j["root"] = c.root;
   j["pairs"] = p.n;
   j["scale"] = c.so.input_scale;
+  j["max_input_pixels"] = c.so.max_input_pixels;
+  j["upsampling"] = upsampleMethodName(c.so.upsampling);
+  j["sgbm_scale"] = c.sgbm_scale;
   j["max_disparity_px"] = max_disp;
   j["samples"] = c.so.num_samples;
   j["uncertainty_mode"] = uncertaintyModeName(c.so.uncertainty_mode);
@@ -522,17 +558,43 @@ constexpr char kCsvHeader[] =
     "ratio_aleatoric,ratio_combined_if_calibrated,bad3_at_sgbm_density_percent,sigma_scale,"
     "coverage1_combined,"
     "coverage2_combined,nll_combined,coverage1_aleatoric,coverage2_aleatoric,"
-    "nll_aleatoric,coverage1_epistemic,coverage2_epistemic,nll_epistemic\n";
+    "nll_aleatoric,coverage1_epistemic,coverage2_epistemic,nll_epistemic,"
+    "grid_disparity,grid_sigma_aleatoric,grid_sigma_epistemic\n";
 // The uncertainty columns of a row without sigmas (SGBM, or a model with no evaluated pixel).
 constexpr char kNoUncertaintyCsv[] = ",,,,,,,,,,,,,,,,,,";
+
+// A grid ratio for the tables: the worst of the four, "-" when nothing was measured.
+std::string gridText(const GridAccumulator& g) { return g.count() > 0 ? f2(g.mean().worst()) : "-"; }
+std::string gridCsv(const GridAccumulator& g) {
+  return g.count() > 0 ? std::to_string(g.mean().worst()) : "";
+}
+nlohmann::json gridJson(const GridAccumulator& g) {
+  if (g.count() == 0) return nullptr;
+  const GridRatios m = g.mean();
+  return {{"worst", m.worst()}, {"x2", m.x2}, {"x4", m.x4}, {"y2", m.y2}, {"y4", m.y4},
+          {"maps", g.count()}};
+}
+
+// The mean network scale of the pairs (1 when none ran).
+double meanScale(const std::vector<ModelRun>& runs) {
+  for (const auto& r : runs)
+    if (r.pairs > 0) return r.scale_sum / r.pairs;
+  return 1.0;
+}
 
 // table.md up to the header of Table 1: the settings and one line per model.
 void writePreface(Report& rep, const EvalConfig& c, const std::vector<ModelRun>& runs,
                   const PassTotals& p, double max_disp, const SgbmOptions& sgbm_opt,
                   const std::string& mask_text) {
   rep.md << "# evaluate: " << c.kind << " (" << p.n << " pairs)\n\n"
-         << "- root: `" << c.root << "`\n"
-         << "- input scale " << c.so.input_scale << " (network and SGBM); evaluated: GT < "
+         << "- root: `" << c.root << "`\n";
+  if (c.so.max_input_pixels > 0)
+    rep.md << "- network input: the node's pixel budget of " << c.so.max_input_pixels
+           << " px (per pair min(" << c.so.input_scale
+           << ", sqrt(budget / pixels)), mean scale " << f2(meanScale(runs), 3)
+           << "), outputs upsampled to each pair's size (" << upsampleMethodName(c.so.upsampling)
+           << ") and scored there; SGBM at scale " << c.sgbm_scale << "\n";
+  rep.md << "- input scale " << c.so.input_scale << " (network and SGBM); evaluated: GT < "
          << f2(max_disp, 1) << " px, " << mask_text << "; " << p.range_pixels << " of "
          << p.gt_pixels << " GT pixels ("
          << f2(100.0 * p.range_pixels / std::max(1LL, p.gt_pixels), 1) << "%) are in range\n"
@@ -780,7 +842,14 @@ void writeModel(Report& rep, const ModelRun& r, const EvalConfig& c, const Error
     mj["plots"] = {sp, hp, rp};
   }
   writeShiftRows(rep, r, st, c.shifts, mj);
-  rep.csv << csvRow(r.label, "dense", st, ms, ucsv);
+  mj["grid"] = {{"disparity", gridJson(r.grid_d)},
+                {"sigma_aleatoric", gridJson(r.grid_a)},
+                {"sigma_epistemic", gridJson(r.grid_e)}};
+  mj["mean_network_scale"] = r.pairs > 0 ? r.scale_sum / r.pairs : 1.0;
+  rep.grid << "| `" << r.label << "` | " << gridText(r.grid_d) << " | " << gridText(r.grid_a)
+           << " | " << gridText(r.grid_e) << " |\n";
+  rep.csv << csvRow(r.label, "dense", st, ms, ucsv,
+                    gridCsv(r.grid_d) + "," + gridCsv(r.grid_a) + "," + gridCsv(r.grid_e));
   rep.j["models"][r.label] = mj;
 }
 
@@ -873,16 +942,18 @@ void writeReport(const EvalConfig& c, const std::vector<ModelRun>& runs, const P
   rep.md << mdRow("SGBM (dense, invalid filled from the left)", sd, p.sgbm_ms / n, false)
          << mdRow("SGBM (valid only, density " + f2(100.0 * sgbm_density, 1) + "%)", sv,
                   p.sgbm_ms / n, false);
-  rep.csv << csvRow("SGBM", "dense_filled", sd, p.sgbm_ms / n, kNoUncertaintyCsv)
-          << csvRow("SGBM", "valid_only", sv, p.sgbm_ms / n, kNoUncertaintyCsv);
+  rep.csv << csvRow("SGBM", "dense_filled", sd, p.sgbm_ms / n, kNoUncertaintyCsv,
+                    gridCsv(p.sgbm_grid) + ",,")
+          << csvRow("SGBM", "valid_only", sv, p.sgbm_ms / n, kNoUncertaintyCsv, ",,");
+  rep.j["sgbm"]["grid_disparity"] = gridJson(p.sgbm_grid);
   const ErrorStats pd = p.padded_dense.stats(), pv = p.padded_valid.stats();
   rep.md << mdRow("(context) SGBM left-padded like the hints (dense, filled from the left)", pd,
                   p.sgbm_ms / n, false)
          << mdRow("(context) SGBM left-padded (valid only, density " + f2(100.0 * pv.density(), 1) +
                       "%)",
                   pv, p.sgbm_ms / n, false);
-  rep.csv << csvRow("SGBM_padded", "dense_filled", pd, p.sgbm_ms / n, kNoUncertaintyCsv)
-          << csvRow("SGBM_padded", "valid_only", pv, p.sgbm_ms / n, kNoUncertaintyCsv);
+  rep.csv << csvRow("SGBM_padded", "dense_filled", pd, p.sgbm_ms / n, kNoUncertaintyCsv, ",,")
+          << csvRow("SGBM_padded", "valid_only", pv, p.sgbm_ms / n, kNoUncertaintyCsv, ",,");
   rep.j["sgbm_padded"] = {{"dense", statsJson(pd, p.sgbm_ms / n)},
                           {"valid_only", statsJson(pv, p.sgbm_ms / n)}};
   rep.md << "\nDensity: share of the evaluated pixels with a disparity (the network is dense). "
@@ -891,6 +962,13 @@ void writeReport(const EvalConfig& c, const std::vector<ModelRun>& runs, const P
             "many replicated columns first; the left-padded SGBM rows show what that padding gives "
             "SGBM itself (its ms/pair is not timed separately).\n"
          << rep.unc.str() << rep.cal.str() << rep.shift_md.str();
+  rep.md << "\n## Grid (a regular dot pattern of 2 or 4 px period)\n\n"
+         << "Per output map (at the pair's size): the power of the map minus its Gaussian blur "
+            "(sigma 4 px) at the periods 2 px and 4 px along x and y, over the median power of "
+            "the neighbouring frequencies, the largest of the four, mean over pairs (~1: no "
+            "grid).\n\n"
+         << "| method | disparity | aleatoric sigma | epistemic sigma |\n|---|---|---|---|\n"
+         << rep.grid.str() << "| SGBM (dense) | " << gridText(p.sgbm_grid) << " | - | - |\n";
   for (const auto& note : rep.notes) rep.md << "\n" << note << "\n";
 
   if (c.fidelity) writeFidelity(rep, runs, c, n);
@@ -942,7 +1020,11 @@ int main(int argc, char** argv) {
                "--sampling",
                "--fidelity-samples",
                "--propagation-correlation",
-               "--propagation-variance-scale"},
+               "--propagation-variance-scale",
+               "--max-input-pixels",
+               "--upsampling",
+               "--jbu-sigma-colour",
+               "--jbu-sigma-space"},
               {"--convergence", "--fidelity", "--bf16-3d"});
     const EvalConfig c = parseConfig(a);
     if (const auto w = requestBf16Conv3d(c.bf16_3d); !w.empty())
@@ -953,7 +1035,7 @@ int main(int argc, char** argv) {
     const double max_disp = a.real("--max-disparity", min_range / c.so.input_scale, 1e-3, 1e5);
     SgbmOptions sgbm_opt;
     sgbm_opt.num_disparities = (min_range + 15) / 16 * 16;
-    sgbm_opt.scale = c.so.input_scale;
+    sgbm_opt.scale = c.sgbm_scale;
     sgbm_opt.validate();
 
     fs::create_directories(c.out_dir);

@@ -88,7 +88,7 @@ TEST_F(CalibrateTool, FitsStoresAndEvaluateReportsBeforeAfterAndShifts) {
     if (fields == 0) fields = f;
     EXPECT_EQ(f, fields) << line;
   }
-  EXPECT_EQ(fields, 30u);  // 30 since ratio_combined_if_calibrated
+  EXPECT_EQ(fields, 33u);  // 33 since the grid columns
 }
 
 TEST_F(CalibrateTool, BadFlagsExitWithCode2) {

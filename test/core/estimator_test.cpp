@@ -100,7 +100,7 @@ TEST(Estimator, RejectsBadInputsWithClearErrors) {
     EXPECT_NE(std::string(e.what()).find("4x3 vs 5x3"), std::string::npos) << e.what();
   }
   EXPECT_THROW(est.estimate(cv::Mat(3, 3, CV_32FC1), cv::Mat(3, 3, CV_32FC1)), InputError);
-  // A failing sample is reported (as the model's failure: issue 12), and the estimator keeps
+  // A failing sample is reported (as the model's failure), and the estimator keeps
   // working afterwards.
   est.setNumSamples(2);  // the stub knows only sample 0
   EXPECT_THROW(est.estimate(grey(3, 3), grey(3, 3)), ModelError);
@@ -183,7 +183,7 @@ class ThreadCountSource : public StubSource {
 
 TEST(Estimator, CallerKeepsOneIntraOpThreadInMcModeAndAllOfThemInPropagation) {
   // In MC mode the workers own the cores: a caller with more threads leaves an OpenMP thread
-  // busy-waiting beside them after its own parallel regions (docs/benchmarks.md, session 15).
+  // busy-waiting beside them after its own parallel regions (docs/history/2026-12-speed-log.md).
   auto src = std::make_shared<ThreadCountSource>();
   SamplerOptions so;
   so.num_samples = 4;

@@ -1,4 +1,4 @@
-// End to end: the `evaluate` CLI on a tiny synthetic set written to a temp dir (issue 3).
+// End to end: the `evaluate` CLI on a tiny synthetic set written to a temp dir.
 #include <gtest/gtest.h>
 
 #include <filesystem>
@@ -63,7 +63,7 @@ TEST_F(EvaluateTool, WritesTablesPlotsAndSaneValues) {
   const double opt = m.at("auc_optimum").get<double>(), rnd = m.at("auc_random").get<double>();
   EXPECT_LE(opt, rnd + 1e-12);
   EXPECT_GE(m.at("auc_combined").get<double>(), opt - 0.01);
-  // Issue 9: what the same sigma would reach if the errors followed its Laplace. A ratio, so
+  // What the same sigma would reach if the errors followed its Laplace. A ratio, so
   // near or above 1 (the expected rate is positive: this random model's sigmas are not 0).
   EXPECT_GT(m.at("bad3_expected_if_calibrated").get<double>(), 0.0);
   EXPECT_GT(m.at("ratio_combined_if_calibrated").get<double>(), 0.95);

@@ -1,4 +1,4 @@
-// Evaluation metrics: error table, sparsification, SGBM baseline helpers (issue 3).
+// Evaluation metrics: error table, sparsification, SGBM baseline helpers.
 #include "bayes_stereo/lab/metrics.hpp"
 
 #include <gtest/gtest.h>
@@ -135,7 +135,7 @@ TEST(Sparsification, BadArgumentsThrow) {
   EXPECT_DOUBLE_EQ(optimalBadAuc(1.0), 1.0);
 }
 
-// Issue 9: the ratio a perfectly calibrated sigma of the same sharpness would reach.
+// The ratio a perfectly calibrated sigma of the same sharpness would reach.
 TEST(CalibratedSparsification, TwoSigmaGroupsMatchTheClosedForm) {
   // Half the pixels at sigma 1, half at 4: P(|e| > 3) = e^{-3 sqrt 2 / sigma} under the Laplace.
   std::vector<float> s(1000, 1.0f);

@@ -10,6 +10,7 @@
 #include <vector>
 
 #include "bayes_stereo/runtime/sample_source.hpp"
+#include "bayes_stereo/runtime/upsampling.hpp"
 
 namespace bayes_stereo::core {
 
@@ -34,6 +35,12 @@ struct SamplerOptions {
   /// term linear in eps, so the T-sample mean (Eq. 1) is less noisy. false: T independent draws.
   bool antithetic = false;
   double input_scale = 1.0;  ///< (0, 1]: the pair is resized by this before the network
+  /// Pixel budget of the network's input (0 = none): a pair with more pixels at input_scale is
+  /// scaled down further to fit, per pair (budgetScale(), the node's rule).
+  long long max_input_pixels = 0;
+  /// How the outputs return to the input size when the pair was scaled (upsampleMixture()).
+  UpsampleMethod upsampling = UpsampleMethod::kBilinear;
+  JointBilateralOptions joint_bilateral;  ///< kJointBilateral's settings
   /// kPropagation: one pass on the calling thread with num_workers * threads_per_worker intra-op
   /// threads (set on that thread); num_samples and seed are then unused.
   UncertaintyMode uncertainty_mode = UncertaintyMode::kMonteCarlo;
@@ -61,6 +68,7 @@ struct StereoEstimate {
   cv::Mat variance;            ///< their sum, px^2
   // All three variances include the source's varianceScale() (post-hoc calibration).
   int samples = 0;  ///< predictions actually run (1 for deterministic networks and propagation)
+  double scale = 1.0;  ///< the scale the pair had in the network (budgetScale())
   double total_ms = 0.0;       ///< wall time of estimate(), ms
   double ms_per_sample = 0.0;  ///< total_ms / samples
 };

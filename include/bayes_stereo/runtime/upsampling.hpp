@@ -1,0 +1,59 @@
+#pragma once
+
+#include <opencv2/core.hpp>
+#include <string>
+
+namespace bayes_stereo::core {
+
+/// \brief How a network-resolution estimate is brought to the input pair's resolution.
+enum class UpsampleMethod {
+  kBilinear,        ///< "bilinear": OpenCV's INTER_LINEAR weights
+  kJointBilateral,  ///< "joint_bilateral": JBU (Kopf et al. 2007), guided by the full-size left
+};
+/// \brief "bilinear" or "joint_bilateral".
+std::string upsampleMethodName(UpsampleMethod method);
+/// \brief Inverse of upsampleMethodName(); throws ConfigError naming the unknown string.
+UpsampleMethod parseUpsampleMethod(const std::string& name);
+
+/// \brief Settings of the joint bilateral upsampler.
+struct JointBilateralOptions {
+  double sigma_space = 1.0;   ///< spatial Gaussian, px of the network's grid (> 0)
+  double sigma_colour = 12.0; ///< range Gaussian on the L1 colour difference, grey levels (> 0)
+  /// Throws ConfigError naming the field and the value.
+  void validate() const;
+};
+
+/// \brief Maps of one estimate (CV_32FC1, one size): disparity (px), variances (px^2).
+struct DisparityMaps {
+  cv::Mat disparity, aleatoric_variance, epistemic_variance;
+};
+
+/// \brief Upsamples `coarse` (network resolution) to `full` and multiplies disparities by
+/// `factor` (variances by factor^2): each output pixel is a convex mixture sum_k w_k of coarse
+/// pixels k, so its disparity is sum w d and its predictive variance the mixture's,
+/// sum w (sigma^2 + d^2) - (sum w d)^2. The spread term (sum w d^2 - (sum w d)^2, the
+/// disagreement of the mixed pixels) goes to the aleatoric variance, the epistemic one is
+/// sum w sigma_e^2; so the total is exactly the mixture's for MC estimates too (the accumulated
+/// mean and variances are enough), and the epistemic term is an upper bound of the variance of
+/// the T upsampled samples. Weights: OpenCV's bilinear ones (kBilinear), or (kJointBilateral)
+/// the 4x4 coarse neighbours of each pixel weighted by a spatial Gaussian times a range
+/// Gaussian of the L1 difference between the full-size guide at the pixel and the coarse guide
+/// at the neighbour. `guide_full` (input size) and `guide_coarse` (network size) are 8-bit
+/// images of one type (1, 3 or 4 channels; alpha is ignored), used by kJointBilateral only. Throws InputError on
+/// types or sizes that do not match.
+DisparityMaps upsampleMixture(const DisparityMaps& coarse, cv::Size full, double factor,
+                              UpsampleMethod method, const cv::Mat& guide_full = cv::Mat(),
+                              const cv::Mat& guide_coarse = cv::Mat(),
+                              const JointBilateralOptions& jbu = JointBilateralOptions());
+
+/// \brief The scale a pair of `width` x `height` px gets before the network:
+/// min(1, input_scale, sqrt(max_input_pixels / (width height))), the last term only when
+/// max_input_pixels > 0 and the pair at input_scale exceeds it. The node's pixel budget rule,
+/// shared with evaluate and infer.
+double budgetScale(int width, int height, double input_scale, long long max_input_pixels);
+
+/// \brief The size of a `size` pair scaled by `scale` as the estimator resizes it (each side
+/// rounded, at least 1 px).
+cv::Size scaledSize(cv::Size size, double scale);
+
+}  // namespace bayes_stereo::core

@@ -1,0 +1,197 @@
+#include "bayes_stereo/runtime/upsampling.hpp"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <random>
+#include <vector>
+
+#include "bayes_stereo/runtime/error.hpp"
+#include "bayes_stereo/runtime/estimator.hpp"
+
+namespace bayes_stereo::core {
+namespace {
+
+DisparityMaps randomMaps(cv::Size s, std::uint64_t seed) {
+  DisparityMaps m{cv::Mat(s, CV_32FC1), cv::Mat(s, CV_32FC1), cv::Mat(s, CV_32FC1)};
+  cv::RNG rng(seed);
+  rng.fill(m.disparity, cv::RNG::UNIFORM, 5.0, 40.0);  // a jumpy map: large mixing spreads
+  rng.fill(m.aleatoric_variance, cv::RNG::UNIFORM, 0.1, 4.0);
+  rng.fill(m.epistemic_variance, cv::RNG::UNIFORM, 0.0, 2.0);
+  return m;
+}
+
+struct Tap {
+  int x, y;
+  double w;
+};
+
+// OpenCV's INTER_LINEAR taps of output coordinate i (of n) on a grid of nc (upsampling).
+std::vector<std::pair<int, double>> linearTaps(int i, int n, int nc) {
+  const double u = (i + 0.5) * nc / n - 0.5;
+  int i0 = static_cast<int>(std::floor(u));
+  double f = u - i0;
+  if (i0 < 0) i0 = 0, f = 0;
+  if (i0 >= nc - 1) i0 = nc - 1, f = 0;
+  return {{i0, 1 - f}, {std::min(i0 + 1, nc - 1), f}};
+}
+
+// Monte-Carlo of the mixture at one pixel: pick a coarse pixel by the weights, then a value
+// from a Gaussian with its disparity and total variance; the sample mean and variance.
+std::pair<double, double> monteCarloMixture(const DisparityMaps& c, const std::vector<Tap>& taps,
+                                            int draws, std::uint64_t seed) {
+  std::vector<double> w;
+  for (const auto& t : taps) w.push_back(t.w);
+  std::mt19937_64 gen(seed);
+  std::discrete_distribution<int> pick(w.begin(), w.end());
+  std::normal_distribution<double> z;
+  double s = 0, s2 = 0;
+  for (int i = 0; i < draws; ++i) {
+    const Tap& t = taps[pick(gen)];
+    const double var = c.aleatoric_variance.at<float>(t.y, t.x) +
+                       c.epistemic_variance.at<float>(t.y, t.x);
+    const double v = c.disparity.at<float>(t.y, t.x) + std::sqrt(var) * z(gen);
+    s += v, s2 += v * v;
+  }
+  const double mean = s / draws;
+  return {mean, s2 / draws - mean * mean};
+}
+
+TEST(UpsampleMixture, BilinearVarianceIsTheMixtureVarianceOfMonteCarloDraws) {
+  const DisparityMaps c = randomMaps({10, 8}, 1);
+  const cv::Size full(25, 19);
+  const double factor = 2.5;
+  const DisparityMaps u = upsampleMixture(c, full, factor, UpsampleMethod::kBilinear);
+  ASSERT_EQ(u.disparity.size(), full);
+  for (const cv::Point p : {cv::Point(7, 5), cv::Point(12, 9), cv::Point(0, 0), cv::Point(24, 3)}) {
+    std::vector<Tap> taps;
+    for (const auto& [ty, wy] : linearTaps(p.y, full.height, c.disparity.rows))
+      for (const auto& [tx, wx] : linearTaps(p.x, full.width, c.disparity.cols))
+        if (wx * wy > 0) taps.push_back({tx, ty, wx * wy});
+    const auto [mean, var] = monteCarloMixture(c, taps, 400000, 7);
+    const double total = u.aleatoric_variance.at<float>(p) + u.epistemic_variance.at<float>(p);
+    EXPECT_NEAR(u.disparity.at<float>(p), factor * mean, 0.02 * factor) << p;
+    EXPECT_NEAR(total, factor * factor * var, 0.02 * factor * factor * var) << p;
+    // The epistemic part is the weighted mean of the epistemic variances.
+    double e = 0;
+    for (const auto& t : taps) e += t.w * c.epistemic_variance.at<float>(t.y, t.x);
+    EXPECT_NEAR(u.epistemic_variance.at<float>(p), factor * factor * e, 1e-4) << p;
+  }
+}
+
+TEST(UpsampleMixture, JointBilateralVarianceIsTheMixtureVarianceOfMonteCarloDraws) {
+  const DisparityMaps c = randomMaps({12, 9}, 2);
+  const cv::Size full(30, 22);
+  cv::Mat guide_c(c.disparity.size(), CV_8UC3), guide_f(full, CV_8UC3);
+  cv::RNG rng(3);
+  rng.fill(guide_c, cv::RNG::UNIFORM, 0, 60);
+  rng.fill(guide_f, cv::RNG::UNIFORM, 0, 60);
+  JointBilateralOptions o;
+  o.sigma_space = 0.8;
+  o.sigma_colour = 20.0;
+  const DisparityMaps u =
+      upsampleMixture(c, full, 2.0, UpsampleMethod::kJointBilateral, guide_f, guide_c, o);
+  for (const cv::Point p : {cv::Point(9, 7), cv::Point(0, 21), cv::Point(17, 4)}) {
+    // The weights as documented: the 4x4 coarse neighbours, spatial x range Gaussian.
+    std::vector<Tap> taps;
+    const double ux = (p.x + 0.5) * c.disparity.cols / full.width - 0.5;
+    const double uy = (p.y + 0.5) * c.disparity.rows / full.height - 0.5;
+    for (int j = 0; j < 4; ++j)
+      for (int i = 0; i < 4; ++i) {
+        const int gx = static_cast<int>(std::floor(ux)) - 1 + i;
+        const int gy = static_cast<int>(std::floor(uy)) - 1 + j;
+        const int qx = std::clamp(gx, 0, c.disparity.cols - 1);
+        const int qy = std::clamp(gy, 0, c.disparity.rows - 1);
+        const cv::Vec3b a = guide_f.at<cv::Vec3b>(p), b = guide_c.at<cv::Vec3b>(qy, qx);
+        const double l1 = std::abs(a[0] - b[0]) + std::abs(a[1] - b[1]) + std::abs(a[2] - b[2]);
+        const double ds = ((ux - gx) * (ux - gx) + (uy - gy) * (uy - gy)) / (0.8 * 0.8);
+        const double r = std::max(std::exp(-0.5 * (l1 / 20.0) * (l1 / 20.0)), 1e-6);
+        taps.push_back({qx, qy, std::exp(-0.5 * ds) * r});
+      }
+    const auto [mean, var] = monteCarloMixture(c, taps, 400000, 11);
+    const double total = u.aleatoric_variance.at<float>(p) + u.epistemic_variance.at<float>(p);
+    EXPECT_NEAR(u.disparity.at<float>(p), 2.0 * mean, 0.04) << p;
+    EXPECT_NEAR(total, 4.0 * var, 0.02 * 4.0 * var) << p;
+  }
+}
+
+TEST(UpsampleMixture, ConstantMapsKeepTheirVariancesTimesTheFactorSquared) {
+  const cv::Size s(8, 6);
+  const DisparityMaps c{cv::Mat(s, CV_32FC1, cv::Scalar(10)), cv::Mat(s, CV_32FC1, cv::Scalar(2)),
+                        cv::Mat(s, CV_32FC1, cv::Scalar(0.5))};
+  cv::Mat gf(12, 16, CV_8UC1, cv::Scalar(100)), gc(s, CV_8UC1, cv::Scalar(100));
+  for (UpsampleMethod m : {UpsampleMethod::kBilinear, UpsampleMethod::kJointBilateral}) {
+    const DisparityMaps u = upsampleMixture(c, {16, 12}, 2.0, m, gf, gc);
+    for (const cv::Point p : {cv::Point(0, 0), cv::Point(7, 5), cv::Point(15, 11)}) {
+      EXPECT_NEAR(u.disparity.at<float>(p), 20.0f, 1e-4);
+      EXPECT_NEAR(u.aleatoric_variance.at<float>(p), 8.0f, 1e-3);  // no spread: constant d
+      EXPECT_NEAR(u.epistemic_variance.at<float>(p), 2.0f, 1e-4);
+    }
+  }
+}
+
+TEST(UpsampleMixture, JointBilateralTakesTheSideOfTheEdgeWhoseColourMatches) {
+  // Coarse: left half 10 px in dark, right half 30 px in bright. Full size x2 with the colour
+  // edge at full-res column 9 (inside coarse column 4, which averaged both: 20 px, mid grey).
+  const cv::Size cs(10, 6), fs(20, 12);
+  DisparityMaps c{cv::Mat(cs, CV_32FC1), cv::Mat(cs, CV_32FC1, cv::Scalar(1)),
+                  cv::Mat(cs, CV_32FC1, cv::Scalar(0))};
+  cv::Mat gc(cs, CV_8UC1), gf(fs, CV_8UC1);
+  for (int x = 0; x < cs.width; ++x) {
+    c.disparity.col(x) = x < 4 ? 10.0 : (x == 4 ? 20.0 : 30.0);
+    gc.col(x) = x < 4 ? 20 : (x == 4 ? 120 : 220);
+  }
+  for (int x = 0; x < fs.width; ++x) gf.col(x) = x < 9 ? 20 : 220;
+  const DisparityMaps j = upsampleMixture(c, fs, 1.0, UpsampleMethod::kJointBilateral, gf, gc);
+  const DisparityMaps b = upsampleMixture(c, fs, 1.0, UpsampleMethod::kBilinear);
+  // Column 8 is dark: JBU keeps the dark side's 10 px, bilinear blends towards 20.
+  EXPECT_NEAR(j.disparity.at<float>(5, 8), 10.0f, 0.5f);
+  EXPECT_GT(b.disparity.at<float>(5, 8), 14.0f);
+  EXPECT_NEAR(j.disparity.at<float>(5, 10), 30.0f, 0.5f);
+  // Where it mixes two sides, the spread shows in the aleatoric variance.
+  EXPECT_GT(b.aleatoric_variance.at<float>(5, 8), 10.0f);
+  EXPECT_LT(j.aleatoric_variance.at<float>(5, 8), 4.0f);
+}
+
+TEST(UpsampleMixture, RejectsBadInputsNamingTheProblem) {
+  const DisparityMaps c = randomMaps({8, 6}, 4);
+  EXPECT_THROW(upsampleMixture(c, {0, 12}, 2.0, UpsampleMethod::kBilinear), InputError);
+  EXPECT_THROW(upsampleMixture(c, {16, 12}, std::nan(""), UpsampleMethod::kBilinear), InputError);
+  DisparityMaps bad = c;
+  bad.epistemic_variance = cv::Mat(5, 5, CV_32FC1, cv::Scalar(0));
+  EXPECT_THROW(upsampleMixture(bad, {16, 12}, 2.0, UpsampleMethod::kBilinear), InputError);
+  // Guides missing or of the wrong size for joint_bilateral.
+  EXPECT_THROW(upsampleMixture(c, {16, 12}, 2.0, UpsampleMethod::kJointBilateral), InputError);
+  cv::Mat gf(12, 16, CV_8UC3), gc(6, 7, CV_8UC3);
+  EXPECT_THROW(upsampleMixture(c, {16, 12}, 2.0, UpsampleMethod::kJointBilateral, gf, gc),
+               InputError);
+  JointBilateralOptions o;
+  o.sigma_colour = 0.0;
+  EXPECT_THROW(o.validate(), ConfigError);
+  EXPECT_THROW(parseUpsampleMethod("bicubic"), ConfigError);
+  EXPECT_EQ(parseUpsampleMethod(upsampleMethodName(UpsampleMethod::kJointBilateral)),
+            UpsampleMethod::kJointBilateral);
+}
+
+TEST(PixelBudget, ScalesLargePairsToTheBudgetAndNeverUp) {
+  EXPECT_DOUBLE_EQ(budgetScale(320, 240, 1.0, 76800), 1.0);
+  EXPECT_DOUBLE_EQ(budgetScale(640, 480, 1.0, 76800), 0.5);
+  EXPECT_DOUBLE_EQ(budgetScale(640, 480, 0.25, 76800), 0.25);  // input_scale already fits
+  EXPECT_DOUBLE_EQ(budgetScale(640, 480, 0.8, 0), 0.8);        // no budget
+  EXPECT_DOUBLE_EQ(budgetScale(100, 100, 1.0, 1000000), 1.0);  // never above 1
+  EXPECT_NEAR(budgetScale(1226, 370, 1.0, 76800), std::sqrt(76800.0 / (1226.0 * 370.0)), 1e-12);
+  EXPECT_EQ(scaledSize({640, 480}, 0.5), cv::Size(320, 240));
+  EXPECT_EQ(scaledSize({427, 370}, 1.0), cv::Size(427, 370));
+  EXPECT_EQ(scaledSize({3, 3}, 0.1), cv::Size(1, 1));
+}
+
+TEST(PixelBudget, SamplerOptionsBoundTheBudget) {
+  SamplerOptions so;
+  so.max_input_pixels = 10;
+  EXPECT_THROW(so.validate(), ConfigError);
+  so.max_input_pixels = 76800;
+  EXPECT_NO_THROW(so.validate());
+}
+
+}  // namespace
+}  // namespace bayes_stereo::core
