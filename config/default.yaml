@@ -41,6 +41,13 @@ input_scale: 1.0        # (0, 1]: the pair is scaled by this before the network 
 # keeps the default model online on a 2-core CPU (~3.6 Hz at T = 8, 2 workers; docs/online.md)
 # for any input (752x480 -> 347x221, 1280x720 -> 370x208). Raise it on a faster machine.
 max_input_pixels: 76800
+# How the outputs reach the input size: joint_bilateral (from the network's own output grid, half
+# its input size, guided by the full-size left image; variances as the mixture's) or bilinear (the
+# network's bilinear output, then resized).
+upsampling: joint_bilateral
+# Head levels the inference soft-argmin averages around each pixel's most probable level (a
+# mode, not the mean of two modes at an edge): -1 = the checkpoint's softargmin_window, 0 = all.
+softargmin_window: -1
 
 # Outputs (dynamic_reconfigure: max_sigma, viz_*).
 # Outgoing queue per output topic (messages): when a subscriber falls behind, roscpp drops the

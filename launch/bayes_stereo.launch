@@ -24,6 +24,8 @@
   <arg name="max_pending" default="" doc="frames waiting for the worker (newest replaces oldest) (empty: params_file / config/default.yaml)"/>
   <arg name="input_scale" default="" doc="(0, 1]: scale of the pair before the network (empty: params_file / config/default.yaml)"/>
   <arg name="max_input_pixels" default="" doc="pixel budget of the network input (0 = none) (empty: params_file / config/default.yaml)"/>
+  <arg name="upsampling" default="" doc="joint_bilateral or bilinear: how the outputs reach the input size (empty: params_file / config/default.yaml)"/>
+  <arg name="softargmin_window" default="" doc="head levels of the inference soft-argmin window (-1 = the checkpoint's, 0 = off) (empty: params_file / config/default.yaml)"/>
   <arg name="max_sigma" default="" doc="px: the confident outputs drop pixels whose sigma exceeds this (empty: params_file / config/default.yaml)"/>
   <arg name="viz_auto_range" default="" doc="viz/*: running-percentile colour ranges instead of the fixed ones (empty: params_file / config/default.yaml)"/>
   <arg name="viz_disparity_min" default="" doc="px (empty: params_file / config/default.yaml)"/>
@@ -64,6 +66,8 @@
     <param if="$(eval uncertainty_mode != '')" name="bayes_stereo/uncertainty_mode" type="str" value="$(arg uncertainty_mode)"/>
     <param if="$(eval input_scale != '')" name="bayes_stereo/input_scale" type="double" value="$(arg input_scale)"/>
     <param if="$(eval max_input_pixels != '')" name="bayes_stereo/max_input_pixels" type="int" value="$(arg max_input_pixels)"/>
+    <param if="$(eval upsampling != '')" name="bayes_stereo/upsampling" type="str" value="$(arg upsampling)"/>
+    <param if="$(eval softargmin_window != '')" name="bayes_stereo/softargmin_window" type="int" value="$(arg softargmin_window)"/>
     <param if="$(eval max_sigma != '')" name="bayes_stereo/max_sigma" type="double" value="$(arg max_sigma)"/>
     <param if="$(eval viz_auto_range != '')" name="bayes_stereo/viz_auto_range" type="bool" value="$(arg viz_auto_range)"/>
     <param if="$(eval viz_disparity_min != '')" name="bayes_stereo/viz_disparity_min" type="double" value="$(arg viz_disparity_min)"/>

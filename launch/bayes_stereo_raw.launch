@@ -23,6 +23,8 @@
   <arg name="uncertainty_mode" default="" doc="mc or propagation"/>
   <arg name="input_scale" default="" doc="(0, 1]: scale of the pair before the network"/>
   <arg name="max_input_pixels" default="" doc="pixel budget of the network input (0 = none)"/>
+  <arg name="upsampling" default="" doc="joint_bilateral or bilinear: how the outputs reach the input size"/>
+  <arg name="softargmin_window" default="" doc="head levels of the inference soft-argmin window (-1 = the checkpoint's, 0 = off)"/>
   <arg name="max_sigma" default="" doc="px: the confident outputs drop pixels whose sigma exceeds this"/>
   <arg name="viz_auto_range" default="" doc="viz/*: running-percentile colour ranges instead of the fixed ones"/>
   <arg name="viz_disparity_min" default="" doc="px"/>
@@ -77,6 +79,8 @@
     <arg name="uncertainty_mode" value="$(arg uncertainty_mode)"/>
     <arg name="input_scale" value="$(arg input_scale)"/>
     <arg name="max_input_pixels" value="$(arg max_input_pixels)"/>
+    <arg name="upsampling" value="$(arg upsampling)"/>
+    <arg name="softargmin_window" value="$(arg softargmin_window)"/>
     <arg name="max_sigma" value="$(arg max_sigma)"/>
     <arg name="viz_auto_range" value="$(arg viz_auto_range)"/>
     <arg name="viz_disparity_min" value="$(arg viz_disparity_min)"/>

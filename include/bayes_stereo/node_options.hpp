@@ -63,6 +63,12 @@ struct NodeOptions {
   int max_pending = 1;             ///< frames waiting for the worker, >= 1 (newest replaces oldest)
   double input_scale = 1.0;        ///< (0, 1]: pair scale before the network
   int max_input_pixels = 76800;    ///< px budget; larger pairs are scaled down to fit (0 = none)
+  /// How the outputs reach the input size: "joint_bilateral" (from the network's own output
+  /// grid, guided by the full-size left image) or "bilinear" (as trained, then resized).
+  std::string upsampling = "joint_bilateral";
+  /// Head levels the inference soft-argmin averages around each pixel's most probable level;
+  /// -1 = the checkpoint's (its softargmin_window), 0 = every level.
+  int softargmin_window = -1;
   double diagnostic_period = 1.0;  ///< s between diagnostics updates, > 0
   double error_throttle = 5.0;     ///< s: one log per distinct input problem per period, >= 0
   RuntimeOptions runtime;          ///< the dynamic_reconfigure part

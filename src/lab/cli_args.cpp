@@ -26,6 +26,44 @@ PropagationFlags PropagationFlags::read(const CliArgs& a) {
   return f;
 }
 
+OutputFlags OutputFlags::read(const CliArgs& a) {
+  OutputFlags f;
+  f.max_input_pixels = a.integer("--max-input-pixels", 0, 0, 100'000'000);
+  if (f.max_input_pixels != 0 && f.max_input_pixels < 1024)
+    throw ConfigError("--max-input-pixels " + std::to_string(f.max_input_pixels) +
+                      ": must be 0 (no budget) or >= 1024 px");
+  f.upsampling = parseUpsampleMethod(a.str("--upsampling", upsampleMethodName(f.upsampling)));
+  f.joint_bilateral.sigma_colour =
+      a.real("--jbu-sigma-colour", f.joint_bilateral.sigma_colour, 1e-3, 1000.0);
+  f.joint_bilateral.sigma_space =
+      a.real("--jbu-sigma-space", f.joint_bilateral.sigma_space, 1e-3, 16.0);
+  if (a.has("--softargmin-window"))
+    f.softargmin_window =
+        static_cast<int>(a.integer("--softargmin-window", 0, 0, kMaxSoftArgminWindow));
+  return f;
+}
+
+std::set<std::string> OutputFlags::names() {
+  return {"--max-input-pixels", "--upsampling", "--jbu-sigma-colour", "--jbu-sigma-space",
+          "--softargmin-window"};
+}
+
+void OutputFlags::applyTo(SamplerOptions& so) const {
+  so.max_input_pixels = max_input_pixels;
+  so.upsampling = upsampling;
+  so.joint_bilateral = joint_bilateral;
+}
+
+void OutputFlags::applyTo(StereoModel& model) const {
+  if (softargmin_window >= 0) model.setSoftArgminWindow(softargmin_window);
+  model.setHeadResolutionOutput(upsampling == UpsampleMethod::kJointBilateral);
+}
+
+std::set<std::string> unite(std::set<std::string> a, const std::set<std::string>& b) {
+  a.insert(b.begin(), b.end());
+  return a;
+}
+
 void PropagationFlags::applyTo(StereoModel& model) const {
   if (level_correlation >= 0.0) model.setPropagationLevelCorrelation(level_correlation);
   if (variance_scale > 0.0) model.setPropagationVarianceScale(variance_scale);

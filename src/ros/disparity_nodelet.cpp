@@ -110,6 +110,8 @@ void DisparityNodelet::init() {
     auto lane = std::make_unique<Lane>();
     lane->model = core::StereoModel::load(spec);
     lane->model->setHintSource(core::parseHintSource(options_.hints));
+    if (options_.softargmin_window >= 0) lane->model->setSoftArgminWindow(options_.softargmin_window);
+    lane->model->setHeadResolutionOutput(options_.upsampling == "joint_bilateral");
     lanes_.push_back(std::move(lane));
   }
   model_ = lanes_.front()->model;

@@ -10,6 +10,7 @@
 #include <sstream>
 
 #include "bayes_stereo/runtime/error.hpp"
+#include "bayes_stereo/runtime/stereo_model.hpp"
 
 namespace bayes_stereo {
 
@@ -78,6 +79,11 @@ void NodeOptions::validate() const {
           num(input_scale), "must be in (0, 1]");
   require(max_input_pixels == 0 || max_input_pixels >= 1024, "max_input_pixels",
           std::to_string(max_input_pixels), "must be 0 (no budget) or >= 1024 px");
+  require(upsampling == "joint_bilateral" || upsampling == "bilinear", "upsampling",
+          "'" + upsampling + "'", "must be joint_bilateral or bilinear");
+  require(softargmin_window >= -1 && softargmin_window <= core::kMaxSoftArgminWindow,
+          "softargmin_window", std::to_string(softargmin_window),
+          "must be -1 (the checkpoint's), 0 (off) or up to 1024 head levels");
   require(std::isfinite(diagnostic_period) && diagnostic_period > 0.0, "diagnostic_period",
           num(diagnostic_period), "must be > 0 s");
   require(std::isfinite(error_throttle) && error_throttle >= 0.0, "error_throttle",
@@ -95,6 +101,7 @@ core::SamplerOptions NodeOptions::samplerOptions() const {
   s.seed = static_cast<std::uint64_t>(seed);
   s.antithetic = mc_sampling == "antithetic";
   s.input_scale = input_scale;
+  s.upsampling = core::parseUpsampleMethod(upsampling);
   return s;
 }
 
@@ -208,6 +215,8 @@ NodeOptions loadNodeOptions(const ros::NodeHandle& nh) {
   r.read("max_pending", o.max_pending);
   r.read("input_scale", o.input_scale);
   r.read("max_input_pixels", o.max_input_pixels);
+  r.read("upsampling", o.upsampling);
+  r.read("softargmin_window", o.softargmin_window);
   r.read("diagnostic_period", o.diagnostic_period);
   r.read("error_throttle", o.error_throttle);
   r.read("max_sigma", o.runtime.max_sigma);

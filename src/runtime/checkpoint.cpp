@@ -31,6 +31,7 @@ void saveCheckpoint(const std::string& path, GcNet& net, const CheckpointMeta& m
   j["sigma_scale"] = meta.sigma_scale;
   j["propagation_level_correlation"] = meta.propagation_level_correlation;
   j["propagation_variance_scale"] = meta.propagation_variance_scale;
+  j["softargmin_window"] = meta.softargmin_window;
   j["options"] = nlohmann::json::parse(net->options().toJson());
   try {
     torch::serialize::OutputArchive ar;
@@ -202,6 +203,12 @@ LoadedNetwork loadCheckpoint(const std::string& path, const std::optional<ModelO
       out.meta.propagation_level_correlation = j.at("propagation_level_correlation").get<double>();
     if (j.contains("propagation_variance_scale"))
       out.meta.propagation_variance_scale = j.at("propagation_variance_scale").get<double>();
+    if (j.contains("softargmin_window"))
+      out.meta.softargmin_window = j.at("softargmin_window").get<int>();
+    if (out.meta.softargmin_window < 0 || out.meta.softargmin_window > kMaxSoftArgminWindow)
+      throw ModelLoadError("model file '" + path + "' has softargmin_window " +
+                           std::to_string(out.meta.softargmin_window) + " (must be in [0, " +
+                           std::to_string(kMaxSoftArgminWindow) + "])");
     try {
       checkPropagationSettings(out.meta);
     } catch (const ConfigError& e) {

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <opencv2/imgproc.hpp>
 
 #include "bayes_stereo/runtime/error.hpp"
@@ -306,11 +307,17 @@ StereoEstimate StereoEstimator::estimate(const cv::Mat& left_in, const cv::Mat& 
     out.epistemic_variance *= vscale;
     out.variance = out.aleatoric_variance + out.epistemic_variance;
   }
-  if (scale != 1.0) {
-    // Back to the input size: disparities x 1/scale, variances as the interpolation mixture's.
+  // Back to the input size from the source's output grid (the prepared pair's, or the head's):
+  // disparities x 1/scale, variances as the interpolation mixture's.
+  const double k = source_->outputScale();
+  if (scale != 1.0 || k != 1.0) {
+    const cv::Point2d ratio(k * left.cols / left_in.cols, k * left.rows / left_in.rows);
+    const cv::Mat guide = opts.upsampling == UpsampleMethod::kJointBilateral
+                              ? coarseGuide(left, static_cast<int>(std::lround(1.0 / k)))
+                              : cv::Mat();
     DisparityMaps m{out.disparity, out.aleatoric_variance, out.epistemic_variance};
-    m = upsampleMixture(m, left_in.size(), 1.0 / scale, opts.upsampling, left_in, left,
-                        opts.joint_bilateral);
+    m = upsampleMixture(m, left_in.size(), 1.0 / scale, opts.upsampling, left_in, guide,
+                        opts.joint_bilateral, ratio);
     out.disparity = m.disparity;
     out.aleatoric_variance = m.aleatoric_variance;
     out.epistemic_variance = m.epistemic_variance;

@@ -897,6 +897,42 @@ std::pair<torch::Tensor, torch::Tensor> softArgminMoments(const torch::Tensor& c
 
 torch::Tensor softArgmin(const torch::Tensor& cost) { return softArgminMoments(cost, {}).first; }
 
+torch::Tensor windowAroundMinimum(const torch::Tensor& cost, int64_t window) {
+  if (window <= 0) return cost;
+  TORCH_CHECK(cost.dim() == 4 && cost.scalar_type() == torch::kFloat && cost.device().is_cpu(),
+              "windowAroundMinimum: cost must be a float CPU [B, D, H, W], got ", cost.sizes());
+  const auto in = cost.contiguous();
+  auto out = torch::empty_like(in);
+  const int64_t b = in.size(0), levels = in.size(1), plane = in.size(2) * in.size(3);
+  const float* src = in.data_ptr<float>();
+  float* dst = out.data_ptr<float>();
+  // Level-major passes over blocks of pixels (the levels of one pixel lie a plane apart).
+  constexpr int64_t kBlock = 256;
+  const int64_t blocks = (plane + kBlock - 1) / kBlock;
+  at::parallel_for(0, b * blocks, 1, [&](int64_t begin, int64_t end) {
+    std::vector<float> best_cost(kBlock);
+    std::vector<int32_t> best(kBlock);
+    for (int64_t t = begin; t < end; ++t) {
+      const int64_t bi = t / blocks, p0 = (t % blocks) * kBlock, n = std::min(kBlock, plane - p0);
+      const float* c = src + bi * levels * plane + p0;
+      float* o = dst + bi * levels * plane + p0;
+      for (int64_t i = 0; i < n; ++i) best_cost[i] = c[i], best[i] = 0;
+      for (int64_t k = 1; k < levels; ++k) {
+        const float* ck = c + k * plane;
+        for (int64_t i = 0; i < n; ++i)
+          if (ck[i] < best_cost[i]) best_cost[i] = ck[i], best[i] = static_cast<int32_t>(k);
+      }
+      for (int64_t k = 0; k < levels; ++k) {
+        const float* ck = c + k * plane;
+        float* ok = o + k * plane;
+        for (int64_t i = 0; i < n; ++i)
+          ok[i] = (k < best[i] - window || k > best[i] + window) ? 1e30f : ck[i];
+      }
+    }
+  });
+  return out;
+}
+
 namespace {
 // LibTorch's source coordinate (align_corners false): (dst + 0.5) in / out - 0.5, at least 0;
 // i0 = floor, i1 = the next (or i0 at the end), weights 1 - f and f.

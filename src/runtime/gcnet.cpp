@@ -409,18 +409,23 @@ GcNetOutput GcNetImpl::forward(const torch::Tensor& left, const torch::Tensor& r
     // Only the log-variance volume's mean over disparity is read: formed without the volume.
     const auto& w = head_->weight();  // [V, 2, 3, 3, 3]
     const auto cost = convTranspose3dS2(z, w.narrow(1, 0, 1));
-    res.disparity = softArgmin(cost.select(1, 0)) * static_cast<double>(hs);
+    res.disparity =
+        softArgmin(windowAroundMinimum(cost.select(1, 0), ctx.softargmin_window)) *
+        static_cast<double>(hs);
     res.log_var = convTranspose3dS2DepthMean(z, w.narrow(1, 1, 1)).select(1, 0);
   } else {
     auto out = head_(z);  // [B, 1|2, 2*levels, H/s*2, W/s*2]
-    res.disparity = softArgmin(out.select(1, 0)) * static_cast<double>(hs);
+    const auto cost = out.select(1, 0);
+    res.disparity = (inference ? softArgmin(windowAroundMinimum(cost, ctx.softargmin_window))
+                               : softArgmin(cost)) *
+                    static_cast<double>(hs);
     if (options_.hasAleatoric()) res.log_var = out.select(1, 1).mean(1);
   }
   if (refine_) {
     const auto image = hs > 1 ? F::avg_pool2d(left, F::AvgPool2dFuncOptions(hs).stride(hs)) : left;
     res = refine_->forward(image, res, ctx);
   }
-  if (hs > 1) {
+  if (hs > 1 && !(inference && ctx.head_resolution)) {
     auto up = [&](const torch::Tensor& t) {
       return upsampleBilinear(t, left.size(2), left.size(3));
     };

@@ -66,10 +66,12 @@ Moments propagateRelu(const Moments& x) {
   return y;
 }
 
-Moments propagateSoftArgmin(const Moments& cost, double level_correlation) {
+Moments propagateSoftArgmin(const Moments& cost, double level_correlation, int64_t window) {
   // d = sum_k k p_k, dd/dc_j = -p_j (j - d): first-order (delta-method) variance, the levels'
   // perturbations correlated over level_correlation levels (0: independent; softArgminMoments).
-  auto [mean, var] = softArgminMoments(cost.mean, cost.var, level_correlation);
+  // Levels outside the window have p_k = 0: neither the mean nor the variance reads them.
+  auto [mean, var] =
+      softArgminMoments(windowAroundMinimum(cost.mean, window), cost.var, level_correlation);
   Moments d{mean, var};
   if (!d.var.defined()) d.var = torch::zeros_like(d.mean);
   return d;
@@ -293,14 +295,18 @@ Moments add(const Moments& a, const Moments& b) {
 }  // namespace
 
 Moments MomentPropagator::forward(const torch::Tensor& left, const torch::Tensor& right,
-                                  const torch::Tensor& hints, double level_correlation) const {
-  return run(left, right, hints, false, nullptr, level_correlation);
+                                  const torch::Tensor& hints, double level_correlation,
+                                  int64_t softargmin_window, bool head_resolution) const {
+  return run(left, right, hints, false, nullptr, level_correlation, softargmin_window,
+             head_resolution);
 }
 
 Moments MomentPropagator::forwardFast(const torch::Tensor& left, const torch::Tensor& right,
                                       const torch::Tensor& hints, torch::Tensor* log_scale,
-                                      double level_correlation) const {
-  return run(left, right, hints, true, log_scale, level_correlation);
+                                      double level_correlation, int64_t softargmin_window,
+                                      bool head_resolution) const {
+  return run(left, right, hints, true, log_scale, level_correlation, softargmin_window,
+             head_resolution);
 }
 
 Moments MomentPropagator::refine(const torch::Tensor& left, Moments d, const torch::Tensor& ls,
@@ -404,7 +410,8 @@ VolumeMoments volumeMoments(const Moments& x, const torch::Tensor& hints, const 
 
 Moments MomentPropagator::run(const torch::Tensor& left, const torch::Tensor& right,
                               const torch::Tensor& hints, bool fast, torch::Tensor* log_scale,
-                              double level_correlation) const {
+                              double level_correlation, int64_t softargmin_window,
+                              bool head_resolution) const {
   auto apply = [&](const Layer& l, const Moments& x) {
     return fast ? applyFast(l, x) : this->apply(l, x);
   };
@@ -482,7 +489,7 @@ Moments MomentPropagator::run(const torch::Tensor& left, const torch::Tensor& ri
     const auto& w = fast ? head_.w_fast : head_.w_mm.narrow(1, 0, 1);
     cost.var = convTranspose3dS2(z.var, w).clamp_min_(0.0).select(1, 0);
   }
-  auto d = propagateSoftArgmin(cost, level_correlation);
+  auto d = propagateSoftArgmin(cost, level_correlation, softargmin_window);
   const double hs = options_.headScale();
   torch::Tensor ls;
   if ((log_scale || !refine_.empty()) && options_.hasAleatoric())
@@ -490,7 +497,7 @@ Moments MomentPropagator::run(const torch::Tensor& left, const torch::Tensor& ri
   d.mean = d.mean * hs;
   d.var = d.var * (hs * hs);
   if (!refine_.empty()) d = refine(left, d, ls, fast);
-  if (hs > 1) {
+  if (hs > 1 && !head_resolution) {
     auto up = [&](const torch::Tensor& t) {
       return upsampleBilinear(t, left.size(2), left.size(3));
     };

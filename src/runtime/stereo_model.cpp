@@ -1,5 +1,6 @@
 #include "bayes_stereo/runtime/stereo_model.hpp"
 
+#include <algorithm>
 #include <cmath>
 #include <cstdlib>
 #include <cstring>
@@ -21,7 +22,14 @@ struct StereoModel::Impl {
   LoadedNetwork loaded;
   HintSource hint_source = HintSource::kSgbm;
   torch::Tensor left, right, hints;
-  int rows = 0, cols = 0;
+  int rows = 0, cols = 0;  // the prepared pair's size
+  bool head_resolution = false;  // setHeadResolutionOutput()
+  /// The output grid's divisor: headScale() with head_resolution, else 1.
+  int outputDivisor() const {
+    return head_resolution ? std::max(1, loaded.options.headScale()) : 1;
+  }
+  int outRows() const { return (rows + outputDivisor() - 1) / outputDivisor(); }
+  int outCols() const { return (cols + outputDivisor() - 1) / outputDivisor(); }
   // The prepared frame's GcNet inputs that no weight draw changes, made by the first forward of
   // the frame and shared by its samples (workers run forwardOnce side by side).
   std::mutex frame_mutex;
@@ -102,6 +110,17 @@ void StereoModel::setPropagationVarianceScale(double scale) {
   impl_->loaded.meta = m;
 }
 
+void StereoModel::setSoftArgminWindow(int levels) {
+  if (levels < 0 || levels > kMaxSoftArgminWindow)
+    throw ConfigError("softargmin_window = " + std::to_string(levels) + ": must be in [0, " +
+                      std::to_string(kMaxSoftArgminWindow) + "] head levels");
+  impl_->loaded.meta.softargmin_window = levels;
+}
+
+void StereoModel::setHeadResolutionOutput(bool on) { impl_->head_resolution = on; }
+
+double StereoModel::outputScale() const { return 1.0 / impl_->outputDivisor(); }
+
 void StereoModel::prepare(const cv::Mat& left, const cv::Mat& right) {
   const int64_t m = impl_->loaded.options.sizeMultiple();
   impl_->left = imageToTensor(left, m);
@@ -175,6 +194,8 @@ void StereoModel::Impl::forwardOnce(SampleMode mode, const SampleDraw& draw, cv:
   ctx.mode = mode;
   ctx.generator = at::make_generator<at::CPUGeneratorImpl>(draw.seed);
   ctx.antithetic = draw.antithetic;
+  ctx.softargmin_window = loaded.meta.softargmin_window;
+  ctx.head_resolution = head_resolution;
   std::vector<torch::Tensor> drawn;  // this sample's weights
   bool cached = false;
   const bool use_cache = mode == SampleMode::kSampled && weightCacheEnabled();
@@ -202,8 +223,8 @@ void StereoModel::Impl::forwardOnce(SampleMode mode, const SampleDraw& draw, cv:
       weights.emplace(draw, std::make_shared<const std::vector<torch::Tensor>>(drawn));
     }
   }
-  toMat(out.disparity, rows, cols, disparity);
-  aleatoricToMat(out.log_var, rows, cols, variance);
+  toMat(out.disparity, outRows(), outCols(), disparity);
+  aleatoricToMat(out.log_var, outRows(), outCols(), variance);
 }
 
 void StereoModel::predict(const SampleDraw& draw, cv::Mat& disparity, cv::Mat& variance) const {
@@ -220,7 +241,7 @@ void StereoModel::propagate(cv::Mat& disparity, cv::Mat& aleatoric, cv::Mat& epi
   c10::InferenceMode guard;
   if (!stochastic()) {
     impl_->forwardOnce(SampleMode::kMean, 0, disparity, aleatoric);
-    epistemic.create(impl_->rows, impl_->cols, CV_32FC1);
+    epistemic.create(impl_->outRows(), impl_->outCols(), CV_32FC1);
     epistemic.setTo(0.0f);
     return;
   }
@@ -236,8 +257,9 @@ void StereoModel::propagate(cv::Mat& disparity, cv::Mat& aleatoric, cv::Mat& epi
     // the epistemic variance from the full moment propagation (a second, ~4x dearer pass).
     impl_->forwardOnce(SampleMode::kMean, 0, disparity, aleatoric);
     const auto m = prop->forward(impl_->left, impl_->right, impl_->hints,
-                                 impl_->loaded.meta.propagation_level_correlation);
-    toMat(m.var, impl_->rows, impl_->cols, epistemic);
+                                 impl_->loaded.meta.propagation_level_correlation,
+                                 impl_->loaded.meta.softargmin_window, impl_->head_resolution);
+    toMat(m.var, impl_->outRows(), impl_->outCols(), epistemic);
     epistemic *= impl_->loaded.meta.propagation_variance_scale;  // in place, no second map
     return;
   }
@@ -245,11 +267,13 @@ void StereoModel::propagate(cv::Mat& disparity, cv::Mat& aleatoric, cv::Mat& epi
   // those of a kMean predict() (up to the folded BatchNorm's rounding).
   torch::Tensor log_scale;
   const auto m = prop->forwardFast(impl_->left, impl_->right, impl_->hints, &log_scale,
-                                   impl_->loaded.meta.propagation_level_correlation);
-  toMat(m.mean, impl_->rows, impl_->cols, disparity);
-  toMat(m.var, impl_->rows, impl_->cols, epistemic);
+                                   impl_->loaded.meta.propagation_level_correlation,
+                                   impl_->loaded.meta.softargmin_window, impl_->head_resolution);
+  const int rows = impl_->outRows(), cols = impl_->outCols();
+  toMat(m.mean, rows, cols, disparity);
+  toMat(m.var, rows, cols, epistemic);
   epistemic *= impl_->loaded.meta.propagation_variance_scale;
-  aleatoricToMat(log_scale, impl_->rows, impl_->cols, aleatoric);
+  aleatoricToMat(log_scale, rows, cols, aleatoric);
 }
 
 void warmUpModel(StereoModel& model) { warmUp(model, model.options(), model.meta().name); }
@@ -271,8 +295,10 @@ void warmUp(SampleSource& source, const ModelOptions& o, const std::string& name
     throw ModelError("model '" + name + "' fails its warm-up forward (" + std::to_string(width) +
                      "x" + std::to_string(height) + "): " + firstLine(e.what()));
   }
-  if (d.type() != CV_32FC1 || v.type() != CV_32FC1 || d.size() != left.size() ||
-      v.size() != left.size() || !cv::checkRange(d) || !cv::checkRange(v))
+  const int k = static_cast<int>(std::lround(1.0 / source.outputScale()));
+  const cv::Size out((width + k - 1) / k, (height + k - 1) / k);
+  if (d.type() != CV_32FC1 || v.type() != CV_32FC1 || d.size() != out || v.size() != out ||
+      !cv::checkRange(d) || !cv::checkRange(v))
     throw ModelError("model '" + name +
                      "' gives non-finite or mis-sized maps in its warm-up forward (" +
                      std::to_string(width) + "x" + std::to_string(height) + ")");

@@ -37,52 +37,36 @@ void checkMaps(const DisparityMaps& m) {
       throw InputError("upsampleMixture: expected three non-empty CV_32FC1 maps of one size");
 }
 
-// Output pixel of the mixture sums (all divided by the weight sum already).
-struct Mixed {
-  double d, d2, a, e;
-};
-
-void store(const Mixed& m, double factor, float* d, float* a, float* e) {
-  const double spread = std::max(0.0, m.d2 - m.d * m.d);
-  d[0] = static_cast<float>(m.d * factor);
-  a[0] = static_cast<float>((m.a + spread) * factor * factor);
-  e[0] = static_cast<float>(m.e * factor * factor);
-}
-
-DisparityMaps bilinearMixture(const DisparityMaps& c, cv::Size full, double factor) {
-  cv::Mat d, a, e;
-  c.disparity.convertTo(d, CV_64F);
-  c.aleatoric_variance.convertTo(a, CV_64F);
-  c.epistemic_variance.convertTo(e, CV_64F);
-  cv::Mat d2 = d.mul(d), ud, ud2, ua, ue;
-  cv::resize(d, ud, full, 0, 0, cv::INTER_LINEAR);
-  cv::resize(d2, ud2, full, 0, 0, cv::INTER_LINEAR);
-  cv::resize(a, ua, full, 0, 0, cv::INTER_LINEAR);
-  cv::resize(e, ue, full, 0, 0, cv::INTER_LINEAR);
-  DisparityMaps out;
-  out.disparity.create(full, CV_32FC1);
-  out.aleatoric_variance.create(full, CV_32FC1);
-  out.epistemic_variance.create(full, CV_32FC1);
-  for (int y = 0; y < full.height; ++y)
-    for (int x = 0; x < full.width; ++x)
-      store({ud.at<double>(y, x), ud2.at<double>(y, x), ua.at<double>(y, x), ue.at<double>(y, x)},
-            factor, &out.disparity.at<float>(y, x), &out.aleatoric_variance.at<float>(y, x),
-            &out.epistemic_variance.at<float>(y, x));
-  return out;
-}
-
-// The 4 coarse indices around output coordinate i (of n) on a grid of nc, and their spatial
-// weights: the coarse position of i's centre is (i + 0.5) nc / n - 0.5.
+// The coarse indices an output coordinate mixes along one axis, with their weights (0 for an
+// unused slot): output i's centre lies at coarse position (i + 0.5) r - 0.5.
 struct Taps {
-  int index[4];
-  double weight[4];
+  int index[4] = {0, 0, 0, 0};
+  double weight[4] = {0, 0, 0, 0};
 };
 
-std::vector<Taps> taps(int n, int nc, double sigma) {
+// Linear interpolation (OpenCV's INTER_LINEAR: clamped at the borders), 2 taps.
+std::vector<Taps> linearTaps(int n, int nc, double r) {
   std::vector<Taps> t(static_cast<size_t>(n));
-  const double s = static_cast<double>(nc) / n;
   for (int i = 0; i < n; ++i) {
-    const double u = (i + 0.5) * s - 0.5;
+    const double u = (i + 0.5) * r - 0.5;
+    int i0 = static_cast<int>(std::floor(u));
+    double f = u - i0;
+    if (i0 < 0) i0 = 0, f = 0.0;
+    if (i0 >= nc - 1) i0 = nc - 1, f = 0.0;
+    t[i].index[0] = i0;
+    t[i].index[1] = std::min(i0 + 1, nc - 1);
+    t[i].weight[0] = 1.0 - f;
+    t[i].weight[1] = f;
+  }
+  return t;
+}
+
+// The 4 coarse neighbours around u with a spatial Gaussian of `sigma` coarse px (clamped
+// indices, distances of the unclamped positions).
+std::vector<Taps> gaussianTaps(int n, int nc, double r, double sigma) {
+  std::vector<Taps> t(static_cast<size_t>(n));
+  for (int i = 0; i < n; ++i) {
+    const double u = (i + 0.5) * r - 0.5;
     const int first = static_cast<int>(std::floor(u)) - 1;
     for (int k = 0; k < 4; ++k) {
       const double dist = (u - (first + k)) / sigma;
@@ -93,71 +77,104 @@ std::vector<Taps> taps(int n, int nc, double sigma) {
   return t;
 }
 
-DisparityMaps jointBilateralMixture(const DisparityMaps& c, cv::Size full, double factor,
-                                    cv::Mat guide_full, cv::Mat guide_coarse,
-                                    const JointBilateralOptions& o) {
-  o.validate();
-  if (guide_full.type() == CV_8UC4 && guide_coarse.type() == CV_8UC4) {  // BGRA: drop alpha
-    cv::cvtColor(guide_full, guide_full, cv::COLOR_BGRA2BGR);
-    cv::cvtColor(guide_coarse, guide_coarse, cv::COLOR_BGRA2BGR);
-  }
-  const int ch = guide_full.channels();
-  if (guide_full.depth() != CV_8U || guide_coarse.type() != guide_full.type() ||
-      (ch != 1 && ch != 3) || guide_full.size() != full ||
-      guide_coarse.size() != c.disparity.size())
-    throw InputError(
-        "upsampleMixture: joint_bilateral needs 8-bit 1- or 3-channel guides of the input and "
-        "the network size, of one type");
-  const std::vector<Taps> tx = taps(full.width, c.disparity.cols, o.sigma_space);
-  const std::vector<Taps> ty = taps(full.height, c.disparity.rows, o.sigma_space);
-  // Range weights by L1 colour difference; floored so a pixel unlike all its neighbours keeps
-  // the spatial weights.
-  std::vector<double> range(static_cast<size_t>(255 * ch + 1));
-  for (size_t i = 0; i < range.size(); ++i) {
-    const double z = static_cast<double>(i) / o.sigma_colour;
-    range[i] = std::max(std::exp(-0.5 * z * z), 1e-6);
-  }
+// The mixture of `c` with separable spatial taps and, when `range` is non-empty, a range weight
+// range[L1 difference of guide_full at the output pixel and guide_coarse at the neighbour].
+DisparityMaps mix(const DisparityMaps& c, cv::Size full, double factor,
+                  const std::vector<Taps>& tx, const std::vector<Taps>& ty, const cv::Mat& gf,
+                  const cv::Mat& gc, const std::vector<double>& range) {
   DisparityMaps out;
   out.disparity.create(full, CV_32FC1);
   out.aleatoric_variance.create(full, CV_32FC1);
   out.epistemic_variance.create(full, CV_32FC1);
+  const int ch = range.empty() ? 0 : gf.channels();
   cv::parallel_for_(cv::Range(0, full.height), [&](const cv::Range& rows) {
     for (int y = rows.start; y < rows.end; ++y) {
-      const std::uint8_t* g = guide_full.ptr<std::uint8_t>(y);
+      const std::uint8_t* g = ch ? gf.ptr<std::uint8_t>(y) : nullptr;
+      float* od = out.disparity.ptr<float>(y);
+      float* oa = out.aleatoric_variance.ptr<float>(y);
+      float* oe = out.epistemic_variance.ptr<float>(y);
       for (int x = 0; x < full.width; ++x) {
         double sw = 0, sd = 0, sd2 = 0, sa = 0, se = 0;
         for (int j = 0; j < 4; ++j) {
+          const double wy = ty[y].weight[j];
+          if (wy == 0.0) continue;
           const int qy = ty[y].index[j];
-          const std::uint8_t* gc = guide_coarse.ptr<std::uint8_t>(qy);
+          const std::uint8_t* gq = ch ? gc.ptr<std::uint8_t>(qy) : nullptr;
           const float* d = c.disparity.ptr<float>(qy);
           const float* a = c.aleatoric_variance.ptr<float>(qy);
           const float* e = c.epistemic_variance.ptr<float>(qy);
           for (int i = 0; i < 4; ++i) {
+            double w = wy * tx[x].weight[i];
+            if (w == 0.0) continue;
             const int qx = tx[x].index[i];
-            int l1 = 0;
-            for (int k = 0; k < ch; ++k) l1 += std::abs(g[x * ch + k] - gc[qx * ch + k]);
-            const double w = ty[y].weight[j] * tx[x].weight[i] * range[l1];
-            sw += w, sd += w * d[qx], sd2 += w * d[qx] * d[qx], sa += w * a[qx], se += w * e[qx];
+            if (ch) {
+              int l1 = 0;
+              for (int k = 0; k < ch; ++k) l1 += std::abs(g[x * ch + k] - gq[qx * ch + k]);
+              w *= range[l1];
+            }
+            const double dq = d[qx];
+            sw += w, sd += w * dq, sd2 += w * dq * dq, sa += w * a[qx], se += w * e[qx];
           }
         }
-        store({sd / sw, sd2 / sw, sa / sw, se / sw}, factor, out.disparity.ptr<float>(y) + x,
-              out.aleatoric_variance.ptr<float>(y) + x, out.epistemic_variance.ptr<float>(y) + x);
+        const double md = sd / sw, spread = std::max(0.0, sd2 / sw - md * md);
+        od[x] = static_cast<float>(md * factor);
+        oa[x] = static_cast<float>((sa / sw + spread) * factor * factor);
+        oe[x] = static_cast<float>(se / sw * factor * factor);
       }
     }
   });
   return out;
 }
+
 }  // namespace
 
 DisparityMaps upsampleMixture(const DisparityMaps& coarse, cv::Size full, double factor,
                               UpsampleMethod method, const cv::Mat& guide_full,
-                              const cv::Mat& guide_coarse, const JointBilateralOptions& jbu) {
+                              const cv::Mat& guide_coarse, const JointBilateralOptions& jbu,
+                              cv::Point2d coarse_per_output) {
   checkMaps(coarse);
   if (full.width < 1 || full.height < 1 || !(std::isfinite(factor) && factor > 0.0))
     throw InputError("upsampleMixture: bad output size or factor");
-  if (method == UpsampleMethod::kJointBilateral)
-    return jointBilateralMixture(coarse, full, factor, guide_full, guide_coarse, jbu);
-  return bilinearMixture(coarse, full, factor);
+  const cv::Size cs = coarse.disparity.size();
+  double rx = coarse_per_output.x, ry = coarse_per_output.y;
+  if (rx == 0.0 && ry == 0.0)
+    rx = static_cast<double>(cs.width) / full.width, ry = static_cast<double>(cs.height) / full.height;
+  if (!(std::isfinite(rx) && rx > 0.0 && std::isfinite(ry) && ry > 0.0))
+    throw InputError("upsampleMixture: bad coarse-per-output ratio");
+  if (method == UpsampleMethod::kBilinear)
+    return mix(coarse, full, factor, linearTaps(full.width, cs.width, rx),
+               linearTaps(full.height, cs.height, ry), cv::Mat(), cv::Mat(), {});
+  jbu.validate();
+  cv::Mat gf = guide_full, gc = guide_coarse;
+  if (gf.type() == CV_8UC4 && gc.type() == CV_8UC4) {  // BGRA: the alpha is no colour
+    cv::cvtColor(gf, gf, cv::COLOR_BGRA2BGR);
+    cv::cvtColor(gc, gc, cv::COLOR_BGRA2BGR);
+  }
+  const int ch = gf.channels();
+  if (gf.depth() != CV_8U || gc.type() != gf.type() || (ch != 1 && ch != 3) || gf.size() != full ||
+      gc.size() != cs)
+    throw InputError(
+        "upsampleMixture: joint_bilateral needs 8-bit guides (1, 3 or 4 channels, one type) of "
+        "the output and the coarse size");
+  // Range weights by L1 colour difference, floored so a pixel unlike all its neighbours keeps
+  // the spatial weights.
+  std::vector<double> range(static_cast<size_t>(255 * ch + 1));
+  for (size_t i = 0; i < range.size(); ++i) {
+    const double z = static_cast<double>(i) / jbu.sigma_colour;
+    range[i] = std::max(std::exp(-0.5 * z * z), 1e-6);
+  }
+  return mix(coarse, full, factor, gaussianTaps(full.width, cs.width, rx, jbu.sigma_space),
+             gaussianTaps(full.height, cs.height, ry, jbu.sigma_space), gf, gc, range);
+}
+
+cv::Mat coarseGuide(const cv::Mat& image, int k) {
+  if (k <= 1) return image;
+  cv::Mat padded;
+  const int bottom = (k - image.rows % k) % k, right = (k - image.cols % k) % k;
+  cv::copyMakeBorder(image, padded, 0, bottom, 0, right, cv::BORDER_REPLICATE);
+  cv::Mat out;
+  cv::resize(padded, out, cv::Size(padded.cols / k, padded.rows / k), 0, 0, cv::INTER_AREA);
+  return out;
 }
 
 double budgetScale(int width, int height, double input_scale, long long max_input_pixels) {

@@ -170,6 +170,7 @@ struct BenchConfig {
   double budget = 8e9;                ///< bytes
   std::vector<UncertaintyMode> modes;
   PropagationFlags propagation;  ///< --propagation-correlation, --propagation-variance-scale
+  OutputFlags output;            ///< --upsampling, --softargmin-window, ...
   bool runs(UncertaintyMode m) const {
     return std::find(modes.begin(), modes.end(), m) != modes.end();
   }
@@ -195,6 +196,7 @@ BenchConfig parseConfig(const CliArgs& args) {
   c.train_steps = static_cast<int>(args.integer("--train-steps", 0, 0, 100000));
   c.budget = args.real("--memory-budget-gb", 8.0, 0.1, 1e4) * 1e9;
   c.propagation = PropagationFlags::read(args);
+  c.output = OutputFlags::read(args);
   if (args.has("--write")) ensureWritableFile("--write", args.str("--write"));
   return c;
 }
@@ -292,6 +294,7 @@ void benchFrames(std::ostringstream& md, const std::shared_ptr<StereoModel>& mod
   SamplerOptions so;
   so.num_workers = w;
   so.threads_per_worker = tpw;
+  c.output.applyTo(so);
   if (c.runs(UncertaintyMode::kPropagation)) {
     SamplerOptions sp = so;
     sp.uncertainty_mode = UncertaintyMode::kPropagation;
@@ -371,9 +374,11 @@ int main(int argc, char** argv) {
       [&]() -> int {
         CliArgs args(
             argc, argv,
-            {"--model", "--sizes", "--samples", "--workers", "--threads-per-worker", "--repeats",
-             "--train-steps", "--write", "--memory-budget-gb", "--uncertainty-mode",
-             "--propagation-correlation", "--propagation-variance-scale"},
+            unite({"--model", "--sizes", "--samples", "--workers", "--threads-per-worker",
+                   "--repeats", "--train-steps", "--write", "--memory-budget-gb",
+                   "--uncertainty-mode", "--propagation-correlation",
+                   "--propagation-variance-scale"},
+                  OutputFlags::names()),
             {"--no-rss", "--rss-probe", "--rss-per-thread-arenas", "--bf16-3d", "--no-avx512"});
         BenchConfig c = parseConfig(args);
         configureCpuRuntime(/*single_arena=*/!args.has("--rss-per-thread-arenas"));
@@ -390,6 +395,7 @@ int main(int argc, char** argv) {
         std::ostringstream bf16_notes;
         auto model = StereoModel::load(c.model_spec);
         c.propagation.applyTo(*model);
+        c.output.applyTo(*model);
         for (const auto& size : c.sizes) checkSgbmWidth(size, model->options().max_disparity);
         for (const auto& size : c.sizes)
           checkInputSize(

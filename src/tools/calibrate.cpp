@@ -37,7 +37,10 @@ void usage() {
          "  --target propagation: instead fits the propagation mode's variance scale at M's level\n"
          "  correlation (docs/propagation.md): MC's epistemic variance (--samples, default 64)\n"
          "  summed over every pixel of the val pairs, over the propagation's with scale 1; writes\n"
-         "  M with propagation_variance_scale set (sigma_scale unchanged).\n";
+         "  M with propagation_variance_scale set (sigma_scale unchanged).\n"
+         "  [--upsampling bilinear|joint_bilateral] [--softargmin-window K] [--max-input-pixels N]\n"
+         "  [--jbu-sigma-colour C] [--jbu-sigma-space S]: fit the outputs as the node publishes\n"
+         "  them with these settings; --softargmin-window is stored in OUT.pt.\n";
 }
 
 nlohmann::json statsJson(const CalibrationStats& c) {
@@ -114,8 +117,10 @@ int fitPropagationScale(const CliArgs& a, const std::string& spec, const std::st
 int main(int argc, char** argv) {
   return runToolMain("calibrate", argc, argv, usage, [&]() -> int {
     CliArgs a(argc, argv,
-              {"--model", "--out", "--target", "--count", "--samples", "--objective", "--width",
-               "--height", "--seed", "--workers", "--threads-per-worker", "--report"},
+              unite({"--model", "--out", "--target", "--count", "--samples", "--objective",
+                     "--width", "--height", "--seed", "--workers", "--threads-per-worker",
+                     "--report"},
+                    OutputFlags::names()),
               {});
     const std::string spec = a.str("--model"), out_path = a.str("--out");
     const long long count = a.integer("--count", 50);
@@ -140,11 +145,16 @@ int main(int argc, char** argv) {
     so.num_workers = static_cast<int>(a.integer("--workers", std::min(2, cores)));
     so.threads_per_worker =
         static_cast<int>(a.integer("--threads-per-worker", std::max(1, cores / so.num_workers)));
+    const OutputFlags output = OutputFlags::read(a);
+    output.applyTo(so);
     so.validate();
 
     LoadedNetwork loaded =
         spec.rfind("random:", 0) == 0 ? randomNetwork(spec) : loadCheckpoint(spec);
     auto model = StereoModel::load(spec);
+    // The fit runs the outputs as they will be published; the window is stored with the fit.
+    output.applyTo(*model);
+    loaded.meta.softargmin_window = model->meta().softargmin_window;
     if (propagation) {
       if (!model->stochastic())
         throw ConfigError("model '" + spec + "' (" + variantName(model->options().variant) +

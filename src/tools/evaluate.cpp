@@ -48,6 +48,7 @@ void usage() {
          "         [--max-input-pixels N (the node's pixel budget; 0 = none)]\n"
          "         [--upsampling bilinear|joint_bilateral] [--jbu-sigma-colour 12] "
          "[--jbu-sigma-space 1]\n"
+         "         [--softargmin-window K (head levels; default: each checkpoint's)]\n"
          "  KIND: middlebury2014 middlebury2001 kitti2012 kitti2015 sceneflow synthetic\n"
          "  M: a checkpoint (*.pt) or random:<variant>:<preset> (untrained weights)\n"
          "  S: input scale before the network and SGBM (default per dataset: 1.0 for\n"
@@ -264,6 +265,7 @@ struct EvalConfig {
   HintSource hint_source = HintSource::kSgbm;
   bool bf16_3d = false;          ///< --bf16-3d: 3D convs in bfloat16 (setBf16Conv3dEnabled)
   double sgbm_scale = 1.0;       ///< SGBM's input scale: --scale
+  OutputFlags output;            ///< --max-input-pixels, --upsampling, --softargmin-window, ...
   PropagationFlags propagation;  ///< --propagation-correlation, --propagation-variance-scale
 };
 
@@ -285,15 +287,11 @@ EvalConfig parseConfig(const CliArgs& a) {
   so.num_workers = static_cast<int>(a.integer("--workers", std::min(2, cores), 1, 64));
   so.threads_per_worker = static_cast<int>(
       a.integer("--threads-per-worker", std::max(1, cores / so.num_workers), 1, 64));
-  so.max_input_pixels = a.integer("--max-input-pixels", 0, 0, 100'000'000);
+  c.output = OutputFlags::read(a);
+  c.output.applyTo(so);
   so.input_scale =
       a.real("--scale", so.max_input_pixels > 0 ? 1.0 : defaultScale(c.kind), 0.05, 1.0);
   c.sgbm_scale = so.input_scale;
-  so.upsampling = parseUpsampleMethod(a.str("--upsampling", "bilinear"));
-  so.joint_bilateral.sigma_colour =
-      a.real("--jbu-sigma-colour", so.joint_bilateral.sigma_colour, 1e-3, 1000.0);
-  so.joint_bilateral.sigma_space =
-      a.real("--jbu-sigma-space", so.joint_bilateral.sigma_space, 1e-3, 16.0);
   so.uncertainty_mode = parseUncertaintyMode(a.str("--uncertainty-mode", "mc"));
   so.antithetic = parseSampling(a.str("--sampling", samplingName(so.antithetic)));
   c.fidelity = a.has("--fidelity");
@@ -351,6 +349,7 @@ std::vector<ModelRun> loadModels(const EvalConfig& c) {
     r.model = StereoModel::load(spec);
     r.model->setHintSource(c.hint_source);
     c.propagation.applyTo(*r.model);
+    c.output.applyTo(*r.model);
     r.label = modelLabel(spec);
     for (const auto& o : runs)
       if (o.label == r.label) r.label += "_" + std::to_string(runs.size());
@@ -995,7 +994,7 @@ void writeReport(const EvalConfig& c, const std::vector<ModelRun>& runs, const P
 int main(int argc, char** argv) {
   return runToolMain("evaluate", argc, argv, usage, [&]() -> int {
     CliArgs a(argc, argv,
-              {"--dataset",
+              unite({"--dataset",
                "--root",
                "--model",
                "--samples",
@@ -1020,11 +1019,8 @@ int main(int argc, char** argv) {
                "--sampling",
                "--fidelity-samples",
                "--propagation-correlation",
-               "--propagation-variance-scale",
-               "--max-input-pixels",
-               "--upsampling",
-               "--jbu-sigma-colour",
-               "--jbu-sigma-space"},
+                     "--propagation-variance-scale"},
+                    OutputFlags::names()),
               {"--convergence", "--fidelity", "--bf16-3d"});
     const EvalConfig c = parseConfig(a);
     if (const auto w = requestBf16Conv3d(c.bf16_3d); !w.empty())

@@ -41,6 +41,11 @@ void usage() {
          "      [--propagation-correlation L (head levels; default: the checkpoint's)]\n"
          "      [--propagation-variance-scale K (on the propagated epistemic variance; default:\n"
          "       the checkpoint's)]\n"
+         "      [--max-input-pixels N (the node's pixel budget; default 0 = none)]\n"
+         "      [--upsampling bilinear|joint_bilateral (to the input size; joint_bilateral\n"
+         "       upsamples from the network's own output grid, guided by the left image)]\n"
+         "      [--jbu-sigma-colour 12] [--jbu-sigma-space 1]\n"
+         "      [--softargmin-window K (head levels; default: the checkpoint's)]\n"
          "  M: a checkpoint (models/*.pt) or random:<variant>:<preset> (untrained weights)\n"
          "  writes disparity.pfm, aleatoric_variance.pfm, epistemic_variance.pfm,\n"
          "  variance.pfm, disparity.png, aleatoric_std.png, epistemic_std.png, summary.json\n";
@@ -118,6 +123,7 @@ struct InferConfig {
   double budget = 0.0;           ///< memory budget (bytes)
   bool bf16_3d = false;          ///< --bf16-3d: 3D convs in bfloat16 (setBf16Conv3dEnabled)
   PropagationFlags propagation;  ///< --propagation-correlation, --propagation-variance-scale
+  OutputFlags output;            ///< --max-input-pixels, --upsampling, --softargmin-window, ...
 };
 
 // Every flag but --gt (read with the images), in the order the tool has always read them, so the
@@ -138,6 +144,8 @@ InferConfig parseConfig(const CliArgs& a) {
   so.threads_per_worker = static_cast<int>(
       a.integer("--threads-per-worker", std::max(1, cores / so.num_workers), 1, 64));
   so.input_scale = a.real("--scale", 1.0, kMinScale, 1.0);
+  c.output = OutputFlags::read(a);
+  c.output.applyTo(so);
   so.uncertainty_mode = parseUncertaintyMode(a.str("--uncertainty-mode", "mc"));
   so.antithetic = parseSampling(a.str("--sampling", samplingName(so.antithetic)));
   so.validate();
@@ -188,6 +196,10 @@ nlohmann::json summaryJson(const InferConfig& c, const StereoModel& model, const
   j["threads_per_worker"] = so.threads_per_worker;
   j["seed"] = so.seed;
   j["input_scale"] = so.input_scale;
+  j["network_scale"] = r.scale;
+  j["max_input_pixels"] = so.max_input_pixels;
+  j["upsampling"] = upsampleMethodName(so.upsampling);
+  j["softargmin_window"] = model.meta().softargmin_window;
   j["width"] = size.width;
   j["height"] = size.height;
   j["total_ms"] = r.total_ms;
@@ -239,10 +251,11 @@ void printSummary(const nlohmann::json& j, const StereoEstimate& r, cv::Size siz
 int main(int argc, char** argv) {
   return runToolMain("infer", argc, argv, usage, [&]() -> int {
     CliArgs a(argc, argv,
-              {"--left", "--right", "--model", "--samples", "--seed", "--workers",
-               "--threads-per-worker", "--scale", "--out", "--gt", "--gt-scale",
-               "--memory-budget-gb", "--hints", "--uncertainty-mode", "--sampling",
-               "--propagation-correlation", "--propagation-variance-scale"},
+              unite({"--left", "--right", "--model", "--samples", "--seed", "--workers",
+                     "--threads-per-worker", "--scale", "--out", "--gt", "--gt-scale",
+                     "--memory-budget-gb", "--hints", "--uncertainty-mode", "--sampling",
+                     "--propagation-correlation", "--propagation-variance-scale"},
+                    OutputFlags::names()),
               {"--bf16-3d"});
     const InferConfig c = parseConfig(a);
     if (const auto w = requestBf16Conv3d(c.bf16_3d); !w.empty())
@@ -260,7 +273,10 @@ int main(int argc, char** argv) {
     auto model = StereoModel::load(c.model_spec);
     model->setHintSource(c.hint_source);
     c.propagation.applyTo(*model);
-    checkInputSize(model->options(), left.size(), c.so.input_scale, c.so.num_workers, c.budget,
+    c.output.applyTo(*model);
+    const double scale =
+        budgetScale(left.cols, left.rows, c.so.input_scale, c.so.max_input_pixels);
+    checkInputSize(model->options(), left.size(), scale, c.so.num_workers, c.budget,
                    "left image '" + c.left_path + "'");
     StereoEstimator est(model, c.so);
     const StereoEstimate r = est.estimate(left, right);

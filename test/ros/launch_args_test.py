@@ -36,6 +36,8 @@ def non_default(key, value):
         return "antithetic"
     if key == "uncertainty_mode":
         return "propagation"
+    if key == "upsampling":
+        return "bilinear"
     if isinstance(value, bool):
         return not value
     if isinstance(value, int):
@@ -67,7 +69,7 @@ class LaunchArgs(unittest.TestCase):
 
     def test_every_parameter_is_an_argument(self):
         wanted = {k: non_default(k, v) for k, v in DEFAULTS.items()}
-        self.assertEqual(len(wanted), 25, "a key of config/default.yaml is not covered")
+        self.assertEqual(len(wanted), 27, "a key of config/default.yaml is not covered")
         for name, launch in LAUNCH.items():
             with self.subTest(launch=name):
                 got = node_params(load(launch, wanted), "/stereo")

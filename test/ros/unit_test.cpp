@@ -109,6 +109,8 @@ TEST(NodeOptions, DefaultsEqualConfigDefaultYaml) {
   EXPECT_EQ(num("max_pending"), o.max_pending);
   EXPECT_EQ(num("input_scale"), o.input_scale);
   EXPECT_EQ(num("max_input_pixels"), o.max_input_pixels);
+  EXPECT_EQ(yaml.at("upsampling"), o.upsampling);
+  EXPECT_EQ(num("softargmin_window"), o.softargmin_window);
   EXPECT_EQ(num("max_sigma"), o.runtime.max_sigma);
   EXPECT_EQ(yaml.at("viz_auto_range") == "true", o.runtime.viz_auto_range);
   EXPECT_EQ(num("viz_disparity_min"), o.runtime.viz_disparity_min);
@@ -118,7 +120,7 @@ TEST(NodeOptions, DefaultsEqualConfigDefaultYaml) {
   EXPECT_EQ(num("diagnostic_period"), o.diagnostic_period);
   EXPECT_EQ(num("error_throttle"), o.error_throttle);
   EXPECT_EQ(num("max_stamp_skew"), o.max_stamp_skew);
-  EXPECT_EQ(yaml.size(), 25u) << "a key of default.yaml is not checked here";
+  EXPECT_EQ(yaml.size(), 27u) << "a key of default.yaml is not checked here";
 }
 
 TEST(NodeOptions, EveryBadValueNamesTheParameter) {
@@ -153,6 +155,10 @@ TEST(NodeOptions, EveryBadValueNamesTheParameter) {
   EXPECT_NE(bad([](auto& o) { o.max_pending = 0; }).find("~max_pending = 0"), std::string::npos);
   EXPECT_NE(bad([](auto& o) { o.input_scale = 0.0; }).find("~input_scale = 0"), std::string::npos);
   EXPECT_NE(bad([](auto& o) { o.max_input_pixels = 10; }).find("~max_input_pixels = 10"),
+            std::string::npos);
+  EXPECT_NE(bad([](auto& o) { o.upsampling = "cubic"; }).find("~upsampling = 'cubic'"),
+            std::string::npos);
+  EXPECT_NE(bad([](auto& o) { o.softargmin_window = -2; }).find("~softargmin_window = -2"),
             std::string::npos);
   EXPECT_NE(bad([](auto& o) { o.runtime.max_sigma = NAN; }).find("~max_sigma"), std::string::npos);
   EXPECT_NE(

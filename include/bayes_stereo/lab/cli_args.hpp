@@ -6,6 +6,8 @@
 #include <string>
 #include <vector>
 
+#include "bayes_stereo/runtime/estimator.hpp"
+
 namespace bayes_stereo::core {
 
 class StereoModel;
@@ -68,6 +70,28 @@ struct PropagationFlags {
   /// The StereoModel setters for the flags given.
   void applyTo(StereoModel& model) const;
 };
+
+/// \brief The output flags of infer, evaluate and benchmark: `--max-input-pixels N` (the node's
+/// pixel budget, 0 = none), `--upsampling bilinear|joint_bilateral`, `--jbu-sigma-colour C`,
+/// `--jbu-sigma-space S` (SamplerOptions) and `--softargmin-window K` (the model's, in head
+/// levels; absent = the checkpoint's). Every value bounded.
+struct OutputFlags {
+  long long max_input_pixels = 0;
+  UpsampleMethod upsampling = UpsampleMethod::kBilinear;
+  JointBilateralOptions joint_bilateral;
+  int softargmin_window = -1;  ///< < 0: absent
+  static OutputFlags read(const CliArgs& a);
+  /// The value flags it reads, for a tool's CliArgs.
+  static std::set<std::string> names();
+  /// The sampler's budget and upsampling.
+  void applyTo(SamplerOptions& so) const;
+  /// The model's window (when given) and its output grid: the head's for kJointBilateral, which
+  /// then upsamples from the network's own output resolution.
+  void applyTo(StereoModel& model) const;
+};
+
+/// \brief `a` and `b` together (a tool's flag set and a shared group's).
+std::set<std::string> unite(std::set<std::string> a, const std::set<std::string>& b);
 
 int runToolMain(const std::string& tool, int argc, char** argv, void (*usage)(),
                 const std::function<int()>& body,

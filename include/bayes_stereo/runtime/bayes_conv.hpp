@@ -26,6 +26,13 @@ struct SampleContext {
   /// forward with a filled cache computes what the drawing forward did without the draws.
   std::vector<torch::Tensor>* weight_cache = nullptr;
   size_t weight_index = 0;  ///< next entry of weight_cache
+  /// Inference only (GcNetImpl::forward without gradient): the soft-argmin averages the levels
+  /// within this many head levels of each pixel's most probable one (windowAroundMinimum);
+  /// 0 = every level, as in training.
+  int64_t softargmin_window = 0;
+  /// Inference only: return the maps at the head's resolution (the network's own output grid,
+  /// 1 / headScale() of the input) instead of bilinearly upsampled to the input size.
+  bool head_resolution = false;
 };
 
 /// \brief Conv layer (2D or 3D, square kernel, no bias: a BatchNorm follows) whose weights are

@@ -74,6 +74,13 @@ torch::Tensor convTranspose3dS2DepthMean(const torch::Tensor& input, const torch
 /// (a, b, e) along (D, H, W).
 torch::Tensor pixelShuffle3d(const torch::Tensor& input);
 
+/// \brief `cost` [B, D, H, W] (float, CPU) with every level farther than `window` levels from
+/// the pixel's lowest cost (its most probable level; the first on ties) raised to 1e30, so a
+/// soft-argmin of it averages only the levels around that mode: the window of the inference
+/// soft-argmin, which otherwise averages two modes into a depth between them at an edge.
+/// window <= 0 returns `cost` itself. A new tensor otherwise; not differentiable.
+torch::Tensor windowAroundMinimum(const torch::Tensor& cost, int64_t window);
+
 /// \brief Soft-argmin along dim 1 of a cost volume [B, D, H, W]: sum_d d * softmax(-cost)_d.
 /// Returns [B, H, W] in volume levels (0..D-1).
 torch::Tensor softArgmin(const torch::Tensor& cost);

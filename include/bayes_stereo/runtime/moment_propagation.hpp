@@ -30,8 +30,10 @@ Moments propagateRelu(const Moments& x);
 /// cost moments [B,D,H,W] (levels units): Var ~= sum_jk u_j u_k rho(j - k) with
 /// u_k = p_k (k - d) sqrt(v_k), p = softmax(-E c), and the levels' cost perturbations correlated
 /// with rho(t) = exp(-t^2 / (2 l^2)), l = `level_correlation` levels (softArgminMoments). l = 0:
-/// independent levels, Var ~= sum_k p_k^2 (k - d)^2 v_k.
-Moments propagateSoftArgmin(const Moments& cost, double level_correlation = 0.0);
+/// independent levels, Var ~= sum_k p_k^2 (k - d)^2 v_k. `window` > 0: only the levels within
+/// `window` of each pixel's lowest mean cost (windowAroundMinimum).
+Moments propagateSoftArgmin(const Moments& cost, double level_correlation = 0.0,
+                            int64_t window = 0);
 
 /// \brief The channel mean field's ReLU (MomentPropagator::forwardFast): the mean plus a
 /// per-channel `shift` (undefined: none), the variance clamped at 0 and multiplied by the share
@@ -54,8 +56,11 @@ class MomentPropagator {
   /// resolution, px and px^2 (mean: the propagated mean, not the mean-weights disparity).
   /// `level_correlation`: propagateSoftArgmin's l, in levels of the head's volume (the
   /// soft-argmin's; 0: independent levels).
+  /// `softargmin_window`, `head_resolution`: as SampleContext's (0 / false: as in training,
+  /// maps at the input resolution).
   Moments forward(const torch::Tensor& left, const torch::Tensor& right,
-                  const torch::Tensor& hints = {}, double level_correlation = 0.0) const;
+                  const torch::Tensor& hints = {}, double level_correlation = 0.0,
+                  int64_t softargmin_window = 0, bool head_resolution = false) const;
 
   /// \brief The fast approximation (docs/propagation.md, "channel mean field"): the means are
   /// the mean-weights forward exactly (ReLU linearised: Var relu(x) ~= 1[m > 0] v), and each
@@ -65,7 +70,8 @@ class MomentPropagator {
   /// Laplace scale [B,H,W] in `log_scale` (as GcNetImpl::forward's log_var).
   Moments forwardFast(const torch::Tensor& left, const torch::Tensor& right,
                       const torch::Tensor& hints, torch::Tensor* log_scale,
-                      double level_correlation = 0.0) const;
+                      double level_correlation = 0.0, int64_t softargmin_window = 0,
+                      bool head_resolution = false) const;
 
  private:
   struct Layer {
@@ -86,7 +92,8 @@ class MomentPropagator {
   /// applyFast's tail: the folded BatchNorm shift, v >= 0, the linearised ReLU.
   Moments finishFast(const Layer& l, Moments y) const;
   Moments run(const torch::Tensor& left, const torch::Tensor& right, const torch::Tensor& hints,
-              bool fast, torch::Tensor* log_scale, double level_correlation) const;
+              bool fast, torch::Tensor* log_scale, double level_correlation,
+              int64_t softargmin_window, bool head_resolution) const;
   /// The refinement's moments: d (px, px^2, at the head's resolution) refined, given the left
   /// image at full resolution and the head's log scale (mean only; undefined without the head).
   Moments refine(const torch::Tensor& left, Moments d, const torch::Tensor& ls, bool fast) const;

@@ -38,6 +38,11 @@ class SampleSource {
   /// One sampling-free prediction of the prepared pair: disparity (px), aleatoric and epistemic
   /// variance (px^2), CV_32FC1 at the prepared size. The default throws ConfigError.
   virtual void propagate(cv::Mat& disparity, cv::Mat& aleatoric, cv::Mat& epistemic) const;
+  /// The grid of the maps predict() and propagate() return, as a fraction of the prepared pair's
+  /// (1 / k, k >= 1 an integer): 1 = the prepared size; 1 / k = ceil(rows / k) x ceil(cols / k)
+  /// px, map pixel (i, j) centred on prepared pixel (k i + (k - 1) / 2, k j + (k - 1) / 2) (the
+  /// k x k block it covers). The estimator upsamples from that grid to the input size.
+  virtual double outputScale() const { return 1.0; }
   /// Post-hoc calibration factor (> 0) the estimator multiplies both the aleatoric and the
   /// epistemic variance of every frame by (a checkpoint's sigma_scale^2); 1 = uncalibrated.
   virtual double varianceScale() const { return 1.0; }

@@ -38,7 +38,14 @@ struct CheckpointMeta {
   /// Propagation mode: the factor on the propagated epistemic variance (finite, in (0, 1e6]);
   /// optional in the file (absent = the default).
   double propagation_variance_scale = kDefaultPropagationVarianceScale;
+  /// Inference: the soft-argmin averages the head levels within this many of each pixel's most
+  /// probable one (0 = all, as in training); in [0, kMaxSoftArgminWindow]; optional in the file
+  /// (absent = 0).
+  int softargmin_window = 0;
 };
+
+/// \brief The largest accepted soft-argmin window (head levels).
+constexpr int kMaxSoftArgminWindow = 1024;
 
 /// \brief Throws ConfigError naming the field and its value unless
 /// meta.propagation_level_correlation is in [0, kMaxPropagationLevelCorrelation] and
@@ -89,6 +96,16 @@ class StereoModel : public SampleSource {
   /// Replaces meta().propagation_variance_scale (finite, in (0, 1e6], else ConfigError). Not
   /// thread-safe, as setSigmaScale().
   void setPropagationVarianceScale(double scale);
+  /// Replaces meta().softargmin_window (in [0, kMaxSoftArgminWindow], else ConfigError). Not
+  /// thread-safe, as setSigmaScale().
+  void setSoftArgminWindow(int levels);
+  /// \brief true: predict() and propagate() return the maps at the head's resolution (the
+  /// network's own output grid, outputScale() = 1 / options().headScale()), for an estimator
+  /// that upsamples them itself (UpsampleMethod::kJointBilateral); false (the default): at the
+  /// prepared size, bilinearly upsampled inside the network as in training. Not thread-safe,
+  /// as setSigmaScale().
+  void setHeadResolutionOutput(bool on);
+  double outputScale() const override;
   void initWorkerThread(int threads) const override;
 
  private:

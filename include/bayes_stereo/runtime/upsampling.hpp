@@ -28,23 +28,30 @@ struct DisparityMaps {
   cv::Mat disparity, aleatoric_variance, epistemic_variance;
 };
 
-/// \brief Upsamples `coarse` (network resolution) to `full` and multiplies disparities by
-/// `factor` (variances by factor^2): each output pixel is a convex mixture sum_k w_k of coarse
-/// pixels k, so its disparity is sum w d and its predictive variance the mixture's,
-/// sum w (sigma^2 + d^2) - (sum w d)^2. The spread term (sum w d^2 - (sum w d)^2, the
-/// disagreement of the mixed pixels) goes to the aleatoric variance, the epistemic one is
-/// sum w sigma_e^2; so the total is exactly the mixture's for MC estimates too (the accumulated
-/// mean and variances are enough), and the epistemic term is an upper bound of the variance of
-/// the T upsampled samples. Weights: OpenCV's bilinear ones (kBilinear), or (kJointBilateral)
-/// the 4x4 coarse neighbours of each pixel weighted by a spatial Gaussian times a range
-/// Gaussian of the L1 difference between the full-size guide at the pixel and the coarse guide
-/// at the neighbour. `guide_full` (input size) and `guide_coarse` (network size) are 8-bit
-/// images of one type (1, 3 or 4 channels; alpha is ignored), used by kJointBilateral only. Throws InputError on
-/// types or sizes that do not match.
+/// \brief Upsamples `coarse` to `full` and multiplies disparities by `factor` (variances by
+/// factor^2): each output pixel is a convex mixture sum_k w_k of coarse pixels k, so its
+/// disparity is sum w d and its predictive variance the mixture's, sum w (sigma^2 + d^2) -
+/// (sum w d)^2. The spread term (sum w d^2 - (sum w d)^2, the disagreement of the mixed pixels)
+/// goes to the aleatoric variance, the epistemic one is sum w sigma_e^2: the total is exactly the
+/// mixture's for MC estimates too (the accumulated mean and variances are enough), and the
+/// epistemic term is an upper bound of the variance of the T upsampled samples.
+/// Output pixel x's centre lies at coarse position (x + 0.5) r - 0.5, r = `coarse_per_output`
+/// (per axis; {0, 0}: the sizes' ratio). Weights: linear interpolation there (kBilinear, as
+/// OpenCV's INTER_LINEAR), or (kJointBilateral) the 4x4 coarse neighbours weighted by a spatial
+/// Gaussian (sigma_space coarse px) times a range Gaussian of the L1 difference between
+/// `guide_full` at the pixel and `guide_coarse` at the neighbour (8-bit, 1, 3 or 4 channels of
+/// one type, alpha ignored; the output and the coarse size; kJointBilateral only). Throws
+/// InputError on types, sizes or ratios that do not fit, ConfigError on bad `jbu`.
 DisparityMaps upsampleMixture(const DisparityMaps& coarse, cv::Size full, double factor,
                               UpsampleMethod method, const cv::Mat& guide_full = cv::Mat(),
                               const cv::Mat& guide_coarse = cv::Mat(),
-                              const JointBilateralOptions& jbu = JointBilateralOptions());
+                              const JointBilateralOptions& jbu = JointBilateralOptions(),
+                              cv::Point2d coarse_per_output = {0.0, 0.0});
+
+/// \brief The guide of a coarse grid of 1 / k of `image`: the mean of each k x k block (the
+/// last blocks padded by replicating the border), ceil(rows / k) x ceil(cols / k) px; `image`
+/// itself for k <= 1.
+cv::Mat coarseGuide(const cv::Mat& image, int k);
 
 /// \brief The scale a pair of `width` x `height` px gets before the network:
 /// min(1, input_scale, sqrt(max_input_pixels / (width height))), the last term only when
