@@ -4,7 +4,7 @@
 
 # Checkpoint path (absolute, or relative to the package), or random:<variant>:<preset>[:seed]
 # for untrained weights (e.g. random:probabilistic:tiny in tests).
-model: models/fast_probabilistic_guided.pt
+model: models/fast_probabilistic_guided_window3.pt
 
 # Sampling (dynamic_reconfigure: num_samples, uncertainty_mode).
 num_samples: 8          # T >= 1 Monte-Carlo predictions per frame (1 is used for deterministic models)

@@ -12,7 +12,7 @@ BIN="${BAYES_STEREO_WS:-$ROOT/build/.ws}/devel/lib/bayes_stereo"
 DATA=/usr/share/doc/opencv-doc/examples/data
 OUT="$ROOT/demo_output"
 mkdir -p "$OUT"
-MODEL="$ROOT/models/fast_probabilistic_guided.pt"
+MODEL="$ROOT/models/fast_probabilistic_guided_window3.pt"
 if [ ! -f "$MODEL" ]; then
   echo "demo: no trained default model at $MODEL; using UNTRAINED random weights" >&2
   MODEL="random:probabilistic:fast"
@@ -20,7 +20,7 @@ fi
 # aloe is 1282x1110 with disparities up to ~210 px: run the network at 1/4 scale (~320x278,
 # within the fast preset's 96 px range); outputs come back at full size in full-size px.
 "$BIN/infer" --left "$DATA/aloeL.jpg" --right "$DATA/aloeR.jpg" --model "$MODEL" \
-  --samples 8 --workers 2 --scale 0.25 --gt "$DATA/aloeGT.png" --out "$OUT/aloe" \
+  --samples 8 --workers 2 --scale 0.25 --upsampling joint_bilateral --gt "$DATA/aloeGT.png" --out "$OUT/aloe" \
   | tee "$OUT/summary.txt"
 echo "demo: outputs in $OUT/aloe (disparity.png, aleatoric_std.png, epistemic_std.png, *.pfm, summary.json)" \
   | tee -a "$OUT/summary.txt"

@@ -26,7 +26,8 @@ TMP="$(mktemp -d)"
 trap 'rm -rf "$TMP"' EXIT
 
 models=()
-for m in fast_probabilistic_guided fast_probabilistic fast_gcnet_aleatoric fast_gcnet; do
+for m in fast_probabilistic_guided_window3 fast_probabilistic_guided fast_probabilistic \
+  fast_gcnet_aleatoric fast_gcnet; do
   if [ -f "$ROOT/models/$m/checkpoint.pt" ]; then
     cp "$ROOT/models/$m/checkpoint.pt" "$TMP/$m.pt"
     models+=(--model "$TMP/$m.pt")
@@ -36,8 +37,9 @@ done
 
 "$BIN/make_synthetic" --out "$TMP/synthetic_test" --count "$SYNTH_COUNT" --split test >/dev/null
 
+# The outputs as the node publishes them (config/default.yaml: upsampling joint_bilateral).
 common=(--samples "$SAMPLES" --workers "$WORKERS" --threads-per-worker "$THREADS" --panels 1
-        --panel-width 640)
+        --panel-width 640 --upsampling joint_bilateral)
 run() {  # name kind root [extra flags...]
   local name="$1" kind="$2" root="$3"
   shift 3
@@ -52,6 +54,27 @@ run middlebury2001 middlebury2001 "$DATA/middlebury_v2" --limit "$MB_LIMIT" --co
 run kitti2012 kitti2012 "$DATA/kitti2012"
 run flyingthings3d sceneflow "$DATA/flyingthings3d"
 run synthetic_test synthetic "$TMP/synthetic_test"
+# What the node publishes: the default model at the node's default pixel budget and at the
+# pair's native size, scored at the pair's resolution with SGBM at native size; the previous
+# default (no soft-argmin window, bilinear) beside it.
+BUDGET="${BUDGET:-76800}"
+native() {  # name model upsampling kind root [extra flags...]
+  local name="$1" model="$2" up="$3" kind="$4" root="$5"
+  shift 5
+  echo "make_results: $name" >&2
+  "$BIN/evaluate" --dataset "$kind" --root "$root" --model "$TMP/$model.pt" --samples "$SAMPLES" \
+    --workers "$WORKERS" --threads-per-worker "$THREADS" --panels 0 --upsampling "$up" --scale 1 \
+    --out "$TMP/native/$name" "$@" 2>"$TMP/$name.log"
+}
+for m in fast_probabilistic_guided_window3:joint_bilateral fast_probabilistic_guided:bilinear; do
+  mod="${m%%:*}" up="${m##*:}"
+  [ -f "$TMP/$mod.pt" ] || continue
+  native "middlebury2001_budget_$mod" "$mod" "$up" middlebury2001 "$DATA/middlebury_v2" \
+    --max-input-pixels "$BUDGET"
+  native "middlebury2001_full_$mod" "$mod" "$up" middlebury2001 "$DATA/middlebury_v2"
+  native "kitti2012_budget_$mod" "$mod" "$up" kitti2012 "$DATA/kitti2012" --max-input-pixels "$BUDGET"
+  native "kitti2012_full_$mod" "$mod" "$up" kitti2012 "$DATA/kitti2012"
+done
 
 rm -rf "$OUT_PNG"
 mkdir -p "$OUT_PNG"
@@ -67,9 +90,9 @@ for d in "$TMP"/eval/*/; do
   done
 done
 
-python3 - "$TMP/eval" "$OUT_MD" "$SAMPLES" <<'EOF'
-import json, os, re, sys, subprocess
-ev, out, samples = sys.argv[1], sys.argv[2], sys.argv[3]
+python3 - "$TMP/eval" "$OUT_MD" "$SAMPLES" "$TMP/native" "$BUDGET" <<'EOF'
+import glob, json, os, re, sys, subprocess
+ev, out, samples, native, budget = sys.argv[1:6]
 sets = ["middlebury2001", "kitti2012", "flyingthings3d", "synthetic_test"]
 titles = {"middlebury2001": "Middlebury 2001-2006 (v2 evaluation set)",
           "kitti2012": "KITTI 2012 (2 training pairs)",
@@ -91,6 +114,36 @@ L = ["# Results: disparity error and uncertainty quality\n",
      "| model | variant | training steps |", "|---|---|---|"]
 for k, m in any_models.items():
     L.append("| `%s` | %s | %d |" % (k, m["variant"], m["training_steps"]))
+L.append("")
+# What the node publishes, at the camera's own resolution.
+L += ["## What the node publishes, at the pair's own resolution\n",
+      "Each pair scaled as the node scales it (`evaluate --max-input-pixels %s`, the node's "
+      "default budget; or the pair at native size), the outputs brought back to the pair's size "
+      "as the node does (`--upsampling`) and scored there, GT < 96 px; SGBM dense at native size "
+      "in the same run. T = %s. Grid: the 2/4 px-period power ratio of each map (~1 = none; "
+      "disparity / aleatoric sigma / epistemic sigma). The previous default is "
+      "`fast_probabilistic_guided` (no soft-argmin window) with the bilinear upsampling it "
+      "shipped with.\n" % (budget, samples),
+      "| set | network input | model | upsampling | mean scale | >1 px % | >3 px % | MAE px | "
+      "+-1 / +-2 sigma % | >3 px % at SGBM density | grid | ms/pair | SGBM dense >1 / >3 px %, "
+      "MAE |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+def g(x): return "%.2f" % x["worst"] if x else "-"
+for d in sorted(glob.glob(os.path.join(native, "*"))):
+    n = json.load(open(os.path.join(d, "summary.json")))
+    name = os.path.basename(d)
+    sset, where = name.split("_")[0], name.split("_")[1]
+    for k, m in n["models"].items():
+        cc = m["calibration"]["combined"]
+        sd = n["sgbm"]["dense"]
+        L.append("| %s | %s | `%s` | %s | %.3f | %.2f | %.2f | %.3f | %.1f / %.1f | %.2f | %s / %s / %s "
+                 "| %.0f | %.2f / %.2f, %.3f |" % (
+                     titles.get(sset, sset).split(" (")[0], "budget %s px" % budget if where == "budget"
+                     else "native size", k, n["upsampling"], m["mean_network_scale"],
+                     m["bad1_percent"], m["bad3_percent"], m["mae_px"],
+                     100 * cc["coverage_1sigma"], 100 * cc["coverage_2sigma"],
+                     m["bad3_at_sgbm_density_percent"], g(m["grid"]["disparity"]),
+                     g(m["grid"]["sigma_aleatoric"]), g(m["grid"]["sigma_epistemic"]),
+                     m["ms_per_pair"], sd["bad1_percent"], sd["bad3_percent"], sd["mae_px"]))
 L.append("")
 # The accuracy targets, measured.
 mb = S["middlebury2001"]

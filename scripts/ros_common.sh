@@ -29,11 +29,11 @@ ros_source_workspace() {
 ros_default_model() {
   NOTE=""
   [ -z "$MODEL" ] || return 0
-  if [ -f "$ROOT/models/fast_probabilistic_guided.pt" ]; then
-    MODEL="$ROOT/models/fast_probabilistic_guided.pt"
+  if [ -f "$ROOT/models/fast_probabilistic_guided_window3.pt" ]; then
+    MODEL="$ROOT/models/fast_probabilistic_guided_window3.pt"
   else
     MODEL="random:probabilistic:fast"
-    NOTE="models/fast_probabilistic_guided.pt is not shipped: this run uses UNTRAINED RANDOM WEIGHTS ($MODEL); the images show the pipeline, not depth quality."
+    NOTE="models/fast_probabilistic_guided_window3.pt is not shipped: this run uses UNTRAINED RANDOM WEIGHTS ($MODEL); the images show the pipeline, not depth quality."
     echo "$1: WARNING: $NOTE" >&2
   fi
 }

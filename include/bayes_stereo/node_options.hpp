@@ -36,7 +36,7 @@ struct RuntimeOptions {
 /// fill it with loadNodeOptions() or by hand, then validate().
 struct NodeOptions {
   std::string model =
-      "models/fast_probabilistic_guided.pt";  ///< path (absolute or package-relative) or
+      "models/fast_probabilistic_guided_window3.pt";  ///< path (absolute or package-relative) or
                                               ///< random:<variant>:<preset>[:seed]
   int num_workers = 2;                        ///< W >= 1 threads sharing one frame's samples
   int threads_per_worker = 1;                 ///< intra-op threads per worker, >= 1

@@ -22,7 +22,7 @@ using namespace bayes_stereo::core;
 namespace {
 void usage() {
   std::cout
-      << "calibrate --model M --out OUT.pt [--target sigma|propagation] [--count 50]\n"
+      << "calibrate --model M --out OUT.pt [--target sigma|propagation|none] [--count 50]\n"
          "          [--samples 8] [--objective coverage|nll] [--width 320] [--height 240]\n"
          "          [--seed 0] [--workers W] [--threads-per-worker N] [--report FILE.json]\n"
          "  Runs M on the first --count pairs of the synthetic val split (make_synthetic --split "
@@ -40,7 +40,8 @@ void usage() {
          "  M with propagation_variance_scale set (sigma_scale unchanged).\n"
          "  [--upsampling bilinear|joint_bilateral] [--softargmin-window K] [--max-input-pixels N]\n"
          "  [--jbu-sigma-colour C] [--jbu-sigma-space S]: fit the outputs as the node publishes\n"
-         "  them with these settings; --softargmin-window is stored in OUT.pt.\n";
+         "  them with these settings; --softargmin-window is stored in OUT.pt.\n"
+         "  --target none: fits nothing, writes M with the --softargmin-window given.\n";
 }
 
 nlohmann::json statsJson(const CalibrationStats& c) {
@@ -127,8 +128,8 @@ int main(int argc, char** argv) {
     if (count < 1 || count > 100000)
       throw ConfigError("--count must be in [1, 100000], got " + std::to_string(count));
     const std::string target = a.str("--target", "sigma");
-    if (target != "sigma" && target != "propagation")
-      throw ConfigError("--target must be sigma or propagation, got '" + target + "'");
+    if (target != "sigma" && target != "propagation" && target != "none")
+      throw ConfigError("--target must be sigma, propagation or none, got '" + target + "'");
     const bool propagation = target == "propagation";
     const std::string objective_name = a.str("--objective", "coverage");
     CalibrationObjective objective;
@@ -155,6 +156,14 @@ int main(int argc, char** argv) {
     // The fit runs the outputs as they will be published; the window is stored with the fit.
     output.applyTo(*model);
     loaded.meta.softargmin_window = model->meta().softargmin_window;
+    if (target == "none") {
+      loaded.meta.training +=
+          "; softargmin_window " + std::to_string(loaded.meta.softargmin_window) + " set by calibrate";
+      saveCheckpoint(out_path, loaded.net, loaded.meta);
+      std::printf("calibrate: nothing fitted; softargmin_window %d -> %s\n",
+                  loaded.meta.softargmin_window, out_path.c_str());
+      return 0;
+    }
     if (propagation) {
       if (!model->stochastic())
         throw ConfigError("model '" + spec + "' (" + variantName(model->options().variant) +

@@ -74,7 +74,7 @@ TEST(Euroc, RawFramesThroughTheRawLaunchFile) {
   EXPECT_EQ(diagInt(*up, kNode, "param max_pending"), 4);
   EXPECT_EQ(diagInt(*up, kNode, "param queue_size"), 7);
   EXPECT_EQ(diagInt(*up, kNode, "param seed"), 3);
-  EXPECT_EQ(diagValue(*up, kNode, "param model"), "models/fast_probabilistic_guided.pt");
+  EXPECT_EQ(diagValue(*up, kNode, "param model"), "models/fast_probabilistic_guided_window3.pt");
 
   // 20 Hz recording at -r 0.1: 2 Hz, the rate of the acceptance run.
   const std::string play = "rosbag play -q --wait-for-subscribers -r 0.1 " + bag +
