@@ -12,6 +12,7 @@
 
 #include "bayes_stereo/runtime/checkpoint.hpp"
 #include "bayes_stereo/runtime/error.hpp"
+#include "bayes_stereo/runtime/fast_ops.hpp"
 #include "bayes_stereo/runtime/image_tensor.hpp"
 #include "bayes_stereo/runtime/moment_propagation.hpp"
 #include "bayes_stereo/runtime/uncertainty.hpp"
@@ -224,7 +225,8 @@ void StereoModel::Impl::forwardOnce(SampleMode mode, const SampleDraw& draw, cv:
     }
   }
   toMat(out.disparity, outRows(), outCols(), disparity);
-  aleatoricToMat(out.log_var, outRows(), outCols(), variance);
+  aleatoricToMat(head_resolution ? lowPassNyquist(out.log_var) : out.log_var, outRows(),
+                 outCols(), variance);
 }
 
 void StereoModel::predict(const SampleDraw& draw, cv::Mat& disparity, cv::Mat& variance) const {
@@ -273,7 +275,8 @@ void StereoModel::propagate(cv::Mat& disparity, cv::Mat& aleatoric, cv::Mat& epi
   toMat(m.mean, rows, cols, disparity);
   toMat(m.var, rows, cols, epistemic);
   epistemic *= impl_->loaded.meta.propagation_variance_scale;
-  aleatoricToMat(log_scale, rows, cols, aleatoric);
+  aleatoricToMat(impl_->head_resolution ? lowPassNyquist(log_scale) : log_scale, rows, cols,
+                 aleatoric);
 }
 
 void warmUpModel(StereoModel& model) { warmUp(model, model.options(), model.meta().name); }

@@ -55,6 +55,20 @@ TEST(SoftArgminWindow, TiesKeepTheFirstMinimumAndBadInputsAreRefused) {
   EXPECT_THROW(windowAroundMinimum(torch::zeros({6, 1, 1}), 1), c10::Error);
 }
 
+TEST(LowPassNyquist, RemovesACheckerboardAndKeepsAPlane) {
+  auto y = torch::arange(12, torch::kFloat).view({1, 12, 1}).expand({1, 12, 16});
+  auto x = torch::arange(16, torch::kFloat).view({1, 1, 16}).expand({1, 12, 16});
+  const auto plane = 0.5 * x + 0.25 * y + 3.0;
+  const auto board = torch::where(((x + y).remainder(2)) == 0, torch::ones_like(x), -torch::ones_like(x));
+  const auto out = lowPassNyquist(plane + 0.4 * board);
+  using torch::indexing::Slice;
+  const auto inner = Slice(1, -1);
+  // Inside (away from the replicated edges) the checkerboard is gone and the plane is kept.
+  EXPECT_LT((out.index({0, inner, inner}) - plane.index({0, inner, inner})).abs().max().item<float>(),
+            1e-5f);
+  EXPECT_FALSE(lowPassNyquist(torch::Tensor()).defined());
+}
+
 cv::Mat randomImage(int w, int h, int seed) {
   cv::Mat m(h, w, CV_8UC3);
   cv::RNG rng(seed);

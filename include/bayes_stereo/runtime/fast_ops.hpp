@@ -74,6 +74,12 @@ torch::Tensor convTranspose3dS2DepthMean(const torch::Tensor& input, const torch
 /// (a, b, e) along (D, H, W).
 torch::Tensor pixelShuffle3d(const torch::Tensor& input);
 
+/// \brief `t` [B, H, W] low-passed by [1, 2, 1] / 4 along x and y (edges replicated): zero
+/// response at the grid's Nyquist frequency, where a stride-2 transposed conv leaves its
+/// checkerboard (the head's log scale at the head's grid: a 4 px dot pattern of the input once
+/// upsampled). Undefined in, undefined out.
+torch::Tensor lowPassNyquist(const torch::Tensor& t);
+
 /// \brief `cost` [B, D, H, W] (float, CPU) with every level farther than `window` levels from
 /// the pixel's lowest cost (its most probable level; the first on ties) raised to 1e30, so a
 /// soft-argmin of it averages only the levels around that mode: the window of the inference

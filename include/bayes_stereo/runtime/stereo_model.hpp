@@ -101,9 +101,11 @@ class StereoModel : public SampleSource {
   void setSoftArgminWindow(int levels);
   /// \brief true: predict() and propagate() return the maps at the head's resolution (the
   /// network's own output grid, outputScale() = 1 / options().headScale()), for an estimator
-  /// that upsamples them itself (UpsampleMethod::kJointBilateral); false (the default): at the
-  /// prepared size, bilinearly upsampled inside the network as in training. Not thread-safe,
-  /// as setSigmaScale().
+  /// that upsamples them itself (UpsampleMethod::kJointBilateral), the head's log scale
+  /// low-passed by [1, 2, 1] / 4 along x and y there (the head's transposed conv leaves a
+  /// checkerboard at that grid's Nyquist frequency); false (the default): at the prepared size,
+  /// bilinearly upsampled inside the network as in training. Not thread-safe, as
+  /// setSigmaScale().
   void setHeadResolutionOutput(bool on);
   double outputScale() const override;
   void initWorkerThread(int threads) const override;
