@@ -77,11 +77,33 @@ std::vector<Taps> gaussianTaps(int n, int nc, double r, double sigma) {
   return t;
 }
 
+// minmod of the two one-sided differences of `d` along x or y: the slope of a plane, 0 at an
+// extremum and the flatter side's at an edge (a step's slope is not extrapolated across); at
+// the first and last pixel, the one difference there is.
+cv::Mat minmodSlope(const cv::Mat& d, bool along_x) {
+  cv::Mat s(d.size(), CV_32FC1);
+  for (int y = 0; y < d.rows; ++y)
+    for (int x = 0; x < d.cols; ++x) {
+      const int x0 = along_x ? std::max(x - 1, 0) : x, x1 = along_x ? std::min(x + 1, d.cols - 1) : x;
+      const int y0 = along_x ? y : std::max(y - 1, 0), y1 = along_x ? y : std::min(y + 1, d.rows - 1);
+      const float c = d.at<float>(y, x), a = c - d.at<float>(y0, x0), b = d.at<float>(y1, x1) - c;
+      const int i = along_x ? x : y, last = along_x ? d.cols - 1 : d.rows - 1;
+      if (i == 0 || i == last)
+        s.at<float>(y, x) = i == 0 ? b : a;  // a border pixel: its one difference
+      else
+        s.at<float>(y, x) = a * b <= 0.0f ? 0.0f : (std::abs(a) < std::abs(b) ? a : b);
+    }
+  return s;
+}
+
 // The mixture of `c` with separable spatial taps and, when `range` is non-empty, a range weight
 // range[L1 difference of guide_full at the output pixel and guide_coarse at the neighbour].
+// With slopes (`sx`, `sy` non-empty, coarse px per coarse px), each neighbour's disparity is
+// extrapolated to the pixel along its slope: a plane is reproduced whatever the weights.
 DisparityMaps mix(const DisparityMaps& c, cv::Size full, double factor,
                   const std::vector<Taps>& tx, const std::vector<Taps>& ty, const cv::Mat& gf,
-                  const cv::Mat& gc, const std::vector<double>& range) {
+                  const cv::Mat& gc, const std::vector<double>& range, double rx = 0.0,
+                  double ry = 0.0, const cv::Mat& sx = cv::Mat(), const cv::Mat& sy = cv::Mat()) {
   DisparityMaps out;
   out.disparity.create(full, CV_32FC1);
   out.aleatoric_variance.create(full, CV_32FC1);
@@ -103,6 +125,9 @@ DisparityMaps mix(const DisparityMaps& c, cv::Size full, double factor,
           const float* d = c.disparity.ptr<float>(qy);
           const float* a = c.aleatoric_variance.ptr<float>(qy);
           const float* e = c.epistemic_variance.ptr<float>(qy);
+          const float* slx = sx.empty() ? nullptr : sx.ptr<float>(qy);
+          const float* sly = sy.empty() ? nullptr : sy.ptr<float>(qy);
+          const double dy = (y + 0.5) * ry - 0.5 - qy;
           for (int i = 0; i < 4; ++i) {
             double w = wy * tx[x].weight[i];
             if (w == 0.0) continue;
@@ -112,7 +137,8 @@ DisparityMaps mix(const DisparityMaps& c, cv::Size full, double factor,
               for (int k = 0; k < ch; ++k) l1 += std::abs(g[x * ch + k] - gq[qx * ch + k]);
               w *= range[l1];
             }
-            const double dq = d[qx];
+            const double dq =
+                slx ? d[qx] + slx[qx] * ((x + 0.5) * rx - 0.5 - qx) + sly[qx] * dy : d[qx];
             sw += w, sd += w * dq, sd2 += w * dq * dq, sa += w * a[qx], se += w * e[qx];
           }
         }
@@ -164,7 +190,8 @@ DisparityMaps upsampleMixture(const DisparityMaps& coarse, cv::Size full, double
     range[i] = std::max(std::exp(-0.5 * z * z), 1e-6);
   }
   return mix(coarse, full, factor, gaussianTaps(full.width, cs.width, rx, jbu.sigma_space),
-             gaussianTaps(full.height, cs.height, ry, jbu.sigma_space), gf, gc, range);
+             gaussianTaps(full.height, cs.height, ry, jbu.sigma_space), gf, gc, range, rx, ry,
+             minmodSlope(coarse.disparity, true), minmodSlope(coarse.disparity, false));
 }
 
 cv::Mat coarseGuide(const cv::Mat& image, int k) {

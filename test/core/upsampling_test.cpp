@@ -79,6 +79,17 @@ TEST(UpsampleMixture, BilinearVarianceIsTheMixtureVarianceOfMonteCarloDraws) {
   }
 }
 
+// The minmod slope of `d` at (x, y) along x or y, as documented.
+float minmod(const cv::Mat& d, int x, int y, bool along_x) {
+  const int x0 = along_x ? std::max(x - 1, 0) : x, x1 = along_x ? std::min(x + 1, d.cols - 1) : x;
+  const int y0 = along_x ? y : std::max(y - 1, 0), y1 = along_x ? y : std::min(y + 1, d.rows - 1);
+  const float a = d.at<float>(y, x) - d.at<float>(y0, x0), b = d.at<float>(y1, x1) - d.at<float>(y, x);
+  if ((along_x ? x : y) == 0) return b;  // a border: its one difference
+  if ((along_x ? x == d.cols - 1 : y == d.rows - 1)) return a;
+  if (a * b <= 0) return 0.0f;
+  return std::abs(a) < std::abs(b) ? a : b;
+}
+
 TEST(UpsampleMixture, JointBilateralVarianceIsTheMixtureVarianceOfMonteCarloDraws) {
   const DisparityMaps c = randomMaps({12, 9}, 2);
   const cv::Size full(30, 22);
@@ -108,9 +119,23 @@ TEST(UpsampleMixture, JointBilateralVarianceIsTheMixtureVarianceOfMonteCarloDraw
         const double r = std::max(std::exp(-0.5 * (l1 / 20.0) * (l1 / 20.0)), 1e-6);
         taps.push_back({qx, qy, std::exp(-0.5 * ds) * r});
       }
-    const auto [mean, var] = monteCarloMixture(c, taps, 400000, 11);
+    // Each component's mean: the neighbour's disparity extrapolated along its minmod slopes.
+    std::vector<Tap> ext_taps;
+    cv::Mat means(1, static_cast<int>(taps.size()), CV_32FC1), vars(1, means.cols, CV_32FC1);
+    for (size_t k = 0; k < taps.size(); ++k) {
+      const Tap& t = taps[k];
+      means.at<float>(0, static_cast<int>(k)) =
+          c.disparity.at<float>(t.y, t.x) + minmod(c.disparity, t.x, t.y, true) * (ux - t.x) +
+          minmod(c.disparity, t.x, t.y, false) * (uy - t.y);
+      vars.at<float>(0, static_cast<int>(k)) =
+          c.aleatoric_variance.at<float>(t.y, t.x) + c.epistemic_variance.at<float>(t.y, t.x);
+      ext_taps.push_back({static_cast<int>(k), 0, t.w});
+    }
+    const DisparityMaps comp{means, vars, cv::Mat::zeros(means.size(), CV_32FC1)};
+    const auto [mean, var] = monteCarloMixture(comp, ext_taps, 400000, 11);
     const double total = u.aleatoric_variance.at<float>(p) + u.epistemic_variance.at<float>(p);
-    EXPECT_NEAR(u.disparity.at<float>(p), 2.0 * mean, 0.04) << p;
+    // Four Monte-Carlo standard errors of the mean (x the factor 2).
+    EXPECT_NEAR(u.disparity.at<float>(p), 2.0 * mean, 2.0 * 4.0 * std::sqrt(var / 400000)) << p;
     EXPECT_NEAR(total, 4.0 * var, 0.02 * 4.0 * var) << p;
   }
 }
@@ -127,6 +152,27 @@ TEST(UpsampleMixture, ConstantMapsKeepTheirVariancesTimesTheFactorSquared) {
       EXPECT_NEAR(u.aleatoric_variance.at<float>(p), 8.0f, 1e-3);  // no spread: constant d
       EXPECT_NEAR(u.epistemic_variance.at<float>(p), 2.0f, 1e-4);
     }
+  }
+}
+
+TEST(UpsampleMixture, JointBilateralReproducesATexturedSlantedPlane) {
+  // A plane d = 0.7 x + 1.3 y + 5 under a random texture: whatever the range weights, each
+  // neighbour extrapolated along its slope predicts the plane, and the mixture spread is 0.
+  const cv::Size cs(16, 12), fs(40, 30);
+  DisparityMaps c{cv::Mat(cs, CV_32FC1), cv::Mat(cs, CV_32FC1, cv::Scalar(1)),
+                  cv::Mat(cs, CV_32FC1, cv::Scalar(0))};
+  for (int y = 0; y < cs.height; ++y)
+    for (int x = 0; x < cs.width; ++x) c.disparity.at<float>(y, x) = 0.7f * x + 1.3f * y + 5.0f;
+  cv::Mat gc(cs, CV_8UC3), gf(fs, CV_8UC3);
+  cv::RNG rng(9);
+  rng.fill(gc, cv::RNG::UNIFORM, 0, 255);
+  rng.fill(gf, cv::RNG::UNIFORM, 0, 255);
+  const DisparityMaps j = upsampleMixture(c, fs, 1.0, UpsampleMethod::kJointBilateral, gf, gc);
+  const double r = static_cast<double>(cs.width) / fs.width;
+  for (const cv::Point p : {cv::Point(0, 0), cv::Point(8, 8), cv::Point(20, 14), cv::Point(39, 29)}) {
+    const double ux = (p.x + 0.5) * r - 0.5, uy = (p.y + 0.5) * r - 0.5;
+    EXPECT_NEAR(j.disparity.at<float>(p), 0.7 * ux + 1.3 * uy + 5.0, 1e-3) << p;
+    EXPECT_NEAR(j.aleatoric_variance.at<float>(p), 1.0f, 1e-3) << p;  // no spread on a plane
   }
 }
 

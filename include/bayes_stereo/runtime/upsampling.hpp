@@ -40,7 +40,10 @@ struct DisparityMaps {
 /// OpenCV's INTER_LINEAR), or (kJointBilateral) the 4x4 coarse neighbours weighted by a spatial
 /// Gaussian (sigma_space coarse px) times a range Gaussian of the L1 difference between
 /// `guide_full` at the pixel and `guide_coarse` at the neighbour (8-bit, 1, 3 or 4 channels of
-/// one type, alpha ignored; the output and the coarse size; kJointBilateral only). Throws
+/// one type, alpha ignored; the output and the coarse size; kJointBilateral only), each
+/// neighbour's disparity extrapolated to the pixel along its minmod slope (the smaller of its
+/// one-sided differences, 0 where they differ in sign; the one difference at a border), so a slanted plane comes out exact
+/// whatever the colours weight, and a step is not extrapolated across. Throws
 /// InputError on types, sizes or ratios that do not fit, ConfigError on bad `jbu`.
 DisparityMaps upsampleMixture(const DisparityMaps& coarse, cv::Size full, double factor,
                               UpsampleMethod method, const cv::Mat& guide_full = cv::Mat(),
