@@ -84,6 +84,9 @@ class DisparityNodelet : public nodelet::Nodelet {
   /// size, so that the workers' buffers and malloc arenas exist before the first input. Before
   /// the lanes' threads start.
   void warmUpPipeline();
+  /// Times a second warm-up frame in each mode the model has (warm_ms_*): the base of the
+  /// frame-time estimate of logFrameSize().
+  void timeWarmFrames(const cv::Mat& left, const cv::Mat& right, const core::SamplerOptions& so);
   void connectCb();
   void imageCb(const sensor_msgs::ImageConstPtr& l_image,
                const sensor_msgs::CameraInfoConstPtr& l_info,
@@ -159,6 +162,12 @@ class DisparityNodelet : public nodelet::Nodelet {
   std::shared_ptr<message_filters::Synchronizer<ApproximatePolicy>> approximate_sync_;
   DisparityPublisher publisher_;    // advertised under connect_mutex_; publish() in turn only
   PublishContext publish_context_;  // set in init(), read-only after; each frame copies it
+
+  // The warm-up frames' timings, the base of the frame-time estimate logged for each new input
+  // size (written in init() before the workers start, read-only after; 0 ms = not timed).
+  cv::Size warm_net_;
+  int warm_samples_ = 0;
+  double warm_ms_mc_ = 0.0, warm_ms_propagation_ = 0.0;
 
   std::mutex size_log_mutex_;
   cv::Size logged_size_;     // guarded by size_log_mutex_: input size of the last size log

@@ -206,9 +206,10 @@ void DisparityNodelet::init() {
 }
 
 void DisparityNodelet::warmUpPipeline() {
-  if (options_.max_input_pixels <= 0) return;  // no budget: no size to expect
-  // A 4:3 pair of the budget (320x240 for the default 76,800 px), textured, 4 px apart.
-  const int w = std::max(16, static_cast<int>(std::sqrt(options_.max_input_pixels * 4.0 / 3.0)));
+  // A 4:3 pair of the budget (320x240 for the default 76,800 px; 320x240 without a budget),
+  // textured, 4 px apart.
+  const int budget = options_.max_input_pixels > 0 ? options_.max_input_pixels : 320 * 240;
+  const int w = std::max(16, static_cast<int>(std::sqrt(budget * 4.0 / 3.0)));
   const int h = std::max(16, w * 3 / 4);
   cv::Mat left(h, w, CV_8UC3), right(h, w, CV_8UC3, cv::Scalar::all(0));
   cv::RNG rng(1);
@@ -231,6 +232,41 @@ void DisparityNodelet::warmUpPipeline() {
     NODELET_INFO("bayes_stereo: warm-up frame %dx%d (T = %d, lane %zu of %zu) in %.0f ms", w, h,
                  so.num_samples, i + 1, lanes_.size(), msSince(t0));
   }
+  timeWarmFrames(left, right, so);
+}
+
+void DisparityNodelet::timeWarmFrames(const cv::Mat& left, const cv::Mat& right,
+                                      const core::SamplerOptions& so) {
+  // The first frame of an estimator pays one-time costs (oneDNN primitives, allocations): the
+  // timing is a second frame, in each mode the model has, on lane 0.
+  warm_net_ = options_.networkSize(left.cols, left.rows);
+  warm_samples_ = so.num_samples;
+  auto time = [&](core::StereoEstimator& est) {
+    const auto t0 = Clock::now();
+    est.estimate(left, right);
+    return msSince(t0);
+  };
+  try {
+    Lane& lane = *lanes_.front();
+    const bool propagation = so.uncertainty_mode == core::UncertaintyMode::kPropagation;
+    (propagation ? warm_ms_propagation_ : warm_ms_mc_) = time(*lane.estimator);
+    if (lane.model->stochastic()) {
+      core::SamplerOptions other = so;
+      other.uncertainty_mode =
+          propagation ? core::UncertaintyMode::kMonteCarlo : core::UncertaintyMode::kPropagation;
+      core::StereoEstimator est(lane.model, other);
+      est.estimate(left, right);
+      (propagation ? warm_ms_mc_ : warm_ms_propagation_) = time(est);
+    }
+  } catch (const std::exception& e) {
+    NODELET_WARN("bayes_stereo: warm-up timing skipped: %s", e.what());
+    return;
+  }
+  NODELET_INFO(
+      "bayes_stereo: warm-up timing at network %dx%d: %.0f ms per frame in mc mode (T = %d, %d "
+      "worker(s)), %.0f ms in propagation mode%s",
+      warm_net_.width, warm_net_.height, warm_ms_mc_, warm_samples_, options_.num_workers,
+      warm_ms_propagation_, warm_ms_propagation_ > 0 ? "" : " (not timed: a deterministic model)");
 }
 
 core::SamplerOptions DisparityNodelet::laneOptions(const RuntimeOptions& rt, double scale) const {
@@ -494,13 +530,21 @@ void DisparityNodelet::logFrameSize(const cv::Size& input, double scale, const R
   frames_at_size_ = 0;
   ms_at_size_ = 0.0;
   const cv::Size net = options_.networkSize(input.width, input.height);
+  const bool propagation = core::parseUncertaintyMode(rt.uncertainty_mode) ==
+                           core::UncertaintyMode::kPropagation;
+  const double warm = propagation ? warm_ms_propagation_ : warm_ms_mc_;
+  const double expected =
+      warm > 0 ? NodeOptions::scaledFrameMs(warm, warm_net_, warm_samples_, net, rt.num_samples,
+                                            options_.num_workers, propagation)
+               : NodeOptions::expectedFrameMs(net, rt.num_samples, options_.num_workers);
   NODELET_INFO(
       "bayes_stereo: input %dx%d -> network %dx%d (scale %.3f; input_scale %g, "
-      "max_input_pixels %d), T = %d, %d worker(s): expected ~%.0f ms per frame on the "
-      "2-core reference machine (docs/online.md)",
+      "max_input_pixels %d), %s mode, T = %d, %d worker(s): expected ~%.0f ms per frame (%s)",
       input.width, input.height, net.width, net.height, scale, options_.input_scale,
-      options_.max_input_pixels, rt.num_samples, options_.num_workers,
-      NodeOptions::expectedFrameMs(net, rt.num_samples, options_.num_workers));
+      options_.max_input_pixels, rt.uncertainty_mode.c_str(), rt.num_samples,
+      options_.num_workers, expected,
+      warm > 0 ? "scaled from this machine's warm-up frame"
+               : "no warm-up timing: the 2-core reference machine's constant, docs/online.md");
 }
 
 void DisparityNodelet::logFrameTime(double ms) {
