@@ -31,7 +31,7 @@
   <depend>libopenblas-dev</depend>
   <build_depend>message_generation</build_depend>
   <exec_depend>message_runtime</exec_depend>
-  <exec_depend>stereo_image_proc</exec_depend>
+  <exec_depend>image_proc</exec_depend>  <!-- launch/bayes_stereo_raw.launch rectifies with it -->
   <exec_depend>rviz</exec_depend>
   <test_depend>rostest</test_depend>
   <test_depend>gtest</test_depend>
