@@ -4,9 +4,11 @@
      Outputs appear in the same namespace: <camera>/disparity, <camera>/depth, ...
      Parameters, later ones winning: config/default.yaml, then params_file (a YAML of the same
      keys), then every argument below that is given (each node parameter of config/default.yaml
-     is one). A relative camera (stereo) is taken from the root: /stereo. -->
+     is one). A relative camera (stereo, the default) is resolved in the enclosing namespace:
+     included under <group ns="robot1">, the node runs in /robot1/stereo; an absolute one
+     (/stereo) is used as given. -->
 <launch>
-  <arg name="camera" default="/stereo" doc="namespace of the stereo camera (holds left/, right/)"/>
+  <arg name="camera" default="stereo" doc="namespace of the stereo camera (holds left/, right/); relative: in the enclosing namespace"/>
   <arg name="params_file" default="" doc="YAML of node parameters loaded over config/default.yaml"/>
   <arg name="model" default="" doc="checkpoint (absolute or package-relative) or random:variant:preset (empty: params_file / config/default.yaml)"/>
   <arg name="num_samples" default="" doc="T: Monte-Carlo samples per frame (empty: params_file / config/default.yaml)"/>
@@ -41,8 +43,8 @@
   <arg name="process_wide_cpu_settings" default="false" doc="with manager: let the nodelet tune malloc and OpenBLAS for the whole manager process (DEVELOPERS.md; ~4x faster frames)"/>
   <arg name="required" default="true" doc="stop the launch when the standalone node exits"/>
   <arg name="omp_wait_policy" default="passive" doc="standalone node: OpenMP threads waiting for work sleep (passive) or spin (active). Passive: propagation frames ~32% faster beside another busy process, up to ~16% slower on an idle machine (docs/benchmarks.md). With manager: set OMP_WAIT_POLICY on the manager process"/>
-  <!-- Absolute and without a trailing slash, whatever was given ('stereo', '/stereo/'). -->
-  <arg name="ns" value="$(eval '/' + camera.strip('/'))"/>
+  <!-- As given (relative or absolute), without a trailing slash ('stereo/' -> 'stereo'). -->
+  <arg name="ns" value="$(eval ('/' if camera.startswith('/') else '') + camera.strip('/'))"/>
 
   <group ns="$(arg ns)">
     <!-- The node's private parameters (~), one set for both ways of running it. -->
@@ -90,7 +92,8 @@
 
   <node if="$(arg rviz)" pkg="rviz" type="rviz" name="bayes_stereo_rviz"
         args="-d $(find bayes_stereo)/rviz/bayes_stereo.rviz">
-    <!-- the .rviz file shows /stereo/...: follow the camera namespace -->
+    <!-- the .rviz file shows /stereo/...: follow the camera namespace (a relative one resolves in
+         the namespace of this node, the enclosing one, as the group's does) -->
     <remap from="/stereo/viz/overview" to="$(arg ns)/viz/overview"/>
     <remap from="/stereo/points2" to="$(arg ns)/points2"/>
   </node>

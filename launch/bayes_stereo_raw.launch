@@ -3,9 +3,11 @@
      same manager (zero-copy).
      roslaunch bayes_stereo bayes_stereo_raw.launch camera:=/stereo rviz:=true
      Every node parameter of config/default.yaml is an argument (empty: params_file, then
-     config/default.yaml), as in bayes_stereo.launch. A relative camera is taken from the root. -->
+     config/default.yaml), as in bayes_stereo.launch. A relative camera (stereo, the default) is
+     resolved in the enclosing namespace (under <group ns="robot1">: /robot1/stereo); an absolute
+     one is used as given. -->
 <launch>
-  <arg name="camera" default="/stereo"/>
+  <arg name="camera" default="stereo" doc="namespace of the stereo camera (holds left/, right/); relative: in the enclosing namespace"/>
   <arg name="params_file" default="" doc="YAML of node parameters loaded over config/default.yaml"/>
   <arg name="model" default="" doc="checkpoint (absolute or package-relative) or random:variant:preset"/>
   <arg name="num_samples" default="" doc="T: Monte-Carlo samples per frame"/>
@@ -37,9 +39,13 @@
   <arg name="image_transport" default="raw"/>
   <arg name="rviz" default="false"/>
   <arg name="omp_wait_policy" default="passive" doc="the manager's OpenMP threads waiting for work sleep (passive) or spin (active): see bayes_stereo.launch"/>
-  <!-- Absolute: the manager is named from the image_proc nodelets' namespaces (camera/left). -->
-  <arg name="ns" value="$(eval '/' + camera.strip('/'))"/>
-  <arg name="manager" value="$(eval ns.rstrip('/') + '/bayes_stereo_manager')"/>
+  <arg name="ns" value="$(eval ('/' if camera.startswith('/') else '') + camera.strip('/'))"/>
+  <!-- Relative, so every loader below must sit in the camera namespace (where the manager is):
+       a nodelet loader resolves the manager's name in its own namespace. image_proc.launch puts
+       its loaders in left/ and right/ and wants an absolute manager, which a relative camera
+       cannot give: its three nodelets per side are declared here instead, remapped into left/
+       and right/ (the same topics). -->
+  <arg name="manager" value="bayes_stereo_manager"/>
 
   <group ns="$(arg ns)">
     <node pkg="nodelet" type="nodelet" name="bayes_stereo_manager" args="manager" output="screen"
@@ -47,13 +53,40 @@
       <!-- read by libgomp when the process starts -->
       <env name="OMP_WAIT_POLICY" value="$(arg omp_wait_policy)"/>
     </node>
-    <!-- image_proc per side: image_raw -> image_rect (and image_rect_color) -->
-    <include file="$(find image_proc)/launch/image_proc.launch" ns="left">
-      <arg name="manager" value="$(arg manager)"/>
-    </include>
-    <include file="$(find image_proc)/launch/image_proc.launch" ns="right">
-      <arg name="manager" value="$(arg manager)"/>
-    </include>
+    <!-- image_proc per side, as image_proc.launch: image_raw -> image_mono, image_color
+         (debayer) -> image_rect, image_rect_color (rectify) -->
+    <node pkg="nodelet" type="nodelet" name="left_debayer"
+          args="load image_proc/debayer $(arg manager) --no-bond">
+      <remap from="image_raw" to="left/image_raw"/>
+      <remap from="image_mono" to="left/image_mono"/>
+      <remap from="image_color" to="left/image_color"/>
+    </node>
+    <node pkg="nodelet" type="nodelet" name="left_rectify_mono"
+          args="load image_proc/rectify $(arg manager) --no-bond">
+      <remap from="image_mono" to="left/image_mono"/>
+      <remap from="image_rect" to="left/image_rect"/>
+    </node>
+    <node pkg="nodelet" type="nodelet" name="left_rectify_color"
+          args="load image_proc/rectify $(arg manager) --no-bond">
+      <remap from="image_mono" to="left/image_color"/>
+      <remap from="image_rect" to="left/image_rect_color"/>
+    </node>
+    <node pkg="nodelet" type="nodelet" name="right_debayer"
+          args="load image_proc/debayer $(arg manager) --no-bond">
+      <remap from="image_raw" to="right/image_raw"/>
+      <remap from="image_mono" to="right/image_mono"/>
+      <remap from="image_color" to="right/image_color"/>
+    </node>
+    <node pkg="nodelet" type="nodelet" name="right_rectify_mono"
+          args="load image_proc/rectify $(arg manager) --no-bond">
+      <remap from="image_mono" to="right/image_mono"/>
+      <remap from="image_rect" to="right/image_rect"/>
+    </node>
+    <node pkg="nodelet" type="nodelet" name="right_rectify_color"
+          args="load image_proc/rectify $(arg manager) --no-bond">
+      <remap from="image_mono" to="right/image_color"/>
+      <remap from="image_rect" to="right/image_rect_color"/>
+    </node>
   </group>
 
   <include file="$(find bayes_stereo)/launch/bayes_stereo.launch">

@@ -5,7 +5,9 @@ bayes_stereo.launch and bayes_stereo_raw.launch are resolved with roslaunch's ow
 code `roslaunch` runs; nothing is started) with every key of config/default.yaml given a
 non-default value as an argument: each must land in the node's private namespace with that value.
 Also: params_file loads over the defaults and arguments win over it; a relative camera namespace
-works (it is taken from the root); the raw file's nodelets name an existing manager.
+is resolved in the enclosing namespace (the root when launched alone, /robot1 when included under
+<group ns="robot1">) and an absolute one is kept; the raw file's nodelets name the manager it
+starts.
 """
 import os
 import sys
@@ -52,6 +54,37 @@ def load(launch, args):
     argv = ["%s:=%s" % (k, str(v).lower() if isinstance(v, bool) else v) for k, v in args.items()]
     roslaunch.xmlloader.XmlLoader().load(launch, config, argv=argv, verbose=False)
     return config
+
+
+def load_included(launch, group, args):
+    """`launch` included under <group ns="GROUP">, with `args` given to the include."""
+    arg_lines = "".join('<arg name="%s" value="%s"/>' % kv for kv in args.items())
+    with tempfile.NamedTemporaryFile("w", suffix=".launch", delete=False) as f:
+        f.write('<launch><group ns="%s"><include file="%s">%s</include></group></launch>'
+                % (group, launch, arg_lines))
+    try:
+        return load(f.name, {})
+    finally:
+        os.unlink(f.name)
+
+
+def resolve(name, namespace):
+    """A ROS name as a node in `namespace` resolves it (no private names here)."""
+    return name if name.startswith("/") else namespace.rstrip("/") + "/" + name
+
+
+def resolved_remaps(node):
+    """{resolved from: resolved to} of a node's remappings, as the node applies them."""
+    return {resolve(a, node.namespace): resolve(b, node.namespace) for a, b in node.remap_args}
+
+
+def nodelet_managers(config):
+    """{loader name: resolved manager} of every nodelet loader."""
+    out = {}
+    for n in config.nodes:
+        if n.package == "nodelet" and n.args.startswith("load"):
+            out[n.namespace + n.name] = resolve(n.args.split()[2], n.namespace)
+    return out
 
 
 def node_params(config, ns):
@@ -127,12 +160,16 @@ class LaunchArgs(unittest.TestCase):
                     env = dict(nodes[worker[name]].env_args)
                     self.assertEqual(env.get("OMP_WAIT_POLICY"), policy or "passive")
 
-    def test_relative_camera_namespace(self):
-        for camera in ("stereo", "/stereo", "/stereo/", "rig/stereo"):
-            ns = "/" + camera.strip("/")
+    def test_camera_namespace_when_launched_alone(self):
+        # Alone, a relative camera resolves in the root namespace: the same as the absolute one.
+        for camera in (None, "stereo", "/stereo", "/stereo/", "stereo/", "rig/stereo"):
+            ns = "/" + (camera or "stereo").strip("/")
             for name, launch in LAUNCH.items():
                 with self.subTest(launch=name, camera=camera):
-                    config = load(launch, {"camera": camera, "max_pending": 4})
+                    args = {"max_pending": 4}
+                    if camera is not None:
+                        args["camera"] = camera
+                    config = load(launch, args)
                     self.assertEqual(node_params(config, ns).get("max_pending"), 4)
                     nodes = {n.namespace + n.name: n for n in config.nodes}
                     self.assertIn(ns + "/bayes_stereo", nodes)
@@ -140,10 +177,55 @@ class LaunchArgs(unittest.TestCase):
                         # Every nodelet loads into the manager that this file starts.
                         manager = ns + "/bayes_stereo_manager"
                         self.assertIn(manager, nodes)
-                        for n in config.nodes:
-                            if n.type == "nodelet" and n.args.startswith("load"):
-                                self.assertEqual(n.args.split()[2], manager, n.name)
+                        loaders = nodelet_managers(config)
+                        self.assertEqual(len(loaders), 7, "6 image_proc nodelets and ours")
+                        for loader, target in loaders.items():
+                            self.assertEqual(target, manager, loader)
 
+    def test_relative_camera_namespace_resolves_in_the_enclosing_group(self):
+        # <group ns="robot1"><include .../></group>: everything lands in /robot1/stereo.
+        for camera, ns in ((None, "/robot1/stereo"), ("stereo", "/robot1/stereo"),
+                           ("rig/stereo/", "/robot1/rig/stereo"), ("/stereo", "/stereo")):
+            for name, launch in LAUNCH.items():
+                with self.subTest(launch=name, camera=camera):
+                    args = {"max_pending": 4, "rviz": "true"}
+                    if camera is not None:
+                        args["camera"] = camera
+                    config = load_included(launch, "robot1", args)
+                    got = node_params(config, ns)
+                    self.assertEqual(got.get("max_pending"), 4, sorted(config.params))
+                    self.assertEqual(got.get("model"), DEFAULTS["model"])
+                    if ns != "/stereo":
+                        outside = [k for k in config.params if k.startswith("/stereo/")]
+                        self.assertEqual(outside, [], "parameters outside the group")
+                    nodes = {n.namespace + n.name: n for n in config.nodes}
+                    node = nodes.get(ns + "/bayes_stereo")
+                    self.assertIsNotNone(node, sorted(nodes))
+                    # The node subscribes left/image_rect, ... relative to its namespace.
+                    self.assertEqual(resolve("left/image_rect", node.namespace),
+                                     ns + "/left/image_rect")
+                    rviz = resolved_remaps(nodes["/robot1/bayes_stereo_rviz"])
+                    self.assertEqual(rviz["/stereo/viz/overview"], ns + "/viz/overview")
+                    self.assertEqual(rviz["/stereo/points2"], ns + "/points2")
+                    if name == "raw":
+                        manager = ns + "/bayes_stereo_manager"
+                        self.assertIn(manager, nodes)
+                        for loader, target in nodelet_managers(config).items():
+                            self.assertEqual(target, manager, loader)
+                        # image_proc rectifies the camera's own topics into the ones ours reads.
+                        for side in ("left", "right"):
+                            debayer = resolved_remaps(nodes["%s/%s_debayer" % (ns, side)])
+                            self.assertEqual(debayer[ns + "/image_raw"],
+                                             "%s/%s/image_raw" % (ns, side))
+                            rect = resolved_remaps(nodes["%s/%s_rectify_mono" % (ns, side)])
+                            self.assertEqual(rect[ns + "/image_mono"], debayer[ns + "/image_mono"])
+                            self.assertEqual(rect[ns + "/image_rect"],
+                                             "%s/%s/image_rect" % (ns, side))
+                            color = resolved_remaps(nodes["%s/%s_rectify_color" % (ns, side)])
+                            self.assertEqual(color[ns + "/image_mono"],
+                                             debayer[ns + "/image_color"])
+                            self.assertEqual(color[ns + "/image_rect"],
+                                             "%s/%s/image_rect_color" % (ns, side))
 
 if __name__ == "__main__":
     import rostest
