@@ -3,12 +3,16 @@
 #include <cstdint>
 #include <opencv2/core/types.hpp>
 #include <string>
+#include <vector>
 
 #include "bayes_stereo/runtime/estimator.hpp"
 
 namespace ros {
 class NodeHandle;
 }  // namespace ros
+namespace XmlRpc {
+class XmlRpcValue;
+}  // namespace XmlRpc
 
 namespace bayes_stereo {
 
@@ -71,7 +75,11 @@ struct NodeOptions {
   int softargmin_window = -1;
   double diagnostic_period = 1.0;  ///< s between diagnostics updates, > 0
   double error_throttle = 5.0;     ///< s: one log per distinct input problem per period, >= 0
-  RuntimeOptions runtime;          ///< the dynamic_reconfigure part
+  /// Tune malloc and OpenBLAS for the whole process at start-up (core::configureCpuRuntime).
+  /// Off by default: in a shared nodelet manager it changes the other nodelets too. Set by the
+  /// launch files (their process_wide_cpu_settings argument), not in config/default.yaml.
+  bool process_wide_cpu_settings = false;
+  RuntimeOptions runtime;  ///< the dynamic_reconfigure part
 
   /// Throws core::ConfigError naming the first bad parameter and its value.
   void validate() const;
@@ -101,6 +109,14 @@ struct NodeOptions {
 /// validates. Throws core::ConfigError for a parameter of the wrong type or value. Warns (does
 /// not fail) about unknown parameters in the namespace, which are usually typos.
 NodeOptions loadNodeOptions(const ros::NodeHandle& private_nh);
+
+/// \brief The part of loadNodeOptions() that needs no ROS master: NodeOptions from `params`, the
+/// private namespace's parameters as one struct (absent keys keep their defaults; not a struct:
+/// all defaults). Does not validate. Throws core::ConfigError for a value of the wrong type,
+/// naming it `ns`/<key>. If `unknown` is given, it receives the keys nobody reads (nested
+/// namespaces and the ones image_transport and nodelet write are not unknown).
+NodeOptions nodeOptionsFromParams(const XmlRpc::XmlRpcValue& params, const std::string& ns,
+                                  std::vector<std::string>* unknown = nullptr);
 
 /// \brief `model` made loadable: "random:..." and absolute paths unchanged, a relative path
 /// resolved against the bayes_stereo package directory (ros::package::getPath).

@@ -93,9 +93,8 @@ void DisparityNodelet::init() {
   // Process-wide allocator/BLAS settings (core::configureCpuRuntime) only on opt-in: in a
   // manager shared with other nodelets they would change those too. bayes_stereo_node, which
   // owns its process, sets them itself (DEVELOPERS.md has the cost of going without).
-  bool process_wide = false;
-  pnh.param("process_wide_cpu_settings", process_wide, false);
-  if (process_wide) core::configureCpuRuntime(/*single_arena=*/false);  // see cpu_runtime.hpp
+  if (options_.process_wide_cpu_settings)
+    core::configureCpuRuntime(/*single_arena=*/false);  // see cpu_runtime.hpp
   if (options_.bf16_3d) {
     const auto support = core::configureBf16Conv3d(true);
     if (support == core::Bf16Support::kNative)

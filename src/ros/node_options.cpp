@@ -3,6 +3,7 @@
 #include <ros/console.h>
 #include <ros/node_handle.h>
 #include <ros/package.h>
+#include <xmlrpcpp/XmlRpcValue.h>
 
 #include <algorithm>
 #include <cmath>
@@ -148,15 +149,17 @@ const char* typeName(XmlRpc::XmlRpcValue::Type t) {
   }
 }
 
+// Reads typed values out of the private namespace's parameters, fetched once as a struct.
 class Reader {
  public:
-  explicit Reader(const ros::NodeHandle& nh) : nh_(nh) {}
+  Reader(const XmlRpc::XmlRpcValue& params, const std::string& ns) : params_(params), ns_(ns) {}
 
   template <typename T>
   void read(const std::string& name, T& value) {
     known_.insert(name);
-    XmlRpc::XmlRpcValue v;
-    if (!nh_.getParam(name, v)) return;
+    if (params_.getType() != XmlRpc::XmlRpcValue::TypeStruct || !params_.hasMember(name)) return;
+    // operator[] of a const XmlRpcValue is not const-correct in xmlrpcpp: copy the member.
+    XmlRpc::XmlRpcValue v = const_cast<XmlRpc::XmlRpcValue&>(params_)[name];
     using Type = XmlRpc::XmlRpcValue::Type;
     const Type t = v.getType();
     if constexpr (std::is_same_v<T, bool>) {
@@ -184,8 +187,8 @@ class Reader {
     // Written by image_transport, dynamic_reconfigure and nodelet themselves.
     static const std::set<std::string> others = {"image_transport", "num_worker_threads"};
     std::vector<std::string> out;
-    XmlRpc::XmlRpcValue all;
-    if (!nh_.getParam("", all) || all.getType() != XmlRpc::XmlRpcValue::TypeStruct) return out;
+    if (params_.getType() != XmlRpc::XmlRpcValue::TypeStruct) return out;
+    auto& all = const_cast<XmlRpc::XmlRpcValue&>(params_);
     for (auto it = all.begin(); it != all.end(); ++it)
       if (!known_.count(it->first) && !others.count(it->first) &&
           it->second.getType() != XmlRpc::XmlRpcValue::TypeStruct)
@@ -195,18 +198,20 @@ class Reader {
 
  private:
   [[noreturn]] void fail(const std::string& name, XmlRpc::XmlRpcValue::Type t, const char* want) {
-    throw core::ConfigError("parameter " + nh_.resolveName(name) + " has type " + typeName(t) +
+    throw core::ConfigError("parameter " + ns_ + "/" + name + " has type " + typeName(t) +
                             ", expected " + want);
   }
-  const ros::NodeHandle& nh_;
+  const XmlRpc::XmlRpcValue& params_;
+  const std::string ns_;
   std::set<std::string> known_;
 };
 
 }  // namespace
 
-NodeOptions loadNodeOptions(const ros::NodeHandle& nh) {
+NodeOptions nodeOptionsFromParams(const XmlRpc::XmlRpcValue& params, const std::string& ns,
+                                  std::vector<std::string>* unknown) {
   NodeOptions o;
-  Reader r(nh);
+  Reader r(params, ns);
   r.read("model", o.model);
   r.read("num_samples", o.runtime.num_samples);
   r.read("uncertainty_mode", o.runtime.uncertainty_mode);
@@ -234,7 +239,18 @@ NodeOptions loadNodeOptions(const ros::NodeHandle& nh) {
   r.read("viz_disparity_max", o.runtime.viz_disparity_max);
   r.read("viz_aleatoric_std_max", o.runtime.viz_aleatoric_std_max);
   r.read("viz_epistemic_std_max", o.runtime.viz_epistemic_std_max);
-  for (const auto& name : r.unknown())
+  r.read("process_wide_cpu_settings", o.process_wide_cpu_settings);
+  if (unknown) *unknown = r.unknown();
+  return o;
+}
+
+NodeOptions loadNodeOptions(const ros::NodeHandle& nh) {
+  XmlRpc::XmlRpcValue params;  // an empty namespace has no struct: every default stays
+  if (!nh.getParam("", params)) params = XmlRpc::XmlRpcValue();
+  std::vector<std::string> unknown;
+  NodeOptions o = nodeOptionsFromParams(params, nh.getNamespace(), &unknown);
+  // Logged before validate() can throw: a typo shows beside the fatal message it may explain.
+  for (const auto& name : unknown)
     ROS_WARN("bayes_stereo: unknown parameter %s (ignored; a typo?)", nh.resolveName(name).c_str());
   o.validate();
   return o;

@@ -3,7 +3,9 @@
 // matrix and camera_info checks, the message builders' formulas, the bounded queue, the counters.
 #include <gtest/gtest.h>
 #include <sensor_msgs/image_encodings.h>
+#include <xmlrpcpp/XmlRpcValue.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstring>
 #include <fstream>
@@ -121,6 +123,61 @@ TEST(NodeOptions, DefaultsEqualConfigDefaultYaml) {
   EXPECT_EQ(num("error_throttle"), o.error_throttle);
   EXPECT_EQ(num("max_stamp_skew"), o.max_stamp_skew);
   EXPECT_EQ(yaml.size(), 27u) << "a key of default.yaml is not checked here";
+}
+
+// A private namespace as bayes_stereo.launch writes it: some node parameters, plus the keys the
+// launch file sets for image_transport and for the nodelet's process-wide settings.
+XmlRpc::XmlRpcValue launchParams() {
+  XmlRpc::XmlRpcValue p;
+  p["model"] = std::string("random:probabilistic:tiny");
+  p["num_samples"] = 4;
+  p["max_sigma"] = 2.5;
+  p["image_transport"] = std::string("raw");  // written by bayes_stereo.launch for image_transport
+  p["process_wide_cpu_settings"] = true;      // written by bayes_stereo.launch, read by the nodelet
+  return p;
+}
+
+TEST(NodeOptions, ProcessWideCpuSettingsIsAKnownParameter) {
+  std::vector<std::string> unknown{"stale"};
+  const NodeOptions o = nodeOptionsFromParams(launchParams(), "/stereo/bayes_stereo", &unknown);
+  EXPECT_TRUE(unknown.empty()) << "first unknown: " << unknown.front();
+  EXPECT_TRUE(o.process_wide_cpu_settings);
+  EXPECT_EQ(o.runtime.num_samples, 4);
+  EXPECT_EQ(o.runtime.max_sigma, 2.5);
+  EXPECT_FALSE(NodeOptions().process_wide_cpu_settings) << "opt-in only";
+}
+
+TEST(NodeOptions, MisspelledParameterIsReportedUnknown) {
+  XmlRpc::XmlRpcValue p = launchParams();
+  p["num_sample"] = 3;                   // a typo of num_samples
+  p["process_wide_cpu_setting"] = true;  // and of the launch-only key
+  p["bayes_stereo_viz"]["x"] = 1;        // a nested namespace is somebody else's
+  std::vector<std::string> unknown;
+  const NodeOptions o = nodeOptionsFromParams(p, "/stereo/bayes_stereo", &unknown);
+  std::sort(unknown.begin(), unknown.end());
+  EXPECT_EQ(unknown, (std::vector<std::string>{"num_sample", "process_wide_cpu_setting"}));
+  EXPECT_EQ(o.runtime.num_samples, 4) << "a typo must not change the value read";
+}
+
+TEST(NodeOptions, WrongTypeFromParamsNamesTheParameter) {
+  XmlRpc::XmlRpcValue p = launchParams();
+  p["process_wide_cpu_settings"] = std::string("yes");
+  try {
+    nodeOptionsFromParams(p, "/stereo/bayes_stereo");
+    FAIL() << "a string for a bool was accepted";
+  } catch (const core::ConfigError& e) {
+    EXPECT_NE(std::string(e.what()).find("/stereo/bayes_stereo/process_wide_cpu_settings has type "
+                                         "string, expected bool"),
+              std::string::npos)
+        << e.what();
+  }
+}
+
+TEST(NodeOptions, EmptyNamespaceGivesTheDefaults) {
+  std::vector<std::string> unknown{"stale"};
+  const NodeOptions o = nodeOptionsFromParams(XmlRpc::XmlRpcValue(), "/x", &unknown);
+  EXPECT_TRUE(unknown.empty());
+  EXPECT_EQ(o.model, NodeOptions().model);
 }
 
 TEST(NodeOptions, EveryBadValueNamesTheParameter) {
