@@ -2,22 +2,29 @@
 # the mean and both variances of the same frame together. Published on `disparity_uncertainty`.
 Header header
 
-# Mean disparity over the T Monte-Carlo samples, px, with f, T, search range and valid window
-# (same content as the `disparity` topic).
+# How the disparity and its epistemic variance were estimated (node parameter uncertainty_mode,
+# dynamic_reconfigure; the mode of this frame):
+#   "mc": T Monte-Carlo weight samples; disparity is the mean of the T predicted disparities and
+#         epistemic_variance the variance of those T predictions.
+#   "propagation": one sampling-free pass that carries a mean and a variance through the network
+#         (docs/propagation.md); disparity is the pass's mean (in the default one-pass mode the
+#         mean-weights prediction) and epistemic_variance the variance propagated to it; no
+#         samples are drawn (num_samples is 1).
+string uncertainty_mode
+
+# Disparity, px, with f, T, search range and valid window (same content as the `disparity`
+# topic): the mean of the T samples ("mc") or the propagated mean ("propagation").
 stereo_msgs/DisparityImage disparity
 
-# 32FC1, px^2, same size as disparity.image: mean predicted (aleatoric) variance and variance of
-# the T predictions (epistemic). Their sum is the total predictive variance.
-# The aleatoric head models the residual of each prediction as a Laplace distribution and outputs
-# its log scale s (b = e^s px, trained with the Laplace NLL 0.5 e^{-s}|r| + 0.5 s, minimised at
-# b = E|r|); its variance is the Laplace variance 2 b^2 = 2 e^{2s} px^2. Both variances include the
-# model's post-hoc calibration factor sigma_scale^2 (checkpoint metadata, fitted by `calibrate` on
-# synthetic validation data; 1 when absent). For intervals, read the total as a Laplace with
-# variance sigma^2 (b = sigma / sqrt 2): +-1 sigma nominally holds 75.7%, +-2 sigma 94.1%.
+# 32FC1, px^2, same size as disparity.image. aleatoric_variance: the mean predicted (aleatoric)
+# variance of the T samples ("mc") or the one the propagation pass's mean predicts ("propagation").
+# epistemic_variance: the variance of the T predictions ("mc") or the propagated variance
+# ("propagation"). Their sum is the total predictive variance.
 sensor_msgs/Image aleatoric_variance
 sensor_msgs/Image epistemic_variance
 
-# Sampling: T requested and predictions actually run (1 for a deterministic model).
+# Sampling: T requested and predictions actually run (1 for a deterministic model and in
+# propagation mode).
 uint32 num_samples_requested
 uint32 num_samples
 

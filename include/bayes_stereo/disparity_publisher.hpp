@@ -30,6 +30,8 @@ struct PublishContext {
   int max_disparity = 0;  ///< the model's D, px at network resolution
   std::string model_name;
   bool random_weights = false;
+  /// "mc" or "propagation": the mode the estimate was computed in (core::uncertaintyModeName)
+  std::string uncertainty_mode;
 };
 
 /// \brief The nodelet's outputs (topics in DisparityNodelet's doc): advertises them and turns one

@@ -575,6 +575,7 @@ void DisparityNodelet::process(Lane& lane, Frame& frame, std::uint64_t ticket) {
   }
   const double scale = options_.scaleFor(frame.left.cols, frame.left.rows);
   core::StereoEstimate estimate;
+  std::string mode;  // the mode this frame was estimated in, for its bundle
   try {
     if (!lane.estimator || scale != lane.estimator_scale) {
       // The core scales inside estimate(); a new frame size over the budget needs a new factor.
@@ -589,6 +590,7 @@ void DisparityNodelet::process(Lane& lane, Frame& frame, std::uint64_t ticket) {
         lane.estimator->options().uncertainty_mode != mode)
       lane.estimator->setUncertaintyMode(mode);
     estimate = lane.estimator->estimate(frame.left, frame.right);
+    mode = core::uncertaintyModeName(lane.estimator->options().uncertainty_mode);
   } catch (const std::exception& e) {
     counters_.dropped(DropReason::kEstimateFailed);
     logDropped(DropReason::kEstimateFailed, e.what());
@@ -597,6 +599,7 @@ void DisparityNodelet::process(Lane& lane, Frame& frame, std::uint64_t ticket) {
   PublishContext context = publish_context_;
   context.scale = scale;
   context.queue_ms = queue_ms;
+  context.uncertainty_mode = mode;
   waitTurn(ticket);
   turn.waited = true;
   const double latency_ms = publisher_.publish(frame, estimate, rt, context);

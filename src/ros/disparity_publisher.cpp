@@ -117,6 +117,7 @@ double DisparityPublisher::publish(const StereoFrame& frame, const core::StereoE
     b->epistemic_variance = *StereoConverter::toImage(e.epistemic_variance, header);
     b->num_samples_requested = rt.num_samples;
     b->num_samples = e.samples;
+    b->uncertainty_mode = context.uncertainty_mode;
     b->model_name = context.model_name;
     b->random_weights = context.random_weights;
     b->input_scale = static_cast<float>(context.scale);

@@ -85,6 +85,22 @@ bool setNumSamples(int t, int* in_effect) {
   return true;
 }
 
+// Sets the stereo node's uncertainty_mode through dynamic_reconfigure; `in_effect` gets the
+// mode the server reports back.
+bool setUncertaintyMode(const std::string& mode, std::string* in_effect) {
+  dynamic_reconfigure::Reconfigure srv;
+  dynamic_reconfigure::StrParameter p;
+  p.name = "uncertainty_mode";
+  p.value = mode;
+  srv.request.config.strs.push_back(p);
+  if (!ros::service::waitForService("stereo/bayes_stereo/set_parameters", ros::Duration(kTimeout)))
+    return false;
+  if (!ros::service::call("stereo/bayes_stereo/set_parameters", srv)) return false;
+  for (const auto& s : srv.response.config.strs)
+    if (s.name == "uncertainty_mode") *in_effect = s.value;
+  return true;
+}
+
 }  // namespace
 
 // Runs first (gtest keeps declaration order): nothing subscribes to an output yet.
@@ -192,6 +208,7 @@ TEST(EndToEnd, EveryOutputArrives) {
   EXPECT_EQ(b->num_samples_requested, 4u);
   EXPECT_EQ(b->model_name, "random:probabilistic:tiny");
   EXPECT_TRUE(b->random_weights);
+  EXPECT_EQ(b->uncertainty_mode, "mc") << "end_to_end.test runs the node in MC mode";
   EXPECT_GT(b->inference_ms, 0.0);
   double lo, hi;
   cv::minMaxLoc(mat32(b->aleatoric_variance), &lo, &hi);
@@ -243,6 +260,7 @@ TEST(EndToEnd, DeterministicModelHasZeroEpistemic) {
   auto b = waitBundle("det", ros::Time(0));
   ASSERT_TRUE(b) << "no output from the nodelet in /det";
   EXPECT_EQ(b->num_samples, 1u) << "a deterministic network runs one prediction";
+  EXPECT_EQ(b->uncertainty_mode, "mc");
   const cv::Mat e = mat32(b->epistemic_variance);
   EXPECT_EQ(cv::countNonZero(e), 0) << "epistemic variance must be exactly 0";
   double lo, hi;
@@ -394,6 +412,27 @@ TEST(EndToEnd, ReconfiguredNumSamplesShowsInTheNextBundle) {
       [](const auto& l) { return l.msg.find("num_samples = 0") != std::string::npos; }, kTimeout));
   ASSERT_TRUE(setNumSamples(4, &in_effect));
   EXPECT_EQ(in_effect, 4);
+}
+
+TEST(EndToEnd, BundleNamesTheUncertaintyModeOfItsFrame) {
+  Collector<DisparityUncertainty> keep(*nh, "stereo/disparity_uncertainty");
+  ASSERT_TRUE(camera->waitForSubscribers(true, kTimeout));
+  std::string in_effect;
+  ASSERT_TRUE(setUncertaintyMode("propagation", &in_effect));
+  ASSERT_EQ(in_effect, "propagation");
+  ros::Time since = camera->set(Scenario());
+  auto b = keep.waitFor([&](const auto& m) { return m.header.stamp >= since; }, kTimeout);
+  ASSERT_TRUE(b);
+  EXPECT_EQ(b->uncertainty_mode, "propagation");
+  EXPECT_EQ(b->num_samples, 1u) << "propagation draws no samples";
+
+  ASSERT_TRUE(setUncertaintyMode("mc", &in_effect));
+  ASSERT_EQ(in_effect, "mc");
+  since = camera->set(Scenario());
+  b = keep.waitFor([&](const auto& m) { return m.header.stamp >= since; }, kTimeout);
+  ASSERT_TRUE(b);
+  EXPECT_EQ(b->uncertainty_mode, "mc");
+  EXPECT_GT(b->num_samples, 1u);
 }
 
 int main(int argc, char** argv) {
