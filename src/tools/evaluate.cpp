@@ -396,8 +396,8 @@ cv::Mat countedMask(const DatasetSample& s, double max_disp, PassTotals& p) {
 }
 
 // The grid ratios of `map` into `acc` where it is large enough to measure.
-void addGrid(GridAccumulator& acc, const cv::Mat& map) {
-  if (map.rows >= 32 && map.cols >= 32) acc.add(gridRatios(map));
+void addGrid(GridAccumulator& acc, const cv::Mat& map, double scale = 1.0) {
+  if (map.rows >= 32 && map.cols >= 32) acc.add(gridRatios(map, scale));
 }
 
 // One model on one pair: its errors, its time and, with `panel`, its panel_*.png.
@@ -405,9 +405,9 @@ void evaluateModel(ModelRun& r, const DatasetSample& s, const cv::Mat& mask, boo
                    int panel_width, const fs::path& out, std::vector<std::string>& panel_files) {
   const StereoEstimate e = r.estimator->estimate(s.left, s.right);
   r.acc.add(e.disparity, s.disparity, mask, cv::Mat(), e.aleatoric_variance, e.epistemic_variance);
-  addGrid(r.grid_d, e.disparity);
-  addGrid(r.grid_a, sqrtOf(e.aleatoric_variance));
-  if (r.model->stochastic()) addGrid(r.grid_e, sqrtOf(e.epistemic_variance));
+  addGrid(r.grid_d, e.disparity, e.scale);
+  addGrid(r.grid_a, sqrtOf(e.aleatoric_variance), e.scale);
+  if (r.model->stochastic()) addGrid(r.grid_e, sqrtOf(e.epistemic_variance), e.scale);
   r.ms_sum += e.total_ms;
   r.scale_sum += e.scale;
   r.samples_run = e.samples;
@@ -570,8 +570,8 @@ std::string gridCsv(const GridAccumulator& g) {
 nlohmann::json gridJson(const GridAccumulator& g) {
   if (g.count() == 0) return nullptr;
   const GridRatios m = g.mean();
-  return {{"worst", m.worst()}, {"x2", m.x2}, {"x4", m.x4}, {"y2", m.y2}, {"y4", m.y4},
-          {"maps", g.count()}};
+  return {{"worst", m.worst()}, {"x2", m.x2}, {"x4", m.x4}, {"x8", m.x8}, {"y2", m.y2},
+          {"y4", m.y4}, {"y8", m.y8}, {"maps", g.count()}};
 }
 
 // The mean network scale of the pairs (1 when none ran).
@@ -961,11 +961,12 @@ void writeReport(const EvalConfig& c, const std::vector<ModelRun>& runs, const P
             "many replicated columns first; the left-padded SGBM rows show what that padding gives "
             "SGBM itself (its ms/pair is not timed separately).\n"
          << rep.unc.str() << rep.cal.str() << rep.shift_md.str();
-  rep.md << "\n## Grid (a regular dot pattern of 2 or 4 px period)\n\n"
+  rep.md << "\n## Grid (a regular dot pattern of the network's strided stages)\n\n"
          << "Per output map (at the pair's size): the power of the map minus its Gaussian blur "
-            "(sigma 4 px) at the periods 2 px and 4 px along x and y, over the median power of "
-            "the neighbouring frequencies, the largest of the four, mean over pairs (~1: no "
-            "grid).\n\n"
+            "(sigma 4 px) at the periods of 2, 4 and 8 network px (px of the map / the pair's "
+            "network scale) along x and y, over the median power of the neighbouring "
+            "frequencies, the largest of the six, mean over pairs (~1: no grid; SGBM's at the "
+            "pair's own scale).\n\n"
          << "| method | disparity | aleatoric sigma | epistemic sigma |\n|---|---|---|---|\n"
          << rep.grid.str() << "| SGBM (dense) | " << gridText(p.sgbm_grid) << " | - | - |\n";
   for (const auto& note : rep.notes) rep.md << "\n" << note << "\n";
