@@ -120,8 +120,8 @@ L += ["## What the node publishes, at the pair's own resolution\n",
       "Each pair scaled as the node scales it (`evaluate --max-input-pixels %s`, the node's "
       "default budget; or the pair at native size), the outputs brought back to the pair's size "
       "as the node does (`--upsampling`) and scored there, GT < 96 px; SGBM dense at native size "
-      "in the same run. T = %s. Grid: the 2/4 px-period power ratio of each map (~1 = none; "
-      "disparity / aleatoric sigma / epistemic sigma). The previous default is "
+      "in the same run. T = %s. Grid: the power ratio at the 2, 4 and 8 network-px periods of each "
+      "map, the largest (~1 = none; disparity / aleatoric sigma / epistemic sigma). The previous default is "
       "`fast_probabilistic_guided` (no soft-argmin window) with the bilinear upsampling it "
       "shipped with.\n" % (budget, samples),
       "| set | network input | model | upsampling | mean scale | >1 px % | >3 px % | MAE px | "
