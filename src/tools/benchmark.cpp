@@ -1,6 +1,6 @@
 // benchmark: times one forward and T-sample frames of a model at several sizes and worker
 // counts, with OpenCV StereoSGBM on the same input as the anchor, plus peak RSS and training
-// steps. Writes a Markdown table (docs/benchmarks.md by default with --write).
+// steps. Writes a Markdown table with --write FILE (never over a file it did not write).
 #include <sys/resource.h>
 #include <sys/utsname.h>
 #include <unistd.h>
@@ -111,7 +111,7 @@ void usage() {
          "          [--workers 1,2] [--threads-per-worker N] [--repeats 3]\n"
          "          [--uncertainty-mode mc[,propagation]] [--bf16-3d] [--no-avx512]\n"
          "          [--train-steps N] [--no-rss]\n"
-         "          [--write docs/benchmarks.md] [--memory-budget-gb 8]\n"
+         "          [--write FILE.md (refuses a file benchmark did not write)] [--memory-budget-gb 8]\n"
          "          [--propagation-correlation L (head levels; default: the checkpoint's)]\n"
          "          [--propagation-variance-scale K (default: the checkpoint's)]\n"
          "  M: checkpoint path or random:<variant>:<preset> (default random:probabilistic:fast)\n"
@@ -177,8 +177,22 @@ struct BenchConfig {
   int threadsPerWorker(int w) const { return tpw_flag > 0 ? tpw_flag : std::max(1, cores / w); }
 };
 
+// The line every page this tool writes has (writeHeader): a file without it in its first lines
+// is someone else's (a hand-written page) and is not overwritten.
+constexpr const char* kMadeBy = "Made by `benchmark";
+
+void refuseForeignFile(const std::string& path) {
+  std::ifstream in(path);
+  if (!in) return;  // a new file
+  std::string line;
+  for (int i = 0; i < 5 && std::getline(in, line); ++i)
+    if (line.rfind(kMadeBy, 0) == 0) return;
+  throw InputError("--write '" + path + "': refusing to overwrite a file benchmark did not write "
+                   "(no line '" + std::string(kMadeBy) + "' at its top); write elsewhere");
+}
+
 // Every flag but --uncertainty-mode (read after configureCpuRuntime(), as it always was), and
-// proves --write writable.
+// proves --write writable and not someone else's page.
 BenchConfig parseConfig(const CliArgs& args) {
   BenchConfig c;
   c.model_spec = args.str("--model", "random:probabilistic:fast");
@@ -197,7 +211,10 @@ BenchConfig parseConfig(const CliArgs& args) {
   c.budget = args.real("--memory-budget-gb", 8.0, 0.1, 1e4) * 1e9;
   c.propagation = PropagationFlags::read(args);
   c.output = OutputFlags::read(args);
-  if (args.has("--write")) ensureWritableFile("--write", args.str("--write"));
+  if (args.has("--write")) {
+    ensureWritableFile("--write", args.str("--write"));
+    refuseForeignFile(args.str("--write"));
+  }
   return c;
 }
 
@@ -207,7 +224,7 @@ void writeHeader(std::ostringstream& md, int argc, char** argv, const BenchConfi
   utsname un{};
   uname(&un);
   md << "# Benchmarks\n\n";
-  md << "Made by `benchmark";
+  md << kMadeBy;
   for (int i = 1; i < argc; ++i) md << " " << argv[i];
   md << "` on " << cpuModel() << ", " << c.cores << " cores, " << un.sysname << " " << un.release
      << " (" << cpuLoopsSummary() << ")"

@@ -190,6 +190,8 @@ case_ bench_samples_0 2 "--samples" "$B" "${BQ[@]}" --sizes 128x64 --samples 0
 case_ bench_threads_negative 2 "--threads-per-worker" "$B" "${BQ[@]}" --sizes 128x64 --threads-per-worker -1
 case_ bench_train_steps_negative 2 "--train-steps" "$B" "${BQ[@]}" --sizes 128x64 --train-steps -5
 case_ bench_write_unwritable 2 "--write" "$B" "${BQ[@]}" --sizes 128x64 --write /dev/null/x.md
+printf '# Benchmarks\n\nA page written by hand.\n' >"$C/foreign.md"
+case_ bench_write_foreign_page 2 "refusing to overwrite" "$B" "${BQ[@]}" --sizes 128x64 --write "$C/foreign.md"
 case_ bench_model_missing 2 "does not exist" "$B" "${BQ[@]}" --sizes 128x64 --model "$C/nope.pt"
 
 # --- make_synthetic flags ---
