@@ -41,9 +41,9 @@ struct RuntimeOptions {
 struct NodeOptions {
   std::string model =
       "models/fast_probabilistic_guided_window3.pt";  ///< path (absolute or package-relative) or
-                                              ///< random:<variant>:<preset>[:seed]
-  int num_workers = 2;                        ///< W >= 1 threads sharing one frame's samples
-  int threads_per_worker = 1;                 ///< intra-op threads per worker, >= 1
+                                                      ///< random:<variant>:<preset>[:seed]
+  int num_workers = 2;         ///< W >= 1 threads sharing one frame's samples
+  int threads_per_worker = 1;  ///< intra-op threads per worker, >= 1
   /// Frames processed at once, in [1, 8]: each has its own copy of the model and its own
   /// num_workers x threads_per_worker threads; results are still published in arrival order.
   /// 2 (with num_workers 1) raises the throughput of a 2-core machine at the cost of latency.
@@ -52,7 +52,8 @@ struct NodeOptions {
   /// Guided models (options().hints): "sgbm" (SGBM's confident pixels, as trained) or "none".
   std::string hints = "sgbm";
   /// MC draws: "independent" (T independent weight samples) or "antithetic" (pairs of mirrored
-  /// samples; a less noisy mean, a noisier epistemic variance: docs/history/2026-12-accuracy-recipe.md, "hints in the leftmost columns").
+  /// samples; a less noisy mean, a noisier epistemic variance:
+  /// docs/history/2026-12-accuracy-recipe.md, "hints in the leftmost columns").
   std::string mc_sampling = "independent";
   /// 3D convolutions in bfloat16 (core::setBf16Conv3dEnabled, at start-up): faster, ~0.07 px.
   bool bf16_3d = false;
@@ -64,9 +65,9 @@ struct NodeOptions {
   /// s, >= 0: under approximate_sync, a left/right set whose stamps differ by more is dropped
   /// (unsynchronised) instead of processed; 0 = no limit. Exact sync needs equal stamps anyway.
   double max_stamp_skew = 0.5;
-  int max_pending = 1;             ///< frames waiting for the worker, >= 1 (newest replaces oldest)
-  double input_scale = 1.0;        ///< (0, 1]: pair scale before the network
-  int max_input_pixels = 76800;    ///< px budget; larger pairs are scaled down to fit (0 = none)
+  int max_pending = 1;           ///< frames waiting for the worker, >= 1 (newest replaces oldest)
+  double input_scale = 1.0;      ///< (0, 1]: pair scale before the network
+  int max_input_pixels = 76800;  ///< px budget; larger pairs are scaled down to fit (0 = none)
   /// How the outputs reach the input size: "joint_bilateral" (from the network's own output
   /// grid, guided by the full-size left image) or "bilinear" (as trained, then resized).
   std::string upsampling = "joint_bilateral";

@@ -109,7 +109,8 @@ void DisparityNodelet::init() {
     auto lane = std::make_unique<Lane>();
     lane->model = core::StereoModel::load(spec);
     lane->model->setHintSource(core::parseHintSource(options_.hints));
-    if (options_.softargmin_window >= 0) lane->model->setSoftArgminWindow(options_.softargmin_window);
+    if (options_.softargmin_window >= 0)
+      lane->model->setSoftArgminWindow(options_.softargmin_window);
     lane->model->setHeadResolutionOutput(options_.upsampling == "joint_bilateral");
     lanes_.push_back(std::move(lane));
   }
@@ -529,8 +530,8 @@ void DisparityNodelet::logFrameSize(const cv::Size& input, double scale, const R
   frames_at_size_ = 0;
   ms_at_size_ = 0.0;
   const cv::Size net = options_.networkSize(input.width, input.height);
-  const bool propagation = core::parseUncertaintyMode(rt.uncertainty_mode) ==
-                           core::UncertaintyMode::kPropagation;
+  const bool propagation =
+      core::parseUncertaintyMode(rt.uncertainty_mode) == core::UncertaintyMode::kPropagation;
   const double warm = propagation ? warm_ms_propagation_ : warm_ms_mc_;
   const double expected =
       warm > 0 ? NodeOptions::scaledFrameMs(warm, warm_net_, warm_samples_, net, rt.num_samples,
@@ -540,8 +541,8 @@ void DisparityNodelet::logFrameSize(const cv::Size& input, double scale, const R
       "bayes_stereo: input %dx%d -> network %dx%d (scale %.3f; input_scale %g, "
       "max_input_pixels %d), %s mode, T = %d, %d worker(s): expected ~%.0f ms per frame (%s)",
       input.width, input.height, net.width, net.height, scale, options_.input_scale,
-      options_.max_input_pixels, rt.uncertainty_mode.c_str(), rt.num_samples,
-      options_.num_workers, expected,
+      options_.max_input_pixels, rt.uncertainty_mode.c_str(), rt.num_samples, options_.num_workers,
+      expected,
       warm > 0 ? "scaled from this machine's warm-up frame"
                : "no warm-up timing: the 2-core reference machine's constant, docs/online.md");
 }

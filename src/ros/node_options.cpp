@@ -119,7 +119,9 @@ double NodeOptions::scaledFrameMs(double measured_ms, const cv::Size& measured_n
                                   int workers, bool propagation) {
   const double pixels = static_cast<double>(net.area()) / std::max(1, measured_net.area());
   if (propagation) return measured_ms * pixels;
-  auto rounds = [&](int t) { return (std::max(1, t) + std::max(1, workers) - 1) / std::max(1, workers); };
+  auto rounds = [&](int t) {
+    return (std::max(1, t) + std::max(1, workers) - 1) / std::max(1, workers);
+  };
   return measured_ms * pixels * rounds(samples) / rounds(measured_samples);
 }
 

@@ -409,9 +409,8 @@ GcNetOutput GcNetImpl::forward(const torch::Tensor& left, const torch::Tensor& r
     // Only the log-variance volume's mean over disparity is read: formed without the volume.
     const auto& w = head_->weight();  // [V, 2, 3, 3, 3]
     const auto cost = convTranspose3dS2(z, w.narrow(1, 0, 1));
-    res.disparity =
-        softArgmin(windowAroundMinimum(cost.select(1, 0), ctx.softargmin_window)) *
-        static_cast<double>(hs);
+    res.disparity = softArgmin(windowAroundMinimum(cost.select(1, 0), ctx.softargmin_window)) *
+                    static_cast<double>(hs);
     res.log_var = convTranspose3dS2DepthMean(z, w.narrow(1, 1, 1)).select(1, 0);
   } else {
     auto out = head_(z);  // [B, 1|2, 2*levels, H/s*2, W/s*2]

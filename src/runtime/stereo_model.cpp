@@ -23,7 +23,7 @@ struct StereoModel::Impl {
   LoadedNetwork loaded;
   HintSource hint_source = HintSource::kSgbm;
   torch::Tensor left, right, hints;
-  int rows = 0, cols = 0;  // the prepared pair's size
+  int rows = 0, cols = 0;        // the prepared pair's size
   bool head_resolution = false;  // setHeadResolutionOutput()
   /// The output grid's divisor: headScale() with head_resolution, else 1.
   int outputDivisor() const {
@@ -150,7 +150,8 @@ void toMat(const torch::Tensor& t, int rows, int cols, cv::Mat& out) {
 namespace {
 // 16 MiB: the fast preset's ~1.3 MB per sample, so T <= 12 is replayed whole. The cache buys
 // little speed (docs/benchmarks.md) and at 64 MiB it was what grew with T: peak RSS at 640x480,
-// W=2, T=2 812 MiB, T=50 893 MiB with a 64 MiB cache, 777 MiB without (docs/history/2026-12-speed-log.md).
+// W=2, T=2 812 MiB, T=50 893 MiB with a 64 MiB cache, 777 MiB without
+// (docs/history/2026-12-speed-log.md).
 constexpr size_t kWeightCacheBytes = size_t{16} << 20;
 
 // BAYES_STEREO_WEIGHT_CACHE=0 turns the cache off (for measuring what it saves;
@@ -225,8 +226,8 @@ void StereoModel::Impl::forwardOnce(SampleMode mode, const SampleDraw& draw, cv:
     }
   }
   toMat(out.disparity, outRows(), outCols(), disparity);
-  aleatoricToMat(head_resolution ? lowPassNyquist(out.log_var) : out.log_var, outRows(),
-                 outCols(), variance);
+  aleatoricToMat(head_resolution ? lowPassNyquist(out.log_var) : out.log_var, outRows(), outCols(),
+                 variance);
 }
 
 void StereoModel::predict(const SampleDraw& draw, cv::Mat& disparity, cv::Mat& variance) const {

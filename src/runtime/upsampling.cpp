@@ -84,8 +84,10 @@ cv::Mat minmodSlope(const cv::Mat& d, bool along_x) {
   cv::Mat s(d.size(), CV_32FC1);
   for (int y = 0; y < d.rows; ++y)
     for (int x = 0; x < d.cols; ++x) {
-      const int x0 = along_x ? std::max(x - 1, 0) : x, x1 = along_x ? std::min(x + 1, d.cols - 1) : x;
-      const int y0 = along_x ? y : std::max(y - 1, 0), y1 = along_x ? y : std::min(y + 1, d.rows - 1);
+      const int x0 = along_x ? std::max(x - 1, 0) : x,
+                x1 = along_x ? std::min(x + 1, d.cols - 1) : x;
+      const int y0 = along_x ? y : std::max(y - 1, 0),
+                y1 = along_x ? y : std::min(y + 1, d.rows - 1);
       const float c = d.at<float>(y, x), a = c - d.at<float>(y0, x0), b = d.at<float>(y1, x1) - c;
       const int i = along_x ? x : y, last = along_x ? d.cols - 1 : d.rows - 1;
       if (i == 0 || i == last)
@@ -100,10 +102,10 @@ cv::Mat minmodSlope(const cv::Mat& d, bool along_x) {
 // range[L1 difference of guide_full at the output pixel and guide_coarse at the neighbour].
 // With slopes (`sx`, `sy` non-empty, coarse px per coarse px), each neighbour's disparity is
 // extrapolated to the pixel along its slope: a plane is reproduced whatever the weights.
-DisparityMaps mix(const DisparityMaps& c, cv::Size full, double factor,
-                  const std::vector<Taps>& tx, const std::vector<Taps>& ty, const cv::Mat& gf,
-                  const cv::Mat& gc, const std::vector<double>& range, double rx = 0.0,
-                  double ry = 0.0, const cv::Mat& sx = cv::Mat(), const cv::Mat& sy = cv::Mat()) {
+DisparityMaps mix(const DisparityMaps& c, cv::Size full, double factor, const std::vector<Taps>& tx,
+                  const std::vector<Taps>& ty, const cv::Mat& gf, const cv::Mat& gc,
+                  const std::vector<double>& range, double rx = 0.0, double ry = 0.0,
+                  const cv::Mat& sx = cv::Mat(), const cv::Mat& sy = cv::Mat()) {
   DisparityMaps out;
   out.disparity.create(full, CV_32FC1);
   out.aleatoric_variance.create(full, CV_32FC1);
@@ -164,7 +166,8 @@ DisparityMaps upsampleMixture(const DisparityMaps& coarse, cv::Size full, double
   const cv::Size cs = coarse.disparity.size();
   double rx = coarse_per_output.x, ry = coarse_per_output.y;
   if (rx == 0.0 && ry == 0.0)
-    rx = static_cast<double>(cs.width) / full.width, ry = static_cast<double>(cs.height) / full.height;
+    rx = static_cast<double>(cs.width) / full.width,
+    ry = static_cast<double>(cs.height) / full.height;
   if (!(std::isfinite(rx) && rx > 0.0 && std::isfinite(ry) && ry > 0.0))
     throw InputError("upsampleMixture: bad coarse-per-output ratio");
   if (method == UpsampleMethod::kBilinear)

@@ -111,7 +111,8 @@ void usage() {
          "          [--workers 1,2] [--threads-per-worker N] [--repeats 3]\n"
          "          [--uncertainty-mode mc[,propagation]] [--bf16-3d] [--no-avx512]\n"
          "          [--train-steps N] [--no-rss]\n"
-         "          [--write FILE.md (refuses a file benchmark did not write)] [--memory-budget-gb 8]\n"
+         "          [--write FILE.md (refuses a file benchmark did not write)] [--memory-budget-gb "
+         "8]\n"
          "          [--propagation-correlation L (head levels; default: the checkpoint's)]\n"
          "          [--propagation-variance-scale K (default: the checkpoint's)]\n"
          "  M: checkpoint path or random:<variant>:<preset> (default random:probabilistic:fast)\n"
@@ -187,8 +188,10 @@ void refuseForeignFile(const std::string& path) {
   std::string line;
   for (int i = 0; i < 5 && std::getline(in, line); ++i)
     if (line.rfind(kMadeBy, 0) == 0) return;
-  throw InputError("--write '" + path + "': refusing to overwrite a file benchmark did not write "
-                   "(no line '" + std::string(kMadeBy) + "' at its top); write elsewhere");
+  throw InputError("--write '" + path +
+                   "': refusing to overwrite a file benchmark did not write "
+                   "(no line '" +
+                   std::string(kMadeBy) + "' at its top); write elsewhere");
 }
 
 // Every flag but --uncertainty-mode (read after configureCpuRuntime(), as it always was), and
@@ -391,11 +394,11 @@ int main(int argc, char** argv) {
       [&]() -> int {
         CliArgs args(
             argc, argv,
-            unite({"--model", "--sizes", "--samples", "--workers", "--threads-per-worker",
-                   "--repeats", "--train-steps", "--write", "--memory-budget-gb",
-                   "--uncertainty-mode", "--propagation-correlation",
-                   "--propagation-variance-scale"},
-                  OutputFlags::names()),
+            unite(
+                {"--model", "--sizes", "--samples", "--workers", "--threads-per-worker",
+                 "--repeats", "--train-steps", "--write", "--memory-budget-gb",
+                 "--uncertainty-mode", "--propagation-correlation", "--propagation-variance-scale"},
+                OutputFlags::names()),
             {"--no-rss", "--rss-probe", "--rss-per-thread-arenas", "--bf16-3d", "--no-avx512"});
         BenchConfig c = parseConfig(args);
         configureCpuRuntime(/*single_arena=*/!args.has("--rss-per-thread-arenas"));

@@ -38,7 +38,8 @@ void usage() {
          "  correlation (docs/propagation.md): MC's epistemic variance (--samples, default 64)\n"
          "  summed over every pixel of the val pairs, over the propagation's with scale 1; writes\n"
          "  M with propagation_variance_scale set (sigma_scale unchanged).\n"
-         "  [--upsampling bilinear|joint_bilateral] [--softargmin-window K] [--max-input-pixels N]\n"
+         "  [--upsampling bilinear|joint_bilateral] [--softargmin-window K] [--max-input-pixels "
+         "N]\n"
          "  [--jbu-sigma-colour C] [--jbu-sigma-space S]: fit the outputs as the node publishes\n"
          "  them with these settings; --softargmin-window is stored in OUT.pt.\n"
          "  --target none: fits nothing, writes M with the --softargmin-window given.\n";
@@ -117,12 +118,12 @@ int fitPropagationScale(const CliArgs& a, const std::string& spec, const std::st
 
 int main(int argc, char** argv) {
   return runToolMain("calibrate", argc, argv, usage, [&]() -> int {
-    CliArgs a(argc, argv,
-              unite({"--model", "--out", "--target", "--count", "--samples", "--objective",
-                     "--width", "--height", "--seed", "--workers", "--threads-per-worker",
-                     "--report"},
-                    OutputFlags::names()),
-              {});
+    CliArgs a(
+        argc, argv,
+        unite({"--model", "--out", "--target", "--count", "--samples", "--objective", "--width",
+               "--height", "--seed", "--workers", "--threads-per-worker", "--report"},
+              OutputFlags::names()),
+        {});
     const std::string spec = a.str("--model"), out_path = a.str("--out");
     const long long count = a.integer("--count", 50);
     if (count < 1 || count > 100000)
@@ -157,8 +158,8 @@ int main(int argc, char** argv) {
     output.applyTo(*model);
     loaded.meta.softargmin_window = model->meta().softargmin_window;
     if (target == "none") {
-      loaded.meta.training +=
-          "; softargmin_window " + std::to_string(loaded.meta.softargmin_window) + " set by calibrate";
+      loaded.meta.training += "; softargmin_window " +
+                              std::to_string(loaded.meta.softargmin_window) + " set by calibrate";
       saveCheckpoint(out_path, loaded.net, loaded.meta);
       std::printf("calibrate: nothing fitted; softargmin_window %d -> %s\n",
                   loaded.meta.softargmin_window, out_path.c_str());

@@ -129,7 +129,7 @@ struct ModelRun {
   std::unique_ptr<StereoEstimator> estimator;
   ErrorAccumulator acc;
   std::vector<ErrorAccumulator> shift_acc;  // one per --shifts entry
-  GridAccumulator grid_d, grid_a, grid_e;  // disparity, aleatoric and epistemic sigma
+  GridAccumulator grid_d, grid_a, grid_e;   // disparity, aleatoric and epistemic sigma
   double ms_sum = 0.0;
   double scale_sum = 0.0;  // the pairs' network scales (budgetScale), summed
   int pairs = 0;
@@ -563,15 +563,17 @@ constexpr char kCsvHeader[] =
 constexpr char kNoUncertaintyCsv[] = ",,,,,,,,,,,,,,,,,,";
 
 // A grid ratio for the tables: the worst of the four, "-" when nothing was measured.
-std::string gridText(const GridAccumulator& g) { return g.count() > 0 ? f2(g.mean().worst()) : "-"; }
+std::string gridText(const GridAccumulator& g) {
+  return g.count() > 0 ? f2(g.mean().worst()) : "-";
+}
 std::string gridCsv(const GridAccumulator& g) {
   return g.count() > 0 ? std::to_string(g.mean().worst()) : "";
 }
 nlohmann::json gridJson(const GridAccumulator& g) {
   if (g.count() == 0) return nullptr;
   const GridRatios m = g.mean();
-  return {{"worst", m.worst()}, {"x2", m.x2}, {"x4", m.x4}, {"x8", m.x8}, {"y2", m.y2},
-          {"y4", m.y4}, {"y8", m.y8}, {"maps", g.count()}};
+  return {{"worst", m.worst()}, {"x2", m.x2}, {"x4", m.x4}, {"x8", m.x8},
+          {"y2", m.y2},         {"y4", m.y4}, {"y8", m.y8}, {"maps", g.count()}};
 }
 
 // The mean network scale of the pairs (1 when none ran).
@@ -589,10 +591,10 @@ void writePreface(Report& rep, const EvalConfig& c, const std::vector<ModelRun>&
          << "- root: `" << c.root << "`\n";
   if (c.so.max_input_pixels > 0)
     rep.md << "- network input: the node's pixel budget of " << c.so.max_input_pixels
-           << " px (per pair min(" << c.so.input_scale
-           << ", sqrt(budget / pixels)), mean scale " << f2(meanScale(runs), 3)
-           << "), outputs upsampled to each pair's size (" << upsampleMethodName(c.so.upsampling)
-           << ") and scored there; SGBM at scale " << c.sgbm_scale << "\n";
+           << " px (per pair min(" << c.so.input_scale << ", sqrt(budget / pixels)), mean scale "
+           << f2(meanScale(runs), 3) << "), outputs upsampled to each pair's size ("
+           << upsampleMethodName(c.so.upsampling) << ") and scored there; SGBM at scale "
+           << c.sgbm_scale << "\n";
   rep.md << "- input scale " << c.so.input_scale << " (network and SGBM); evaluated: GT < "
          << f2(max_disp, 1) << " px, " << mask_text << "; " << p.range_pixels << " of "
          << p.gt_pixels << " GT pixels ("
@@ -996,30 +998,30 @@ int main(int argc, char** argv) {
   return runToolMain("evaluate", argc, argv, usage, [&]() -> int {
     CliArgs a(argc, argv,
               unite({"--dataset",
-               "--root",
-               "--model",
-               "--samples",
-               "--scale",
-               "--max-disparity",
-               "--out",
-               "--seed",
-               "--limit",
-               "--panels",
-               "--panel-width",
-               "--steps",
-               "--workers",
-               "--threads-per-worker",
-               "--convergence-samples",
-               "--convergence-repeats",
-               "--memory-budget-gb",
-               "--shifts",
-               "--noise-sigma",
-               "--blur-sigma",
-               "--hints",
-               "--uncertainty-mode",
-               "--sampling",
-               "--fidelity-samples",
-               "--propagation-correlation",
+                     "--root",
+                     "--model",
+                     "--samples",
+                     "--scale",
+                     "--max-disparity",
+                     "--out",
+                     "--seed",
+                     "--limit",
+                     "--panels",
+                     "--panel-width",
+                     "--steps",
+                     "--workers",
+                     "--threads-per-worker",
+                     "--convergence-samples",
+                     "--convergence-repeats",
+                     "--memory-budget-gb",
+                     "--shifts",
+                     "--noise-sigma",
+                     "--blur-sigma",
+                     "--hints",
+                     "--uncertainty-mode",
+                     "--sampling",
+                     "--fidelity-samples",
+                     "--propagation-correlation",
                      "--propagation-variance-scale"},
                     OutputFlags::names()),
               {"--convergence", "--fidelity", "--bf16-3d"});

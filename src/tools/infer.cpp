@@ -274,8 +274,7 @@ int main(int argc, char** argv) {
     model->setHintSource(c.hint_source);
     c.propagation.applyTo(*model);
     c.output.applyTo(*model);
-    const double scale =
-        budgetScale(left.cols, left.rows, c.so.input_scale, c.so.max_input_pixels);
+    const double scale = budgetScale(left.cols, left.rows, c.so.input_scale, c.so.max_input_pixels);
     checkInputSize(model->options(), left.size(), scale, c.so.num_workers, c.budget,
                    "left image '" + c.left_path + "'");
     StereoEstimator est(model, c.so);

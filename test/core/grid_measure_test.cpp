@@ -18,10 +18,9 @@ cv::Mat smoothMap(int w, int h, double noise, std::uint64_t seed) {
   cv::RNG rng(seed);
   for (int y = 0; y < h; ++y)
     for (int x = 0; x < w; ++x)
-      m.at<float>(y, x) = static_cast<float>(20.0 + 0.05 * x - 0.03 * y +
-                                             3.0 * std::sin(2 * kPi * x / 90.0) +
-                                             2.0 * std::cos(2 * kPi * y / 70.0) +
-                                             rng.gaussian(noise));
+      m.at<float>(y, x) =
+          static_cast<float>(20.0 + 0.05 * x - 0.03 * y + 3.0 * std::sin(2 * kPi * x / 90.0) +
+                             2.0 * std::cos(2 * kPi * y / 70.0) + rng.gaussian(noise));
   return m;
 }
 

@@ -55,7 +55,8 @@ std::string cpuSignature() {
 }
 
 TEST(InferChecksum, InferIsBitwiseIdenticalToTheRecordedRun) {
-  const fs::path dir = fs::temp_directory_path() / ("bayes_infer_checksum_" + std::to_string(getpid()));
+  const fs::path dir =
+      fs::temp_directory_path() / ("bayes_infer_checksum_" + std::to_string(getpid()));
   fs::create_directories(dir);
   cv::Mat big(96, 168, CV_8UC3);
   cv::RNG rng(13);

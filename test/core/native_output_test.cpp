@@ -59,13 +59,15 @@ TEST(LowPassNyquist, RemovesACheckerboardAndKeepsAPlane) {
   auto y = torch::arange(12, torch::kFloat).view({1, 12, 1}).expand({1, 12, 16});
   auto x = torch::arange(16, torch::kFloat).view({1, 1, 16}).expand({1, 12, 16});
   const auto plane = 0.5 * x + 0.25 * y + 3.0;
-  const auto board = torch::where(((x + y).remainder(2)) == 0, torch::ones_like(x), -torch::ones_like(x));
+  const auto board =
+      torch::where(((x + y).remainder(2)) == 0, torch::ones_like(x), -torch::ones_like(x));
   const auto out = lowPassNyquist(plane + 0.4 * board);
   using torch::indexing::Slice;
   const auto inner = Slice(1, -1);
   // Inside (away from the replicated edges) the checkerboard is gone and the plane is kept.
-  EXPECT_LT((out.index({0, inner, inner}) - plane.index({0, inner, inner})).abs().max().item<float>(),
-            1e-5f);
+  EXPECT_LT(
+      (out.index({0, inner, inner}) - plane.index({0, inner, inner})).abs().max().item<float>(),
+      1e-5f);
   EXPECT_FALSE(lowPassNyquist(torch::Tensor()).defined());
 }
 
@@ -112,7 +114,9 @@ TEST(HeadResolutionOutput, MapsAreTheNetworksOwnGridAndUpsampleToItsBilinearOutp
 // A stub at half resolution: disparity 3 and variance 1 everywhere on the half grid.
 class HalfGridSource : public SampleSource {
  public:
-  void prepare(const cv::Mat& l, const cv::Mat&) override { size_ = {(l.cols + 1) / 2, (l.rows + 1) / 2}; }
+  void prepare(const cv::Mat& l, const cv::Mat&) override {
+    size_ = {(l.cols + 1) / 2, (l.rows + 1) / 2};
+  }
   void predict(const SampleDraw&, cv::Mat& d, cv::Mat& v) const override {
     d = cv::Mat(size_, CV_32FC1, cv::Scalar(3.0f));
     v = cv::Mat(size_, CV_32FC1, cv::Scalar(1.0f));

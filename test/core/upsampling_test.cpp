@@ -48,8 +48,8 @@ std::pair<double, double> monteCarloMixture(const DisparityMaps& c, const std::v
   double s = 0, s2 = 0;
   for (int i = 0; i < draws; ++i) {
     const Tap& t = taps[pick(gen)];
-    const double var = c.aleatoric_variance.at<float>(t.y, t.x) +
-                       c.epistemic_variance.at<float>(t.y, t.x);
+    const double var =
+        c.aleatoric_variance.at<float>(t.y, t.x) + c.epistemic_variance.at<float>(t.y, t.x);
     const double v = c.disparity.at<float>(t.y, t.x) + std::sqrt(var) * z(gen);
     s += v, s2 += v * v;
   }
@@ -83,7 +83,8 @@ TEST(UpsampleMixture, BilinearVarianceIsTheMixtureVarianceOfMonteCarloDraws) {
 float minmod(const cv::Mat& d, int x, int y, bool along_x) {
   const int x0 = along_x ? std::max(x - 1, 0) : x, x1 = along_x ? std::min(x + 1, d.cols - 1) : x;
   const int y0 = along_x ? y : std::max(y - 1, 0), y1 = along_x ? y : std::min(y + 1, d.rows - 1);
-  const float a = d.at<float>(y, x) - d.at<float>(y0, x0), b = d.at<float>(y1, x1) - d.at<float>(y, x);
+  const float a = d.at<float>(y, x) - d.at<float>(y0, x0),
+              b = d.at<float>(y1, x1) - d.at<float>(y, x);
   if ((along_x ? x : y) == 0) return b;  // a border: its one difference
   if ((along_x ? x == d.cols - 1 : y == d.rows - 1)) return a;
   if (a * b <= 0) return 0.0f;
@@ -124,9 +125,9 @@ TEST(UpsampleMixture, JointBilateralVarianceIsTheMixtureVarianceOfMonteCarloDraw
     cv::Mat means(1, static_cast<int>(taps.size()), CV_32FC1), vars(1, means.cols, CV_32FC1);
     for (size_t k = 0; k < taps.size(); ++k) {
       const Tap& t = taps[k];
-      means.at<float>(0, static_cast<int>(k)) =
-          c.disparity.at<float>(t.y, t.x) + minmod(c.disparity, t.x, t.y, true) * (ux - t.x) +
-          minmod(c.disparity, t.x, t.y, false) * (uy - t.y);
+      means.at<float>(0, static_cast<int>(k)) = c.disparity.at<float>(t.y, t.x) +
+                                                minmod(c.disparity, t.x, t.y, true) * (ux - t.x) +
+                                                minmod(c.disparity, t.x, t.y, false) * (uy - t.y);
       vars.at<float>(0, static_cast<int>(k)) =
           c.aleatoric_variance.at<float>(t.y, t.x) + c.epistemic_variance.at<float>(t.y, t.x);
       ext_taps.push_back({static_cast<int>(k), 0, t.w});
@@ -169,7 +170,8 @@ TEST(UpsampleMixture, JointBilateralReproducesATexturedSlantedPlane) {
   rng.fill(gf, cv::RNG::UNIFORM, 0, 255);
   const DisparityMaps j = upsampleMixture(c, fs, 1.0, UpsampleMethod::kJointBilateral, gf, gc);
   const double r = static_cast<double>(cs.width) / fs.width;
-  for (const cv::Point p : {cv::Point(0, 0), cv::Point(8, 8), cv::Point(20, 14), cv::Point(39, 29)}) {
+  for (const cv::Point p :
+       {cv::Point(0, 0), cv::Point(8, 8), cv::Point(20, 14), cv::Point(39, 29)}) {
     const double ux = (p.x + 0.5) * r - 0.5, uy = (p.y + 0.5) * r - 0.5;
     EXPECT_NEAR(j.disparity.at<float>(p), 0.7 * ux + 1.3 * uy + 5.0, 1e-3) << p;
     EXPECT_NEAR(j.aleatoric_variance.at<float>(p), 1.0f, 1e-3) << p;  // no spread on a plane

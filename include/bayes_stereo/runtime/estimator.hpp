@@ -67,7 +67,7 @@ struct StereoEstimate {
   cv::Mat epistemic_variance;  ///< variance of the T predictions, px^2 (Eq. 2, first term)
   cv::Mat variance;            ///< their sum, px^2
   // All three variances include the source's varianceScale() (post-hoc calibration).
-  int samples = 0;  ///< predictions actually run (1 for deterministic networks and propagation)
+  int samples = 0;     ///< predictions actually run (1 for deterministic networks and propagation)
   double scale = 1.0;  ///< the scale the pair had in the network (budgetScale())
   double total_ms = 0.0;       ///< wall time of estimate(), ms
   double ms_per_sample = 0.0;  ///< total_ms / samples

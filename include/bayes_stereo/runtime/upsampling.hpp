@@ -17,8 +17,8 @@ UpsampleMethod parseUpsampleMethod(const std::string& name);
 
 /// \brief Settings of the joint bilateral upsampler.
 struct JointBilateralOptions {
-  double sigma_space = 1.0;   ///< spatial Gaussian, px of the network's grid (> 0)
-  double sigma_colour = 12.0; ///< range Gaussian on the L1 colour difference, grey levels (> 0)
+  double sigma_space = 1.0;    ///< spatial Gaussian, px of the network's grid (> 0)
+  double sigma_colour = 12.0;  ///< range Gaussian on the L1 colour difference, grey levels (> 0)
   /// Throws ConfigError naming the field and the value.
   void validate() const;
 };
@@ -42,9 +42,9 @@ struct DisparityMaps {
 /// `guide_full` at the pixel and `guide_coarse` at the neighbour (8-bit, 1, 3 or 4 channels of
 /// one type, alpha ignored; the output and the coarse size; kJointBilateral only), each
 /// neighbour's disparity extrapolated to the pixel along its minmod slope (the smaller of its
-/// one-sided differences, 0 where they differ in sign; the one difference at a border), so a slanted plane comes out exact
-/// whatever the colours weight, and a step is not extrapolated across. Throws
-/// InputError on types, sizes or ratios that do not fit, ConfigError on bad `jbu`.
+/// one-sided differences, 0 where they differ in sign; the one difference at a border), so a
+/// slanted plane comes out exact whatever the colours weight, and a step is not extrapolated
+/// across. Throws InputError on types, sizes or ratios that do not fit, ConfigError on bad `jbu`.
 DisparityMaps upsampleMixture(const DisparityMaps& coarse, cv::Size full, double factor,
                               UpsampleMethod method, const cv::Mat& guide_full = cv::Mat(),
                               const cv::Mat& guide_coarse = cv::Mat(),
