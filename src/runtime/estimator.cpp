@@ -315,6 +315,9 @@ StereoEstimate StereoEstimator::estimate(const cv::Mat& left_in, const cv::Mat& 
     const cv::Mat guide = opts.upsampling == UpsampleMethod::kJointBilateral
                               ? coarseGuide(left, static_cast<int>(std::lround(1.0 / k)))
                               : cv::Mat();
+    // At the head's grid the sampled disparities vary with the cost volume's phase: their
+    // variance carries its grid (a pattern of 8 network px), which a local mean removes.
+    if (k != 1.0) out.epistemic_variance = binomialLowPass(out.epistemic_variance);
     DisparityMaps m{out.disparity, out.aleatoric_variance, out.epistemic_variance};
     m = upsampleMixture(m, left_in.size(), 1.0 / scale, opts.upsampling, left_in, guide,
                         opts.joint_bilateral, ratio);

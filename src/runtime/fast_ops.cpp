@@ -897,14 +897,17 @@ std::pair<torch::Tensor, torch::Tensor> softArgminMoments(const torch::Tensor& c
 
 torch::Tensor softArgmin(const torch::Tensor& cost) { return softArgminMoments(cost, {}).first; }
 
-torch::Tensor lowPassNyquist(const torch::Tensor& t) {
+torch::Tensor lowPassNyquist(const torch::Tensor& t, int64_t dilation) {
   if (!t.defined()) return t;
-  TORCH_CHECK(t.dim() == 3, "lowPassNyquist: t must be [B, H, W], got ", t.sizes());
+  TORCH_CHECK(t.dim() == 3 && dilation >= 1,
+              "lowPassNyquist: t must be [B, H, W] and the dilation >= 1, got ", t.sizes(), ", ",
+              dilation);
   namespace F = torch::nn::functional;
   const auto k1 = torch::tensor({0.25f, 0.5f, 0.25f}, t.options());
   const auto k = (k1.view({3, 1}) * k1.view({1, 3})).view({1, 1, 3, 3});
-  const auto x = F::pad(t.unsqueeze(1), F::PadFuncOptions({1, 1, 1, 1}).mode(torch::kReplicate));
-  return F::conv2d(x, k).squeeze(1);
+  const int64_t d = dilation;
+  const auto x = F::pad(t.unsqueeze(1), F::PadFuncOptions({d, d, d, d}).mode(torch::kReplicate));
+  return F::conv2d(x, k, F::Conv2dFuncOptions().dilation(d)).squeeze(1);
 }
 
 torch::Tensor windowAroundMinimum(const torch::Tensor& cost, int64_t window) {

@@ -226,8 +226,8 @@ void StereoModel::Impl::forwardOnce(SampleMode mode, const SampleDraw& draw, cv:
     }
   }
   toMat(out.disparity, outRows(), outCols(), disparity);
-  aleatoricToMat(head_resolution ? lowPassNyquist(out.log_var) : out.log_var, outRows(), outCols(),
-                 variance);
+  aleatoricToMat(head_resolution ? lowPassNyquist(lowPassNyquist(out.log_var), 2) : out.log_var,
+                 outRows(), outCols(), variance);
 }
 
 void StereoModel::predict(const SampleDraw& draw, cv::Mat& disparity, cv::Mat& variance) const {
@@ -276,8 +276,8 @@ void StereoModel::propagate(cv::Mat& disparity, cv::Mat& aleatoric, cv::Mat& epi
   toMat(m.mean, rows, cols, disparity);
   toMat(m.var, rows, cols, epistemic);
   epistemic *= impl_->loaded.meta.propagation_variance_scale;
-  aleatoricToMat(impl_->head_resolution ? lowPassNyquist(log_scale) : log_scale, rows, cols,
-                 aleatoric);
+  aleatoricToMat(impl_->head_resolution ? lowPassNyquist(lowPassNyquist(log_scale), 2) : log_scale,
+                 rows, cols, aleatoric);
 }
 
 void warmUpModel(StereoModel& model) { warmUp(model, model.options(), model.meta().name); }

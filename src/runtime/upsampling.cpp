@@ -197,6 +197,16 @@ DisparityMaps upsampleMixture(const DisparityMaps& coarse, cv::Size full, double
              minmodSlope(coarse.disparity, true), minmodSlope(coarse.disparity, false));
 }
 
+cv::Mat binomialLowPass(const cv::Mat& map) {
+  if (map.type() != CV_32FC1)
+    throw InputError("binomialLowPass: expected a CV_32FC1 map, got " +
+                     cv::typeToString(map.type()));
+  const cv::Mat k = (cv::Mat_<float>(1, 5) << 0.0625f, 0.25f, 0.375f, 0.25f, 0.0625f);
+  cv::Mat out;
+  cv::sepFilter2D(map, out, -1, k, k, cv::Point(-1, -1), 0.0, cv::BORDER_REPLICATE);
+  return out;
+}
+
 cv::Mat coarseGuide(const cv::Mat& image, int k) {
   if (k <= 1) return image;
   cv::Mat padded;

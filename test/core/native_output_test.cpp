@@ -55,6 +55,15 @@ TEST(SoftArgminWindow, TiesKeepTheFirstMinimumAndBadInputsAreRefused) {
   EXPECT_THROW(windowAroundMinimum(torch::zeros({6, 1, 1}), 1), c10::Error);
 }
 
+TEST(LowPassNyquist, DilatedByTwoRemovesAFourPeriodPattern) {
+  auto x = torch::arange(32, torch::kFloat).view({1, 1, 32}).expand({1, 16, 32});
+  const auto pattern =
+      torch::where((x.remainder(4)) < 2, torch::ones_like(x), -torch::ones_like(x));
+  const auto out = lowPassNyquist(3.0 + pattern, 2);
+  using torch::indexing::Slice;
+  EXPECT_LT((out.index({0, Slice(2, -2), Slice(2, -2)}) - 3.0).abs().max().item<float>(), 1e-5f);
+}
+
 TEST(LowPassNyquist, RemovesACheckerboardAndKeepsAPlane) {
   auto y = torch::arange(12, torch::kFloat).view({1, 12, 1}).expand({1, 12, 16});
   auto x = torch::arange(16, torch::kFloat).view({1, 1, 16}).expand({1, 12, 16});

@@ -221,6 +221,18 @@ TEST(UpsampleMixture, RejectsBadInputsNamingTheProblem) {
             UpsampleMethod::kJointBilateral);
 }
 
+TEST(BinomialLowPass, RemovesTheNyquistPatternKeepsAPlaneAndTheMean) {
+  cv::Mat m(20, 24, CV_32FC1);
+  for (int y = 0; y < m.rows; ++y)
+    for (int x = 0; x < m.cols; ++x)
+      m.at<float>(y, x) = 2.0f + 0.1f * x + ((x + y) % 2 == 0 ? 0.5f : -0.5f);
+  const cv::Mat out = binomialLowPass(m);
+  for (int y = 2; y < m.rows - 2; ++y)
+    for (int x = 2; x < m.cols - 2; ++x) EXPECT_NEAR(out.at<float>(y, x), 2.0f + 0.1f * x, 1e-5);
+  EXPECT_GE(cv::countNonZero(binomialLowPass(cv::Mat(8, 8, CV_32FC1, cv::Scalar(3))) == 3.0f), 64);
+  EXPECT_THROW(binomialLowPass(cv::Mat(8, 8, CV_8UC1)), InputError);
+}
+
 TEST(PixelBudget, ScalesLargePairsToTheBudgetAndNeverUp) {
   EXPECT_DOUBLE_EQ(budgetScale(320, 240, 1.0, 76800), 1.0);
   EXPECT_DOUBLE_EQ(budgetScale(640, 480, 1.0, 76800), 0.5);

@@ -77,8 +77,9 @@ torch::Tensor pixelShuffle3d(const torch::Tensor& input);
 /// \brief `t` [B, H, W] low-passed by [1, 2, 1] / 4 along x and y (edges replicated): zero
 /// response at the grid's Nyquist frequency, where a stride-2 transposed conv leaves its
 /// checkerboard (the head's log scale at the head's grid: a 4 px dot pattern of the input once
-/// upsampled). Undefined in, undefined out.
-torch::Tensor lowPassNyquist(const torch::Tensor& t);
+/// upsampled). With `dilation` d the taps are d apart: zero response at the period 2 d (d = 2:
+/// the cost volume's Nyquist period at the head's grid). Undefined in, undefined out.
+torch::Tensor lowPassNyquist(const torch::Tensor& t, int64_t dilation = 1);
 
 /// \brief `cost` [B, D, H, W] (float, CPU) with every level farther than `window` levels from
 /// the pixel's lowest cost (its most probable level; the first on ties) raised to 1e30, so a

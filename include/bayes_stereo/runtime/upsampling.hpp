@@ -51,6 +51,11 @@ DisparityMaps upsampleMixture(const DisparityMaps& coarse, cv::Size full, double
                               const JointBilateralOptions& jbu = JointBilateralOptions(),
                               cv::Point2d coarse_per_output = {0.0, 0.0});
 
+/// \brief `map` (CV_32FC1) low-passed by the binomial [1, 4, 6, 4, 1] / 16 along x and y
+/// (edges replicated): a local weighted mean (a variance stays a variance), zero response at
+/// the grid's Nyquist period and a quarter at twice it. Throws InputError on another type.
+cv::Mat binomialLowPass(const cv::Mat& map);
+
 /// \brief The guide of a coarse grid of 1 / k of `image`: the mean of each k x k block (the
 /// last blocks padded by replicating the border), ceil(rows / k) x ceil(cols / k) px; `image`
 /// itself for k <= 1.
