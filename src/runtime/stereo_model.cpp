@@ -175,6 +175,12 @@ bool weightCacheEnabled() {
   return enabled;
 }
 
+/// The head's log scale at its own grid without the transposed conv's checkerboard (period 2)
+/// and the cost volume's (period 4 of that grid): the one filter of predict() and propagate().
+torch::Tensor headLogScaleLowPass(const torch::Tensor& log_scale) {
+  return lowPassNyquist(lowPassNyquist(log_scale), 2);
+}
+
 /// The aleatoric variance (px^2) of the head's log Laplace scale [1,H',W'] (top-left rows x cols),
 /// or zeros for models without the head (undefined tensor). Used by predict() and propagate().
 void aleatoricToMat(const torch::Tensor& log_scale, int rows, int cols, cv::Mat& variance) {
@@ -226,8 +232,8 @@ void StereoModel::Impl::forwardOnce(SampleMode mode, const SampleDraw& draw, cv:
     }
   }
   toMat(out.disparity, outRows(), outCols(), disparity);
-  aleatoricToMat(head_resolution ? lowPassNyquist(lowPassNyquist(out.log_var), 2) : out.log_var,
-                 outRows(), outCols(), variance);
+  aleatoricToMat(head_resolution ? headLogScaleLowPass(out.log_var) : out.log_var, outRows(),
+                 outCols(), variance);
 }
 
 void StereoModel::predict(const SampleDraw& draw, cv::Mat& disparity, cv::Mat& variance) const {
@@ -276,8 +282,8 @@ void StereoModel::propagate(cv::Mat& disparity, cv::Mat& aleatoric, cv::Mat& epi
   toMat(m.mean, rows, cols, disparity);
   toMat(m.var, rows, cols, epistemic);
   epistemic *= impl_->loaded.meta.propagation_variance_scale;
-  aleatoricToMat(impl_->head_resolution ? lowPassNyquist(lowPassNyquist(log_scale), 2) : log_scale,
-                 rows, cols, aleatoric);
+  aleatoricToMat(impl_->head_resolution ? headLogScaleLowPass(log_scale) : log_scale, rows, cols,
+                 aleatoric);
 }
 
 void warmUpModel(StereoModel& model) { warmUp(model, model.options(), model.meta().name); }

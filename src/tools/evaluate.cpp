@@ -264,7 +264,6 @@ struct EvalConfig {
   DomainShiftOptions shift_opt;
   HintSource hint_source = HintSource::kSgbm;
   bool bf16_3d = false;          ///< --bf16-3d: 3D convs in bfloat16 (setBf16Conv3dEnabled)
-  double sgbm_scale = 1.0;       ///< SGBM's input scale: --scale
   OutputFlags output;            ///< --max-input-pixels, --upsampling, --softargmin-window, ...
   PropagationFlags propagation;  ///< --propagation-correlation, --propagation-variance-scale
 };
@@ -291,7 +290,6 @@ EvalConfig parseConfig(const CliArgs& a) {
   c.output.applyTo(so);
   so.input_scale =
       a.real("--scale", so.max_input_pixels > 0 ? 1.0 : defaultScale(c.kind), 0.05, 1.0);
-  c.sgbm_scale = so.input_scale;
   so.uncertainty_mode = parseUncertaintyMode(a.str("--uncertainty-mode", "mc"));
   so.antithetic = parseSampling(a.str("--sampling", samplingName(so.antithetic)));
   c.fidelity = a.has("--fidelity");
@@ -528,7 +526,7 @@ nlohmann::json summaryJson(const EvalConfig& c, const PassTotals& p, double max_
   j["scale"] = c.so.input_scale;
   j["max_input_pixels"] = c.so.max_input_pixels;
   j["upsampling"] = upsampleMethodName(c.so.upsampling);
-  j["sgbm_scale"] = c.sgbm_scale;
+  j["sgbm_scale"] = c.so.input_scale;  // SGBM runs at --scale, never at the budget
   j["max_disparity_px"] = max_disp;
   j["samples"] = c.so.num_samples;
   j["uncertainty_mode"] = uncertaintyModeName(c.so.uncertainty_mode);
@@ -594,7 +592,7 @@ void writePreface(Report& rep, const EvalConfig& c, const std::vector<ModelRun>&
            << " px (per pair min(" << c.so.input_scale << ", sqrt(budget / pixels)), mean scale "
            << f2(meanScale(runs), 3) << "), outputs upsampled to each pair's size ("
            << upsampleMethodName(c.so.upsampling) << ") and scored there; SGBM at scale "
-           << c.sgbm_scale << "\n";
+           << c.so.input_scale << "\n";
   rep.md << "- input scale " << c.so.input_scale << " (network and SGBM); evaluated: GT < "
          << f2(max_disp, 1) << " px, " << mask_text << "; " << p.range_pixels << " of "
          << p.gt_pixels << " GT pixels ("
@@ -1034,7 +1032,7 @@ int main(int argc, char** argv) {
     const double max_disp = a.real("--max-disparity", min_range / c.so.input_scale, 1e-3, 1e5);
     SgbmOptions sgbm_opt;
     sgbm_opt.num_disparities = (min_range + 15) / 16 * 16;
-    sgbm_opt.scale = c.sgbm_scale;
+    sgbm_opt.scale = c.so.input_scale;
     sgbm_opt.validate();
 
     fs::create_directories(c.out_dir);
