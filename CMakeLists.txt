@@ -109,3 +109,6 @@ endif()
 install(DIRECTORY include/ DESTINATION ${CATKIN_GLOBAL_INCLUDE_DESTINATION})
 install(DIRECTORY config launch models rviz DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION}
   OPTIONAL)
+
+# Every test suite registered with catkin (catkin_make run_tests; scripts/test.sh calls it).
+include(cmake/tests.cmake)

@@ -34,6 +34,7 @@
   <exec_depend>image_proc</exec_depend>  <!-- launch/bayes_stereo_raw.launch rectifies with it -->
   <exec_depend>rviz</exec_depend>
   <test_depend>rostest</test_depend>
+  <test_depend>depth_image_proc</test_depend>  <!-- test/ros/ros_user.test: a cloud of depth/image_rect -->
   <test_depend>gtest</test_depend>
 
   <export>

@@ -13,12 +13,12 @@ num_workers: 2          # W >= 1 threads sharing one frame's T samples
 threads_per_worker: 1   # intra-op threads of each worker
 # Frames processed at once (1-8), each with its own model copy and num_workers x threads_per_worker
 # threads, published in arrival order. 2 with num_workers 1 raises throughput on 2 cores at the cost
-# of latency (propagation at 320x240: docs/benchmarks.md).
+# of latency (config/video_rate.yaml).
 frames_in_flight: 1
 seed: 0                 # base seed of the per-sample random streams (>= 0)
 # Monte-Carlo draws (start-up only): independent, or antithetic (samples 2k, 2k+1 mirror one draw
 # about the posterior mean: a less noisy mean disparity, a noisier epistemic variance; an odd T's
-# last sample is unpaired; docs/history/2026-12-accuracy-recipe.md).
+# last sample is unpaired).
 mc_sampling: independent
 # Guided models (SGBM-hinted cost volume, docs/design.md): sgbm = hints from SGBM's left-right
 # checked pixels, the pair padded on the left so the leftmost columns get them too (SGBM on a
@@ -26,20 +26,22 @@ mc_sampling: independent
 hints: sgbm
 # 3D convolutions in bfloat16 through oneDNN (start-up only, process-wide for this package's
 # convs), disparities ~0.07 px from float. It turns off the float Winograd and direct loops, which
-# are now faster: on a Zen 5 CPU with avx512_bf16 a T=8 frame took 131-133 ms with it and 98-99 ms
-# without (docs/benchmarks.md). A CPU without avx512bw/vl/dq cannot run oneDNN's bf16
-# convs: there the node warns and runs float.
+# are faster on the CPUs measured (docs/benchmarks.md). A CPU without avx512bw/vl/dq cannot run
+# oneDNN's bf16 convs: there the node warns and runs float.
 bf16_3d: false
 
 # Input, as stereo_image_proc (image transport: ~image_transport, default raw).
 approximate_sync: false
+# Image under left/ and right/: auto = image_rect_color while it is advertised, else image_rect
+# (the network was trained on colour; image_proc publishes both), or a name such as image_rect.
+image_topic: auto
 queue_size: 5           # synchroniser queue (messages)
 max_stamp_skew: 0.5     # s: approximate_sync drops left/right sets further apart (0 = no limit)
 max_pending: 1          # frames waiting for the worker; a newer frame replaces the oldest waiting one
 input_scale: 1.0        # (0, 1]: the pair is scaled by this before the network (outputs stay full size)
-# Pixel budget of the network input (px; 0 = none): larger pairs are scaled to fit. 76800 = 320x240
-# keeps the default model online on a 2-core CPU (~3.6 Hz at T = 8, 2 workers; docs/online.md)
-# for any input (752x480 -> 347x221, 1280x720 -> 370x208). Raise it on a faster machine.
+# Pixel budget of the network input (px; 0 = none): larger pairs are scaled to fit (752x480 ->
+# 347x221, 1280x720 -> 370x208 at 76800 = 320x240), which keeps the default model online on a
+# 2-core CPU (docs/benchmarks.md, docs/node.md). Raise it on a faster machine.
 max_input_pixels: 76800
 # How the outputs reach the input size: joint_bilateral (from the network's own output grid, half
 # its input size, guided by the full-size left image; variances as the mixture's) or bilinear (the

@@ -1,7 +1,7 @@
 <!-- bayes_stereo beside a stereo driver that publishes rectified images:
-       <camera>/left/image_rect, <camera>/left/camera_info, <camera>/right/image_rect, ...
+       <camera>/left/image_rect_color (or image_rect), <camera>/left/camera_info, <camera>/right/..
      roslaunch bayes_stereo bayes_stereo.launch camera:=/stereo max_pending:=2 rviz:=true
-     Outputs appear in the same namespace: <camera>/disparity, <camera>/depth, ...
+     Outputs appear in the same namespace: <camera>/disparity, <camera>/depth/image_rect, ...
      Parameters, later ones winning: config/default.yaml, then params_file (a YAML of the same
      keys), then every argument below that is given (each node parameter of config/default.yaml
      is one). A relative camera (stereo, the default) is resolved in the enclosing namespace:
@@ -17,6 +17,7 @@
   <arg name="frames_in_flight" default="" doc="frames processed at once, each with its own threads; published in order (empty: params_file / config/default.yaml)"/>
   <arg name="seed" default="" doc="base seed of the sample streams (empty: params_file / config/default.yaml)"/>
   <arg name="approximate_sync" default="" doc="ApproximateTime instead of ExactTime (empty: params_file / config/default.yaml)"/>
+  <arg name="image_topic" default="" doc="image under left/ and right/: auto (image_rect_color when advertised, else image_rect) or a name (empty: params_file / config/default.yaml)"/>
   <arg name="bf16_3d" default="" doc="3D convolutions in bfloat16: faster, ~0.07 px from float (empty: params_file / config/default.yaml)"/>
   <arg name="queue_size" default="" doc="synchroniser queue (messages) (empty: params_file / config/default.yaml)"/>
   <arg name="publish_queue_size" default="" doc="outgoing queue per output topic (messages) (empty: params_file / config/default.yaml)"/>
@@ -59,6 +60,7 @@
     <param if="$(eval frames_in_flight != '')" name="bayes_stereo/frames_in_flight" type="int" value="$(arg frames_in_flight)"/>
     <param if="$(eval seed != '')" name="bayes_stereo/seed" type="int" value="$(arg seed)"/>
     <param if="$(eval approximate_sync != '')" name="bayes_stereo/approximate_sync" type="bool" value="$(arg approximate_sync)"/>
+    <param if="$(eval image_topic != '')" name="bayes_stereo/image_topic" type="str" value="$(arg image_topic)"/>
     <param if="$(eval bf16_3d != '')" name="bayes_stereo/bf16_3d" type="bool" value="$(arg bf16_3d)"/>
     <param if="$(eval queue_size != '')" name="bayes_stereo/queue_size" type="int" value="$(arg queue_size)"/>
     <param if="$(eval publish_queue_size != '')" name="bayes_stereo/publish_queue_size" type="int" value="$(arg publish_queue_size)"/>

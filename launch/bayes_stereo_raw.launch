@@ -16,6 +16,7 @@
   <arg name="frames_in_flight" default="" doc="frames processed at once, each with its own threads; published in order"/>
   <arg name="seed" default="" doc="base seed of the sample streams"/>
   <arg name="approximate_sync" default="" doc="ApproximateTime instead of ExactTime"/>
+  <arg name="image_topic" default="" doc="image under left/ and right/: auto (image_rect_color when advertised, else image_rect) or a name"/>
   <arg name="bf16_3d" default="" doc="3D convolutions in bfloat16 (faster, ~0.07 px from float)"/>
   <arg name="queue_size" default="" doc="synchroniser queue (messages)"/>
   <arg name="publish_queue_size" default="" doc="outgoing queue per output topic (messages)"/>
@@ -103,6 +104,7 @@
     <arg name="frames_in_flight" value="$(arg frames_in_flight)"/>
     <arg name="seed" value="$(arg seed)"/>
     <arg name="approximate_sync" value="$(arg approximate_sync)"/>
+    <arg name="image_topic" value="$(arg image_topic)"/>
     <arg name="bf16_3d" value="$(arg bf16_3d)"/>
     <arg name="queue_size" value="$(arg queue_size)"/>
     <arg name="publish_queue_size" value="$(arg publish_queue_size)"/>

@@ -32,7 +32,7 @@ ros_start_roscore
 roslaunch bayes_stereo bayes_stereo_raw.launch camera:=/stereo "${ARGS[@]}" >"$TMP/node.log" 2>&1 &
 LAUNCH_PID=$!
 PIDS+=($LAUNCH_PID)
-rostopic echo /stereo/depth/header/seq >"$TMP/depth.log" 2>&1 &
+rostopic echo /stereo/depth/image_rect/header/seq >"$TMP/depth.log" 2>&1 &
 PIDS+=($!)
 # The node is up (model loaded) when its dynamic_reconfigure service exists.
 up() { rosservice list 2>/dev/null | grep -q '^/stereo/bayes_stereo/set_parameters$'; }

@@ -10,7 +10,7 @@ PKGS=(
   librostest-dev python3-rostest python3-roslaunch rosout libdiagnostic-updater-dev
   libdynamic-reconfigure-config-init-mutex-dev python3-dynamic-reconfigure
   ros-sensor-msgs ros-stereo-msgs python3-sensor-msgs python3-stereo-msgs python3-rosbag rosbash
-  libstereo-image-proc-dev ros-stereo-image-proc image-transport-tools
+  libstereo-image-proc-dev ros-stereo-image-proc image-transport-tools libdepth-image-proc-dev
   rviz xvfb imagemagick x11-utils libgl1-mesa-dri libglx-mesa0 python3-yaml universal-ctags
 )
 missing=()

@@ -43,14 +43,15 @@ namespace bayes_stereo {
 /// and epistemic variance (px^2), a bundled DisparityUncertainty, a confident disparity, an
 /// organised cloud with sigma_d / sigma_z and colour-mapped views out.
 ///
-/// Topics are relative to the node's namespace, as stereo_image_proc: inputs `left/image_rect`,
-/// `right/image_rect` (image_transport, ~image_transport hint), `left/camera_info`,
-/// `right/camera_info`; outputs `disparity`, `aleatoric_variance`, `epistemic_variance`,
-/// `variance`, `disparity_uncertainty`, `disparity_confident`, `depth` (REP-118 32FC1 m, NaN
-/// invalid), `depth_variance` (32FC1 m^2), `depth_confident`, `points2`, `viz/disparity`,
-/// `viz/aleatoric_std`, `viz/epistemic_std`, `viz/overview` (the left image and the three
-/// colour maps in one 2x2 picture). Inputs are subscribed only while an output has a
-/// subscriber. Parameters: NodeOptions (config/default.yaml); dynamic_reconfigure: RuntimeOptions.
+/// Topics are relative to the node's namespace, as stereo_image_proc: inputs
+/// `left/image_rect_color` or `left/image_rect` and the right ones (image_topic; image_transport,
+/// ~image_transport hint), `left/camera_info`, `right/camera_info`; outputs `disparity`,
+/// `aleatoric_variance`, `epistemic_variance`, `variance`, `disparity_uncertainty`,
+/// `disparity_confident`, `depth` (REP-118 32FC1 m, NaN invalid), `depth_variance` (32FC1 m^2),
+/// `depth_confident`, `points2`, `viz/disparity`, `viz/aleatoric_std`, `viz/epistemic_std`,
+/// `viz/overview` (the left image and the three colour maps in one 2x2 picture). Inputs are
+/// subscribed only while an output has a subscriber. Parameters: NodeOptions (config/default.yaml);
+/// dynamic_reconfigure: RuntimeOptions.
 ///
 /// Threading: the synchroniser callback (nodelet callback queue) converts and validates, then
 /// pushes onto a bounded queue (max_pending; a newer frame replaces the oldest waiting one).
@@ -87,7 +88,16 @@ class DisparityNodelet : public nodelet::Nodelet {
   /// Times a second warm-up frame in each mode the model has (warm_ms_*): the base of the
   /// frame-time estimate of logFrameSize().
   void timeWarmFrames(const cv::Mat& left, const cv::Mat& right, const core::SamplerOptions& so);
+  /// The per-image seq callbacks and the exact or approximate synchroniser over the four inputs.
+  void setUpSynchroniser();
   void connectCb();
+  /// image_topic auto: whether left/image_rect_color (as remapped) is advertised on the master.
+  bool colourAdvertised() const;
+  /// Subscribes left/`topic` and right/`topic` (caller holds connect_mutex_).
+  void subscribeImages(const std::string& topic);
+  /// image_topic auto, once a second: moves a mono subscription to the colour images once they
+  /// are advertised.
+  void recheckImageTopic();
   void imageCb(const sensor_msgs::ImageConstPtr& l_image,
                const sensor_msgs::CameraInfoConstPtr& l_info,
                const sensor_msgs::ImageConstPtr& r_image,
@@ -178,6 +188,8 @@ class DisparityNodelet : public nodelet::Nodelet {
   std::shared_ptr<dynamic_reconfigure::Server<BayesStereoConfig>> reconfigure_;
   std::shared_ptr<diagnostic_updater::Updater> updater_;
   ros::WallTimer diagnostic_timer_;
+  ros::WallTimer image_topic_timer_;
+  std::string image_topic_;  // guarded by connect_mutex_: the image topic subscribed last
 
   NodeletDiagnostics diagnostics_;  // thread-safe
 

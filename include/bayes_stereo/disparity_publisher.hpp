@@ -2,6 +2,7 @@
 
 #include <image_transport/image_transport.h>
 #include <ros/ros.h>
+#include <sensor_msgs/CameraInfo.h>
 #include <std_msgs/Header.h>
 
 #include <chrono>
@@ -20,6 +21,7 @@ struct StereoFrame {
   std_msgs::Header header;  ///< the left image's
   cv::Mat left, right;      ///< CV_8UC1/3/4 as StereoConverter::toCoreImage gives them
   StereoGeometry geometry;
+  sensor_msgs::CameraInfoConstPtr left_info;       ///< republished as depth/camera_info
   std::chrono::steady_clock::time_point received;  ///< arrival of the synchronised pair
 };
 
@@ -55,6 +57,11 @@ class DisparityPublisher {
                  const PublishContext& context);
 
  private:
+  /// depth/image_rect, depth/variance, depth/image_rect_confident and depth/camera_info, for
+  /// those with subscribers.
+  void publishDepth(const StereoFrame& frame, const core::StereoEstimate& e,
+                    const stereo_msgs::DisparityImage& disparity, const DisparityRange& range,
+                    const RuntimeOptions& rt);
   /// The colour-mapped views and the 2x2 overview (viz/*), for those with subscribers.
   void publishViz(const StereoFrame& frame, const core::StereoEstimate& e,
                   const stereo_msgs::DisparityImage& disparity, const DisparityRange& range,
@@ -63,12 +70,15 @@ class DisparityPublisher {
   ros::Publisher disparity_, confident_, bundle_, points_;
   image_transport::Publisher aleatoric_, epistemic_, variance_;
   image_transport::Publisher viz_disparity_, viz_aleatoric_, viz_epistemic_, viz_overview_;
+  /// REP-118: depth/image_rect, depth/variance, depth/image_rect_confident beside
+  /// depth/camera_info (the left camera's, with the depth image's header).
   image_transport::Publisher depth_, depth_variance_, depth_confident_;
+  ros::Publisher depth_info_;
 
   // Adaptive viz ranges (viz_auto_range), publish() thread only.
   // The sigmas are heavy-tailed (occlusions, out-of-range near objects): their top 10% would
-  // compress everything else into the darkest colours, so they saturate instead. (At 95% the
-  // session-4 model's EuRoC aleatoric map was nearly black: its occluded and too-near band at the
+  // compress everything else into the darkest colours, so they saturate instead. (At 95% an
+  // early model's EuRoC aleatoric map was nearly black: its occluded and too-near band at the
   // bottom of the frame is more than 5% of the pixels.)
   RunningRange range_disparity_{2.0, 98.0}, range_aleatoric_{1.0, 90.0},
       range_epistemic_{1.0, 90.0};

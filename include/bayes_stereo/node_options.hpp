@@ -58,7 +58,11 @@ struct NodeOptions {
   /// 3D convolutions in bfloat16 (core::setBf16Conv3dEnabled, at start-up): faster, ~0.07 px.
   bool bf16_3d = false;
   bool approximate_sync = false;  ///< ApproximateTime instead of ExactTime synchronisation
-  int queue_size = 5;             ///< synchroniser queue, messages, >= 1
+  /// The image topic under left/ and right/: "auto" (image_rect_color while it is advertised,
+  /// else image_rect: the network was trained on colour and image_proc publishes both) or a
+  /// topic name such as image_rect (letters, digits, '_' and inner '/').
+  std::string image_topic = "auto";
+  int queue_size = 5;  ///< synchroniser queue, messages, >= 1
   /// Outgoing queue of every output topic, messages, >= 1: when a subscriber's connection falls
   /// behind, roscpp drops the oldest queued message beyond this many.
   int publish_queue_size = 2;
@@ -86,6 +90,9 @@ struct NodeOptions {
   void validate() const;
   /// The core sampler options these imply (input_scale is decided per frame size, see scaleFor()).
   core::SamplerOptions samplerOptions() const;
+  /// The image topic to subscribe under left/ and right/ (image_topic; under "auto",
+  /// image_rect_color when `colour_advertised`, else image_rect).
+  std::string imageTopicFor(bool colour_advertised) const;
   /// Scale the pair of `width` x `height` px gets: min(input_scale, sqrt(budget / pixels)).
   double scaleFor(int width, int height) const;
   /// Size of the pair the network sees (the core's rounding of width, height x scaleFor()).

@@ -18,6 +18,7 @@ struct DiagnosticContext {
   std::string model_name;
   bool random_weights = false;
   bool subscribed = false;
+  std::string left_image_topic;  ///< resolved, while subscribed ("" otherwise)
 };
 
 /// \brief The nodelet's statistics (latencies, rates) and its diagnostic_updater status: one

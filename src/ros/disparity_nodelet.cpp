@@ -1,5 +1,7 @@
 #include "bayes_stereo/disparity_nodelet.hpp"
 
+#include <ros/master.h>
+
 #include <algorithm>
 #include <boost/bind/bind.hpp>
 #include <cmath>
@@ -57,6 +59,7 @@ DisparityNodelet::~DisparityNodelet() {
     subscribed_ = false;
   }
   diagnostic_timer_.stop();
+  image_topic_timer_.stop();
   if (queue_) {
     for (size_t i = 0, n = queue_->close().size(); i < n; ++i)
       counters_.dropped(DropReason::kShutdown);
@@ -172,6 +175,22 @@ void DisparityNodelet::init() {
       });
 
   it_ = std::make_shared<image_transport::ImageTransport>(nh);
+  setUpSynchroniser();
+
+  for (auto& lane : lanes_) lane->thread = std::thread([this, l = lane.get()] { workerLoop(*l); });
+  // image_topic auto: a colour topic that appears after the mono one was subscribed takes over.
+  if (options_.image_topic == "auto")
+    image_topic_timer_ = nh.createWallTimer(
+        ros::WallDuration(1.0), [this](const ros::WallTimerEvent&) { recheckImageTopic(); });
+
+  // Hold connect_mutex_ while advertising so connectCb never sees half-created publishers.
+  std::lock_guard<std::mutex> lock(connect_mutex_);
+  ros::SubscriberStatusCallback cb = boost::bind(&DisparityNodelet::connectCb, this);
+  image_transport::SubscriberStatusCallback icb = boost::bind(&DisparityNodelet::connectCb, this);
+  publisher_.advertise(nh, *it_, options_.publish_queue_size, cb, icb);
+}
+
+void DisparityNodelet::setUpSynchroniser() {
   const int q = options_.queue_size;
   // Before the synchroniser: a filter calls its callbacks in registration order, so a left seq
   // gap is counted before the synchroniser can drop the lost frame's right half (dropCb).
@@ -195,14 +214,6 @@ void DisparityNodelet::init() {
         boost::bind(&DisparityNodelet::dropCb, this, boost::placeholders::_1,
                     boost::placeholders::_2, boost::placeholders::_3, boost::placeholders::_4));
   }
-
-  for (auto& lane : lanes_) lane->thread = std::thread([this, l = lane.get()] { workerLoop(*l); });
-
-  // Hold connect_mutex_ while advertising so connectCb never sees half-created publishers.
-  std::lock_guard<std::mutex> lock(connect_mutex_);
-  ros::SubscriberStatusCallback cb = boost::bind(&DisparityNodelet::connectCb, this);
-  image_transport::SubscriberStatusCallback icb = boost::bind(&DisparityNodelet::connectCb, this);
-  publisher_.advertise(nh, *it_, options_.publish_queue_size, cb, icb);
 }
 
 void DisparityNodelet::warmUpPipeline() {
@@ -290,23 +301,53 @@ void DisparityNodelet::connectCb() {
       NODELET_DEBUG("no output subscribers: unsubscribed from the inputs");
     } else if (wanted && !subscribed_) {
       ros::NodeHandle& nh = getNodeHandle();
-      const image_transport::TransportHints hints("raw", ros::TransportHints(),
-                                                  getPrivateNodeHandle());
       const uint32_t q = options_.queue_size;
       {
         // Frames published while unsubscribed were not lost: restart the seq gap count.
         std::lock_guard<std::mutex> stamps_lock(stamps_mutex_);
         left_seq_ = SequenceGapCounter();
       }
-      sub_l_image_.subscribe(*it_, "left/image_rect", q, hints);
+      subscribeImages(options_.imageTopicFor(colourAdvertised()));
       sub_l_info_.subscribe(nh, "left/camera_info", q);
-      sub_r_image_.subscribe(*it_, "right/image_rect", q, hints);
       sub_r_info_.subscribe(nh, "right/camera_info", q);
       subscribed_ = true;
       NODELET_DEBUG("output subscribed: subscribed to the inputs");
     }
   } catch (const std::exception& e) {
     NODELET_ERROR_THROTTLE(5, "bayes_stereo: (un)subscribing failed: %s", e.what());
+  }
+}
+
+bool DisparityNodelet::colourAdvertised() const {
+  if (options_.image_topic != "auto") return false;
+  const std::string colour = getNodeHandle().resolveName("left/image_rect_color");
+  ros::master::V_TopicInfo topics;
+  if (!ros::master::getTopics(topics)) return false;
+  return std::any_of(topics.begin(), topics.end(),
+                     [&](const ros::master::TopicInfo& t) { return t.name == colour; });
+}
+
+void DisparityNodelet::subscribeImages(const std::string& topic) {
+  const image_transport::TransportHints hints("raw", ros::TransportHints(), getPrivateNodeHandle());
+  sub_l_image_.subscribe(*it_, "left/" + topic, options_.queue_size, hints);
+  sub_r_image_.subscribe(*it_, "right/" + topic, options_.queue_size, hints);
+  if (topic != image_topic_)
+    NODELET_INFO("bayes_stereo: subscribed to %s and %s", sub_l_image_.getTopic().c_str(),
+                 sub_r_image_.getTopic().c_str());
+  image_topic_ = topic;
+}
+
+void DisparityNodelet::recheckImageTopic() {
+  std::lock_guard<std::mutex> lock(connect_mutex_);
+  if (!subscribed_ || image_topic_ == "image_rect_color" || !colourAdvertised()) return;
+  try {
+    {
+      std::lock_guard<std::mutex> stamps_lock(stamps_mutex_);
+      left_seq_ = SequenceGapCounter();  // another publisher's sequence
+    }
+    subscribeImages(options_.imageTopicFor(true));
+  } catch (const std::exception& e) {
+    NODELET_ERROR_THROTTLE(5, "bayes_stereo: subscribing the colour images failed: %s", e.what());
   }
 }
 
@@ -422,6 +463,7 @@ void DisparityNodelet::imageCb(const sensor_msgs::ImageConstPtr& l_image,
     StereoConverter::checkCameraInfo(*l_info, *l_image, "left");
     StereoConverter::checkCameraInfo(*r_info, *r_image, "right");
     f.geometry = StereoConverter::geometry(*l_info, *r_info);
+    f.left_info = l_info;
     counters_.received();
     bool accepted = false;
     auto evicted = queue_->push(std::move(f), &accepted);
@@ -619,7 +661,11 @@ void DisparityNodelet::diagnose(diagnostic_updater::DiagnosticStatusWrapper& sta
   DiagnosticContext context;
   context.model_name = model_name_;
   context.random_weights = model_->meta().random_weights;
-  context.subscribed = subscribed_.load();
+  {
+    std::lock_guard<std::mutex> lock(connect_mutex_);
+    context.subscribed = subscribed_.load();
+    if (context.subscribed) context.left_image_topic = sub_l_image_.getTopic();
+  }
   diagnostics_.diagnose(stat, counters_.snapshot(), options_, rt, context);
 }
 

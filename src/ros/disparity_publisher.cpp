@@ -61,9 +61,10 @@ void DisparityPublisher::advertise(ros::NodeHandle& nh, image_transport::ImageTr
   viz_aleatoric_ = it.advertise("viz/aleatoric_std", q, icb, icb);
   viz_epistemic_ = it.advertise("viz/epistemic_std", q, icb, icb);
   viz_overview_ = it.advertise("viz/overview", q, icb, icb);
-  depth_ = it.advertise("depth", q, icb, icb);
-  depth_variance_ = it.advertise("depth_variance", q, icb, icb);
-  depth_confident_ = it.advertise("depth_confident", q, icb, icb);
+  depth_ = it.advertise("depth/image_rect", q, icb, icb);
+  depth_variance_ = it.advertise("depth/variance", q, icb, icb);
+  depth_confident_ = it.advertise("depth/image_rect_confident", q, icb, icb);
+  depth_info_ = nh.advertise<sensor_msgs::CameraInfo>("depth/camera_info", q, cb, cb);
 }
 
 bool DisparityPublisher::anySubscribers() const {
@@ -73,7 +74,8 @@ bool DisparityPublisher::anySubscribers() const {
          variance_.getNumSubscribers() || viz_disparity_.getNumSubscribers() ||
          viz_aleatoric_.getNumSubscribers() || viz_epistemic_.getNumSubscribers() ||
          viz_overview_.getNumSubscribers() || depth_.getNumSubscribers() ||
-         depth_variance_.getNumSubscribers() || depth_confident_.getNumSubscribers();
+         depth_variance_.getNumSubscribers() || depth_confident_.getNumSubscribers() ||
+         depth_info_.getNumSubscribers();
 }
 
 double DisparityPublisher::publish(const StereoFrame& frame, const core::StereoEstimate& e,
@@ -94,18 +96,7 @@ double DisparityPublisher::publish(const StereoFrame& frame, const core::StereoE
     confident_.publish(StereoConverter::confident(*disparity, e.variance, rt.max_sigma, range));
   if (points_.getNumSubscribers())
     points_.publish(StereoConverter::toPointCloud(*disparity, e.variance, frame.left, g, range));
-  if (depth_.getNumSubscribers() || depth_variance_.getNumSubscribers()) {
-    cv::Mat depth, depth_variance;
-    StereoConverter::toDepth(*disparity, e.variance, range, 0.0, depth, depth_variance);
-    if (depth_.getNumSubscribers()) depth_.publish(StereoConverter::toImage(depth, header));
-    if (depth_variance_.getNumSubscribers())
-      depth_variance_.publish(StereoConverter::toImage(depth_variance, header));
-  }
-  if (depth_confident_.getNumSubscribers()) {
-    cv::Mat depth, depth_variance;
-    StereoConverter::toDepth(*disparity, e.variance, range, rt.max_sigma, depth, depth_variance);
-    depth_confident_.publish(StereoConverter::toImage(depth, header));
-  }
+  publishDepth(frame, e, *disparity, range, rt);
   publishViz(frame, e, *disparity, range, rt);
 
   const double latency_ms = (ros::Time::now() - header.stamp).toSec() * 1000.0;
@@ -129,6 +120,33 @@ double DisparityPublisher::publish(const StereoFrame& frame, const core::StereoE
     bundle_.publish(b);
   }
   return latency_ms;
+}
+
+void DisparityPublisher::publishDepth(const StereoFrame& frame, const core::StereoEstimate& e,
+                                      const stereo_msgs::DisparityImage& disparity,
+                                      const DisparityRange& range, const RuntimeOptions& rt) {
+  const std_msgs::Header& header = frame.header;
+  const bool any = depth_.getNumSubscribers() || depth_variance_.getNumSubscribers() ||
+                   depth_confident_.getNumSubscribers();
+  if (depth_.getNumSubscribers() || depth_variance_.getNumSubscribers()) {
+    cv::Mat depth, depth_variance;
+    StereoConverter::toDepth(disparity, e.variance, range, 0.0, depth, depth_variance);
+    if (depth_.getNumSubscribers()) depth_.publish(StereoConverter::toImage(depth, header));
+    if (depth_variance_.getNumSubscribers())
+      depth_variance_.publish(StereoConverter::toImage(depth_variance, header));
+  }
+  if (depth_confident_.getNumSubscribers()) {
+    cv::Mat depth, depth_variance;
+    StereoConverter::toDepth(disparity, e.variance, range, rt.max_sigma, depth, depth_variance);
+    depth_confident_.publish(StereoConverter::toImage(depth, header));
+  }
+  // The depth images are at the left image's size and in its rectified frame: its camera_info,
+  // stamped like them, is theirs (depth_image_proc and rviz's DepthCloud pair them by stamp).
+  if ((any || depth_info_.getNumSubscribers()) && frame.left_info) {
+    auto info = boost::make_shared<sensor_msgs::CameraInfo>(*frame.left_info);
+    info->header = header;
+    depth_info_.publish(info);
+  }
 }
 
 void DisparityPublisher::publishViz(const StereoFrame& frame, const core::StereoEstimate& e,

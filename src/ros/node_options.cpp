@@ -27,6 +27,25 @@ void require(bool ok, const std::string& field, const std::string& value, const 
   if (!ok) throw core::ConfigError("parameter ~" + field + " = " + value + ": " + rule);
 }
 
+// A relative topic name: [A-Za-z][A-Za-z0-9_]* segments joined by single '/'.
+bool validImageTopic(const std::string& t) {
+  if (t.empty() || t.size() > 256) return false;
+  bool segment_start = true;
+  for (char c : t) {
+    const bool alpha = (c >= 'A' && c <= 'Z') || (c >= 'a' && c <= 'z');
+    const bool digit = c >= '0' && c <= '9';
+    if (c == '/') {
+      if (segment_start) return false;  // leading '/' or "//"
+      segment_start = true;
+    } else if (segment_start ? alpha : (alpha || digit || c == '_')) {
+      segment_start = false;
+    } else {
+      return false;
+    }
+  }
+  return !segment_start;  // no trailing '/'
+}
+
 }  // namespace
 
 void RuntimeOptions::validate() const {
@@ -68,6 +87,8 @@ void NodeOptions::validate() const {
   require(hints == "sgbm" || hints == "none", "hints", "'" + hints + "'", "must be sgbm or none");
   require(mc_sampling == "independent" || mc_sampling == "antithetic", "mc_sampling",
           "'" + mc_sampling + "'", "must be independent or antithetic");
+  require(validImageTopic(image_topic), "image_topic", "'" + image_topic + "'",
+          "must be auto or a relative topic name such as image_rect_color");
   require(queue_size >= 1 && queue_size <= 1000, "queue_size", std::to_string(queue_size),
           "must be in [1, 1000]");
   require(publish_queue_size >= 1 && publish_queue_size <= 1000, "publish_queue_size",
@@ -104,6 +125,11 @@ core::SamplerOptions NodeOptions::samplerOptions() const {
   s.input_scale = input_scale;
   s.upsampling = core::parseUpsampleMethod(upsampling);
   return s;
+}
+
+std::string NodeOptions::imageTopicFor(bool colour_advertised) const {
+  if (image_topic != "auto") return image_topic;
+  return colour_advertised ? "image_rect_color" : "image_rect";
 }
 
 double NodeOptions::scaleFor(int width, int height) const {
@@ -225,6 +251,7 @@ NodeOptions nodeOptionsFromParams(const XmlRpc::XmlRpcValue& params, const std::
   r.read("mc_sampling", o.mc_sampling);
   r.read("bf16_3d", o.bf16_3d);
   r.read("approximate_sync", o.approximate_sync);
+  r.read("image_topic", o.image_topic);
   r.read("queue_size", o.queue_size);
   r.read("publish_queue_size", o.publish_queue_size);
   r.read("max_stamp_skew", o.max_stamp_skew);

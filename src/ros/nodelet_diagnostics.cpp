@@ -29,6 +29,7 @@ void addParameters(diagnostic_updater::DiagnosticStatusWrapper& stat, const Node
   stat.add("param hints", options.hints);
   stat.add("param bf16_3d", options.bf16_3d);
   stat.add("param approximate_sync", options.approximate_sync);
+  stat.add("param image_topic", options.image_topic);
   stat.add("param queue_size", options.queue_size);
   stat.add("param publish_queue_size", options.publish_queue_size);
   stat.add("param max_stamp_skew", options.max_stamp_skew);
@@ -108,6 +109,7 @@ void NodeletDiagnostics::diagnose(diagnostic_updater::DiagnosticStatusWrapper& s
   stat.add("max_pending", options.max_pending);
   addParameters(stat, options, rt);
   stat.add("subscribed", context.subscribed);
+  stat.add("left image topic", context.left_image_topic);
   stat.addf("input rate (Hz)", "%.2f", last_input_rate_);
   stat.addf("output rate (Hz)", "%.2f", last_output_rate_);
   // Arrival -> publish is wall clock (what a robot waits); stamp -> publish uses ros::Time and is

@@ -8,6 +8,8 @@
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
+#include <cstdlib>
+#include <ctime>
 #include <fstream>
 #include <iomanip>
 #include <iostream>
@@ -227,6 +229,14 @@ void writeHeader(std::ostringstream& md, int argc, char** argv, const BenchConfi
   utsname un{};
   uname(&un);
   md << "# Benchmarks\n\n";
+  const std::time_t now = std::time(nullptr);
+  char date[32];
+  std::strftime(date, sizeof(date), "%Y-%m-%d", std::gmtime(&now));
+  // scripts/make_benchmarks.sh names the commit; the tool itself does not need git.
+  const char* commit = std::getenv("BAYES_STEREO_COMMIT");
+  md << "Measured " << date;
+  if (commit && *commit) md << " at commit `" << std::string(commit).substr(0, 40) << "`";
+  md << ". ";
   md << kMadeBy;
   for (int i = 1; i < argc; ++i) md << " " << argv[i];
   md << "` on " << cpuModel() << ", " << c.cores << " cores, " << un.sysname << " " << un.release

@@ -118,7 +118,8 @@ TEST(EndToEnd, LazySubscription) {
   EXPECT_TRUE(camera->waitForSubscribers(false, kTimeout))
       << "the last output subscriber left but the inputs stay subscribed";
   // The depth outputs are lazy in the same way.
-  for (const char* topic : {"stereo/depth", "stereo/depth_variance", "stereo/viz/overview"}) {
+  for (const char* topic :
+       {"stereo/depth/image_rect", "stereo/depth/variance", "stereo/viz/overview"}) {
     {
       const boost::function<void(const sensor_msgs::ImageConstPtr&)> ignore =
           [](const sensor_msgs::ImageConstPtr&) {};
@@ -162,7 +163,8 @@ TEST(EndToEnd, EveryOutputArrives) {
     EXPECT_GE(lo, 0.0) << topic;
     EXPECT_TRUE(std::isfinite(hi)) << topic;
   }
-  for (const char* topic : {"stereo/depth", "stereo/depth_variance", "stereo/depth_confident"}) {
+  for (const char* topic :
+       {"stereo/depth/image_rect", "stereo/depth/variance", "stereo/depth/image_rect_confident"}) {
     auto v = waitFresh<sensor_msgs::Image>(topic, since);
     ASSERT_TRUE(v) << "no " << topic;
     expectImage(*v, "32FC1");

@@ -62,8 +62,8 @@ TEST(Euroc, RawFramesThroughTheRawLaunchFile) {
 
   Collector<diagnostic_msgs::DiagnosticArray> diags(*nh, "/diagnostics", 1000);
   Collector<stereo_msgs::DisparityImage> disparities(*nh, "/stereo/disparity", 100);
-  Collector<sensor_msgs::Image> depths(*nh, "/stereo/depth", 100);
-  Collector<sensor_msgs::Image> depth_vars(*nh, "/stereo/depth_variance", 100);
+  Collector<sensor_msgs::Image> depths(*nh, "/stereo/depth/image_rect", 100);
+  Collector<sensor_msgs::Image> depth_vars(*nh, "/stereo/depth/variance", 100);
   Collector<sensor_msgs::Image> aleatoric(*nh, "/stereo/aleatoric_variance", 100);
   Collector<sensor_msgs::Image> epistemic(*nh, "/stereo/epistemic_variance", 100);
   auto up =
@@ -98,6 +98,8 @@ TEST(Euroc, RawFramesThroughTheRawLaunchFile) {
             << diagValue(*settled, kNode, "latency arrival->publish mean (ms)") << " ms\n";
   EXPECT_EQ(received, processed + dropped);
   EXPECT_EQ(received, kFrames) << "every played pair is synchronised and reaches the node";
+  EXPECT_EQ(diagValue(*settled, kNode, "left image topic"), "/stereo/left/image_rect_color")
+      << "image_topic auto takes image_proc's colour output";
   EXPECT_EQ(dropped, diagInt(*settled, kNode, "dropped: replaced"))
       << "good frames are dropped only by the queue";
   EXPECT_GT(processed, 0);

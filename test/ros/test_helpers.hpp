@@ -43,13 +43,20 @@ struct Scenario {
 /// driver stand-in); the scenario can be switched at any time. Thread-safe.
 class FakeCamera {
  public:
-  FakeCamera(ros::NodeHandle& nh, const std::string& ns, double rate = 30.0)
-      : seq_(64, 32, 3), rate_(rate) {
+  /// `colour`: as image_proc, image_rect carries mono8 and image_rect_color the scenario's
+  /// encoding (and the subscriber waits watch the colour topics).
+  FakeCamera(ros::NodeHandle& nh, const std::string& ns, double rate = 30.0, bool colour = false)
+      : seq_(64, 32, 3), rate_(rate), colour_(colour) {
     auto cb = [this](const ros::SingleSubscriberPublisher&) { cv_.notify_all(); };
-    pub_li_ = nh.advertise<sensor_msgs::Image>(ns + "/left/image_rect", 5, cb, cb);
+    const std::string image = colour ? "image_rect_color" : "image_rect";
+    pub_li_ = nh.advertise<sensor_msgs::Image>(ns + "/left/" + image, 5, cb, cb);
     pub_lc_ = nh.advertise<sensor_msgs::CameraInfo>(ns + "/left/camera_info", 5, cb, cb);
-    pub_ri_ = nh.advertise<sensor_msgs::Image>(ns + "/right/image_rect", 5, cb, cb);
+    pub_ri_ = nh.advertise<sensor_msgs::Image>(ns + "/right/" + image, 5, cb, cb);
     pub_rc_ = nh.advertise<sensor_msgs::CameraInfo>(ns + "/right/camera_info", 5, cb, cb);
+    if (colour) {
+      pub_lm_ = nh.advertise<sensor_msgs::Image>(ns + "/left/image_rect", 5);
+      pub_rm_ = nh.advertise<sensor_msgs::Image>(ns + "/right/image_rect", 5);
+    }
     for (int i = 0; i < 4; ++i) frames_.push_back(seq_.frame(i * 3));
     thread_ = std::thread([this] { run(); });
   }
@@ -168,12 +175,22 @@ class FakeCamera {
     pub_lc_.publish(li);
     pub_ri_.publish(r);
     pub_rc_.publish(ri);
+    if (colour_) {
+      sensor_msgs::Image lm = image(f.left, "mono8", s.width, s.height);
+      sensor_msgs::Image rm = image(f.right, "mono8", s.right_width, s.right_height);
+      lm.header.stamp = stamp;
+      rm.header.stamp = r.header.stamp;
+      pub_lm_.publish(lm);
+      pub_rm_.publish(rm);
+    }
   }
 
   SyntheticSequence seq_;
   std::vector<SyntheticFrame> frames_;
   double rate_;
+  bool colour_;
   ros::Publisher pub_li_, pub_lc_, pub_ri_, pub_rc_;
+  ros::Publisher pub_lm_, pub_rm_;  // colour_: the mono image_rect beside image_rect_color
   mutable std::mutex mutex_;
   std::condition_variable cv_;
   Scenario scenario_;

@@ -106,6 +106,7 @@ TEST(NodeOptions, DefaultsEqualConfigDefaultYaml) {
   EXPECT_EQ(yaml.at("mc_sampling"), o.mc_sampling);
   EXPECT_EQ(yaml.at("bf16_3d") == "true", o.bf16_3d);
   EXPECT_EQ(yaml.at("approximate_sync") == "true", o.approximate_sync);
+  EXPECT_EQ(yaml.at("image_topic"), o.image_topic);
   EXPECT_EQ(num("queue_size"), o.queue_size);
   EXPECT_EQ(num("publish_queue_size"), o.publish_queue_size);
   EXPECT_EQ(num("max_pending"), o.max_pending);
@@ -122,7 +123,7 @@ TEST(NodeOptions, DefaultsEqualConfigDefaultYaml) {
   EXPECT_EQ(num("diagnostic_period"), o.diagnostic_period);
   EXPECT_EQ(num("error_throttle"), o.error_throttle);
   EXPECT_EQ(num("max_stamp_skew"), o.max_stamp_skew);
-  EXPECT_EQ(yaml.size(), 27u) << "a key of default.yaml is not checked here";
+  EXPECT_EQ(yaml.size(), 28u) << "a key of default.yaml is not checked here";
 }
 
 // A private namespace as bayes_stereo.launch writes it: some node parameters, plus the keys the
@@ -207,6 +208,9 @@ TEST(NodeOptions, EveryBadValueNamesTheParameter) {
   EXPECT_TRUE(anti.samplerOptions().antithetic);
   EXPECT_FALSE(NodeOptions().samplerOptions().antithetic);
   EXPECT_NE(bad([](auto& o) { o.queue_size = 0; }).find("~queue_size"), std::string::npos);
+  for (const char* topic : {"", "/stereo/left/image_rect", "image_rect/", "a//b", "2image", "a b"})
+    EXPECT_NE(bad([&](auto& o) { o.image_topic = topic; }).find("~image_topic"), std::string::npos)
+        << "'" << topic << "'";
   EXPECT_NE(bad([](auto& o) { o.publish_queue_size = 0; }).find("~publish_queue_size = 0"),
             std::string::npos);
   EXPECT_NE(bad([](auto& o) { o.max_pending = 0; }).find("~max_pending = 0"), std::string::npos);
@@ -224,6 +228,19 @@ TEST(NodeOptions, EveryBadValueNamesTheParameter) {
   EXPECT_NE(bad([](auto& o) { o.model = ""; }).find("~model"), std::string::npos);
   EXPECT_NE(bad([](auto& o) { o.diagnostic_period = 0; }).find("~diagnostic_period"),
             std::string::npos);
+}
+
+TEST(NodeOptions, ImageTopicPrefersColourUnderAuto) {
+  NodeOptions o;
+  EXPECT_EQ(o.image_topic, "auto");
+  EXPECT_EQ(o.imageTopicFor(true), "image_rect_color");
+  EXPECT_EQ(o.imageTopicFor(false), "image_rect");
+  o.image_topic = "image_rect";
+  EXPECT_NO_THROW(o.validate());
+  EXPECT_EQ(o.imageTopicFor(true), "image_rect") << "an explicit topic is kept";
+  o.image_topic = "rect/mono_8";
+  EXPECT_NO_THROW(o.validate());
+  EXPECT_EQ(o.imageTopicFor(false), "rect/mono_8");
 }
 
 TEST(NodeOptions, ScaleKeepsThePixelBudget) {
