@@ -6,7 +6,7 @@
 # Knobs (environment): BAYES_STEREO_BIN (tool folder), DATA (shared data root), SAMPLES (T, 8),
 # MB_LIMIT (Middlebury pairs, 0 = all 35), SYNTH_COUNT (synthetic test pairs, 20),
 # CONV_T (convergence T list, on the first Middlebury pair), WORKERS, THREADS,
-# SHIFTS (domain shifts run on Middlebury: evaluate --shifts; "" = none; default all four).
+# SHIFTS (domain shifts run on Middlebury: evaluate --shifts; "" = none; default all five).
 set -euo pipefail
 ROOT="$(cd "$(dirname "$0")/.." && pwd)"
 export PATH="/usr/bin:$PATH"
@@ -19,7 +19,7 @@ SYNTH_COUNT="${SYNTH_COUNT:-20}"
 CONV_T="${CONV_T:-1,2,4,8,16}"
 WORKERS="${WORKERS:-1}"
 THREADS="${THREADS:-2}"
-SHIFTS="${SHIFTS-noise,blur,invert,flip}"
+SHIFTS="${SHIFTS-noise,blur,invert,flip,grey}"
 OUT_MD="$ROOT/docs/results.md"
 OUT_PNG="$ROOT/docs/results"
 TMP="$(mktemp -d)"

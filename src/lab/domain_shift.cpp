@@ -30,20 +30,23 @@ std::string shiftName(DomainShift shift) {
       return "invert";
     case DomainShift::kFlip:
       return "flip";
+    case DomainShift::kGrey:
+      return "grey";
   }
   return "?";
 }
 
 DomainShift parseShift(const std::string& name) {
   for (DomainShift s : {DomainShift::kNone, DomainShift::kNoise, DomainShift::kBlur,
-                        DomainShift::kInvert, DomainShift::kFlip})
+                        DomainShift::kInvert, DomainShift::kFlip, DomainShift::kGrey})
     if (shiftName(s) == name) return s;
   throw ConfigError("unknown domain shift '" + name +
-                    "' (expected none, noise, blur, invert, flip)");
+                    "' (expected none, noise, blur, invert, flip, grey)");
 }
 
 std::vector<DomainShift> allShifts() {
-  return {DomainShift::kNoise, DomainShift::kBlur, DomainShift::kInvert, DomainShift::kFlip};
+  return {DomainShift::kNoise, DomainShift::kBlur, DomainShift::kInvert, DomainShift::kFlip,
+          DomainShift::kGrey};
 }
 
 cv::Mat warpDisparityToRight(const cv::Mat& left_disparity, const cv::Mat& left_valid,
@@ -138,6 +141,14 @@ DatasetSample applyShift(const DatasetSample& sample, DomainShift shift,
       break;
     case DomainShift::kInvert:
       for (cv::Mat* m : {&out.left, &out.right}) cv::bitwise_not(*m, *m);
+      break;
+    case DomainShift::kGrey:  // image_proc's mono image (luma), in the pair's own type
+      for (cv::Mat* m : {&out.left, &out.right})
+        if (m->channels() == 3) {
+          cv::Mat grey;
+          cv::cvtColor(*m, grey, cv::COLOR_BGR2GRAY);
+          cv::cvtColor(grey, *m, cv::COLOR_GRAY2BGR);
+        }
       break;
     case DomainShift::kFlip: {
       cv::flip(sample.right, out.left, 1);

@@ -129,6 +129,18 @@ TEST(DomainShift, PhotometricShiftsKeepTheGroundTruth) {
   }
   const DatasetSample inv = applyShift(s, DomainShift::kInvert, {});
   EXPECT_EQ(inv.left.at<cv::Vec3b>(5, 5)[1], 255 - s.left.at<cv::Vec3b>(5, 5)[1]);
+  // Grey: three equal channels, the luma of the colour pixel (0.299 R + 0.587 G + 0.114 B).
+  const DatasetSample grey = applyShift(s, DomainShift::kGrey, {});
+  ASSERT_EQ(grey.left.type(), CV_8UC3);
+  int coloured = 0;
+  for (int y = 0; y < s.left.rows; ++y)
+    for (int x = 0; x < s.left.cols; ++x) {
+      const cv::Vec3b c = s.left.at<cv::Vec3b>(y, x), g = grey.left.at<cv::Vec3b>(y, x);
+      EXPECT_TRUE(g[0] == g[1] && g[1] == g[2]) << x << "," << y;
+      EXPECT_NEAR(g[0], 0.299 * c[2] + 0.587 * c[1] + 0.114 * c[0], 1.0) << x << "," << y;
+      coloured += c[0] != c[1] || c[1] != c[2];
+    }
+  EXPECT_GT(coloured, s.left.total() / 2) << "the test pair must be in colour";
   // Noise: std ~ noise_sigma (clipping aside), reproducible by index, different across indices.
   DomainShiftOptions no;
   no.noise_sigma = 10.0;

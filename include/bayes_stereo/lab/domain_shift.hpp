@@ -15,7 +15,8 @@ enum class DomainShift {
   kNoise,   ///< additive Gaussian noise, independent per view and pixel
   kBlur,    ///< Gaussian blur of both views
   kInvert,  ///< contrast inversion of both views: v -> 255 - v
-  kFlip     ///< left and right swapped and mirrored: still a valid pair, with mirrored geometry
+  kFlip,    ///< left and right swapped and mirrored: still a valid pair, with mirrored geometry
+  kGrey     ///< both views in grey (BGR -> luma, replicated): what a mono image_rect feeds the node
 };
 
 /// \brief Strength of the shifts. Plain data; validate() before use.
@@ -27,7 +28,7 @@ struct DomainShiftOptions {
   void validate() const;
 };
 
-/// \brief "none", "noise", "blur", "invert", "flip".
+/// \brief "none", "noise", "blur", "invert", "flip", "grey".
 std::string shiftName(DomainShift shift);
 /// \brief Inverse of shiftName(); throws ConfigError naming the unknown string.
 DomainShift parseShift(const std::string& name);
