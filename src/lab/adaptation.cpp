@@ -13,6 +13,7 @@
 #include <set>
 #include <sstream>
 
+#include "bayes_stereo/lab/euroc.hpp"
 #include "bayes_stereo/lab/synthetic_generator.hpp"
 #include "bayes_stereo/lab/training_session.hpp"
 #include "bayes_stereo/runtime/checkpoint.hpp"
@@ -52,45 +53,6 @@ std::set<std::string> imageNames(const fs::path& dir) {
   return names;
 }
 
-// EuRoC sensor.yaml: OpenCV's FileStorage reads its %YAML:1.0 form.
-struct EurocCam {
-  cv::Matx33d k;
-  cv::Mat dist;
-  cv::Matx44d t_bs;
-  cv::Size size;
-};
-
-EurocCam readEurocCam(const fs::path& yaml) {
-  EurocCam c;
-  cv::FileStorage fsr;
-  try {
-    fsr.open(yaml.string(), cv::FileStorage::READ);
-  } catch (const cv::Exception&) {
-  }
-  if (!fsr.isOpened()) throw InputError("cannot read EuRoC calibration '" + yaml.string() + "'");
-  auto numbers = [&](const cv::FileNode& n, size_t count, const char* what) {
-    std::vector<double> v;
-    if (n.isSeq())
-      for (const auto& x : n) v.push_back(static_cast<double>(x));
-    if (v.size() != count)
-      throw InputError("'" + yaml.string() + "': " + what + " must hold " + std::to_string(count) +
-                       " numbers, got " + std::to_string(v.size()));
-    for (double x : v)
-      if (!std::isfinite(x)) throw InputError("'" + yaml.string() + "': " + what + " not finite");
-    return v;
-  };
-  const auto in = numbers(fsr["intrinsics"], 4, "intrinsics");
-  c.k = cv::Matx33d(in[0], 0, in[2], 0, in[1], in[3], 0, 0, 1);
-  c.dist = cv::Mat(numbers(fsr["distortion_coefficients"], 4, "distortion_coefficients")).clone();
-  const auto res = numbers(fsr["resolution"], 2, "resolution");
-  c.size = cv::Size(static_cast<int>(res[0]), static_cast<int>(res[1]));
-  if (c.size.width < 16 || c.size.height < 16 || c.size.width > 8192 || c.size.height > 8192)
-    throw InputError("'" + yaml.string() + "': resolution out of range");
-  const auto t = numbers(fsr["T_BS"]["data"], 16, "T_BS.data");
-  for (int i = 0; i < 16; ++i) c.t_bs(i / 4, i % 4) = t[i];
-  return c;
-}
-
 cv::Mat toTensorImage(const cv::Mat& bgr8) {
   cv::Mat f;
   bgr8.convertTo(f, CV_32FC3, 1.0 / 255.0);
@@ -127,24 +89,16 @@ std::vector<RealPair> readPairFolders(const std::string& left_dir, const std::st
 }
 
 EurocRig eurocRectification(const std::string& mav0_dir) {
-  const fs::path root(mav0_dir);
-  const auto c0 = readEurocCam(root / "cam0" / "sensor.yaml");
-  const auto c1 = readEurocCam(root / "cam1" / "sensor.yaml");
-  if (c0.size != c1.size) throw InputError("EuRoC: cam0 and cam1 resolutions differ");
-  // Pose of cam0 in cam1's frame: T_c1_c0 = inv(T_B_c1) T_B_c0.
-  const cv::Matx44d t = c1.t_bs.inv() * c0.t_bs;
-  const cv::Matx33d r(t(0, 0), t(0, 1), t(0, 2), t(1, 0), t(1, 1), t(1, 2), t(2, 0), t(2, 1),
-                      t(2, 2));
-  const cv::Vec3d tr(t(0, 3), t(1, 3), t(2, 3));
-  cv::Mat r1, r2, p1, p2, q;
-  cv::stereoRectify(c0.k, c0.dist, c1.k, c1.dist, c0.size, r, tr, r1, r2, p1, p2, q,
-                    cv::CALIB_ZERO_DISPARITY, 0.0);
+  const EurocCalibration cal = readEurocCalibration(mav0_dir);
+  const EurocCamera &c0 = cal.left, &c1 = cal.right;
   EurocRig rig;
   rig.size = c0.size;
-  cv::initUndistortRectifyMap(c0.k, c0.dist, r1, p1, c0.size, CV_32FC1, rig.map_lx, rig.map_ly);
-  cv::initUndistortRectifyMap(c1.k, c1.dist, r2, p2, c0.size, CV_32FC1, rig.map_rx, rig.map_ry);
-  rig.focal_px = p1.at<double>(0, 0);
-  rig.baseline_m = -p2.at<double>(0, 3) / p2.at<double>(0, 0);
+  cv::initUndistortRectifyMap(c0.k, c0.dist, cal.r1, cal.p1, c0.size, CV_32FC1, rig.map_lx,
+                              rig.map_ly);
+  cv::initUndistortRectifyMap(c1.k, c1.dist, cal.r2, cal.p2, c0.size, CV_32FC1, rig.map_rx,
+                              rig.map_ry);
+  rig.focal_px = cal.p1.at<double>(0, 0);
+  rig.baseline_m = -cal.p2.at<double>(0, 3) / cal.p2.at<double>(0, 0);
   if (!(rig.baseline_m > 0.0))
     throw InputError("EuRoC: rectified baseline " + std::to_string(rig.baseline_m) +
                      " m is not positive: is cam0 the left camera?");
@@ -154,18 +108,11 @@ EurocRig eurocRectification(const std::string& mav0_dir) {
 std::vector<RealPair> readEuroc(const std::string& mav0_dir, const EurocRig& rig, int every) {
   if (every < 1) throw ConfigError("EuRoC: every = " + std::to_string(every) + ": must be >= 1");
   const fs::path root(mav0_dir);
-  std::ifstream csv(root / "cam0" / "data.csv");
-  if (!csv) throw InputError("cannot read '" + (root / "cam0" / "data.csv").string() + "'");
   std::vector<RealPair> out;
-  std::string line;
   int index = 0;
-  while (std::getline(csv, line)) {
-    if (line.empty() || line[0] == '#') continue;
-    const auto comma = line.find(',');
-    if (comma == std::string::npos) continue;
-    std::string file = line.substr(comma + 1);
-    while (!file.empty() && (file.back() == '\r' || file.back() == ' ')) file.pop_back();
+  for (const EurocImage& image : readEurocImageList((root / "cam0").string())) {
     if (index++ % every) continue;
+    const std::string& file = image.file;
     const fs::path lp = root / "cam0" / "data" / file, rp = root / "cam1" / "data" / file;
     if (!fs::exists(rp)) continue;
     cv::Mat l = readBgr(lp), r = readBgr(rp);

@@ -36,7 +36,7 @@ struct EurocRig {
 
 /// \brief Reads a EuRoC `mav0` folder (or the folder holding it) and rectifies its calibration
 /// (cv::stereoRectify, zero disparity at infinity, alpha 0) into the CameraInfo pair a calibrated
-/// ROS driver publishes with image_raw: the right P has P[3] = -fx T. Throws std::runtime_error
+/// ROS driver publishes with image_raw: the right P has P[3] = -fx T. Throws core::InputError
 /// naming the missing or malformed file.
 EurocRig loadEurocRig(const std::string& dir, const std::string& frame_id);
 
