@@ -12,6 +12,7 @@
 
 #include "bayes_stereo/runtime/error.hpp"
 #include "bayes_stereo/runtime/sgbm_padded.hpp"
+#include "bayes_stereo/runtime/timing.hpp"
 #include "bayes_stereo/runtime/uncertainty.hpp"
 
 namespace bayes_stereo::core {
@@ -351,7 +352,7 @@ SgbmResult runSgbm(const cv::Mat& left, const cv::Mat& right, const SgbmOptions&
     out.disparity = disp;
     out.valid = valid;
   }
-  out.ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+  out.ms = msSince(t0);
   return out;
 }
 

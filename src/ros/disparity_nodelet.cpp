@@ -10,14 +10,13 @@
 #include <utility>
 
 #include "bayes_stereo/runtime/cpu_runtime.hpp"
+#include "bayes_stereo/runtime/timing.hpp"
 
 namespace bayes_stereo {
 
 namespace {
 
-double msSince(std::chrono::steady_clock::time_point t0) {
-  return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
-}
+using core::msSince;
 
 RuntimeOptions fromConfig(const BayesStereoConfig& c) {
   RuntimeOptions r;

@@ -8,24 +8,15 @@
 #include <opencv2/imgproc.hpp>
 #include <vector>
 
+#include "bayes_stereo/runtime/image_convert.hpp"
+#include "bayes_stereo/runtime/timing.hpp"
+
 namespace bayes_stereo {
 
 namespace {
 
-double msSince(std::chrono::steady_clock::time_point t0) {
-  return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
-}
-
-cv::Mat toBgr(const cv::Mat& image) {
-  cv::Mat bgr;
-  if (image.channels() == 1)
-    cv::cvtColor(image, bgr, cv::COLOR_GRAY2BGR);
-  else if (image.channels() == 4)
-    cv::cvtColor(image, bgr, cv::COLOR_BGRA2BGR);
-  else
-    bgr = image;
-  return bgr;
-}
+using core::msSince;
+using core::toBgr;
 
 cv::Mat imageOf(const sensor_msgs::ImagePtr& m) {
   return cv::Mat(static_cast<int>(m->height), static_cast<int>(m->width), CV_8UC3, m->data.data(),

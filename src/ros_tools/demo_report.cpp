@@ -28,6 +28,7 @@
 
 #include "bayes_stereo/lab/cli_args.hpp"
 #include "bayes_stereo/runtime/error.hpp"
+#include "bayes_stereo/runtime/image_convert.hpp"
 #include "bayes_stereo/stereo_converter.hpp"
 
 namespace core = bayes_stereo::core;
@@ -80,15 +81,7 @@ cv::Mat view32(const sensor_msgs::Image& m) {
 }
 
 cv::Mat toBgr(const sensor_msgs::Image& m) {
-  const cv::Mat mat = bayes_stereo::StereoConverter::toCoreImage(m, "left");
-  cv::Mat bgr;
-  if (mat.channels() == 1)
-    cv::cvtColor(mat, bgr, cv::COLOR_GRAY2BGR);
-  else if (mat.channels() == 4)
-    cv::cvtColor(mat, bgr, cv::COLOR_BGRA2BGR);
-  else
-    bgr = mat;
-  return bgr;
+  return core::toBgr(bayes_stereo::StereoConverter::toCoreImage(m, "left"));
 }
 
 cv::Mat colour(const cv::Mat& v, double lo, double hi, int map, const cv::Mat& valid) {

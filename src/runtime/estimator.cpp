@@ -6,6 +6,7 @@
 #include <opencv2/imgproc.hpp>
 
 #include "bayes_stereo/runtime/error.hpp"
+#include "bayes_stereo/runtime/timing.hpp"
 
 namespace bayes_stereo::core {
 
@@ -327,8 +328,7 @@ StereoEstimate StereoEstimator::estimate(const cv::Mat& left_in, const cv::Mat& 
     out.variance = out.aleatoric_variance + out.epistemic_variance;
   }
   out.scale = scale;
-  out.total_ms =
-      std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+  out.total_ms = msSince(t0);
   out.ms_per_sample = out.total_ms / out.samples;
   return out;
 }

@@ -2,16 +2,12 @@
 
 #include <opencv2/imgproc.hpp>
 
+#include "bayes_stereo/runtime/image_convert.hpp"
+
 namespace bayes_stereo::core {
 
 torch::Tensor imageToTensor(const cv::Mat& image, int64_t multiple) {
-  cv::Mat bgr;
-  if (image.channels() == 1)
-    cv::cvtColor(image, bgr, cv::COLOR_GRAY2BGR);
-  else if (image.channels() == 4)
-    cv::cvtColor(image, bgr, cv::COLOR_BGRA2BGR);
-  else
-    bgr = image;
+  const cv::Mat bgr = toBgr(image);
   cv::Mat f;
   bgr.convertTo(f, CV_32FC3, 1.0 / 255.0);
   // Per-channel standardisation: robust to exposure differences between rigs.

@@ -27,15 +27,12 @@
 #include "bayes_stereo/runtime/image_tensor.hpp"
 #include "bayes_stereo/runtime/memory_budget.hpp"
 #include "bayes_stereo/runtime/stereo_model.hpp"
+#include "bayes_stereo/runtime/timing.hpp"
 
 using namespace bayes_stereo::core;
 using Clock = std::chrono::steady_clock;
 
 namespace {
-
-double msSince(Clock::time_point t0) {
-  return std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
-}
 
 long peakRssMiB() {
   rusage ru{};

@@ -12,6 +12,7 @@
 #include "bayes_stereo/lab/dataset.hpp"
 #include "bayes_stereo/lab/synthetic_generator.hpp"
 #include "bayes_stereo/runtime/error.hpp"
+#include "bayes_stereo/runtime/timing.hpp"
 
 namespace core = bayes_stereo::core;
 
@@ -81,8 +82,7 @@ int main(int argc, char** argv) {
       const auto index = static_cast<std::uint64_t>(first + n);
       const auto t0 = std::chrono::steady_clock::now();
       const core::StereoSample sample = generator.generate(core::splitSeed(split, index));
-      generate_ms +=
-          std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+      generate_ms += core::msSince(t0);
       if (benchmark) continue;
       char name[32];
       std::snprintf(name, sizeof(name), "%06llu", static_cast<unsigned long long>(index));
