@@ -4,6 +4,7 @@
 #include <chrono>
 #include <cmath>
 #include <limits>
+#include <nlohmann/json.hpp>
 #include <numeric>
 #include <opencv2/calib3d.hpp>
 #include <opencv2/imgproc.hpp>
@@ -272,6 +273,15 @@ CalibrationStats calibrationStats(const std::vector<float>& abs_error,
   c.nll = nll / n;
   c.mean_abs_coverage_error = meanCoverageError(sortedRatios(abs_error, sigma), scale);
   return c;
+}
+
+nlohmann::json calibrationJson(const CalibrationStats& c) {
+  return {{"coverage_1sigma", c.coverage1},
+          {"coverage_2sigma", c.coverage2},
+          {"nominal_1sigma", c.nominal1},
+          {"nominal_2sigma", c.nominal2},
+          {"nll", c.nll},
+          {"mean_abs_coverage_error", c.mean_abs_coverage_error}};
 }
 
 ReliabilityCurve reliabilityCurve(const std::vector<float>& abs_error,

@@ -45,14 +45,6 @@ void usage() {
          "  --target none: fits nothing, writes M with the --softargmin-window given.\n";
 }
 
-nlohmann::json statsJson(const CalibrationStats& c) {
-  return {{"coverage_1sigma", c.coverage1},
-          {"coverage_2sigma", c.coverage2},
-          {"nominal_1sigma", c.nominal1},
-          {"nominal_2sigma", c.nominal2},
-          {"nll", c.nll},
-          {"mean_abs_coverage_error", c.mean_abs_coverage_error}};
-}
 // The val split as calibrate reads it: no photometric augmentation, disparities inside the
 // model's range.
 SyntheticOptions valOptions(const CliArgs& a, const ModelOptions& model) {
@@ -212,8 +204,8 @@ int main(int argc, char** argv) {
     j["samples"] = so.num_samples;
     j["sigma_scale"] = c;
     j["predictive_distribution"] = "laplace (variance sigma^2, scale sigma / sqrt 2)";
-    j["combined_before"] = statsJson(before);
-    j["combined_after"] = statsJson(after);
+    j["combined_before"] = calibrationJson(before);
+    j["combined_after"] = calibrationJson(after);
     if (a.has("--report")) std::ofstream(a.str("--report")) << j.dump(2) << "\n";
     std::printf(
         "calibrate: sigma_scale %.4f (%s) on %lld val pairs; combined +-1 sigma %.1f%% -> %.1f%% "

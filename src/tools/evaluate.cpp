@@ -175,15 +175,6 @@ std::string csvRow(const std::string& name, const std::string& kind, const Error
   return o.str();
 }
 
-nlohmann::json calibrationJson(const CalibrationStats& c) {
-  return {{"coverage_1sigma", c.coverage1},
-          {"coverage_2sigma", c.coverage2},
-          {"nominal_1sigma", c.nominal1},
-          {"nominal_2sigma", c.nominal2},
-          {"nll", c.nll},
-          {"mean_abs_coverage_error", c.mean_abs_coverage_error}};
-}
-
 std::string calibrationRow(const std::string& model, const std::string& sigma, double scale,
                            const CalibrationStats& c) {
   std::ostringstream o;

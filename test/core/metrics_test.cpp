@@ -4,9 +4,11 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <nlohmann/json.hpp>
 #include <random>
 
 #include "bayes_stereo/runtime/error.hpp"
+#include "bayes_stereo/runtime/uncertainty.hpp"
 
 namespace bayes_stereo::core {
 namespace {
@@ -238,6 +240,24 @@ TEST(Sgbm, RecoversAConstantShiftOfATexture) {
   const auto [pvalid, pgood] = count(p, 10, 16);
   EXPECT_GT(pvalid, 0.9 * 38 * 6);
   EXPECT_GT(pgood, 0.95 * pvalid);
+}
+
+TEST(CalibrationJson, NamesEveryFieldOfTheStats) {
+  CalibrationStats c;
+  c.coverage1 = 0.7;
+  c.coverage2 = 0.9;
+  c.nominal1 = laplaceCoverage(1.0);
+  c.nominal2 = laplaceCoverage(2.0);
+  c.nll = 1.25;
+  c.mean_abs_coverage_error = 0.03;
+  const nlohmann::json j = calibrationJson(c);
+  EXPECT_EQ(j.size(), 6u);  // pixels is not written
+  EXPECT_DOUBLE_EQ(j.at("coverage_1sigma").get<double>(), 0.7);
+  EXPECT_DOUBLE_EQ(j.at("coverage_2sigma").get<double>(), 0.9);
+  EXPECT_DOUBLE_EQ(j.at("nominal_1sigma").get<double>(), c.nominal1);
+  EXPECT_DOUBLE_EQ(j.at("nominal_2sigma").get<double>(), c.nominal2);
+  EXPECT_DOUBLE_EQ(j.at("nll").get<double>(), 1.25);
+  EXPECT_DOUBLE_EQ(j.at("mean_abs_coverage_error").get<double>(), 0.03);
 }
 
 }  // namespace

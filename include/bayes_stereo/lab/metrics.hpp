@@ -1,6 +1,7 @@
 #pragma once
 
 #include <cstdint>
+#include <nlohmann/json_fwd.hpp>
 #include <opencv2/core.hpp>
 #include <vector>
 
@@ -138,6 +139,10 @@ std::vector<double> reliabilityLevels();
 /// Throws InputError on a length mismatch or no pixel, ConfigError when scale is not > 0.
 CalibrationStats calibrationStats(const std::vector<float>& abs_error,
                                   const std::vector<float>& sigma, double scale = 1.0);
+
+/// \brief `c` as the JSON object evaluate and calibrate write: coverage_1sigma, coverage_2sigma,
+/// nominal_1sigma, nominal_2sigma (fractions 0..1), nll (nats), mean_abs_coverage_error.
+nlohmann::json calibrationJson(const CalibrationStats& c);
 
 /// \brief Reliability curve of `sigma` x `scale` at reliabilityLevels(). Throws as
 /// calibrationStats().
