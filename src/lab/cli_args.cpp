@@ -6,6 +6,7 @@
 #include <filesystem>
 #include <fstream>
 #include <iostream>
+#include <limits>
 #include <new>
 #include <opencv2/core.hpp>
 #include <sstream>
@@ -110,31 +111,59 @@ std::vector<std::string> CliArgs::all(const std::string& flag) const {
   return it == values_.end() ? std::vector<std::string>{} : it->second;
 }
 
+namespace {
+
+// The whole of `text` as one number (std::stoll / std::stod: nothing left over, not empty, in
+// range); false otherwise.
+bool parseWhole(const std::string& text, long long& out) {
+  size_t used = 0;
+  try {
+    out = std::stoll(text, &used);
+  } catch (const std::exception&) {
+    return false;
+  }
+  return !text.empty() && used == text.size();
+}
+
+bool parseWhole(const std::string& text, double& out) {
+  size_t used = 0;
+  try {
+    out = std::stod(text, &used);
+  } catch (const std::exception&) {
+    return false;
+  }
+  return !text.empty() && used == text.size();
+}
+
+std::string num(double v) {
+  std::ostringstream o;
+  o << v;
+  return o.str();
+}
+
+std::vector<std::string> commaItems(const std::string& text) {
+  std::vector<std::string> out;
+  std::stringstream ss(text);
+  std::string item;
+  while (std::getline(ss, item, ',')) out.push_back(item);
+  return out;
+}
+
+}  // namespace
+
 long long CliArgs::integer(const std::string& flag, long long fallback) const {
   if (!values_.count(flag)) return fallback;
   const std::string v = str(flag);
-  size_t used = 0;
   long long out = 0;
-  try {
-    out = std::stoll(v, &used);
-  } catch (const std::exception&) {
-    used = 0;
-  }
-  if (used != v.size() || v.empty()) throw ConfigError(flag + " " + v + ": not an integer");
+  if (!parseWhole(v, out)) throw ConfigError(flag + " " + v + ": not an integer");
   return out;
 }
 
 double CliArgs::real(const std::string& flag, double fallback) const {
   if (!values_.count(flag)) return fallback;
   const std::string v = str(flag);
-  size_t used = 0;
   double out = 0;
-  try {
-    out = std::stod(v, &used);
-  } catch (const std::exception&) {
-    used = 0;
-  }
-  if (used != v.size() || v.empty()) throw ConfigError(flag + " " + v + ": not a number");
+  if (!parseWhole(v, out)) throw ConfigError(flag + " " + v + ": not a number");
   return out;
 }
 
@@ -142,30 +171,15 @@ std::vector<int> CliArgs::integers(const std::string& flag,
                                    const std::vector<int>& fallback) const {
   if (!values_.count(flag)) return fallback;
   std::vector<int> out;
-  std::stringstream ss(str(flag));
-  std::string item;
-  while (std::getline(ss, item, ',')) {
-    size_t used = 0;
-    int v = 0;
-    try {
-      v = std::stoi(item, &used);
-    } catch (const std::exception&) {
-      used = 0;
-    }
-    if (used != item.size() || item.empty())
+  for (const std::string& item : commaItems(str(flag))) {
+    long long v = 0;
+    if (!parseWhole(item, v) || v < std::numeric_limits<int>::min() ||
+        v > std::numeric_limits<int>::max())
       throw ConfigError(flag + " " + str(flag) + ": '" + item + "' is not an integer");
-    out.push_back(v);
+    out.push_back(static_cast<int>(v));
   }
   return out;
 }
-
-namespace {
-std::string num(double v) {
-  std::ostringstream o;
-  o << v;
-  return o.str();
-}
-}  // namespace
 
 long long CliArgs::integer(const std::string& flag, long long fallback, long long lo,
                            long long hi) const {
@@ -194,6 +208,33 @@ std::vector<int> CliArgs::integers(const std::string& flag, const std::vector<in
       throw ConfigError(flag + " " + str(flag, "") + ": " + std::to_string(x) + " is not in [" +
                         std::to_string(lo) + ", " + std::to_string(hi) + "]");
   return v;
+}
+
+std::vector<double> CliArgs::reals(const std::string& flag, const std::vector<double>& fallback,
+                                   double lo, double hi) const {
+  if (!values_.count(flag)) return fallback;
+  std::vector<double> out;
+  for (const std::string& item : commaItems(str(flag))) {
+    double v = 0;
+    if (!parseWhole(item, v))
+      throw ConfigError(flag + " " + str(flag) + ": '" + item + "' is not a number");
+    if (!std::isfinite(v) || v < lo || v > hi)
+      throw ConfigError(flag + " " + str(flag) + ": " + item + " is not in [" + num(lo) + ", " +
+                        num(hi) + "]");
+    out.push_back(v);
+  }
+  if (out.empty()) throw ConfigError(flag + " \"" + str(flag) + "\": needs at least one value");
+  return out;
+}
+
+cv::Size parseSize(const std::string& flag, const std::string& text, int lo, int hi) {
+  const auto x = text.find('x');
+  long long w = 0, h = 0;
+  if (x == std::string::npos || !parseWhole(text.substr(0, x), w) ||
+      !parseWhole(text.substr(x + 1), h) || w < lo || w > hi || h < lo || h > hi)
+    throw ConfigError(flag + " " + text + ": expected WxH with " + std::to_string(lo) +
+                      " <= W, H <= " + std::to_string(hi) + " (e.g. 320x240)");
+  return {static_cast<int>(w), static_cast<int>(h)};
 }
 
 void ensureWritableDir(const std::string& flag, const std::string& dir) {

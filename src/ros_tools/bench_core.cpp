@@ -5,7 +5,6 @@
 #include <algorithm>
 #include <iostream>
 #include <numeric>
-#include <sstream>
 #include <string>
 #include <vector>
 
@@ -27,58 +26,48 @@ void usage() {
          "  frames, then --frames timed ones, T = --samples, --workers x --threads per worker.\n"
          "  Prints one line: core: WxH model M T=.. W=.. ms/frame mean .. median .. min ..\n";
 }
+
+// Every flag is bounded before use (--frames 0 once indexed an empty vector).
+int run(int argc, char** argv) {
+  std::string model;
+  int frames = 20, warmup = 2;
+  core::SamplerOptions so;
+  const core::CliArgs a(
+      argc, argv,
+      {"--model", "--size", "--samples", "--workers", "--threads", "--frames", "--warmup"}, {});
+  model = a.str("--model", "random:probabilistic:fast");
+  const cv::Size size = core::parseSize("--size", a.str("--size", "320x240"), 16, 4096);
+  const int w = size.width, h = size.height;
+  so.num_samples = static_cast<int>(a.integer("--samples", so.num_samples, 1, 1000));
+  so.num_workers = static_cast<int>(a.integer("--workers", so.num_workers, 1, 64));
+  so.threads_per_worker = static_cast<int>(a.integer("--threads", so.threads_per_worker, 1, 64));
+  frames = static_cast<int>(a.integer("--frames", frames, 1, 100000));
+  warmup = static_cast<int>(a.integer("--warmup", warmup, 0, 1000));
+  core::configureCpuRuntime(/*single_arena=*/false);  // as bayes_stereo_node does
+  auto m = bayes_stereo::core::StereoModel::load(model);
+  bayes_stereo::core::StereoEstimator est(m, so);
+  const bayes_stereo::SyntheticSequence seq(w, h);
+  std::vector<bayes_stereo::SyntheticFrame> pairs;
+  for (int i = 0; i < 4; ++i) pairs.push_back(seq.frame(i * 5));
+  std::vector<double> ms;
+  for (int i = 0; i < warmup + frames; ++i) {
+    const auto& p = pairs[i % pairs.size()];
+    const auto e = est.estimate(p.left, p.right);
+    if (i >= warmup) ms.push_back(e.total_ms);
+  }
+  std::vector<double> sorted = ms;
+  std::sort(sorted.begin(), sorted.end());
+  const double mean = std::accumulate(ms.begin(), ms.end(), 0.0) / ms.size();
+  std::cout << "core: " << w << "x" << h << " model " << model << " T=" << so.num_samples
+            << " W=" << so.num_workers << "x" << so.threads_per_worker << " ms/frame mean " << mean
+            << " median " << sorted[sorted.size() / 2] << " min " << sorted.front() << " ("
+            << ms.size() << " frames) => " << 1000.0 / mean << " Hz\n";
+  return 0;
+}
 }  // namespace
 
 int main(int argc, char** argv) {
-  if (core::CliArgs::wantsHelp(argc, argv)) {
-    usage();
-    return 0;
-  }
-  std::string model;
-  int w = 320, h = 240, frames = 20, warmup = 2;
-  core::SamplerOptions so;
-  try {
-    core::CliArgs a(
-        argc, argv,
-        {"--model", "--size", "--samples", "--workers", "--threads", "--frames", "--warmup"}, {});
-    // Every flag is bounded before use (--frames 0 once indexed an empty vector).
-    model = a.str("--model", "random:probabilistic:fast");
-    const std::string size = a.str("--size", "320x240");
-    char x = 0;
-    std::istringstream in(size);
-    if (!(in >> w >> x >> h) || x != 'x' || !(in >> std::ws).eof() || w < 16 || h < 16 ||
-        w > 4096 || h > 4096)
-      throw core::ConfigError("--size " + size + ": expected WxH with 16 <= W, H <= 4096");
-    so.num_samples = static_cast<int>(a.integer("--samples", so.num_samples, 1, 1000));
-    so.num_workers = static_cast<int>(a.integer("--workers", so.num_workers, 1, 64));
-    so.threads_per_worker = static_cast<int>(a.integer("--threads", so.threads_per_worker, 1, 64));
-    frames = static_cast<int>(a.integer("--frames", frames, 1, 100000));
-    warmup = static_cast<int>(a.integer("--warmup", warmup, 0, 1000));
-    core::configureCpuRuntime(/*single_arena=*/false);  // as bayes_stereo_node does
-    auto m = bayes_stereo::core::StereoModel::load(model);
-    bayes_stereo::core::StereoEstimator est(m, so);
-    const bayes_stereo::SyntheticSequence seq(w, h);
-    std::vector<bayes_stereo::SyntheticFrame> pairs;
-    for (int i = 0; i < 4; ++i) pairs.push_back(seq.frame(i * 5));
-    std::vector<double> ms;
-    for (int i = 0; i < warmup + frames; ++i) {
-      const auto& p = pairs[i % pairs.size()];
-      const auto e = est.estimate(p.left, p.right);
-      if (i >= warmup) ms.push_back(e.total_ms);
-    }
-    std::vector<double> sorted = ms;
-    std::sort(sorted.begin(), sorted.end());
-    const double mean = std::accumulate(ms.begin(), ms.end(), 0.0) / ms.size();
-    std::cout << "core: " << w << "x" << h << " model " << model << " T=" << so.num_samples
-              << " W=" << so.num_workers << "x" << so.threads_per_worker << " ms/frame mean "
-              << mean << " median " << sorted[sorted.size() / 2] << " min " << sorted.front()
-              << " (" << ms.size() << " frames) => " << 1000.0 / mean << " Hz\n";
-  } catch (const core::Error& e) {
-    std::cerr << "bench_core: " << core::firstLine(e.what()) << "\n";
-    return 2;
-  } catch (const std::exception& e) {
-    std::cerr << "bench_core: error: " << core::firstLine(e.what()) << "\n";
-    return 1;
-  }
-  return 0;
+  return core::runToolMain(
+      "bench_core", argc, argv, usage, [&] { return run(argc, argv); },
+      "lower --size or --workers");
 }

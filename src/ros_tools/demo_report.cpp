@@ -4,10 +4,11 @@
 // INPUT.bag holds <ns>/left/image_rect (as make_bag writes it); RECORDED.bag holds
 // <ns>/disparity_uncertainty and /diagnostics (rosbag record of the node's outputs).
 // Writes DIR/panel_<k>.png (left | disparity | aleatoric sigma | epistemic sigma), DIR/summary.txt
-// and DIR/summary.json. Exits 1 when the recording holds no output, 2 on a bad flag.
+// and DIR/summary.json. Exits 1 when the recording holds no output, 2 on a bad flag or file.
 #include <bayes_stereo/DisparityUncertainty.h>
 #include <diagnostic_msgs/DiagnosticArray.h>
 #include <rosbag/bag.h>
+#include <rosbag/exceptions.h>
 #include <rosbag/view.h>
 #include <sensor_msgs/Image.h>
 
@@ -254,7 +255,7 @@ int writePanels(const Recording& r, const Stats& st,
         renderPanel(b, i, it != lefts.end() ? toBgr(it->second) : cv::Mat(), range);
     std::ostringstream name;
     name << o.out_dir << "/panel_" << std::setw(2) << std::setfill('0') << written++ << ".png";
-    if (!cv::imwrite(name.str(), panel)) throw std::runtime_error("cannot write " + name.str());
+    if (!cv::imwrite(name.str(), panel)) throw core::InputError("cannot write " + name.str());
   }
   return written;
 }
@@ -369,42 +370,41 @@ void writeFile(const std::string& path, const std::string& text) {
   std::ofstream out(path);
   out << text;
   out.flush();
-  if (!out) throw std::runtime_error("cannot write " + path);
+  if (!out) throw core::InputError("cannot write " + path);
+}
+
+int run(int argc, char** argv) {
+  const Options o = parseOptions(argc, argv);
+  core::ensureWritableDir("--out", o.out_dir);  // before reading the bags, not after
+  int input_frames = 0;
+  std::map<ros::Time, sensor_msgs::Image> lefts;
+  Recording recording;
+  try {
+    lefts = readLefts(o.input, o.ns, input_frames);
+  } catch (const rosbag::BagException& e) {  // a damaged or foreign file: the user's to fix
+    throw core::InputError("--input '" + o.input + "': " + e.what());
+  }
+  try {
+    recording = readRecording(o.recorded);
+  } catch (const rosbag::BagException& e) {
+    throw core::InputError("--recorded '" + o.recorded + "': " + e.what());
+  }
+  if (recording.bundles.empty()) {
+    std::cerr << "demo_report: no " << o.ns << "/disparity_uncertainty in " << o.recorded << "\n";
+    return 1;
+  }
+  const Stats stats = computeStats(recording);
+  const int written = writePanels(recording, stats, lefts, o);
+  const Report report{o, input_frames, recording, stats, written};
+  const std::string txt = summaryText(report);
+  writeFile(o.out_dir + "/summary.txt", txt);
+  writeFile(o.out_dir + "/summary.json", summaryJson(report));
+  std::cout << txt;
+  return 0;
 }
 
 }  // namespace
 
 int main(int argc, char** argv) {
-  if (CliArgs::wantsHelp(argc, argv)) {
-    usage();
-    return 0;
-  }
-  Options o;
-  try {
-    o = parseOptions(argc, argv);
-    core::ensureWritableDir("--out", o.out_dir);  // before reading the bags, not after
-  } catch (const core::Error& e) {                // ConfigError, InputError
-    std::cerr << "demo_report: " << core::firstLine(e.what()) << "\n";
-    return 2;
-  }
-  try {
-    int input_frames = 0;
-    const auto lefts = readLefts(o.input, o.ns, input_frames);
-    const Recording recording = readRecording(o.recorded);
-    if (recording.bundles.empty()) {
-      std::cerr << "demo_report: no " << o.ns << "/disparity_uncertainty in " << o.recorded << "\n";
-      return 1;
-    }
-    const Stats stats = computeStats(recording);
-    const int written = writePanels(recording, stats, lefts, o);
-    const Report report{o, input_frames, recording, stats, written};
-    const std::string txt = summaryText(report);
-    writeFile(o.out_dir + "/summary.txt", txt);
-    writeFile(o.out_dir + "/summary.json", summaryJson(report));
-    std::cout << txt;
-  } catch (const std::exception& e) {
-    std::cerr << "demo_report: error: " << core::firstLine(e.what()) << "\n";
-    return 1;
-  }
-  return 0;
+  return core::runToolMain("demo_report", argc, argv, usage, [&] { return run(argc, argv); });
 }

@@ -77,17 +77,6 @@ struct Source {
   int n = 0;
 };
 
-cv::Size parseSize(const std::string& flag, const std::string& s) {
-  int w = 0, h = 0;
-  char x = 0;
-  std::istringstream in(s);
-  if (!(in >> w >> x >> h) || x != 'x' || !(in >> std::ws).eof() || w < 8 || h < 8 || w > 8192 ||
-      h > 8192)
-    throw core::ConfigError(flag + " " + s +
-                            ": expected WxH with 8 <= W, H <= 8192 (e.g. 320x240)");
-  return {w, h};
-}
-
 bool isImage(const fs::path& p) {
   std::string e = p.extension().string();
   std::transform(e.begin(), e.end(), e.begin(), ::tolower);
@@ -156,19 +145,19 @@ std::vector<Pair> datasetPairs(const fs::path& dir) {
         out.push_back({s / "im0.png", s / "im1.png", readMiddleburyCalib(s / "calib.txt")});
   }
   if (out.empty())
-    throw std::runtime_error("no stereo pairs found in '" + dir.string() +
-                             "' (expected left/ + right/, image_2/ + image_3/ or */im0.png)");
+    throw core::InputError("no stereo pairs found in '" + dir.string() +
+                           "' (expected left/ + right/, image_2/ + image_3/ or */im0.png)");
   return out;
 }
 
 void writePair(bayes_stereo::StereoBagWriter& bag, const Settings& s, const Pair& p) {
   cv::Mat l = cv::imread(p.left.string(), cv::IMREAD_COLOR);
   cv::Mat r = cv::imread(p.right.string(), cv::IMREAD_COLOR);
-  if (l.empty()) throw std::runtime_error("cannot read image '" + p.left.string() + "'");
-  if (r.empty()) throw std::runtime_error("cannot read image '" + p.right.string() + "'");
+  if (l.empty()) throw core::InputError("cannot read image '" + p.left.string() + "'");
+  if (r.empty()) throw core::InputError("cannot read image '" + p.right.string() + "'");
   if (l.size() != r.size())
-    throw std::runtime_error("'" + p.left.string() + "' and '" + p.right.string() +
-                             "' differ in size");
+    throw core::InputError("'" + p.left.string() + "' and '" + p.right.string() +
+                           "' differ in size");
   StereoCamera c;
   if (p.camera) {
     c = *p.camera;
@@ -249,8 +238,8 @@ void parseArgs(int argc, char** argv, Settings& s, std::vector<Source>& sources)
   s.ns = a.str("--ns", s.ns);
   s.frame_id = a.str("--frame-id", s.frame_id);
   s.rate = a.real("--rate", s.rate, 1e-3, 1e4);
-  if (a.has("--size")) s.size = parseSize("--size", a.str("--size"));
-  if (a.has("--resize")) s.resize = parseSize("--resize", a.str("--resize"));
+  if (a.has("--size")) s.size = core::parseSize("--size", a.str("--size"), 8, 8192);
+  if (a.has("--resize")) s.resize = core::parseSize("--resize", a.str("--resize"), 8, 8192);
   s.seed =
       static_cast<std::uint64_t>(a.integer("--seed", 0, 0, std::numeric_limits<long long>::max()));
   s.repeat = static_cast<int>(a.integer("--repeat", s.repeat, 1, 10000));
@@ -286,6 +275,7 @@ void parseArgs(int argc, char** argv, Settings& s, std::vector<Source>& sources)
     throw core::ConfigError("--euroc takes no other source");
   if (s.euroc.empty() && sources.empty())
     throw core::ConfigError("give at least one source (--synthetic, --pair, --dir or --euroc)");
+  core::ensureWritableFile("--out", s.out);  // before the work, not after it
 }
 
 // --euroc: raw frames and the rectifying camera_info at the recording's own stamps.
@@ -298,7 +288,7 @@ void writeEuroc(const Settings& s) {
     const cv::Mat l = cv::imread(f.left, cv::IMREAD_GRAYSCALE);
     const cv::Mat r = cv::imread(f.right, cv::IMREAD_GRAYSCALE);
     if (l.empty() || r.empty())
-      throw std::runtime_error("cannot read '" + (l.empty() ? f.left : f.right) + "'");
+      throw core::InputError("cannot read '" + (l.empty() ? f.left : f.right) + "'");
     bag.writeRaw(l, r, rig.left_info, rig.right_info, f.stamp);
   }
   const int n = bag.frames();
@@ -337,27 +327,22 @@ void writeSources(const Settings& s, const std::vector<Source>& sources) {
 }  // namespace
 
 int main(int argc, char** argv) {
-  if (CliArgs::wantsHelp(argc, argv) ||
-      std::find(argv + 1, argv + argc, std::string("-h")) != argv + argc) {
+  // -h as well as --help (runToolMain answers --help).
+  if (std::find(argv + 1, argv + argc, std::string("-h")) != argv + argc) {
     std::cout << kUsage;
     return 0;
   }
-  Settings s;
-  std::vector<Source> sources;
-  try {
-    parseArgs(argc, argv, s, sources);
-  } catch (const core::Error& e) {  // ConfigError, InputError
-    std::cerr << "make_bag: " << core::firstLine(e.what()) << "\n";
-    return 2;
-  }
-  try {
-    if (!s.euroc.empty())
-      writeEuroc(s);
-    else
-      writeSources(s, sources);
-  } catch (const std::exception& e) {
-    std::cerr << "make_bag: error: " << core::firstLine(e.what()) << "\n";
-    return 2;
-  }
-  return 0;
+  return core::runToolMain(
+      "make_bag", argc, argv, [] { std::cout << kUsage; },
+      [&]() -> int {
+        Settings s;
+        std::vector<Source> sources;
+        parseArgs(argc, argv, s, sources);
+        if (!s.euroc.empty())
+          writeEuroc(s);
+        else
+          writeSources(s, sources);
+        return 0;
+      },
+      "lower --size or --resize");
 }

@@ -36,134 +36,116 @@ void usage() {
          "Ctrl-C writes a checkpoint and exits; --resume continues.\n";
 }
 
-std::pair<double, double> parseRange(const std::string& flag, const std::string& v) {
-  const auto c = v.find(',');
-  try {
-    size_t a = 0, b = 0;
-    const double lo = std::stod(v.substr(0, c), &a);
-    const double hi = std::stod(v.substr(c + 1), &b);
-    if (c == std::string::npos || a != c || b != v.size() - c - 1) throw std::invalid_argument(v);
-    return {lo, hi};
-  } catch (const std::exception&) {
-    throw ConfigError(flag + " " + v + ": expected MIN,MAX");
+// --scale-range MIN,MAX: two numbers in [0, 2] (validate() then wants 0.05 < MIN <= MAX).
+std::pair<double, double> readScaleRange(const CliArgs& a) {
+  const std::string flag = "--scale-range";
+  const auto v = a.reals(flag, {0.5, 1.0}, 0.0, 2.0);
+  if (v.size() != 2) throw ConfigError(flag + " " + a.str(flag) + ": expected MIN,MAX");
+  return {v[0], v[1]};
+}
+
+// Every flag is read and checked here, before any work: ConfigError names the flag, InputError
+// the --pairs or --euroc source that cannot be read.
+AdaptRunOptions readOptions(int argc, char** argv) {
+  AdaptRunOptions o;
+  const CliArgs a(argc, argv,
+                  {"--model",
+                   "--out",
+                   "--pairs",
+                   "--euroc",
+                   "--euroc-every",
+                   "--steps",
+                   "--lr",
+                   "--warmup",
+                   "--lr-final",
+                   "--decay-start",
+                   "--photometric",
+                   "--proxy",
+                   "--synthetic-every",
+                   "--scale-range",
+                   "--crop",
+                   "--seed",
+                   "--planned-examples",
+                   "--kl-scale",
+                   "--hint-dropout",
+                   "--asym-jitter",
+                   "--eraser",
+                   "--textureless",
+                   "--camouflage",
+                   "--hint-corruption",
+                   "--checkpoint-minutes",
+                   "--log-every",
+                   "--threads",
+                   "--refine-blocks"},
+                  {"--resume", "--no-progress", "--refine-only", "--proxy-l1"});
+  o.init = a.str("--model");
+  o.out_dir = a.str("--out");
+  o.steps = a.integer("--steps", 2000);
+  o.resume = a.has("--resume");
+  o.train.learning_rate = a.real("--lr", 1e-4);
+  o.train.warmup_steps = a.integer("--warmup", 100);
+  o.train.lr_final = a.real("--lr-final", 0.0);
+  o.train.decay_start = a.integer("--decay-start", 0);
+  o.train.seed = static_cast<std::uint64_t>(a.integer("--seed", 0));
+  o.train.planned_examples = a.integer("--planned-examples", 20000);
+  o.train.kl_scale = parseKlScale(a.str("--kl-scale", "pixel"));
+  o.train.hint_dropout = a.real("--hint-dropout", 0.2);
+  o.train.asymmetric_jitter = a.real("--asym-jitter", 0.0);
+  o.train.eraser = a.real("--eraser", 0.0);
+  o.train.textureless = a.real("--textureless", o.train.textureless);
+  o.train.camouflage = a.real("--camouflage", o.train.camouflage);
+  o.train.hint_corruption = a.real("--hint-corruption", 0.0);
+  const cv::Size crop = parseSize("--crop", a.str("--crop", "256x128"), 32, 2048);
+  o.train.crop_width = crop.width;
+  o.train.crop_height = crop.height;
+  o.photometric_weight = a.real("--photometric", 1.0);
+  o.proxy_weight = a.real("--proxy", 1.0);
+  o.proxy_l1 = a.has("--proxy-l1");
+  o.synthetic_every = static_cast<int>(a.integer("--synthetic-every", 2));
+  std::tie(o.min_scale, o.max_scale) = readScaleRange(a);
+  o.checkpoint_minutes = a.real("--checkpoint-minutes", 5.0);
+  o.log_every = static_cast<int>(a.integer("--log-every", 50));
+  o.progress_bar = !a.has("--no-progress");
+  o.refine_blocks = static_cast<int>(a.integer("--refine-blocks", 0));
+  o.train.refine_only = a.has("--refine-only");
+  const int threads = static_cast<int>(
+      a.integer("--threads", std::max(1u, std::thread::hardware_concurrency()), 1, 256));
+  const int every = static_cast<int>(a.integer("--euroc-every", 1, 1, 1'000'000));
+  std::string desc;
+  for (const auto& spec : a.all("--pairs")) {
+    const auto c = spec.find(',');
+    if (c == std::string::npos) throw ConfigError("--pairs " + spec + ": expected LEFT,RIGHT");
+    const std::string left = spec.substr(0, c), right = spec.substr(c + 1);
+    auto pairs = readPairFolders(left, right, left);
+    desc += (desc.empty() ? "" : ", ") + left + " (" + std::to_string(pairs.size()) + " pairs)";
+    for (auto& p : pairs) o.pairs.push_back(std::move(p));
   }
+  for (const auto& dir : a.all("--euroc")) {
+    auto pairs = readEuroc(dir, eurocRectification(dir), every);
+    desc += (desc.empty() ? "" : ", ") + dir + " (" + std::to_string(pairs.size()) +
+            " frames, rectified from sensor.yaml)";
+    for (auto& p : pairs) o.pairs.push_back(std::move(p));
+  }
+  if (o.pairs.empty()) throw ConfigError("give at least one --pairs or --euroc source");
+  o.data_description = desc;
+  at::set_num_threads(threads);
+  for (int i = 0; i < argc; ++i) o.command += (i ? " " : "") + std::string(argv[i]);
+  o.validate();
+  return o;
 }
 }  // namespace
 
 int main(int argc, char** argv) {
-  if (CliArgs::wantsHelp(argc, argv)) {
-    usage();
-    return 0;
-  }
-  AdaptRunOptions o;
-  try {
-    CliArgs a(argc, argv,
-              {"--model",
-               "--out",
-               "--pairs",
-               "--euroc",
-               "--euroc-every",
-               "--steps",
-               "--lr",
-               "--warmup",
-               "--lr-final",
-               "--decay-start",
-               "--photometric",
-               "--proxy",
-               "--synthetic-every",
-               "--scale-range",
-               "--crop",
-               "--seed",
-               "--planned-examples",
-               "--kl-scale",
-               "--hint-dropout",
-               "--asym-jitter",
-               "--eraser",
-               "--textureless",
-               "--camouflage",
-               "--hint-corruption",
-               "--checkpoint-minutes",
-               "--log-every",
-               "--threads",
-               "--refine-blocks"},
-              {"--resume", "--no-progress", "--refine-only", "--proxy-l1"});
-    o.init = a.str("--model");
-    o.out_dir = a.str("--out");
-    o.steps = a.integer("--steps", 2000);
-    o.resume = a.has("--resume");
-    o.train.learning_rate = a.real("--lr", 1e-4);
-    o.train.warmup_steps = a.integer("--warmup", 100);
-    o.train.lr_final = a.real("--lr-final", 0.0);
-    o.train.decay_start = a.integer("--decay-start", 0);
-    o.train.seed = static_cast<std::uint64_t>(a.integer("--seed", 0));
-    o.train.planned_examples = a.integer("--planned-examples", 20000);
-    o.train.kl_scale = parseKlScale(a.str("--kl-scale", "pixel"));
-    o.train.hint_dropout = a.real("--hint-dropout", 0.2);
-    o.train.asymmetric_jitter = a.real("--asym-jitter", 0.0);
-    o.train.eraser = a.real("--eraser", 0.0);
-    o.train.textureless = a.real("--textureless", o.train.textureless);
-    o.train.camouflage = a.real("--camouflage", o.train.camouflage);
-    o.train.hint_corruption = a.real("--hint-corruption", 0.0);
-    const std::string crop = a.str("--crop", "256x128");
-    const auto x = crop.find('x');
-    if (x == std::string::npos) throw ConfigError("--crop " + crop + ": expected WxH");
-    try {
-      o.train.crop_width = std::stoi(crop.substr(0, x));
-      o.train.crop_height = std::stoi(crop.substr(x + 1));
-    } catch (const std::exception&) {
-      throw ConfigError("--crop " + crop + ": expected WxH");
-    }
-    if (o.train.crop_width > 2048 || o.train.crop_height > 2048)
-      throw ConfigError("--crop " + crop + ": at most 2048x2048");
-    o.photometric_weight = a.real("--photometric", 1.0);
-    o.proxy_weight = a.real("--proxy", 1.0);
-    o.proxy_l1 = a.has("--proxy-l1");
-    o.synthetic_every = static_cast<int>(a.integer("--synthetic-every", 2));
-    std::tie(o.min_scale, o.max_scale) =
-        parseRange("--scale-range", a.str("--scale-range", "0.5,1.0"));
-    o.checkpoint_minutes = a.real("--checkpoint-minutes", 5.0);
-    o.log_every = static_cast<int>(a.integer("--log-every", 50));
-    o.progress_bar = !a.has("--no-progress");
-    o.refine_blocks = static_cast<int>(a.integer("--refine-blocks", 0));
-    o.train.refine_only = a.has("--refine-only");
-    const int threads =
-        static_cast<int>(a.integer("--threads", std::max(1u, std::thread::hardware_concurrency())));
-    if (threads < 1 || threads > 256) throw ConfigError("--threads must be in [1, 256]");
-    const int every = static_cast<int>(a.integer("--euroc-every", 1));
-    std::string desc;
-    for (const auto& spec : a.all("--pairs")) {
-      const auto c = spec.find(',');
-      if (c == std::string::npos) throw ConfigError("--pairs " + spec + ": expected LEFT,RIGHT");
-      const std::string left = spec.substr(0, c), right = spec.substr(c + 1);
-      auto pairs = readPairFolders(left, right, left);
-      desc += (desc.empty() ? "" : ", ") + left + " (" + std::to_string(pairs.size()) + " pairs)";
-      for (auto& p : pairs) o.pairs.push_back(std::move(p));
-    }
-    for (const auto& dir : a.all("--euroc")) {
-      auto pairs = readEuroc(dir, eurocRectification(dir), every);
-      desc += (desc.empty() ? "" : ", ") + dir + " (" + std::to_string(pairs.size()) +
-              " frames, rectified from sensor.yaml)";
-      for (auto& p : pairs) o.pairs.push_back(std::move(p));
-    }
-    if (o.pairs.empty()) throw ConfigError("give at least one --pairs or --euroc source");
-    o.data_description = desc;
-    at::set_num_threads(threads);
-    for (int i = 0; i < argc; ++i) o.command += (i ? " " : "") + std::string(argv[i]);
-    o.validate();
-  } catch (const std::exception& e) {
-    std::cerr << "adapt: " << std::string(e.what()).substr(0, std::string(e.what()).find('\n'))
-              << "\n";
-    return 2;
-  }
-  std::signal(SIGINT, onSignal);
-  std::signal(SIGTERM, onSignal);
-  try {
-    const long long done = runAdaptation(o, &g_stop);
-    std::cout << "adapt: " << done << " steps, checkpoint in " << o.out_dir << "/checkpoint.pt\n";
-    return 0;
-  } catch (const std::exception& e) {
-    std::cerr << "adapt: " << std::string(e.what()).substr(0, std::string(e.what()).find('\n'))
-              << "\n";
-    return 2;
-  }
+  return runToolMain(
+      "adapt", argc, argv, usage,
+      [&]() -> int {
+        const AdaptRunOptions o = readOptions(argc, argv);
+        std::signal(SIGINT, onSignal);
+        std::signal(SIGTERM, onSignal);
+        const long long done = runAdaptation(o, &g_stop);
+        std::cout << "adapt: " << done << " steps, checkpoint in " << o.out_dir
+                  << "/checkpoint.pt\n";
+        return 0;
+      },
+      "lower --crop");
 }

@@ -27,74 +27,83 @@ constexpr const char* kUsage =
     "occlusion.png} (NNNNNN = sample index; seed = splitSeed(split, index)).\n"
     "--benchmark generates without writing and prints the time per sample.\n";
 
-}  // namespace
+void usage() { std::cout << kUsage; }
 
-int main(int argc, char** argv) {
-  if (core::CliArgs::wantsHelp(argc, argv) ||
-      std::find(argv + 1, argv + argc, std::string("-h")) != argv + argc) {
-    std::cout << kUsage;
-    return 0;
-  }
+struct Settings {
   core::SyntheticOptions options;
   std::string out;
   long long count = 0, first = 0;
   core::Split split = core::Split::kTrain;
   bool benchmark = false;
-  try {
-    const core::CliArgs a(argc, argv,
-                          {"--out", "--count", "--first", "--split", "--width", "--height",
-                           "--max-disparity", "--textureless", "--camouflage"},
-                          {"--no-augmentation", "--no-natural-textures", "--benchmark"});
-    benchmark = a.has("--benchmark");
-    options.photometric_augmentation = !a.has("--no-augmentation");
-    options.natural_textures = !a.has("--no-natural-textures");
-    if (!benchmark) out = a.str("--out");
-    if (!a.has("--count")) throw core::ConfigError("missing required flag --count");
-    count = a.integer("--count", 0, 1, 100'000'000);
-    first = a.integer("--first", 0, 0, static_cast<long long>(core::kSplitSeedRange) - 1);
-    split = core::parseSplit(a.str("--split", "train"));
-    // The generator's own ranges are checked by options.validate(), which names the option.
-    options.width = static_cast<int>(a.integer("--width", options.width, 1, 1 << 20));
-    options.height = static_cast<int>(a.integer("--height", options.height, 1, 1 << 20));
-    // Float flags are clamped into float's range (NaN stays NaN); validate() then rejects a bad
-    // value by name.
-    auto realAsFloat = [&](const char* flag, float fallback) {
-      return static_cast<float>(std::clamp(a.real(flag, fallback), -1e30, 1e30));
-    };
-    options.max_disparity = realAsFloat("--max-disparity", options.max_disparity);
-    options.textureless_probability = realAsFloat("--textureless", options.textureless_probability);
-    options.camouflage_probability = realAsFloat("--camouflage", options.camouflage_probability);
-    if (first + count > static_cast<long long>(core::kSplitSeedRange))
-      throw core::ConfigError("--first + --count must not exceed " +
-                              std::to_string(core::kSplitSeedRange));
-    options.validate();
-    // An unwritable --out is found before the work, not after it.
-    if (!benchmark) core::ensureWritableDir("--out", out);
-  } catch (const core::Error& e) {  // ConfigError, InputError
-    std::cerr << "make_synthetic: " << core::firstLine(e.what()) << "\n";
-    return 2;
-  }
+};
 
-  try {
-    const core::SyntheticGenerator generator(options);
-    double generate_ms = 0.0;
-    for (long long n = 0; n < count; ++n) {
-      const auto index = static_cast<std::uint64_t>(first + n);
-      const auto t0 = std::chrono::steady_clock::now();
-      const core::StereoSample sample = generator.generate(core::splitSeed(split, index));
-      generate_ms += core::msSince(t0);
-      if (benchmark) continue;
-      char name[32];
-      std::snprintf(name, sizeof(name), "%06llu", static_cast<unsigned long long>(index));
-      core::writeSyntheticSample(out + "/" + name, sample);
-    }
-    std::cout << (benchmark ? "generated " : "wrote ") << count << " " << core::splitName(split)
-              << " samples " << options.width << "x" << options.height << " ("
-              << generator.naturalTextureCount() << " photos), " << generate_ms / count
-              << " ms/sample to generate\n";
-  } catch (const core::Error& e) {
-    std::cerr << "make_synthetic: " << e.what() << "\n";
-    return 1;
+// Every flag is read and checked here, before any work: ConfigError names the flag.
+Settings readSettings(int argc, char** argv) {
+  Settings s;
+  core::SyntheticOptions& options = s.options;
+  const core::CliArgs a(argc, argv,
+                        {"--out", "--count", "--first", "--split", "--width", "--height",
+                         "--max-disparity", "--textureless", "--camouflage"},
+                        {"--no-augmentation", "--no-natural-textures", "--benchmark"});
+  s.benchmark = a.has("--benchmark");
+  options.photometric_augmentation = !a.has("--no-augmentation");
+  options.natural_textures = !a.has("--no-natural-textures");
+  if (!s.benchmark) s.out = a.str("--out");
+  if (!a.has("--count")) throw core::ConfigError("missing required flag --count");
+  s.count = a.integer("--count", 0, 1, 100'000'000);
+  s.first = a.integer("--first", 0, 0, static_cast<long long>(core::kSplitSeedRange) - 1);
+  s.split = core::parseSplit(a.str("--split", "train"));
+  // The generator's own ranges are checked by options.validate(), which names the option.
+  options.width = static_cast<int>(a.integer("--width", options.width, 1, 1 << 20));
+  options.height = static_cast<int>(a.integer("--height", options.height, 1, 1 << 20));
+  // Float flags are clamped into float's range (NaN stays NaN); validate() then rejects a bad
+  // value by name.
+  auto realAsFloat = [&](const char* flag, float fallback) {
+    return static_cast<float>(std::clamp(a.real(flag, fallback), -1e30, 1e30));
+  };
+  options.max_disparity = realAsFloat("--max-disparity", options.max_disparity);
+  options.textureless_probability = realAsFloat("--textureless", options.textureless_probability);
+  options.camouflage_probability = realAsFloat("--camouflage", options.camouflage_probability);
+  if (s.first + s.count > static_cast<long long>(core::kSplitSeedRange))
+    throw core::ConfigError("--first + --count must not exceed " +
+                            std::to_string(core::kSplitSeedRange));
+  options.validate();
+  // An unwritable --out is found before the work, not after it.
+  if (!s.benchmark) core::ensureWritableDir("--out", s.out);
+  return s;
+}
+
+int run(const Settings& s) {
+  const core::SyntheticOptions& options = s.options;
+  const long long count = s.count;
+  const core::SyntheticGenerator generator(options);
+  double generate_ms = 0.0;
+  for (long long n = 0; n < count; ++n) {
+    const auto index = static_cast<std::uint64_t>(s.first + n);
+    const auto t0 = std::chrono::steady_clock::now();
+    const core::StereoSample sample = generator.generate(core::splitSeed(s.split, index));
+    generate_ms += core::msSince(t0);
+    if (s.benchmark) continue;
+    char name[32];
+    std::snprintf(name, sizeof(name), "%06llu", static_cast<unsigned long long>(index));
+    core::writeSyntheticSample(s.out + "/" + name, sample);
   }
+  std::cout << (s.benchmark ? "generated " : "wrote ") << count << " " << core::splitName(s.split)
+            << " samples " << options.width << "x" << options.height << " ("
+            << generator.naturalTextureCount() << " photos), " << generate_ms / count
+            << " ms/sample to generate\n";
   return 0;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  // -h as well as --help (runToolMain answers --help).
+  if (std::find(argv + 1, argv + argc, std::string("-h")) != argv + argc) {
+    usage();
+    return 0;
+  }
+  return core::runToolMain(
+      "make_synthetic", argc, argv, usage, [&]() -> int { return run(readSettings(argc, argv)); },
+      "lower --width and --height");
 }

@@ -35,97 +35,92 @@ void usage() {
          "[--reset-posterior]\n"
          "Ctrl-C writes a checkpoint and exits; --resume continues bit for bit.\n";
 }
+
+// Every flag is read and checked here, before any work: ConfigError names the flag.
+TrainRunOptions readOptions(int argc, char** argv) {
+  TrainRunOptions o;
+  const CliArgs a(argc, argv,
+                  {"--variant",
+                   "--preset",
+                   "--out",
+                   "--steps",
+                   "--seed",
+                   "--lr",
+                   "--crop",
+                   "--planned-examples",
+                   "--val-every",
+                   "--val-count",
+                   "--checkpoint-minutes",
+                   "--log-every",
+                   "--threads",
+                   "--kl-scale",
+                   "--prior-sigma",
+                   "--posterior-sigma-init",
+                   "--lr-final",
+                   "--decay-start",
+                   "--warmup",
+                   "--asym-jitter",
+                   "--eraser",
+                   "--textureless",
+                   "--camouflage",
+                   "--hint-corruption",
+                   "--hint-dropout",
+                   "--init-from",
+                   "--kl-weight"},
+                  {"--resume", "--no-progress", "--hints", "--reset-posterior"});
+  o.model = ModelOptions::fromPreset(a.str("--preset"), parseVariant(a.str("--variant")));
+  o.model.prior_sigma = a.real("--prior-sigma", o.model.prior_sigma);
+  o.model.posterior_sigma_init = a.real("--posterior-sigma-init", o.model.posterior_sigma_init);
+  o.model.hints = a.has("--hints");
+  o.train.kl_scale = parseKlScale(a.str("--kl-scale", "pixel"));
+  o.train.kl_weight = a.real("--kl-weight", 1.0);
+  o.train.lr_final = a.real("--lr-final", 0.0);
+  o.train.decay_start = a.integer("--decay-start", 0);
+  o.train.warmup_steps = a.integer("--warmup", 0);
+  o.train.asymmetric_jitter = a.real("--asym-jitter", 0.0);
+  o.train.eraser = a.real("--eraser", 0.0);
+  o.train.textureless = a.real("--textureless", o.train.textureless);
+  o.train.camouflage = a.real("--camouflage", o.train.camouflage);
+  o.train.hint_corruption = a.real("--hint-corruption", 0.0);
+  o.train.hint_dropout = a.real("--hint-dropout", 0.2);
+  o.init_from = a.str("--init-from", "");
+  o.reset_posterior = a.has("--reset-posterior");
+  if (o.reset_posterior && o.init_from.empty())
+    throw ConfigError("--reset-posterior needs --init-from");
+  o.out_dir = a.str("--out");
+  o.steps = a.integer("--steps", 20000);
+  o.resume = a.has("--resume");
+  o.train.seed = static_cast<std::uint64_t>(a.integer("--seed", 0));
+  o.train.learning_rate = a.real("--lr", 1e-3);
+  const cv::Size crop = parseSize("--crop", a.str("--crop", "256x128"), 32, 2048);
+  o.train.crop_width = crop.width;
+  o.train.crop_height = crop.height;
+  o.train.planned_examples = a.integer("--planned-examples", o.steps);
+  o.val_every = static_cast<int>(a.integer("--val-every", 1000));
+  o.val_count = static_cast<int>(a.integer("--val-count", 20));
+  o.checkpoint_minutes = a.real("--checkpoint-minutes", 5.0);
+  o.log_every = static_cast<int>(a.integer("--log-every", 50));
+  o.progress_bar = !a.has("--no-progress");
+  const int threads = static_cast<int>(
+      a.integer("--threads", std::max(1u, std::thread::hardware_concurrency()), 1, 256));
+  at::set_num_threads(threads);  // LibTorch alone sees one core here
+  for (int i = 0; i < argc; ++i) o.command += (i ? " " : "") + std::string(argv[i]);
+  o.validate();
+  return o;
+}
 }  // namespace
 
 int main(int argc, char** argv) {
-  if (CliArgs::wantsHelp(argc, argv)) {
-    usage();
-    return 0;
-  }
-  TrainRunOptions o;
-  try {
-    CliArgs a(argc, argv,
-              {"--variant",
-               "--preset",
-               "--out",
-               "--steps",
-               "--seed",
-               "--lr",
-               "--crop",
-               "--planned-examples",
-               "--val-every",
-               "--val-count",
-               "--checkpoint-minutes",
-               "--log-every",
-               "--threads",
-               "--kl-scale",
-               "--prior-sigma",
-               "--posterior-sigma-init",
-               "--lr-final",
-               "--decay-start",
-               "--warmup",
-               "--asym-jitter",
-               "--eraser",
-               "--textureless",
-               "--camouflage",
-               "--hint-corruption",
-               "--hint-dropout",
-               "--init-from",
-               "--kl-weight"},
-              {"--resume", "--no-progress", "--hints", "--reset-posterior"});
-    o.model = ModelOptions::fromPreset(a.str("--preset"), parseVariant(a.str("--variant")));
-    o.model.prior_sigma = a.real("--prior-sigma", o.model.prior_sigma);
-    o.model.posterior_sigma_init = a.real("--posterior-sigma-init", o.model.posterior_sigma_init);
-    o.model.hints = a.has("--hints");
-    o.train.kl_scale = parseKlScale(a.str("--kl-scale", "pixel"));
-    o.train.kl_weight = a.real("--kl-weight", 1.0);
-    o.train.lr_final = a.real("--lr-final", 0.0);
-    o.train.decay_start = a.integer("--decay-start", 0);
-    o.train.warmup_steps = a.integer("--warmup", 0);
-    o.train.asymmetric_jitter = a.real("--asym-jitter", 0.0);
-    o.train.eraser = a.real("--eraser", 0.0);
-    o.train.textureless = a.real("--textureless", o.train.textureless);
-    o.train.camouflage = a.real("--camouflage", o.train.camouflage);
-    o.train.hint_corruption = a.real("--hint-corruption", 0.0);
-    o.train.hint_dropout = a.real("--hint-dropout", 0.2);
-    o.init_from = a.str("--init-from", "");
-    o.reset_posterior = a.has("--reset-posterior");
-    if (o.reset_posterior && o.init_from.empty())
-      throw ConfigError("--reset-posterior needs --init-from");
-    o.out_dir = a.str("--out");
-    o.steps = a.integer("--steps", 20000);
-    o.resume = a.has("--resume");
-    o.train.seed = static_cast<std::uint64_t>(a.integer("--seed", 0));
-    o.train.learning_rate = a.real("--lr", 1e-3);
-    const std::string crop = a.str("--crop", "256x128");
-    const auto x = crop.find('x');
-    if (x == std::string::npos) throw ConfigError("--crop " + crop + ": expected WxH");
-    o.train.crop_width = std::stoi(crop.substr(0, x));
-    o.train.crop_height = std::stoi(crop.substr(x + 1));
-    o.train.planned_examples = a.integer("--planned-examples", o.steps);
-    o.val_every = static_cast<int>(a.integer("--val-every", 1000));
-    o.val_count = static_cast<int>(a.integer("--val-count", 20));
-    o.checkpoint_minutes = a.real("--checkpoint-minutes", 5.0);
-    o.log_every = static_cast<int>(a.integer("--log-every", 50));
-    o.progress_bar = !a.has("--no-progress");
-    const int threads =
-        static_cast<int>(a.integer("--threads", std::max(1u, std::thread::hardware_concurrency())));
-    if (threads < 1) throw ConfigError("--threads must be >= 1");
-    at::set_num_threads(threads);  // LibTorch alone sees one core here
-    for (int i = 0; i < argc; ++i) o.command += (i ? " " : "") + std::string(argv[i]);
-    o.validate();
-  } catch (const std::exception& e) {
-    std::cerr << "train: " << e.what() << "\n";
-    return 2;
-  }
-  std::signal(SIGINT, onSignal);
-  std::signal(SIGTERM, onSignal);
-  try {
-    const long long done = runTraining(o, &g_stop);
-    std::cout << "train: " << done << " steps, checkpoint in " << o.out_dir << "/checkpoint.pt\n";
-    return 0;
-  } catch (const std::exception& e) {
-    std::cerr << "train: " << e.what() << "\n";
-    return 1;
-  }
+  return runToolMain(
+      "train", argc, argv, usage,
+      [&]() -> int {
+        const TrainRunOptions o = readOptions(argc, argv);
+        std::signal(SIGINT, onSignal);
+        std::signal(SIGTERM, onSignal);
+        const long long done = runTraining(o, &g_stop);
+        std::cout << "train: " << done << " steps, checkpoint in " << o.out_dir
+                  << "/checkpoint.pt\n";
+        return 0;
+      },
+      "lower --crop");
 }

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
-# The command-line contract, the same for every tool (all parse with CliArgs): --help
-# prints the usage on stdout and exits 0; an unknown flag and a malformed number each exit 2
-# with exactly one line on stderr, naming the flag. Each case runs under a timeout, stdin
+# The command-line contract, the same for every tool (all parse with CliArgs and run through
+# runToolMain): --help prints the usage on stdout and exits 0; an unknown flag and a malformed
+# number each exit 2 with exactly one line on stderr, naming the flag. Each case runs under a timeout, stdin
 # /dev/null. The ROS tools (bag_pairs, bench_core, demo_report, make_bag) need the ROS
 # environment: source devel/setup.bash first.
 #
@@ -89,6 +89,29 @@ contract infer --samples --left "$X.png" --right "$X.png" --model "$X.pt" --out 
 contract make_bag --synthetic --out "$C/out.bag"
 contract make_synthetic --count --out "$C/synth"
 contract train --steps --variant probabilistic --preset tiny --out "$C/train"
+
+# More malformed values, each rejected before any work with exit 2 and one line naming its flag:
+# sizes (WxH), ranges (MIN,MAX) and inputs the ROS tools check before opening a bag.
+T=(--variant probabilistic --preset tiny --out "$C/train")
+A=(--model "$X.pt" --out "$C/adapt")
+case_ train_crop_abc error "--crop abc" "$BIN/train" "${T[@]}" --crop abc
+case_ train_crop_10x10 error "--crop 10x10" "$BIN/train" "${T[@]}" --crop 10x10
+case_ train_crop_trailing_x error "--crop 256x128x" "$BIN/train" "${T[@]}" --crop 256x128x
+case_ train_threads_0 error "--threads 0" "$BIN/train" "${T[@]}" --threads 0
+case_ adapt_crop_abc error "--crop abc" "$BIN/adapt" "${A[@]}" --crop abc
+case_ adapt_crop_no_height error "--crop 256x" "$BIN/adapt" "${A[@]}" --crop 256x
+case_ adapt_crop_huge error "--crop 99999999999x128" "$BIN/adapt" "${A[@]}" --crop 99999999999x128
+case_ adapt_scale_range_abc error "--scale-range" "$BIN/adapt" "${A[@]}" --scale-range abc,1
+case_ adapt_scale_range_one_value error "expected MIN,MAX" "$BIN/adapt" "${A[@]}" --scale-range 0.5
+case_ adapt_scale_range_nan error "--scale-range" "$BIN/adapt" "${A[@]}" --scale-range nan,1
+case_ adapt_euroc_every_0 error "--euroc-every 0" "$BIN/adapt" "${A[@]}" --euroc-every 0
+case_ bench_core_size_abc error "--size abc" "$BIN/bench_core" --size abc
+case_ make_bag_size_abc error "--size abc" "$BIN/make_bag" --out "$C/out.bag" --synthetic 1 --size abc
+case_ make_bag_rate_abc error "--rate" "$BIN/make_bag" --out "$C/out.bag" --synthetic 1 --rate abc
+case_ make_bag_out_unwritable error "--out" "$BIN/make_bag" --out /dev/null/x.bag --synthetic 1
+case_ bag_pairs_bag_missing error "--bag" "$BIN/bag_pairs" --bag "$X.bag" --out "$C/pairs"
+case_ demo_report_input_missing error "--input" "$BIN/demo_report" --input "$X.bag" \
+  --recorded "$X.rec.bag" --out "$C/report"
 
 if [ "$found" -eq 0 ]; then
   echo "cli contract: no tool found in $BIN"

@@ -2,6 +2,7 @@
 
 #include <functional>
 #include <map>
+#include <opencv2/core.hpp>
 #include <set>
 #include <string>
 #include <vector>
@@ -41,11 +42,18 @@ class CliArgs {
   /// As integers(), non-empty, each in [lo, hi].
   std::vector<int> integers(const std::string& flag, const std::vector<int>& fallback, int lo,
                             int hi) const;
+  /// Comma-separated numbers ("0.5,1.0"), non-empty, each finite and in [lo, hi].
+  std::vector<double> reals(const std::string& flag, const std::vector<double>& fallback, double lo,
+                            double hi) const;
 
  private:
   std::map<std::string, std::vector<std::string>> values_;
   std::set<std::string> switches_;
 };
+
+/// \brief `text` as "WxH" (e.g. "320x240"): two integers (px), each in [lo, hi]. Else
+/// ConfigError "<flag> <text>: expected WxH with lo <= W, H <= hi (e.g. 320x240)".
+cv::Size parseSize(const std::string& flag, const std::string& text, int lo, int hi);
 
 /// \brief Creates `dir` if needed and proves it writable by creating and removing a probe file,
 /// so an unwritable output is found before the work. Throws InputError naming `flag` and `dir`.
@@ -55,11 +63,6 @@ void ensureWritableDir(const std::string& flag, const std::string& dir);
 /// changing an existing file. Throws InputError naming `flag` and `file`.
 void ensureWritableFile(const std::string& flag, const std::string& file);
 
-/// \brief A tool's main: `usage()` and status 0 when any argument is --help; else runs `body` and
-/// returns its exit status. What escapes it becomes one line on stderr, "<tool>: <first line of
-/// the message>", and a status: 2 for core::Error (bad flags, files, models: the user's to fix),
-/// for cv::Exception ("OpenCV: ...", a file OpenCV could not handle) and for std::bad_alloc ("out
-/// of memory (<oom_hint>)"); 1 for anything else ("unexpected error: ...").
 /// \brief `--propagation-correlation L` and `--propagation-variance-scale K` as infer, evaluate
 /// and benchmark read them (bounded as checkPropagationSettings bounds the checkpoint's values);
 /// absent flags leave the model's own values.
@@ -93,6 +96,11 @@ struct OutputFlags {
 /// \brief `a` and `b` together (a tool's flag set and a shared group's).
 std::set<std::string> unite(std::set<std::string> a, const std::set<std::string>& b);
 
+/// \brief A tool's main: `usage()` and status 0 when any argument is --help; else runs `body` and
+/// returns its exit status. What escapes it becomes one line on stderr, "<tool>: <first line of
+/// the message>", and a status: 2 for core::Error (bad flags, files, models: the user's to fix),
+/// for cv::Exception ("OpenCV: ...", a file OpenCV could not handle) and for std::bad_alloc ("out
+/// of memory (<oom_hint>)"); 1 for anything else ("unexpected error: ...").
 int runToolMain(const std::string& tool, int argc, char** argv, void (*usage)(),
                 const std::function<int()>& body,
                 const std::string& oom_hint = "lower --scale or --workers");
