@@ -4,6 +4,7 @@
 #include <chrono>
 #include <cmath>
 #include <limits>
+#include <nlohmann/json.hpp>
 #include <numeric>
 #include <opencv2/calib3d.hpp>
 #include <opencv2/imgproc.hpp>
@@ -12,6 +13,7 @@
 
 #include "bayes_stereo/runtime/error.hpp"
 #include "bayes_stereo/runtime/sgbm_padded.hpp"
+#include "bayes_stereo/runtime/timing.hpp"
 #include "bayes_stereo/runtime/uncertainty.hpp"
 
 namespace bayes_stereo::core {
@@ -273,6 +275,15 @@ CalibrationStats calibrationStats(const std::vector<float>& abs_error,
   return c;
 }
 
+nlohmann::json calibrationJson(const CalibrationStats& c) {
+  return {{"coverage_1sigma", c.coverage1},
+          {"coverage_2sigma", c.coverage2},
+          {"nominal_1sigma", c.nominal1},
+          {"nominal_2sigma", c.nominal2},
+          {"nll", c.nll},
+          {"mean_abs_coverage_error", c.mean_abs_coverage_error}};
+}
+
 ReliabilityCurve reliabilityCurve(const std::vector<float>& abs_error,
                                   const std::vector<float>& sigma, double scale) {
   checkCalibration(abs_error, sigma, scale);
@@ -351,7 +362,7 @@ SgbmResult runSgbm(const cv::Mat& left, const cv::Mat& right, const SgbmOptions&
     out.disparity = disp;
     out.valid = valid;
   }
-  out.ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+  out.ms = msSince(t0);
   return out;
 }
 
