@@ -585,7 +585,7 @@ void DisparityNodelet::logFrameSize(const cv::Size& input, double scale, const R
       options_.max_input_pixels, rt.uncertainty_mode.c_str(), rt.num_samples, options_.num_workers,
       expected,
       warm > 0 ? "scaled from this machine's warm-up frame"
-               : "no warm-up timing: the 2-core reference machine's constant, docs/online.md");
+               : "no warm-up timing: the 2-core reference machine's constant, docs/node.md");
 }
 
 void DisparityNodelet::logFrameTime(double ms) {

@@ -645,8 +645,8 @@ void writeSectionHeaders(Report& rep, const EvalConfig& c, double sgbm_density) 
                  << " grey levels, independent per view; blur: Gaussian, std "
                  << c.shift_opt.blur_sigma
                  << " px; invert: 255 - v; flip: left and right swapped and mirrored (GT warped to "
-                    "the other view, its occlusion mask likewise). x clean: ratio to the clean "
-                    "images.\n\n"
+                    "the other view, its occlusion mask likewise); grey: both views in grey (luma), as "
+                    "a mono image_rect reaches the node. x clean: ratio to the clean images.\n\n"
                  << "| model | shift | mean epistemic sigma px | x clean | mean aleatoric sigma "
                     "px | x clean | >3 px % | MAE px | evaluated pixels |\n"
                  << "|---|---|---|---|---|---|---|---|---|\n";
