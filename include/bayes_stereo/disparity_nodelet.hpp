@@ -28,12 +28,13 @@
 #include <thread>
 #include <vector>
 
-#include "bayes_stereo/bounded_queue.hpp"
 #include "bayes_stereo/disparity_publisher.hpp"
-#include "bayes_stereo/frame_counters.hpp"
 #include "bayes_stereo/node_options.hpp"
 #include "bayes_stereo/nodelet_diagnostics.hpp"
+#include "bayes_stereo/runtime/bounded_queue.hpp"
 #include "bayes_stereo/runtime/estimator.hpp"
+#include "bayes_stereo/runtime/frame_counters.hpp"
+#include "bayes_stereo/runtime/input_accounting.hpp"
 #include "bayes_stereo/runtime/stereo_model.hpp"
 #include "bayes_stereo/stereo_converter.hpp"
 
@@ -132,7 +133,7 @@ class DisparityNodelet : public nodelet::Nodelet {
   void logFrameTime(double ms);
   void configCb(BayesStereoConfig& config, uint32_t level);
   void diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat);
-  void logDropped(DropReason reason, const std::string& what);
+  void logDropped(core::DropReason reason, const std::string& what);
 
   NodeOptions options_;  // immutable after init() except runtime (see runtime_)
   std::shared_ptr<core::StereoModel> model_;  // lane 0's: the model's metadata and options
@@ -141,8 +142,8 @@ class DisparityNodelet : public nodelet::Nodelet {
   std::mutex runtime_mutex_;
   RuntimeOptions runtime_;  // guarded by runtime_mutex_; read by the worker at each frame
 
-  FrameCounters counters_;
-  std::unique_ptr<BoundedQueue<Frame>> queue_;
+  core::FrameCounters counters_;
+  std::unique_ptr<core::BoundedQueue<Frame>> queue_;
   std::vector<std::unique_ptr<Lane>> lanes_;  // frames_in_flight of them; made in init()
 
   // Arrival order: a frame's ticket is taken with it from the queue; frames publish by ticket.
@@ -183,7 +184,7 @@ class DisparityNodelet : public nodelet::Nodelet {
 
   std::mutex stamps_mutex_;
   ros::Time newest_left_, newest_right_;  // guarded by stamps_mutex_
-  SequenceGapCounter left_seq_;           // guarded by stamps_mutex_; reset on subscribing
+  core::SequenceGapCounter left_seq_;     // guarded by stamps_mutex_; reset on subscribing
   std::deque<std::pair<ros::Time, ros::Time>> lost_gaps_;  // guarded by stamps_mutex_ (last 16)
   std::deque<ros::Time> orphans_;  // guarded by stamps_mutex_: left-less sets counted (last 64)
 

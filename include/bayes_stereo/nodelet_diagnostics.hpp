@@ -7,8 +7,8 @@
 #include <mutex>
 #include <string>
 
-#include "bayes_stereo/frame_counters.hpp"
 #include "bayes_stereo/node_options.hpp"
+#include "bayes_stereo/runtime/frame_counters.hpp"
 
 namespace bayes_stereo {
 
@@ -33,10 +33,10 @@ class NodeletDiagnostics {
   /// Fills `stat` with the summary (WARN when frames were dropped for bad input since the last
   /// call), every parameter in effect, the rates, latencies and counters; starts a new window.
   void diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat,
-                const FrameCounters::Snapshot& counters, const NodeOptions& options,
+                const core::FrameCounters::Snapshot& counters, const NodeOptions& options,
                 const RuntimeOptions& runtime, const DiagnosticContext& context);
   /// One line for the log at shutdown: counters and the mean/max latencies since start.
-  std::string summary(const FrameCounters::Snapshot& counters) const;
+  std::string summary(const core::FrameCounters::Snapshot& counters) const;
 
  private:
   using Clock = std::chrono::steady_clock;
@@ -50,7 +50,7 @@ class NodeletDiagnostics {
 
   mutable std::mutex mutex_;  // guards everything below
   Window window_, total_;
-  FrameCounters::Snapshot last_snapshot_;
+  core::FrameCounters::Snapshot last_snapshot_;
   Clock::time_point last_diagnose_;
   double last_input_rate_ = 0, last_output_rate_ = 0;  // Hz
   int last_samples_ = 0;

@@ -10,21 +10,21 @@
 #include <opencv2/core.hpp>
 #include <string>
 
-#include "bayes_stereo/frame_counters.hpp"
 #include "bayes_stereo/runtime/error.hpp"
+#include "bayes_stereo/runtime/frame_counters.hpp"
 
 namespace bayes_stereo {
 
-/// \brief An input message the node cannot process; carries the DropReason it is counted under.
-/// The message names the problem and the offending value.
+/// \brief An input message the node cannot process; carries the core::DropReason it is counted
+/// under. The message names the problem and the offending value.
 class InputRejected : public core::InputError {
  public:
-  InputRejected(DropReason reason, const std::string& what)
+  InputRejected(core::DropReason reason, const std::string& what)
       : core::InputError(what), reason_(reason) {}
-  DropReason reason() const { return reason_; }
+  core::DropReason reason() const { return reason_; }
 
  private:
-  DropReason reason_;
+  core::DropReason reason_;
 };
 
 /// \brief Rectified stereo geometry from a camera_info pair (P matrices), px and m.

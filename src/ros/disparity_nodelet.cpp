@@ -59,7 +59,7 @@ DisparityNodelet::~DisparityNodelet() {
   diagnostic_timer_.stop();
   if (queue_) {
     for (size_t i = 0, n = queue_->close().size(); i < n; ++i)
-      counters_.dropped(DropReason::kShutdown);
+      counters_.dropped(core::DropReason::kShutdown);
   }
   for (auto& lane : lanes_)
     if (lane->thread.joinable()) lane->thread.join();
@@ -145,7 +145,7 @@ void DisparityNodelet::init() {
   publish_context_.max_disparity = model_->options().max_disparity;
   publish_context_.model_name = model_name_;
   publish_context_.random_weights = model_->meta().random_weights;
-  queue_ = std::make_unique<BoundedQueue<Frame>>(options_.max_pending);
+  queue_ = std::make_unique<core::BoundedQueue<Frame>>(options_.max_pending);
   warmUpPipeline();
 
   // Dynamic reconfigure starts from the validated parameters, not the .cfg defaults.
@@ -296,7 +296,7 @@ void DisparityNodelet::connectCb() {
       {
         // Frames published while unsubscribed were not lost: restart the seq gap count.
         std::lock_guard<std::mutex> stamps_lock(stamps_mutex_);
-        left_seq_ = SequenceGapCounter();
+        left_seq_ = core::SequenceGapCounter();
       }
       sub_l_image_.subscribe(*it_, "left/image_rect", q, hints);
       sub_l_info_.subscribe(nh, "left/camera_info", q);
@@ -310,7 +310,7 @@ void DisparityNodelet::connectCb() {
   }
 }
 
-void DisparityNodelet::logDropped(DropReason reason, const std::string& what) {
+void DisparityNodelet::logDropped(core::DropReason reason, const std::string& what) {
   std::lock_guard<std::mutex> lock(log_mutex_);
   const auto now = Clock::now();
   if (last_logged_.size() > 256) last_logged_.clear();  // bounded however many distinct problems
@@ -321,7 +321,7 @@ void DisparityNodelet::logDropped(DropReason reason, const std::string& what) {
   const auto period = std::chrono::duration<double>(options_.error_throttle);
   if (it != last_logged_.end() && now - it->second < period) return;
   last_logged_[key] = now;
-  NODELET_ERROR("bayes_stereo: frame dropped (%s): %s", dropReasonName(reason), what.c_str());
+  NODELET_ERROR("bayes_stereo: frame dropped (%s): %s", core::dropReasonName(reason), what.c_str());
 }
 
 bool DisparityNodelet::firstSight(const ros::Time& stamp) {
@@ -363,7 +363,7 @@ void DisparityNodelet::stampCb(bool left, const sensor_msgs::ImageConstPtr& imag
     newest_left_ = image->header.stamp;
   }
   if (!lost) return;
-  counters_.rejected(DropReason::kLostUpstream, lost);
+  counters_.rejected(core::DropReason::kLostUpstream, lost);
   NODELET_WARN_THROTTLE(options_.error_throttle,
                         "bayes_stereo: %llu frame(s) never reached the node (left/image_rect "
                         "header.seq jumped to %u): the subscriber queue (queue_size %d) "
@@ -406,7 +406,7 @@ void DisparityNodelet::imageCb(const sensor_msgs::ImageConstPtr& l_image,
     f.left = StereoConverter::toCoreImage(*l_image, "left");
     f.right = StereoConverter::toCoreImage(*r_image, "right");
     if (l_image->width != r_image->width || l_image->height != r_image->height)
-      throw InputRejected(DropReason::kSizeMismatch,
+      throw InputRejected(core::DropReason::kSizeMismatch,
                           "left image is " + std::to_string(l_image->width) + "x" +
                               std::to_string(l_image->height) + " but right image is " +
                               std::to_string(r_image->width) + "x" +
@@ -417,7 +417,7 @@ void DisparityNodelet::imageCb(const sensor_msgs::ImageConstPtr& l_image,
       std::snprintf(why, sizeof(why),
                     "left and right image stamps are %.3f s apart (max_stamp_skew %.3f s)",
                     std::abs(skew), options_.max_stamp_skew);
-      throw InputRejected(DropReason::kUnsynchronised, why);
+      throw InputRejected(core::DropReason::kUnsynchronised, why);
     }
     StereoConverter::checkCameraInfo(*l_info, *l_image, "left");
     StereoConverter::checkCameraInfo(*r_info, *r_image, "right");
@@ -426,15 +426,15 @@ void DisparityNodelet::imageCb(const sensor_msgs::ImageConstPtr& l_image,
     bool accepted = false;
     auto evicted = queue_->push(std::move(f), &accepted);
     if (!accepted)
-      counters_.dropped(DropReason::kShutdown);
+      counters_.dropped(core::DropReason::kShutdown);
     else if (evicted)
-      counters_.dropped(DropReason::kReplaced);
+      counters_.dropped(core::DropReason::kReplaced);
   } catch (const InputRejected& e) {
     counters_.rejected(e.reason());
     logDropped(e.reason(), e.what());
   } catch (const std::exception& e) {
-    counters_.rejected(DropReason::kMalformedImage);
-    logDropped(DropReason::kMalformedImage, e.what());
+    counters_.rejected(core::DropReason::kMalformedImage);
+    logDropped(core::DropReason::kMalformedImage, e.what());
   }
 }
 
@@ -461,8 +461,8 @@ void DisparityNodelet::dropCb(const sensor_msgs::ImageConstPtr& l_image,
     const std::string note = l_image && !r_image   ? skewNote(false, stamp)
                              : r_image && !l_image ? skewNote(true, stamp)
                                                    : "";
-    counters_.rejected(DropReason::kUnsynchronised);
-    logDropped(DropReason::kUnsynchronised,
+    counters_.rejected(core::DropReason::kUnsynchronised);
+    logDropped(core::DropReason::kUnsynchronised,
                "no exactly matching stamp from " + missing +
                    " (lost in transport, or stamps differ: try approximate_sync)" + note);
   } catch (const std::exception& e) {
@@ -504,8 +504,8 @@ void DisparityNodelet::workerLoop(Lane& lane) {
       process(lane, *frame, ticket);
     } catch (const std::exception& e) {
       // process() counts its own failures and ends its turn; this only guards the unexpected.
-      counters_.dropped(DropReason::kEstimateFailed);
-      logDropped(DropReason::kEstimateFailed, e.what());
+      counters_.dropped(core::DropReason::kEstimateFailed);
+      logDropped(core::DropReason::kEstimateFailed, e.what());
     }
   }
 }
@@ -593,8 +593,8 @@ void DisparityNodelet::process(Lane& lane, Frame& frame, std::uint64_t ticket) {
     estimate = lane.estimator->estimate(frame.left, frame.right);
     mode = core::uncertaintyModeName(lane.estimator->options().uncertainty_mode);
   } catch (const std::exception& e) {
-    counters_.dropped(DropReason::kEstimateFailed);
-    logDropped(DropReason::kEstimateFailed, e.what());
+    counters_.dropped(core::DropReason::kEstimateFailed);
+    logDropped(core::DropReason::kEstimateFailed, e.what());
     return;
   }
   PublishContext context = publish_context_;

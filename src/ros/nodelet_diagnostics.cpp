@@ -63,7 +63,7 @@ void NodeletDiagnostics::recordFrame(double arrival_ms, double latency_ms, doubl
   last_samples_ = samples;
 }
 
-std::string NodeletDiagnostics::summary(const FrameCounters::Snapshot& counters) const {
+std::string NodeletDiagnostics::summary(const core::FrameCounters::Snapshot& counters) const {
   std::lock_guard<std::mutex> lock(mutex_);
   const double n = total_.frames ? static_cast<double>(total_.frames) : 1.0;
   char line[640];
@@ -76,8 +76,9 @@ std::string NodeletDiagnostics::summary(const FrameCounters::Snapshot& counters)
 }
 
 void NodeletDiagnostics::diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat,
-                                  const FrameCounters::Snapshot& s, const NodeOptions& options,
-                                  const RuntimeOptions& rt, const DiagnosticContext& context) {
+                                  const core::FrameCounters::Snapshot& s,
+                                  const NodeOptions& options, const RuntimeOptions& rt,
+                                  const DiagnosticContext& context) {
   std::lock_guard<std::mutex> lock(mutex_);
   const auto now = Clock::now();
   const double dt = std::chrono::duration<double>(now - last_diagnose_).count();
@@ -86,9 +87,10 @@ void NodeletDiagnostics::diagnose(diagnostic_updater::DiagnosticStatusWrapper& s
     last_output_rate_ = (s.processed - last_snapshot_.processed) / dt;
   }
   std::uint64_t input_errors = 0;
-  for (int i = 0; i < static_cast<int>(DropReason::kCount); ++i) {
-    const auto r = static_cast<DropReason>(i);
-    if (r != DropReason::kReplaced && r != DropReason::kShutdown && r != DropReason::kLostUpstream)
+  for (int i = 0; i < static_cast<int>(core::DropReason::kCount); ++i) {
+    const auto r = static_cast<core::DropReason>(i);
+    if (r != core::DropReason::kReplaced && r != core::DropReason::kShutdown &&
+        r != core::DropReason::kLostUpstream)
       input_errors += s.dropped[i] - last_snapshot_.dropped[i];
   }
   if (input_errors)
@@ -122,8 +124,9 @@ void NodeletDiagnostics::diagnose(diagnostic_updater::DiagnosticStatusWrapper& s
   stat.add("processed", s.processed);
   stat.add("pending", s.pending);
   stat.add("dropped", s.droppedTotal());
-  for (int i = 0; i < static_cast<int>(DropReason::kCount); ++i)
-    stat.add(std::string("dropped: ") + dropReasonName(static_cast<DropReason>(i)), s.dropped[i]);
+  for (int i = 0; i < static_cast<int>(core::DropReason::kCount); ++i)
+    stat.add(std::string("dropped: ") + core::dropReasonName(static_cast<core::DropReason>(i)),
+             s.dropped[i]);
   stat.addf("rss (MiB)", "%.1f", residentMiB());
   window_ = Window{};
   last_snapshot_ = s;

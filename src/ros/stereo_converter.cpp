@@ -44,18 +44,18 @@ bool StereoConverter::isSupportedEncoding(const std::string& e) {
 
 cv::Mat StereoConverter::toCoreImage(const sensor_msgs::Image& msg, const std::string& side) {
   if (msg.width == 0 || msg.height == 0 || msg.data.empty())
-    throw InputRejected(DropReason::kEmptyImage, side + " image is empty (" +
-                                                     sizeText(msg.width, msg.height) + ", " +
-                                                     std::to_string(msg.data.size()) + " bytes)");
+    throw InputRejected(core::DropReason::kEmptyImage,
+                        side + " image is empty (" + sizeText(msg.width, msg.height) + ", " +
+                            std::to_string(msg.data.size()) + " bytes)");
   if (!isSupportedEncoding(msg.encoding))
-    throw InputRejected(DropReason::kEncoding,
+    throw InputRejected(core::DropReason::kEncoding,
                         side + " image has unsupported encoding '" + msg.encoding +
                             "' (expected mono8, mono16, 16UC1, bgr8, rgb8, bgra8 or rgba8)");
   const int channels = enc::numChannels(msg.encoding);
   const int bytes = enc::bitDepth(msg.encoding) / 8;
   const std::size_t row_bytes = static_cast<std::size_t>(msg.width) * channels * bytes;
   if (msg.step < row_bytes || static_cast<std::size_t>(msg.step) * msg.height > msg.data.size())
-    throw InputRejected(DropReason::kMalformedImage,
+    throw InputRejected(core::DropReason::kMalformedImage,
                         side + " image " + sizeText(msg.width, msg.height) + " " + msg.encoding +
                             " is malformed: step " + std::to_string(msg.step) + ", " +
                             std::to_string(msg.data.size()) + " data bytes");
@@ -89,9 +89,9 @@ cv::Mat StereoConverter::toCoreImage(const sensor_msgs::Image& msg, const std::s
       out = cv_bridge::toCvCopy(msg, enc::BGRA8)->image;
     }
   } catch (const cv_bridge::Exception& e) {
-    throw InputRejected(DropReason::kMalformedImage, side + " image " +
-                                                         sizeText(msg.width, msg.height) + " " +
-                                                         msg.encoding + ": cv_bridge: " + e.what());
+    throw InputRejected(core::DropReason::kMalformedImage,
+                        side + " image " + sizeText(msg.width, msg.height) + " " + msg.encoding +
+                            ": cv_bridge: " + e.what());
   }
   return out;
 }
@@ -113,7 +113,7 @@ void StereoConverter::checkCameraInfo(const sensor_msgs::CameraInfo& info,
   if (!full && (roi.width == 0 || roi.height == 0 ||
                 static_cast<std::uint64_t>(roi.x_offset) + roi.width > info.width ||
                 static_cast<std::uint64_t>(roi.y_offset) + roi.height > info.height))
-    throw InputRejected(DropReason::kCameraInfo,
+    throw InputRejected(core::DropReason::kCameraInfo,
                         side + " camera_info roi (x_offset " + std::to_string(roi.x_offset) +
                             ", y_offset " + std::to_string(roi.y_offset) + ", width " +
                             std::to_string(roi.width) + ", height " + std::to_string(roi.height) +
@@ -122,7 +122,7 @@ void StereoConverter::checkCameraInfo(const sensor_msgs::CameraInfo& info,
   const cv::Size want = expectedImageSize(info);
   if (want.width != static_cast<int>(image.width) || want.height != static_cast<int>(image.height))
     throw InputRejected(
-        DropReason::kCameraInfo,
+        core::DropReason::kCameraInfo,
         side + " camera_info describes a " + sizeText(want.width, want.height) +
             " image (width x height " + sizeText(info.width, info.height) + ", binning_x " +
             std::to_string(info.binning_x) + ", binning_y " + std::to_string(info.binning_y) +
@@ -132,9 +132,9 @@ void StereoConverter::checkCameraInfo(const sensor_msgs::CameraInfo& info,
                         std::to_string(roi.y_offset) + " " + sizeText(roi.width, roi.height)) +
             ") but the image is " + sizeText(image.width, image.height));
   if (!allFinite(info.K) || !allFinite(info.R) || !allFinite(info.P) || !allFinite(info.D))
-    throw InputRejected(DropReason::kCameraInfo, side + " camera_info contains NaN or Inf");
+    throw InputRejected(core::DropReason::kCameraInfo, side + " camera_info contains NaN or Inf");
   if (!(info.P[0] > 0.0) || !(info.P[5] > 0.0))
-    throw InputRejected(DropReason::kCameraInfo,
+    throw InputRejected(core::DropReason::kCameraInfo,
                         side + " camera_info is not rectified: P has fx = " +
                             std::to_string(info.P[0]) + ", fy = " + std::to_string(info.P[5]) +
                             " (a calibrated, rectified camera has P with fx, fy > 0)");
@@ -151,17 +151,17 @@ StereoGeometry StereoConverter::geometry(const sensor_msgs::CameraInfo& left,
     l.fromCameraInfo(left);
     r.fromCameraInfo(right);
   } catch (const std::exception& e) {
-    throw InputRejected(DropReason::kCameraInfo,
+    throw InputRejected(core::DropReason::kCameraInfo,
                         std::string("camera_info pair not usable by image_geometry: ") + e.what());
   }
   const std::string which = "left camera_info (frame_id '" + left.header.frame_id +
                             "') and right camera_info (frame_id '" + right.header.frame_id + "')";
   if (std::abs(l.fx() - r.fx()) > 1e-6 * std::abs(l.fx()))
-    throw InputRejected(DropReason::kCameraInfo,
+    throw InputRejected(core::DropReason::kCameraInfo,
                         which + " have different fx in P (" + std::to_string(l.fx()) + " vs " +
                             std::to_string(r.fx()) + ", after binning): not a rectified pair");
   if (std::abs(l.cy() - r.cy()) > 1e-3)
-    throw InputRejected(DropReason::kCameraInfo,
+    throw InputRejected(core::DropReason::kCameraInfo,
                         which + " have different cy in P (" + std::to_string(l.cy()) + " vs " +
                             std::to_string(r.cy()) +
                             ", after binning and roi y_offset): rows do not correspond");
@@ -176,7 +176,7 @@ StereoGeometry StereoConverter::geometry(const sensor_msgs::CameraInfo& left,
   g.baseline = -r.Tx() / r.fx();
   if (!(g.baseline > 0.0))
     throw InputRejected(
-        DropReason::kCameraInfo,
+        core::DropReason::kCameraInfo,
         "baseline T = -P[3] / P[0] of the right camera_info (frame_id '" + right.header.frame_id +
             "', on right/camera_info) is " + std::to_string(g.baseline) +
             " m (P[3] = " + std::to_string(right.P[3]) +

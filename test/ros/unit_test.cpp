@@ -1,6 +1,6 @@
 // Plain gtests of the ROS layer's non-wiring parts (no master needed; run through
 // test/ros/unit.test so scripts/test.sh picks them up): NodeOptions, the converter's encoding
-// matrix and camera_info checks, the message builders' formulas, the bounded queue, the counters.
+// matrix and camera_info checks, the message builders' formulas.
 #include <gtest/gtest.h>
 #include <sensor_msgs/image_encodings.h>
 #include <xmlrpcpp/XmlRpcValue.h>
@@ -14,9 +14,8 @@
 #include <set>
 #include <sstream>
 
-#include "bayes_stereo/bounded_queue.hpp"
-#include "bayes_stereo/frame_counters.hpp"
 #include "bayes_stereo/node_options.hpp"
+#include "bayes_stereo/runtime/frame_counters.hpp"
 #include "bayes_stereo/stereo_converter.hpp"
 #include "bayes_stereo/viz.hpp"
 
@@ -35,14 +34,14 @@ sensor_msgs::Image image(const std::string& encoding, int w, int h, int bytes_pe
   return m;
 }
 
-DropReason reasonOf(const sensor_msgs::Image& m, std::string* what = nullptr) {
+core::DropReason reasonOf(const sensor_msgs::Image& m, std::string* what = nullptr) {
   try {
     StereoConverter::toCoreImage(m, "left");
   } catch (const InputRejected& e) {
     if (what) *what = e.what();
     return e.reason();
   }
-  return DropReason::kCount;
+  return core::DropReason::kCount;
 }
 
 sensor_msgs::CameraInfo info(int w, int h, double fx, double cx, double cy, double tx) {
@@ -56,7 +55,7 @@ sensor_msgs::CameraInfo info(int w, int h, double fx, double cx, double cy, doub
   return i;
 }
 
-std::string rejection(const std::function<void()>& f, DropReason* reason = nullptr) {
+std::string rejection(const std::function<void()>& f, core::DropReason* reason = nullptr) {
   try {
     f();
   } catch (const InputRejected& e) {
@@ -369,29 +368,29 @@ TEST(Converter, RejectsWithReasonAndName) {
   namespace enc = sensor_msgs::image_encodings;
   std::string what;
   for (const char* e : {"32FC1", "bayer_rggb8", "yuv422", "16UC3", "mono32"}) {
-    EXPECT_EQ(reasonOf(image(e, 4, 2, 4), &what), DropReason::kEncoding) << e;
+    EXPECT_EQ(reasonOf(image(e, 4, 2, 4), &what), core::DropReason::kEncoding) << e;
     EXPECT_NE(what.find(e), std::string::npos) << what;
   }
-  EXPECT_EQ(reasonOf(image(enc::MONO8, 0, 0, 1), &what), DropReason::kEmptyImage);
+  EXPECT_EQ(reasonOf(image(enc::MONO8, 0, 0, 1), &what), core::DropReason::kEmptyImage);
   EXPECT_NE(what.find("left image is empty"), std::string::npos);
   auto short_data = image(enc::BGR8, 4, 2, 3);
   short_data.data.resize(5);
-  EXPECT_EQ(reasonOf(short_data, &what), DropReason::kMalformedImage);
+  EXPECT_EQ(reasonOf(short_data, &what), core::DropReason::kMalformedImage);
   auto short_step = image(enc::BGR8, 4, 2, 3);
   short_step.step = 4;
-  EXPECT_EQ(reasonOf(short_step), DropReason::kMalformedImage);
+  EXPECT_EQ(reasonOf(short_step), core::DropReason::kMalformedImage);
 }
 
 TEST(Converter, CameraInfoChecks) {
   auto img = image("mono8", 64, 32, 1);
-  DropReason r = DropReason::kCount;
+  core::DropReason r = core::DropReason::kCount;
   EXPECT_EQ(rejection([&] {
               StereoConverter::checkCameraInfo(info(64, 32, 50, 32, 16, 0), img, "left");
             }),
             "");
   std::string what = rejection(
       [&] { StereoConverter::checkCameraInfo(info(128, 64, 50, 32, 16, 0), img, "left"); }, &r);
-  EXPECT_EQ(r, DropReason::kCameraInfo);
+  EXPECT_EQ(r, core::DropReason::kCameraInfo);
   EXPECT_NE(what.find("left camera_info describes a 128x64 image"), std::string::npos) << what;
   EXPECT_NE(what.find("but the image is 64x32"), std::string::npos) << what;
   auto zero = info(64, 32, 50, 32, 16, 0);
@@ -499,9 +498,9 @@ TEST(Converter, NonPositiveBaselineIsRejectedNamingTheCameras) {
   auto l = info(64, 32, 50, 32, 16, 0), r = info(64, 32, 50, 32, 16, +5);
   l.header.frame_id = "cam_a";
   r.header.frame_id = "cam_b";
-  DropReason reason = DropReason::kCount;
+  core::DropReason reason = core::DropReason::kCount;
   const std::string what = rejection([&] { StereoConverter::geometry(l, r); }, &reason);
-  EXPECT_EQ(reason, DropReason::kCameraInfo);
+  EXPECT_EQ(reason, core::DropReason::kCameraInfo);
   EXPECT_NE(what.find("-0.1"), std::string::npos) << what;
   EXPECT_NE(what.find("right camera_info (frame_id 'cam_b'"), std::string::npos) << what;
   EXPECT_NE(what.find("left camera_info (frame_id 'cam_a'"), std::string::npos) << what;
@@ -640,74 +639,6 @@ TEST(Converter, ColorizeAndAutoRange) {
   EXPECT_EQ(m->width, 4u);
   EXPECT_EQ(m->data[2 * 3] + m->data[2 * 3 + 1] + m->data[2 * 3 + 2], 0) << "masked pixel black";
   EXPECT_EQ(m->data[3 * 3] + m->data[3 * 3 + 1] + m->data[3 * 3 + 2], 0) << "NaN pixel black";
-}
-
-TEST(BoundedQueue, NewestReplacesOldestAndCloseReturnsTheRest) {
-  BoundedQueue<int> q(2);
-  EXPECT_FALSE(q.push(1));
-  EXPECT_FALSE(q.push(2));
-  auto evicted = q.push(3);
-  ASSERT_TRUE(evicted);
-  EXPECT_EQ(*evicted, 1);
-  EXPECT_EQ(*q.pop(), 2);
-  const auto rest = q.close();
-  EXPECT_EQ(rest, std::vector<int>{3});
-  bool accepted = true;
-  q.push(4, &accepted);
-  EXPECT_FALSE(accepted);
-  EXPECT_FALSE(q.pop()) << "closed and empty";
-}
-
-TEST(FrameCounters, AddUp) {
-  FrameCounters c;
-  c.received();
-  c.received();
-  c.received();
-  c.dropped(DropReason::kReplaced);
-  c.processed();
-  c.rejected(DropReason::kEncoding);
-  auto s = c.snapshot();
-  EXPECT_EQ(s.received, 4u);
-  EXPECT_EQ(s.processed, 1u);
-  EXPECT_EQ(s.pending, 1u);
-  EXPECT_EQ(s.droppedTotal(), 2u);
-  EXPECT_EQ(s.received, s.processed + s.droppedTotal() + s.pending);
-  EXPECT_EQ(s.toString(),
-            "received 4, processed 1, dropped 2 (replaced 1, unsupported_encoding 1), pending 1");
-}
-
-TEST(FrameCounters, CountsSeveralRejectedFramesAtOnce) {
-  FrameCounters c;
-  c.received();
-  c.processed();
-  c.rejected(DropReason::kLostUpstream, 3);
-  const auto s = c.snapshot();
-  EXPECT_EQ(s.received, 4u);
-  EXPECT_EQ(s.dropped[static_cast<int>(DropReason::kLostUpstream)], 3u);
-  EXPECT_EQ(s.received, s.processed + s.droppedTotal());
-  EXPECT_EQ(s.toString(), "received 4, processed 1, dropped 3 (lost_upstream 3)");
-}
-
-TEST(SequenceGapCounter, CountsTheMessagesMissingFromAStream) {
-  SequenceGapCounter g;
-  EXPECT_EQ(g.observe(41), 0u) << "the first message: nothing known before it";
-  EXPECT_EQ(g.observe(42), 0u);
-  EXPECT_EQ(g.observe(45), 2u) << "43 and 44 missing";
-  EXPECT_EQ(g.observe(46), 0u);
-  EXPECT_EQ(g.observe(46 + SequenceGapCounter::kMaxGap + 1), SequenceGapCounter::kMaxGap);
-}
-
-TEST(SequenceGapCounter, RestartsInsteadOfCountingWhenTheNumbersDoNotIncrease) {
-  SequenceGapCounter g;
-  EXPECT_EQ(g.observe(0), 0u);
-  EXPECT_EQ(g.observe(0), 0u) << "zero-copy nodelet publishers leave seq at 0";
-  EXPECT_EQ(g.observe(0), 0u);
-  EXPECT_EQ(g.observe(100), 99u);
-  EXPECT_EQ(g.observe(3), 0u) << "a restarted publisher or a looped bag";
-  EXPECT_EQ(g.observe(5), 1u) << "counting goes on from the new start";
-  EXPECT_EQ(g.observe(5 + SequenceGapCounter::kMaxGap + 2), 0u) << "too far: a new stream";
-  EXPECT_EQ(g.observe(4294967295u), 0u);
-  EXPECT_EQ(g.observe(0), 0u) << "wrap-around restarts";
 }
 
 int main(int argc, char** argv) {

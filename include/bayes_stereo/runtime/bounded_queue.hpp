@@ -6,7 +6,7 @@
 #include <optional>
 #include <vector>
 
-namespace bayes_stereo {
+namespace bayes_stereo::core {
 
 /// \brief FIFO of at most `capacity` items where a push into a full queue evicts the oldest item
 /// (a newer frame replaces a waiting one), so memory is bounded whatever the producer's rate.
@@ -72,4 +72,4 @@ class BoundedQueue {
   bool closed_ = false;
 };
 
-}  // namespace bayes_stereo
+}  // namespace bayes_stereo::core

@@ -5,7 +5,7 @@
 #include <mutex>
 #include <string>
 
-namespace bayes_stereo {
+namespace bayes_stereo::core {
 
 /// \brief Why a received frame was not published.
 enum class DropReason : int {
@@ -59,20 +59,4 @@ class FrameCounters {
   Snapshot s_;
 };
 
-/// \brief Frames missing from one image stream, from its header.seq: roscpp numbers the messages
-/// of each publisher 0, 1, 2, ... (rosbag play keeps the recorded numbers), so a jump from n to
-/// n + k + 1 means k messages never reached the subscriber. A number that does not increase
-/// (zero-copy nodelet publishers leave it 0; a restarted publisher or a looped bag starts again)
-/// and a jump of more than kMaxGap (a new stream) restart the count instead. Not thread-safe.
-class SequenceGapCounter {
- public:
-  static constexpr std::uint32_t kMaxGap = 10000;
-  /// Messages missing between the previous call's `seq` and this one (0 on the first call).
-  std::uint64_t observe(std::uint32_t seq);
-
- private:
-  bool started_ = false;
-  std::uint32_t last_ = 0;
-};
-
-}  // namespace bayes_stereo
+}  // namespace bayes_stereo::core

@@ -1,8 +1,8 @@
-#include "bayes_stereo/frame_counters.hpp"
+#include "bayes_stereo/runtime/frame_counters.hpp"
 
 #include <numeric>
 
-namespace bayes_stereo {
+namespace bayes_stereo::core {
 
 const char* dropReasonName(DropReason reason) {
   switch (reason) {
@@ -80,12 +80,4 @@ FrameCounters::Snapshot FrameCounters::snapshot() const {
   return s_;
 }
 
-std::uint64_t SequenceGapCounter::observe(std::uint32_t seq) {
-  const bool continues = started_ && seq > last_ && seq - last_ - 1 <= kMaxGap;
-  const std::uint64_t missing = continues ? seq - last_ - 1 : 0;
-  started_ = true;
-  last_ = seq;
-  return missing;
-}
-
-}  // namespace bayes_stereo
+}  // namespace bayes_stereo::core
