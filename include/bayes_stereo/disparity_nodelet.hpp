@@ -17,24 +17,20 @@
 #include <atomic>
 #include <boost/thread/recursive_mutex.hpp>
 #include <chrono>
-#include <condition_variable>
+#include <cstddef>
 #include <cstdint>
-#include <deque>
-#include <map>
 #include <memory>
 #include <mutex>
-#include <set>
 #include <string>
-#include <thread>
 #include <vector>
 
 #include "bayes_stereo/disparity_publisher.hpp"
 #include "bayes_stereo/node_options.hpp"
 #include "bayes_stereo/nodelet_diagnostics.hpp"
-#include "bayes_stereo/runtime/bounded_queue.hpp"
 #include "bayes_stereo/runtime/estimator.hpp"
-#include "bayes_stereo/runtime/frame_counters.hpp"
 #include "bayes_stereo/runtime/input_accounting.hpp"
+#include "bayes_stereo/runtime/log_throttle.hpp"
+#include "bayes_stereo/runtime/ordered_lanes.hpp"
 #include "bayes_stereo/runtime/stereo_model.hpp"
 #include "bayes_stereo/stereo_converter.hpp"
 
@@ -54,12 +50,13 @@ namespace bayes_stereo {
 /// subscriber. Parameters: NodeOptions (config/default.yaml); dynamic_reconfigure: RuntimeOptions.
 ///
 /// Threading: the synchroniser callback (nodelet callback queue) converts and validates, then
-/// pushes onto a bounded queue (max_pending; a newer frame replaces the oldest waiting one).
-/// frames_in_flight lanes (default 1) take frames from it in arrival order; each lane has its own
-/// model copy and core estimator (num_workers x threads_per_worker threads). A lane publishes only
-/// after every earlier frame was published or dropped, so outputs keep the arrival order. No
-/// exception leaves a callback: a bad frame is logged (throttled per distinct problem) and counted
-/// as dropped with its reason.
+/// submits the frame to a core::OrderedLanes pipeline (max_pending waiting; a newer frame
+/// replaces the oldest waiting one). Its frames_in_flight lanes (default 1) take frames in
+/// arrival order; each lane has its own model copy and core estimator (num_workers x
+/// threads_per_worker threads); the pipeline publishes each frame only after every earlier one
+/// was published or dropped, so outputs keep the arrival order. core::InputAccounting counts
+/// every frame (and those lost upstream) once. No exception leaves a callback: a bad frame is
+/// logged (throttled per distinct problem) and counted as dropped with its reason.
 class DisparityNodelet : public nodelet::Nodelet {
  public:
   DisparityNodelet();
@@ -81,6 +78,12 @@ class DisparityNodelet : public nodelet::Nodelet {
 
   void onInit() override;
   void init();  // throws core::Error / std::exception; onInit turns it into a fatal message
+  /// One model copy per lane (frames_in_flight), checked by a warm-up pass; logs the model.
+  void loadLanes(const std::string& spec);
+  /// The dynamic_reconfigure server (from the validated parameters) and the diagnostics timer.
+  void startReconfigureAndDiagnostics();
+  /// The input filters' callbacks: per-image stamps and seq, then the synchroniser.
+  void setUpSynchroniser();
   /// One full frame (T samples, every worker) per lane on a synthetic pair of the pixel budget's
   /// size, so that the workers' buffers and malloc arenas exist before the first input. Before
   /// the lanes' threads start.
@@ -98,36 +101,34 @@ class DisparityNodelet : public nodelet::Nodelet {
               const sensor_msgs::CameraInfoConstPtr& l_info,
               const sensor_msgs::ImageConstPtr& r_image,
               const sensor_msgs::CameraInfoConstPtr& r_info);
-  /// True the first time a frame stamp is seen (bounded memory): ExactTime may drop several partial
-  /// sets of one stamp, which is still one frame for the counters.
-  bool firstSight(const ros::Time& stamp);
   /// Every image as it arrives, before synchronisation (registered before the synchroniser, so
   /// it runs first): the newest stamp of each side, so that a set the synchroniser gives up on
   /// can say how far apart the two streams are; and, for the left stream, header.seq gaps:
-  /// frames that never reached the node are counted as lost_upstream.
+  /// frames that never reached the node are counted as lost_upstream (input_).
   void stampCb(bool left, const sensor_msgs::ImageConstPtr& image);
-  /// For a set without its left image that the synchroniser gave up on: true when `stamp` lies
-  /// strictly between the two left images of a counted seq gap (the lost left image was counted
-  /// already); otherwise remembers it, so that a gap found later does not count it again.
-  bool countedAsLost(const ros::Time& stamp);
   /// " (the newest right/image_rect is +1.000 s from this stamp)" or "" when unknown.
   std::string skewNote(bool left_missing, const ros::Time& stamp);
-  /// One frame at a time, with its own model copy and estimator; `lanes_` owns them.
+  /// One frame at a time, with its own model copy and estimator: lane i of pipeline_ uses
+  /// lanes_[i] only.
   struct Lane {
     std::shared_ptr<core::StereoModel> model;
     std::unique_ptr<core::StereoEstimator> estimator;
     double estimator_scale = 0.0;
-    std::thread thread;
   };
+  /// A frame's estimate and what its publication needs, from its lane to its turn.
+  struct Estimated {
+    core::StereoEstimate estimate;
+    RuntimeOptions rt;       // the runtime options it was estimated under
+    PublishContext context;  // publish_context_ with this frame's scale, queue time and mode
+  };
+  using Pipeline = core::OrderedLanes<Frame, Estimated>;
   /// A lane estimator's sampler options under `rt` for pairs scaled by `scale` (scaleFor()).
   core::SamplerOptions laneOptions(const RuntimeOptions& rt, double scale) const;
-  void workerLoop(Lane& lane);
-  /// Estimates `frame` on `lane`, then publishes it in its turn (`ticket`, arrival order).
-  void process(Lane& lane, Frame& frame, std::uint64_t ticket);
-  /// Blocks until every frame with a ticket below `ticket` is published or dropped.
-  void waitTurn(std::uint64_t ticket);
-  /// Ends the turn of the frame in turn (published or dropped): the next ticket may publish.
-  void endTurn();
+  /// The pipeline's parallel stage: estimates `frame` on lane `lane` (throws on failure; the
+  /// pipeline counts the frame as estimate_failed).
+  Estimated estimate(std::size_t lane, Frame& frame);
+  /// The pipeline's in-turn stage (arrival order): publishes `frame`'s outputs and records it.
+  void publish(const Frame& frame, const Estimated& estimated);
   /// The startup-style log of a new input size, and of the mean time of its first 5 frames.
   void logFrameSize(const cv::Size& input, double scale, const RuntimeOptions& rt);
   void logFrameTime(double ms);
@@ -140,18 +141,11 @@ class DisparityNodelet : public nodelet::Nodelet {
   std::string model_name_;
 
   std::mutex runtime_mutex_;
-  RuntimeOptions runtime_;  // guarded by runtime_mutex_; read by the worker at each frame
+  RuntimeOptions runtime_;  // guarded by runtime_mutex_; read by the lanes at each frame
 
-  core::FrameCounters counters_;
-  std::unique_ptr<core::BoundedQueue<Frame>> queue_;
+  core::InputAccounting input_;  // thread-safe: every frame counted once (input_.counters())
   std::vector<std::unique_ptr<Lane>> lanes_;  // frames_in_flight of them; made in init()
-
-  // Arrival order: a frame's ticket is taken with it from the queue; frames publish by ticket.
-  std::mutex pop_mutex_;
-  std::uint64_t next_ticket_ = 0;  // guarded by pop_mutex_
-  std::mutex turn_mutex_;
-  std::condition_variable turn_cv_;
-  std::uint64_t turn_ = 0;  // guarded by turn_mutex_: the ticket that may publish now
+  std::unique_ptr<Pipeline> pipeline_;        // made in init(), lanes started last; thread-safe
 
   // Wiring. connect_mutex_ guards the subscribe/unsubscribe state and the publishers' creation.
   std::mutex connect_mutex_;
@@ -181,20 +175,7 @@ class DisparityNodelet : public nodelet::Nodelet {
   ros::WallTimer diagnostic_timer_;
 
   NodeletDiagnostics diagnostics_;  // thread-safe
-
-  std::mutex stamps_mutex_;
-  ros::Time newest_left_, newest_right_;  // guarded by stamps_mutex_
-  core::SequenceGapCounter left_seq_;     // guarded by stamps_mutex_; reset on subscribing
-  std::deque<std::pair<ros::Time, ros::Time>> lost_gaps_;  // guarded by stamps_mutex_ (last 16)
-  std::deque<ros::Time> orphans_;  // guarded by stamps_mutex_: left-less sets counted (last 64)
-
-  std::mutex seen_mutex_;
-  std::deque<ros::Time> seen_order_;  // guarded by seen_mutex_, with seen_
-  std::set<ros::Time> seen_;
-
-  // Throttled error logging, one entry per distinct problem (guarded by log_mutex_).
-  std::mutex log_mutex_;
-  std::map<std::string, Clock::time_point> last_logged_;
+  core::LogThrottle log_throttle_;  // thread-safe: error logs, one per problem per error_throttle
 };
 
 }  // namespace bayes_stereo

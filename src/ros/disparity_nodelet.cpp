@@ -4,9 +4,8 @@
 #include <boost/bind/bind.hpp>
 #include <cmath>
 #include <cstdio>
-#include <optional>
 #include <pluginlib/class_list_macros.hpp>
-#include <regex>
+#include <thread>
 #include <utility>
 
 #include "bayes_stereo/runtime/cpu_runtime.hpp"
@@ -57,15 +56,10 @@ DisparityNodelet::~DisparityNodelet() {
     subscribed_ = false;
   }
   diagnostic_timer_.stop();
-  if (queue_) {
-    for (size_t i = 0, n = queue_->close().size(); i < n; ++i)
-      counters_.dropped(core::DropReason::kShutdown);
-  }
-  for (auto& lane : lanes_)
-    if (lane->thread.joinable()) lane->thread.join();
+  if (pipeline_) pipeline_->stop();  // waiting frames count as shutdown; running ones finish
   if (model_) {
     // The summary must survive Ctrl-C: after ros::shutdown() rosconsole no longer prints.
-    const std::string line = diagnostics_.summary(counters_.snapshot());
+    const std::string line = diagnostics_.summary(input_.counters().snapshot());
     if (ros::isShuttingDown() || !ros::ok())
       std::fprintf(stderr, "[ INFO] %s: %s\n", getName().c_str(), line.c_str());  // rosconsole gone
     else
@@ -104,6 +98,33 @@ void DisparityNodelet::init() {
                    core::bf16Warning(support).c_str());
   }
   const std::string spec = resolveModelSpec(options_.model);
+  loadLanes(spec);
+  publish_context_.max_disparity = model_->options().max_disparity;
+  publish_context_.model_name = model_name_;
+  publish_context_.random_weights = model_->meta().random_weights;
+  pipeline_ = std::make_unique<Pipeline>(options_.frames_in_flight, options_.max_pending,
+                                         input_.counters());
+  warmUpPipeline();
+  startReconfigureAndDiagnostics();
+  it_ = std::make_shared<image_transport::ImageTransport>(nh);
+  setUpSynchroniser();
+
+  Pipeline::Stages stages;
+  stages.run = [this](std::size_t lane, Frame& frame) { return estimate(lane, frame); };
+  stages.deliver = [this](std::size_t, Frame& frame, Estimated& e) { publish(frame, e); };
+  stages.failed = [this](const std::string& what) {
+    logDropped(core::DropReason::kEstimateFailed, what);
+  };
+  pipeline_->start(std::move(stages));
+
+  // Hold connect_mutex_ while advertising so connectCb never sees half-created publishers.
+  std::lock_guard<std::mutex> lock(connect_mutex_);
+  ros::SubscriberStatusCallback cb = boost::bind(&DisparityNodelet::connectCb, this);
+  image_transport::SubscriberStatusCallback icb = boost::bind(&DisparityNodelet::connectCb, this);
+  publisher_.advertise(nh, *it_, options_.publish_queue_size, cb, icb);
+}
+
+void DisparityNodelet::loadLanes(const std::string& spec) {
   // One model per lane: a model holds the pair its estimator prepared (SampleSource::prepare).
   for (int i = 0; i < options_.frames_in_flight; ++i) {
     auto lane = std::make_unique<Lane>();
@@ -141,13 +162,11 @@ void DisparityNodelet::init() {
       options_.num_workers, options_.threads_per_worker, options_.max_pending,
       options_.approximate_sync ? "approximate" : "exact", options_.max_input_pixels,
       options_.input_scale, core::cpuLoopsSummary().c_str());
+}
 
-  publish_context_.max_disparity = model_->options().max_disparity;
-  publish_context_.model_name = model_name_;
-  publish_context_.random_weights = model_->meta().random_weights;
-  queue_ = std::make_unique<core::BoundedQueue<Frame>>(options_.max_pending);
-  warmUpPipeline();
-
+void DisparityNodelet::startReconfigureAndDiagnostics() {
+  ros::NodeHandle& nh = getNodeHandle();
+  ros::NodeHandle& pnh = getPrivateNodeHandle();
   // Dynamic reconfigure starts from the validated parameters, not the .cfg defaults.
   reconfigure_ =
       std::make_shared<dynamic_reconfigure::Server<BayesStereoConfig>>(reconfigure_mutex_, pnh);
@@ -170,8 +189,9 @@ void DisparityNodelet::init() {
           NODELET_ERROR_THROTTLE(10, "diagnostics: %s", e.what());
         }
       });
+}
 
-  it_ = std::make_shared<image_transport::ImageTransport>(nh);
+void DisparityNodelet::setUpSynchroniser() {
   const int q = options_.queue_size;
   // Before the synchroniser: a filter calls its callbacks in registration order, so a left seq
   // gap is counted before the synchroniser can drop the lost frame's right half (dropCb).
@@ -195,14 +215,6 @@ void DisparityNodelet::init() {
         boost::bind(&DisparityNodelet::dropCb, this, boost::placeholders::_1,
                     boost::placeholders::_2, boost::placeholders::_3, boost::placeholders::_4));
   }
-
-  for (auto& lane : lanes_) lane->thread = std::thread([this, l = lane.get()] { workerLoop(*l); });
-
-  // Hold connect_mutex_ while advertising so connectCb never sees half-created publishers.
-  std::lock_guard<std::mutex> lock(connect_mutex_);
-  ros::SubscriberStatusCallback cb = boost::bind(&DisparityNodelet::connectCb, this);
-  image_transport::SubscriberStatusCallback icb = boost::bind(&DisparityNodelet::connectCb, this);
-  publisher_.advertise(nh, *it_, options_.publish_queue_size, cb, icb);
 }
 
 void DisparityNodelet::warmUpPipeline() {
@@ -293,11 +305,7 @@ void DisparityNodelet::connectCb() {
       const image_transport::TransportHints hints("raw", ros::TransportHints(),
                                                   getPrivateNodeHandle());
       const uint32_t q = options_.queue_size;
-      {
-        // Frames published while unsubscribed were not lost: restart the seq gap count.
-        std::lock_guard<std::mutex> stamps_lock(stamps_mutex_);
-        left_seq_ = core::SequenceGapCounter();
-      }
+      input_.restart();  // frames published while unsubscribed were not lost
       sub_l_image_.subscribe(*it_, "left/image_rect", q, hints);
       sub_l_info_.subscribe(nh, "left/camera_info", q);
       sub_r_image_.subscribe(*it_, "right/image_rect", q, hints);
@@ -311,59 +319,17 @@ void DisparityNodelet::connectCb() {
 }
 
 void DisparityNodelet::logDropped(core::DropReason reason, const std::string& what) {
-  std::lock_guard<std::mutex> lock(log_mutex_);
-  const auto now = Clock::now();
-  if (last_logged_.size() > 256) last_logged_.clear();  // bounded however many distinct problems
-  // Measured values (stamps, skews: "1.003 s") differ from frame to frame; the problem does not.
-  static const std::regex kMeasured("[+-]?[0-9]+\\.[0-9]+");
-  const std::string key = std::regex_replace(what, kMeasured, "#");
-  auto it = last_logged_.find(key);
-  const auto period = std::chrono::duration<double>(options_.error_throttle);
-  if (it != last_logged_.end() && now - it->second < period) return;
-  last_logged_[key] = now;
+  if (!log_throttle_.admit(what, options_.error_throttle, Clock::now())) return;
   NODELET_ERROR("bayes_stereo: frame dropped (%s): %s", core::dropReasonName(reason), what.c_str());
 }
 
-bool DisparityNodelet::firstSight(const ros::Time& stamp) {
-  std::lock_guard<std::mutex> lock(seen_mutex_);
-  if (!seen_.insert(stamp).second) return false;
-  seen_order_.push_back(stamp);
-  if (seen_order_.size() > 1024) {
-    seen_.erase(seen_order_.front());
-    seen_order_.pop_front();
-  }
-  return true;
-}
-
 void DisparityNodelet::stampCb(bool left, const sensor_msgs::ImageConstPtr& image) {
-  std::uint64_t lost = 0;
-  {
-    std::lock_guard<std::mutex> lock(stamps_mutex_);
-    if (!left) {
-      newest_right_ = image->header.stamp;
-      return;
-    }
-    lost = left_seq_.observe(image->header.seq);
-    if (lost) {
-      const ros::Time before = newest_left_, after = image->header.stamp;
-      // Lost frames whose right half the synchroniser already gave up on are counted already.
-      std::uint64_t counted = 0;
-      for (auto it = orphans_.begin(); it != orphans_.end();) {
-        if (before < *it && *it < after) {
-          ++counted;
-          it = orphans_.erase(it);
-        } else {
-          ++it;
-        }
-      }
-      lost -= std::min(lost, counted);
-      lost_gaps_.emplace_back(before, after);
-      if (lost_gaps_.size() > 16) lost_gaps_.pop_front();
-    }
-    newest_left_ = image->header.stamp;
+  if (!left) {
+    input_.rightImage(image->header.stamp.toNSec());
+    return;
   }
+  const std::uint64_t lost = input_.leftImage(image->header.seq, image->header.stamp.toNSec());
   if (!lost) return;
-  counters_.rejected(core::DropReason::kLostUpstream, lost);
   NODELET_WARN_THROTTLE(options_.error_throttle,
                         "bayes_stereo: %llu frame(s) never reached the node (left/image_rect "
                         "header.seq jumped to %u): the subscriber queue (queue_size %d) "
@@ -372,25 +338,12 @@ void DisparityNodelet::stampCb(bool left, const sensor_msgs::ImageConstPtr& imag
                         options_.queue_size);
 }
 
-bool DisparityNodelet::countedAsLost(const ros::Time& stamp) {
-  std::lock_guard<std::mutex> lock(stamps_mutex_);
-  for (const auto& [before, after] : lost_gaps_)
-    if (before < stamp && stamp < after) return true;
-  orphans_.push_back(stamp);
-  if (orphans_.size() > 64) orphans_.pop_front();
-  return false;
-}
-
 std::string DisparityNodelet::skewNote(bool left_missing, const ros::Time& stamp) {
-  ros::Time other;
-  {
-    std::lock_guard<std::mutex> lock(stamps_mutex_);
-    other = left_missing ? newest_left_ : newest_right_;
-  }
-  if (other.isZero() || stamp.isZero()) return "";
+  const auto skew = input_.skewSeconds(left_missing, stamp.toNSec());
+  if (!skew) return "";
   char note[160];
   std::snprintf(note, sizeof(note), "; the newest %s is %+.3f s from this stamp",
-                left_missing ? "left/image_rect" : "right/image_rect", (other - stamp).toSec());
+                left_missing ? "left/image_rect" : "right/image_rect", *skew);
   return note;
 }
 
@@ -399,7 +352,7 @@ void DisparityNodelet::imageCb(const sensor_msgs::ImageConstPtr& l_image,
                                const sensor_msgs::ImageConstPtr& r_image,
                                const sensor_msgs::CameraInfoConstPtr& r_info) {
   try {
-    firstSight(l_image->header.stamp);
+    input_.firstSight(l_image->header.stamp.toNSec());
     Frame f;
     f.received = Clock::now();
     f.header = l_image->header;
@@ -422,18 +375,12 @@ void DisparityNodelet::imageCb(const sensor_msgs::ImageConstPtr& l_image,
     StereoConverter::checkCameraInfo(*l_info, *l_image, "left");
     StereoConverter::checkCameraInfo(*r_info, *r_image, "right");
     f.geometry = StereoConverter::geometry(*l_info, *r_info);
-    counters_.received();
-    bool accepted = false;
-    auto evicted = queue_->push(std::move(f), &accepted);
-    if (!accepted)
-      counters_.dropped(core::DropReason::kShutdown);
-    else if (evicted)
-      counters_.dropped(core::DropReason::kReplaced);
+    pipeline_->submit(std::move(f));  // counts it received (and replaced or shutdown)
   } catch (const InputRejected& e) {
-    counters_.rejected(e.reason());
+    input_.counters().rejected(e.reason());
     logDropped(e.reason(), e.what());
   } catch (const std::exception& e) {
-    counters_.rejected(core::DropReason::kMalformedImage);
+    input_.counters().rejected(core::DropReason::kMalformedImage);
     logDropped(core::DropReason::kMalformedImage, e.what());
   }
 }
@@ -455,13 +402,12 @@ void DisparityNodelet::dropCb(const sensor_msgs::ImageConstPtr& l_image,
                             : l_info  ? l_info->header.stamp
                             : r_info  ? r_info->header.stamp
                                       : ros::Time();
-    if (!firstSight(stamp)) return;                // this frame is counted already
-    if (!l_image && countedAsLost(stamp)) return;  // its left image was counted as lost_upstream
+    // Counted once: not for a frame counted already, nor for one whose left image was lost.
+    if (!input_.abandonedSet(stamp.toNSec(), static_cast<bool>(l_image))) return;
     // Which image stream to compare with: the side whose image is missing from the set.
     const std::string note = l_image && !r_image   ? skewNote(false, stamp)
                              : r_image && !l_image ? skewNote(true, stamp)
                                                    : "";
-    counters_.rejected(core::DropReason::kUnsynchronised);
     logDropped(core::DropReason::kUnsynchronised,
                "no exactly matching stamp from " + missing +
                    " (lost in transport, or stamps differ: try approximate_sync)" + note);
@@ -487,40 +433,6 @@ void DisparityNodelet::configCb(BayesStereoConfig& config, uint32_t /*level*/) {
     NODELET_INFO("bayes_stereo: reconfigured (from the next frame): T = %d, max_sigma = %g px",
                  next.num_samples, next.max_sigma);
   runtime_ = next;
-}
-
-void DisparityNodelet::workerLoop(Lane& lane) {
-  while (true) {
-    std::optional<Frame> frame;
-    std::uint64_t ticket = 0;
-    {
-      // The ticket is taken with the frame, so tickets follow the queue's (arrival) order.
-      std::lock_guard<std::mutex> lock(pop_mutex_);
-      frame = queue_->pop();
-      if (!frame) return;
-      ticket = next_ticket_++;
-    }
-    try {
-      process(lane, *frame, ticket);
-    } catch (const std::exception& e) {
-      // process() counts its own failures and ends its turn; this only guards the unexpected.
-      counters_.dropped(core::DropReason::kEstimateFailed);
-      logDropped(core::DropReason::kEstimateFailed, e.what());
-    }
-  }
-}
-
-void DisparityNodelet::waitTurn(std::uint64_t ticket) {
-  std::unique_lock<std::mutex> lock(turn_mutex_);
-  turn_cv_.wait(lock, [&] { return turn_ == ticket; });
-}
-
-void DisparityNodelet::endTurn() {
-  {
-    std::lock_guard<std::mutex> lock(turn_mutex_);
-    ++turn_;
-  }
-  turn_cv_.notify_all();
 }
 
 void DisparityNodelet::logFrameSize(const cv::Size& input, double scale, const RuntimeOptions& rt) {
@@ -557,57 +469,42 @@ void DisparityNodelet::logFrameTime(double ms) {
                  logged_size_.width, logged_size_.height, ms_at_size_ / frames_at_size_);
 }
 
-void DisparityNodelet::process(Lane& lane, Frame& frame, std::uint64_t ticket) {
-  // Every path out of here ends this frame's turn once, so later frames never wait on it.
-  struct TurnGuard {
-    DisparityNodelet& node;
-    std::uint64_t ticket;
-    bool waited = false;
-    ~TurnGuard() {
-      if (!waited) node.waitTurn(ticket);
-      node.endTurn();
-    }
-  } turn{*this, ticket};
-  const double queue_ms = msSince(frame.received);
-  RuntimeOptions rt;
+DisparityNodelet::Estimated DisparityNodelet::estimate(std::size_t lane_index, Frame& frame) {
+  Lane& lane = *lanes_[lane_index];
+  Estimated out;
+  out.context = publish_context_;
+  out.context.queue_ms = msSince(frame.received);
   {
     std::lock_guard<std::mutex> lock(runtime_mutex_);
-    rt = runtime_;
+    out.rt = runtime_;
   }
+  const RuntimeOptions& rt = out.rt;
   const double scale = options_.scaleFor(frame.left.cols, frame.left.rows);
-  core::StereoEstimate estimate;
-  std::string mode;  // the mode this frame was estimated in, for its bundle
-  try {
-    if (!lane.estimator || scale != lane.estimator_scale) {
-      // The core scales inside estimate(); a new frame size over the budget needs a new factor.
-      lane.estimator.reset();
-      lane.estimator = std::make_unique<core::StereoEstimator>(lane.model, laneOptions(rt, scale));
-      lane.estimator_scale = scale;
-    }
-    logFrameSize(frame.left.size(), scale, rt);
-    if (lane.estimator->options().num_samples != rt.num_samples)
-      lane.estimator->setNumSamples(rt.num_samples);
-    if (const auto mode = core::parseUncertaintyMode(rt.uncertainty_mode);
-        lane.estimator->options().uncertainty_mode != mode)
-      lane.estimator->setUncertaintyMode(mode);
-    estimate = lane.estimator->estimate(frame.left, frame.right);
-    mode = core::uncertaintyModeName(lane.estimator->options().uncertainty_mode);
-  } catch (const std::exception& e) {
-    counters_.dropped(core::DropReason::kEstimateFailed);
-    logDropped(core::DropReason::kEstimateFailed, e.what());
-    return;
+  if (!lane.estimator || scale != lane.estimator_scale) {
+    // The core scales inside estimate(); a new frame size over the budget needs a new factor.
+    lane.estimator.reset();
+    lane.estimator = std::make_unique<core::StereoEstimator>(lane.model, laneOptions(rt, scale));
+    lane.estimator_scale = scale;
   }
-  PublishContext context = publish_context_;
-  context.scale = scale;
-  context.queue_ms = queue_ms;
-  context.uncertainty_mode = mode;
-  waitTurn(ticket);
-  turn.waited = true;
-  const double latency_ms = publisher_.publish(frame, estimate, rt, context);
-  diagnostics_.recordFrame(msSince(frame.received), latency_ms, estimate.total_ms,
-                           estimate.samples);
-  counters_.processed();
-  logFrameTime(estimate.total_ms);
+  logFrameSize(frame.left.size(), scale, rt);
+  if (lane.estimator->options().num_samples != rt.num_samples)
+    lane.estimator->setNumSamples(rt.num_samples);
+  if (const auto mode = core::parseUncertaintyMode(rt.uncertainty_mode);
+      lane.estimator->options().uncertainty_mode != mode)
+    lane.estimator->setUncertaintyMode(mode);
+  out.estimate = lane.estimator->estimate(frame.left, frame.right);
+  out.context.scale = scale;
+  // The mode this frame was estimated in, for its bundle.
+  out.context.uncertainty_mode =
+      core::uncertaintyModeName(lane.estimator->options().uncertainty_mode);
+  return out;
+}
+
+void DisparityNodelet::publish(const Frame& frame, const Estimated& e) {
+  const double latency_ms = publisher_.publish(frame, e.estimate, e.rt, e.context);
+  diagnostics_.recordFrame(msSince(frame.received), latency_ms, e.estimate.total_ms,
+                           e.estimate.samples);
+  logFrameTime(e.estimate.total_ms);
 }
 
 void DisparityNodelet::diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat) {
@@ -620,7 +517,7 @@ void DisparityNodelet::diagnose(diagnostic_updater::DiagnosticStatusWrapper& sta
   context.model_name = model_name_;
   context.random_weights = model_->meta().random_weights;
   context.subscribed = subscribed_.load();
-  diagnostics_.diagnose(stat, counters_.snapshot(), options_, rt, context);
+  diagnostics_.diagnose(stat, input_.counters().snapshot(), options_, rt, context);
 }
 
 }  // namespace bayes_stereo
