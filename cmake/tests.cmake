@@ -28,6 +28,8 @@ bayes_script_test(fuzz_corpus ${BAYES_SRC}/test/fuzz/fuzz_corpus.sh ${BAYES_BIN_
 bayes_script_test(cli_contract ${BAYES_SRC}/test/cli/cli_contract.sh ${BAYES_BIN_DIR})
 bayes_script_test(structure ${PYTHON_EXECUTABLE} ${BAYES_SRC}/scripts/check_structure.py
   ${CATKIN_DEVEL_PREFIX}/lib)
+# README.md's tables are those of config/default.yaml, docs/results.md and docs/benchmarks.md.
+bayes_script_test(readme ${PYTHON_EXECUTABLE} ${BAYES_SRC}/scripts/make_readme.py --check)
 
 # The rostests (each starts its own roscore on a private port).
 file(GLOB BAYES_ROSTESTS CONFIGURE_DEPENDS ${BAYES_SRC}/test/ros/*.test)

@@ -26,12 +26,12 @@ mc_sampling: independent
 hints: sgbm
 # 3D convolutions in bfloat16 through oneDNN (start-up only, process-wide for this package's
 # convs), disparities ~0.07 px from float. It turns off the float Winograd and direct loops, which
-# are faster on the CPUs measured (docs/benchmarks.md). A CPU without avx512bw/vl/dq cannot run
+# are faster on the CPUs measured (docs/history/2026-12-benchmarks-zen5.md). A CPU without avx512bw/vl/dq cannot run
 # oneDNN's bf16 convs: there the node warns and runs float.
 bf16_3d: false
 
 # Input, as stereo_image_proc (image transport: ~image_transport, default raw).
-approximate_sync: false
+approximate_sync: false # ApproximateTime instead of ExactTime synchronisation of the four inputs
 # Image under left/ and right/: auto = image_rect_color while it is advertised, else image_rect
 # (the network was trained on colour; image_proc publishes both), or a name such as image_rect.
 image_topic: auto
@@ -55,13 +55,13 @@ softargmin_window: -1
 # Outgoing queue per output topic (messages): when a subscriber falls behind, roscpp drops the
 # oldest queued output beyond this many. Small keeps a live robot's outputs fresh; a recorder that
 # must keep every frame (rosbag record on a loaded machine) wants more.
-publish_queue_size: 2
+publish_queue_size: 2   # outgoing queue per output topic (messages); raise it to record every frame
 max_sigma: 2.0          # px: disparity_confident and depth_confident mark pixels whose sigma exceeds this invalid
 viz_auto_range: true    # viz/*: running-percentile ranges (disparity 2-98%, sigmas 1-90%) instead of the fixed ones below
-viz_disparity_min: 0.0  # px
+viz_disparity_min: 0.0  # px: viz/disparity colour range start
 viz_disparity_max: 0.0  # px; 0 = the model's max disparity
-viz_aleatoric_std_max: 4.0  # px
-viz_epistemic_std_max: 2.0  # px
+viz_aleatoric_std_max: 4.0  # px: viz/aleatoric_std colour range end
+viz_epistemic_std_max: 2.0  # px: viz/epistemic_std colour range end
 
 # Diagnostics and logging.
 diagnostic_period: 1.0  # s between /diagnostics updates (wall clock)

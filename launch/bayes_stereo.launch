@@ -43,7 +43,7 @@
   <arg name="manager" default="" doc="load into this nodelet manager instead of a standalone node"/>
   <arg name="process_wide_cpu_settings" default="false" doc="with manager: let the nodelet tune malloc and OpenBLAS for the whole manager process (DEVELOPERS.md; ~4x faster frames)"/>
   <arg name="required" default="true" doc="stop the launch when the standalone node exits"/>
-  <arg name="omp_wait_policy" default="passive" doc="standalone node: OpenMP threads waiting for work sleep (passive) or spin (active). Passive: propagation frames ~32% faster beside another busy process, up to ~16% slower on an idle machine (docs/benchmarks.md). With manager: set OMP_WAIT_POLICY on the manager process"/>
+  <arg name="omp_wait_policy" default="passive" doc="standalone node: OpenMP threads waiting for work sleep (passive) or spin (active). Passive: propagation frames ~32% faster beside another busy process, up to ~16% slower on an idle machine (docs/history/2026-12-benchmarks-zen5.md). With manager: set OMP_WAIT_POLICY on the manager process"/>
   <!-- As given (relative or absolute), without a trailing slash ('stereo/' -> 'stereo'). -->
   <arg name="ns" value="$(eval ('/' if camera.startswith('/') else '') + camera.strip('/'))"/>
 

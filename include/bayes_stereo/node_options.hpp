@@ -100,7 +100,7 @@ struct NodeOptions {
   /// \brief Expected ms per frame of the default (`fast`) model at network size `net` with T
   /// samples on `workers` single-thread workers of the project's 2-core reference machine:
   /// ceil(T / workers) rounds of one forward, each kMsPerMegapixelForward ms per Mpx (measured,
-  /// docs/benchmarks.md). A guide for the startup log, not a promise.
+  /// docs/history/2026-12-online-budget.md). A guide for the startup log, not a promise.
   static double expectedFrameMs(const cv::Size& net, int samples, int workers);
   /// \brief Expected ms per frame at network size `net` with T = `samples` on `workers` workers,
   /// scaled from a frame measured on this machine (`measured_ms` at `measured_net` with

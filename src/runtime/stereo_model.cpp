@@ -149,13 +149,13 @@ void toMat(const torch::Tensor& t, int rows, int cols, cv::Mat& out) {
 
 namespace {
 // 16 MiB: the fast preset's ~1.3 MB per sample, so T <= 12 is replayed whole. The cache buys
-// little speed (docs/benchmarks.md) and at 64 MiB it was what grew with T: peak RSS at 640x480,
+// little speed (docs/history/2026-12-benchmarks-zen5.md) and at 64 MiB it was what grew with T: peak RSS at 640x480,
 // W=2, T=2 812 MiB, T=50 893 MiB with a 64 MiB cache, 777 MiB without
 // (docs/history/2026-12-speed-log.md).
 constexpr size_t kWeightCacheBytes = size_t{16} << 20;
 
 // BAYES_STEREO_WEIGHT_CACHE=0 turns the cache off (for measuring what it saves;
-// docs/benchmarks.md).
+// docs/history/2026-12-benchmarks-zen5.md).
 // BAYES_STEREO_PROPAGATION=full: propagate() uses MomentPropagator::forward() (every channel's
 // variance, rectified-Gaussian ReLU moments) instead of the one-pass channel mean field. A lab
 // switch for the fidelity comparison (docs/propagation.md); read once.

@@ -122,7 +122,8 @@ TEST(GcNet, InferenceVolumeGivesTheTrainingPathsOutput) {
       EXPECT_LT(diff.max().item<double>(), 1e-4);
     } else {
       // bf16 convs round their output: the split conv rounds its two parts (measured here: mean
-      // 0.007 px, max 0.07 px; bf16 against float is of the same order, docs/benchmarks.md).
+      // 0.007 px, max 0.07 px; bf16 against float is of the same order,
+      // docs/history/2026-12-benchmarks-zen5.md).
       EXPECT_LT(diff.mean().item<double>(), 0.02);
       EXPECT_LT(diff.max().item<double>(), 0.5);
     }
