@@ -66,6 +66,10 @@ target_precompile_headers(bayes_stereo_runtime PRIVATE <torch/torch.h>)
 
 bayes_core_library(bayes_stereo_lab lab)
 target_link_libraries(bayes_stereo_lab PUBLIC bayes_stereo_runtime)
+# Data-parallel training (src/lab/distributed.cpp) uses c10d's ProcessGroupGloo, which LibTorch
+# ships; its header needs Gloo's own (Debian: libgloo-dev).
+find_library(GLOO_LIBRARY gloo REQUIRED)
+target_link_libraries(bayes_stereo_lab PRIVATE ${GLOO_LIBRARY})
 target_precompile_headers(bayes_stereo_lab REUSE_FROM bayes_stereo_runtime)
 target_compile_options(bayes_stereo_lab PRIVATE -fPIC)  # same flags as the PCH
 

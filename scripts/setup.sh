@@ -3,7 +3,7 @@
 set -euo pipefail
 PKGS=(
   build-essential cmake git clang-format libgtest-dev googletest
-  libtorch-dev libopenblas0-pthread libopencv-dev opencv-doc libeigen3-dev nlohmann-json3-dev
+  libtorch-dev libgloo-dev libopenblas0-pthread libopencv-dev opencv-doc libeigen3-dev nlohmann-json3-dev
   catkin python3-catkin-pkg python3-empy ros-core-dev ros-message-generation
   libroscpp-dev libcv-bridge-dev libimage-transport-dev libimage-geometry-dev libstereo-msgs-dev
   libmessage-filters-dev libnodelet-dev libnodeletlib-dev libnodeletlib-tools librosbag-dev

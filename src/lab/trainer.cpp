@@ -76,7 +76,7 @@ torch::Tensor kendallLoss(const torch::Tensor& d, const torch::Tensor& s, const 
 namespace {
 /// The parameters the optimiser updates: all, or with refine_only those of the refinement, the
 /// others frozen (requires_grad false: no graph is built through the frozen network).
-std::vector<torch::Tensor> trainableParameters(GcNet& net, const TrainOptions& options) {
+std::vector<torch::Tensor> selectTrainable(GcNet& net, const TrainOptions& options) {
   options.validate();
   if (!options.refine_only) return net->parameters();
   if (net->options().refine_blocks < 1)
@@ -94,7 +94,7 @@ std::vector<torch::Tensor> trainableParameters(GcNet& net, const TrainOptions& o
 Trainer::Trainer(GcNet net, const TrainOptions& options)
     : net_(std::move(net)),
       options_(options),
-      optimizer_(trainableParameters(net_, options_),
+      optimizer_(selectTrainable(net_, options_),
                  torch::optim::RMSpropOptions(options.learning_rate)) {}
 
 void Trainer::setTrainMode() {
@@ -171,6 +171,44 @@ TrainStepStats Trainer::step(const torch::Tensor& left, const torch::Tensor& rig
   optimizer_.step();
   ++steps_;
   return st;
+}
+
+std::vector<torch::Tensor> Trainer::trainableParameters() const {
+  std::vector<torch::Tensor> out;
+  for (const auto& group : optimizer_.param_groups())
+    for (const auto& p : group.params()) out.push_back(p);
+  return out;
+}
+
+TrainStepStats Trainer::stepBatch(const std::vector<TrainingBatch>& examples,
+                                  const std::vector<long long>& keys) {
+  TORCH_CHECK(!examples.empty() && examples.size() == keys.size(),
+              "Trainer::stepBatch: one key per example, at least one example");
+  setTrainMode();
+  optimizer_.zero_grad();
+  const double n = static_cast<double>(examples.size());
+  TrainStepStats mean;
+  for (std::size_t i = 0; i < examples.size(); ++i) {
+    const TrainingBatch& b = examples[i];
+    SampleContext ctx;
+    ctx.mode = net_->options().isBayesian() ? SampleMode::kFlipout : SampleMode::kMean;
+    // As step(): the noise of an example depends only on (seed, its key).
+    ctx.generator = at::make_generator<at::CPUGeneratorImpl>(
+        sampleSeed(options_.seed ^ 0x7472616eULL, static_cast<std::uint64_t>(keys[i])));
+    auto out = net_->forward(b.left, b.right, ctx, b.hints);
+    torch::Tensor loss;
+    const auto st = lossOf(out, b.gt, b.mask, true, &loss);
+    // Each example carries 1/n of the data term and of the KL: the sum is the batch's ELBO.
+    (n == 1.0 ? loss : loss / n).backward();
+    mean.loss += st.loss / n;
+    mean.data_loss += st.data_loss / n;
+    mean.kl += st.kl / n;
+    mean.epe += st.epe / n;
+  }
+  if (hook_) hook_(mean);
+  optimizer_.step();
+  ++steps_;
+  return mean;
 }
 
 TrainStepStats Trainer::evaluate(const torch::Tensor& left, const torch::Tensor& right,

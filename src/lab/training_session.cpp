@@ -6,6 +6,7 @@
 #include <fstream>
 #include <iomanip>
 #include <iostream>
+#include <memory>
 #include <nlohmann/json.hpp>
 #include <opencv2/imgproc.hpp>
 #include <random>
@@ -29,7 +30,11 @@ using Clock = std::chrono::steady_clock;
 void TrainRunOptions::validate() const {
   model.validate();
   train.validate();
+  distributed.validate();
   if (out_dir.empty()) throw ConfigError("TrainRunOptions.out_dir is empty");
+  if (batch < 1 || batch > 4096)
+    throw ConfigError("TrainRunOptions.batch = " + std::to_string(batch) +
+                      ": must be in [1, 4096]");
   if (steps < 1)
     throw ConfigError("TrainRunOptions.steps = " + std::to_string(steps) + ": must be >= 1");
   if (val_every < 0 || val_count < 0)
@@ -217,7 +222,7 @@ struct TrainStart {
 /// Resumes from `ckpt` (and `state`), or builds a fresh network, warm-started from
 /// o.init_from when given; a fresh run removes the old logs.
 TrainStart startTraining(const TrainRunOptions& o, const fs::path& ckpt, const fs::path& state,
-                         const fs::path& log_path, const fs::path& val_path) {
+                         const fs::path& log_path, const fs::path& val_path, bool writer) {
   TrainStart t;
   if (o.resume && fs::exists(ckpt)) {
     auto loaded = loadCheckpoint(ckpt.string(), o.model);
@@ -232,7 +237,8 @@ TrainStart startTraining(const TrainRunOptions& o, const fs::path& ckpt, const f
     }
     return t;
   }
-  if (o.resume) std::cerr << "train: no checkpoint in " << o.out_dir << ", starting fresh\n";
+  if (o.resume && writer)
+    std::cerr << "train: no checkpoint in " << o.out_dir << ", starting fresh\n";
   torch::manual_seed(o.train.seed);
   t.net = GcNet(o.model);
   if (!o.init_from.empty()) {
@@ -253,8 +259,10 @@ TrainStart startTraining(const TrainRunOptions& o, const fs::path& ckpt, const f
     t.history = "warm start from " + o.init_from + " (" + std::to_string(t.step) +
                 " steps: " + from.meta.training + ")";
   }
-  fs::remove(log_path);
-  fs::remove(val_path);
+  if (writer) {
+    fs::remove(log_path);
+    fs::remove(val_path);
+  }
   return t;
 }
 
@@ -296,107 +304,182 @@ struct LossMeans {
 
 }  // namespace
 
+namespace {
+
+/// Parameters and buffers (BatchNorm statistics), rank 0's copy of which every rank takes at
+/// the start. Later only the gradients travel: the weights stay equal, and the running statistics
+/// that the checkpoint keeps are rank 0's own (from its shard; training normalises by the
+/// batch's statistics, so the other ranks' never matter).
+std::vector<torch::Tensor> stateTensors(GcNet& net) {
+  std::vector<torch::Tensor> out;
+  for (auto& p : net->parameters()) out.push_back(p);
+  for (auto& b : net->buffers()) out.push_back(b);
+  return out;
+}
+
+/// Makes every rank start from rank 0's step, weights and statistics; throws when a rank resumed
+/// elsewhere (its out_dir is not rank 0's).
+void alignRanks(DataParallel& dp, GcNet& net, long long step) {
+  const double hi = dp.maxOver(static_cast<double>(step));
+  const double lo = -dp.maxOver(-static_cast<double>(step));
+  if (hi != lo)
+    throw DistributedError("rank " + std::to_string(dp.rank()) + " starts at step " +
+                           std::to_string(step) + ", the ranks range over steps " +
+                           std::to_string(static_cast<long long>(lo)) + ".." +
+                           std::to_string(static_cast<long long>(hi)) +
+                           ": every rank must read rank 0's checkpoint (--out on a shared folder)");
+  dp.broadcast(stateTensors(net));
+}
+
+/// This rank's examples of step `s`: (s x world + rank) x batch + j, j < batch.
+void shardOfStep(const TrainRunOptions& o, const SyntheticGenerator& gen, long long s, int world,
+                 int rank, std::vector<TrainingBatch>& examples, std::vector<long long>& keys) {
+  examples.clear();
+  keys.clear();
+  for (int j = 0; j < o.batch; ++j) {
+    const long long k = (s * world + rank) * o.batch + j;
+    examples.push_back(syntheticTrainingBatch(gen, o.model, o.train, k));
+    keys.push_back(k);
+  }
+}
+
+/// The CSV row and the progress line of step `s`, from the means since the last line.
+void logProgress(const TrainRunOptions& o, std::ofstream& log, const LossMeans& acc, long long s,
+                 long long first, double ms, double elapsed, double run_s, double lr,
+                 double last_val) {
+  const double rate = (s - first) / std::max(1e-9, run_s);
+  log << s << "," << acc.loss / acc.n << "," << acc.data / acc.n << "," << acc.kl / acc.n << ","
+      << acc.epe / acc.n << "," << ms << "," << elapsed << "," << lr << "\n";
+  std::ostringstream line;
+  line << progressBar(s, o.steps) << std::fixed << std::setprecision(3) << " loss "
+       << acc.loss / acc.n << " kl " << acc.kl / acc.n << " epe " << std::setprecision(2)
+       << acc.epe / acc.n << " px | " << rate << " steps/s (" << static_cast<long long>(rate * 3600)
+       << "/h) ETA " << static_cast<long long>((o.steps - s) / std::max(rate, 1e-9) / 60) << " min";
+  if (last_val >= 0) line << " | val epe " << last_val;
+  printProgress(line.str(), o.progress_bar);
+}
+
+/// Writes the checkpoint, the optimiser and state.json (rank 0 only).
+void saveRun(const TrainRunOptions& o, const fs::path& dir, GcNet& net, Trainer& trainer,
+             const std::string& history, long long warmup_from, int world, double elapsed) {
+  CheckpointMeta meta;
+  meta.name = dir.filename().string();
+  meta.steps = trainer.steps();
+  meta.training = "synthetic FlyingThings-style generator (train split seeds 0.." +
+                  std::to_string(trainer.steps() * world * o.batch - 1) + "), " + history;
+  saveTrainerState((dir / "checkpoint.pt").string(), (dir / "optimizer.pt").string(), net, trainer,
+                   meta);
+  nlohmann::json j;
+  j["step"] = trainer.steps();
+  j["elapsed_s"] = elapsed;
+  j["history"] = history;
+  j["model"] = nlohmann::json::parse(o.model.toJson());
+  j["kl_denominator"] = o.train.klDenominator();
+  j["learning_rate"] = o.train.learning_rate;
+  j["warmup_from"] = warmup_from;
+  j["kl_scale"] = o.train.kl_scale == TrainOptions::KlScale::kImage ? "image" : "pixel";
+  j["world_size"] = world;
+  j["batch_per_rank"] = o.batch;
+  std::ofstream(dir / "state.json") << j.dump(2) << "\n";
+}
+
+/// Validation: the training crop, the generator's own scene mix (always), no photometric jitter.
+SyntheticOptions validationSceneOptions(SyntheticOptions vo) {
+  vo.textureless_probability = SyntheticOptions().textureless_probability;
+  vo.camouflage_probability = SyntheticOptions().camouflage_probability;
+  vo.photometric_augmentation = false;
+  return vo;
+}
+
+/// Cuts the CSV logs back to `step` and opens them for appending (headers on new files).
+void openLogs(const fs::path& log_path, const fs::path& val_path, long long step,
+              std::ofstream& log, std::ofstream& vlog) {
+  truncateLog(log_path, step);
+  truncateLog(val_path, step);
+  const bool new_log = !fs::exists(log_path), new_val = !fs::exists(val_path);
+  log.open(log_path, std::ios::app);
+  vlog.open(val_path, std::ios::app);
+  if (new_log) log << "step,loss,data_loss,kl,epe,ms_per_step,elapsed_s,lr\n";
+  if (new_val) vlog << "step,val_epe,val_data_loss,val_bad3\n";
+}
+
+}  // namespace
+
 long long runTraining(const TrainRunOptions& o, const std::atomic<bool>* stop) {
   o.validate();
   configureCpuRuntime();
-  fs::create_directories(o.out_dir);
+  // The rendezvous first: a rank that does not join is found before any work.
+  std::unique_ptr<DataParallel> dp;
+  if (o.distributed.enabled()) dp = std::make_unique<DataParallel>(o.distributed);
+  const int world = dp ? dp->worldSize() : 1, rank = dp ? dp->rank() : 0;
+  const bool writer = rank == 0;  // checkpoints, logs and progress
   const fs::path dir(o.out_dir);
-  const fs::path ckpt = dir / "checkpoint.pt", optim = dir / "optimizer.pt",
-                 state = dir / "state.json", log_path = dir / "train_log.csv",
-                 val_path = dir / "val_log.csv";
-  TrainStart start = startTraining(o, ckpt, state, log_path, val_path);
+  if (writer) fs::create_directories(dir);
+  const fs::path log_path = dir / "train_log.csv", val_path = dir / "val_log.csv";
+  TrainStart start =
+      startTraining(o, dir / "checkpoint.pt", dir / "state.json", log_path, val_path, writer);
   GcNet net = start.net;
   const long long step = start.step;
-  std::string history = start.history;
+  if (dp) alignRanks(*dp, net, step);
   TrainOptions topt = o.train;
   topt.warmup_from = start.warmup_from;
   Trainer trainer(net, topt);
   trainer.setSteps(step);
-  if (o.resume && fs::exists(optim) && step > 0) trainer.loadOptimizer(optim.string());
-  truncateLog(log_path, step);
-  truncateLog(val_path, step);
-  history += (history.empty() ? "" : "; ") + isoNow() + ": " + o.command + " (from step " +
-             std::to_string(step) + ")";
-
+  if (o.resume && fs::exists(dir / "optimizer.pt") && step > 0)
+    trainer.loadOptimizer((dir / "optimizer.pt").string());
+  const std::string history = start.history + (start.history.empty() ? "" : "; ") + isoNow() +
+                              ": " + o.command + " (from step " + std::to_string(step) + ")";
   const SyntheticOptions so = trainingSceneOptions(o.train, o.model.max_disparity);
-  const SyntheticGenerator gen(so);
-  // Validation: the same crop, the generator's own scene mix (always), no photometric jitter.
-  SyntheticOptions vo = so;
-  vo.textureless_probability = SyntheticOptions().textureless_probability;
-  vo.camouflage_probability = SyntheticOptions().camouflage_probability;
-  vo.photometric_augmentation = false;
-  const SyntheticGenerator val_gen(vo);
-
-  const bool new_log = !fs::exists(log_path);
-  std::ofstream log(log_path, std::ios::app);
-  if (new_log) log << "step,loss,data_loss,kl,epe,ms_per_step,elapsed_s,lr\n";
-  const bool new_val = !fs::exists(val_path);
-  std::ofstream vlog(val_path, std::ios::app);
-  if (new_val) vlog << "step,val_epe,val_data_loss,val_bad3\n";
-
-  auto save = [&](double elapsed) {
-    CheckpointMeta meta;
-    meta.name = dir.filename().string();
-    meta.steps = trainer.steps();
-    meta.training = "synthetic FlyingThings-style generator (train split seeds 0.." +
-                    std::to_string(trainer.steps() - 1) + "), " + history;
-    saveTrainerState(ckpt.string(), optim.string(), net, trainer, meta);
-    nlohmann::json j;
-    j["step"] = trainer.steps();
-    j["elapsed_s"] = elapsed;
-    j["history"] = history;
-    j["model"] = nlohmann::json::parse(o.model.toJson());
-    j["kl_denominator"] = o.train.klDenominator();
-    j["learning_rate"] = o.train.learning_rate;
-    j["warmup_from"] = start.warmup_from;
-    j["kl_scale"] = o.train.kl_scale == TrainOptions::KlScale::kImage ? "image" : "pixel";
-    std::ofstream(state) << j.dump(2) << "\n";
-    log.flush();
-    vlog.flush();
-  };
-
+  const SyntheticGenerator gen(so), val_gen(validationSceneOptions(so));
+  std::ofstream log, vlog;  // unopened (writes ignored) on ranks other than 0
+  if (writer) openLogs(log_path, val_path, step, log, vlog);
+  // A stop on any rank (SIGINT) travels in the gradient bucket: every rank ends the same step.
+  bool stopping = false;
+  if (dp)
+    trainer.setGradientHook([&](TrainStepStats& st) {
+      const double mine = stop && stop->load() ? 1.0 : 0.0;
+      const auto m = dp->averageGradients(trainer.trainableParameters(),
+                                          {st.loss, st.data_loss, st.kl, st.epe, mine});
+      st = TrainStepStats{m[0], m[1], m[2], m[3]};
+      stopping = m[4] > 0.0;
+    });
   const auto t_start = Clock::now();
   auto last_ckpt = t_start;
+  auto since = [](Clock::time_point t) {
+    return std::chrono::duration<double>(Clock::now() - t).count();
+  };
   LossMeans acc;
-  const long long first = step;
   double last_val = -1;
-  while (trainer.steps() < o.steps && !(stop && stop->load())) {
+  std::vector<TrainingBatch> examples;
+  std::vector<long long> keys;
+  while (trainer.steps() < o.steps && !(dp ? stopping : stop && stop->load())) {
     const auto t0 = Clock::now();
-    auto b = syntheticTrainingBatch(gen, o.model, o.train, trainer.steps());
+    shardOfStep(o, gen, trainer.steps(), world, rank, examples, keys);
     const double lr = topt.learningRateAt(trainer.steps(), o.steps);
     trainer.setLearningRate(lr);
-    acc.add(trainer.step(b.left, b.right, b.gt, b.mask, b.hints));
-    const double ms = std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+    acc.add(trainer.stepBatch(examples, keys));
     const long long s = trainer.steps();
-    const double elapsed =
-        start.elapsed_before + std::chrono::duration<double>(Clock::now() - t_start).count();
-    if (s % o.log_every == 0 || s == o.steps) {
-      const double run_s = std::chrono::duration<double>(Clock::now() - t_start).count();
-      const double rate = (s - first) / std::max(1e-9, run_s);
-      log << s << "," << acc.loss / acc.n << "," << acc.data / acc.n << "," << acc.kl / acc.n << ","
-          << acc.epe / acc.n << "," << ms << "," << elapsed << "," << lr << "\n";
-      std::ostringstream line;
-      line << progressBar(s, o.steps) << std::fixed << std::setprecision(3) << " loss "
-           << acc.loss / acc.n << " kl " << acc.kl / acc.n << " epe " << std::setprecision(2)
-           << acc.epe / acc.n << " px | " << rate << " steps/s ("
-           << static_cast<long long>(rate * 3600) << "/h) ETA "
-           << static_cast<long long>((o.steps - s) / std::max(rate, 1e-9) / 60) << " min";
-      if (last_val >= 0) line << " | val epe " << last_val;
-      printProgress(line.str(), o.progress_bar);
+    const double elapsed = start.elapsed_before + since(t_start);
+    if (writer && (s % o.log_every == 0 || s == o.steps)) {
+      logProgress(o, log, acc, s, step, 1000.0 * since(t0), elapsed, since(t_start), lr, last_val);
       acc = LossMeans();
     }
-    if (o.val_every > 0 && o.val_count > 0 && s % o.val_every == 0)
+    if (writer && o.val_every > 0 && o.val_count > 0 && s % o.val_every == 0)
       last_val = validateOnce(o, net, trainer, val_gen, vlog);
-    if (std::chrono::duration<double>(Clock::now() - last_ckpt).count() >
-        60.0 * o.checkpoint_minutes) {
-      save(elapsed);
+    if (writer && since(last_ckpt) > 60.0 * o.checkpoint_minutes) {
+      saveRun(o, dir, net, trainer, history, start.warmup_from, world, elapsed);
+      log.flush();
       last_ckpt = Clock::now();
     }
   }
-  const double elapsed =
-      start.elapsed_before + std::chrono::duration<double>(Clock::now() - t_start).count();
-  save(elapsed);
-  if (o.progress_bar) std::cerr << "\n";
+  if (writer) {
+    saveRun(o, dir, net, trainer, history, start.warmup_from, world,
+            start.elapsed_before + since(t_start));
+    if (o.progress_bar) std::cerr << "\n";
+    if (dp)
+      std::cout << "train: data-parallel over " << world << " ranks, " << dp->lastBucketBytes()
+                << " bytes all-reduced per step (gradients and 5 scalars, float32)" << std::endl;
+  }
   return trainer.steps();
 }
 

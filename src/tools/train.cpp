@@ -6,6 +6,7 @@
 #include <thread>
 
 #include "bayes_stereo/lab/cli_args.hpp"
+#include "bayes_stereo/lab/distributed.hpp"
 #include "bayes_stereo/lab/training_session.hpp"
 #include "bayes_stereo/runtime/error.hpp"
 
@@ -19,7 +20,8 @@ void usage() {
   std::cout
       << "train --variant gcnet|gcnet_aleatoric|probabilistic --preset fast|paper|tiny --out DIR\n"
          "      [--steps 20000] [--resume] [--seed 0] [--lr 1e-3] [--crop 256x128]\n"
-         "      [--planned-examples N (KL / (N x crop pixels); default = --steps)]\n"
+         "      [--planned-examples N (KL / (N x crop pixels); default = --steps x world size x "
+         "--batch)]\n"
          "      [--val-every 1000] [--val-count 20] [--checkpoint-minutes 5] [--log-every 50]\n"
          "      [--threads N] [--no-progress]\n"
          "  Bayesian knobs: [--kl-scale pixel|image] [--kl-weight 1]\n"
@@ -33,6 +35,12 @@ void usage() {
          "      [--hint-corruption 0 (chance of one region of wrong hints, right GT)]\n"
          "  Warm start: [--init-from CKPT (weights and step count; fresh optimiser)] "
          "[--reset-posterior]\n"
+         "  Data-parallel (c10d over Gloo, CPU): [--batch 1 (examples per step and rank)]\n"
+         "      [--world-size N] [--rank R] [--master HOST:PORT (rank 0's address)]\n"
+         "      [--dist-timeout 60 (s: a rank that dies or never joins stops the others)]\n"
+         "      (else WORLD_SIZE, RANK, MASTER_ADDR, MASTER_PORT; flags win). Rank 0 alone writes\n"
+         "      --out; --resume reads --out on every rank (a shared folder). See\n"
+         "      scripts/train_distributed.sh and docs/distributed.md.\n"
          "Ctrl-C writes a checkpoint and exits; --resume continues bit for bit.\n";
 }
 
@@ -40,33 +48,34 @@ void usage() {
 TrainRunOptions readOptions(int argc, char** argv) {
   TrainRunOptions o;
   const CliArgs a(argc, argv,
-                  {"--variant",
-                   "--preset",
-                   "--out",
-                   "--steps",
-                   "--seed",
-                   "--lr",
-                   "--crop",
-                   "--planned-examples",
-                   "--val-every",
-                   "--val-count",
-                   "--checkpoint-minutes",
-                   "--log-every",
-                   "--threads",
-                   "--kl-scale",
-                   "--prior-sigma",
-                   "--posterior-sigma-init",
-                   "--lr-final",
-                   "--decay-start",
-                   "--warmup",
-                   "--asym-jitter",
-                   "--eraser",
-                   "--textureless",
-                   "--camouflage",
-                   "--hint-corruption",
-                   "--hint-dropout",
-                   "--init-from",
-                   "--kl-weight"},
+                  unite(distributedFlagNames(), {"--batch",
+                                                 "--variant",
+                                                 "--preset",
+                                                 "--out",
+                                                 "--steps",
+                                                 "--seed",
+                                                 "--lr",
+                                                 "--crop",
+                                                 "--planned-examples",
+                                                 "--val-every",
+                                                 "--val-count",
+                                                 "--checkpoint-minutes",
+                                                 "--log-every",
+                                                 "--threads",
+                                                 "--kl-scale",
+                                                 "--prior-sigma",
+                                                 "--posterior-sigma-init",
+                                                 "--lr-final",
+                                                 "--decay-start",
+                                                 "--warmup",
+                                                 "--asym-jitter",
+                                                 "--eraser",
+                                                 "--textureless",
+                                                 "--camouflage",
+                                                 "--hint-corruption",
+                                                 "--hint-dropout",
+                                                 "--init-from",
+                                                 "--kl-weight"}),
                   {"--resume", "--no-progress", "--hints", "--reset-posterior"});
   o.model = ModelOptions::fromPreset(a.str("--preset"), parseVariant(a.str("--variant")));
   o.model.prior_sigma = a.real("--prior-sigma", o.model.prior_sigma);
@@ -95,12 +104,16 @@ TrainRunOptions readOptions(int argc, char** argv) {
   const cv::Size crop = parseSize("--crop", a.str("--crop", "256x128"), 32, 2048);
   o.train.crop_width = crop.width;
   o.train.crop_height = crop.height;
-  o.train.planned_examples = a.integer("--planned-examples", o.steps);
+  o.distributed = readDistributedFlags(a);
+  o.batch = static_cast<int>(a.integer("--batch", 1, 1, 4096));
+  // The ELBO's KL is shared over the examples of the whole run: every rank's, every batch's.
+  o.train.planned_examples =
+      a.integer("--planned-examples", o.steps * o.distributed.world_size * o.batch);
   o.val_every = static_cast<int>(a.integer("--val-every", 1000));
   o.val_count = static_cast<int>(a.integer("--val-count", 20));
   o.checkpoint_minutes = a.real("--checkpoint-minutes", 5.0);
   o.log_every = static_cast<int>(a.integer("--log-every", 50));
-  o.progress_bar = !a.has("--no-progress");
+  o.progress_bar = !a.has("--no-progress") && o.distributed.rank == 0;
   const int threads = static_cast<int>(
       a.integer("--threads", std::max(1u, std::thread::hardware_concurrency()), 1, 256));
   at::set_num_threads(threads);  // LibTorch alone sees one core here
@@ -118,8 +131,9 @@ int main(int argc, char** argv) {
         std::signal(SIGINT, onSignal);
         std::signal(SIGTERM, onSignal);
         const long long done = runTraining(o, &g_stop);
-        std::cout << "train: " << done << " steps, checkpoint in " << o.out_dir
-                  << "/checkpoint.pt\n";
+        if (o.distributed.rank == 0)
+          std::cout << "train: " << done << " steps, checkpoint in " << o.out_dir
+                    << "/checkpoint.pt\n";
         return 0;
       },
       "lower --crop");

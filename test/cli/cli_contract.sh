@@ -98,6 +98,11 @@ case_ train_crop_abc error "--crop abc" "$BIN/train" "${T[@]}" --crop abc
 case_ train_crop_10x10 error "--crop 10x10" "$BIN/train" "${T[@]}" --crop 10x10
 case_ train_crop_trailing_x error "--crop 256x128x" "$BIN/train" "${T[@]}" --crop 256x128x
 case_ train_threads_0 error "--threads 0" "$BIN/train" "${T[@]}" --threads 0
+case_ train_world_size_0 error "--world-size 0" "$BIN/train" "${T[@]}" --world-size 0
+case_ train_rank_outside error "--rank 2" "$BIN/train" "${T[@]}" --world-size 2 --rank 2
+case_ train_master_no_port error "--master host" "$BIN/train" "${T[@]}" --world-size 2 --master host
+case_ train_dist_timeout_0 error "--dist-timeout 0" "$BIN/train" "${T[@]}" --dist-timeout 0
+case_ train_batch_0 error "--batch 0" "$BIN/train" "${T[@]}" --batch 0
 case_ adapt_crop_abc error "--crop abc" "$BIN/adapt" "${A[@]}" --crop abc
 case_ adapt_crop_no_height error "--crop 256x" "$BIN/adapt" "${A[@]}" --crop 256x
 case_ adapt_crop_huge error "--crop 99999999999x128" "$BIN/adapt" "${A[@]}" --crop 99999999999x128

@@ -7,6 +7,7 @@
 
 #include "bayes_stereo/runtime/checkpoint.hpp"
 #include "bayes_stereo/runtime/error.hpp"
+#include "bayes_stereo/runtime/estimator.hpp"
 #include "bayes_stereo/runtime/image_tensor.hpp"
 
 namespace bayes_stereo::core {
@@ -96,6 +97,63 @@ TEST(Trainer, LossesMatchHandValues) {
   // The mask removes pixels from the mean.
   auto m1 = torch::tensor({1.0f, 0.0f}).view({1, 1, 2});
   EXPECT_NEAR(kendallLoss(d, s, gt, m1).item<double>(), 0.5, 1e-6);
+}
+
+TEST(Trainer, ABatchOfOneKeyedByTheStepIsAStep) {
+  // stepBatch() with one example keyed by steps() draws the same noise and loss as step().
+  const auto model = ModelOptions::tiny(Variant::kProbabilistic);
+  TrainOptions to;
+  to.crop_width = 64;
+  to.crop_height = 32;
+  to.planned_examples = 10;
+  const SyntheticGenerator gen(trainingSceneOptions(to, model.max_disparity));
+  torch::manual_seed(1);
+  Trainer a(GcNet(model), to);
+  torch::manual_seed(1);
+  Trainer b(GcNet(model), to);
+  for (long long k = 0; k < 2; ++k) {
+    const TrainingBatch x = syntheticTrainingBatch(gen, model, to, k);
+    const auto sa = a.step(x.left, x.right, x.gt, x.mask, x.hints);
+    const auto sb = b.stepBatch({x}, {k});
+    EXPECT_EQ(sa.loss, sb.loss);
+    EXPECT_EQ(sa.kl, sb.kl);
+  }
+  auto pa = a.net()->named_parameters(), pb = b.net()->named_parameters();
+  for (const auto& kv : pa) EXPECT_TRUE(torch::equal(kv.value(), pb[kv.key()])) << kv.key();
+}
+
+TEST(Trainer, TheGradientHookSeesTheBatchMeansBeforeTheUpdate) {
+  // Two examples: the hook gets the mean of their losses, and zeroing the gradients there
+  // leaves the weights as they were (the update comes after the hook).
+  const auto model = ModelOptions::tiny(Variant::kGcNet);
+  TrainOptions to;
+  to.crop_width = 64;
+  to.crop_height = 32;
+  const SyntheticGenerator gen(trainingSceneOptions(to, model.max_disparity));
+  torch::manual_seed(2);
+  Trainer t(GcNet(model), to);
+  const auto before = t.net()->parameters()[0].detach().clone();
+  TrainStepStats seen;
+  t.setGradientHook([&](TrainStepStats& st) {
+    seen = st;
+    for (auto& p : t.trainableParameters()) p.mutable_grad().zero_();
+  });
+  const TrainingBatch x0 = syntheticTrainingBatch(gen, model, to, 0);
+  const TrainingBatch x1 = syntheticTrainingBatch(gen, model, to, 1);
+  const auto st = t.stepBatch({x0, x1}, {0, 1});
+  EXPECT_GT(seen.loss, 0.0);
+  EXPECT_EQ(seen.loss, st.loss);
+  // The same forwards by hand (train mode: batch statistics; unchanged weights): 1e-5 relative.
+  torch::NoGradGuard ng;
+  auto l1 = [&](const TrainingBatch& x) {
+    SampleContext ctx;
+    return maskedL1(t.net()->forward(x.left, x.right, ctx).disparity, x.gt, x.mask).item<double>();
+  };
+  t.net()->train();
+  const double a = l1(x0), b = l1(x1);
+  EXPECT_GT(std::abs(a - b), 1e-3);  // two different examples
+  EXPECT_NEAR(seen.loss, 0.5 * (a + b), 1e-5 * seen.loss);
+  EXPECT_TRUE(torch::equal(before, t.net()->parameters()[0]));
 }
 
 TEST(Trainer, LearnsAFixedPair) {

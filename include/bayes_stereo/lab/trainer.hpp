@@ -71,6 +71,12 @@ struct TrainStepStats {
   double epe = 0.0;        ///< mean |d - d_gt| over valid pixels, px
 };
 
+/// \brief One training example as tensors: left/right [1,3,H,W] normalised, gt [1,H,W] px, mask
+/// [1,H,W] {0,1}, hints [1,1,H,W] px or undefined.
+struct TrainingBatch {
+  torch::Tensor left, right, gt, mask, hints;
+};
+
 /// \brief L1 over mask: mean |d - gt|. d, gt, mask [B,H,W]; mask 1 = use.
 torch::Tensor maskedL1(const torch::Tensor& d, const torch::Tensor& gt, const torch::Tensor& mask);
 /// \brief Kendall & Gal: mean over mask of 1/2 exp(-s) |d - gt| + 1/2 s, s = log sigma^2.
@@ -86,6 +92,17 @@ class Trainer {
   TrainStepStats step(const torch::Tensor& left, const torch::Tensor& right,
                       const torch::Tensor& gt, const torch::Tensor& mask,
                       const torch::Tensor& hints = {});
+  /// One step on a batch of examples, each forwarded alone: the loss is the mean of their data
+  /// losses plus the KL term once, so the gradient is that of the batch's ELBO. Example i draws
+  /// its Flipout noise from (seed, keys[i]); one example keyed by steps() is step(). The gradient
+  /// hook, when set, runs between the backward passes and the update. Stats are the means.
+  TrainStepStats stepBatch(const std::vector<TrainingBatch>& examples,
+                           const std::vector<long long>& keys);
+  /// Called by stepBatch() with the accumulated gradients and the batch's stats, before the
+  /// update: data-parallel training averages both over the ranks there. Empty = none.
+  void setGradientHook(std::function<void(TrainStepStats&)> hook) { hook_ = std::move(hook); }
+  /// The parameters the optimiser updates (all, or the refinement's with refine_only).
+  std::vector<torch::Tensor> trainableParameters() const;
   /// Validation forward (mean weights, eval BN): EPE and data loss, no update.
   TrainStepStats evaluate(const torch::Tensor& left, const torch::Tensor& right,
                           const torch::Tensor& gt, const torch::Tensor& mask,
@@ -113,6 +130,7 @@ class Trainer {
   TrainOptions options_;
   torch::optim::RMSprop optimizer_;
   long long steps_ = 0;
+  std::function<void(TrainStepStats&)> hook_;
 };
 
 }  // namespace bayes_stereo::core

@@ -4,6 +4,7 @@
 #include <functional>
 #include <string>
 
+#include "bayes_stereo/lab/distributed.hpp"
 #include "bayes_stereo/lab/synthetic_generator.hpp"
 #include "bayes_stereo/lab/trainer.hpp"
 #include "bayes_stereo/runtime/model_options.hpp"
@@ -13,10 +14,17 @@ namespace bayes_stereo::core {
 
 /// \brief A whole training run on the synthetic generator, resumable bit for bit.
 struct TrainRunOptions {
-  ModelOptions model;               ///< architecture (variant + preset + knobs)
-  TrainOptions train;               ///< recipe (RMSProp lr, crop, KL scaling, seed)
-  std::string out_dir;              ///< checkpoint.pt, optimizer.pt, train_log.csv, val_log.csv
-  long long steps = 20000;          ///< stop after this many optimiser steps in total
+  ModelOptions model;       ///< architecture (variant + preset + knobs)
+  TrainOptions train;       ///< recipe (RMSProp lr, crop, KL scaling, seed)
+  std::string out_dir;      ///< checkpoint.pt, optimizer.pt, train_log.csv, val_log.csv
+  long long steps = 20000;  ///< stop after this many optimiser steps in total
+  /// Examples per optimiser step on each rank (each forwarded alone, gradients accumulated).
+  /// Step s of rank r takes the examples (s x world_size + r) x batch + j, j < batch: the ranks'
+  /// shards of one stream, and 1 rank x batch N x ... sees the same examples as N ranks x batch 1.
+  int batch = 1;
+  /// Data-parallel ranks (world_size 1 = this process alone). Rank 0 alone writes the
+  /// checkpoint, logs and progress; --resume reads out_dir on every rank (a shared folder).
+  DistributedOptions distributed;
   bool resume = false;              ///< continue from out_dir/checkpoint.pt
   int val_every = 1000;             ///< steps between validations (0 = never)
   int val_count = 20;               ///< synthetic val-split pairs per validation
@@ -30,12 +38,6 @@ struct TrainRunOptions {
   /// With init_from: set every posterior std to model.posterior_sigma_init (else kept).
   bool reset_posterior = false;
   void validate() const;
-};
-
-/// \brief One synthetic training example as tensors: left/right [1,3,H,W] normalised, gt [1,H,W]
-/// px, mask [1,H,W] {0,1}, hints [1,1,H,W] px or undefined.
-struct TrainingBatch {
-  torch::Tensor left, right, gt, mask, hints;
 };
 
 /// \brief The generator options of the training scenes: the recipe's crop and scene mix
