@@ -25,6 +25,7 @@
   <depend>dynamic_reconfigure</depend>
   <depend>rosbag</depend>
   <depend>libtorch-dev</depend>
+  <depend>libgloo-dev</depend>  <!-- c10d ProcessGroupGloo for data-parallel train -->
   <depend>libopencv-dev</depend>
   <depend>eigen</depend>
   <depend>nlohmann-json-dev</depend>
