@@ -4,6 +4,7 @@
 #include <cmath>
 #include <cstdio>
 #include <limits>
+#include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
 #include "bayes_stereo/lab/colormap.hpp"
@@ -327,6 +328,11 @@ cv::Mat qualitativePanel(const cv::Mat& left, const cv::Mat& abs_error, const cv
   }
   text(panel, title, cv::Point(4, 20), 0.55);
   return panel;
+}
+
+void writePng(const std::filesystem::path& path, const cv::Mat& img) {
+  if (!cv::imwrite(path.string(), img, {cv::IMWRITE_PNG_COMPRESSION, 9}))
+    throw InputError("cannot write '" + path.string() + "'");
 }
 
 }  // namespace bayes_stereo::core

@@ -1,5 +1,6 @@
 #pragma once
 
+#include <filesystem>
 #include <opencv2/core.hpp>
 #include <string>
 #include <vector>
@@ -48,5 +49,9 @@ cv::Mat errorSigmaHistogram(const std::vector<float>& abs_error, const std::vect
 cv::Mat qualitativePanel(const cv::Mat& left, const cv::Mat& abs_error, const cv::Mat& gt_valid,
                          const cv::Mat& sigma_aleatoric, const cv::Mat& sigma_combined,
                          const std::string& title, int max_width = 900);
+
+/// \brief Writes `img` to `path` as a PNG at the strongest compression (the plots go into the
+/// repository). Throws InputError naming the path when it cannot be written.
+void writePng(const std::filesystem::path& path, const cv::Mat& img);
 
 }  // namespace bayes_stereo::core
