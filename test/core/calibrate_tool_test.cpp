@@ -50,7 +50,7 @@ TEST_F(CalibrateTool, FitsStoresAndEvaluateReportsBeforeAfterAndShifts) {
             0);
   std::ifstream js(out + "/summary.json");
   const auto j = nlohmann::json::parse(js);
-  EXPECT_EQ(j.at("shifts").size(), 4u);
+  EXPECT_EQ(j.at("shifts").size(), 5u);  // noise, blur, invert, flip, grey
   const auto& m = j.at("models").at("cal");
   EXPECT_DOUBLE_EQ(m.at("sigma_scale").get<double>(), c);
   for (const char* s : {"combined", "aleatoric", "epistemic"}) {
