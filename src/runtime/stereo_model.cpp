@@ -149,8 +149,8 @@ void toMat(const torch::Tensor& t, int rows, int cols, cv::Mat& out) {
 
 namespace {
 // 16 MiB: the fast preset's ~1.3 MB per sample, so T <= 12 is replayed whole. The cache buys
-// little speed (docs/history/2026-12-benchmarks-zen5.md) and at 64 MiB it was what grew with T: peak RSS at 640x480,
-// W=2, T=2 812 MiB, T=50 893 MiB with a 64 MiB cache, 777 MiB without
+// little speed (docs/history/2026-12-benchmarks-zen5.md) and at 64 MiB it was what grew with T:
+// peak RSS at 640x480, W=2, T=2 812 MiB, T=50 893 MiB with a 64 MiB cache, 777 MiB without
 // (docs/history/2026-12-speed-log.md).
 constexpr size_t kWeightCacheBytes = size_t{16} << 20;
 

@@ -14,8 +14,8 @@ bool fastOpsEnabled();
 
 /// \brief Runs the oneDNN 3D convolutions (convNd on 5-D input, convTranspose3dS2) in bfloat16
 /// (inputs and weights rounded to bf16, accumulation and output in float). Process-wide; default
-/// disabled (docs/history/2026-12-benchmarks-zen5.md has its speed and accuracy). Not meant to be flipped while a
-/// forward runs. No effect without oneDNN (setFastOpsEnabled(false)).
+/// disabled (docs/history/2026-12-benchmarks-zen5.md has its speed and accuracy). Not meant to be
+/// flipped while a forward runs. No effect without oneDNN (setFastOpsEnabled(false)).
 void setBf16Conv3dEnabled(bool enabled);
 bool bf16Conv3dEnabled();
 /// \brief True when this CPU can run oneDNN's bf16 convolutions at all (avx512bw, avx512vl and
