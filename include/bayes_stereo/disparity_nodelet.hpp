@@ -44,8 +44,9 @@ namespace bayes_stereo {
 /// `left/image_rect_color` or `left/image_rect` and the right ones (image_topic; image_transport,
 /// ~image_transport hint), `left/camera_info`, `right/camera_info`; outputs `disparity`,
 /// `aleatoric_variance`, `epistemic_variance`, `variance`, `disparity_uncertainty`,
-/// `disparity_confident`, `depth` (REP-118 32FC1 m, NaN invalid), `depth_variance` (32FC1 m^2),
-/// `depth_confident`, `points2`, `viz/disparity`, `viz/aleatoric_std`, `viz/epistemic_std`,
+/// `disparity_confident`, `depth/image_rect` (REP-118 32FC1 m, NaN invalid), `depth/variance`
+/// (32FC1 m^2), `depth/image_rect_confident`, `depth/camera_info`, `points2`, `viz/disparity`,
+/// `viz/aleatoric_std`, `viz/epistemic_std`,
 /// `viz/overview` (the left image and the three colour maps in one 2x2 picture). Inputs are
 /// subscribed only while an output has a subscriber. Parameters: NodeOptions (config/default.yaml);
 /// dynamic_reconfigure: RuntimeOptions.
@@ -97,8 +98,8 @@ class DisparityNodelet : public nodelet::Nodelet {
   bool colourAdvertised() const;
   /// Subscribes left/`topic` and right/`topic` (caller holds connect_mutex_).
   void subscribeImages(const std::string& topic);
-  /// image_topic auto, once a second: moves a mono subscription to the colour images once they
-  /// are advertised.
+  /// image_topic auto, once a second while on the mono images: moves to the colour images once
+  /// they are advertised (the master is asked outside connect_mutex_).
   void recheckImageTopic();
   void imageCb(const sensor_msgs::ImageConstPtr& l_image,
                const sensor_msgs::CameraInfoConstPtr& l_info,

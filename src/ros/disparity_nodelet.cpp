@@ -341,8 +341,13 @@ void DisparityNodelet::subscribeImages(const std::string& topic) {
 }
 
 void DisparityNodelet::recheckImageTopic() {
+  {
+    std::lock_guard<std::mutex> lock(connect_mutex_);
+    if (!subscribed_ || image_topic_ == "image_rect_color") return;
+  }
+  if (!colourAdvertised()) return;  // an XML-RPC call: not under the lock diagnose() takes too
   std::lock_guard<std::mutex> lock(connect_mutex_);
-  if (!subscribed_ || image_topic_ == "image_rect_color" || !colourAdvertised()) return;
+  if (!subscribed_ || image_topic_ == "image_rect_color") return;  // changed meanwhile
   try {
     input_.restart();  // another publisher's sequence
     subscribeImages(options_.imageTopicFor(true));

@@ -22,13 +22,6 @@ namespace {
 
 namespace fs = std::filesystem;
 
-std::string sharedData() {
-  if (const char* e = std::getenv("BAYES_STEREO_DATA")) return e;
-  const fs::path beside = fs::path(BAYES_STEREO_SOURCE_DIR) / ".." / "shared" / "data";
-  if (fs::exists(beside)) return beside.string();
-  return "/work/shared/data";
-}
-
 TEST(Adaptation, WarpWithTheTrueDisparityReconstructsTheLeftView) {
   // right(x) = left(x + 3): warping right by d = 3 gives left back where x - 3 is inside.
   auto left = torch::rand({1, 3, 16, 32});
@@ -53,7 +46,7 @@ TEST(Adaptation, WarpWithTheTrueDisparityReconstructsTheLeftView) {
 }
 
 TEST(Adaptation, EurocRigRectifiesToTheCalibratedBaseline) {
-  const auto mav0 = sharedData() + "/euroc_micro/mav0";
+  const auto mav0 = test::sharedData() + "/euroc_micro/mav0";
   ASSERT_TRUE(fs::exists(mav0)) << "EuRoC excerpt missing under " << mav0;
   const auto rig = eurocRectification(mav0);
   EXPECT_EQ(rig.size, cv::Size(752, 480));
@@ -63,7 +56,7 @@ TEST(Adaptation, EurocRigRectifiesToTheCalibratedBaseline) {
   const auto pairs = readEuroc(mav0, rig, 40);
   ASSERT_EQ(pairs.size(), 3u);  // frames 0, 40, 80 of 95
   EXPECT_EQ(pairs[0].left.type(), CV_8UC3);
-  EXPECT_THROW(eurocRectification(sharedData() + "/nonexistent"), InputError);
+  EXPECT_THROW(eurocRectification(test::sharedData() + "/nonexistent"), InputError);
 }
 
 TEST(Adaptation, AdaptsATinyModelAndRecordsTheData) {

@@ -10,18 +10,12 @@
 #include <string>
 
 #include "bayes_stereo/runtime/error.hpp"
+#include "test_support.hpp"
 
 namespace bayes_stereo::core {
 namespace {
 
 namespace fs = std::filesystem;
-
-std::string sharedData() {
-  if (const char* e = std::getenv("BAYES_STEREO_DATA")) return e;
-  const fs::path beside = fs::path(BAYES_STEREO_SOURCE_DIR) / ".." / "shared" / "data";
-  if (fs::exists(beside)) return beside.string();
-  return "/work/shared/data";
-}
 
 // A sensor.yaml as EuRoC writes it, with `field` replaced by `value` when given.
 std::string sensorYaml(const std::string& field = "", const std::string& value = "") {
@@ -83,7 +77,7 @@ TEST(EurocCalibration, MalformedSensorYamlIsRefusedNamingTheField) {
 }
 
 TEST(EurocCalibration, RectifiesTheRecordedRigToItsBaseline) {
-  const std::string mav0 = sharedData() + "/euroc_micro/mav0";
+  const std::string mav0 = test::sharedData() + "/euroc_micro/mav0";
   ASSERT_TRUE(fs::exists(mav0)) << "EuRoC excerpt missing under " << mav0;
   const EurocCalibration cal = readEurocCalibration(mav0);
   EXPECT_EQ(cal.left.size, cv::Size(752, 480));
@@ -95,7 +89,7 @@ TEST(EurocCalibration, RectifiesTheRecordedRigToItsBaseline) {
   EXPECT_DOUBLE_EQ(cal.p1.at<double>(0, 3), 0.0);
   // The rectifying rotations are rotations.
   for (const cv::Mat& r : {cal.r1, cal.r2}) EXPECT_NEAR(cv::determinant(r), 1.0, 1e-9);
-  EXPECT_THROW(readEurocCalibration(sharedData() + "/nonexistent"), InputError);
+  EXPECT_THROW(readEurocCalibration(test::sharedData() + "/nonexistent"), InputError);
 }
 
 TEST(EurocCalibration, ImageListKeepsFileOrderAndSkipsComments) {
@@ -114,7 +108,7 @@ TEST(EurocCalibration, ImageListKeepsFileOrderAndSkipsComments) {
   EXPECT_EQ(list[1].stamp_ns, "10");
   EXPECT_EQ(list[1].file, "10.png");
   EXPECT_THROW(readEurocImageList(cam.string()), InputError);
-  const auto recorded = readEurocImageList(sharedData() + "/euroc_micro/mav0/cam0");
+  const auto recorded = readEurocImageList(test::sharedData() + "/euroc_micro/mav0/cam0");
   EXPECT_EQ(recorded.size(), 95u);  // data.csv: a header and 95 rows
 }
 

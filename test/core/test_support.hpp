@@ -21,6 +21,16 @@
 
 namespace bayes_stereo::core::test {
 
+/// The shared data folder (../shared/data beside the checkout, BAYES_STEREO_DATA, or
+/// /work/shared/data).
+inline std::string sharedData() {
+  namespace fs = std::filesystem;
+  if (const char* e = std::getenv("BAYES_STEREO_DATA")) return e;
+  const fs::path beside = fs::path(BAYES_STEREO_SOURCE_DIR) / ".." / "shared" / "data";
+  if (fs::exists(beside)) return beside.string();
+  return "/work/shared/data";
+}
+
 /// Writes `net` to `path` as a checkpoint whose metadata holds only the keys of the first format
 /// (version 1, name "old", options) plus `extra`: a file written before later keys existed, or
 /// one edited by hand.
