@@ -13,6 +13,7 @@
 #include <set>
 #include <sstream>
 
+#include "bayes_stereo/lab/distributed.hpp"
 #include "bayes_stereo/lab/euroc.hpp"
 #include "bayes_stereo/lab/synthetic_generator.hpp"
 #include "bayes_stereo/lab/training_session.hpp"
@@ -196,22 +197,27 @@ void AdaptRunOptions::validate() const {
   if (refine_blocks < 0 || refine_blocks > 8)
     throw ConfigError("adapt: refine_blocks = " + std::to_string(refine_blocks) +
                       ": must be in [0, 8]");
+  if (batch < 1 || batch > 4096)
+    throw ConfigError("adapt: batch = " + std::to_string(batch) + ": must be in [1, 4096]");
+  distributed.validate();
   if (!(checkpoint_minutes > 0) || log_every < 1)
     throw ConfigError("adapt: checkpoint_minutes must be > 0 and log_every >= 1");
 }
 
 namespace {
 
-/// The photometric and proxy losses and the proxy-label density of one real-pair step.
+/// The photometric and proxy losses and the proxy-label density of one real-pair step (means over
+/// its examples).
 struct RealStepLosses {
   double photometric = 0, proxy = 0, density = 0;
 };
 
-/// One adaptation step on a real pair drawn from (train.seed, step `k`): a random scale and crop,
-/// SGBM hints and proxy labels on the scaled pair, the photometric + proxy loss.
-TrainStepStats adaptOnRealPair(const AdaptRunOptions& o, const ModelOptions& model,
-                               Trainer& trainer, long long k, RealStepLosses& losses) {
-  std::mt19937_64 rng(sampleSeed(o.train.seed ^ 0x7265616cULL, static_cast<std::uint64_t>(k)));
+/// One real-pair example drawn from (train.seed, `key`): a random scale and crop, SGBM hints and
+/// proxy labels on the scaled pair, the photometric + proxy loss; it adds 1/n of its losses to
+/// `losses` when its data loss runs.
+UnlabeledExample realExample(const AdaptRunOptions& o, const ModelOptions& model, long long key,
+                             double n, RealStepLosses& losses) {
+  std::mt19937_64 rng(sampleSeed(o.train.seed ^ 0x7265616cULL, static_cast<std::uint64_t>(key)));
   std::uniform_real_distribution<double> u(0.0, 1.0);
   const RealPair& p = o.pairs[rng() % o.pairs.size()];
   const double s = o.min_scale + (o.max_scale - o.min_scale) * u(rng);
@@ -232,31 +238,33 @@ TrainStepStats adaptOnRealPair(const AdaptRunOptions& o, const ModelOptions& mod
   const int y0 = static_cast<int>(u(rng) * (l.rows - ch + 1));
   const cv::Rect roi(std::min(x0, l.cols - cw), std::min(y0, l.rows - ch), cw, ch);
   const cv::Mat lc = l(roi).clone(), rc = r(roi).clone(), hc = hints_full(roi).clone();
-  const auto left_t = imageToTensor(lc, model.sizeMultiple());
-  const auto right_t = imageToTensor(rc, model.sizeMultiple());
+  UnlabeledExample e;
+  e.left = imageToTensor(lc, model.sizeMultiple());
+  e.right = imageToTensor(rc, model.sizeMultiple());
   const auto left_raw = rawTensor(lc), right_raw = rawTensor(rc);
   const auto proxy = hintsToTensor(hc, model.sizeMultiple()).squeeze(1);
   const bool drop = u(rng) < o.train.hint_dropout;
-  torch::Tensor hints_in;
-  if (model.hints && !drop) hints_in = proxy.unsqueeze(1);
+  if (model.hints && !drop) e.hints = proxy.unsqueeze(1);
   const auto proxy_mask = (proxy > 0).to(torch::kFloat);
-  losses.density = proxy_mask.mean().item<double>();
-  return trainer.stepWith(left_t, right_t, hints_in, [&](const GcNetOutput& out) {
+  losses.density += proxy_mask.mean().item<double>() / n;
+  e.data_loss = [&o, model, left_raw, right_raw, proxy, proxy_mask, n,
+                 &losses](const GcNetOutput& out) {
     auto total = torch::zeros({});
     if (o.photometric_weight > 0) {
       auto ph = photometricLoss(left_raw, right_raw, out.disparity);
-      losses.photometric = ph.item<double>();
+      losses.photometric += ph.item<double>() / n;
       total = total + o.photometric_weight * ph;
     }
     if (o.proxy_weight > 0) {
       auto px = model.hasAleatoric() && !o.proxy_l1
                     ? kendallLoss(out.disparity, out.log_var, proxy, proxy_mask)
                     : maskedL1(out.disparity, proxy, proxy_mask);
-      losses.proxy = px.item<double>();
+      losses.proxy += px.item<double>() / n;
       total = total + o.proxy_weight * px;
     }
     return total;
-  });
+  };
+  return e;
 }
 
 /// The network to adapt: the checkpoint's, or with o.refine_blocks a copy with a fresh refinement
@@ -280,122 +288,203 @@ GcNet networkToAdapt(const AdaptRunOptions& o, const LoadedNetwork& loaded, bool
   return net;
 }
 
-}  // namespace
+/// Where an adaptation run starts: its network, the checkpoint's step, the step the adaptation
+/// began at (earlier on a resume) and the history its checkpoints carry.
+struct AdaptStart {
+  GcNet net{nullptr};
+  long long steps = 0, start_step = 0, done = 0;
+  std::string history;
+  bool resuming = false;
+};
 
-long long runAdaptation(const AdaptRunOptions& o, const std::atomic<bool>* stop) {
-  o.validate();
-  configureCpuRuntime();
-  fs::create_directories(o.out_dir);
-  const fs::path dir(o.out_dir);
-  const fs::path ckpt = dir / "checkpoint.pt", optim = dir / "optimizer.pt",
-                 state = dir / "state.json", log_path = dir / "adapt_log.csv";
+/// The network and steps of a new run (from o.init) or of a resumed one (from `dir`). Only the
+/// `writer` removes an old log.
+AdaptStart startAdaptation(const AdaptRunOptions& o, const fs::path& dir, bool writer) {
+  const fs::path ckpt = dir / "checkpoint.pt", state = dir / "state.json";
   const bool resuming = o.resume && fs::exists(ckpt);
   auto loaded = loadCheckpoint(resuming ? ckpt.string() : o.init);
-  std::string history = loaded.meta.training;
-  GcNet net = networkToAdapt(o, loaded, resuming, history);
-  const ModelOptions model = net->options();
-  long long start_step = loaded.meta.steps, done = 0;
+  AdaptStart a;
+  a.resuming = resuming;
+  a.history = loaded.meta.training;
+  a.net = networkToAdapt(o, loaded, resuming, a.history);
+  a.steps = a.start_step = loaded.meta.steps;
   if (resuming) {
     std::ifstream sin(state);
     if (!sin) throw InputError("adapt: '" + state.string() + "' is missing: cannot resume");
     const auto j = nlohmann::json::parse(sin, nullptr, false);
     if (j.is_discarded()) throw InputError("adapt: '" + state.string() + "' is not JSON");
-    start_step = j.value("start_step", start_step);
-    done = loaded.meta.steps - start_step;
-    history = j.value("history", history);
+    a.start_step = j.value("start_step", a.start_step);
+    a.done = loaded.meta.steps - a.start_step;
+    a.history = j.value("history", a.history);
   } else {
-    fs::remove(log_path);
-    history += "; adapted (" + o.command + ")";
+    if (writer) fs::remove(dir / "adapt_log.csv");
+    a.history += "; adapted (" + o.command + ")";
   }
+  return a;
+}
+
+/// Writes the checkpoint, the optimiser and state.json (rank 0 only).
+void saveAdaptation(const AdaptRunOptions& o, const fs::path& dir, const AdaptStart& start,
+                    GcNet& net, Trainer& trainer, int world) {
+  CheckpointMeta meta;
+  meta.name = dir.filename().string();
+  meta.steps = trainer.steps();
+  meta.training = start.history + "; adapted on (no ground truth): " + o.data_description + ", " +
+                  std::to_string(trainer.steps() - start.start_step) + " adaptation steps";
+  saveTrainerState((dir / "checkpoint.pt").string(), (dir / "optimizer.pt").string(), net, trainer,
+                   meta);
+  nlohmann::json j;
+  j["step"] = trainer.steps();
+  j["start_step"] = start.start_step;
+  j["history"] = start.history;
+  j["adapted_on"] = o.data_description;
+  j["photometric_weight"] = o.photometric_weight;
+  j["proxy_weight"] = o.proxy_weight;
+  j["proxy_l1"] = o.proxy_l1;
+  j["synthetic_every"] = o.synthetic_every;
+  if (world > 1 || o.batch > 1) {
+    j["world_size"] = world;
+    j["batch_per_rank"] = o.batch;
+  }
+  std::ofstream(dir / "state.json") << j.dump(2) << "\n";
+}
+
+/// One adaptation step: a synthetic GT step every o.synthetic_every steps of the run, else a
+/// real-pair step. This rank's examples of step k are keyed (k x world + rank) x batch + j.
+TrainStepStats adaptationStep(const AdaptRunOptions& o, const ModelOptions& model,
+                              const SyntheticGenerator& gen, const TrainOptions& topt,
+                              Trainer& trainer, long long start_step, int world, int rank,
+                              bool& synthetic, RealStepLosses& real) {
+  const long long k = trainer.steps();
+  synthetic = o.synthetic_every > 0 && (k - start_step) % o.synthetic_every == 0;
+  std::vector<long long> keys;
+  for (int j = 0; j < o.batch; ++j) keys.push_back((k * world + rank) * o.batch + j);
+  real = RealStepLosses();
+  if (synthetic) {
+    // Steps of the original recipe keep the synthetic skills (and the aleatoric head's GT
+    // calibration) while the real pairs pull the features towards the real domain.
+    std::vector<TrainingBatch> examples;
+    for (long long key : keys) examples.push_back(syntheticTrainingBatch(gen, model, topt, key));
+    return trainer.stepBatch(examples, keys);
+  }
+  std::vector<UnlabeledExample> examples;
+  for (long long key : keys) examples.push_back(realExample(o, model, key, o.batch, real));
+  return trainer.stepWithBatch(examples, keys);
+}
+
+/// Running means of the real steps' losses between two progress lines.
+struct RealMeans {
+  double loss = 0, photometric = 0, proxy = 0, density = 0;
+  int n = 0;
+  void add(const TrainStepStats& st, const RealStepLosses& r) {
+    loss += st.loss;
+    photometric += r.photometric;
+    proxy += r.proxy;
+    density += r.density;
+    ++n;
+  }
+};
+
+/// The progress line after `s` steps of the run (`done` of them before this process started).
+void printAdaptProgress(const AdaptRunOptions& o, const RealMeans& acc, long long s, long long done,
+                        double run_s) {
+  const double rate = (s - done) / std::max(run_s, 1e-9);
+  std::ostringstream line;
+  const double n = std::max(1, acc.n);
+  line << progressBar(s, o.steps) << std::fixed << std::setprecision(4) << " real: loss "
+       << acc.loss / n << " photometric " << acc.photometric / n << " proxy " << acc.proxy / n
+       << std::setprecision(2) << " (hints " << 100 * acc.density / n << "%) | " << rate * 3600
+       << " steps/h, ETA " << static_cast<long long>((o.steps - s) / std::max(rate, 1e-9) / 60)
+       << " min";
+  printProgress(line.str(), o.progress_bar);
+}
+
+/// Averages the gradients, the step's stats and the stop request over the ranks before every
+/// update; `stopping` becomes true on every rank in the same step.
+void averageOverRanks(DataParallel& dp, Trainer& trainer, const std::atomic<bool>* stop,
+                      RealStepLosses& real, bool& stopping) {
+  trainer.setGradientHook([&dp, &trainer, stop, &real, &stopping](TrainStepStats& st) {
+    const double mine = stop && stop->load() ? 1.0 : 0.0;
+    const auto m = dp.averageGradients(
+        trainer.trainableParameters(),
+        {st.loss, st.data_loss, st.kl, real.photometric, real.proxy, real.density, mine});
+    st = TrainStepStats{m[0], m[1], m[2], 0.0};
+    real = RealStepLosses{m[3], m[4], m[5]};
+    stopping = m[6] > 0.0;
+  });
+}
+
+}  // namespace
+
+long long runAdaptation(const AdaptRunOptions& o, const std::atomic<bool>* stop) {
+  o.validate();
+  configureCpuRuntime();
+  // The rendezvous first: a rank that does not join is found before any work.
+  std::unique_ptr<DataParallel> dp;
+  if (o.distributed.enabled()) dp = std::make_unique<DataParallel>(o.distributed);
+  const int world = dp ? dp->worldSize() : 1, rank = dp ? dp->rank() : 0;
+  const bool writer = rank == 0;  // checkpoints, logs and progress
+  const fs::path dir(o.out_dir);
+  if (writer) fs::create_directories(dir);
+  AdaptStart start = startAdaptation(o, dir, writer);
+  GcNet net = start.net;
+  if (dp) alignRanks(*dp, *net, start.steps);
+  const ModelOptions model = net->options();
   TrainOptions topt = o.train;
-  topt.warmup_from = start_step;
-  topt.decay_start = start_step + o.train.decay_start;  // relative to the adaptation's start
+  topt.warmup_from = start.start_step;
+  topt.decay_start = start.start_step + o.train.decay_start;  // relative to the adaptation's start
   Trainer trainer(net, topt);
-  trainer.setSteps(loaded.meta.steps);
-  if (resuming && fs::exists(optim)) trainer.loadOptimizer(optim.string());
-
+  trainer.setSteps(start.steps);
+  if (start.resuming && fs::exists(dir / "optimizer.pt"))
+    trainer.loadOptimizer((dir / "optimizer.pt").string());
   const SyntheticGenerator gen(trainingSceneOptions(o.train, model.max_disparity));
-
-  const bool new_log = !fs::exists(log_path);
-  std::ofstream log(log_path, std::ios::app);
-  if (new_log) log << "step,kind,loss,photometric,proxy,kl,hint_density,lr,ms\n";
-
-  auto save = [&]() {
-    CheckpointMeta meta;
-    meta.name = dir.filename().string();
-    meta.steps = trainer.steps();
-    meta.training = history + "; adapted on (no ground truth): " + o.data_description + ", " +
-                    std::to_string(trainer.steps() - start_step) + " adaptation steps";
-    saveTrainerState(ckpt.string(), optim.string(), net, trainer, meta);
-    nlohmann::json j;
-    j["step"] = trainer.steps();
-    j["start_step"] = start_step;
-    j["history"] = history;
-    j["adapted_on"] = o.data_description;
-    j["photometric_weight"] = o.photometric_weight;
-    j["proxy_weight"] = o.proxy_weight;
-    j["proxy_l1"] = o.proxy_l1;
-    j["synthetic_every"] = o.synthetic_every;
-    std::ofstream(state) << j.dump(2) << "\n";
-    log.flush();
-  };
-
+  const fs::path log_path = dir / "adapt_log.csv";
+  std::ofstream log;  // unopened (writes ignored) on ranks other than 0
+  if (writer) {
+    const bool new_log = !fs::exists(log_path);
+    log.open(log_path, std::ios::app);
+    if (new_log) log << "step,kind,loss,photometric,proxy,kl,hint_density,lr,ms\n";
+  }
+  RealStepLosses real;
+  bool stopping = false, synthetic = false;
+  if (dp) averageOverRanks(*dp, trainer, stop, real, stopping);
   using Clock = std::chrono::steady_clock;
   const auto t_start = Clock::now();
   auto last_ckpt = t_start;
-  const long long last = start_step + o.steps;
-  double acc[4] = {0, 0, 0, 0};
-  int acc_n = 0;
-  while (trainer.steps() < last && !(stop && stop->load())) {
+  const long long last = start.start_step + o.steps;
+  RealMeans acc;
+  while (trainer.steps() < last && !(dp ? stopping : stop && stop->load())) {
     const auto t0 = Clock::now();
-    const long long k = trainer.steps();
-    const double lr = topt.learningRateAt(k, last);
+    const double lr = topt.learningRateAt(trainer.steps(), last);
     trainer.setLearningRate(lr);
-    const bool synthetic = o.synthetic_every > 0 && (k - start_step) % o.synthetic_every == 0;
-    TrainStepStats st;
-    RealStepLosses real;
-    if (synthetic) {
-      // Steps of the original recipe keep the synthetic skills (and the aleatoric head's GT
-      // calibration) while the real pairs pull the features towards the real domain.
-      auto b = syntheticTrainingBatch(gen, model, topt, k);
-      st = trainer.step(b.left, b.right, b.gt, b.mask, b.hints);
-    } else {
-      st = adaptOnRealPair(o, model, trainer, k, real);
-    }
+    const TrainStepStats st = adaptationStep(o, model, gen, topt, trainer, start.start_step, world,
+                                             rank, synthetic, real);
     const double ms = std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+    if (!writer) continue;
     log << trainer.steps() << "," << (synthetic ? "synthetic" : "real") << "," << st.loss << ","
         << real.photometric << "," << real.proxy << "," << st.kl << "," << real.density << "," << lr
         << "," << ms << "\n";
-    if (!synthetic) {
-      acc[0] += st.loss;
-      acc[1] += real.photometric;
-      acc[2] += real.proxy;
-      acc[3] += real.density;
-      ++acc_n;
-    }
-    const long long s = trainer.steps() - start_step;
+    if (!synthetic) acc.add(st, real);
+    const long long s = trainer.steps() - start.start_step;
     if (s % o.log_every == 0 || trainer.steps() == last) {
-      const double run_s = std::chrono::duration<double>(Clock::now() - t_start).count();
-      const double rate = (s - done) / std::max(run_s, 1e-9);
-      std::ostringstream line;
-      const double n = std::max(1, acc_n);
-      line << progressBar(s, o.steps) << std::fixed << std::setprecision(4) << " real: loss "
-           << acc[0] / n << " photometric " << acc[1] / n << " proxy " << acc[2] / n
-           << std::setprecision(2) << " (hints " << 100 * acc[3] / n << "%) | " << rate * 3600
-           << " steps/h, ETA " << static_cast<long long>((o.steps - s) / std::max(rate, 1e-9) / 60)
-           << " min";
-      printProgress(line.str(), o.progress_bar);
-      acc[0] = acc[1] = acc[2] = acc[3] = 0;
-      acc_n = 0;
+      printAdaptProgress(o, acc, s, start.done,
+                         std::chrono::duration<double>(Clock::now() - t_start).count());
+      acc = RealMeans();
     }
     if (std::chrono::duration<double>(Clock::now() - last_ckpt).count() >
         60.0 * o.checkpoint_minutes) {
-      save();
+      saveAdaptation(o, dir, start, net, trainer, world);
+      log.flush();
       last_ckpt = Clock::now();
     }
   }
-  save();
-  if (o.progress_bar) std::cerr << "\n";
+  if (writer) {
+    saveAdaptation(o, dir, start, net, trainer, world);
+    if (o.progress_bar) std::cerr << "\n";
+    if (dp)
+      std::cout << "adapt: data-parallel over " << world << " ranks, " << dp->lastBucketBytes()
+                << " bytes all-reduced per step (gradients and 7 scalars, float32)" << std::endl;
+  }
   return trainer.steps();
 }
 

@@ -237,4 +237,19 @@ double DataParallel::maxOver(double value) {
   return t.item<double>();
 }
 
+void alignRanks(DataParallel& dp, torch::nn::Module& net, long long step) {
+  const double hi = dp.maxOver(static_cast<double>(step));
+  const double lo = -dp.maxOver(-static_cast<double>(step));
+  if (hi != lo)
+    throw DistributedError("rank " + std::to_string(dp.rank()) + " starts at step " +
+                           std::to_string(step) + ", the ranks range over steps " +
+                           std::to_string(static_cast<long long>(lo)) + ".." +
+                           std::to_string(static_cast<long long>(hi)) +
+                           ": every rank must read rank 0's checkpoint (--out on a shared folder)");
+  std::vector<torch::Tensor> state;
+  for (auto& p : net.parameters()) state.push_back(p);
+  for (auto& b : net.buffers()) state.push_back(b);
+  dp.broadcast(state);
+}
+
 }  // namespace bayes_stereo::core

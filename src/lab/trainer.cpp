@@ -126,27 +126,41 @@ TrainStepStats Trainer::lossOf(const GcNetOutput& out, const torch::Tensor& gt,
 TrainStepStats Trainer::stepWith(
     const torch::Tensor& left, const torch::Tensor& right, const torch::Tensor& hints,
     const std::function<torch::Tensor(const GcNetOutput&)>& data_loss) {
+  return stepWithBatch({UnlabeledExample{left, right, hints, data_loss}}, {steps_});
+}
+
+TrainStepStats Trainer::stepWithBatch(const std::vector<UnlabeledExample>& examples,
+                                      const std::vector<long long>& keys) {
+  TORCH_CHECK(!examples.empty() && examples.size() == keys.size(),
+              "Trainer::stepWithBatch: one key per example, at least one example");
   setTrainMode();
-  SampleContext ctx;
-  ctx.mode = net_->options().isBayesian() ? SampleMode::kFlipout : SampleMode::kMean;
-  ctx.generator = at::make_generator<at::CPUGeneratorImpl>(
-      sampleSeed(options_.seed ^ 0x61646170ULL, static_cast<std::uint64_t>(steps_)));
-  auto out = net_->forward(left, right, ctx, hints);
-  auto data = data_loss(out);
-  auto loss = data;
-  TrainStepStats st;
-  if (net_->options().isBayesian()) {
-    auto kl = net_->kl() / options_.klDenominator();
-    st.kl = kl.item<double>();
-    loss = loss + kl;
-  }
-  st.data_loss = data.item<double>();
-  st.loss = loss.item<double>();
   optimizer_.zero_grad();
-  loss.backward();
+  const double n = static_cast<double>(examples.size());
+  TrainStepStats mean;
+  for (std::size_t i = 0; i < examples.size(); ++i) {
+    const UnlabeledExample& e = examples[i];
+    SampleContext ctx;
+    ctx.mode = net_->options().isBayesian() ? SampleMode::kFlipout : SampleMode::kMean;
+    ctx.generator = at::make_generator<at::CPUGeneratorImpl>(
+        sampleSeed(options_.seed ^ 0x61646170ULL, static_cast<std::uint64_t>(keys[i])));
+    auto out = net_->forward(e.left, e.right, ctx, e.hints);
+    auto data = e.data_loss(out);
+    auto loss = data;
+    double kl = 0.0;
+    if (net_->options().isBayesian()) {
+      auto kl_term = net_->kl() / options_.klDenominator();
+      kl = kl_term.item<double>();
+      loss = loss + kl_term;
+    }
+    mean.data_loss += data.item<double>() / n;
+    mean.loss += loss.item<double>() / n;
+    mean.kl += kl / n;
+    (n == 1.0 ? loss : loss / n).backward();
+  }
+  if (hook_) hook_(mean);
   optimizer_.step();
   ++steps_;
-  return st;
+  return mean;
 }
 
 void Trainer::setLearningRate(double lr) {

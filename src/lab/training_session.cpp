@@ -306,31 +306,6 @@ struct LossMeans {
 
 namespace {
 
-/// Parameters and buffers (BatchNorm statistics), rank 0's copy of which every rank takes at
-/// the start. Later only the gradients travel: the weights stay equal, and the running statistics
-/// that the checkpoint keeps are rank 0's own (from its shard; training normalises by the
-/// batch's statistics, so the other ranks' never matter).
-std::vector<torch::Tensor> stateTensors(GcNet& net) {
-  std::vector<torch::Tensor> out;
-  for (auto& p : net->parameters()) out.push_back(p);
-  for (auto& b : net->buffers()) out.push_back(b);
-  return out;
-}
-
-/// Makes every rank start from rank 0's step, weights and statistics; throws when a rank resumed
-/// elsewhere (its out_dir is not rank 0's).
-void alignRanks(DataParallel& dp, GcNet& net, long long step) {
-  const double hi = dp.maxOver(static_cast<double>(step));
-  const double lo = -dp.maxOver(-static_cast<double>(step));
-  if (hi != lo)
-    throw DistributedError("rank " + std::to_string(dp.rank()) + " starts at step " +
-                           std::to_string(step) + ", the ranks range over steps " +
-                           std::to_string(static_cast<long long>(lo)) + ".." +
-                           std::to_string(static_cast<long long>(hi)) +
-                           ": every rank must read rank 0's checkpoint (--out on a shared folder)");
-  dp.broadcast(stateTensors(net));
-}
-
 /// This rank's examples of step `s`: (s x world + rank) x batch + j, j < batch.
 void shardOfStep(const TrainRunOptions& o, const SyntheticGenerator& gen, long long s, int world,
                  int rank, std::vector<TrainingBatch>& examples, std::vector<long long>& keys) {
@@ -420,7 +395,7 @@ long long runTraining(const TrainRunOptions& o, const std::atomic<bool>* stop) {
       startTraining(o, dir / "checkpoint.pt", dir / "state.json", log_path, val_path, writer);
   GcNet net = start.net;
   const long long step = start.step;
-  if (dp) alignRanks(*dp, net, step);
+  if (dp) alignRanks(*dp, *net, step);
   TrainOptions topt = o.train;
   topt.warmup_from = start.warmup_from;
   Trainer trainer(net, topt);

@@ -8,6 +8,7 @@
 
 #include "bayes_stereo/lab/adaptation.hpp"
 #include "bayes_stereo/lab/cli_args.hpp"
+#include "bayes_stereo/lab/distributed.hpp"
 #include "bayes_stereo/runtime/error.hpp"
 
 using namespace bayes_stereo::core;
@@ -31,6 +32,14 @@ void usage() {
          "      [--threads N] [--no-progress]\n"
          "      [--refine-blocks N (add a fresh residual refinement of N blocks, 1-8)]\n"
          "      [--refine-only (train the refinement alone; the rest stays frozen)]\n"
+         "  Data-parallel (c10d over Gloo, CPU): [--batch 1 (examples per step and rank)]\n"
+         "      [--world-size N] [--rank R] [--master HOST:PORT (rank 0's address)]\n"
+         "      [--dist-timeout 60 (s: a rank that dies or never joins stops the others)]\n"
+         "      (else WORLD_SIZE, RANK, MASTER_ADDR, MASTER_PORT; flags win). Every rank reads\n"
+         "      the same --pairs/--euroc and draws its own examples; rank 0 alone writes --out;\n"
+         "      --resume reads --out on every rank (a shared folder). One machine:\n"
+         "      scripts/train_distributed.sh --tool adapt N [adapt flags]; N machines: on each\n"
+         "      adapt [flags] --world-size N --rank R --master 10.0.0.1:29500 (distributed.md)\n"
          "Pairs of a --pairs folder pair are matched by file name. A rosbag with the node's\n"
          "input topics: extract it first with `rosrun bayes_stereo bag_pairs`.\n"
          "Ctrl-C writes a checkpoint and exits; --resume continues.\n";
@@ -44,72 +53,9 @@ std::pair<double, double> readScaleRange(const CliArgs& a) {
   return {v[0], v[1]};
 }
 
-// Every flag is read and checked here, before any work: ConfigError names the flag, InputError
-// the --pairs or --euroc source that cannot be read.
-AdaptRunOptions readOptions(int argc, char** argv) {
-  AdaptRunOptions o;
-  const CliArgs a(argc, argv,
-                  {"--model",
-                   "--out",
-                   "--pairs",
-                   "--euroc",
-                   "--euroc-every",
-                   "--steps",
-                   "--lr",
-                   "--warmup",
-                   "--lr-final",
-                   "--decay-start",
-                   "--photometric",
-                   "--proxy",
-                   "--synthetic-every",
-                   "--scale-range",
-                   "--crop",
-                   "--seed",
-                   "--planned-examples",
-                   "--kl-scale",
-                   "--hint-dropout",
-                   "--asym-jitter",
-                   "--eraser",
-                   "--textureless",
-                   "--camouflage",
-                   "--hint-corruption",
-                   "--checkpoint-minutes",
-                   "--log-every",
-                   "--threads",
-                   "--refine-blocks"},
-                  {"--resume", "--no-progress", "--refine-only", "--proxy-l1"});
-  o.init = a.str("--model");
-  o.out_dir = a.str("--out");
-  o.steps = a.integer("--steps", 2000);
-  o.resume = a.has("--resume");
-  o.train.learning_rate = a.real("--lr", 1e-4);
-  o.train.warmup_steps = a.integer("--warmup", 100);
-  o.train.lr_final = a.real("--lr-final", 0.0);
-  o.train.decay_start = a.integer("--decay-start", 0);
-  o.train.seed = static_cast<std::uint64_t>(a.integer("--seed", 0));
-  o.train.planned_examples = a.integer("--planned-examples", 20000);
-  o.train.kl_scale = parseKlScale(a.str("--kl-scale", "pixel"));
-  o.train.hint_dropout = a.real("--hint-dropout", 0.2);
-  o.train.asymmetric_jitter = a.real("--asym-jitter", 0.0);
-  o.train.eraser = a.real("--eraser", 0.0);
-  o.train.textureless = a.real("--textureless", o.train.textureless);
-  o.train.camouflage = a.real("--camouflage", o.train.camouflage);
-  o.train.hint_corruption = a.real("--hint-corruption", 0.0);
-  const cv::Size crop = parseSize("--crop", a.str("--crop", "256x128"), 32, 2048);
-  o.train.crop_width = crop.width;
-  o.train.crop_height = crop.height;
-  o.photometric_weight = a.real("--photometric", 1.0);
-  o.proxy_weight = a.real("--proxy", 1.0);
-  o.proxy_l1 = a.has("--proxy-l1");
-  o.synthetic_every = static_cast<int>(a.integer("--synthetic-every", 2));
-  std::tie(o.min_scale, o.max_scale) = readScaleRange(a);
-  o.checkpoint_minutes = a.real("--checkpoint-minutes", 5.0);
-  o.log_every = static_cast<int>(a.integer("--log-every", 50));
-  o.progress_bar = !a.has("--no-progress");
-  o.refine_blocks = static_cast<int>(a.integer("--refine-blocks", 0));
-  o.train.refine_only = a.has("--refine-only");
-  const int threads = static_cast<int>(
-      a.integer("--threads", std::max(1u, std::thread::hardware_concurrency()), 1, 256));
+// The --pairs and --euroc sources into o.pairs and o.data_description (InputError names the one
+// that cannot be read).
+void readSources(const CliArgs& a, AdaptRunOptions& o) {
   const int every = static_cast<int>(a.integer("--euroc-every", 1, 1, 1'000'000));
   std::string desc;
   for (const auto& spec : a.all("--pairs")) {
@@ -128,6 +74,83 @@ AdaptRunOptions readOptions(int argc, char** argv) {
   }
   if (o.pairs.empty()) throw ConfigError("give at least one --pairs or --euroc source");
   o.data_description = desc;
+}
+
+// The schedule, the KL scaling and the augmentation of the synthetic steps (o.train).
+void readTrainFlags(const CliArgs& a, AdaptRunOptions& o) {
+  o.train.learning_rate = a.real("--lr", 1e-4);
+  o.train.warmup_steps = a.integer("--warmup", 100);
+  o.train.lr_final = a.real("--lr-final", 0.0);
+  o.train.decay_start = a.integer("--decay-start", 0);
+  o.train.seed = static_cast<std::uint64_t>(a.integer("--seed", 0));
+  o.train.planned_examples = a.integer("--planned-examples", 20000);
+  o.train.kl_scale = parseKlScale(a.str("--kl-scale", "pixel"));
+  o.train.hint_dropout = a.real("--hint-dropout", 0.2);
+  o.train.asymmetric_jitter = a.real("--asym-jitter", 0.0);
+  o.train.eraser = a.real("--eraser", 0.0);
+  o.train.textureless = a.real("--textureless", o.train.textureless);
+  o.train.camouflage = a.real("--camouflage", o.train.camouflage);
+  o.train.hint_corruption = a.real("--hint-corruption", 0.0);
+  const cv::Size crop = parseSize("--crop", a.str("--crop", "256x128"), 32, 2048);
+  o.train.crop_width = crop.width;
+  o.train.crop_height = crop.height;
+  o.train.refine_only = a.has("--refine-only");
+}
+
+// Every flag is read and checked here, before any work: ConfigError names the flag, InputError
+// the --pairs or --euroc source that cannot be read.
+AdaptRunOptions readOptions(int argc, char** argv) {
+  AdaptRunOptions o;
+  const CliArgs a(argc, argv,
+                  unite(distributedFlagNames(), {"--model",
+                                                 "--out",
+                                                 "--pairs",
+                                                 "--euroc",
+                                                 "--euroc-every",
+                                                 "--steps",
+                                                 "--lr",
+                                                 "--warmup",
+                                                 "--lr-final",
+                                                 "--decay-start",
+                                                 "--photometric",
+                                                 "--proxy",
+                                                 "--synthetic-every",
+                                                 "--scale-range",
+                                                 "--crop",
+                                                 "--seed",
+                                                 "--planned-examples",
+                                                 "--kl-scale",
+                                                 "--hint-dropout",
+                                                 "--asym-jitter",
+                                                 "--eraser",
+                                                 "--textureless",
+                                                 "--camouflage",
+                                                 "--hint-corruption",
+                                                 "--checkpoint-minutes",
+                                                 "--log-every",
+                                                 "--threads",
+                                                 "--refine-blocks",
+                                                 "--batch"}),
+                  {"--resume", "--no-progress", "--refine-only", "--proxy-l1"});
+  o.init = a.str("--model");
+  o.out_dir = a.str("--out");
+  o.steps = a.integer("--steps", 2000);
+  o.resume = a.has("--resume");
+  readTrainFlags(a, o);
+  o.photometric_weight = a.real("--photometric", 1.0);
+  o.proxy_weight = a.real("--proxy", 1.0);
+  o.proxy_l1 = a.has("--proxy-l1");
+  o.synthetic_every = static_cast<int>(a.integer("--synthetic-every", 2));
+  std::tie(o.min_scale, o.max_scale) = readScaleRange(a);
+  o.checkpoint_minutes = a.real("--checkpoint-minutes", 5.0);
+  o.log_every = static_cast<int>(a.integer("--log-every", 50));
+  o.refine_blocks = static_cast<int>(a.integer("--refine-blocks", 0));
+  o.batch = static_cast<int>(a.integer("--batch", 1, 1, 4096));
+  o.distributed = readDistributedFlags(a);
+  o.progress_bar = !a.has("--no-progress") && o.distributed.rank == 0;
+  const int threads = static_cast<int>(
+      a.integer("--threads", std::max(1u, std::thread::hardware_concurrency()), 1, 256));
+  readSources(a, o);
   at::set_num_threads(threads);
   for (int i = 0; i < argc; ++i) o.command += (i ? " " : "") + std::string(argv[i]);
   o.validate();
@@ -143,8 +166,9 @@ int main(int argc, char** argv) {
         std::signal(SIGINT, onSignal);
         std::signal(SIGTERM, onSignal);
         const long long done = runAdaptation(o, &g_stop);
-        std::cout << "adapt: " << done << " steps, checkpoint in " << o.out_dir
-                  << "/checkpoint.pt\n";
+        if (o.distributed.rank == 0)
+          std::cout << "adapt: " << done << " steps, checkpoint in " << o.out_dir
+                    << "/checkpoint.pt\n";
         return 0;
       },
       "lower --crop");

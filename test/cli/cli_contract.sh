@@ -110,6 +110,10 @@ case_ adapt_scale_range_abc error "--scale-range" "$BIN/adapt" "${A[@]}" --scale
 case_ adapt_scale_range_one_value error "expected MIN,MAX" "$BIN/adapt" "${A[@]}" --scale-range 0.5
 case_ adapt_scale_range_nan error "--scale-range" "$BIN/adapt" "${A[@]}" --scale-range nan,1
 case_ adapt_euroc_every_0 error "--euroc-every 0" "$BIN/adapt" "${A[@]}" --euroc-every 0
+case_ adapt_batch_0 error "--batch 0" "$BIN/adapt" "${A[@]}" --batch 0
+case_ adapt_world_size_0 error "--world-size 0" "$BIN/adapt" "${A[@]}" --world-size 0
+case_ adapt_rank_outside error "--rank 2" "$BIN/adapt" "${A[@]}" --world-size 2 --rank 2
+case_ adapt_master_no_port error "--master host" "$BIN/adapt" "${A[@]}" --world-size 2 --master host
 case_ bench_core_size_abc error "--size abc" "$BIN/bench_core" --size abc
 case_ make_bag_size_abc error "--size abc" "$BIN/make_bag" --out "$C/out.bag" --synthetic 1 --size abc
 case_ make_bag_rate_abc error "--rate" "$BIN/make_bag" --out "$C/out.bag" --synthetic 1 --rate abc

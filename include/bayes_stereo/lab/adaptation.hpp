@@ -7,6 +7,7 @@
 #include <string>
 #include <vector>
 
+#include "bayes_stereo/lab/distributed.hpp"
 #include "bayes_stereo/lab/trainer.hpp"
 
 namespace bayes_stereo::core {
@@ -79,6 +80,11 @@ struct AdaptRunOptions {
   /// (ModelOptions::refine_blocks) before the first step; a refined init must have this many.
   int refine_blocks = 0;
   bool resume = false;
+  /// Examples per step and rank, each forwarded alone (the step's gradient is their mean).
+  int batch = 1;
+  /// Data-parallel ranks (world_size 1 = one process): gradients averaged over the ranks every
+  /// step, each rank its own examples (seeded by rank), rank 0 alone writes out_dir.
+  DistributedOptions distributed;
   double checkpoint_minutes = 5.0;
   int log_every = 50;
   bool progress_bar = true;

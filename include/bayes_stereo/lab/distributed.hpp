@@ -74,4 +74,11 @@ class DataParallel {
   long long last_bucket_bytes_ = 0;
 };
 
+/// \brief Makes every rank start from rank 0's step, parameters and buffers (BatchNorm statistics,
+/// counters): a collective, every rank calls it once before its first step. Later only the
+/// gradients travel, so the weights stay equal; the running statistics a checkpoint keeps are rank
+/// 0's own. Throws DistributedError when the ranks start at different steps (a rank resumed from
+/// another folder than rank 0's).
+void alignRanks(DataParallel& dp, torch::nn::Module& net, long long step);
+
 }  // namespace bayes_stereo::core

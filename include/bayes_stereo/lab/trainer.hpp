@@ -77,6 +77,13 @@ struct TrainingBatch {
   torch::Tensor left, right, gt, mask, hints;
 };
 
+/// \brief One example of a self-supervised step: left/right [1,3,H,W] normalised, hints
+/// [1,1,H,W] px or undefined, and the caller's data loss of the network's output (a scalar).
+struct UnlabeledExample {
+  torch::Tensor left, right, hints;
+  std::function<torch::Tensor(const GcNetOutput&)> data_loss;
+};
+
 /// \brief L1 over mask: mean |d - gt|. d, gt, mask [B,H,W]; mask 1 = use.
 torch::Tensor maskedL1(const torch::Tensor& d, const torch::Tensor& gt, const torch::Tensor& mask);
 /// \brief Kendall & Gal: mean over mask of 1/2 exp(-s) |d - gt| + 1/2 s, s = log sigma^2.
@@ -98,8 +105,9 @@ class Trainer {
   /// hook, when set, runs between the backward passes and the update. Stats are the means.
   TrainStepStats stepBatch(const std::vector<TrainingBatch>& examples,
                            const std::vector<long long>& keys);
-  /// Called by stepBatch() with the accumulated gradients and the batch's stats, before the
-  /// update: data-parallel training averages both over the ranks there. Empty = none.
+  /// Called by stepBatch() and stepWithBatch() with the accumulated gradients and the batch's
+  /// stats, before the update: data-parallel training averages both over the ranks there. Empty =
+  /// none.
   void setGradientHook(std::function<void(TrainStepStats&)> hook) { hook_ = std::move(hook); }
   /// The parameters the optimiser updates (all, or the refinement's with refine_only).
   std::vector<torch::Tensor> trainableParameters() const;
@@ -112,6 +120,12 @@ class Trainer {
   TrainStepStats stepWith(const torch::Tensor& left, const torch::Tensor& right,
                           const torch::Tensor& hints,
                           const std::function<torch::Tensor(const GcNetOutput&)>& data_loss);
+  /// stepWith() on a batch, each example forwarded alone with its Flipout noise from (seed,
+  /// keys[i]): each carries 1/n of its data loss and of the KL term, so the gradient is that of the
+  /// batch's mean. One example keyed by steps() is stepWith(). The gradient hook runs before the
+  /// update. Stats are the means.
+  TrainStepStats stepWithBatch(const std::vector<UnlabeledExample>& examples,
+                               const std::vector<long long>& keys);
   /// Sets the learning rate of every parameter group from the next step on.
   void setLearningRate(double lr);
   long long steps() const { return steps_; }
