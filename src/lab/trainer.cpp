@@ -63,16 +63,6 @@ double TrainOptions::learningRateAt(long long step, long long last_step) const {
   return lr;
 }
 
-torch::Tensor maskedL1(const torch::Tensor& d, const torch::Tensor& gt, const torch::Tensor& mask) {
-  return ((d - gt).abs() * mask).sum() / mask.sum().clamp_min(1.0);
-}
-
-torch::Tensor kendallLoss(const torch::Tensor& d, const torch::Tensor& s, const torch::Tensor& gt,
-                          const torch::Tensor& mask) {
-  const auto per_pixel = 0.5 * torch::exp(-s) * (d - gt).abs() + 0.5 * s;
-  return (per_pixel * mask).sum() / mask.sum().clamp_min(1.0);
-}
-
 namespace {
 /// The parameters the optimiser updates: all, or with refine_only those of the refinement, the
 /// others frozen (requires_grad false: no graph is built through the frozen network).

@@ -9,6 +9,7 @@
 
 #include "bayes_stereo/lab/distributed.hpp"
 #include "bayes_stereo/lab/trainer.hpp"
+#include "bayes_stereo/runtime/self_supervision.hpp"
 
 namespace bayes_stereo::core {
 
@@ -40,22 +41,6 @@ EurocRig eurocRectification(const std::string& mav0_dir);
 
 /// \brief Every `every`-th frame of mav0/cam0|cam1/data.csv, rectified with `rig`, as BGR pairs.
 std::vector<RealPair> readEuroc(const std::string& mav0_dir, const EurocRig& rig, int every = 1);
-
-/// \brief Right view warped into the left by the left disparity: out(x, y) = right(x - d, y)
-/// (bilinear). right [B,C,H,W], disparity [B,H,W] px. Also returns the mask [B,H,W] of pixels
-/// whose source x - d lies inside the right image.
-std::pair<torch::Tensor, torch::Tensor> warpRightToLeft(const torch::Tensor& right,
-                                                        const torch::Tensor& disparity);
-
-/// \brief Per-pixel SSIM of two [B,C,H,W] images in [0,1] over 3x3 windows (Monodepth's form),
-/// averaged over channels: [B,H,W].
-torch::Tensor ssim3x3(const torch::Tensor& x, const torch::Tensor& y);
-
-/// \brief MADNet's photometric reconstruction loss: mean over the valid mask of
-/// 0.85 (1 - SSIM)/2 + 0.15 |left - warped right|. left/right [B,3,H,W] in [0,1], disparity
-/// [B,H,W] px.
-torch::Tensor photometricLoss(const torch::Tensor& left, const torch::Tensor& right,
-                              const torch::Tensor& disparity);
 
 /// \brief Self-supervised adaptation of a checkpoint on real pairs. Plain data; validate().
 struct AdaptRunOptions {

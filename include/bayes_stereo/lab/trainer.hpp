@@ -6,6 +6,7 @@
 #include <string>
 
 #include "bayes_stereo/runtime/gcnet.hpp"
+#include "bayes_stereo/runtime/self_supervision.hpp"
 
 namespace bayes_stereo::core {
 
@@ -83,12 +84,6 @@ struct UnlabeledExample {
   torch::Tensor left, right, hints;
   std::function<torch::Tensor(const GcNetOutput&)> data_loss;
 };
-
-/// \brief L1 over mask: mean |d - gt|. d, gt, mask [B,H,W]; mask 1 = use.
-torch::Tensor maskedL1(const torch::Tensor& d, const torch::Tensor& gt, const torch::Tensor& mask);
-/// \brief Kendall & Gal: mean over mask of 1/2 exp(-s) |d - gt| + 1/2 s, s = log sigma^2.
-torch::Tensor kendallLoss(const torch::Tensor& d, const torch::Tensor& s, const torch::Tensor& gt,
-                          const torch::Tensor& mask);
 
 /// \brief One network, its RMSProp optimiser and the step counter. Not thread-safe.
 class Trainer {

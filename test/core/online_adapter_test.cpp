@@ -1,0 +1,237 @@
+// Online self-supervised adaptation: the screen of unlearnable streams, the guard, publication,
+// save/resume and reset, on the tiny preset (D = 16) and 128x64 toy frames.
+#include "bayes_stereo/runtime/online_adapter.hpp"
+
+#include <gtest/gtest.h>
+
+#include <filesystem>
+#include <opencv2/imgproc.hpp>
+
+#include "bayes_stereo/runtime/error.hpp"
+#include "test_support.hpp"
+
+namespace bayes_stereo::core {
+namespace {
+
+namespace fs = std::filesystem;
+
+/// A random-texture left view (smoothed a little, as a camera would) and its right view, the
+/// left shifted by `shift` px: disparity `shift` everywhere.
+std::pair<cv::Mat, cv::Mat> toyFrame(int seed, int shift = 4) {
+  cv::Mat l(64, 128, CV_8UC3), r;
+  cv::RNG rng(seed);
+  rng.fill(l, cv::RNG::UNIFORM, 0, 255);
+  cv::GaussianBlur(l, l, cv::Size(3, 3), 0.7);
+  const cv::Mat m = (cv::Mat_<double>(2, 3) << 1, 0, -shift, 0, 1, 0);
+  cv::warpAffine(l, r, m, l.size(), cv::INTER_LINEAR, cv::BORDER_REFLECT);
+  return {l, r};
+}
+
+OnlineAdaptationOptions toyOptions() {
+  OnlineAdaptationOptions o;
+  o.crop_width = 64;
+  o.crop_height = 32;
+  o.ring_frames = 4;
+  o.guard_frames = 2;
+  o.guard_every = 2;
+  o.round_steps = 2;
+  o.learning_rate = 1e-4;
+  return o;
+}
+
+LoadedNetwork tinyNetwork() { return randomNetwork("random:probabilistic:tiny:1"); }
+
+/// max |a - b| over two published states (same names, same order).
+double maxDifference(const PublishedWeights& a, const PublishedWeights& b) {
+  EXPECT_EQ(a.state.size(), b.state.size());
+  double worst = 0.0;
+  for (std::size_t i = 0; i < std::min(a.state.size(), b.state.size()); ++i) {
+    EXPECT_EQ(a.state[i].first, b.state[i].first);
+    worst = std::max(worst,
+                     (a.state[i].second.to(torch::kDouble) - b.state[i].second.to(torch::kDouble))
+                         .abs()
+                         .max()
+                         .item<double>());
+  }
+  return worst;
+}
+
+TEST(OnlineAdaptationOptions, RejectsValuesOutsideTheirRange) {
+  OnlineAdaptationOptions o;
+  EXPECT_NO_THROW(o.validate());
+  o.guard_every = 1;  // every frame held back: nothing left to learn from
+  EXPECT_THROW(o.validate(), ConfigError);
+  o = OnlineAdaptationOptions();
+  o.photometric_weight = 0.0;
+  o.proxy_weight = 0.0;
+  EXPECT_THROW(o.validate(), ConfigError);
+  o = OnlineAdaptationOptions();
+  o.learning_rate = std::nan("");
+  EXPECT_THROW(o.validate(), ConfigError);
+  // A crop that is not a multiple of the architecture's 16 px.
+  o = toyOptions();
+  o.crop_width = 40;
+  EXPECT_THROW(OnlineAdapter(tinyNetwork(), o), ConfigError);
+}
+
+TEST(FrameScreen, AcceptsARectifiedPairAndRefusesTheUnlearnableStreams) {
+  const auto o = toyOptions();
+  const auto [l, r] = toyFrame(1);
+  const FrameScreen good = screenFrame(l, r, {}, {}, 16, o);
+  EXPECT_EQ(good.verdict, FrameVerdict::kAccepted) << frameVerdictName(good.verdict);
+  EXPECT_GT(good.hint_density, 0.3);
+  EXPECT_LT(good.match_residual, 0.25);
+  RecordProperty("match_residual_rectified", std::to_string(good.match_residual));
+  EXPECT_LT(good.swapped_density, good.hint_density);
+  // SGBM's checked pixels sit at the true disparity, 4 px.
+  cv::Mat on = good.hints > 0.0f;
+  EXPECT_NEAR(cv::mean(good.hints, on)[0], 4.0, 0.5);
+  // Left and right swapped.
+  const FrameScreen swapped = screenFrame(r, l, {}, {}, 16, o);
+  EXPECT_EQ(swapped.verdict, FrameVerdict::kSwappedViews) << frameVerdictName(swapped.verdict);
+  // One camera black.
+  EXPECT_EQ(screenFrame(l, cv::Mat::zeros(l.size(), l.type()), {}, {}, 16, o).verdict,
+            FrameVerdict::kFlatView);
+  // The right view frozen at the previous frame's while the left moves on.
+  const auto [l2, r2] = toyFrame(2);
+  EXPECT_EQ(screenFrame(l2, r, l, r, 16, o).verdict, FrameVerdict::kFrozenView);
+  // A static scene (neither view changed) is not frozen.
+  EXPECT_EQ(screenFrame(l, r, l, r, 16, o).verdict, FrameVerdict::kAccepted);
+  // Two unrelated views.
+  const FrameScreen unrelated = screenFrame(l, r2, {}, {}, 16, o);
+  EXPECT_EQ(unrelated.verdict, FrameVerdict::kUnmatched)
+      << unrelated.hint_density << " " << unrelated.swapped_density << " "
+      << unrelated.match_residual;
+  EXPECT_GT(unrelated.match_residual, 0.5);
+  RecordProperty("match_residual_unrelated", std::to_string(unrelated.match_residual));
+  EXPECT_THROW(screenFrame(l, r(cv::Rect(0, 0, 64, 64)), {}, {}, 16, o), InputError);
+}
+
+TEST(OnlineAdapter, RefusesASwappedViewStreamAndKeepsTheShippedWeights) {
+  OnlineAdapter a(tinyNetwork(), toyOptions());
+  const auto shipped = a.published();
+  for (int i = 0; i < 12; ++i) {
+    const auto [l, r] = toyFrame(10 + i);
+    a.offer(r, l);  // left and right swapped
+    EXPECT_FALSE(a.work()) << "frame " << i << " was learnt from";
+  }
+  const auto st = a.stats();
+  EXPECT_EQ(st.offered, 12);
+  EXPECT_EQ(st.refused_swapped, 12);
+  EXPECT_EQ(st.steps, 0);
+  EXPECT_EQ(a.published()->version, 0);
+  EXPECT_EQ(a.published().get(), shipped.get());
+}
+
+TEST(OnlineAdapter, RollsBackWhenTheCandidateDoesWorse) {
+  // The steps learn from frames of disparity 12 px (the 1st, 3rd, ... accepted frame) while the
+  // guard holds back frames of 4 px (the 2nd, 4th, ...): what the steps learn makes the held-back
+  // frames worse, so every round rolls back and the shipped weights stay in use.
+  auto o = toyOptions();
+  o.learning_rate = 1e-3;
+  OnlineAdapter a(tinyNetwork(), o);
+  const auto shipped = a.published();
+  for (int i = 0; i < 12; ++i) {
+    const auto [l, r] = toyFrame(20 + i, i % 2 == 0 ? 12 : 4);
+    a.offer(l, r);
+    a.work();
+  }
+  const auto st = a.stats();
+  EXPECT_EQ(st.accepted, 12);
+  ASSERT_GE(st.rounds, 3);
+  EXPECT_EQ(st.rollbacks, st.rounds) << "guard: in use " << st.last_guard.sgbm_error_in_use
+                                     << " px, candidate " << st.last_guard.sgbm_error_candidate;
+  EXPECT_EQ(st.swaps, 0);
+  EXPECT_TRUE(st.last_guard.sgbm_error_candidate > st.last_guard.sgbm_error_in_use ||
+              st.last_guard.photometric_candidate > st.last_guard.photometric_in_use);
+  EXPECT_EQ(a.published().get(), shipped.get());
+}
+
+TEST(OnlineAdapter, PublishesOnlyBetweenRoundsAndNeverChangesAPublishedState) {
+  // A guard that lets every candidate through: every round publishes a new version, and a state
+  // once published stays as it was while the adaptation goes on.
+  auto o = toyOptions();
+  o.guard_tolerance = 1e9;
+  OnlineAdapter a(tinyNetwork(), o);
+  std::vector<std::shared_ptr<const PublishedWeights>> seen{a.published()};
+  std::vector<PublishedWeights> copies;
+  auto deepCopy = [](const PublishedWeights& w) {
+    PublishedWeights c{w.version, {}};
+    for (const auto& [n, t] : w.state) c.state.emplace_back(n, t.clone());
+    return c;
+  };
+  copies.push_back(deepCopy(*seen.back()));
+  for (int i = 0; i < 8; ++i) {
+    const auto [l, r] = toyFrame(30 + i);
+    a.offer(l, r);
+    a.work();
+    const long long steps = a.stats().steps;
+    // A new version appears exactly when a round of round_steps steps ended.
+    if (a.published() != seen.back()) {
+      EXPECT_EQ(steps % o.round_steps, 0) << "published after step " << steps;
+      seen.push_back(a.published());
+      copies.push_back(deepCopy(*seen.back()));
+    }
+  }
+  ASSERT_GE(seen.size(), 3u);
+  EXPECT_EQ(a.stats().swaps, static_cast<long long>(seen.size()) - 1);
+  for (std::size_t i = 0; i < seen.size(); ++i) {
+    EXPECT_EQ(seen[i]->version, static_cast<long long>(i));
+    EXPECT_EQ(maxDifference(*seen[i], copies[i]), 0.0) << "version " << i << " changed";
+    if (i > 0) {
+      EXPECT_GT(maxDifference(*seen[i], *seen[i - 1]), 0.0) << "version " << i;
+    }
+  }
+}
+
+class OnlineAdapterFiles : public test::TempDirTest {
+ protected:
+  OnlineAdapterFiles() : TempDirTest("bayes_online") {}
+};
+
+TEST_F(OnlineAdapterFiles, SaveAndResumeRoundTripBitForBitAndResetRestoresTheShippedWeights) {
+  auto o = toyOptions();
+  o.guard_tolerance = 1e9;  // every round publishes
+  OnlineAdapter a(tinyNetwork(), o);
+  const PublishedWeights shipped = *a.published();
+  for (int i = 0; i < 6; ++i) {
+    const auto [l, r] = toyFrame(40 + i);
+    a.offer(l, r);
+    a.work();
+  }
+  ASSERT_GE(a.stats().swaps, 1);
+  const auto adapted = a.published();
+  ASSERT_GT(maxDifference(*adapted, shipped), 0.0);
+  a.save(p("adapted.pt"));
+  EXPECT_FALSE(fs::exists(p("adapted.pt.tmp")));
+  const auto meta = loadCheckpoint(p("adapted.pt")).meta;
+  EXPECT_NE(meta.training.find("adapted online (no ground truth) from"), std::string::npos)
+      << meta.training;
+  EXPECT_GT(meta.steps, 0);
+
+  OnlineAdapter b(tinyNetwork(), o);
+  b.resume(p("adapted.pt"));
+  EXPECT_EQ(maxDifference(*b.published(), *adapted), 0.0);
+  EXPECT_EQ(b.published()->version, 1);
+  // A checkpoint of another architecture is refused and changes nothing.
+  LoadedNetwork other = randomNetwork("random:gcnet:tiny:1");
+  saveCheckpoint(p("other.pt"), other.net, other.meta);
+  EXPECT_THROW(b.resume(p("other.pt")), ModelLoadError);
+  EXPECT_EQ(maxDifference(*b.published(), *adapted), 0.0);
+
+  a.reset();
+  EXPECT_EQ(maxDifference(*a.published(), shipped), 0.0);
+  EXPECT_GT(a.published()->version, adapted->version);
+  EXPECT_EQ(a.stats().resets, 1);
+}
+
+TEST(OnlineAdapter, RefusesAFrameOfTwoSizes) {
+  OnlineAdapter a(tinyNetwork(), toyOptions());
+  const auto [l, r] = toyFrame(1);
+  EXPECT_THROW(a.offer(l, r(cv::Rect(0, 0, 64, 64)).clone()), InputError);
+  EXPECT_THROW(a.offer(cv::Mat(), cv::Mat()), InputError);
+  EXPECT_EQ(a.stats().offered, 0);
+}
+
+}  // namespace
+}  // namespace bayes_stereo::core
