@@ -2,9 +2,10 @@
 
 #include <cmath>
 
+#include "bayes_stereo/runtime/conv_dispatch.hpp"
 #include "bayes_stereo/runtime/fast_ops.hpp"
 #include "bayes_stereo/runtime/volume_conv.hpp"
-#include "bayes_stereo/runtime/winograd_conv.hpp"
+#include "fused_layers.hpp"
 
 namespace bayes_stereo::core {
 
@@ -12,75 +13,6 @@ namespace F = torch::nn::functional;
 
 namespace {
 constexpr double kHintGain = 10.0;  // k of Poggi et al. (CVPR 2019)
-
-// An eval-mode BatchNorm with running statistics, for a float activation without gradient, as
-// one affine map per channel: bn(x) = a x + b, a = gamma / sqrt(running_var + eps),
-// b = beta - running_mean a. False where the module must run (training, other dtypes).
-template <class BatchNorm>
-bool bnAffine(BatchNorm& bn, const torch::Tensor& x, std::vector<float>& a, std::vector<float>& b) {
-  const auto& o = bn->options;
-  if (bn->is_training() || !o.affine() || !o.track_running_stats() || x.requires_grad() ||
-      bn->weight.scalar_type() != torch::kFloat || x.scalar_type() != torch::kFloat)
-    return false;
-  const torch::Tensor g = bn->weight.detach().contiguous(), beta = bn->bias.detach().contiguous();
-  const torch::Tensor rm = bn->running_mean.contiguous(), rv = bn->running_var.contiguous();
-  const float *pg = g.data_ptr<float>(), *pb = beta.data_ptr<float>();
-  const float *pm = rm.data_ptr<float>(), *pv = rv.data_ptr<float>();
-  const int64_t c = g.numel();
-  a.resize(static_cast<size_t>(c));
-  b.resize(static_cast<size_t>(c));
-  for (int64_t i = 0; i < c; ++i) {
-    a[i] = static_cast<float>(pg[i] / std::sqrt(static_cast<double>(pv[i]) + o.eps()));
-    b[i] = pb[i] - pm[i] * a[i];
-  }
-  return true;
-}
-
-// relu(bn(x)): at inference one in-place pass x = max(a x + b, 0); otherwise the modules.
-template <class BatchNorm>
-torch::Tensor bnRelu(BatchNorm& bn, torch::Tensor x) {
-  std::vector<float> a, b;
-  if (bnAffine(bn, x, a, b) && affineReluInPlace(x, a, b)) return x;
-  return torch::relu(bn(x));
-}
-
-// relu(bn(conv(x, w) [+ add])) at inference, add a fresh activation (the hint channels' conv
-// is added to the cost-volume conv's output). Where Winograd serves the conv, the sum, the
-// BatchNorm and the ReLU run in its output pass (~0.2 ms a pass at level 0), written into add
-// when given; otherwise add.add_(conv) and bnRelu. The same bits either way.
-template <class BatchNorm>
-torch::Tensor convAddBnRelu(const BayesConv& conv, BatchNorm& bn, const torch::Tensor& x,
-                            const torch::Tensor& w, torch::Tensor add = {}) {
-  std::vector<float> a, b;
-  if (winogradServes(x, w, conv->stride(), conv->padding(), conv->dilation()) &&
-      bnAffine(bn, add.defined() ? add : x, a, b) && (!add.defined() || add.is_contiguous())) {
-    ConvEpilogue ep;
-    ep.add = add;
-    ep.scale = &a;
-    ep.shift = &b;
-    ep.relu = true;
-    return winogradConv(x, w, conv->stride(), ep);
-  }
-  auto y = convNd(x, w, conv->stride(), conv->padding(), conv->dilation());
-  return bnRelu(bn, add.defined() ? add.add_(y) : y);
-}
-
-// relu(bn(conv(x))), the conv's weight drawn once: Flipout (training) through the module.
-template <class BatchNorm>
-torch::Tensor convBnRelu(BayesConv& conv, BatchNorm& bn, const torch::Tensor& x,
-                         SampleContext& ctx) {
-  if (ctx.mode == SampleMode::kFlipout) return bnRelu(bn, conv(x, ctx));
-  return convAddBnRelu(conv, bn, x, conv->weightFor(ctx));
-}
-
-// y + skip, into y where no gradient is recorded (y a fresh activation: the residual and skip
-// sums at inference, ~0.4 ms a sample of allocation and writes at level 0). The same bits.
-torch::Tensor addSkip(torch::Tensor y, const torch::Tensor& skip) {
-  if (y.requires_grad() || skip.requires_grad() || y.sizes() != skip.sizes() ||
-      y.scalar_type() != skip.scalar_type())
-    return y + skip;
-  return y.add_(skip);
-}
 }  // namespace
 
 FeatureTowerImpl::FeatureTowerImpl(const ModelOptions& o) {
@@ -144,41 +76,15 @@ GcNetOutput RefinementImpl::forward(const torch::Tensor& image, const GcNetOutpu
   return out;
 }
 
-Deconv3dImpl::Deconv3dImpl(int64_t in, int64_t out) {
-  // Glorot uniform (the paper's initialisation of the transposed convs).
-  const double fan_in = in * 27.0, fan_out = out * 27.0;
-  const double bound = std::sqrt(6.0 / (fan_in + fan_out));
-  weight_ = register_parameter("weight", torch::empty({in, out, 3, 3, 3}).uniform_(-bound, bound));
-}
-
-torch::Tensor Deconv3dImpl::forward(const torch::Tensor& x) {
-  return convTranspose3dS2(x, weight_);
-}
-
 GcNetImpl::GcNetImpl(const ModelOptions& options) : options_(options) {
   options_.validate();
-  const bool bayes = options_.isBayesian();
-  const double s0 = options_.posterior_sigma_init;
   tower_ = register_module("features", FeatureTower(options_));
-  const int L = options_.hourglass_levels;
-  const int64_t v = options_.volume_features;
-  auto ch = [&](int l) -> int64_t { return l == 0 ? v : (l == L ? 4 * v : 2 * v); };
-  auto add = [&](const std::string& name, int64_t in, int64_t out, int64_t stride) {
-    conv_.push_back(register_module(name, BayesConv(3, in, out, 3, stride, bayes, s0)));
-    bn_.push_back(register_module(name + "_bn", torch::nn::BatchNorm3d(out)));
-  };
-  for (int l = 0; l <= L; ++l) {
-    const std::string p = "volume" + std::to_string(l);
-    if (l > 0) add(p + "_down", l == 1 ? volumeChannels() : ch(l - 1), ch(l), 2);
-    add(p + "_a", l == 0 ? volumeChannels() : ch(l), ch(l), 1);
-    add(p + "_b", ch(l), ch(l), 1);
-  }
-  for (int l = L - 1; l >= 0; --l) {
-    const std::string p = "up" + std::to_string(l);
-    deconv_.push_back(register_module(p, Deconv3d(ch(l + 1), ch(l))));
-    deconv_bn_.push_back(register_module(p + "_bn", torch::nn::BatchNorm3d(ch(l))));
-  }
-  head_ = register_module("head", Deconv3d(v, options_.hasAleatoric() ? 2 : 1));
+  // The regulariser's layers under their own names, in its order (see regularizer_).
+  regularizer_ = CostRegularizer(options_, volumeChannels());
+  for (const auto& layer : regularizer_->named_children())
+    register_module(layer.key(), layer.value());
+  head_ =
+      register_module("head", Deconv3d(options_.volume_features, options_.hasAleatoric() ? 2 : 1));
   if (options_.refine_blocks > 0) refine_ = register_module("refine", Refinement(options_));
   for (auto& m : modules(false)) {
     if (auto c = std::dynamic_pointer_cast<BayesConvImpl>(m); c && c->bayesian())
@@ -300,11 +206,6 @@ void checkHints(const torch::Tensor& hints, const torch::Tensor& left) {
 }
 }  // namespace
 
-torch::Tensor GcNetImpl::conv3(BayesConv& c, torch::nn::BatchNorm3d& bn, const torch::Tensor& x,
-                               SampleContext& ctx) {
-  return convBnRelu(c, bn, x, ctx);
-}
-
 FrameInputs GcNetImpl::prepareFrame(const torch::Tensor& left, const torch::Tensor& hints) const {
   torch::NoGradGuard no_grad;
   const int64_t levels = options_.max_disparity / options_.cost_volume_scale;
@@ -320,18 +221,41 @@ FrameInputs GcNetImpl::prepareFrame(const torch::Tensor& left, const torch::Tens
   return f;
 }
 
-GcNetOutput GcNetImpl::forward(const torch::Tensor& left, const torch::Tensor& right,
-                               SampleContext& ctx, const torch::Tensor& hints,
-                               const FrameInputs* frame) {
+namespace {
+void checkImages(const torch::Tensor& left, const torch::Tensor& right, int64_t multiple) {
   TORCH_CHECK(left.dim() == 4 && left.sizes() == right.sizes() && left.size(1) == 3,
               "GcNet: left/right must be [B,3,H,W] of one shape, got ", left.sizes(), " and ",
               right.sizes());
-  const int64_t m = options_.sizeMultiple();
-  TORCH_CHECK(left.size(2) % m == 0 && left.size(3) % m == 0,
-              "GcNet: H and W must be multiples of ", m, ", got ", left.size(2), "x", left.size(3));
-  const int L = options_.hourglass_levels;
-  const int64_t levels = options_.max_disparity / options_.cost_volume_scale;
+  TORCH_CHECK(left.size(2) % multiple == 0 && left.size(3) % multiple == 0,
+              "GcNet: H and W must be multiples of ", multiple, ", got ", left.size(2), "x",
+              left.size(3));
+}
+}  // namespace
 
+GcNetOutput GcNetImpl::forward(const torch::Tensor& left, const torch::Tensor& right,
+                               SampleContext& ctx, const torch::Tensor& hints,
+                               const FrameInputs* frame) {
+  checkImages(left, right, options_.sizeMultiple());
+  const auto both = features(left, right, ctx);
+  // Gradients through the trunk, or Flipout's per-example signs: the training graph. Otherwise
+  // (evaluation, a frozen trunk) the inference graph, as infer().
+  if (both.requires_grad() || ctx.mode == SampleMode::kFlipout)
+    return trainingGraph(left, both, hints, ctx);
+  return inferenceGraph(left, both, hints, frame, ctx);
+}
+
+GcNetOutput GcNetImpl::infer(const torch::Tensor& left, const torch::Tensor& right,
+                             SampleContext& ctx, const torch::Tensor& hints,
+                             const FrameInputs* frame) {
+  TORCH_CHECK(ctx.mode != SampleMode::kFlipout,
+              "GcNet::infer: Flipout is for training (use forward())");
+  torch::NoGradGuard no_grad;
+  checkImages(left, right, options_.sizeMultiple());
+  return inferenceGraph(left, features(left, right, ctx), hints, frame, ctx);
+}
+
+torch::Tensor GcNetImpl::features(const torch::Tensor& left, const torch::Tensor& right,
+                                  SampleContext& ctx) {
   // One tower, two passes: the weights (and, when sampling, the drawn weights' generator stream)
   // are shared between the views as in GC-Net. For kSampled the two passes must use the same
   // weights, so both views go through the tower as one batch.
@@ -339,99 +263,83 @@ GcNetOutput GcNetImpl::forward(const torch::Tensor& left, const torch::Tensor& r
   ctx.flipout_repeat = 2;  // Flipout signs: left and right of one example share them
   auto both = tower_(torch::cat({left, right}, 0), ctx);
   ctx.flipout_repeat = prev_repeat;
+  return both;
+}
+
+torch::Tensor GcNetImpl::trainingVolume(const torch::Tensor& fl, const torch::Tensor& fr,
+                                        const torch::Tensor& left,
+                                        const torch::Tensor& hints) const {
+  const int64_t levels = volumeLevels();
+  auto vol = costVolume(fl, fr, levels);
+  if (!options_.hints) return vol;
+  if (!hints.defined())
+    return torch::cat(
+        {vol, torch::zeros({left.size(0), 2, levels, vol.size(3), vol.size(4)}, vol.options())}, 1);
+  checkHints(hints, left);
+  // Poggi et al.'s feature modulation, F' = (1 - v + v k G(d)) F with k = 10, plus the hint
+  // channels themselves: a hinted block keeps only the features near its hint.
+  const auto hv = hintVolume(hints, options_.cost_volume_scale, levels);
+  return torch::cat({vol * hintModulation(hv), hv}, 1);
+}
+
+GcNetOutput GcNetImpl::trainingGraph(const torch::Tensor& left, const torch::Tensor& both,
+                                     const torch::Tensor& hints, SampleContext& ctx) {
   const auto b = left.size(0);
   const auto fl = both.narrow(0, 0, b), fr = both.narrow(0, b, b);
-  // Inference (no gradient, weights drawn or at their mean): the volume is never built. The two
-  // convs that read it (level 0's first, level 1's stride-2 one) run as costVolumeConv3d on the
-  // 2D features (the volume's channel sums factor through a 1x1 projection: ~15x fewer
-  // operations, docs/history/2026-12-speed-log.md) plus, with hints, a conv of the two hint
-  // channels. Training composes the same volume from differentiable ops.
-  const bool inference = !both.requires_grad() && ctx.mode != SampleMode::kFlipout;
-  torch::Tensor vol, vol_hints, mod;  // inference: vol undefined; vol_hints undefined = all zero
-  torch::Tensor fl_c, fr_c;           // inference: the features as costVolumeConv3d reads them
-  if (inference) {
-    // The hint volume and the masked, padded modulation depend on the frame only (prepared once
-    // per frame by the caller, or here), and one contiguous copy of the features serves both
-    // convs.
-    const FrameInputs in = frame ? *frame : prepareFrame(left, hints);
-    vol_hints = in.vol_hints;
-    mod = in.modulation;
-    fl_c = fl.contiguous();
-    fr_c = fr.contiguous();
-  } else {
-    vol = costVolume(fl, fr, levels);
-    if (options_.hints) {
-      if (hints.defined()) {
-        checkHints(hints, left);
-        // Poggi et al.'s feature modulation, F' = (1 - v + v k G(d)) F with k = 10, plus the
-        // hint channels themselves: a hinted block keeps only the features near its hint.
-        const auto hv = hintVolume(hints, options_.cost_volume_scale, levels);
-        vol = torch::cat({vol * hintModulation(hv), hv}, 1);
-      } else {
-        vol = torch::cat(
-            {vol, torch::zeros({b, 2, levels, vol.size(3), vol.size(4)}, vol.options())}, 1);
-      }
-    }
-  }
-  // The convs that read the volume (level 0's first, level 1's stride-2 one).
-  auto volumeConv = [&](size_t i) {
-    if (!inference) return conv3(conv_[i], bn_[i], vol, ctx);
-    const auto w = conv_[i]->weightFor(ctx);
-    const auto& conv = conv_[i];
-    const auto c = 2 * fl.size(1);
-    auto y = costVolumeConv3d(fl_c, fr_c, levels, mod, w.narrow(1, 0, c), conv->stride());
-    if (!vol_hints.defined()) return bnRelu(bn_[i], y);
-    return convAddBnRelu(conv, bn_[i], vol_hints, w.narrow(1, c, vol_hints.size(1)), y);
-  };
-
-  std::vector<torch::Tensor> skip(L + 1);
-  size_t ci = 0;
-  auto x = vol;
-  for (int l = 0; l <= L; ++l) {
-    if (l > 0) {
-      x = l == 1 ? volumeConv(ci) : conv3(conv_[ci], bn_[ci], x, ctx);
-      ++ci;
-    }
-    auto y = l == 0 ? volumeConv(ci) : conv3(conv_[ci], bn_[ci], x, ctx);
-    ++ci;
-    y = conv3(conv_[ci], bn_[ci], y, ctx);
-    ++ci;
-    skip[l] = y;
-  }
-  auto z = skip[L];
-  for (int i = 0; i < L; ++i) {
-    const int l = L - 1 - i;
-    z = addSkip(bnRelu(deconv_bn_[i], deconv_[i](z)), skip[l]);
-  }
+  const auto z = regularizer_->forward(trainingVolume(fl, fr, left, hints), ctx);
+  const auto out = head_(z);  // [B, 1|2, 2*levels, H/s*2, W/s*2]
   GcNetOutput res;
-  const int hs = options_.headScale();
-  if (inference && options_.hasAleatoric()) {
-    // Only the log-variance volume's mean over disparity is read: formed without the volume.
-    const auto& w = head_->weight();  // [V, 2, 3, 3, 3]
-    const auto cost = convTranspose3dS2(z, w.narrow(1, 0, 1));
-    res.disparity = softArgmin(windowAroundMinimum(cost.select(1, 0), ctx.softargmin_window)) *
-                    static_cast<double>(hs);
-    res.log_var = convTranspose3dS2DepthMean(z, w.narrow(1, 1, 1)).select(1, 0);
-  } else {
-    auto out = head_(z);  // [B, 1|2, 2*levels, H/s*2, W/s*2]
-    const auto cost = out.select(1, 0);
-    res.disparity = (inference ? softArgmin(windowAroundMinimum(cost, ctx.softargmin_window))
-                               : softArgmin(cost)) *
-                    static_cast<double>(hs);
-    if (options_.hasAleatoric()) res.log_var = out.select(1, 1).mean(1);
+  res.disparity = softArgmin(out.select(1, 0)) * static_cast<double>(options_.headScale());
+  if (options_.hasAleatoric()) res.log_var = out.select(1, 1).mean(1);
+  return atInputResolution(left, refined(left, res, ctx));
+}
+
+GcNetOutput GcNetImpl::inferenceGraph(const torch::Tensor& left, const torch::Tensor& both,
+                                      const torch::Tensor& hints, const FrameInputs* frame,
+                                      SampleContext& ctx) {
+  // The volume is never built (CostRegularizer::infer). The hint volume and the masked, padded
+  // modulation depend on the frame only (prepared once per frame by the caller, or here), and
+  // one contiguous copy of the features serves both convs that read the volume.
+  const FrameInputs in = frame ? *frame : prepareFrame(left, hints);
+  const auto b = left.size(0);
+  FactoredVolume v;
+  v.fl = both.narrow(0, 0, b).contiguous();
+  v.fr = both.narrow(0, b, b).contiguous();
+  v.levels = volumeLevels();
+  v.modulation = in.modulation;
+  v.hint_volume = in.vol_hints;
+  const auto res = refined(left, inferenceHead(regularizer_->infer(v, ctx), ctx), ctx);
+  return ctx.head_resolution ? res : atInputResolution(left, res);
+}
+
+GcNetOutput GcNetImpl::inferenceHead(const torch::Tensor& z, SampleContext& ctx) {
+  GcNetOutput res;
+  const double hs = static_cast<double>(options_.headScale());
+  if (!options_.hasAleatoric()) {
+    const auto cost = head_(z).select(1, 0);
+    res.disparity = softArgmin(windowAroundMinimum(cost, ctx.softargmin_window)) * hs;
+    return res;
   }
-  if (refine_) {
-    const auto image = hs > 1 ? F::avg_pool2d(left, F::AvgPool2dFuncOptions(hs).stride(hs)) : left;
-    res = refine_->forward(image, res, ctx);
-  }
-  if (hs > 1 && !(inference && ctx.head_resolution)) {
-    auto up = [&](const torch::Tensor& t) {
-      return upsampleBilinear(t, left.size(2), left.size(3));
-    };
-    res.disparity = up(res.disparity);
-    if (res.log_var.defined()) res.log_var = up(res.log_var);
-  }
+  // Only the log-variance volume's mean over disparity is read: formed without the volume.
+  const auto& w = head_->weight();  // [V, 2, 3, 3, 3]
+  const auto cost = convTranspose3dS2(z, w.narrow(1, 0, 1));
+  res.disparity = softArgmin(windowAroundMinimum(cost.select(1, 0), ctx.softargmin_window)) * hs;
+  res.log_var = convTranspose3dS2DepthMean(z, w.narrow(1, 1, 1)).select(1, 0);
   return res;
+}
+
+GcNetOutput GcNetImpl::refined(const torch::Tensor& left, GcNetOutput in, SampleContext& ctx) {
+  if (!refine_) return in;
+  const int hs = options_.headScale();
+  const auto image = hs > 1 ? F::avg_pool2d(left, F::AvgPool2dFuncOptions(hs).stride(hs)) : left;
+  return refine_->forward(image, in, ctx);
+}
+
+GcNetOutput GcNetImpl::atInputResolution(const torch::Tensor& left, GcNetOutput in) const {
+  if (options_.headScale() <= 1) return in;
+  in.disparity = upsampleBilinear(in.disparity, left.size(2), left.size(3));
+  if (in.log_var.defined()) in.log_var = upsampleBilinear(in.log_var, left.size(2), left.size(3));
+  return in;
 }
 
 torch::Tensor GcNetImpl::kl() const {

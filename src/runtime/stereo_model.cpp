@@ -221,7 +221,7 @@ void StereoModel::Impl::forwardOnce(SampleMode mode, const SampleDraw& draw, cv:
     if (!frame) frame = loaded.net->prepareFrame(left, hints);
     prepared = &*frame;
   }
-  auto out = loaded.net->forward(left, right, ctx, hints, prepared);
+  auto out = loaded.net->infer(left, right, ctx, hints, prepared);
   if (use_cache && !cached) {
     size_t bytes = 0;
     for (const auto& w : drawn) bytes += w.numel() * w.element_size();

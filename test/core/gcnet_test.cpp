@@ -132,10 +132,52 @@ TEST(GcNet, InferenceVolumeGivesTheTrainingPathsOutput) {
   setBf16Conv3dEnabled(false);
 }
 
+// The runtime's infer() is the no-gradient forward(), to the bit, for every variant, with the
+// mean weights and with drawn ones (the same draw: the same seed).
+TEST(GcNet, InferIsForwardWithoutGradient) {
+  for (const Variant v : {Variant::kGcNet, Variant::kGcNetAleatoric, Variant::kProbabilistic}) {
+    torch::manual_seed(6);
+    auto o = ModelOptions::tiny(v);
+    o.hints = v == Variant::kProbabilistic;
+    GcNet net(o);
+    net->eval();
+    const int64_t h = o.sizeMultiple(), w = 2 * o.sizeMultiple();
+    const auto l = torch::randn({1, 3, h, w}), r = torch::randn({1, 3, h, w});
+    const auto hints = o.hints ? torch::full({1, 1, h, w}, 3.0) : torch::Tensor();
+    for (const SampleMode mode : {SampleMode::kMean, SampleMode::kSampled}) {
+      SampleContext a, b;
+      a.mode = b.mode = mode;
+      a.generator = at::make_generator<at::CPUGeneratorImpl>(11);
+      b.generator = at::make_generator<at::CPUGeneratorImpl>(11);
+      a.softargmin_window = b.softargmin_window = 3;
+      GcNetOutput fwd;
+      {
+        torch::NoGradGuard ng;
+        fwd = net->forward(l, r, a, hints);
+      }
+      const auto inf = net->infer(l, r, b, hints);
+      EXPECT_TRUE(torch::equal(fwd.disparity, inf.disparity)) << variantName(v);
+      EXPECT_EQ(inf.log_var.defined(), o.hasAleatoric());
+      if (o.hasAleatoric()) EXPECT_TRUE(torch::equal(fwd.log_var, inf.log_var));
+      EXPECT_FALSE(inf.disparity.requires_grad());
+    }
+  }
+}
+
+TEST(GcNet, InferRefusesFlipout) {
+  GcNet net(ModelOptions::tiny(Variant::kProbabilistic));
+  SampleContext ctx;
+  ctx.mode = SampleMode::kFlipout;
+  const auto x = torch::zeros({1, 3, 32, 64});
+  EXPECT_THROW(net->infer(x, x, ctx), c10::Error);
+}
+
 TEST(GcNet, RejectsBadInputShapes) {
   GcNet net(ModelOptions::tiny(Variant::kGcNet));
   SampleContext ctx;
   EXPECT_THROW(net->forward(torch::zeros({1, 3, 30, 64}), torch::zeros({1, 3, 30, 64}), ctx),
+               c10::Error);
+  EXPECT_THROW(net->infer(torch::zeros({1, 3, 30, 64}), torch::zeros({1, 3, 30, 64}), ctx),
                c10::Error);
 }
 

@@ -26,8 +26,8 @@ struct SampleContext {
   /// forward with a filled cache computes what the drawing forward did without the draws.
   std::vector<torch::Tensor>* weight_cache = nullptr;
   size_t weight_index = 0;  ///< next entry of weight_cache
-  /// Inference only (GcNetImpl::forward without gradient): the soft-argmin averages the levels
-  /// within this many head levels of each pixel's most probable one (windowAroundMinimum);
+  /// Inference only (GcNetImpl::infer, or forward without gradient): the soft-argmin averages the
+  /// levels within this many head levels of each pixel's most probable one (windowAroundMinimum);
   /// 0 = every level, as in training.
   int64_t softargmin_window = 0;
   /// Inference only: return the maps at the head's resolution (the network's own output grid,

@@ -3,6 +3,8 @@
 #include <torch/torch.h>
 
 #include "bayes_stereo/runtime/bayes_conv.hpp"
+#include "bayes_stereo/runtime/cost_regularizer.hpp"
+#include "bayes_stereo/runtime/deconv3d.hpp"
 #include "bayes_stereo/runtime/model_options.hpp"
 
 namespace bayes_stereo::core {
@@ -58,41 +60,43 @@ class RefinementImpl : public torch::nn::Module {
 };
 TORCH_MODULE(Refinement);
 
-/// \brief Deterministic 3D transposed conv (kernel 3, stride 2), Glorot-initialised.
-class Deconv3dImpl : public torch::nn::Module {
- public:
-  Deconv3dImpl(int64_t in, int64_t out);
-  torch::Tensor forward(const torch::Tensor& x);
-  const torch::Tensor& weight() const { return weight_; }
-
- private:
-  torch::Tensor weight_;  // [in, out, 3, 3, 3]
-};
-TORCH_MODULE(Deconv3d);
-
 /// \brief What an inference forward reads from the frame alone, not from the weights: the hint
 /// volume (undefined without hints) and the cost-volume convs' modulation (costVolumeModulation()
 /// of the hints' modulation, or of 1). The same for every Monte-Carlo sample of a frame: made
-/// once by GcNetImpl::prepareFrame() and passed to each forward().
+/// once by GcNetImpl::prepareFrame() and passed to each infer().
 struct FrameInputs {
   torch::Tensor vol_hints, modulation;
 };
 
 /// \brief (Probabilistic) GC-Net: features, concatenation cost volume, 3D encoder-decoder with
-/// skips, soft-argmin, optional log-variance volume. Module names are the checkpoint format.
+/// skips (CostRegularizer), soft-argmin, optional log-variance volume. Module names are the
+/// checkpoint format.
 ///
-/// forward() only reads the parameters in eval mode, so one instance may be shared by threads
-/// that each pass their own SampleContext (under torch::NoGradGuard / InferenceMode).
+/// Two graphs: the training graph (the cost volume composed of differentiable ops, the full
+/// soft-argmin; what autograd and Flipout need) and the inference graph (infer(): the volume
+/// never built, fused layers, the windowed soft-argmin, optionally the head's resolution). Both
+/// compute the same network on the same weights.
+///
+/// infer() only reads the parameters, so one instance in eval mode may be shared by threads
+/// that each pass their own SampleContext.
 class GcNetImpl : public torch::nn::Module {
  public:
   explicit GcNetImpl(const ModelOptions& options);
+  /// \brief The trainer's forward (and evaluation's): the training graph while the features
+  /// record a graph or ctx.mode is kFlipout, else the inference graph (as infer() without its
+  /// checks); a trunk frozen under training (TrainOptions::refine_only) so runs the inference
+  /// graph before the refinement it trains.
   /// left, right [B,3,H,W], normalised, H and W multiples of options().sizeMultiple().
   /// hints [B,1,H,W] disparity hints in px at the input resolution, 0 = no hint; only read when
   /// options().hints (an undefined tensor = no hints at all).
-  /// `frame`: prepareFrame(left, hints), to reuse across the samples of one frame (an inference
-  /// forward makes it itself when null; training ignores it).
+  /// `frame`: prepareFrame(left, hints), read only by the inference graph (made when null).
   GcNetOutput forward(const torch::Tensor& left, const torch::Tensor& right, SampleContext& ctx,
                       const torch::Tensor& hints = {}, const FrameInputs* frame = nullptr);
+  /// \brief The inference graph, without gradient (a NoGradGuard inside): the runtime's
+  /// forward. Arguments as forward(); ctx.mode kMean or kSampled (kFlipout is training's:
+  /// c10::Error). Reads ctx.softargmin_window and ctx.head_resolution. Thread-safe in eval mode.
+  GcNetOutput infer(const torch::Tensor& left, const torch::Tensor& right, SampleContext& ctx,
+                    const torch::Tensor& hints = {}, const FrameInputs* frame = nullptr);
   /// The frame's inputs of an inference forward on `left`'s shape with these hints (as forward).
   FrameInputs prepareFrame(const torch::Tensor& left, const torch::Tensor& hints) const;
   /// Sum of the closed-form KL of every Bayesian layer (0 for deterministic variants).
@@ -124,15 +128,34 @@ class GcNetImpl : public torch::nn::Module {
   int64_t volumeChannels() const { return 2 * options_.features + (options_.hints ? 2 : 0); }
 
  private:
-  torch::Tensor conv3(BayesConv& c, torch::nn::BatchNorm3d& bn, const torch::Tensor& x,
-                      SampleContext& ctx);
+  /// D/s: the cost volume's disparity levels.
+  int64_t volumeLevels() const { return options_.max_disparity / options_.cost_volume_scale; }
+  /// Both views through the one tower: [2B,F,H/s,W/s], the left view's features first.
+  torch::Tensor features(const torch::Tensor& left, const torch::Tensor& right, SampleContext& ctx);
+  /// The graphs from features() `both` on: the output at the input resolution (the inference
+  /// graph's at the head's with ctx.head_resolution).
+  GcNetOutput trainingGraph(const torch::Tensor& left, const torch::Tensor& both,
+                            const torch::Tensor& hints, SampleContext& ctx);
+  GcNetOutput inferenceGraph(const torch::Tensor& left, const torch::Tensor& both,
+                             const torch::Tensor& hints, const FrameInputs* frame,
+                             SampleContext& ctx);
+  /// The training graph's cost volume [B,volumeChannels(),D/s,H/s,W/s] (hints modulated in).
+  torch::Tensor trainingVolume(const torch::Tensor& fl, const torch::Tensor& fr,
+                               const torch::Tensor& left, const torch::Tensor& hints) const;
+  /// The inference graph's head: disparity (px) and log scale at the head's resolution.
+  GcNetOutput inferenceHead(const torch::Tensor& z, SampleContext& ctx);
+  /// The refinement's output (`in` when the model has none).
+  GcNetOutput refined(const torch::Tensor& left, GcNetOutput in, SampleContext& ctx);
+  /// The maps bilinearly upsampled to left's size (unchanged when headScale() is 1).
+  GcNetOutput atInputResolution(const torch::Tensor& left, GcNetOutput in) const;
 
   ModelOptions options_;
   FeatureTower tower_{nullptr};
-  std::vector<BayesConv> conv_;  // per level: [down (l>0)], a, b
-  std::vector<torch::nn::BatchNorm3d> bn_;
-  std::vector<Deconv3d> deconv_;
-  std::vector<torch::nn::BatchNorm3d> deconv_bn_;
+  /// Owns the 3D layers, but is not registered itself: its layers are registered on GcNet
+  /// under their own names ("volume0_a", "up0_bn", ...), the names checkpoints have always had
+  /// (registering both would list every parameter twice, to the optimiser too). So its own
+  /// is_training() is not kept (nothing reads it); its BatchNorms' is, through GcNet.
+  CostRegularizer regularizer_{nullptr};
   Deconv3d head_{nullptr};
   Refinement refine_{nullptr};  // only when options_.refine_blocks > 0
   std::vector<BayesConv> bayes_layers_;

@@ -52,7 +52,7 @@ Moments linearisedRelu(Moments y, const torch::Tensor& shift);
 class MomentPropagator {
  public:
   explicit MomentPropagator(const GcNet& net);
-  /// Inputs as GcNetImpl::forward. Returns the propagated disparity moments [B,H,W] at the input
+  /// Inputs as GcNetImpl::infer. Returns the propagated disparity moments [B,H,W] at the input
   /// resolution, px and px^2 (mean: the propagated mean, not the mean-weights disparity).
   /// `level_correlation`: propagateSoftArgmin's l, in levels of the head's volume (the
   /// soft-argmin's; 0: independent levels).
@@ -67,7 +67,7 @@ class MomentPropagator {
   /// activation's variance is carried as one map per position, the mean over its channels, so
   /// every variance conv has one output channel. Returns the disparity moments as forward() (the
   /// mean is then the mean-weights disparity) and, for models with the aleatoric head, its log
-  /// Laplace scale [B,H,W] in `log_scale` (as GcNetImpl::forward's log_var).
+  /// Laplace scale [B,H,W] in `log_scale` (as GcNetImpl::infer's log_var).
   Moments forwardFast(const torch::Tensor& left, const torch::Tensor& right,
                       const torch::Tensor& hints, torch::Tensor* log_scale,
                       double level_correlation = 0.0, int64_t softargmin_window = 0,
