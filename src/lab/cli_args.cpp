@@ -27,6 +27,23 @@ PropagationFlags PropagationFlags::read(const CliArgs& a) {
   return f;
 }
 
+InferenceFlags InferenceFlags::read(const CliArgs& a) {
+  InferenceFlags f;
+  f.options.propagation = parsePropagationMethod(
+      a.str("--propagation-method", propagationMethodName(f.options.propagation)));
+  const long long mib = a.integer("--weight-cache-mib", kDefaultWeightCacheBytes >> 20, 0,
+                                  static_cast<long long>(kMaxWeightCacheBytes >> 20));
+  f.options.weight_cache_bytes = static_cast<std::size_t>(mib) << 20;
+  f.options.validate();
+  return f;
+}
+
+std::set<std::string> InferenceFlags::names() {
+  return {"--propagation-method", "--weight-cache-mib"};
+}
+
+void InferenceFlags::applyTo(StereoModel& model) const { model.setInferenceOptions(options); }
+
 OutputFlags OutputFlags::read(const CliArgs& a) {
   OutputFlags f;
   f.max_input_pixels = a.integer("--max-input-pixels", 0, 0, 100'000'000);

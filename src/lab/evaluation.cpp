@@ -44,6 +44,7 @@ void EvaluationOptions::validate() const {
   if (specs.empty()) throw ConfigError("EvaluationOptions.specs: no model (one or more)");
   so.validate();
   shift_opt.validate();
+  inference.options.validate();
   requireAtLeast("limit", static_cast<double>(limit), 0);
   requireAtLeast("panels", static_cast<double>(panels), 0);
   requireAtLeast("steps", steps, 1);
@@ -133,6 +134,7 @@ std::vector<ModelRun> loadModels(const EvaluationOptions& o) {
     r.model = StereoModel::load(spec);
     r.model->setHintSource(o.hint_source);
     o.propagation.applyTo(*r.model);
+    o.inference.applyTo(*r.model);
     o.output.applyTo(*r.model);
     r.label = modelLabel(spec);
     for (const auto& other : runs)

@@ -2,7 +2,6 @@
 
 #include <algorithm>
 #include <cmath>
-#include <cstdlib>
 #include <cstring>
 #include <map>
 #include <mutex>
@@ -25,6 +24,7 @@ struct StereoModel::Impl {
   torch::Tensor left, right, hints;
   int rows = 0, cols = 0;        // the prepared pair's size
   bool head_resolution = false;  // setHeadResolutionOutput()
+  InferenceOptions inference;    // setInferenceOptions()
   /// The output grid's divisor: headScale() with head_resolution, else 1.
   int outputDivisor() const {
     return head_resolution ? std::max(1, loaded.options.headScale()) : 1;
@@ -38,7 +38,7 @@ struct StereoModel::Impl {
   std::mutex propagator_mutex;
   std::unique_ptr<MomentPropagator> propagator;  // built on the first propagate()
   // MC: the weights of each draw (sample i of every frame has the same draw), kept up to
-  // kWeightCacheBytes so later frames replay them instead of drawing again.
+  // inference.weight_cache_bytes so later frames replay them instead of drawing again.
   std::mutex weight_mutex;
   std::map<SampleDraw, std::shared_ptr<const std::vector<torch::Tensor>>> weights;
   size_t weight_bytes = 0;
@@ -120,6 +120,37 @@ void StereoModel::setSoftArgminWindow(int levels) {
 
 void StereoModel::setHeadResolutionOutput(bool on) { impl_->head_resolution = on; }
 
+std::string propagationMethodName(PropagationMethod method) {
+  return method == PropagationMethod::kFull ? "full" : "channel_mean_field";
+}
+
+PropagationMethod parsePropagationMethod(const std::string& name) {
+  if (name == "channel_mean_field") return PropagationMethod::kChannelMeanField;
+  if (name == "full") return PropagationMethod::kFull;
+  throw ConfigError("propagation method '" + name + "': expected channel_mean_field or full");
+}
+
+void InferenceOptions::validate() const {
+  if (propagation != PropagationMethod::kChannelMeanField &&
+      propagation != PropagationMethod::kFull)
+    throw ConfigError("InferenceOptions.propagation = " +
+                      std::to_string(static_cast<int>(propagation)) + ": not a method");
+  if (weight_cache_bytes > kMaxWeightCacheBytes)
+    throw ConfigError(
+        "InferenceOptions.weight_cache_bytes = " + std::to_string(weight_cache_bytes) +
+        ": must be at most " + std::to_string(kMaxWeightCacheBytes) + " (1 GiB)");
+}
+
+void StereoModel::setInferenceOptions(const InferenceOptions& options) {
+  options.validate();
+  impl_->inference = options;
+  std::lock_guard<std::mutex> lock(impl_->weight_mutex);
+  impl_->weights.clear();
+  impl_->weight_bytes = 0;
+}
+
+const InferenceOptions& StereoModel::inferenceOptions() const { return impl_->inference; }
+
 double StereoModel::outputScale() const { return 1.0 / impl_->outputDivisor(); }
 
 void StereoModel::prepare(const cv::Mat& left, const cv::Mat& right) {
@@ -148,32 +179,6 @@ void toMat(const torch::Tensor& t, int rows, int cols, cv::Mat& out) {
 }  // namespace
 
 namespace {
-// 16 MiB: the fast preset's ~1.3 MB per sample, so T <= 12 is replayed whole. The cache buys
-// little speed (docs/history/2026-12-benchmarks-zen5.md) and at 64 MiB it was what grew with T:
-// peak RSS at 640x480, W=2, T=2 812 MiB, T=50 893 MiB with a 64 MiB cache, 777 MiB without
-// (docs/history/2026-12-speed-log.md).
-constexpr size_t kWeightCacheBytes = size_t{16} << 20;
-
-// BAYES_STEREO_WEIGHT_CACHE=0 turns the cache off (for measuring what it saves;
-// docs/history/2026-12-benchmarks-zen5.md).
-// BAYES_STEREO_PROPAGATION=full: propagate() uses MomentPropagator::forward() (every channel's
-// variance, rectified-Gaussian ReLU moments) instead of the one-pass channel mean field. A lab
-// switch for the fidelity comparison (docs/propagation.md); read once.
-bool fullPropagation() {
-  static const bool full = [] {
-    const char* e = std::getenv("BAYES_STEREO_PROPAGATION");
-    return e && std::string(e) == "full";
-  }();
-  return full;
-}
-
-bool weightCacheEnabled() {
-  static const bool enabled = [] {
-    const char* v = std::getenv("BAYES_STEREO_WEIGHT_CACHE");
-    return !(v && std::string(v) == "0");
-  }();
-  return enabled;
-}
 
 /// The head's log scale at its own grid without the transposed conv's checkerboard (period 2)
 /// and the cost volume's (period 4 of that grid): the one filter of predict() and propagate().
@@ -206,7 +211,7 @@ void StereoModel::Impl::forwardOnce(SampleMode mode, const SampleDraw& draw, cv:
   ctx.head_resolution = head_resolution;
   std::vector<torch::Tensor> drawn;  // this sample's weights
   bool cached = false;
-  const bool use_cache = mode == SampleMode::kSampled && weightCacheEnabled();
+  const bool use_cache = mode == SampleMode::kSampled && inference.weight_cache_bytes > 0;
   if (use_cache) {
     std::lock_guard<std::mutex> lock(weight_mutex);
     if (auto it = weights.find(draw); it != weights.end()) {
@@ -226,7 +231,7 @@ void StereoModel::Impl::forwardOnce(SampleMode mode, const SampleDraw& draw, cv:
     size_t bytes = 0;
     for (const auto& w : drawn) bytes += w.numel() * w.element_size();
     std::lock_guard<std::mutex> lock(weight_mutex);
-    if (weight_bytes + bytes <= kWeightCacheBytes && !weights.count(draw)) {
+    if (weight_bytes + bytes <= inference.weight_cache_bytes && !weights.count(draw)) {
       weight_bytes += bytes;
       weights.emplace(draw, std::make_shared<const std::vector<torch::Tensor>>(drawn));
     }
@@ -261,7 +266,7 @@ void StereoModel::propagate(cv::Mat& disparity, cv::Mat& aleatoric, cv::Mat& epi
       impl_->propagator = std::make_unique<MomentPropagator>(impl_->loaded.net);
     prop = impl_->propagator.get();
   }
-  if (fullPropagation()) {
+  if (impl_->inference.propagation == PropagationMethod::kFull) {
     // Disparity and aleatoric variance: the mean-weights pass, exactly as a kMean predict();
     // the epistemic variance from the full moment propagation (a second, ~4x dearer pass).
     impl_->forwardOnce(SampleMode::kMean, 0, disparity, aleatoric);

@@ -114,6 +114,10 @@ void usage() {
          "8]\n"
          "          [--propagation-correlation L (head levels; default: the checkpoint's)]\n"
          "          [--propagation-variance-scale K (default: the checkpoint's)]\n"
+         "          [--propagation-method channel_mean_field|full (propagation mode; full: every\n"
+         "           channel's variance, for the fidelity comparison; default "
+         "channel_mean_field)]\n"
+         "          [--weight-cache-mib N (MC's cache of drawn weights; 0 = off; default 16)]\n"
          "  M: checkpoint path or random:<variant>:<preset> (default random:probabilistic:fast)\n"
          "  The peak-RSS rows (unless --no-rss) run child processes: benchmark --rss-probe\n"
          "  [--rss-per-thread-arenas] (the node's allocator settings) --sizes WxH --samples T\n"
@@ -121,9 +125,10 @@ void usage() {
          "  --no-avx512: the AVX2 loops even where the CPU has AVX-512F (the same bits).\n";
 }
 
-int rssProbe(const std::string& model, cv::Size size, int samples, int workers, int tpw,
-             int frames) {
+int rssProbe(const std::string& model, const InferenceFlags& inference, cv::Size size, int samples,
+             int workers, int tpw, int frames) {
   auto m = StereoModel::load(model);
+  inference.applyTo(*m);
   SamplerOptions so;
   so.num_samples = samples;
   so.num_workers = workers;
@@ -137,8 +142,8 @@ int rssProbe(const std::string& model, cv::Size size, int samples, int workers, 
 
 // Peak RSS (MiB) of a child `benchmark --rss-probe`; `per_thread_arenas`: the allocator settings
 // of bayes_stereo_node (configureCpuRuntime(false)) instead of the tools' single arena.
-long runRssProbe(const std::string& model, cv::Size size, int samples, int workers, int tpw,
-                 bool per_thread_arenas, int frames = 2) {
+long runRssProbe(const std::string& model, const InferenceFlags& inference, cv::Size size,
+                 int samples, int workers, int tpw, bool per_thread_arenas, int frames = 2) {
   std::string exe;
   {
     char buf[4096];
@@ -148,7 +153,8 @@ long runRssProbe(const std::string& model, cv::Size size, int samples, int worke
   std::ostringstream c;
   c << "'" << exe << "' --rss-probe --model '" << model << "' --sizes " << size.width << "x"
     << size.height << " --samples " << samples << " --workers " << workers
-    << " --threads-per-worker " << tpw << " --repeats " << frames
+    << " --threads-per-worker " << tpw << " --repeats " << frames << " --weight-cache-mib "
+    << (inference.options.weight_cache_bytes >> 20)
     << (per_thread_arenas ? " --rss-per-thread-arenas" : "");
   FILE* p = popen(c.str().c_str(), "r");
   if (!p) return -1;
@@ -170,6 +176,7 @@ struct BenchConfig {
   double budget = 8e9;                ///< bytes
   std::vector<UncertaintyMode> modes;
   PropagationFlags propagation;  ///< --propagation-correlation, --propagation-variance-scale
+  InferenceFlags inference;      ///< --propagation-method, --weight-cache-mib
   OutputFlags output;            ///< --upsampling, --softargmin-window, ...
   bool runs(UncertaintyMode m) const {
     return std::find(modes.begin(), modes.end(), m) != modes.end();
@@ -212,6 +219,7 @@ BenchConfig parseConfig(const CliArgs& args) {
   c.train_steps = static_cast<int>(args.integer("--train-steps", 0, 0, 100000));
   c.budget = args.real("--memory-budget-gb", 8.0, 0.1, 1e4) * 1e9;
   c.propagation = PropagationFlags::read(args);
+  c.inference = InferenceFlags::read(args);
   c.output = OutputFlags::read(args);
   if (args.has("--write")) {
     ensureWritableFile("--write", args.str("--write"));
@@ -375,13 +383,13 @@ void benchRss(std::ostringstream& md, const BenchConfig& c) {
   const int w = c.workers.back();
   const int tpw = c.threadsPerWorker(w);
   auto pct = [](long a, long b) { return a > 0 ? 100.0 * (b - a) / a : 0.0; };
-  const long r2 = runRssProbe(c.model_spec, big, 2, w, tpw, false);
-  const long r50 = runRssProbe(c.model_spec, big, 50, w, tpw, false);
-  const long n2 = runRssProbe(c.model_spec, big, 2, w, tpw, true);
-  const long n50 = runRssProbe(c.model_spec, big, 50, w, tpw, true);
+  const long r2 = runRssProbe(c.model_spec, c.inference, big, 2, w, tpw, false);
+  const long r50 = runRssProbe(c.model_spec, c.inference, big, 50, w, tpw, false);
+  const long n2 = runRssProbe(c.model_spec, c.inference, big, 2, w, tpw, true);
+  const long n50 = runRssProbe(c.model_spec, c.inference, big, 50, w, tpw, true);
   // The same number of forwards as the T=50 probe (2 frames x 50): what a long-running T=2
   // process reaches, since the heap grows with the forwards run, not with T.
-  const long r2_long = runRssProbe(c.model_spec, big, 2, w, tpw, false, 50);
+  const long r2_long = runRssProbe(c.model_spec, c.inference, big, 2, w, tpw, false, 50);
   md << std::fixed << "\nPeak RSS at 640x480 (separate processes, W=" << w << ", 2 frames each"
      << "): one malloc arena (the tools) T=2 " << r2 << " MiB, T=50 " << r50 << " MiB ("
      << std::setprecision(1) << pct(r2, r50)
@@ -405,7 +413,7 @@ int main(int argc, char** argv) {
                 {"--model", "--sizes", "--samples", "--workers", "--threads-per-worker",
                  "--repeats", "--train-steps", "--write", "--memory-budget-gb",
                  "--uncertainty-mode", "--propagation-correlation", "--propagation-variance-scale"},
-                OutputFlags::names()),
+                unite(OutputFlags::names(), InferenceFlags::names())),
             {"--no-rss", "--rss-probe", "--rss-per-thread-arenas", "--bf16-3d", "--no-avx512"});
         BenchConfig c = parseConfig(args);
         configureCpuRuntime(/*single_arena=*/!args.has("--rss-per-thread-arenas"));
@@ -415,13 +423,15 @@ int main(int argc, char** argv) {
         if (const auto w = requestBf16Conv3d(args.has("--bf16-3d")); !w.empty())
           std::cerr << "benchmark: warning: " << w << "\n";
         if (args.has("--rss-probe"))
-          return rssProbe(c.model_spec, c.sizes.at(0), c.samples.at(0), c.workers.at(0),
-                          std::max(1, c.tpw_flag), args.has("--repeats") ? c.repeats : 2);
+          return rssProbe(c.model_spec, c.inference, c.sizes.at(0), c.samples.at(0),
+                          c.workers.at(0), std::max(1, c.tpw_flag),
+                          args.has("--repeats") ? c.repeats : 2);
 
         const bool bf16 = args.has("--bf16-3d") && bf16Conv3dActive();
         std::ostringstream bf16_notes;
         auto model = StereoModel::load(c.model_spec);
         c.propagation.applyTo(*model);
+        c.inference.applyTo(*model);
         c.output.applyTo(*model);
         for (const auto& size : c.sizes) checkSgbmWidth(size, model->options().max_disparity);
         for (const auto& size : c.sizes)

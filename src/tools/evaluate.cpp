@@ -33,6 +33,9 @@ void usage() {
          "         [--uncertainty-mode mc|propagation] [--fidelity] [--fidelity-samples 8,16,64]\n"
          "         [--propagation-correlation L (head levels; default: each checkpoint's)]\n"
          "         [--propagation-variance-scale K (default: each checkpoint's)]\n"
+         "         [--propagation-method channel_mean_field|full (propagation mode; full: every\n"
+         "          channel's variance, for the fidelity comparison; default channel_mean_field)]\n"
+         "         [--weight-cache-mib N (MC's cache of drawn weights; 0 = off; default 16)]\n"
          "         [--bf16-3d (3D convs in bfloat16: faster, ~0.07 px from float)]\n"
          "         [--max-input-pixels N (the node's pixel budget; 0 = none)]\n"
          "         [--upsampling bilinear|joint_bilateral] [--jbu-sigma-colour 12] "
@@ -123,6 +126,7 @@ EvaluationOptions parseConfig(const CliArgs& a) {
   c.hint_source = parseHintSource(a.str("--hints", "sgbm"));
   c.bf16_3d = a.has("--bf16-3d");
   c.propagation = PropagationFlags::read(a);
+  c.inference = InferenceFlags::read(a);
   c.validate();
   return c;
 }
@@ -157,7 +161,7 @@ int main(int argc, char** argv) {
                      "--fidelity-samples",
                      "--propagation-correlation",
                      "--propagation-variance-scale"},
-                    OutputFlags::names()),
+                    unite(OutputFlags::names(), InferenceFlags::names())),
               {"--convergence", "--fidelity", "--bf16-3d"});
     const EvaluationOptions c = parseConfig(a);
     if (const auto w = requestBf16Conv3d(c.bf16_3d); !w.empty())

@@ -41,6 +41,9 @@ void usage() {
          "      [--propagation-correlation L (head levels; default: the checkpoint's)]\n"
          "      [--propagation-variance-scale K (on the propagated epistemic variance; default:\n"
          "       the checkpoint's)]\n"
+         "      [--propagation-method channel_mean_field|full (propagation mode; full: every\n"
+         "       channel's variance, for the fidelity comparison; default channel_mean_field)]\n"
+         "      [--weight-cache-mib N (MC's cache of drawn weights; 0 = off; default 16)]\n"
          "      [--max-input-pixels N (the node's pixel budget; default 0 = none)]\n"
          "      [--upsampling bilinear|joint_bilateral (to the input size; joint_bilateral\n"
          "       upsamples from the network's own output grid, guided by the left image)]\n"
@@ -123,6 +126,7 @@ struct InferConfig {
   double budget = 0.0;           ///< memory budget (bytes)
   bool bf16_3d = false;          ///< --bf16-3d: 3D convs in bfloat16 (setBf16Conv3dEnabled)
   PropagationFlags propagation;  ///< --propagation-correlation, --propagation-variance-scale
+  InferenceFlags inference;      ///< --propagation-method, --weight-cache-mib
   OutputFlags output;            ///< --max-input-pixels, --upsampling, --softargmin-window, ...
 };
 
@@ -154,6 +158,7 @@ InferConfig parseConfig(const CliArgs& a) {
   c.gt_scale = a.real("--gt-scale", 1.0, 1e-6, 1e6);
   c.budget = a.real("--memory-budget-gb", kDefaultBudgetGb, 0.1, 1e4) * 1e9;
   c.propagation = PropagationFlags::read(a);
+  c.inference = InferenceFlags::read(a);
   ensureWritableDir("--out", c.out_dir);  // before the work, not after it
   return c;
 }
@@ -255,7 +260,7 @@ int main(int argc, char** argv) {
                      "--threads-per-worker", "--scale", "--out", "--gt", "--gt-scale",
                      "--memory-budget-gb", "--hints", "--uncertainty-mode", "--sampling",
                      "--propagation-correlation", "--propagation-variance-scale"},
-                    OutputFlags::names()),
+                    unite(OutputFlags::names(), InferenceFlags::names())),
               {"--bf16-3d"});
     const InferConfig c = parseConfig(a);
     if (const auto w = requestBf16Conv3d(c.bf16_3d); !w.empty())
@@ -273,6 +278,7 @@ int main(int argc, char** argv) {
     auto model = StereoModel::load(c.model_spec);
     model->setHintSource(c.hint_source);
     c.propagation.applyTo(*model);
+    c.inference.applyTo(*model);
     c.output.applyTo(*model);
     const double scale = budgetScale(left.cols, left.rows, c.so.input_scale, c.so.max_input_pixels);
     checkInputSize(model->options(), left.size(), scale, c.so.num_workers, c.budget,

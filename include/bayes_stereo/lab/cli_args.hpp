@@ -8,6 +8,7 @@
 #include <vector>
 
 #include "bayes_stereo/runtime/estimator.hpp"
+#include "bayes_stereo/runtime/stereo_model.hpp"
 
 namespace bayes_stereo::core {
 
@@ -71,6 +72,19 @@ struct PropagationFlags {
   double variance_scale = -1.0;     ///< <= 0: absent
   static PropagationFlags read(const CliArgs& a);
   /// The StereoModel setters for the flags given.
+  void applyTo(StereoModel& model) const;
+};
+
+/// \brief The lab's inference switches of infer, evaluate and benchmark (InferenceOptions):
+/// `--propagation-method channel_mean_field|full` (propagation mode's method; full: the
+/// fidelity comparison's) and `--weight-cache-mib N` (MC's weight cache, 0 = off, at most
+/// 1024; default 16). Absent flags leave the defaults, what the node runs.
+struct InferenceFlags {
+  InferenceOptions options;
+  static InferenceFlags read(const CliArgs& a);
+  /// The value flags it reads, for a tool's CliArgs.
+  static std::set<std::string> names();
+  /// StereoModel::setInferenceOptions(options).
   void applyTo(StereoModel& model) const;
 };
 

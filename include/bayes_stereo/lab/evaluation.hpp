@@ -43,6 +43,7 @@ struct EvaluationOptions {
   bool bf16_3d = false;          ///< 3D convs in bfloat16 (requested by the caller)
   OutputFlags output;            ///< the node's pixel budget, upsampling, soft-argmin window
   PropagationFlags propagation;  ///< overrides of the checkpoints' propagation settings
+  InferenceFlags inference;      ///< every model's InferenceOptions (default: the node's)
   /// Throws ConfigError naming the field and the value.
   void validate() const;
 };
@@ -124,10 +125,11 @@ cv::Mat evaluationMask(const DatasetSample& s, double max_disp);
 /// range into `p`.
 cv::Mat countedMask(const DatasetSample& s, double max_disp, PassTotals& p);
 
-/// \brief Loads every model of `o.specs` (with the hint source, the propagation and output
-/// overrides) with its estimator, its shift accumulators and, with `o.fidelity`, its fidelity
-/// rows. Labels are made unique by appending "_<index>". Changes no process-wide setting: a tool
-/// calls configureCpuRuntime() first. Throws ModelLoadError / ConfigError as StereoModel::load.
+/// \brief Loads every model of `o.specs` (with the hint source, the propagation, inference and
+/// output overrides) with its estimator, its shift accumulators and, with `o.fidelity`, its
+/// fidelity rows. Labels are made unique by appending "_<index>". Changes no process-wide setting:
+/// a tool calls configureCpuRuntime() first. Throws ModelLoadError / ConfigError as
+/// StereoModel::load.
 std::vector<ModelRun> loadModels(const EvaluationOptions& o);
 
 /// \brief The fidelity rows of a stochastic model: propagation, then MC with each T of `fid_t`

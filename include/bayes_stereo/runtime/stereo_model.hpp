@@ -1,5 +1,6 @@
 #pragma once
 
+#include <cstddef>
 #include <memory>
 #include <optional>
 #include <string>
@@ -52,6 +53,41 @@ constexpr int kMaxSoftArgminWindow = 1024;
 /// meta.propagation_variance_scale in (0, kMaxPropagationVarianceScale]. The one check of both,
 /// for loadCheckpoint() and the StereoModel setters.
 void checkPropagationSettings(const CheckpointMeta& meta);
+
+/// \brief Which moment propagation StereoModel::propagate() runs (docs/propagation.md).
+enum class PropagationMethod {
+  kChannelMeanField,  ///< "channel_mean_field": one pass, MomentPropagator::forwardFast
+  kFull,              ///< "full": every channel's variance, MomentPropagator::forward (~4x dearer)
+};
+/// \brief "channel_mean_field" or "full".
+std::string propagationMethodName(PropagationMethod method);
+/// \brief Inverse of propagationMethodName(); throws ConfigError naming the unknown string.
+PropagationMethod parsePropagationMethod(const std::string& name);
+
+/// \brief The weight cache's default budget, bytes: 16 MiB, the fast preset's ~1.3 MB per sample,
+/// so T <= 12 is replayed whole. The cache buys little speed
+/// (docs/history/2026-12-benchmarks-zen5.md) and at 64 MiB it was what grew with T: peak RSS at
+/// 640x480, W=2, T=2 812 MiB, T=50 893 MiB with a 64 MiB cache, 777 MiB without
+/// (docs/history/2026-12-speed-log.md).
+constexpr std::size_t kDefaultWeightCacheBytes = std::size_t{16} << 20;
+/// \brief The largest accepted weight cache budget, bytes (1 GiB).
+constexpr std::size_t kMaxWeightCacheBytes = std::size_t{1} << 30;
+
+/// \brief How a StereoModel runs its network beyond the checkpoint's settings: switches for
+/// the lab's comparisons, whose defaults are what the node runs. Plain data; validate() before
+/// use (StereoModel::setInferenceOptions() does).
+struct InferenceOptions {
+  /// propagate()'s method: the one-pass channel mean field (default), or the full propagation
+  /// for the fidelity comparison (the disparity and aleatoric variance then come from a
+  /// mean-weights predict()).
+  PropagationMethod propagation = PropagationMethod::kChannelMeanField;
+  /// MC: the drawn weights of each sample draw are kept while their total stays within this many
+  /// bytes, so later frames replay them instead of drawing again (the same bits); 0 = no cache.
+  /// At most kMaxWeightCacheBytes.
+  std::size_t weight_cache_bytes = kDefaultWeightCacheBytes;
+  /// Throws ConfigError naming the field and the value.
+  void validate() const;
+};
 
 /// \brief A (probabilistic) GC-Net ready for inference, as a SampleSource. LibTorch stays behind
 /// this header, so the ROS layer can include it cheaply.
@@ -107,6 +143,10 @@ class StereoModel : public SampleSource {
   /// bilinearly upsampled inside the network as in training. Not thread-safe, as
   /// setSigmaScale().
   void setHeadResolutionOutput(bool on);
+  /// \brief Replaces the inference options (validate()d first: ConfigError) and empties the
+  /// weight cache. Not thread-safe, as setSigmaScale().
+  void setInferenceOptions(const InferenceOptions& options);
+  const InferenceOptions& inferenceOptions() const;
   double outputScale() const override;
   void initWorkerThread(int threads) const override;
 
