@@ -6,6 +6,7 @@
 #include <opencv2/imgproc.hpp>
 
 #include "bayes_stereo/lab/synthetic_generator.hpp"
+#include "bayes_stereo/lab/warm_start.hpp"
 #include "bayes_stereo/runtime/checkpoint.hpp"
 #include "bayes_stereo/runtime/error.hpp"
 #include "bayes_stereo/runtime/gcnet.hpp"

@@ -10,6 +10,7 @@
 #include "bayes_stereo/lab/adaptation.hpp"
 #include "bayes_stereo/lab/trainer.hpp"
 #include "bayes_stereo/lab/training_session.hpp"
+#include "bayes_stereo/lab/warm_start.hpp"
 #include "bayes_stereo/runtime/checkpoint.hpp"
 #include "bayes_stereo/runtime/error.hpp"
 #include "bayes_stereo/runtime/fast_ops.hpp"

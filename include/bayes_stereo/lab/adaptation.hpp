@@ -8,6 +8,7 @@
 #include <vector>
 
 #include "bayes_stereo/lab/trainer.hpp"
+#include "bayes_stereo/lab/warm_start.hpp"  // the adapted network starts from the loaded one
 
 namespace bayes_stereo::core {
 

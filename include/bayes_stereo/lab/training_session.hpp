@@ -7,6 +7,7 @@
 #include "bayes_stereo/lab/distributed.hpp"
 #include "bayes_stereo/lab/synthetic_generator.hpp"
 #include "bayes_stereo/lab/trainer.hpp"
+#include "bayes_stereo/lab/warm_start.hpp"
 #include "bayes_stereo/runtime/model_options.hpp"
 #include "bayes_stereo/runtime/stereo_model.hpp"
 
