@@ -29,8 +29,13 @@ PropagationFlags PropagationFlags::read(const CliArgs& a) {
 
 InferenceFlags InferenceFlags::read(const CliArgs& a) {
   InferenceFlags f;
-  f.options.propagation = parsePropagationMethod(
-      a.str("--propagation-method", propagationMethodName(f.options.propagation)));
+  const std::string method =
+      a.str("--propagation-method", propagationMethodName(f.options.propagation));
+  try {
+    f.options.propagation = parsePropagationMethod(method);
+  } catch (const ConfigError&) {
+    throw ConfigError("--propagation-method " + method + ": expected channel_mean_field or full");
+  }
   const long long mib = a.integer("--weight-cache-mib", kDefaultWeightCacheBytes >> 20, 0,
                                   static_cast<long long>(kMaxWeightCacheBytes >> 20));
   f.options.weight_cache_bytes = static_cast<std::size_t>(mib) << 20;

@@ -103,6 +103,11 @@ case_ train_rank_outside error "--rank 2" "$BIN/train" "${T[@]}" --world-size 2 
 case_ train_master_no_port error "--master host" "$BIN/train" "${T[@]}" --world-size 2 --master host
 case_ train_dist_timeout_0 error "--dist-timeout 0" "$BIN/train" "${T[@]}" --dist-timeout 0
 case_ train_batch_0 error "--batch 0" "$BIN/train" "${T[@]}" --batch 0
+I=(--left "$X.png" --right "$X.png" --model "$X.pt" --out "$C/infer")
+case_ infer_weight_cache_mib_huge error "--weight-cache-mib 4096" "$BIN/infer" "${I[@]}" \
+  --weight-cache-mib 4096
+case_ infer_propagation_method_bogus error "--propagation-method bogus" "$BIN/infer" "${I[@]}" \
+  --propagation-method bogus
 case_ adapt_crop_abc error "--crop abc" "$BIN/adapt" "${A[@]}" --crop abc
 case_ adapt_crop_no_height error "--crop 256x" "$BIN/adapt" "${A[@]}" --crop 256x
 case_ adapt_crop_huge error "--crop 99999999999x128" "$BIN/adapt" "${A[@]}" --crop 99999999999x128

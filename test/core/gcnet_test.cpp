@@ -158,7 +158,9 @@ TEST(GcNet, InferIsForwardWithoutGradient) {
       const auto inf = net->infer(l, r, b, hints);
       EXPECT_TRUE(torch::equal(fwd.disparity, inf.disparity)) << variantName(v);
       EXPECT_EQ(inf.log_var.defined(), o.hasAleatoric());
-      if (o.hasAleatoric()) EXPECT_TRUE(torch::equal(fwd.log_var, inf.log_var));
+      if (o.hasAleatoric()) {
+        EXPECT_TRUE(torch::equal(fwd.log_var, inf.log_var));
+      }
       EXPECT_FALSE(inf.disparity.requires_grad());
     }
   }
