@@ -17,6 +17,7 @@
 #include "bayes_stereo/lab/euroc.hpp"
 #include "bayes_stereo/lab/synthetic_generator.hpp"
 #include "bayes_stereo/lab/training_session.hpp"
+#include "bayes_stereo/lab/warm_start.hpp"
 #include "bayes_stereo/runtime/checkpoint.hpp"
 #include "bayes_stereo/runtime/cpu_runtime.hpp"
 #include "bayes_stereo/runtime/error.hpp"

@@ -117,7 +117,7 @@ std::pair<double, double> judge(GcNet& net, const Frames& frames, const ModelOpt
         usableSize(f.left.size(), f.left.cols, f.left.rows, static_cast<int>(model.sizeMultiple()));
     const Example e = exampleOf(f.left, f.right, f.hints, cv::Rect({0, 0}, s), model);
     SampleContext ctx;  // mean weights
-    const auto d = net->forward(e.left, e.right, ctx, e.hints).disparity;
+    const auto d = net->infer(e.left, e.right, ctx, e.hints).disparity;
     photometric += photometricLoss(e.left_raw, e.right_raw, d).item<double>();
     sgbm += maskedL1(d, e.proxy, e.mask).item<double>();
   }
