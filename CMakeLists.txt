@@ -23,7 +23,7 @@ find_package(OpenMP REQUIRED COMPONENTS CXX)
 # ---------------------------------------------------------------------------------------------
 find_package(catkin REQUIRED COMPONENTS
   roscpp nodelet image_transport cv_bridge sensor_msgs stereo_msgs message_filters
-  image_geometry diagnostic_updater dynamic_reconfigure rosbag std_msgs message_generation)
+  image_geometry diagnostic_updater dynamic_reconfigure rosbag std_msgs std_srvs message_generation)
 
 # ROS_LAYER_MESSAGES (messages and dynamic_reconfigure are declared here, before catkin_package)
 include(cmake/ros_messages.cmake OPTIONAL)
@@ -32,7 +32,7 @@ catkin_package(
   INCLUDE_DIRS include
   LIBRARIES bayes_stereo_runtime bayes_stereo_lab
   CATKIN_DEPENDS roscpp nodelet image_transport cv_bridge sensor_msgs stereo_msgs message_filters
-                 image_geometry diagnostic_updater dynamic_reconfigure std_msgs message_runtime)
+                 image_geometry diagnostic_updater dynamic_reconfigure std_msgs std_srvs message_runtime)
 
 set(BAYES_WARNINGS -Wall -Wextra -Wpedantic)
 

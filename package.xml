@@ -20,6 +20,7 @@
   <depend>sensor_msgs</depend>
   <depend>stereo_msgs</depend>
   <depend>std_msgs</depend>
+  <depend>std_srvs</depend>
   <depend>message_filters</depend>
   <depend>diagnostic_updater</depend>
   <depend>dynamic_reconfigure</depend>

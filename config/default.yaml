@@ -63,6 +63,15 @@ viz_disparity_max: 0.0  # px; 0 = the model's max disparity
 viz_aleatoric_std_max: 4.0  # px: viz/aleatoric_std colour range end
 viz_epistemic_std_max: 2.0  # px: viz/epistemic_std colour range end
 
+# Online self-supervised adaptation (start-up only; services ~save_adapted_model and
+# ~reset_adaptation, std_srvs/Trigger): a background lane adapts a copy of the weights to the
+# frames it sees (photometric + SGBM proxy + KL, as the adapt tool) and the inference lanes take a
+# version only when a guard on held-back recent frames finds it no worse. Refuses flat, frozen,
+# swapped and unmatched views. Off until measured (docs/node.md).
+online_adaptation: false
+adaptation_period: 4    # processed frames per adaptation step (its CPU share)
+adapted_model_path: ""  # where ~save_adapted_model writes; resumed from at start-up when present
+
 # Diagnostics and logging.
 diagnostic_period: 1.0  # s between /diagnostics updates (wall clock)
 error_throttle: 5.0     # s: the same input problem is logged at most once per this period

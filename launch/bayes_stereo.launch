@@ -38,6 +38,9 @@
   <arg name="diagnostic_period" default="" doc="s between /diagnostics updates (empty: params_file / config/default.yaml)"/>
   <arg name="max_stamp_skew" default="" doc="s: approximate_sync drops left/right sets further apart, 0 = no limit (empty: params_file / config/default.yaml)"/>
   <arg name="error_throttle" default="" doc="s between logs of one input problem (empty: params_file / config/default.yaml)"/>
+  <arg name="online_adaptation" default="" doc="adapt the weights online, guarded (empty: params_file / config/default.yaml)"/>
+  <arg name="adaptation_period" default="" doc="processed frames per adaptation step (empty: params_file / config/default.yaml)"/>
+  <arg name="adapted_model_path" default="" doc="where ~save_adapted_model writes, resumed from when present (empty: params_file / config/default.yaml)"/>
   <arg name="image_transport" default="raw"/>
   <arg name="rviz" default="false" doc="start rviz with rviz/bayes_stereo.rviz"/>
   <arg name="manager" default="" doc="load into this nodelet manager instead of a standalone node"/>
@@ -80,6 +83,9 @@
     <param if="$(eval viz_epistemic_std_max != '')" name="bayes_stereo/viz_epistemic_std_max" type="double" value="$(arg viz_epistemic_std_max)"/>
     <param if="$(eval diagnostic_period != '')" name="bayes_stereo/diagnostic_period" type="double" value="$(arg diagnostic_period)"/>
     <param if="$(eval error_throttle != '')" name="bayes_stereo/error_throttle" type="double" value="$(arg error_throttle)"/>
+    <param if="$(eval online_adaptation != '')" name="bayes_stereo/online_adaptation" type="bool" value="$(arg online_adaptation)"/>
+    <param if="$(eval adaptation_period != '')" name="bayes_stereo/adaptation_period" type="int" value="$(arg adaptation_period)"/>
+    <param if="$(eval adapted_model_path != '')" name="bayes_stereo/adapted_model_path" type="str" value="$(arg adapted_model_path)"/>
     <param if="$(eval max_stamp_skew != '')" name="bayes_stereo/max_stamp_skew" type="double" value="$(arg max_stamp_skew)"/>
     <param name="bayes_stereo/image_transport" value="$(arg image_transport)"/>
 

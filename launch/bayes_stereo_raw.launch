@@ -36,6 +36,9 @@
   <arg name="viz_epistemic_std_max" default="" doc="px"/>
   <arg name="diagnostic_period" default="" doc="s between /diagnostics updates"/>
   <arg name="error_throttle" default="" doc="s between logs of one input problem"/>
+  <arg name="online_adaptation" default="" doc="adapt the weights online, guarded"/>
+  <arg name="adaptation_period" default="" doc="processed frames per adaptation step"/>
+  <arg name="adapted_model_path" default="" doc="where ~save_adapted_model writes, resumed from when present"/>
   <arg name="max_stamp_skew" default="" doc="s: approximate_sync drops left/right sets further apart (0 = no limit)"/>
   <arg name="image_transport" default="raw"/>
   <arg name="rviz" default="false"/>
@@ -124,6 +127,9 @@
     <arg name="viz_epistemic_std_max" value="$(arg viz_epistemic_std_max)"/>
     <arg name="diagnostic_period" value="$(arg diagnostic_period)"/>
     <arg name="error_throttle" value="$(arg error_throttle)"/>
+    <arg name="online_adaptation" value="$(arg online_adaptation)"/>
+    <arg name="adaptation_period" value="$(arg adaptation_period)"/>
+    <arg name="adapted_model_path" value="$(arg adapted_model_path)"/>
     <arg name="max_stamp_skew" value="$(arg max_stamp_skew)"/>
     <arg name="image_transport" value="$(arg image_transport)"/>
     <arg name="rviz" value="$(arg rviz)"/>

@@ -26,6 +26,7 @@
 
 #include "bayes_stereo/disparity_publisher.hpp"
 #include "bayes_stereo/node_options.hpp"
+#include "bayes_stereo/online_adaptation.hpp"
 #include "bayes_stereo/nodelet_diagnostics.hpp"
 #include "bayes_stereo/runtime/estimator.hpp"
 #include "bayes_stereo/runtime/input_accounting.hpp"
@@ -123,6 +124,7 @@ class DisparityNodelet : public nodelet::Nodelet {
     std::shared_ptr<core::StereoModel> model;
     std::unique_ptr<core::StereoEstimator> estimator;
     double estimator_scale = 0.0;
+    long long weights_version = 0;  // of the online adaptation's weights the model holds
   };
   /// A frame's estimate and what its publication needs, from its lane to its turn.
   struct Estimated {
@@ -144,6 +146,8 @@ class DisparityNodelet : public nodelet::Nodelet {
   void configCb(BayesStereoConfig& config, uint32_t level);
   void diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat);
   void logDropped(core::DropReason reason, const std::string& what);
+  /// Hands an estimated frame to the online adaptation (a failure there loses nothing else).
+  void offerToAdaptation(const Frame& frame, double scale);
 
   NodeOptions options_;  // immutable after init() except runtime (see runtime_)
   std::shared_ptr<core::StereoModel> model_;  // lane 0's: the model's metadata and options
@@ -153,6 +157,8 @@ class DisparityNodelet : public nodelet::Nodelet {
   RuntimeOptions runtime_;  // guarded by runtime_mutex_; read by the lanes at each frame
 
   core::InputAccounting input_;  // thread-safe: every frame counted once (input_.counters())
+  // online_adaptation: made in init() before the pipeline, which uses it; thread-safe.
+  std::unique_ptr<OnlineAdaptation> adaptation_;
   std::vector<std::unique_ptr<Lane>> lanes_;  // frames_in_flight of them; made in init()
   std::unique_ptr<Pipeline> pipeline_;        // made in init(), lanes started last; thread-safe
 

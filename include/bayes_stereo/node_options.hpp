@@ -78,6 +78,14 @@ struct NodeOptions {
   /// Head levels the inference soft-argmin averages around each pixel's most probable level;
   /// -1 = the checkpoint's (its softargmin_window), 0 = every level.
   int softargmin_window = -1;
+  /// Online self-supervised adaptation (core::OnlineAdapter): a background lane adapts a copy
+  /// of the weights to the frames it sees and the inference lanes take a version only when a
+  /// guard on held-back frames finds it no worse. Off by default.
+  bool online_adaptation = false;
+  int adaptation_period = 4;  ///< frames per adaptation step, in [1, 1000000]
+  /// Where ~save_adapted_model writes the adapted checkpoint ("" = the service refuses); read
+  /// at start-up when present (the adaptation resumes from it). Absolute or package-relative.
+  std::string adapted_model_path;
   double diagnostic_period = 1.0;  ///< s between diagnostics updates, > 0
   double error_throttle = 5.0;     ///< s: one log per distinct input problem per period, >= 0
   /// Tune malloc and OpenBLAS for the whole process at start-up (core::configureCpuRuntime).

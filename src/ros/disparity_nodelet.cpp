@@ -101,6 +101,12 @@ void DisparityNodelet::init() {
   }
   const std::string spec = resolveModelSpec(options_.model);
   loadLanes(spec);
+  if (options_.online_adaptation) {
+    adaptation_ = std::make_unique<OnlineAdaptation>(pnh, spec, options_);
+    NODELET_INFO("bayes_stereo: online adaptation on: one step per %d processed frames%s%s",
+                 options_.adaptation_period, adaptation_->path().empty() ? "" : ", saved to ",
+                 adaptation_->path().c_str());
+  }
   publish_context_.max_disparity = model_->options().max_disparity;
   publish_context_.model_name = model_name_;
   publish_context_.random_weights = model_->meta().random_weights;
@@ -519,6 +525,8 @@ DisparityNodelet::Estimated DisparityNodelet::estimate(std::size_t lane_index, F
   }
   const RuntimeOptions& rt = out.rt;
   const double scale = options_.scaleFor(frame.left.cols, frame.left.rows);
+  // Between two of this lane's frames: a frame is estimated with one version of the weights.
+  if (adaptation_) adaptation_->updateLane(*lane.model, lane.weights_version);
   if (!lane.estimator || scale != lane.estimator_scale) {
     // The core scales inside estimate(); a new frame size over the budget needs a new factor.
     lane.estimator.reset();
@@ -533,6 +541,7 @@ DisparityNodelet::Estimated DisparityNodelet::estimate(std::size_t lane_index, F
     lane.estimator->setUncertaintyMode(mode);
   out.estimate = lane.estimator->estimate(frame.left, frame.right);
   out.context.scale = scale;
+  if (adaptation_) offerToAdaptation(frame, scale);
   // The mode this frame was estimated in, for its bundle.
   out.context.uncertainty_mode =
       core::uncertaintyModeName(lane.estimator->options().uncertainty_mode);
@@ -561,6 +570,18 @@ void DisparityNodelet::diagnose(diagnostic_updater::DiagnosticStatusWrapper& sta
     if (context.subscribed) context.left_image_topic = sub_l_image_.getTopic();
   }
   diagnostics_.diagnose(stat, input_.counters().snapshot(), options_, rt, context);
+  if (adaptation_) adaptation_->diagnose(stat);
+}
+
+void DisparityNodelet::offerToAdaptation(const Frame& frame, double scale) {
+  try {
+    adaptation_->frameProcessed(frame.left, frame.right, scale);
+  } catch (const std::exception& e) {
+    // The frame was estimated and is published; only adaptation goes without it.
+    if (log_throttle_.admit(std::string("adaptation: ") + e.what(), options_.error_throttle,
+                            Clock::now()))
+      NODELET_WARN("bayes_stereo: online adaptation skips a frame: %s", e.what());
+  }
 }
 
 }  // namespace bayes_stereo

@@ -106,6 +106,10 @@ void NodeOptions::validate() const {
   require(softargmin_window >= -1 && softargmin_window <= core::kMaxSoftArgminWindow,
           "softargmin_window", std::to_string(softargmin_window),
           "must be -1 (the checkpoint's), 0 (off) or up to 1024 head levels");
+  require(adaptation_period >= 1 && adaptation_period <= 1'000'000, "adaptation_period",
+          std::to_string(adaptation_period), "must be in [1, 1000000] frames per step");
+  require(adapted_model_path.size() <= 4096, "adapted_model_path", "(a long path)",
+          "must be at most 4096 characters");
   require(std::isfinite(diagnostic_period) && diagnostic_period > 0.0, "diagnostic_period",
           num(diagnostic_period), "must be > 0 s");
   require(std::isfinite(error_throttle) && error_throttle >= 0.0, "error_throttle",
@@ -260,6 +264,9 @@ NodeOptions nodeOptionsFromParams(const XmlRpc::XmlRpcValue& params, const std::
   r.read("max_input_pixels", o.max_input_pixels);
   r.read("upsampling", o.upsampling);
   r.read("softargmin_window", o.softargmin_window);
+  r.read("online_adaptation", o.online_adaptation);
+  r.read("adaptation_period", o.adaptation_period);
+  r.read("adapted_model_path", o.adapted_model_path);
   r.read("diagnostic_period", o.diagnostic_period);
   r.read("error_throttle", o.error_throttle);
   r.read("max_sigma", o.runtime.max_sigma);

@@ -42,6 +42,9 @@ void addParameters(diagnostic_updater::DiagnosticStatusWrapper& stat, const Node
   stat.add("param viz_disparity_max", rt.viz_disparity_max);
   stat.add("param viz_aleatoric_std_max", rt.viz_aleatoric_std_max);
   stat.add("param viz_epistemic_std_max", rt.viz_epistemic_std_max);
+  stat.add("param online_adaptation", options.online_adaptation);
+  stat.add("param adaptation_period", options.adaptation_period);
+  stat.add("param adapted_model_path", options.adapted_model_path);
   stat.add("param diagnostic_period", options.diagnostic_period);
   stat.add("param error_throttle", options.error_throttle);
 }

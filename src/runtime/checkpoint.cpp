@@ -331,4 +331,13 @@ LoadedNetwork randomNetwork(const std::string& spec) {
   return out;
 }
 
+LoadedNetwork loadNetwork(const std::string& spec, const std::optional<ModelOptions>& expected) {
+  if (spec.rfind("random:", 0) != 0) return loadCheckpoint(spec, expected);
+  LoadedNetwork loaded = randomNetwork(spec);
+  if (expected && *expected != loaded.options)
+    throw ModelLoadError("model '" + spec + "' does not match the requested options " +
+                         expected->toJson());
+  return loaded;
+}
+
 }  // namespace bayes_stereo::core

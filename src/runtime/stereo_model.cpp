@@ -56,19 +56,40 @@ std::shared_ptr<StereoModel> StereoModel::load(const std::string& spec,
   // No configureCpuRuntime() here: it changes the whole process (a nodelet manager shared with
   // other nodelets included). The tools and bayes_stereo_node call it; the nodelet on opt-in.
   auto impl = std::make_unique<Impl>();
-  if (spec.rfind("random:", 0) == 0) {
-    impl->loaded = randomNetwork(spec);
-    if (expected && *expected != impl->loaded.options)
-      throw ModelLoadError("model '" + spec + "' does not match the requested options " +
-                           expected->toJson());
-  } else {
-    impl->loaded = loadCheckpoint(spec, expected);
-  }
+  impl->loaded = loadNetwork(spec, expected);
   return std::shared_ptr<StereoModel>(new StereoModel(std::move(impl)));
 }
 
 const ModelOptions& StereoModel::options() const { return impl_->loaded.options; }
 const CheckpointMeta& StereoModel::meta() const { return impl_->loaded.meta; }
+
+void StereoModel::replaceWeights(const std::vector<std::pair<std::string, at::Tensor>>& state) {
+  auto params = impl_->loaded.net->named_parameters(), buffers = impl_->loaded.net->named_buffers();
+  if (state.size() != params.size() + buffers.size())
+    throw ModelLoadError("replaceWeights: " + std::to_string(state.size()) +
+                         " tensors for a network of " +
+                         std::to_string(params.size() + buffers.size()));
+  std::vector<torch::Tensor> targets;
+  for (const auto& [name, t] : state) {
+    torch::Tensor* to = params.find(name);
+    if (!to) to = buffers.find(name);
+    if (!to) throw ModelLoadError("replaceWeights: the network has no tensor '" + name + "'");
+    if (!t.defined() || t.sizes() != to->sizes() || t.scalar_type() != to->scalar_type())
+      throw ModelLoadError("replaceWeights: tensor '" + name + "' has another shape or dtype");
+    targets.push_back(*to);
+  }
+  {
+    torch::NoGradGuard no_grad;
+    for (std::size_t i = 0; i < state.size(); ++i) targets[i].copy_(state[i].second);
+  }
+  std::lock_guard<std::mutex> weights_lock(impl_->weight_mutex);
+  impl_->weights.clear();
+  impl_->weight_bytes = 0;
+  std::lock_guard<std::mutex> propagator_lock(impl_->propagator_mutex);
+  impl_->propagator.reset();
+  std::lock_guard<std::mutex> frame_lock(impl_->frame_mutex);
+  impl_->frame.reset();
+}
 bool StereoModel::stochastic() const { return impl_->loaded.options.isBayesian(); }
 void StereoModel::initWorkerThread(int threads) const { at::set_num_threads(threads); }
 void StereoModel::setHintSource(HintSource source) { impl_->hint_source = source; }

@@ -44,4 +44,9 @@ LoadedNetwork loadCheckpoint(const std::string& path,
 /// \brief Builds an untrained network from "random:<variant>:<preset>[:seed]".
 LoadedNetwork randomNetwork(const std::string& spec);
 
+/// \brief A model spec as the node and the tools take it: randomNetwork() for "random:...",
+/// else loadCheckpoint(); with `expected`, the options must equal it (ModelLoadError).
+LoadedNetwork loadNetwork(const std::string& spec,
+                          const std::optional<ModelOptions>& expected = {});
+
 }  // namespace bayes_stereo::core

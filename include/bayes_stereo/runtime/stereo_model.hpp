@@ -1,9 +1,13 @@
 #pragma once
 
+#include <ATen/core/Tensor.h>
+
 #include <cstddef>
 #include <memory>
 #include <optional>
 #include <string>
+#include <utility>
+#include <vector>
 
 #include "bayes_stereo/runtime/hints.hpp"
 #include "bayes_stereo/runtime/model_options.hpp"
@@ -104,6 +108,12 @@ class StereoModel : public SampleSource {
 
   const ModelOptions& options() const;
   const CheckpointMeta& meta() const;
+  /// \brief Takes `state` (every parameter and buffer of the network by name, as
+  /// OnlineAdapter publishes them) as the network's weights, and empties the weight cache and
+  /// the propagator built from the old ones, so that no later frame mixes the two. Throws
+  /// ModelLoadError naming the first tensor that is missing, unknown or of another shape or
+  /// dtype; the model is then unchanged. Not thread-safe: call between frames, as prepare().
+  void replaceWeights(const std::vector<std::pair<std::string, at::Tensor>>& state);
   /// \brief Where a guided model (options().hints) gets its hints from the next prepare() on:
   /// kSgbm (the default, as it was trained) or kNone. Ignored by models without hint channels.
   /// Not thread-safe (call between frames, like prepare()).
