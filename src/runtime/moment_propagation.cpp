@@ -77,98 +77,106 @@ Moments propagateSoftArgmin(const Moments& cost, double level_correlation, int64
   return d;
 }
 
+void MomentPropagator::foldWeights(Layer& l, const torch::Tensor& w, const torch::Tensor& sigma,
+                                   int64_t out_dim,
+                                   const std::shared_ptr<torch::nn::Module>& bn_module) {
+  // Folds an eval-mode BatchNorm y = a x + b into the layer's weights (a per output channel).
+  torch::Tensor a;
+  if (bn_module) {
+    torch::Tensor rm, rv, g, b;
+    double eps = 1e-5;
+    if (auto bn = std::dynamic_pointer_cast<torch::nn::BatchNorm2dImpl>(bn_module)) {
+      rm = bn->running_mean, rv = bn->running_var, g = bn->weight, b = bn->bias;
+      eps = bn->options.eps();
+    } else if (auto bn3 = std::dynamic_pointer_cast<torch::nn::BatchNorm3dImpl>(bn_module)) {
+      rm = bn3->running_mean, rv = bn3->running_var, g = bn3->weight, b = bn3->bias;
+      eps = bn3->options.eps();
+    } else {
+      TORCH_CHECK(false, "MomentPropagator: expected a BatchNorm module");
+    }
+    a = g / (rv + eps).sqrt();
+    l.shift = (b - rm * a).contiguous();
+  }
+  std::vector<int64_t> shape(w.dim(), 1);
+  auto scale = [&](const torch::Tensor& t, bool squared) {
+    if (!a.defined()) return t.contiguous();
+    shape[out_dim] = a.size(0);
+    const auto s = a.view(shape);
+    return (squared ? t * s * s : t * s).contiguous();
+  };
+  l.w_mean = scale(w, false);
+  l.w_mm = scale(sigma.defined() ? w * w + sigma * sigma : w * w, true);
+  if (sigma.defined()) {
+    l.w_ss = scale(sigma * sigma, true);
+    l.w_cat = torch::cat({l.w_mm, l.w_ss}, 1).contiguous();
+  }
+}
+
+MomentPropagator::Layer MomentPropagator::convLayer(const torch::nn::Module& root,
+                                                    const std::string& name, const std::string& bn,
+                                                    bool relu) {
+  auto c = child<BayesConvImpl>(root, name);
+  Layer l;
+  l.stride = c->stride();
+  l.padding = c->padding();
+  l.dilation = c->dilation();
+  l.relu = relu;
+  const auto sigma = c->bayesian() ? c->sigma().detach() : torch::Tensor();
+  foldWeights(l, c->weightMean().detach(), sigma, 0,
+              bn.empty() ? nullptr : child<torch::nn::Module>(root, bn));
+  // Channel mean field: mean over the output channels, the input variance shared by all inputs.
+  const auto wv = l.w_mm.mean(0, true).sum(1, true);
+  l.w_fast = (l.w_ss.defined() ? torch::cat({wv, l.w_ss.mean(0, true)}, 1) : wv).contiguous();
+  return l;
+}
+
+MomentPropagator::Layer MomentPropagator::deconvLayer(const torch::nn::Module& root,
+                                                      const std::string& name,
+                                                      const std::string& bn, bool relu) {
+  auto d = child<Deconv3dImpl>(root, name);
+  Layer l;
+  l.transposed = true;
+  l.relu = relu;
+  foldWeights(l, d->named_parameters(false)["weight"].detach(), {}, 1,
+              bn.empty() ? nullptr : child<torch::nn::Module>(root, bn));
+  l.w_fast = l.w_mm.mean(1, true).sum(0, true).contiguous();  // [1, 1, 3, 3, 3]
+  return l;
+}
+
 MomentPropagator::MomentPropagator(const GcNet& net) : options_(net->options()) {
   torch::NoGradGuard no_grad;
   const torch::nn::Module& root = *net;
-  // Folds an eval-mode BatchNorm y = a x + b into the layer's weights (a per output channel).
-  auto fold = [](Layer& l, const torch::Tensor& w, const torch::Tensor& sigma, int64_t out_dim,
-                 const std::shared_ptr<torch::nn::Module>& bn_module) {
-    torch::Tensor a;
-    if (bn_module) {
-      torch::Tensor rm, rv, g, b;
-      double eps = 1e-5;
-      if (auto bn = std::dynamic_pointer_cast<torch::nn::BatchNorm2dImpl>(bn_module)) {
-        rm = bn->running_mean, rv = bn->running_var, g = bn->weight, b = bn->bias;
-        eps = bn->options.eps();
-      } else if (auto bn3 = std::dynamic_pointer_cast<torch::nn::BatchNorm3dImpl>(bn_module)) {
-        rm = bn3->running_mean, rv = bn3->running_var, g = bn3->weight, b = bn3->bias;
-        eps = bn3->options.eps();
-      } else {
-        TORCH_CHECK(false, "MomentPropagator: expected a BatchNorm module");
-      }
-      a = g / (rv + eps).sqrt();
-      l.shift = (b - rm * a).contiguous();
-    }
-    std::vector<int64_t> shape(w.dim(), 1);
-    auto scale = [&](const torch::Tensor& t, bool squared) {
-      if (!a.defined()) return t.contiguous();
-      shape[out_dim] = a.size(0);
-      const auto s = a.view(shape);
-      return (squared ? t * s * s : t * s).contiguous();
-    };
-    l.w_mean = scale(w, false);
-    l.w_mm = scale(sigma.defined() ? w * w + sigma * sigma : w * w, true);
-    if (sigma.defined()) {
-      l.w_ss = scale(sigma * sigma, true);
-      l.w_cat = torch::cat({l.w_mm, l.w_ss}, 1).contiguous();
-    }
-  };
-  auto conv = [&](const std::string& name, const std::string& bn, bool relu) {
-    auto c = child<BayesConvImpl>(root, name);
-    Layer l;
-    l.stride = c->stride();
-    l.padding = c->padding();
-    l.dilation = c->dilation();
-    l.relu = relu;
-    const auto sigma = c->bayesian() ? c->sigma().detach() : torch::Tensor();
-    fold(l, c->weightMean().detach(), sigma, 0,
-         bn.empty() ? nullptr : child<torch::nn::Module>(root, bn));
-    // Channel mean field: mean over the output channels, the input variance shared by all inputs.
-    const auto wv = l.w_mm.mean(0, true).sum(1, true);
-    l.w_fast = (l.w_ss.defined() ? torch::cat({wv, l.w_ss.mean(0, true)}, 1) : wv).contiguous();
-    return l;
-  };
-  auto deconv = [&](const std::string& name, const std::string& bn, bool relu) {
-    auto d = child<Deconv3dImpl>(root, name);
-    Layer l;
-    l.transposed = true;
-    l.relu = relu;
-    fold(l, d->named_parameters(false)["weight"].detach(), {}, 1,
-         bn.empty() ? nullptr : child<torch::nn::Module>(root, bn));
-    l.w_fast = l.w_mm.mean(1, true).sum(0, true).contiguous();  // [1, 1, 3, 3, 3]
-    return l;
-  };
   for (int scale = 1, i = 0; scale < options_.cost_volume_scale; scale *= 2, ++i) {
     const std::string n = "features.down" + std::to_string(i);
-    down_.push_back(conv(n, n + "_bn", true));
+    down_.push_back(convLayer(root, n, n + "_bn", true));
   }
   for (int i = 0; i < 2 * options_.residual_blocks; ++i) {
     const std::string n = "features.res" + std::to_string(i);
-    res_.push_back(conv(n, n + "_bn", true));
+    res_.push_back(convLayer(root, n, n + "_bn", true));
   }
-  out_ = conv("features.out", "", false);
+  out_ = convLayer(root, "features.out", "", false);
   const int L = options_.hourglass_levels;
   for (int l = 0; l <= L; ++l) {
     const std::string p = "volume" + std::to_string(l);
-    if (l > 0) volume_.push_back(conv(p + "_down", p + "_down_bn", true));
-    volume_.push_back(conv(p + "_a", p + "_a_bn", true));
-    volume_.push_back(conv(p + "_b", p + "_b_bn", true));
+    if (l > 0) volume_.push_back(convLayer(root, p + "_down", p + "_down_bn", true));
+    volume_.push_back(convLayer(root, p + "_a", p + "_a_bn", true));
+    volume_.push_back(convLayer(root, p + "_b", p + "_b_bn", true));
   }
   for (int l = L - 1; l >= 0; --l) {
     const std::string p = "up" + std::to_string(l);
-    up_.push_back(deconv(p, p + "_bn", true));
+    up_.push_back(deconvLayer(root, p, p + "_bn", true));
   }
-  head_ = deconv("head", "", false);
+  head_ = deconvLayer(root, "head", "", false);
   TORCH_INTERNAL_ASSERT(!head_.shift.defined(), "the head's moments are formed without a shift");
   // The head's variance is needed for its cost channel (0) only, not averaged with the log scale.
   head_.w_fast = head_.w_mm.narrow(1, 0, 1).sum(0, true).contiguous();
   if (options_.refine_blocks > 0) {
-    refine_.push_back(conv("refine.first", "", true));
+    refine_.push_back(convLayer(root, "refine.first", "", true));
     for (int i = 0; i < 2 * options_.refine_blocks; ++i)
-      refine_.push_back(conv("refine.res" + std::to_string(i), "", true));
+      refine_.push_back(convLayer(root, "refine.res" + std::to_string(i), "", true));
     // One output channel (the disparity residual): the channel mean field's variance weights
     // are exact for it, so it needs no special case like the head's.
-    refine_.push_back(conv("refine.out", "", false));
+    refine_.push_back(convLayer(root, "refine.out", "", false));
   }
 }
 
@@ -213,6 +221,10 @@ Moments MomentPropagator::applyFast(const Layer& l, const Moments& x) const {
     }
   }
   return finishFast(l, std::move(y));
+}
+
+Moments MomentPropagator::applyLayer(const Layer& l, const Moments& x, bool fast) const {
+  return fast ? applyFast(l, x) : apply(l, x);
 }
 
 namespace {
@@ -311,9 +323,6 @@ Moments MomentPropagator::forwardFast(const torch::Tensor& left, const torch::Te
 
 Moments MomentPropagator::refine(const torch::Tensor& left, Moments d, const torch::Tensor& ls,
                                  bool fast) const {
-  auto apply = [&](const Layer& l, const Moments& x) {
-    return fast ? applyFast(l, x) : this->apply(l, x);
-  };
   // As RefinementImpl::forward: the image is deterministic; the disparity input carries its
   // variance, the log scale its mean only (docs/propagation.md). The residual's variance is
   // added to the disparity's as for every residual sum (independent branches); the log scale
@@ -332,13 +341,13 @@ Moments MomentPropagator::refine(const torch::Tensor& left, Moments d, const tor
     if (ls.defined()) vparts.push_back(torch::zeros_like(dv));
     r.var = torch::cat(vparts, 1);
   }
-  r = apply(refine_.front(), r);
+  r = applyLayer(refine_.front(), r, fast);
   for (size_t i = 1; i + 2 < refine_.size(); i += 2) {
-    auto y = apply(refine_[i], r);
-    y = apply(refine_[i + 1], y);
+    auto y = applyLayer(refine_[i], r, fast);
+    y = applyLayer(refine_[i + 1], y, fast);
     r = add(r, y);
   }
-  const auto res = apply(refine_.back(), r);
+  const auto res = applyLayer(refine_.back(), r, fast);
   d.mean = d.mean + res.mean.select(1, 0);
   if (res.var.defined()) d.var = d.var + res.var.select(1, 0);
   return d;
@@ -408,40 +417,31 @@ VolumeMoments volumeMoments(const Moments& x, const torch::Tensor& hints, const 
 }
 }  // namespace
 
-Moments MomentPropagator::run(const torch::Tensor& left, const torch::Tensor& right,
-                              const torch::Tensor& hints, bool fast, torch::Tensor* log_scale,
-                              double level_correlation, int64_t softargmin_window,
-                              bool head_resolution) const {
-  auto apply = [&](const Layer& l, const Moments& x) {
-    return fast ? applyFast(l, x) : this->apply(l, x);
-  };
-  TORCH_CHECK(left.dim() == 4 && left.sizes() == right.sizes() && left.size(1) == 3,
-              "MomentPropagator: left/right must be [B,3,H,W] of one shape, got ", left.sizes(),
-              " and ", right.sizes());
-  const int64_t m = options_.sizeMultiple();
-  TORCH_CHECK(left.size(2) % m == 0 && left.size(3) % m == 0,
-              "MomentPropagator: H and W must be multiples of ", m);
-  const int L = options_.hourglass_levels;
-  const int64_t levels = options_.max_disparity / options_.cost_volume_scale;
-
-  // 2D tower, both views as one batch (the same weights; see docs/propagation.md on the
-  // correlation this ignores).
+Moments MomentPropagator::tower(const torch::Tensor& left, const torch::Tensor& right,
+                                bool fast) const {
+  // Both views as one batch (the same weights; see docs/propagation.md on the correlation this
+  // ignores).
   Moments x{torch::cat({left, right}, 0), {}};
-  for (const auto& l : down_) x = apply(l, x);
+  for (const auto& l : down_) x = applyLayer(l, x, fast);
   for (size_t i = 0; i + 1 < res_.size(); i += 2) {
-    auto y = apply(res_[i], x);
-    y = apply(res_[i + 1], y);
+    auto y = applyLayer(res_[i], x, fast);
+    y = applyLayer(res_[i + 1], y, fast);
     x = add(x, y);
   }
-  x = apply(out_, x);
+  x = applyLayer(out_, x, fast);
   if (!x.var.defined()) x.var = torch::zeros_like(fast ? x.mean.narrow(1, 0, 1) : x.mean);
+  return x;
+}
 
+std::vector<Moments> MomentPropagator::volumeEncoder(const Moments& x, const torch::Tensor& hints,
+                                                     int64_t levels, bool fast) const {
   // Concatenation cost volume: the variances are concatenated like the means.
+  const int L = options_.hourglass_levels;
   const int first_down = L > 0 ? 2 : -1;  // volume_: level 0 a, b; level 1 down, a, b; ...
   const bool split = fast && volume_.front().w_ss.defined() &&
                      (first_down < 0 || volume_[first_down].w_ss.defined());
-  auto in = volumeMoments(x, hints, options_, levels, fast, split);
-  Moments& vol = in.vol;
+  const auto in = volumeMoments(x, hints, options_, levels, fast, split);
+  const Moments& vol = in.vol;
   const auto &hint_ch = in.hint_ch, &hint_sq = in.hint_sq;
   auto volumeLayer = [&](const Layer& l) {
     const auto c = 2 * in.fl.size(1);
@@ -468,17 +468,27 @@ Moments MomentPropagator::run(const torch::Tensor& left, const torch::Tensor& ri
   Moments z = vol;
   for (int l = 0; l <= L; ++l) {
     if (l > 0)
-      z = l == 1 && split ? volumeLayer(volume_[ci++]) : apply(volume_[ci++], l == 1 ? vol : z);
-    auto y = l == 0 && split ? volumeLayer(volume_[ci++]) : apply(volume_[ci++], l == 0 ? vol : z);
-    y = apply(volume_[ci++], y);
+      z = l == 1 && split ? volumeLayer(volume_[ci++])
+                          : applyLayer(volume_[ci++], l == 1 ? vol : z, fast);
+    auto y = l == 0 && split ? volumeLayer(volume_[ci++])
+                             : applyLayer(volume_[ci++], l == 0 ? vol : z, fast);
+    y = applyLayer(volume_[ci++], y, fast);
     skip[l] = y;
   }
-  in = VolumeMoments();  // the volume's tensors are not needed any more
-  z = skip[L];
+  return skip;  // the volume's tensors (in) are not needed any more
+}
+
+Moments MomentPropagator::volumeDecoder(std::vector<Moments> skip, bool fast) const {
+  const int L = options_.hourglass_levels;
+  Moments z = skip[L];
   for (int i = 0; i < L; ++i) {
-    z = add(apply(up_[i], z), skip[L - 1 - i]);
+    z = add(applyLayer(up_[i], z, fast), skip[L - 1 - i]);
     skip[L - 1 - i] = Moments();
   }
+  return z;
+}
+
+Moments MomentPropagator::headCost(const Moments& z, bool fast) const {
   // The head (no shift, no ReLU): its cost channel (0) with its variance. Of the log-scale channel
   // only the mean over disparity is read, formed without the volume.
   Moments cost;
@@ -489,7 +499,24 @@ Moments MomentPropagator::run(const torch::Tensor& left, const torch::Tensor& ri
     const auto& w = fast ? head_.w_fast : head_.w_mm.narrow(1, 0, 1);
     cost.var = convTranspose3dS2(z.var, w).clamp_min_(0.0).select(1, 0);
   }
-  auto d = propagateSoftArgmin(cost, level_correlation, softargmin_window);
+  return cost;
+}
+
+Moments MomentPropagator::run(const torch::Tensor& left, const torch::Tensor& right,
+                              const torch::Tensor& hints, bool fast, torch::Tensor* log_scale,
+                              double level_correlation, int64_t softargmin_window,
+                              bool head_resolution) const {
+  TORCH_CHECK(left.dim() == 4 && left.sizes() == right.sizes() && left.size(1) == 3,
+              "MomentPropagator: left/right must be [B,3,H,W] of one shape, got ", left.sizes(),
+              " and ", right.sizes());
+  const int64_t m = options_.sizeMultiple();
+  TORCH_CHECK(left.size(2) % m == 0 && left.size(3) % m == 0,
+              "MomentPropagator: H and W must be multiples of ", m);
+  const int64_t levels = options_.max_disparity / options_.cost_volume_scale;
+
+  const Moments x = tower(left, right, fast);
+  const Moments z = volumeDecoder(volumeEncoder(x, hints, levels, fast), fast);
+  auto d = propagateSoftArgmin(headCost(z, fast), level_correlation, softargmin_window);
   const double hs = options_.headScale();
   torch::Tensor ls;
   if ((log_scale || !refine_.empty()) && options_.hasAleatoric())

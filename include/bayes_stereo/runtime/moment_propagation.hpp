@@ -2,6 +2,8 @@
 
 #include <torch/torch.h>
 
+#include <memory>
+#include <string>
 #include <vector>
 
 #include "bayes_stereo/runtime/gcnet.hpp"
@@ -87,13 +89,35 @@ class MomentPropagator {
     torch::Tensor w_fast;
     bool relu = false;
   };
+  /// Sets l's weights from w (and sigma, undefined: deterministic) with the eval-mode BatchNorm
+  /// bn_module (null: none) folded in along dimension out_dim (the output channels).
+  static void foldWeights(Layer& l, const torch::Tensor& w, const torch::Tensor& sigma,
+                          int64_t out_dim, const std::shared_ptr<torch::nn::Module>& bn_module);
+  /// The BayesConv `name` of root (and its BatchNorm `bn`, empty: none) as a layer.
+  static Layer convLayer(const torch::nn::Module& root, const std::string& name,
+                         const std::string& bn, bool relu);
+  /// The Deconv3d `name` of root (and its BatchNorm `bn`, empty: none) as a layer.
+  static Layer deconvLayer(const torch::nn::Module& root, const std::string& name,
+                           const std::string& bn, bool relu);
   Moments apply(const Layer& l, const Moments& x) const;
   Moments applyFast(const Layer& l, const Moments& x) const;
+  /// applyFast when fast, apply otherwise.
+  Moments applyLayer(const Layer& l, const Moments& x, bool fast) const;
   /// applyFast's tail: the folded BatchNorm shift, v >= 0, the linearised ReLU.
   Moments finishFast(const Layer& l, Moments y) const;
   Moments run(const torch::Tensor& left, const torch::Tensor& right, const torch::Tensor& hints,
               bool fast, torch::Tensor* log_scale, double level_correlation,
               int64_t softargmin_window, bool head_resolution) const;
+  /// The 2D tower's output moments, both views as one batch [2B,F,H/s,W/s] (var: [2B,1,...]
+  /// when fast).
+  Moments tower(const torch::Tensor& left, const torch::Tensor& right, bool fast) const;
+  /// The hourglass's down path from the tower's output x: each level's output (the skips).
+  std::vector<Moments> volumeEncoder(const Moments& x, const torch::Tensor& hints, int64_t levels,
+                                     bool fast) const;
+  /// The hourglass's up path: the skips summed back up to level 0's resolution.
+  Moments volumeDecoder(std::vector<Moments> skip, bool fast) const;
+  /// The head's cost channel [B,D,H,W] with its variance, from the up path's output z.
+  Moments headCost(const Moments& z, bool fast) const;
   /// The refinement's moments: d (px, px^2, at the head's resolution) refined, given the left
   /// image at full resolution and the head's log scale (mean only; undefined without the head).
   Moments refine(const torch::Tensor& left, Moments d, const torch::Tensor& ls, bool fast) const;
