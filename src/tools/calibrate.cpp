@@ -106,6 +106,100 @@ int fitPropagationScale(const CliArgs& a, const std::string& spec, const std::st
       k, meta.propagation_level_correlation, count, so.num_samples, out_path.c_str());
   return 0;
 }
+
+CalibrationObjective readObjective(const std::string& name) {
+  if (name == "coverage") return CalibrationObjective::kCoverage;
+  if (name == "nll") return CalibrationObjective::kNll;
+  throw ConfigError("--objective must be coverage or nll, got '" + name + "'");
+}
+
+// The sampler's flags: --samples (propagation: MC's T, default 64), --seed and the workers (the
+// output flags and validate() come after).
+SamplerOptions readSamplerFlags(const CliArgs& a, bool propagation) {
+  const int cores = std::max(1u, std::thread::hardware_concurrency());
+  SamplerOptions so;
+  so.num_samples = static_cast<int>(a.integer("--samples", propagation ? 64 : 8));
+  so.seed = static_cast<std::uint64_t>(a.integer("--seed", 0));
+  so.num_workers = static_cast<int>(a.integer("--workers", std::min(2, cores)));
+  so.threads_per_worker =
+      static_cast<int>(a.integer("--threads-per-worker", std::max(1, cores / so.num_workers)));
+  return so;
+}
+
+// --target none: a copy of the checkpoint with the --softargmin-window given.
+int writeWindowOnly(const std::string& out_path, LoadedNetwork& loaded) {
+  loaded.meta.training +=
+      "; softargmin_window " + std::to_string(loaded.meta.softargmin_window) + " set by calibrate";
+  saveCheckpoint(out_path, loaded.net, loaded.meta);
+  std::printf("calibrate: nothing fitted; softargmin_window %d -> %s\n",
+              loaded.meta.softargmin_window, out_path.c_str());
+  return 0;
+}
+
+// --target sigma: the model's errors and combined sigma on the first `count` val pairs (the
+// pixels that are visible in both views and inside the model's range).
+ErrorAccumulator valErrors(const SyntheticOptions& syn, const SamplerOptions& so, long long count,
+                           const std::shared_ptr<StereoModel>& model) {
+  const SyntheticGenerator gen(syn);
+  StereoEstimator est(model, so);
+  ErrorAccumulator acc;
+  for (long long i = 0; i < count; ++i) {
+    const StereoSample s = gen.generate(splitSeed(Split::kVal, static_cast<std::uint64_t>(i)));
+    const cv::Mat mask = (s.occlusion == 0) & (s.disparity < syn.max_disparity);
+    const StereoEstimate e = est.estimate(s.left, s.right);
+    acc.add(e.disparity, s.disparity, mask, cv::Mat(), e.aleatoric_variance, e.epistemic_variance);
+    if ((i + 1) % 10 == 0 || i + 1 == count)
+      std::cerr << "calibrate: " << (i + 1) << "/" << count << "\n";
+  }
+  return acc;
+}
+
+// --target sigma: fits sigma_scale on the val pairs and stores it in a copy of the checkpoint.
+int fitSigmaScaleOnVal(const CliArgs& a, const std::string& spec, const std::string& out_path,
+                       const SamplerOptions& so, long long count, const std::string& objective_name,
+                       CalibrationObjective objective, LoadedNetwork& loaded,
+                       const std::shared_ptr<StereoModel>& model) {
+  model->setSigmaScale(1.0);  // fit the raw network
+  if (!model->options().hasAleatoric() && !model->options().isBayesian())
+    throw ConfigError("model '" + spec + "' (" + variantName(model->options().variant) +
+                      ") predicts no variance: nothing to calibrate");
+
+  const SyntheticOptions syn = valOptions(a, model->options());
+  const ErrorAccumulator acc = valErrors(syn, so, count, model);
+  const auto& err = acc.absErrors();
+  if (err.empty()) throw InputError("calibrate: no evaluated pixel in the val pairs");
+  const double c = fitSigmaScale(err, acc.sigmaCombined(), objective);
+  const CalibrationStats before = calibrationStats(err, acc.sigmaCombined());
+  const CalibrationStats after = calibrationStats(err, acc.sigmaCombined(), c);
+
+  loaded.meta.sigma_scale = c;
+  std::ostringstream note;
+  note << "; sigma_scale " << c << " fitted by calibrate (objective " << objective_name << ", "
+       << count << " synthetic val pairs " << syn.width << "x" << syn.height << ", T "
+       << so.num_samples << ")";
+  loaded.meta.training += note.str();
+  saveCheckpoint(out_path, loaded.net, loaded.meta);
+
+  nlohmann::json j;
+  j["model"] = spec;
+  j["out"] = out_path;
+  j["objective"] = objective_name;
+  j["pairs"] = count;
+  j["pixels"] = static_cast<long long>(err.size());
+  j["samples"] = so.num_samples;
+  j["sigma_scale"] = c;
+  j["predictive_distribution"] = "laplace (variance sigma^2, scale sigma / sqrt 2)";
+  j["combined_before"] = calibrationJson(before);
+  j["combined_after"] = calibrationJson(after);
+  if (a.has("--report")) std::ofstream(a.str("--report")) << j.dump(2) << "\n";
+  std::printf(
+      "calibrate: sigma_scale %.4f (%s) on %lld val pairs; combined +-1 sigma %.1f%% -> %.1f%% "
+      "(nominal %.1f%%), +-2 sigma %.1f%% -> %.1f%% (nominal %.1f%%), NLL %.3f -> %.3f -> %s\n",
+      c, objective_name.c_str(), count, 100 * before.coverage1, 100 * after.coverage1,
+      100 * before.nominal1, 100 * before.coverage2, 100 * after.coverage2, 100 * before.nominal2,
+      before.nll, after.nll, out_path.c_str());
+  return 0;
+}
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -125,20 +219,8 @@ int main(int argc, char** argv) {
       throw ConfigError("--target must be sigma, propagation or none, got '" + target + "'");
     const bool propagation = target == "propagation";
     const std::string objective_name = a.str("--objective", "coverage");
-    CalibrationObjective objective;
-    if (objective_name == "coverage")
-      objective = CalibrationObjective::kCoverage;
-    else if (objective_name == "nll")
-      objective = CalibrationObjective::kNll;
-    else
-      throw ConfigError("--objective must be coverage or nll, got '" + objective_name + "'");
-    const int cores = std::max(1u, std::thread::hardware_concurrency());
-    SamplerOptions so;
-    so.num_samples = static_cast<int>(a.integer("--samples", propagation ? 64 : 8));
-    so.seed = static_cast<std::uint64_t>(a.integer("--seed", 0));
-    so.num_workers = static_cast<int>(a.integer("--workers", std::min(2, cores)));
-    so.threads_per_worker =
-        static_cast<int>(a.integer("--threads-per-worker", std::max(1, cores / so.num_workers)));
+    const CalibrationObjective objective = readObjective(objective_name);
+    SamplerOptions so = readSamplerFlags(a, propagation);
     const OutputFlags output = OutputFlags::read(a);
     output.applyTo(so);
     so.validate();
@@ -149,70 +231,14 @@ int main(int argc, char** argv) {
     // The fit runs the outputs as they will be published; the window is stored with the fit.
     output.applyTo(*model);
     loaded.meta.softargmin_window = model->meta().softargmin_window;
-    if (target == "none") {
-      loaded.meta.training += "; softargmin_window " +
-                              std::to_string(loaded.meta.softargmin_window) + " set by calibrate";
-      saveCheckpoint(out_path, loaded.net, loaded.meta);
-      std::printf("calibrate: nothing fitted; softargmin_window %d -> %s\n",
-                  loaded.meta.softargmin_window, out_path.c_str());
-      return 0;
-    }
+    if (target == "none") return writeWindowOnly(out_path, loaded);
     if (propagation) {
       if (!model->stochastic())
         throw ConfigError("model '" + spec + "' (" + variantName(model->options().variant) +
                           ") has no weight posterior: no propagation to calibrate");
       return fitPropagationScale(a, spec, out_path, so, count, loaded, model);
     }
-    model->setSigmaScale(1.0);  // fit the raw network
-    if (!model->options().hasAleatoric() && !model->options().isBayesian())
-      throw ConfigError("model '" + spec + "' (" + variantName(model->options().variant) +
-                        ") predicts no variance: nothing to calibrate");
-
-    const SyntheticOptions syn = valOptions(a, model->options());
-    const SyntheticGenerator gen(syn);
-    StereoEstimator est(model, so);
-    ErrorAccumulator acc;
-    for (long long i = 0; i < count; ++i) {
-      const StereoSample s = gen.generate(splitSeed(Split::kVal, static_cast<std::uint64_t>(i)));
-      const cv::Mat mask = (s.occlusion == 0) & (s.disparity < syn.max_disparity);
-      const StereoEstimate e = est.estimate(s.left, s.right);
-      acc.add(e.disparity, s.disparity, mask, cv::Mat(), e.aleatoric_variance,
-              e.epistemic_variance);
-      if ((i + 1) % 10 == 0 || i + 1 == count)
-        std::cerr << "calibrate: " << (i + 1) << "/" << count << "\n";
-    }
-    const auto& err = acc.absErrors();
-    if (err.empty()) throw InputError("calibrate: no evaluated pixel in the val pairs");
-    const double c = fitSigmaScale(err, acc.sigmaCombined(), objective);
-    const CalibrationStats before = calibrationStats(err, acc.sigmaCombined());
-    const CalibrationStats after = calibrationStats(err, acc.sigmaCombined(), c);
-
-    loaded.meta.sigma_scale = c;
-    std::ostringstream note;
-    note << "; sigma_scale " << c << " fitted by calibrate (objective " << objective_name << ", "
-         << count << " synthetic val pairs " << syn.width << "x" << syn.height << ", T "
-         << so.num_samples << ")";
-    loaded.meta.training += note.str();
-    saveCheckpoint(out_path, loaded.net, loaded.meta);
-
-    nlohmann::json j;
-    j["model"] = spec;
-    j["out"] = out_path;
-    j["objective"] = objective_name;
-    j["pairs"] = count;
-    j["pixels"] = static_cast<long long>(err.size());
-    j["samples"] = so.num_samples;
-    j["sigma_scale"] = c;
-    j["predictive_distribution"] = "laplace (variance sigma^2, scale sigma / sqrt 2)";
-    j["combined_before"] = calibrationJson(before);
-    j["combined_after"] = calibrationJson(after);
-    if (a.has("--report")) std::ofstream(a.str("--report")) << j.dump(2) << "\n";
-    std::printf(
-        "calibrate: sigma_scale %.4f (%s) on %lld val pairs; combined +-1 sigma %.1f%% -> %.1f%% "
-        "(nominal %.1f%%), +-2 sigma %.1f%% -> %.1f%% (nominal %.1f%%), NLL %.3f -> %.3f -> %s\n",
-        c, objective_name.c_str(), count, 100 * before.coverage1, 100 * after.coverage1,
-        100 * before.nominal1, 100 * before.coverage2, 100 * after.coverage2, 100 * before.nominal2,
-        before.nll, after.nll, out_path.c_str());
-    return 0;
+    return fitSigmaScaleOnVal(a, spec, out_path, so, count, objective_name, objective, loaded,
+                              model);
   });
 }
