@@ -306,20 +306,10 @@ __attribute__((target("avx2,fma"))) void winogradBand(const float* const* planes
   }
 }
 
-torch::Tensor conv3x3(const torch::Tensor& input, const torch::Tensor& weight,
-                      const ConvEpilogue& epilogue) {
-  TORCH_CHECK(winogradShapeOk(input, weight, 1, 1, 1),
-              "winogradConv3x3: needs float CPU [B,C,(D,)H,W] with W % 4 == 0 and a 3x3(x3) "
-              "weight of a multiple of 4 outputs, got ",
-              input.sizes(), " and ", weight.sizes());
-  TORCH_CHECK(hasAvx2Fma(), "winogradConv: this CPU has no AVX2 + FMA");
-  const bool three_d = weight.dim() == 5;
-  const int kz_taps = three_d ? 3 : 1;
-  const auto x = input.contiguous();
-  const int64_t b = x.size(0), c = x.size(1), d = three_d ? x.size(2) : 1;
-  const int64_t h = x.size(-2), w = x.size(-1), co = weight.size(0), nt = w / kTile;
-  // The weights: V[j][cb][ci][kz][ky][a] = sum_k G[j][k] w[4 cb + a][ci][kz][ky][k].
-  const int64_t groups = weight.size(0) / 4;
+// The weights transformed along x: V[j][cb][ci][kz][ky][a] = sum_k G[j][k] w[4 cb +
+// a][ci][kz][ky][k] (weight [Co, C, (3,) 3, 3], contiguous; kz_taps 3 in 3D, 1 in 2D).
+std::vector<float> transformedWeights(const torch::Tensor& weight, int kz_taps) {
+  const int64_t co = weight.size(0), c = weight.size(1), groups = co / 4;
   static constexpr float kG[kAlpha][3] = {{0.25f, 0.0f, 0.0f},
                                           {-1.0f / 6, -1.0f / 6, -1.0f / 6},
                                           {-1.0f / 6, 1.0f / 6, -1.0f / 6},
@@ -338,79 +328,127 @@ torch::Tensor conv3x3(const torch::Tensor& input, const torch::Tensor& weight,
             v[(((j * groups + o / 4) * c + ci) * kz_taps + kz) * 3 * 4 + ky * 4 + o % 4] =
                 kG[j][0] * g[0] + kG[j][1] * g[1] + kG[j][2] * g[2];
         }
+  return v;
+}
+
+// How conv3x3 cuts its work: the input's shape and the bands, parts and buffer sizes.
+struct BandPlan {
+  bool three_d;
+  int kz_taps;
+  int64_t b, c, d, h, w, co, nt, groups;
+  int64_t rows, bands, sp, mcap, parts;
+};
+
+BandPlan planBands(const torch::Tensor& x, const torch::Tensor& weight) {
+  BandPlan p;
+  p.three_d = weight.dim() == 5;
+  p.kz_taps = p.three_d ? 3 : 1;
+  p.b = x.size(0), p.c = x.size(1), p.d = p.three_d ? x.size(2) : 1;
+  p.h = x.size(-2), p.w = x.size(-1), p.co = weight.size(0), p.nt = p.w / kTile;
+  p.groups = weight.size(0) / 4;
   // Bands of rows of at most kChunk tiles (at least one row); with fewer bands x batch than
   // threads, the depth is split too (each part transforms its own KZ - 1 halo planes). Either
   // way every output is summed in the same order: the bits do not depend on the split.
-  const int64_t rows = std::min(h, std::max<int64_t>(1, kChunk / nt));
-  const int64_t bands = (h + rows - 1) / rows;
+  p.rows = std::min(p.h, std::max<int64_t>(1, kChunk / p.nt));
+  p.bands = (p.h + p.rows - 1) / p.rows;
   // Reads reach (rows + 2) nt + 31 (bandProducts512's 32-tile blocks; bandProducts' reach 15).
-  const int64_t sp = ((rows + 2) * nt + 2 * kBlock + 7) / 8 * 8;
-  const int64_t mcap = (rows * nt + 2 * kBlock - 1) / (2 * kBlock) * (2 * kBlock);
-  const int64_t threads = at::get_num_threads(), base = b * bands;
-  const int64_t parts = base >= threads ? 1 : std::min(d, (threads + base - 1) / base);
-  Epilogue ep;
+  p.sp = ((p.rows + 2) * p.nt + 2 * kBlock + 7) / 8 * 8;
+  p.mcap = (p.rows * p.nt + 2 * kBlock - 1) / (2 * kBlock) * (2 * kBlock);
+  const int64_t threads = at::get_num_threads(), base = p.b * p.bands;
+  p.parts = base >= threads ? 1 : std::min(p.d, (threads + base - 1) / base);
+  return p;
+}
+
+// conv3x3's output, and its epilogue: epilogue.add itself (checked to be the output's shape) or a
+// new tensor, and the per-channel scale and shift (checked to be one value per output channel).
+torch::Tensor outputWithEpilogue(const torch::Tensor& x, const BandPlan& p,
+                                 const ConvEpilogue& epilogue, Epilogue& ep) {
   torch::Tensor out;
   if (epilogue.add.defined()) {
     TORCH_CHECK(epilogue.add.scalar_type() == torch::kFloat && epilogue.add.is_contiguous() &&
-                    epilogue.add.dim() == x.dim() && epilogue.add.size(0) == b &&
-                    epilogue.add.size(1) == co && epilogue.add.size(-1) == w &&
-                    epilogue.add.size(-2) == h && (!three_d || epilogue.add.size(2) == d),
+                    epilogue.add.dim() == x.dim() && epilogue.add.size(0) == p.b &&
+                    epilogue.add.size(1) == p.co && epilogue.add.size(-1) == p.w &&
+                    epilogue.add.size(-2) == p.h && (!p.three_d || epilogue.add.size(2) == p.d),
                 "winogradConv: the tensor to add into must be the output's shape, contiguous "
                 "float, got ",
                 epilogue.add.sizes());
     out = epilogue.add;
     ep.accumulate = true;
   } else {
-    out = three_d ? torch::empty({b, co, d, h, w}, x.options())
-                  : torch::empty({b, co, h, w}, x.options());
+    out = p.three_d ? torch::empty({p.b, p.co, p.d, p.h, p.w}, x.options())
+                    : torch::empty({p.b, p.co, p.h, p.w}, x.options());
   }
   if (epilogue.scale) {
-    TORCH_CHECK(epilogue.shift && static_cast<int64_t>(epilogue.scale->size()) == co &&
-                    static_cast<int64_t>(epilogue.shift->size()) == co,
-                "winogradConv: scale and shift need one value per output channel (", co, ")");
+    TORCH_CHECK(epilogue.shift && static_cast<int64_t>(epilogue.scale->size()) == p.co &&
+                    static_cast<int64_t>(epilogue.shift->size()) == p.co,
+                "winogradConv: scale and shift need one value per output channel (", p.co, ")");
     ep.scale = epilogue.scale->data();
     ep.shift = epilogue.shift->data();
     ep.relu = epilogue.relu;
   }
+  return out;
+}
+
+// Tasks [begin, end) of conv3x3 (task i: part i % parts of band (i / parts) % bands of batch
+// element i / (parts * bands)): each output plane of the task's depth range from the U ring of
+// the KZ input planes it reads, transformed as the planes come in.
+void convBands(const BandPlan& p, const float* xp, const float* v, float* op, const Epilogue& ep,
+               const torch::TensorOptions& options, int64_t begin, int64_t end) {
+  const int64_t c = p.c, d = p.d, h = p.h, nt = p.nt, sp = p.sp, plane_in = h * p.w;
+  const int kz_taps = p.kz_taps;
+  // c10's allocator: 64-byte aligned
+  auto ring = torch::empty({kz_taps, c, kAlpha, sp}, options);
+  auto mt = torch::empty({p.co * kAlpha * p.mcap}, options);
+  std::vector<float> pad(static_cast<size_t>(p.w + 40));
+  float* rp = ring.data_ptr<float>();
+  float* m = mt.data_ptr<float>();
+  for (int64_t i = begin; i < end; ++i) {
+    const int64_t part = i % p.parts, band = (i / p.parts) % p.bands, bi = i / (p.parts * p.bands);
+    const int64_t y0 = band * p.rows, y1 = std::min(h, y0 + p.rows);
+    const int64_t z0 = part * d / p.parts, z1 = (part + 1) * d / p.parts;
+    int64_t held[3] = {-1, -1, -1};  // the U plane in each ring slot
+    for (int64_t z = z0; z < z1; ++z) {
+      const float* planes[3];
+      for (int kz = 0; kz < kz_taps; ++kz) {
+        const int64_t zp = z + kz, slot = zp % kz_taps;  // zp: padded plane (input zp - 1 in 3D)
+        float* dst = rp + slot * c * kAlpha * sp;
+        if (held[slot] != zp) {
+          const int64_t zin = p.three_d ? zp - 1 : zp;
+          for (int64_t ci = 0; ci < c; ++ci) {
+            const float* src =
+                zin >= 0 && zin < d ? xp + ((bi * c + ci) * d + zin) * plane_in : nullptr;
+            transformBand(src, h, nt, y0, y1, dst + ci * kAlpha * sp, sp, pad.data());
+          }
+          held[slot] = zp;
+        }
+        planes[kz] = dst;
+      }
+      float* ob = op + (bi * p.co * d + z) * plane_in + kTile * y0 * nt;  // channel stride d HW
+      const int64_t n = (y1 - y0) * nt;
+      if (p.three_d)
+        winogradBand<3>(planes, v, ob, c, p.groups, sp, nt, n, d * plane_in, m, p.mcap, ep);
+      else
+        winogradBand<1>(planes, v, ob, c, p.groups, sp, nt, n, d * plane_in, m, p.mcap, ep);
+    }
+  }
+}
+
+torch::Tensor conv3x3(const torch::Tensor& input, const torch::Tensor& weight,
+                      const ConvEpilogue& epilogue) {
+  TORCH_CHECK(winogradShapeOk(input, weight, 1, 1, 1),
+              "winogradConv3x3: needs float CPU [B,C,(D,)H,W] with W % 4 == 0 and a 3x3(x3) "
+              "weight of a multiple of 4 outputs, got ",
+              input.sizes(), " and ", weight.sizes());
+  TORCH_CHECK(hasAvx2Fma(), "winogradConv: this CPU has no AVX2 + FMA");
+  const auto x = input.contiguous();
+  const BandPlan p = planBands(x, weight);
+  const std::vector<float> v = transformedWeights(weight, p.kz_taps);
+  Epilogue ep;
+  torch::Tensor out = outputWithEpilogue(x, p, epilogue, ep);
   float* op = out.data_ptr<float>();
   const float* xp = x.data_ptr<float>();
-  const int64_t plane_in = h * w;
-  at::parallel_for(0, base * parts, 1, [&](int64_t begin, int64_t end) {
-    // c10's allocator: 64-byte aligned
-    auto ring = torch::empty({kz_taps, c, kAlpha, sp}, x.options());
-    auto mt = torch::empty({co * kAlpha * mcap}, x.options());
-    std::vector<float> pad(static_cast<size_t>(w + 40));
-    float* rp = ring.data_ptr<float>();
-    float* m = mt.data_ptr<float>();
-    for (int64_t i = begin; i < end; ++i) {
-      const int64_t part = i % parts, band = (i / parts) % bands, bi = i / (parts * bands);
-      const int64_t y0 = band * rows, y1 = std::min(h, y0 + rows);
-      const int64_t z0 = part * d / parts, z1 = (part + 1) * d / parts;
-      int64_t held[3] = {-1, -1, -1};  // the U plane in each ring slot
-      for (int64_t z = z0; z < z1; ++z) {
-        const float* planes[3];
-        for (int kz = 0; kz < kz_taps; ++kz) {
-          const int64_t zp = z + kz, slot = zp % kz_taps;  // zp: padded plane (input zp - 1 in 3D)
-          float* dst = rp + slot * c * kAlpha * sp;
-          if (held[slot] != zp) {
-            const int64_t zin = three_d ? zp - 1 : zp;
-            for (int64_t ci = 0; ci < c; ++ci) {
-              const float* src =
-                  zin >= 0 && zin < d ? xp + ((bi * c + ci) * d + zin) * plane_in : nullptr;
-              transformBand(src, h, nt, y0, y1, dst + ci * kAlpha * sp, sp, pad.data());
-            }
-            held[slot] = zp;
-          }
-          planes[kz] = dst;
-        }
-        float* ob = op + (bi * co * d + z) * plane_in + kTile * y0 * nt;  // channel stride d HW
-        const int64_t n = (y1 - y0) * nt;
-        if (three_d)
-          winogradBand<3>(planes, v.data(), ob, c, groups, sp, nt, n, d * plane_in, m, mcap, ep);
-        else
-          winogradBand<1>(planes, v.data(), ob, c, groups, sp, nt, n, d * plane_in, m, mcap, ep);
-      }
-    }
+  at::parallel_for(0, p.b * p.bands * p.parts, 1, [&](int64_t begin, int64_t end) {
+    convBands(p, xp, v.data(), op, ep, x.options(), begin, end);
   });
   return out;
 }
