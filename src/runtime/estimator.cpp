@@ -249,6 +249,41 @@ void StereoEstimator::setCallerThreads(int threads) {
   caller_threads_ = threads;
 }
 
+void StereoEstimator::runPropagation(StereoEstimate& out) {
+  try {
+    source_->propagate(out.disparity, out.aleatoric_variance, out.epistemic_variance);
+  } catch (const Error&) {
+    throw;
+  } catch (const std::exception& e) {
+    throw ModelError("the model failed on a valid input (" + firstLine(e.what()) +
+                     "); frame dropped");
+  }
+  out.aleatoric_variance = cv::max(out.aleatoric_variance, 0.0);
+  out.epistemic_variance = cv::max(out.epistemic_variance, 0.0);
+  out.variance = out.aleatoric_variance + out.epistemic_variance;
+  out.samples = 1;
+}
+
+void StereoEstimator::toInputSize(const SamplerOptions& opts, const cv::Mat& left_in,
+                                  const cv::Mat& left, double scale, StereoEstimate& out) const {
+  const double k = source_->outputScale();
+  if (scale == 1.0 && k == 1.0) return;
+  const cv::Point2d ratio(k * left.cols / left_in.cols, k * left.rows / left_in.rows);
+  const cv::Mat guide = opts.upsampling == UpsampleMethod::kJointBilateral
+                            ? coarseGuide(left, static_cast<int>(std::lround(1.0 / k)))
+                            : cv::Mat();
+  // At the head's grid the sampled disparities vary with the cost volume's phase: their
+  // variance carries its grid (a pattern of 8 network px), which a local mean removes.
+  if (k != 1.0) out.epistemic_variance = binomialLowPass(out.epistemic_variance);
+  DisparityMaps m{out.disparity, out.aleatoric_variance, out.epistemic_variance};
+  m = upsampleMixture(m, left_in.size(), 1.0 / scale, opts.upsampling, left_in, guide,
+                      opts.joint_bilateral, ratio);
+  out.disparity = m.disparity;
+  out.aleatoric_variance = m.aleatoric_variance;
+  out.epistemic_variance = m.epistemic_variance;
+  out.variance = out.aleatoric_variance + out.epistemic_variance;
+}
+
 StereoEstimate StereoEstimator::estimate(const cv::Mat& left_in, const cv::Mat& right_in) {
   const auto t0 = std::chrono::steady_clock::now();
   checkImage(left_in, "left");
@@ -283,23 +318,10 @@ StereoEstimate StereoEstimator::estimate(const cv::Mat& left_in, const cv::Mat& 
   }
 
   StereoEstimate out;
-  if (propagation) {
-    // One sampling-free pass on this thread, with the intra-op threads of all the workers.
-    try {
-      source_->propagate(out.disparity, out.aleatoric_variance, out.epistemic_variance);
-    } catch (const Error&) {
-      throw;
-    } catch (const std::exception& e) {
-      throw ModelError("the model failed on a valid input (" + firstLine(e.what()) +
-                       "); frame dropped");
-    }
-    out.aleatoric_variance = cv::max(out.aleatoric_variance, 0.0);
-    out.epistemic_variance = cv::max(out.epistemic_variance, 0.0);
-    out.variance = out.aleatoric_variance + out.epistemic_variance;
-    out.samples = 1;
-  } else {
+  if (propagation)
+    runPropagation(out);
+  else
     runSamples(opts, out);
-  }
   // Post-hoc calibration (sigma_scale^2 of the checkpoint): one factor for both terms, so the
   // published variances are the calibrated ones and their sum stays the total.
   const double vscale = source_->varianceScale();
@@ -308,25 +330,7 @@ StereoEstimate StereoEstimator::estimate(const cv::Mat& left_in, const cv::Mat& 
     out.epistemic_variance *= vscale;
     out.variance = out.aleatoric_variance + out.epistemic_variance;
   }
-  // Back to the input size from the source's output grid (the prepared pair's, or the head's):
-  // disparities x 1/scale, variances as the interpolation mixture's.
-  const double k = source_->outputScale();
-  if (scale != 1.0 || k != 1.0) {
-    const cv::Point2d ratio(k * left.cols / left_in.cols, k * left.rows / left_in.rows);
-    const cv::Mat guide = opts.upsampling == UpsampleMethod::kJointBilateral
-                              ? coarseGuide(left, static_cast<int>(std::lround(1.0 / k)))
-                              : cv::Mat();
-    // At the head's grid the sampled disparities vary with the cost volume's phase: their
-    // variance carries its grid (a pattern of 8 network px), which a local mean removes.
-    if (k != 1.0) out.epistemic_variance = binomialLowPass(out.epistemic_variance);
-    DisparityMaps m{out.disparity, out.aleatoric_variance, out.epistemic_variance};
-    m = upsampleMixture(m, left_in.size(), 1.0 / scale, opts.upsampling, left_in, guide,
-                        opts.joint_bilateral, ratio);
-    out.disparity = m.disparity;
-    out.aleatoric_variance = m.aleatoric_variance;
-    out.epistemic_variance = m.epistemic_variance;
-    out.variance = out.aleatoric_variance + out.epistemic_variance;
-  }
+  toInputSize(opts, left_in, left, scale, out);
   out.scale = scale;
   out.total_ms = msSince(t0);
   out.ms_per_sample = out.total_ms / out.samples;

@@ -118,6 +118,11 @@ class StereoEstimator {
  private:
   void workerLoop(int worker_index);
   void runSamples(const SamplerOptions& opts, StereoEstimate& out);  // the T predictions
+  void runPropagation(StereoEstimate& out);  // the one sampling-free pass, on this thread
+  /// The prepared pair's (or the head's) output grid back to left_in's size: disparities x
+  /// 1/scale, variances as the interpolation mixture's. left: the pair as prepared.
+  void toInputSize(const SamplerOptions& opts, const cv::Mat& left_in, const cv::Mat& left,
+                   double scale, StereoEstimate& out) const;
   void setCallerThreads(int threads);  // the calling thread's intra-op threads
 
   std::shared_ptr<SampleSource> source_;
