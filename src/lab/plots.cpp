@@ -133,18 +133,13 @@ void requireSameLength(size_t a, size_t b, const char* what) {
     throw InputError(std::string(what) + ": lengths differ (" + std::to_string(a) + " vs " +
                      std::to_string(b) + ")");
 }
-}  // namespace
+// linePlot's x in plot coordinates: log2 x on a log x axis.
+double plotX(const PlotAxes& axes, double x) { return axes.log_x ? std::log2(x) : x; }
 
-cv::Scalar plotColor(int index) {
-  static const cv::Scalar k[] = {{180, 80, 20},  {20, 120, 240}, {40, 160, 40},   {40, 40, 210},
-                                 {170, 90, 150}, {60, 90, 140},  {200, 120, 220}, {120, 120, 120}};
-  return k[((index % 8) + 8) % 8];
-}
-
-cv::Mat linePlot(const std::vector<PlotSeries>& series, const PlotAxes& axes) {
-  if (series.empty()) throw InputError("linePlot: no series to draw");
+// linePlot's data range (every x, the finite y and 0, 5% headroom above) in its plot rectangle;
+// refuses empty series, x and y of different lengths and x <= 0 on a log axis.
+Frame lineFrame(const std::vector<PlotSeries>& series, const PlotAxes& axes) {
   double xmin = std::numeric_limits<double>::infinity(), xmax = -xmin, ymin = 0.0, ymax = -xmin;
-  auto tx = [&](double x) { return axes.log_x ? std::log2(x) : x; };
   for (const auto& s : series) {
     if (s.x.empty()) throw InputError("linePlot: series '" + s.label + "' is empty");
     requireSameLength(s.x.size(), s.y.size(), ("linePlot series '" + s.label + "'").c_str());
@@ -152,27 +147,26 @@ cv::Mat linePlot(const std::vector<PlotSeries>& series, const PlotAxes& axes) {
       if (axes.log_x && !(s.x[i] > 0))
         throw InputError("linePlot: log x axis needs x > 0, series '" + s.label + "' has " +
                          fmt(s.x[i]));
-      xmin = std::min(xmin, tx(s.x[i]));
-      xmax = std::max(xmax, tx(s.x[i]));
+      xmin = std::min(xmin, plotX(axes, s.x[i]));
+      xmax = std::max(xmax, plotX(axes, s.x[i]));
       if (std::isfinite(s.y[i])) ymin = std::min(ymin, s.y[i]), ymax = std::max(ymax, s.y[i]);
     }
   }
   if (!(xmax > xmin)) xmin -= 0.5, xmax += 0.5;
   if (!(ymax > ymin)) ymax = ymin + 1.0;
   ymax += 0.05 * (ymax - ymin);
-  cv::Mat img(axes.size, CV_8UC3, kWhite);
-  Frame f{cv::Rect(70, 34, axes.size.width - 70 - 16, axes.size.height - 34 - 50), xmin, xmax, ymin,
-          ymax};
-  drawYTicks(img, f, true);
-  if (axes.log_x) {
-    for (double x : series.front().x) drawXTick(img, f, std::log2(x), fmt(x), true);
-  } else {
-    drawLinearXTicks(img, f, true);
-  }
+  return Frame{cv::Rect(70, 34, axes.size.width - 70 - 16, axes.size.height - 34 - 50), xmin, xmax,
+               ymin, ymax};
+}
+
+// Each series as a line (solid or dashed) through its finite points, with dots when it has
+// at most 20.
+void drawSeries(cv::Mat& img, const Frame& f, const std::vector<PlotSeries>& series,
+                const PlotAxes& axes) {
   for (const auto& s : series) {
     std::vector<cv::Point2d> p;
     for (size_t i = 0; i < s.x.size(); ++i)
-      if (std::isfinite(s.y[i])) p.push_back(f.map(tx(s.x[i]), s.y[i]));
+      if (std::isfinite(s.y[i])) p.push_back(f.map(plotX(axes, s.x[i]), s.y[i]));
     if (s.dashed) dashedPolyline(img, p, s.color, 2);
     for (size_t i = 0; !s.dashed && i + 1 < p.size(); ++i) {
       cv::line(img, cv::Point(cvRound(p[i].x), cvRound(p[i].y)),
@@ -182,8 +176,28 @@ cv::Mat linePlot(const std::vector<PlotSeries>& series, const PlotAxes& axes) {
       for (const auto& q : p)
         cv::circle(img, cv::Point(cvRound(q.x), cvRound(q.y)), 3, s.color, -1, cv::LINE_AA);
   }
-  drawFrameLabels(img, f, axes);
-  // Legend in the corner that covers the fewest data points.
+}
+
+// How many of the series' samples (8 along every segment, not just its vertices) fall in r.
+int samplesIn(const cv::Rect& r, const Frame& f, const std::vector<PlotSeries>& series,
+              const PlotAxes& axes) {
+  int n = 0;
+  for (const auto& s : series)
+    for (size_t i = 0; i < s.x.size(); ++i) {
+      const size_t j = std::min(i + 1, s.x.size() - 1);
+      for (int k = 0; k < 8; ++k) {
+        const double t = k / 8.0;
+        const cv::Point2d q = f.map(plotX(axes, s.x[i]) * (1 - t) + plotX(axes, s.x[j]) * t,
+                                    s.y[i] * (1 - t) + s.y[j] * t);
+        n += r.contains(cv::Point(cvRound(q.x), cvRound(q.y)));
+      }
+    }
+  return n;
+}
+
+// The legend, in the corner of the plot rectangle that covers the fewest data points.
+void drawLegend(cv::Mat& img, const Frame& f, const std::vector<PlotSeries>& series,
+                const PlotAxes& axes) {
   int lw = 0;
   for (const auto& s : series) lw = std::max(lw, textWidth(s.label));
   const int lh = 18 * static_cast<int>(series.size()) + 8;
@@ -193,24 +207,10 @@ cv::Mat linePlot(const std::vector<PlotSeries>& series, const PlotAxes& axes) {
                                {f.area.x + 6, f.area.y + 6, lw, lh},
                                {xr, yb, lw, lh},
                                {f.area.x + 6, yb, lw, lh}};
-  auto covered = [&](const cv::Rect& r) {  // samples along every segment, not just vertices
-    int n = 0;
-    for (const auto& s : series)
-      for (size_t i = 0; i < s.x.size(); ++i) {
-        const size_t j = std::min(i + 1, s.x.size() - 1);
-        for (int k = 0; k < 8; ++k) {
-          const double t = k / 8.0;
-          const cv::Point2d q =
-              f.map(tx(s.x[i]) * (1 - t) + tx(s.x[j]) * t, s.y[i] * (1 - t) + s.y[j] * t);
-          n += r.contains(cv::Point(cvRound(q.x), cvRound(q.y)));
-        }
-      }
-    return n;
-  };
   cv::Rect box = corners[0];
-  int best = covered(box);
+  int best = samplesIn(box, f, series, axes);
   for (const cv::Rect& r : corners)
-    if (const int c = covered(r); c < best) best = c, box = r;
+    if (const int c = samplesIn(r, f, series, axes); c < best) best = c, box = r;
   cv::rectangle(img, box, kWhite, -1);
   cv::rectangle(img, box, cv::Scalar(150, 150, 150), 1);
   for (size_t i = 0; i < series.size(); ++i) {
@@ -222,6 +222,28 @@ cv::Mat linePlot(const std::vector<PlotSeries>& series, const PlotAxes& axes) {
       cv::line(img, a, b, series[i].color, 2, cv::LINE_AA);
     text(img, series[i].label, cv::Point(box.x + 40, y));
   }
+}
+}  // namespace
+
+cv::Scalar plotColor(int index) {
+  static const cv::Scalar k[] = {{180, 80, 20},  {20, 120, 240}, {40, 160, 40},   {40, 40, 210},
+                                 {170, 90, 150}, {60, 90, 140},  {200, 120, 220}, {120, 120, 120}};
+  return k[((index % 8) + 8) % 8];
+}
+
+cv::Mat linePlot(const std::vector<PlotSeries>& series, const PlotAxes& axes) {
+  if (series.empty()) throw InputError("linePlot: no series to draw");
+  const Frame f = lineFrame(series, axes);
+  cv::Mat img(axes.size, CV_8UC3, kWhite);
+  drawYTicks(img, f, true);
+  if (axes.log_x) {
+    for (double x : series.front().x) drawXTick(img, f, std::log2(x), fmt(x), true);
+  } else {
+    drawLinearXTicks(img, f, true);
+  }
+  drawSeries(img, f, series, axes);
+  drawFrameLabels(img, f, axes);
+  drawLegend(img, f, series, axes);
   return img;
 }
 
