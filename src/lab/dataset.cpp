@@ -121,24 +121,9 @@ class FileListDataset : public Dataset {
   std::vector<Entry> entries_;
 };
 
-DatasetSample FileListDataset::load(size_t i) const {
-  const Entry& e = entry(i);
-  DatasetSample s;
-  s.name = e.name;
-  s.left = readColour(e.left);
-  s.right = readColour(e.right);
-  const cv::Size size = s.left.size();
-  requireSize(s.right, size, e.right, e.left);
-  if (!e.calib.empty()) {
-    const MiddleburyCalib calib = readMiddleburyCalib(e.calib);
-    if (calib.width != size.width || calib.height != size.height)
-      throw InputError("'" + e.calib + "' says width=" + std::to_string(calib.width) +
-                       " height=" + std::to_string(calib.height) + " but '" + e.left + "' is " +
-                       std::to_string(size.width) + "x" + std::to_string(size.height));
-    s.ndisp = calib.ndisp;
-  }
-
-  // Ground truth.
+// The ground truth of e into s.disparity (px, 0 where unknown) and s.valid (255 = known), size
+// checked against the left image's.
+void readGroundTruth(const Entry& e, cv::Size size, DatasetSample& s) {
   switch (e.gt_format) {
     case GtFormat::kPfmInfUnknown:
     case GtFormat::kPfmSceneFlow:
@@ -175,8 +160,11 @@ DatasetSample FileListDataset::load(size_t i) const {
       break;
     }
   }
+}
 
-  // Non-occlusion mask.
+// The non-occlusion mask of e (if any) into s.nonoccluded, within s.valid, size checked against
+// the left image's.
+void readNonOccludedMask(const Entry& e, cv::Size size, DatasetSample& s) {
   switch (e.mask_format) {
     case MaskFormat::kNone:
       break;
@@ -203,6 +191,26 @@ DatasetSample FileListDataset::load(size_t i) const {
       break;
     }
   }
+}
+
+DatasetSample FileListDataset::load(size_t i) const {
+  const Entry& e = entry(i);
+  DatasetSample s;
+  s.name = e.name;
+  s.left = readColour(e.left);
+  s.right = readColour(e.right);
+  const cv::Size size = s.left.size();
+  requireSize(s.right, size, e.right, e.left);
+  if (!e.calib.empty()) {
+    const MiddleburyCalib calib = readMiddleburyCalib(e.calib);
+    if (calib.width != size.width || calib.height != size.height)
+      throw InputError("'" + e.calib + "' says width=" + std::to_string(calib.width) +
+                       " height=" + std::to_string(calib.height) + " but '" + e.left + "' is " +
+                       std::to_string(size.width) + "x" + std::to_string(size.height));
+    s.ndisp = calib.ndisp;
+  }
+  readGroundTruth(e, size, s);
+  readNonOccludedMask(e, size, s);
   return s;
 }
 
