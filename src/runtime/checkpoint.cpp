@@ -5,7 +5,6 @@
 
 #include <cmath>
 #include <filesystem>
-#include <functional>
 #include <limits>
 #include <list>
 #include <nlohmann/json.hpp>
@@ -164,6 +163,98 @@ void loadRecord(const std::string& path, const std::string& name, torch::Tensor&
   target.copy_(record);
 }
 
+// The metadata's fields past the options into meta, each bounded (sigma_scale finite and > 0,
+// softargmin_window in [0, kMaxSoftArgminWindow], the propagation settings).
+void readMetaFields(const nlohmann::json& j, const std::string& path, CheckpointMeta& meta) {
+  meta.name = j.at("name").get<std::string>();
+  meta.random_weights = j.at("random_weights").get<bool>();
+  meta.training = j.at("training").get<std::string>();
+  meta.steps = j.at("steps").get<long long>();
+  if (j.contains("sigma_scale")) meta.sigma_scale = j.at("sigma_scale").get<double>();
+  if (!(std::isfinite(meta.sigma_scale) && meta.sigma_scale > 0.0))
+    throw ModelLoadError("model file '" + path + "' has sigma_scale " +
+                         std::to_string(meta.sigma_scale) + " (must be finite and > 0)");
+  if (j.contains("propagation_level_correlation"))
+    meta.propagation_level_correlation = j.at("propagation_level_correlation").get<double>();
+  if (j.contains("propagation_variance_scale"))
+    meta.propagation_variance_scale = j.at("propagation_variance_scale").get<double>();
+  if (j.contains("softargmin_window"))
+    meta.softargmin_window = j.at("softargmin_window").get<int>();
+  if (meta.softargmin_window < 0 || meta.softargmin_window > kMaxSoftArgminWindow)
+    throw ModelLoadError("model file '" + path + "' has softargmin_window " +
+                         std::to_string(meta.softargmin_window) + " (must be in [0, " +
+                         std::to_string(kMaxSoftArgminWindow) + "])");
+  try {
+    checkPropagationSettings(meta);
+  } catch (const ConfigError& e) {
+    throw ModelLoadError("model file '" + path + "' has " + e.what());
+  }
+}
+
+// The archive's metadata record into out.options (within the checkpoint bounds) and out.meta;
+// anything malformed is a ModelLoadError naming the file.
+void readCheckpointMeta(torch::serialize::InputArchive& ar, const std::string& path,
+                        LoadedNetwork& out) {
+  try {
+    c10::IValue v;
+    if (!ar.try_read(kMetaKey, v) || !v.isString())
+      throw ModelLoadError("model file '" + path + "' has no bayes_stereo metadata");
+    const auto j = nlohmann::json::parse(v.toStringRef());
+    const int version = j.at("format_version").get<int>();
+    if (version != kFormatVersion)
+      throw ModelLoadError("model file '" + path + "' has format version " +
+                           std::to_string(version) + ", this build reads " +
+                           std::to_string(kFormatVersion));
+    out.options = ModelOptions::fromJson(j.at("options").dump());
+    checkCheckpointBounds(out.options);
+    out.meta.format_version = version;
+    readMetaFields(j, path, out.meta);
+  } catch (const ModelLoadError&) {
+    throw;
+  } catch (const std::exception& e) {
+    throw ModelLoadError("model file '" + path +
+                         "' has malformed metadata: " + firstLine(e.what()));
+  }
+}
+
+// Each of `items` (the network's parameters or buffers) from its record in the archive, which
+// must exist; their names are added to `wanted`.
+void loadRecords(torch::serialize::InputArchive& ar, const std::string& path,
+                 const ModelOptions& options, torch::OrderedDict<std::string, torch::Tensor> items,
+                 std::set<std::string>& wanted) {
+  for (auto& item : items) {
+    torch::Tensor record;
+    wanted.insert(item.key());
+    if (!findRecord(ar, item.key(), record))
+      throw ModelLoadError("model file '" + path + "' has no record '" + item.key() +
+                           "', which the architecture in its metadata needs (" + options.toJson() +
+                           ")");
+    loadRecord(path, item.key(), record, item.value());
+  }
+}
+
+// Refuses a tensor record under `prefix` of archive a that is not in `wanted`: the metadata
+// describes a smaller network than the tensors (e.g. residual_blocks lowered), which would
+// silently drop layers.
+void refuseUnknownRecords(torch::serialize::InputArchive& a, const std::string& prefix,
+                          const std::string& path, const ModelOptions& options,
+                          const std::set<std::string>& wanted) {
+  for (const auto& k : a.keys()) {
+    const std::string name = prefix.empty() ? k : prefix + "." + k;
+    if (prefix.empty() && k == kMetaKey) continue;
+    torch::serialize::InputArchive sub;
+    if (a.try_read(k, sub)) {
+      refuseUnknownRecords(sub, name, path, options, wanted);
+    } else if (!wanted.count(name)) {
+      c10::IValue v;
+      if (a.try_read(k, v) && v.isTensor())
+        throw ModelLoadError("model file '" + path + "' has a record '" + name +
+                             "' that the architecture in its metadata does not have (" +
+                             options.toJson() + ")");
+    }
+  }
+}
+
 }  // namespace
 
 LoadedNetwork loadCheckpoint(const std::string& path, const std::optional<ModelOptions>& expected) {
@@ -178,48 +269,7 @@ LoadedNetwork loadCheckpoint(const std::string& path, const std::optional<ModelO
                          "archive)");
   }
   LoadedNetwork out;
-  try {
-    c10::IValue v;
-    if (!ar.try_read(kMetaKey, v) || !v.isString())
-      throw ModelLoadError("model file '" + path + "' has no bayes_stereo metadata");
-    const auto j = nlohmann::json::parse(v.toStringRef());
-    const int version = j.at("format_version").get<int>();
-    if (version != kFormatVersion)
-      throw ModelLoadError("model file '" + path + "' has format version " +
-                           std::to_string(version) + ", this build reads " +
-                           std::to_string(kFormatVersion));
-    out.options = ModelOptions::fromJson(j.at("options").dump());
-    checkCheckpointBounds(out.options);
-    out.meta.format_version = version;
-    out.meta.name = j.at("name").get<std::string>();
-    out.meta.random_weights = j.at("random_weights").get<bool>();
-    out.meta.training = j.at("training").get<std::string>();
-    out.meta.steps = j.at("steps").get<long long>();
-    if (j.contains("sigma_scale")) out.meta.sigma_scale = j.at("sigma_scale").get<double>();
-    if (!(std::isfinite(out.meta.sigma_scale) && out.meta.sigma_scale > 0.0))
-      throw ModelLoadError("model file '" + path + "' has sigma_scale " +
-                           std::to_string(out.meta.sigma_scale) + " (must be finite and > 0)");
-    if (j.contains("propagation_level_correlation"))
-      out.meta.propagation_level_correlation = j.at("propagation_level_correlation").get<double>();
-    if (j.contains("propagation_variance_scale"))
-      out.meta.propagation_variance_scale = j.at("propagation_variance_scale").get<double>();
-    if (j.contains("softargmin_window"))
-      out.meta.softargmin_window = j.at("softargmin_window").get<int>();
-    if (out.meta.softargmin_window < 0 || out.meta.softargmin_window > kMaxSoftArgminWindow)
-      throw ModelLoadError("model file '" + path + "' has softargmin_window " +
-                           std::to_string(out.meta.softargmin_window) + " (must be in [0, " +
-                           std::to_string(kMaxSoftArgminWindow) + "])");
-    try {
-      checkPropagationSettings(out.meta);
-    } catch (const ConfigError& e) {
-      throw ModelLoadError("model file '" + path + "' has " + e.what());
-    }
-  } catch (const ModelLoadError&) {
-    throw;
-  } catch (const std::exception& e) {
-    throw ModelLoadError("model file '" + path +
-                         "' has malformed metadata: " + firstLine(e.what()));
-  }
+  readCheckpointMeta(ar, path, out);
   if (expected && *expected != out.options)
     throw ModelLoadError("model file '" + path + "' holds " + out.options.toJson() +
                          " but the caller asked for " + expected->toJson());
@@ -232,39 +282,9 @@ LoadedNetwork loadCheckpoint(const std::string& path, const std::optional<ModelO
                          "describes: " + firstLine(e.what()));
   }
   std::set<std::string> wanted;
-  auto loadAll = [&](auto items) {
-    for (auto& item : items) {
-      torch::Tensor record;
-      wanted.insert(item.key());
-      if (!findRecord(ar, item.key(), record))
-        throw ModelLoadError("model file '" + path + "' has no record '" + item.key() +
-                             "', which the architecture in its metadata needs (" +
-                             out.options.toJson() + ")");
-      loadRecord(path, item.key(), record, item.value());
-    }
-  };
-  loadAll(out.net->named_parameters(/*recurse=*/true));
-  loadAll(out.net->named_buffers(/*recurse=*/true));
-  // Records the architecture does not have: the metadata describes a smaller network than the
-  // tensors (e.g. residual_blocks lowered), which would silently drop layers.
-  std::function<void(torch::serialize::InputArchive&, const std::string&)> walk =
-      [&](torch::serialize::InputArchive& a, const std::string& prefix) {
-        for (const auto& k : a.keys()) {
-          const std::string name = prefix.empty() ? k : prefix + "." + k;
-          if (prefix.empty() && k == kMetaKey) continue;
-          torch::serialize::InputArchive sub;
-          if (a.try_read(k, sub)) {
-            walk(sub, name);
-          } else if (!wanted.count(name)) {
-            c10::IValue v;
-            if (a.try_read(k, v) && v.isTensor())
-              throw ModelLoadError("model file '" + path + "' has a record '" + name +
-                                   "' that the architecture in its metadata does not have (" +
-                                   out.options.toJson() + ")");
-          }
-        }
-      };
-  walk(ar, "");
+  loadRecords(ar, path, out.options, out.net->named_parameters(/*recurse=*/true), wanted);
+  loadRecords(ar, path, out.options, out.net->named_buffers(/*recurse=*/true), wanted);
+  refuseUnknownRecords(ar, "", path, out.options, wanted);
   out.net->eval();
   return out;
 }
