@@ -13,6 +13,8 @@
 #include <sstream>
 
 #include "bayes_stereo/runtime/error.hpp"
+#include "synthetic_textures.hpp"
+#include "to_text.hpp"
 
 namespace bayes_stereo::core {
 
@@ -63,15 +65,8 @@ Split parseSplit(const std::string& name) {
 namespace {
 
 template <typename T>
-std::string str(T v) {
-  std::ostringstream s;
-  s << v;
-  return s.str();
-}
-
-template <typename T>
 void require(bool ok, const std::string& field, T value, const std::string& why) {
-  if (!ok) throw ConfigError("SyntheticOptions." + field + " = " + str(value) + ": " + why);
+  if (!ok) throw ConfigError("SyntheticOptions." + field + " = " + toText(value) + ": " + why);
 }
 
 void requireProbability(float p, const std::string& field) {
@@ -105,173 +100,6 @@ void SyntheticOptions::validate() const {
           "must be in [0, 64] grey levels");
   require(stereo_difference >= 0.0f && stereo_difference <= 0.5f, "stereo_difference",
           stereo_difference, "must be in [0, 0.5]");
-}
-
-// ---------------------------------------------------------------------------------------------
-// Renderer
-// ---------------------------------------------------------------------------------------------
-
-namespace {
-
-// A nearer layer must beat the seen one by this much (px) to occlude it; only matters where two
-// planes intersect.
-constexpr double kOcclusionTolerance = 0.01;
-
-// Linear coverage of a binary mask row at fractional column u (>= 0.5 = inside). Matches the
-// right-view renderer exactly, which is what makes the occlusion mask consistent with it.
-inline bool covered(const uchar* mrow, int w, double u, int& i0, double& f) {
-  const double fl = std::floor(u);
-  i0 = static_cast<int>(fl);
-  f = u - fl;
-  const double m0 = (i0 >= 0 && i0 < w && mrow[i0]) ? 1.0 : 0.0;
-  const double m1 = (i0 + 1 >= 0 && i0 + 1 < w && mrow[i0 + 1]) ? 1.0 : 0.0;
-  return (1.0 - f) * m0 + f * m1 >= 0.5;
-}
-
-// Right-view footprint of a layer on row y: x_r = x_l (1 - a) - (b y + c) for x_l in the box
-// widened by the half pixel the linear coverage reaches.
-inline void rightRange(const SceneLayer& l, int y, double& lo, double& hi) {
-  const double s = 1.0 - l.plane.a;
-  const double q = l.plane.b * y + l.plane.c;
-  lo = (l.box.x - 0.5) * s - q;
-  hi = (l.box.x + l.box.width - 0.5) * s - q;
-}
-
-// Throws InputError naming the layer whose box, mask, texture or plane cannot be rendered.
-void checkLayers(const std::vector<SceneLayer>& layers, int W, int H) {
-  if (W <= 0 || H <= 0)
-    throw InputError("renderScene: invalid image size " + str(W) + "x" + str(H));
-  for (size_t k = 0; k < layers.size(); ++k) {
-    const SceneLayer& l = layers[k];
-    const std::string who = "renderScene: layer " + std::to_string(k);
-    if (l.box.width <= 0 || l.box.height <= 0) throw InputError(who + ": empty box");
-    if (l.mask.type() != CV_8UC1 || l.mask.size() != l.box.size())
-      throw InputError(who + ": mask must be CV_8UC1 of the box size " + str(l.box.size()) +
-                       ", got " + cv::typeToString(l.mask.type()) + " " + str(l.mask.size()));
-    if (l.texture.type() != CV_8UC3 || l.texture.size() != l.box.size())
-      throw InputError(who + ": texture must be CV_8UC3 of the box size " + str(l.box.size()) +
-                       ", got " + cv::typeToString(l.texture.type()) + " " + str(l.texture.size()));
-    if (!(l.plane.a < 1.0) || !std::isfinite(l.plane.a) || !std::isfinite(l.plane.b) ||
-        !std::isfinite(l.plane.c))
-      throw InputError(who + ": plane (a = " + str(l.plane.a) + ", b = " + str(l.plane.b) +
-                       ", c = " + str(l.plane.c) + ") must be finite with a < 1");
-  }
-}
-
-}  // namespace
-
-StereoSample renderScene(const std::vector<SceneLayer>& layers, cv::Size size) {
-  const int W = size.width, H = size.height;
-  checkLayers(layers, W, H);
-
-  const double kNone = -std::numeric_limits<double>::infinity();
-  StereoSample s;
-  s.left = cv::Mat::zeros(H, W, CV_8UC3);
-  s.right = cv::Mat::zeros(H, W, CV_8UC3);
-  s.disparity = cv::Mat::zeros(H, W, CV_32FC1);
-  s.occlusion = cv::Mat::zeros(H, W, CV_8UC1);
-  cv::Mat zl(H, W, CV_64FC1, cv::Scalar(kNone));  // left z-buffer: disparity of the seen layer
-  cv::Mat idl(H, W, CV_32SC1, cv::Scalar(-1));    // left: index of the seen layer
-  cv::Mat zr(H, W, CV_64FC1, cv::Scalar(kNone));  // right z-buffer
-
-  // Left view: the nearest covering layer at each pixel centre.
-  for (size_t k = 0; k < layers.size(); ++k) {
-    const SceneLayer& l = layers[k];
-    const int x0 = std::max(0, l.box.x), x1 = std::min(W, l.box.x + l.box.width);
-    const int y0 = std::max(0, l.box.y), y1 = std::min(H, l.box.y + l.box.height);
-    for (int y = y0; y < y1; ++y) {
-      const uchar* m = l.mask.ptr<uchar>(y - l.box.y);
-      const cv::Vec3b* t = l.texture.ptr<cv::Vec3b>(y - l.box.y);
-      double* z = zl.ptr<double>(y);
-      int* id = idl.ptr<int>(y);
-      cv::Vec3b* out = s.left.ptr<cv::Vec3b>(y);
-      for (int x = x0; x < x1; ++x) {
-        const int u = x - l.box.x;
-        if (!m[u]) continue;
-        const double d = l.plane.at(x, y);
-        if (d > z[x]) {
-          z[x] = d;
-          id[x] = static_cast<int>(k);
-          out[x] = t[u];
-        }
-      }
-    }
-  }
-
-  // Right view: inverse-map each right pixel onto each layer's plane.
-  for (const SceneLayer& l : layers) {
-    const double s1 = 1.0 - l.plane.a;
-    const int w = l.box.width;
-    const int y0 = std::max(0, l.box.y), y1 = std::min(H, l.box.y + l.box.height);
-    for (int y = y0; y < y1; ++y) {
-      const uchar* m = l.mask.ptr<uchar>(y - l.box.y);
-      const cv::Vec3b* t = l.texture.ptr<cv::Vec3b>(y - l.box.y);
-      double* z = zr.ptr<double>(y);
-      cv::Vec3b* out = s.right.ptr<cv::Vec3b>(y);
-      double lo, hi;
-      rightRange(l, y, lo, hi);
-      const int xr0 = std::max(0, static_cast<int>(std::ceil(lo)));
-      const int xr1 = std::min(W - 1, static_cast<int>(std::floor(hi)));
-      const double q = l.plane.b * y + l.plane.c;
-      for (int xr = xr0; xr <= xr1; ++xr) {
-        const double xl = (xr + q) / s1;
-        const double d = xl - xr;
-        if (d <= z[xr]) continue;
-        int i0;
-        double f;
-        if (!covered(m, w, xl - l.box.x, i0, f)) continue;
-        const cv::Vec3b& t0 = t[std::clamp(i0, 0, w - 1)];
-        const cv::Vec3b& t1 = t[std::clamp(i0 + 1, 0, w - 1)];
-        for (int c = 0; c < 3; ++c)
-          out[xr][c] = cv::saturate_cast<uchar>((1.0 - f) * t0[c] + f * t1[c]);
-        z[xr] = d;
-      }
-    }
-  }
-
-  // Occlusion: is another, nearer layer in front of the seen surface at its right position?
-  struct RowLayer {
-    const SceneLayer* layer;
-    double lo, hi;
-  };
-  std::vector<RowLayer> row_layers;
-  for (int y = 0; y < H; ++y) {
-    row_layers.clear();
-    for (const SceneLayer& l : layers) {
-      if (y < l.box.y || y >= l.box.y + l.box.height) continue;
-      RowLayer r{&l, 0.0, 0.0};
-      rightRange(l, y, r.lo, r.hi);
-      row_layers.push_back(r);
-    }
-    const double* z = zl.ptr<double>(y);
-    const int* id = idl.ptr<int>(y);
-    float* disp = s.disparity.ptr<float>(y);
-    uchar* occ = s.occlusion.ptr<uchar>(y);
-    for (int x = 0; x < W; ++x) {
-      const SceneLayer* seen = id[x] >= 0 ? &layers[static_cast<size_t>(id[x])] : nullptr;
-      const double d = seen ? z[x] : 0.0;
-      disp[x] = static_cast<float>(d);
-      const double xr = x - d;
-      if (xr < 0.0 || xr > W - 1) {
-        occ[x] = 255;
-        continue;
-      }
-      for (const RowLayer& r : row_layers) {
-        if (r.layer == seen || xr < r.lo || xr > r.hi) continue;
-        const DisparityPlane& p = r.layer->plane;
-        const double xl = (xr + p.b * y + p.c) / (1.0 - p.a);
-        if (xl - xr <= d + kOcclusionTolerance) continue;
-        int i0;
-        double f;
-        if (covered(r.layer->mask.ptr<uchar>(y - r.layer->box.y), r.layer->box.width,
-                    xl - r.layer->box.x, i0, f)) {
-          occ[x] = 255;
-          break;
-        }
-      }
-    }
-  }
-  return s;
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -354,32 +182,14 @@ std::vector<std::string> naturalTextureFiles(const std::string& dir) {
 
 namespace {
 
-using Rng = std::mt19937_64;
-
-// Decorrelates neighbouring seeds before they seed the Mersenne twister.
-std::uint64_t splitmix64(std::uint64_t x) {
-  x += 0x9E3779B97F4A7C15ULL;
-  x = (x ^ (x >> 30)) * 0xBF58476D1CE4E5B9ULL;
-  x = (x ^ (x >> 27)) * 0x94D049BB133111EBULL;
-  return x ^ (x >> 31);
-}
-
-// Own distributions: the std:: ones are implementation-defined, these give the same scenes with
-// every standard library.
-double uniform(Rng& rng, double lo, double hi) {
-  return lo + (hi - lo) * static_cast<double>(rng() >> 11) * 0x1.0p-53;
-}
-int uniformInt(Rng& rng, int lo, int hi) {  // [lo, hi]
-  return lo + static_cast<int>(rng() % static_cast<std::uint64_t>(hi - lo + 1));
-}
-double logUniform(Rng& rng, double lo, double hi) {
-  return std::exp(uniform(rng, std::log(lo), std::log(hi)));
-}
-bool chance(Rng& rng, double p) { return uniform(rng, 0.0, 1.0) < p; }
-
-cv::Vec3d randomColour(Rng& rng) {
-  return {uniform(rng, 10, 245), uniform(rng, 10, 245), uniform(rng, 10, 245)};
-}
+using synthetic::chance;
+using synthetic::logUniform;
+using synthetic::makeTexture;
+using synthetic::randomColour;
+using synthetic::Rng;
+using synthetic::splitmix64;
+using synthetic::uniform;
+using synthetic::uniformInt;
 
 // A plane whose disparity over `box` (plus the half pixel the renderer samples beyond it) stays
 // in [dmin, dmax].
@@ -412,167 +222,6 @@ double planeMax(const DisparityPlane& p, const cv::Rect& box) {
   const double x0 = box.x, x1 = box.x + box.width - 1, y0 = box.y, y1 = box.y + box.height - 1;
   return std::max({p.at(x0, y0), p.at(x1, y0), p.at(x0, y1), p.at(x1, y1)});
 }
-
-// Maps t in [0, 1] (CV_32FC1) linearly between two colours.
-cv::Mat blend(const cv::Mat& t, const cv::Vec3d& c0, const cv::Vec3d& c1) {
-  cv::Mat out(t.size(), CV_8UC3);
-  for (int y = 0; y < t.rows; ++y) {
-    const float* tr = t.ptr<float>(y);
-    cv::Vec3b* o = out.ptr<cv::Vec3b>(y);
-    for (int x = 0; x < t.cols; ++x)
-      for (int c = 0; c < 3; ++c)
-        o[x][c] = cv::saturate_cast<uchar>(c0[c] + (c1[c] - c0[c]) * tr[x]);
-  }
-  return out;
-}
-
-void normalise01(cv::Mat& t) {
-  double lo, hi;
-  cv::minMaxLoc(t, &lo, &hi);
-  if (hi - lo < 1e-9) {
-    t.setTo(0.5);
-    return;
-  }
-  t = (t - lo) / (hi - lo);
-}
-
-// Multi-scale value noise, one channel, normalised to [0, 1].
-cv::Mat valueNoise(Rng& rng, cv::Size size) {
-  cv::Mat acc = cv::Mat::zeros(size, CV_32FC1);
-  const double finest = uniform(rng, 4.0, 10.0);  // px per lattice cell at the finest octave
-  const double beta = uniform(rng, 0.3, 1.2);     // coarse octaves weigh cell^beta
-  const int longest = std::max(size.width, size.height);
-  cv::Mat up;
-  for (double cell = finest; cell <= std::max(finest, 0.5 * longest); cell *= 2.0) {
-    const int gw = static_cast<int>(std::ceil(size.width / cell)) + 2;
-    const int gh = static_cast<int>(std::ceil(size.height / cell)) + 2;
-    cv::Mat grid(gh, gw, CV_32FC1);
-    for (int i = 0; i < gh; ++i)
-      for (int j = 0; j < gw; ++j) grid.at<float>(i, j) = static_cast<float>(uniform(rng, -1, 1));
-    cv::resize(grid, up, cv::Size(static_cast<int>(gw * cell), static_cast<int>(gh * cell)), 0, 0,
-               cv::INTER_CUBIC);
-    const int ox = uniformInt(rng, 0, up.cols - size.width);
-    const int oy = uniformInt(rng, 0, up.rows - size.height);
-    cv::scaleAdd(up(cv::Rect(ox, oy, size.width, size.height)), std::pow(cell, beta), acc, acc);
-  }
-  normalise01(acc);
-  return acc;
-}
-
-// t = 0.5 + 0.5 tanh(k f) / tanh(k): sharp (large k) to soft (small k) transitions of f in [-1,1].
-cv::Mat periodic(Rng& rng, cv::Size size, bool checks) {
-  const double period = logUniform(rng, checks ? 8.0 : 6.0, 48.0);  // px
-  const double theta = uniform(rng, 0.0, CV_PI);
-  const double phase = uniform(rng, 0.0, 2.0 * CV_PI);
-  const double k = logUniform(rng, 0.5, 8.0);
-  const double ct = std::cos(theta), st = std::sin(theta), w = 2.0 * CV_PI / period;
-  const double norm = 0.5 / std::tanh(k);
-  cv::Mat t(size, CV_32FC1);
-  for (int y = 0; y < size.height; ++y) {
-    float* row = t.ptr<float>(y);
-    for (int x = 0; x < size.width; ++x) {
-      const double u = x * ct + y * st, v = -x * st + y * ct;
-      const double f =
-          checks ? std::sin(0.5 * w * u + phase) * std::sin(0.5 * w * v) : std::sin(w * u + phase);
-      row[x] = static_cast<float>(0.5 + norm * std::tanh(k * f));
-    }
-  }
-  return t;
-}
-
-cv::Mat linearGradient(Rng& rng, cv::Size size) {
-  const double theta = uniform(rng, 0.0, 2.0 * CV_PI);
-  const double ct = std::cos(theta), st = std::sin(theta);
-  cv::Mat t(size, CV_32FC1);
-  for (int y = 0; y < size.height; ++y) {
-    float* row = t.ptr<float>(y);
-    for (int x = 0; x < size.width; ++x) row[x] = static_cast<float>(x * ct + y * st);
-  }
-  normalise01(t);
-  return t;
-}
-
-// Adds uniform noise of +-amp grey levels (keeps flat regions from being perfectly constant).
-void addFineNoise(Rng& rng, cv::Mat& img, double amp) {
-  if (amp <= 0.0) return;
-  for (int y = 0; y < img.rows; ++y) {
-    cv::Vec3b* row = img.ptr<cv::Vec3b>(y);
-    for (int x = 0; x < img.cols; ++x)
-      for (int c = 0; c < 3; ++c)
-        row[x][c] = cv::saturate_cast<uchar>(row[x][c] + uniform(rng, -amp, amp));
-  }
-}
-
-cv::Mat naturalCrop(Rng& rng, const cv::Mat& img, cv::Size size) {
-  const double scale = logUniform(rng, 1.0, 3.0);  // output px per photo px: upsample
-  const int cw = std::clamp(static_cast<int>(std::lround(size.width / scale)), 4, img.cols);
-  const int ch = std::clamp(static_cast<int>(std::lround(size.height / scale)), 4, img.rows);
-  const int x0 = uniformInt(rng, 0, img.cols - cw), y0 = uniformInt(rng, 0, img.rows - ch);
-  cv::Mat out;
-  const bool shrink = cw > size.width && ch > size.height;
-  cv::resize(img(cv::Rect(x0, y0, cw, ch)), out, size, 0, 0,
-             shrink ? cv::INTER_AREA : cv::INTER_LINEAR);
-  const int flip = uniformInt(rng, -1, 2);  // -1 both, 0 vertical, 1 horizontal, 2 none
-  if (flip != 2) cv::flip(out, out, flip);
-  return out;
-}
-
-cv::Mat flatTexture(Rng& rng, cv::Size size, const cv::Vec3d& colour) {
-  cv::Mat flat(size, CV_8UC3, cv::Scalar(colour));
-  addFineNoise(rng, flat, uniform(rng, 0.0, 0.7));
-  return flat;
-}
-
-// flat_colour: a flat texture of that colour (a camouflage layer) instead of a random texture.
-cv::Mat makeTextureUnfiltered(Rng& rng, cv::Size size, const SyntheticOptions& o,
-                              const std::vector<cv::Mat>* photos, const cv::Vec3d* flat_colour) {
-  if (flat_colour) return flatTexture(rng, size, *flat_colour);
-  if (chance(rng, o.textureless_probability)) return flatTexture(rng, size, randomColour(rng));
-  if (photos && !photos->empty() && chance(rng, o.natural_texture_probability)) {
-    const auto& img =
-        (*photos)[static_cast<size_t>(uniformInt(rng, 0, static_cast<int>(photos->size()) - 1))];
-    return naturalCrop(rng, img, size);
-  }
-  const cv::Vec3d c0 = randomColour(rng), c1 = randomColour(rng);
-  switch (uniformInt(rng, 0, 4)) {
-    case 0:  // grey noise between two colours
-      return blend(valueNoise(rng, size), c0, c1);
-    case 1: {  // independent noise per channel
-      std::vector<cv::Mat> ch(3);
-      for (int c = 0; c < 3; ++c) {
-        ch[c] = valueNoise(rng, size);
-        const double lo = uniform(rng, 0, 128), hi = uniform(rng, 128, 255);
-        ch[c].convertTo(ch[c], CV_8U, hi - lo, lo);
-      }
-      cv::Mat out;
-      cv::merge(ch, out);
-      return out;
-    }
-    case 2:
-      return blend(periodic(rng, size, false), c0, c1);
-    case 3:
-      return blend(periodic(rng, size, true), c0, c1);
-    default: {  // smooth gradient: weak texture
-      cv::Mat g = blend(linearGradient(rng, size), c0, c1);
-      addFineNoise(rng, g, uniform(rng, 0.0, 2.0));
-      return g;
-    }
-  }
-}
-
-// Both views sample the texture as a piecewise-linear function: at pixel centres in the left view,
-// at sub-pixel positions in the right. Energy near the Nyquist rate (pixel noise in photos, the
-// finest stripes) would make the two views differ in sharpness depending on the sub-pixel phase,
-// which a camera does not do; a slight blur band-limits every texture first.
-constexpr double kTextureBlurSigma = 0.7;  // px
-
-cv::Mat makeTexture(Rng& rng, cv::Size size, const SyntheticOptions& o,
-                    const std::vector<cv::Mat>* photos, const cv::Vec3d* flat_colour) {
-  cv::Mat t = makeTextureUnfiltered(rng, size, o, photos, flat_colour);
-  cv::GaussianBlur(t, t, cv::Size(0, 0), kTextureBlurSigma, kTextureBlurSigma, cv::BORDER_REFLECT);
-  return t;
-}
-
 // Outline of a random shape around (cx, cy) with extent ~r (px), in 1/16 px fixed point.
 constexpr int kShift = 4;
 std::vector<std::vector<cv::Point>> shapeOutline(Rng& rng, double cx, double cy, double r,
