@@ -43,7 +43,7 @@ set(BAYES_WARNINGS -Wall -Wextra -Wpedantic)
 #                                       estimator, checkpoint, CPU runtime settings
 #   bayes_stereo_lab      src/lab/      what the lab uses: training, adaptation, data (generator,
 #                                       readers), metrics, plots, colour maps, the CLI parser
-# The node and the nodelet link the runtime only (checked below and by scripts/check_structure.sh);
+# The node and the nodelet link the runtime only (checked below and by scripts/check_structure.py);
 # the tools link both.
 # ---------------------------------------------------------------------------------------------
 function(bayes_core_library name folder)

@@ -35,14 +35,13 @@ foreach(target bayes_stereo_ros bayes_stereo_node bayes_stereo_runtime)
   endif()
 endforeach()
 
-# Tools: synthetic sequences and rosbag writing (make_bag), the demo report, the core timing loop.
-add_library(bayes_stereo_ros_tools STATIC
-  src/ros_tools/synthetic_sequence.cpp src/ros_tools/bag_writer.cpp)
+# Tools: rosbag writing (make_bag, from the lab's synthetic sequences), the demo report, bag pairs.
+add_library(bayes_stereo_ros_tools STATIC src/ros_tools/bag_writer.cpp)
 target_include_directories(bayes_stereo_ros_tools PUBLIC ${BAYES_ROS_INCLUDES}
   ${CMAKE_CURRENT_SOURCE_DIR}/src/ros_tools)
 target_link_libraries(bayes_stereo_ros_tools PUBLIC bayes_stereo_lab ${catkin_LIBRARIES})
 target_compile_options(bayes_stereo_ros_tools PRIVATE ${BAYES_WARNINGS} -fPIC)
-foreach(tool make_bag demo_report bench_core bag_pairs)
+foreach(tool make_bag demo_report bag_pairs)
   add_executable(bayes_stereo_${tool} src/ros_tools/${tool}.cpp)
   target_link_libraries(bayes_stereo_${tool} bayes_stereo_ros_tools bayes_stereo_ros)
   target_compile_options(bayes_stereo_${tool} PRIVATE ${BAYES_WARNINGS})

@@ -11,8 +11,8 @@
 
 #include "bayes_stereo/node_options.hpp"
 #include "bayes_stereo/runtime/estimator.hpp"
+#include "bayes_stereo/runtime/viz.hpp"
 #include "bayes_stereo/stereo_converter.hpp"
-#include "bayes_stereo/viz.hpp"
 
 namespace bayes_stereo {
 
@@ -80,7 +80,7 @@ class DisparityPublisher {
   // compress everything else into the darkest colours, so they saturate instead. (At 95% an
   // early model's EuRoC aleatoric map was nearly black: its occluded and too-near band at the
   // bottom of the frame is more than 5% of the pixels.)
-  RunningRange range_disparity_{2.0, 98.0}, range_aleatoric_{1.0, 90.0},
+  core::RunningRange range_disparity_{2.0, 98.0}, range_aleatoric_{1.0, 90.0},
       range_epistemic_{1.0, 90.0};
 };
 

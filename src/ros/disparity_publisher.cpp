@@ -15,7 +15,9 @@ namespace bayes_stereo {
 
 namespace {
 
+using core::mosaic2x2;
 using core::msSince;
+using core::RunningRange;
 using core::toBgr;
 
 cv::Mat imageOf(const sensor_msgs::ImagePtr& m) {

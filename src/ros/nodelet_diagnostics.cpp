@@ -1,5 +1,6 @@
 #include "bayes_stereo/nodelet_diagnostics.hpp"
 
+#include <diagnostic_updater/DiagnosticStatusWrapper.h>
 #include <unistd.h>
 
 #include <algorithm>

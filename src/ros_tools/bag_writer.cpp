@@ -14,8 +14,8 @@ namespace bayes_stereo {
 
 namespace core = bayes_stereo::core;
 
-sensor_msgs::CameraInfo makeCameraInfo(const cv::Size& size, const StereoCamera& c, bool right,
-                                       const std::string& frame_id) {
+sensor_msgs::CameraInfo makeCameraInfo(const cv::Size& size, const core::StereoCamera& c,
+                                       bool right, const std::string& frame_id) {
   sensor_msgs::CameraInfo info;
   info.header.frame_id = frame_id;
   info.width = size.width;
@@ -50,8 +50,8 @@ StereoBagWriter::StereoBagWriter(const std::string& path, const std::string& ns,
   bag_.open(path, rosbag::bagmode::Write);
 }
 
-void StereoBagWriter::write(const cv::Mat& left, const cv::Mat& right, const StereoCamera& camera,
-                            Omit omit) {
+void StereoBagWriter::write(const cv::Mat& left, const cv::Mat& right,
+                            const core::StereoCamera& camera, Omit omit) {
   const ros::Time stamp = start_ + ros::Duration(frames_ / rate_);
   if (omit == Omit::kFrame) {
     ++frames_;

@@ -9,14 +9,14 @@
 #include <string>
 #include <vector>
 
-#include "synthetic_sequence.hpp"
+#include "bayes_stereo/lab/synthetic_sequence.hpp"
 
 namespace bayes_stereo {
 
 /// \brief Camera infos of a rectified pair as a calibrated driver publishes them: K, R = I,
 /// P = [fx 0 cx Tx; 0 fx cy 0; 0 0 1 0] with Tx = 0 (left) or -fx * baseline (right), D = 0.
-sensor_msgs::CameraInfo makeCameraInfo(const cv::Size& size, const StereoCamera& camera, bool right,
-                                       const std::string& frame_id);
+sensor_msgs::CameraInfo makeCameraInfo(const cv::Size& size, const core::StereoCamera& camera,
+                                       bool right, const std::string& frame_id);
 
 /// \brief BGR (CV_8UC3) or mono (CV_8UC1) image -> bgr8 / mono8 message (copy).
 sensor_msgs::Image makeImage(const cv::Mat& image, const std::string& frame_id);
@@ -52,7 +52,7 @@ class StereoBagWriter {
   /// frame's stamp and header.seq are used up all the same.
   enum class Omit { kNothing, kLeftImage, kFrame };
   /// Appends one pair (same size, CV_8UC1 or CV_8UC3 BGR); header.seq is the frame's index.
-  void write(const cv::Mat& left, const cv::Mat& right, const StereoCamera& camera,
+  void write(const cv::Mat& left, const cv::Mat& right, const core::StereoCamera& camera,
              Omit omit = Omit::kNothing);
   /// Appends one raw pair with its camera_infos as a driver publishes them: `<ns>/left/image_raw`,
   /// `<ns>/left/camera_info`, `<ns>/right/...`, all stamped `stamp` (bag time = stamp).

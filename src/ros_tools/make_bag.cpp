@@ -26,13 +26,13 @@
 
 #include "bag_writer.hpp"
 #include "bayes_stereo/lab/cli_args.hpp"
+#include "bayes_stereo/lab/synthetic_sequence.hpp"
 #include "bayes_stereo/runtime/error.hpp"
-#include "synthetic_sequence.hpp"
 
 namespace fs = std::filesystem;
 namespace core = bayes_stereo::core;
-using bayes_stereo::StereoCamera;
 using core::CliArgs;
+using core::StereoCamera;
 
 namespace {
 
@@ -303,7 +303,7 @@ void writeSources(const Settings& s, const std::vector<Source>& sources) {
   bayes_stereo::StereoBagWriter bag(s.out, s.ns, s.frame_id, s.rate, ros::Time(s.start));
   for (const Source& src : sources) {
     if (src.kind == Source::kSynthetic) {
-      const bayes_stereo::SyntheticSequence seq(s.size.width, s.size.height, s.seed);
+      const core::SyntheticSequence seq(s.size.width, s.size.height, s.seed);
       for (int i = 0; i < src.n; ++i) {
         auto f = seq.frame(i);
         if (s.mono) {

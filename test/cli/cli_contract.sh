@@ -2,7 +2,7 @@
 # The command-line contract, the same for every tool (all parse with CliArgs and run through
 # runToolMain): --help prints the usage on stdout and exits 0; an unknown flag and a malformed
 # number each exit 2 with exactly one line on stderr, naming the flag. Each case runs under a timeout, stdin
-# /dev/null. The ROS tools (bag_pairs, bench_core, demo_report, make_bag) need the ROS
+# /dev/null. The ROS tools (bag_pairs, demo_report, make_bag) need the ROS
 # environment: source devel/setup.bash first.
 #
 # cli_contract.sh BIN_DIR   (BIN_DIR holds the tools; a missing tool is a failure)

@@ -31,10 +31,10 @@ TEST(Load, ThreeHundredFramesAtTenTimesRealTime) {
   fs::create_directories(dir);
   const std::string bag_path = (dir / "load.bag").string();
   {
-    const bayes_stereo::SyntheticSequence seq(64, 32, 5);
+    const bayes_stereo::core::SyntheticSequence seq(64, 32, 5);
     bayes_stereo::StereoBagWriter bag(bag_path, "/" + ns, FakeCamera::kFrameId, kBagRate,
                                       ros::Time::now());
-    std::vector<bayes_stereo::SyntheticFrame> frames;
+    std::vector<bayes_stereo::core::SyntheticFrame> frames;
     for (int i = 0; i < 8; ++i) frames.push_back(seq.frame(i));
     // Transport losses the node must still account for (header.seq gaps): every 50th frame is
     // missing altogether, and another one in 50 has no left image.

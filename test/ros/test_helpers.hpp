@@ -23,7 +23,7 @@
 #include <thread>
 
 #include "bag_writer.hpp"
-#include "synthetic_sequence.hpp"
+#include "bayes_stereo/lab/synthetic_sequence.hpp"
 
 namespace bayes_stereo::test {
 
@@ -93,7 +93,7 @@ class FakeCamera {
     std::lock_guard<std::mutex> lock(mutex_);
     return stamps_.count(stamp) > 0;
   }
-  const StereoCamera& camera() const { return seq_.camera(); }
+  const core::StereoCamera& camera() const { return seq_.camera(); }
   static constexpr const char* kFrameId = "left_optical";
 
  private:
@@ -150,7 +150,7 @@ class FakeCamera {
     return m;
   }
 
-  void publish(const Scenario& s, const SyntheticFrame& f) {
+  void publish(const Scenario& s, const core::SyntheticFrame& f) {
     const ros::Time stamp = ros::Time::now();
     sensor_msgs::Image l =
         s.empty ? sensor_msgs::Image() : image(f.left, s.encoding, s.width, s.height);
@@ -185,8 +185,8 @@ class FakeCamera {
     }
   }
 
-  SyntheticSequence seq_;
-  std::vector<SyntheticFrame> frames_;
+  core::SyntheticSequence seq_;
+  std::vector<core::SyntheticFrame> frames_;
   double rate_;
   bool colour_;
   ros::Publisher pub_li_, pub_lc_, pub_ri_, pub_rc_;

@@ -1,10 +1,10 @@
-#include "synthetic_sequence.hpp"
+#include "bayes_stereo/lab/synthetic_sequence.hpp"
 
 #include <algorithm>
 #include <cmath>
 #include <limits>
 
-namespace bayes_stereo {
+namespace bayes_stereo::core {
 
 namespace {
 
@@ -118,4 +118,4 @@ SyntheticFrame SyntheticSequence::frame(int index) const {
   return f;
 }
 
-}  // namespace bayes_stereo
+}  // namespace bayes_stereo::core

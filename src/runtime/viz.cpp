@@ -1,4 +1,4 @@
-#include "bayes_stereo/viz.hpp"
+#include "bayes_stereo/runtime/viz.hpp"
 
 #include <algorithm>
 #include <cmath>
@@ -6,7 +6,7 @@
 #include <opencv2/imgproc.hpp>
 #include <stdexcept>
 
-namespace bayes_stereo {
+namespace bayes_stereo::core {
 
 RunningRange::RunningRange(double lo_percentile, double hi_percentile, double smoothing)
     : lo_pct_(lo_percentile), hi_pct_(hi_percentile), smoothing_(smoothing) {
@@ -87,4 +87,4 @@ cv::Mat mosaic2x2(const std::vector<cv::Mat>& tiles, const std::vector<std::stri
   return out;
 }
 
-}  // namespace bayes_stereo
+}  // namespace bayes_stereo::core

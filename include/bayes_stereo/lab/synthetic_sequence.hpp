@@ -4,7 +4,7 @@
 #include <opencv2/core.hpp>
 #include <vector>
 
-namespace bayes_stereo {
+namespace bayes_stereo::core {
 
 /// \brief Rectified pinhole pair shared by both cameras (px, m).
 struct StereoCamera {
@@ -47,4 +47,4 @@ class SyntheticSequence {
   double wall_z_ = 8.0, ground_y_ = 1.0;
 };
 
-}  // namespace bayes_stereo
+}  // namespace bayes_stereo::core

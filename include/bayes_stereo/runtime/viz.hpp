@@ -4,7 +4,7 @@
 #include <string>
 #include <vector>
 
-namespace bayes_stereo {
+namespace bayes_stereo::core {
 
 /// \brief A colour range that follows the data: each frame's [lo_percentile, hi_percentile] of the
 /// valid values, smoothed over frames (exponential, weight `smoothing` on the past) so that the
@@ -42,4 +42,4 @@ class RunningRange {
 cv::Mat mosaic2x2(const std::vector<cv::Mat>& tiles, const std::vector<std::string>& captions,
                   int tile_width);
 
-}  // namespace bayes_stereo
+}  // namespace bayes_stereo::core

@@ -9,11 +9,11 @@
 #include <vector>
 
 #include "bayes_stereo/lab/cli_args.hpp"
+#include "bayes_stereo/lab/synthetic_sequence.hpp"
 #include "bayes_stereo/runtime/cpu_runtime.hpp"
 #include "bayes_stereo/runtime/error.hpp"
 #include "bayes_stereo/runtime/estimator.hpp"
 #include "bayes_stereo/runtime/stereo_model.hpp"
-#include "synthetic_sequence.hpp"
 
 namespace core = bayes_stereo::core;
 
@@ -46,8 +46,8 @@ int run(int argc, char** argv) {
   core::configureCpuRuntime(/*single_arena=*/false);  // as bayes_stereo_node does
   auto m = bayes_stereo::core::StereoModel::load(model);
   bayes_stereo::core::StereoEstimator est(m, so);
-  const bayes_stereo::SyntheticSequence seq(w, h);
-  std::vector<bayes_stereo::SyntheticFrame> pairs;
+  const core::SyntheticSequence seq(w, h);
+  std::vector<core::SyntheticFrame> pairs;
   for (int i = 0; i < 4; ++i) pairs.push_back(seq.frame(i * 5));
   std::vector<double> ms;
   for (int i = 0; i < warmup + frames; ++i) {
