@@ -13,6 +13,13 @@ check_structure.py [DEVEL_LIB_DIR]   (DEVEL_LIB_DIR: build/.ws/devel/lib; skips 
 5. No line of what a user reads (README.md, docs/ outside docs/history/, src, include, test,
    config, launch, msg, cfg, scripts, models/README.md) names a working session or an issue by
    its number: those pages say what is; dated records live in docs/history/.
+6. No .cpp in src/ is longer than MAX_FILE_LINES lines: a file that grows past it holds more than
+   one concern and is split by concern.
+7. The ROS folders hold ROS code only: every .cpp and .hpp in src/ros/, src/ros_tools/ and
+   src/nodes/, and every ROS-layer header (include/bayes_stereo/*.hpp, not its runtime/ and lab/
+   folders) includes a ROS header (ROS_HEADERS: roscpp, nodelet, rosbag, the message packages,
+   image_transport, cv_bridge, ...) or, a header, forward-declares the ROS types of its API
+   (`namespace ros {`, `namespace XmlRpc {`). ROS-free code belongs in runtime/, lab/ or tools/.
 Prints every violation and "structure: N checks, M violations"; exits 1 on any violation.
 """
 import collections
@@ -23,7 +30,16 @@ import subprocess
 import sys
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-MAX_LINES = 120
+MAX_LINES = 80
+MAX_FILE_LINES = 600
+# The packages whose headers make a file ROS code: those the ROS layer includes (and the messages
+# and dynamic_reconfigure config this package generates, <bayes_stereo/NAME.h>).
+ROS_HEADERS = ("ros", "nodelet", "pluginlib", "rosbag", "roslib", "xmlrpcpp", "sensor_msgs",
+               "stereo_msgs", "std_msgs", "std_srvs", "diagnostic_msgs", "rosgraph_msgs",
+               "image_transport", "cv_bridge", "image_geometry", "message_filters",
+               "dynamic_reconfigure", "diagnostic_updater")
+ros_include = re.compile(r'#\s*include\s*[<"]((' + "|".join(ROS_HEADERS) +
+                         r')/|bayes_stereo/\w+\.h[>"])')
 violations = []
 checks = 0
 
@@ -104,8 +120,6 @@ else:
     print(f"structure: no build in {lib_dir}: link checks skipped")
 
 # 4. no ROS in either core library
-ros_include = re.compile(r'#\s*include\s*[<"](ros|nodelet|sensor_msgs|stereo_msgs|image_transport|'
-                         r'cv_bridge|message_filters|rosbag)/')
 for top in ("src/runtime", "src/lab", "include/bayes_stereo/runtime", "include/bayes_stereo/lab"):
     for p in sources(top, ".cpp") + sources(top, ".hpp"):
         checks += 1
@@ -131,6 +145,31 @@ for p in user_files:
     for i, line in enumerate(data.decode("utf-8", errors="replace").splitlines(), 1):
         if numbered.search(line):
             violations.append(f"{rel(p)}:{i}: names a session or issue number")
+
+# 6. file length
+for p in cpps:
+    checks += 1
+    with open(p, encoding="utf-8", errors="replace") as f:
+        n = sum(1 for _ in f)
+    if n > MAX_FILE_LINES:
+        violations.append(f"{rel(p)} is {n} lines (max {MAX_FILE_LINES}): split it by concern")
+
+# 7. only ROS code in the ROS folders
+ros_forward = re.compile(r"^\s*namespace\s+(ros|XmlRpc)\s*\{")
+ros_layer = [p for p in sources("include/bayes_stereo", ".hpp")
+             if os.path.dirname(p) == os.path.join(ROOT, "include", "bayes_stereo")]
+for top in ("src/ros", "src/ros_tools", "src/nodes"):
+    ros_layer += sources(top, ".cpp") + sources(top, ".hpp")
+for p in ros_layer:
+    checks += 1
+    with open(p, encoding="utf-8", errors="replace") as f:
+        lines = f.readlines()
+    if any(ros_include.search(line) for line in lines):
+        continue
+    if p.endswith(".hpp") and any(ros_forward.search(line) for line in lines):
+        continue
+    violations.append(f"{rel(p)} includes no ROS header: ROS-free code belongs in "
+                      "src/runtime, src/lab or src/tools")
 
 for v in violations:
     print("VIOLATION " + v)
