@@ -19,7 +19,6 @@
 #include "bayes_stereo/lab/training_session.hpp"
 #include "bayes_stereo/lab/warm_start.hpp"
 #include "bayes_stereo/runtime/checkpoint.hpp"
-#include "bayes_stereo/runtime/cpu_runtime.hpp"
 #include "bayes_stereo/runtime/error.hpp"
 #include "bayes_stereo/runtime/estimator.hpp"
 #include "bayes_stereo/runtime/hints.hpp"
@@ -374,15 +373,10 @@ void averageOverRanks(DataParallel& dp, Trainer& trainer, const std::atomic<bool
 
 long long runAdaptation(const AdaptRunOptions& o, const std::atomic<bool>* stop) {
   o.validate();
-  configureCpuRuntime();
-  // The rendezvous first: a rank that does not join is found before any work.
-  std::unique_ptr<DataParallel> dp;
-  if (o.distributed.enabled()) dp = std::make_unique<DataParallel>(o.distributed);
-  const int world = dp ? dp->worldSize() : 1, rank = dp ? dp->rank() : 0;
-  const bool writer = rank == 0;  // checkpoints, logs and progress
+  const RunRank run = startRun(o.distributed, o.out_dir);
+  DataParallel* dp = run.group.get();
   const fs::path dir(o.out_dir);
-  if (writer) fs::create_directories(dir);
-  AdaptStart start = startAdaptation(o, dir, writer);
+  AdaptStart start = startAdaptation(o, dir, run.writer());
   GcNet net = start.net;
   if (dp) alignRanks(*dp, *net, start.steps);
   const ModelOptions model = net->options();
@@ -396,7 +390,7 @@ long long runAdaptation(const AdaptRunOptions& o, const std::atomic<bool>* stop)
   const SyntheticGenerator gen(trainingSceneOptions(o.train, model.max_disparity));
   const fs::path log_path = dir / "adapt_log.csv";
   std::ofstream log;  // unopened (writes ignored) on ranks other than 0
-  if (writer) {
+  if (run.writer()) {
     const bool new_log = !fs::exists(log_path);
     log.open(log_path, std::ios::app);
     if (new_log) log << "step,kind,loss,photometric,proxy,kl,hint_density,lr,ms\n";
@@ -413,10 +407,10 @@ long long runAdaptation(const AdaptRunOptions& o, const std::atomic<bool>* stop)
     const auto t0 = Clock::now();
     const double lr = topt.learningRateAt(trainer.steps(), last);
     trainer.setLearningRate(lr);
-    const TrainStepStats st = adaptationStep(o, model, gen, topt, trainer, start.start_step, world,
-                                             rank, synthetic, real);
+    const TrainStepStats st = adaptationStep(o, model, gen, topt, trainer, start.start_step,
+                                             run.world, run.rank, synthetic, real);
     const double ms = std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
-    if (!writer) continue;
+    if (!run.writer()) continue;
     log << trainer.steps() << "," << (synthetic ? "synthetic" : "real") << "," << st.loss << ","
         << real.photometric << "," << real.proxy << "," << st.kl << "," << real.density << "," << lr
         << "," << ms << "\n";
@@ -429,18 +423,16 @@ long long runAdaptation(const AdaptRunOptions& o, const std::atomic<bool>* stop)
     }
     if (std::chrono::duration<double>(Clock::now() - last_ckpt).count() >
         60.0 * o.checkpoint_minutes) {
-      saveAdaptation(o, dir, start, net, trainer, world);
+      saveAdaptation(o, dir, start, net, trainer, run.world);
       log.flush();
       last_ckpt = Clock::now();
     }
   }
-  if (writer) {
-    saveAdaptation(o, dir, start, net, trainer, world);
+  if (run.writer()) {
+    saveAdaptation(o, dir, start, net, trainer, run.world);
     if (o.progress_bar) std::cerr << "\n";
-    if (dp)
-      std::cout << "adapt: data-parallel over " << world << " ranks, " << dp->lastBucketBytes()
-                << " bytes all-reduced per step (gradients and 7 scalars, float32)" << std::endl;
   }
+  run.reportTraffic("adapt", 7);
   return trainer.steps();
 }
 

@@ -1,8 +1,10 @@
 #include "bayes_stereo/lab/cli_args.hpp"
 
+#include <ATen/Parallel.h>
 #include <unistd.h>
 
 #include <cmath>
+#include <csignal>
 #include <filesystem>
 #include <fstream>
 #include <iostream>
@@ -10,6 +12,7 @@
 #include <new>
 #include <opencv2/core.hpp>
 #include <sstream>
+#include <thread>
 
 #include "bayes_stereo/runtime/error.hpp"
 #include "bayes_stereo/runtime/stereo_model.hpp"
@@ -313,6 +316,38 @@ int runToolMain(const std::string& tool, int argc, char** argv, void (*usage)(),
     std::cerr << tool << ": unexpected error: " << firstLine(e.what()) << "\n";
     return 1;
   }
+}
+
+SamplerOptions readSamplerFlags(const CliArgs& a, int default_samples) {
+  const int cores = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
+  SamplerOptions so;
+  so.num_samples = static_cast<int>(a.integer("--samples", default_samples, 1, 10000));
+  so.seed =
+      static_cast<std::uint64_t>(a.integer("--seed", 0, 0, std::numeric_limits<long long>::max()));
+  so.num_workers = static_cast<int>(a.integer("--workers", std::min(2, cores), 1, 64));
+  so.threads_per_worker = static_cast<int>(
+      a.integer("--threads-per-worker", std::max(1, cores / so.num_workers), 1, 64));
+  return so;
+}
+
+std::string applyThreadsAndCommand(const CliArgs& a, int argc, char** argv) {
+  const int threads = static_cast<int>(
+      a.integer("--threads", std::max(1u, std::thread::hardware_concurrency()), 1, 256));
+  at::set_num_threads(threads);
+  std::string command;
+  for (int i = 0; i < argc; ++i) command += (i ? " " : "") + std::string(argv[i]);
+  return command;
+}
+
+namespace {
+std::atomic<bool> g_stop_requested{false};
+void requestStop(int) { g_stop_requested.store(true); }
+}  // namespace
+
+const std::atomic<bool>* stopOnSignals() {
+  std::signal(SIGINT, requestStop);
+  std::signal(SIGTERM, requestStop);
+  return &g_stop_requested;
 }
 
 }  // namespace bayes_stereo::core

@@ -4,12 +4,15 @@
 // ships ProcessGroupGloo and links libgloo; the Gloo headers come from libgloo-dev).
 #include <chrono>
 #include <cstdlib>
+#include <filesystem>
+#include <iostream>
 #include <sstream>
 #include <thread>
 #include <torch/csrc/distributed/c10d/ProcessGroupGloo.hpp>
 #include <torch/csrc/distributed/c10d/TCPStore.hpp>
 
 #include "bayes_stereo/lab/cli_args.hpp"
+#include "bayes_stereo/runtime/cpu_runtime.hpp"
 
 namespace bayes_stereo::core {
 
@@ -235,6 +238,25 @@ double DataParallel::maxOver(double value) {
   torch::Tensor t = torch::full({1}, value, torch::kDouble);
   allReduce(t, true, "all-reduce");
   return t.item<double>();
+}
+
+RunRank startRun(const DistributedOptions& options, const std::string& out_dir) {
+  configureCpuRuntime();
+  RunRank r;
+  if (options.enabled()) {
+    r.group = std::make_unique<DataParallel>(options);
+    r.world = r.group->worldSize();
+    r.rank = r.group->rank();
+  }
+  if (r.writer()) std::filesystem::create_directories(out_dir);
+  return r;
+}
+
+void RunRank::reportTraffic(const std::string& tool, int scalars) const {
+  if (!group || !writer()) return;
+  std::cout << tool << ": data-parallel over " << world << " ranks, " << group->lastBucketBytes()
+            << " bytes all-reduced per step (gradients and " << scalars << " scalars, float32)"
+            << std::endl;
 }
 
 void alignRanks(DataParallel& dp, torch::nn::Module& net, long long step) {

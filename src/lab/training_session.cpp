@@ -15,7 +15,6 @@
 
 #include "bayes_stereo/lab/synthetic_generator.hpp"
 #include "bayes_stereo/runtime/checkpoint.hpp"
-#include "bayes_stereo/runtime/cpu_runtime.hpp"
 #include "bayes_stereo/runtime/error.hpp"
 #include "bayes_stereo/runtime/estimator.hpp"
 #include "bayes_stereo/runtime/hints.hpp"
@@ -382,17 +381,12 @@ void openLogs(const fs::path& log_path, const fs::path& val_path, long long step
 
 long long runTraining(const TrainRunOptions& o, const std::atomic<bool>* stop) {
   o.validate();
-  configureCpuRuntime();
-  // The rendezvous first: a rank that does not join is found before any work.
-  std::unique_ptr<DataParallel> dp;
-  if (o.distributed.enabled()) dp = std::make_unique<DataParallel>(o.distributed);
-  const int world = dp ? dp->worldSize() : 1, rank = dp ? dp->rank() : 0;
-  const bool writer = rank == 0;  // checkpoints, logs and progress
+  const RunRank run = startRun(o.distributed, o.out_dir);
+  DataParallel* dp = run.group.get();
   const fs::path dir(o.out_dir);
-  if (writer) fs::create_directories(dir);
   const fs::path log_path = dir / "train_log.csv", val_path = dir / "val_log.csv";
   TrainStart start =
-      startTraining(o, dir / "checkpoint.pt", dir / "state.json", log_path, val_path, writer);
+      startTraining(o, dir / "checkpoint.pt", dir / "state.json", log_path, val_path, run.writer());
   GcNet net = start.net;
   const long long step = start.step;
   if (dp) alignRanks(*dp, *net, step);
@@ -407,7 +401,7 @@ long long runTraining(const TrainRunOptions& o, const std::atomic<bool>* stop) {
   const SyntheticOptions so = trainingSceneOptions(o.train, o.model.max_disparity);
   const SyntheticGenerator gen(so), val_gen(validationSceneOptions(so));
   std::ofstream log, vlog;  // unopened (writes ignored) on ranks other than 0
-  if (writer) openLogs(log_path, val_path, step, log, vlog);
+  if (run.writer()) openLogs(log_path, val_path, step, log, vlog);
   // A stop on any rank (SIGINT) travels in the gradient bucket: every rank ends the same step.
   bool stopping = false;
   if (dp)
@@ -429,32 +423,30 @@ long long runTraining(const TrainRunOptions& o, const std::atomic<bool>* stop) {
   std::vector<long long> keys;
   while (trainer.steps() < o.steps && !(dp ? stopping : stop && stop->load())) {
     const auto t0 = Clock::now();
-    shardOfStep(o, gen, trainer.steps(), world, rank, examples, keys);
+    shardOfStep(o, gen, trainer.steps(), run.world, run.rank, examples, keys);
     const double lr = topt.learningRateAt(trainer.steps(), o.steps);
     trainer.setLearningRate(lr);
     acc.add(trainer.stepBatch(examples, keys));
     const long long s = trainer.steps();
     const double elapsed = start.elapsed_before + since(t_start);
-    if (writer && (s % o.log_every == 0 || s == o.steps)) {
+    if (run.writer() && (s % o.log_every == 0 || s == o.steps)) {
       logProgress(o, log, acc, s, step, 1000.0 * since(t0), elapsed, since(t_start), lr, last_val);
       acc = LossMeans();
     }
-    if (writer && o.val_every > 0 && o.val_count > 0 && s % o.val_every == 0)
+    if (run.writer() && o.val_every > 0 && o.val_count > 0 && s % o.val_every == 0)
       last_val = validateOnce(o, net, trainer, val_gen, vlog);
-    if (writer && since(last_ckpt) > 60.0 * o.checkpoint_minutes) {
-      saveRun(o, dir, net, trainer, history, start.warmup_from, world, elapsed);
+    if (run.writer() && since(last_ckpt) > 60.0 * o.checkpoint_minutes) {
+      saveRun(o, dir, net, trainer, history, start.warmup_from, run.world, elapsed);
       log.flush();
       last_ckpt = Clock::now();
     }
   }
-  if (writer) {
-    saveRun(o, dir, net, trainer, history, start.warmup_from, world,
+  if (run.writer()) {
+    saveRun(o, dir, net, trainer, history, start.warmup_from, run.world,
             start.elapsed_before + since(t_start));
     if (o.progress_bar) std::cerr << "\n";
-    if (dp)
-      std::cout << "train: data-parallel over " << world << " ranks, " << dp->lastBucketBytes()
-                << " bytes all-reduced per step (gradients and 5 scalars, float32)" << std::endl;
   }
+  run.reportTraffic("train", 5);
   return trainer.steps();
 }
 

@@ -1,10 +1,7 @@
 // adapt: self-supervised fine-tuning of a checkpoint on unlabeled rectified real pairs
 // (photometric reconstruction + SGBM proxy labels + the KL term), resumable.
-#include <ATen/Parallel.h>
 
-#include <csignal>
 #include <iostream>
-#include <thread>
 
 #include "bayes_stereo/lab/adaptation.hpp"
 #include "bayes_stereo/lab/cli_args.hpp"
@@ -14,8 +11,6 @@
 using namespace bayes_stereo::core;
 
 namespace {
-std::atomic<bool> g_stop{false};
-void onSignal(int) { g_stop.store(true); }
 
 void usage() {
   std::cout
@@ -148,11 +143,8 @@ AdaptRunOptions readOptions(int argc, char** argv) {
   o.batch = static_cast<int>(a.integer("--batch", 1, 1, 4096));
   o.distributed = readDistributedFlags(a);
   o.progress_bar = !a.has("--no-progress") && o.distributed.rank == 0;
-  const int threads = static_cast<int>(
-      a.integer("--threads", std::max(1u, std::thread::hardware_concurrency()), 1, 256));
+  o.command = applyThreadsAndCommand(a, argc, argv);
   readSources(a, o);
-  at::set_num_threads(threads);
-  for (int i = 0; i < argc; ++i) o.command += (i ? " " : "") + std::string(argv[i]);
   o.validate();
   return o;
 }
@@ -163,9 +155,7 @@ int main(int argc, char** argv) {
       "adapt", argc, argv, usage,
       [&]() -> int {
         const AdaptRunOptions o = readOptions(argc, argv);
-        std::signal(SIGINT, onSignal);
-        std::signal(SIGTERM, onSignal);
-        const long long done = runAdaptation(o, &g_stop);
+        const long long done = runAdaptation(o, stopOnSignals());
         if (o.distributed.rank == 0)
           std::cout << "adapt: " << done << " steps, checkpoint in " << o.out_dir
                     << "/checkpoint.pt\n";

@@ -6,7 +6,6 @@
 #include <iostream>
 #include <nlohmann/json.hpp>
 #include <sstream>
-#include <thread>
 
 #include "bayes_stereo/lab/cli_args.hpp"
 #include "bayes_stereo/lab/metrics.hpp"
@@ -113,19 +112,6 @@ CalibrationObjective readObjective(const std::string& name) {
   throw ConfigError("--objective must be coverage or nll, got '" + name + "'");
 }
 
-// The sampler's flags: --samples (propagation: MC's T, default 64), --seed and the workers (the
-// output flags and validate() come after).
-SamplerOptions readSamplerFlags(const CliArgs& a, bool propagation) {
-  const int cores = std::max(1u, std::thread::hardware_concurrency());
-  SamplerOptions so;
-  so.num_samples = static_cast<int>(a.integer("--samples", propagation ? 64 : 8));
-  so.seed = static_cast<std::uint64_t>(a.integer("--seed", 0));
-  so.num_workers = static_cast<int>(a.integer("--workers", std::min(2, cores)));
-  so.threads_per_worker =
-      static_cast<int>(a.integer("--threads-per-worker", std::max(1, cores / so.num_workers)));
-  return so;
-}
-
 // --target none: a copy of the checkpoint with the --softargmin-window given.
 int writeWindowOnly(const std::string& out_path, LoadedNetwork& loaded) {
   loaded.meta.training +=
@@ -220,7 +206,7 @@ int main(int argc, char** argv) {
     const bool propagation = target == "propagation";
     const std::string objective_name = a.str("--objective", "coverage");
     const CalibrationObjective objective = readObjective(objective_name);
-    SamplerOptions so = readSamplerFlags(a, propagation);
+    SamplerOptions so = readSamplerFlags(a, propagation ? 64 : 8);
     const OutputFlags output = OutputFlags::read(a);
     output.applyTo(so);
     so.validate();

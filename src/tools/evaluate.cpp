@@ -4,7 +4,6 @@
 #include <iostream>
 #include <limits>
 #include <sstream>
-#include <thread>
 
 #include "bayes_stereo/lab/cli_args.hpp"
 #include "bayes_stereo/lab/dataset.hpp"
@@ -88,15 +87,8 @@ EvaluationOptions parseConfig(const CliArgs& a) {
   c.out_dir = a.str("--out");
   c.specs = a.all("--model");
   if (c.specs.empty()) throw ConfigError("--model is required (one or more)");
-  const int cores = std::max(1u, std::thread::hardware_concurrency());
-  // Every flag is bounded before any arithmetic on it (--workers 0 once divided by zero).
+  c.so = readSamplerFlags(a);
   SamplerOptions& so = c.so;
-  so.num_samples = static_cast<int>(a.integer("--samples", 8, 1, 10000));
-  so.seed =
-      static_cast<std::uint64_t>(a.integer("--seed", 0, 0, std::numeric_limits<long long>::max()));
-  so.num_workers = static_cast<int>(a.integer("--workers", std::min(2, cores), 1, 64));
-  so.threads_per_worker = static_cast<int>(
-      a.integer("--threads-per-worker", std::max(1, cores / so.num_workers), 1, 64));
   c.output = OutputFlags::read(a);
   c.output.applyTo(so);
   so.input_scale =

@@ -10,7 +10,6 @@
 #include <limits>
 #include <nlohmann/json.hpp>
 #include <opencv2/imgcodecs.hpp>
-#include <thread>
 
 #include "bayes_stereo/lab/cli_args.hpp"
 #include "bayes_stereo/lab/colormap.hpp"
@@ -26,7 +25,6 @@ using namespace bayes_stereo::core;
 namespace fs = std::filesystem;
 
 namespace {
-constexpr long long kMaxSamples = 10000;
 constexpr double kMinScale = 0.05;
 constexpr double kDefaultBudgetGb = 8.0;
 
@@ -138,15 +136,8 @@ InferConfig parseConfig(const CliArgs& a) {
   c.right_path = a.str("--right");
   c.model_spec = a.str("--model");
   c.out_dir = a.str("--out");
-  const int cores = std::max(1u, std::thread::hardware_concurrency());
-  // Every flag is bounded before any arithmetic on it (--workers 0 once divided by zero).
+  c.so = readSamplerFlags(a);
   SamplerOptions& so = c.so;
-  so.num_samples = static_cast<int>(a.integer("--samples", 8, 1, kMaxSamples));
-  so.seed =
-      static_cast<std::uint64_t>(a.integer("--seed", 0, 0, std::numeric_limits<long long>::max()));
-  so.num_workers = static_cast<int>(a.integer("--workers", std::min(2, cores), 1, 64));
-  so.threads_per_worker = static_cast<int>(
-      a.integer("--threads-per-worker", std::max(1, cores / so.num_workers), 1, 64));
   so.input_scale = a.real("--scale", 1.0, kMinScale, 1.0);
   c.output = OutputFlags::read(a);
   c.output.applyTo(so);

@@ -1,9 +1,6 @@
 // train: trains a (probabilistic) GC-Net on the synthetic generator with the paper's recipe.
-#include <ATen/Parallel.h>
 
-#include <csignal>
 #include <iostream>
-#include <thread>
 
 #include "bayes_stereo/lab/cli_args.hpp"
 #include "bayes_stereo/lab/distributed.hpp"
@@ -13,8 +10,6 @@
 using namespace bayes_stereo::core;
 
 namespace {
-std::atomic<bool> g_stop{false};
-void onSignal(int) { g_stop.store(true); }
 
 void usage() {
   std::cout
@@ -114,10 +109,7 @@ TrainRunOptions readOptions(int argc, char** argv) {
   o.checkpoint_minutes = a.real("--checkpoint-minutes", 5.0);
   o.log_every = static_cast<int>(a.integer("--log-every", 50));
   o.progress_bar = !a.has("--no-progress") && o.distributed.rank == 0;
-  const int threads = static_cast<int>(
-      a.integer("--threads", std::max(1u, std::thread::hardware_concurrency()), 1, 256));
-  at::set_num_threads(threads);  // LibTorch alone sees one core here
-  for (int i = 0; i < argc; ++i) o.command += (i ? " " : "") + std::string(argv[i]);
+  o.command = applyThreadsAndCommand(a, argc, argv);
   o.validate();
   return o;
 }
@@ -128,9 +120,7 @@ int main(int argc, char** argv) {
       "train", argc, argv, usage,
       [&]() -> int {
         const TrainRunOptions o = readOptions(argc, argv);
-        std::signal(SIGINT, onSignal);
-        std::signal(SIGTERM, onSignal);
-        const long long done = runTraining(o, &g_stop);
+        const long long done = runTraining(o, stopOnSignals());
         if (o.distributed.rank == 0)
           std::cout << "train: " << done << " steps, checkpoint in " << o.out_dir
                     << "/checkpoint.pt\n";

@@ -115,6 +115,9 @@ case_ adapt_scale_range_abc error "--scale-range" "$BIN/adapt" "${A[@]}" --scale
 case_ adapt_scale_range_one_value error "expected MIN,MAX" "$BIN/adapt" "${A[@]}" --scale-range 0.5
 case_ adapt_scale_range_nan error "--scale-range" "$BIN/adapt" "${A[@]}" --scale-range nan,1
 case_ adapt_euroc_every_0 error "--euroc-every 0" "$BIN/adapt" "${A[@]}" --euroc-every 0
+# --workers 0 once divided the cores by zero in calibrate (SIGFPE) before any check.
+case_ calibrate_workers_0 error "--workers 0" "$BIN/calibrate" --model "$X.pt" --out "$C/c.json" --workers 0
+case_ calibrate_seed_negative error "--seed -1" "$BIN/calibrate" --model "$X.pt" --out "$C/c.json" --seed -1
 case_ adapt_batch_0 error "--batch 0" "$BIN/adapt" "${A[@]}" --batch 0
 case_ adapt_world_size_0 error "--world-size 0" "$BIN/adapt" "${A[@]}" --world-size 0
 case_ adapt_rank_outside error "--rank 2" "$BIN/adapt" "${A[@]}" --world-size 2 --rank 2

@@ -42,6 +42,8 @@ def non_default(key, value):
         return "bilinear"
     if key == "image_topic":
         return "image_rect"
+    if key == "adapted_model_path":
+        return "/tmp/adapted.pt"
     if isinstance(value, bool):
         return not value
     if isinstance(value, int):

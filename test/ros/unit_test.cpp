@@ -121,7 +121,11 @@ TEST(NodeOptions, DefaultsEqualConfigDefaultYaml) {
   EXPECT_EQ(num("diagnostic_period"), o.diagnostic_period);
   EXPECT_EQ(num("error_throttle"), o.error_throttle);
   EXPECT_EQ(num("max_stamp_skew"), o.max_stamp_skew);
-  EXPECT_EQ(yaml.size(), 28u) << "a key of default.yaml is not checked here";
+  EXPECT_EQ(yaml.at("online_adaptation") == "true", o.online_adaptation);
+  EXPECT_EQ(num("adaptation_period"), o.adaptation_period);
+  EXPECT_EQ(yaml.at("adapted_model_path"), "\"\"");  // the empty string
+  EXPECT_EQ(o.adapted_model_path, "");
+  EXPECT_EQ(yaml.size(), 31u) << "a key of default.yaml is not checked here";
 }
 
 // A private namespace as bayes_stereo.launch writes it: some node parameters, plus the keys the

@@ -1,5 +1,6 @@
 #pragma once
 
+#include <atomic>
 #include <functional>
 #include <map>
 #include <opencv2/core.hpp>
@@ -106,6 +107,21 @@ struct OutputFlags {
   /// then upsamples from the network's own output resolution.
   void applyTo(StereoModel& model) const;
 };
+
+/// \brief `--samples N` (default `default_samples`, in [1, 10000]), `--seed S` (>= 0),
+/// `--workers W` (default min(2, cores), in [1, 64]) and `--threads-per-worker` (default
+/// cores / W, in [1, 64]), read in that order; the other fields keep their defaults. Every value
+/// is bounded before any arithmetic on it.
+SamplerOptions readSamplerFlags(const CliArgs& a, int default_samples = 8);
+
+/// \brief The tail of a training tool's flag reading: `--threads N` (default the machine's cores,
+/// in [1, 256]) applied to LibTorch on this thread (it sees one core otherwise), and the command
+/// line as one string (for the run's metadata).
+std::string applyThreadsAndCommand(const CliArgs& a, int argc, char** argv);
+
+/// \brief Turns SIGINT and SIGTERM into a request to stop (a training loop writes its checkpoint
+/// and returns); the flag it returns is set when one arrives.
+const std::atomic<bool>* stopOnSignals();
 
 /// \brief `a` and `b` together (a tool's flag set and a shared group's).
 std::set<std::string> unite(std::set<std::string> a, const std::set<std::string>& b);

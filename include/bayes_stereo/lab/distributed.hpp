@@ -74,6 +74,22 @@ class DataParallel {
   long long last_bucket_bytes_ = 0;
 };
 
+/// \brief This process's place in a run: the group (none when not distributed), the world size
+/// and its rank. Rank 0 alone writes checkpoints, logs and progress.
+struct RunRank {
+  std::unique_ptr<DataParallel> group;
+  int world = 1, rank = 0;
+  bool writer() const { return rank == 0; }
+  /// Data-parallel runs, on the writer: "<tool>: data-parallel over N ranks, B bytes all-reduced
+  /// per step (gradients and `scalars` scalars, float32)" on stdout.
+  void reportTraffic(const std::string& tool, int scalars) const;
+};
+
+/// \brief The start of a training run: the process's CPU runtime (configureCpuRuntime), the group
+/// when `options.enabled()` (before any work: a rank that does not join is found first), and
+/// `out_dir` created by the writer.
+RunRank startRun(const DistributedOptions& options, const std::string& out_dir);
+
 /// \brief Makes every rank start from rank 0's step, parameters and buffers (BatchNorm statistics,
 /// counters): a collective, every rank calls it once before its first step. Later only the
 /// gradients travel, so the weights stay equal; the running statistics a checkpoint keeps are rank
