@@ -48,5 +48,6 @@ wait "$LAUNCH_PID" 2>/dev/null || true
 grep -E "input [0-9]+x[0-9]+ -> network|measured" "$TMP/node.log" | sed "s/\x1b\[[0-9;]*m//g; s/^/  /"
 line="$(grep -o "received [0-9]*, processed .*" "$TMP/node.log" | tail -1 | sed "s/\x1b\[[0-9;]*m//g")"
 echo "node: $line"
+grep -o "online adaptation: .*" "$TMP/node.log" | tail -1 | sed "s/\x1b\[[0-9;]*m//g" || true
 processed="$(echo "$line" | sed -n 's/.*processed \([0-9]*\).*/\1/p')"
 python3 -c "print('publish ratio: %d / %d = %.1f%%' % ($processed, $FRAMES, 100.0 * $processed / $FRAMES))"

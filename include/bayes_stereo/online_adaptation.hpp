@@ -36,6 +36,8 @@ class OnlineAdaptation {
   void frameProcessed(const cv::Mat& left, const cv::Mat& right, double scale);
   /// Steps, loss, swaps, rollbacks, refused frames and the share of CPU time spent.
   void diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat) const;
+  /// One line for the log at shutdown: "online adaptation: S steps, ... frames accepted of ...".
+  std::string summary() const;
   /// The resolved save/resume path ("" = none).
   const std::string& path() const { return path_; }
 

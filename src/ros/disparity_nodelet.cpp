@@ -61,11 +61,13 @@ DisparityNodelet::~DisparityNodelet() {
   if (pipeline_) pipeline_->stop();  // waiting frames count as shutdown; running ones finish
   if (model_) {
     // The summary must survive Ctrl-C: after ros::shutdown() rosconsole no longer prints.
-    const std::string line = diagnostics_.summary(input_.counters().snapshot());
-    if (ros::isShuttingDown() || !ros::ok())
-      std::fprintf(stderr, "[ INFO] %s: %s\n", getName().c_str(), line.c_str());  // rosconsole gone
-    else
-      NODELET_INFO("%s", line.c_str());
+    std::vector<std::string> lines{diagnostics_.summary(input_.counters().snapshot())};
+    if (adaptation_) lines.push_back(adaptation_->summary());
+    for (const std::string& line : lines)
+      if (ros::isShuttingDown() || !ros::ok())
+        std::fprintf(stderr, "[ INFO] %s: %s\n", getName().c_str(), line.c_str());  // no rosconsole
+      else
+        NODELET_INFO("%s", line.c_str());
   }
 }
 

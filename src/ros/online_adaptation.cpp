@@ -2,6 +2,7 @@
 
 #include <ros/console.h>
 
+#include <cstdio>
 #include <filesystem>
 #include <opencv2/imgproc.hpp>
 
@@ -65,6 +66,19 @@ void OnlineAdaptation::diagnose(diagnostic_updater::DiagnosticStatusWrapper& sta
   stat.addf("adaptation CPU share", "%.1f%% of one lane's wall time", 100.0 * lane_->busyShare());
   stat.add("adaptation errors", lane_->errors());
   if (lane_->errors() > 0) stat.add("adaptation last error", lane_->lastError());
+}
+
+std::string OnlineAdaptation::summary() const {
+  const core::OnlineAdaptationStats s = adapter_->stats();
+  char line[512];
+  std::snprintf(line, sizeof(line),
+                "online adaptation: %lld steps, %lld rounds (%lld swaps, %lld rollbacks), weights "
+                "version %lld; frames offered %lld, accepted %lld, refused %lld flat, %lld frozen, "
+                "%lld swapped, %lld unmatched, dropped %lld; %.1f%% of the lane's wall time",
+                s.steps, s.rounds, s.swaps, s.rollbacks, s.version, s.offered, s.accepted,
+                s.refused_flat, s.refused_frozen, s.refused_swapped, s.refused_unmatched, s.dropped,
+                100.0 * lane_->busyShare());
+  return line;
 }
 
 bool OnlineAdaptation::save(std_srvs::Trigger::Request&, std_srvs::Trigger::Response& res) {
