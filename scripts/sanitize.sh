@@ -23,7 +23,8 @@ LOG="$WS/build.log"
     catkin_make -DCMAKE_BUILD_TYPE=RelWithDebInfo -DCATKIN_ENABLE_TESTING=ON \
       -DCMAKE_CXX_FLAGS="$SAN" -DCMAKE_EXE_LINKER_FLAGS="$SAN" -DCMAKE_SHARED_LINKER_FLAGS="$SAN" \
       -j"$JOBS" bayes_stereo_runtime bayes_stereo_lab bayes_stereo_core_tests bayes_stereo_infer bayes_stereo_evaluate \
-      bayes_stereo_benchmark bayes_stereo_make_synthetic bayes_stereo_calibrate bayes_stereo_train
+      bayes_stereo_benchmark bayes_stereo_make_synthetic bayes_stereo_calibrate bayes_stereo_train \
+      bayes_stereo_adapt
 ) >"$LOG" 2>&1 || {
   grep -E -A5 "error|Error" "$LOG" | head -60
   echo "sanitize: build failed (full log: $LOG)" >&2

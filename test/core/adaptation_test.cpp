@@ -23,7 +23,9 @@ namespace {
 namespace fs = std::filesystem;
 
 TEST(Adaptation, WarpWithTheTrueDisparityReconstructsTheLeftView) {
-  // right(x) = left(x + 3): warping right by d = 3 gives left back where x - 3 is inside.
+  // right(x) = left(x + 3): warping right by d = 3 gives left back where x - 3 is inside. The
+  // image comes from a fixed seed, not from wherever the tests before left LibTorch's generator.
+  torch::manual_seed(11);
   auto left = torch::rand({1, 3, 16, 32});
   auto right = torch::zeros_like(left);
   using torch::indexing::Slice;
@@ -36,6 +38,7 @@ TEST(Adaptation, WarpWithTheTrueDisparityReconstructsTheLeftView) {
   // Only the SSIM windows that straddle the invalid columns x = 0..2 cost anything.
   const double at_true = photometricLoss(left, right, torch::full({1, 16, 32}, 3.0)).item<double>();
   EXPECT_LT(at_true, 0.01);
+  RecordProperty("photometric_at_true_disparity", std::to_string(at_true));
   // A wrong disparity costs much more: the loss is minimal at the true one.
   for (double d : {2.0, 4.0, 5.0})
     EXPECT_GT(photometricLoss(left, right, torch::full({1, 16, 32}, d)).item<double>(),
