@@ -26,8 +26,8 @@
 
 #include "bayes_stereo/disparity_publisher.hpp"
 #include "bayes_stereo/node_options.hpp"
-#include "bayes_stereo/online_adaptation.hpp"
 #include "bayes_stereo/nodelet_diagnostics.hpp"
+#include "bayes_stereo/online_adaptation.hpp"
 #include "bayes_stereo/runtime/estimator.hpp"
 #include "bayes_stereo/runtime/input_accounting.hpp"
 #include "bayes_stereo/runtime/log_throttle.hpp"

@@ -125,6 +125,23 @@ std::pair<double, double> judge(GcNet& net, const Frames& frames, const ModelOpt
   return {photometric / n, sgbm / n};
 }
 
+/// The counter of `stats` that frames of verdict `v` add to.
+long long* verdictCounter(OnlineAdaptationStats& stats, FrameVerdict v) {
+  switch (v) {
+    case FrameVerdict::kAccepted:
+      return &stats.accepted;
+    case FrameVerdict::kFlatView:
+      return &stats.refused_flat;
+    case FrameVerdict::kFrozenView:
+      return &stats.refused_frozen;
+    case FrameVerdict::kSwappedViews:
+      return &stats.refused_swapped;
+    case FrameVerdict::kUnmatched:
+      return &stats.refused_unmatched;
+  }
+  return &stats.refused_unmatched;
+}
+
 }  // namespace
 
 void OnlineAdaptationOptions::validate() const {
@@ -251,23 +268,7 @@ void OnlineAdapter::screenPending() {
     previous_right_ = r;
     {
       std::lock_guard<std::mutex> lock(mutex_);
-      switch (s.verdict) {
-        case FrameVerdict::kAccepted:
-          ++stats_.accepted;
-          break;
-        case FrameVerdict::kFlatView:
-          ++stats_.refused_flat;
-          break;
-        case FrameVerdict::kFrozenView:
-          ++stats_.refused_frozen;
-          break;
-        case FrameVerdict::kSwappedViews:
-          ++stats_.refused_swapped;
-          break;
-        case FrameVerdict::kUnmatched:
-          ++stats_.refused_unmatched;
-          break;
-      }
+      ++*verdictCounter(stats_, s.verdict);
     }
     if (s.verdict != FrameVerdict::kAccepted) continue;
     auto& to = (++accepted_ % options_.guard_every == 0) ? guard_ : ring_;

@@ -15,18 +15,6 @@ namespace {
 
 namespace fs = std::filesystem;
 
-/// A random-texture left view (smoothed a little, as a camera would) and its right view, the
-/// left shifted by `shift` px: disparity `shift` everywhere.
-std::pair<cv::Mat, cv::Mat> toyFrame(int seed, int shift = 4) {
-  cv::Mat l(64, 128, CV_8UC3), r;
-  cv::RNG rng(seed);
-  rng.fill(l, cv::RNG::UNIFORM, 0, 255);
-  cv::GaussianBlur(l, l, cv::Size(3, 3), 0.7);
-  const cv::Mat m = (cv::Mat_<double>(2, 3) << 1, 0, -shift, 0, 1, 0);
-  cv::warpAffine(l, r, m, l.size(), cv::INTER_LINEAR, cv::BORDER_REFLECT);
-  return {l, r};
-}
-
 OnlineAdaptationOptions toyOptions() {
   OnlineAdaptationOptions o;
   o.crop_width = 64;
@@ -76,7 +64,7 @@ TEST(OnlineAdaptationOptions, RejectsValuesOutsideTheirRange) {
 
 TEST(FrameScreen, AcceptsARectifiedPairAndRefusesTheUnlearnableStreams) {
   const auto o = toyOptions();
-  const auto [l, r] = toyFrame(1);
+  const auto [l, r] = test::shiftedPair(1);
   const FrameScreen good = screenFrame(l, r, {}, {}, 16, o);
   EXPECT_EQ(good.verdict, FrameVerdict::kAccepted) << frameVerdictName(good.verdict);
   EXPECT_GT(good.hint_density, 0.3);
@@ -93,7 +81,7 @@ TEST(FrameScreen, AcceptsARectifiedPairAndRefusesTheUnlearnableStreams) {
   EXPECT_EQ(screenFrame(l, cv::Mat::zeros(l.size(), l.type()), {}, {}, 16, o).verdict,
             FrameVerdict::kFlatView);
   // The right view frozen at the previous frame's while the left moves on.
-  const auto [l2, r2] = toyFrame(2);
+  const auto [l2, r2] = test::shiftedPair(2);
   EXPECT_EQ(screenFrame(l2, r, l, r, 16, o).verdict, FrameVerdict::kFrozenView);
   // A static scene (neither view changed) is not frozen.
   EXPECT_EQ(screenFrame(l, r, l, r, 16, o).verdict, FrameVerdict::kAccepted);
@@ -111,7 +99,7 @@ TEST(OnlineAdapter, RefusesASwappedViewStreamAndKeepsTheShippedWeights) {
   OnlineAdapter a(tinyNetwork(), toyOptions());
   const auto shipped = a.published();
   for (int i = 0; i < 12; ++i) {
-    const auto [l, r] = toyFrame(10 + i);
+    const auto [l, r] = test::shiftedPair(10 + i);
     a.offer(r, l);  // left and right swapped
     EXPECT_FALSE(a.work()) << "frame " << i << " was learnt from";
   }
@@ -132,7 +120,7 @@ TEST(OnlineAdapter, RollsBackWhenTheCandidateDoesWorse) {
   OnlineAdapter a(tinyNetwork(), o);
   const auto shipped = a.published();
   for (int i = 0; i < 12; ++i) {
-    const auto [l, r] = toyFrame(20 + i, i % 2 == 0 ? 12 : 4);
+    const auto [l, r] = test::shiftedPair(20 + i, i % 2 == 0 ? 12 : 4);
     a.offer(l, r);
     a.work();
   }
@@ -162,7 +150,7 @@ TEST(OnlineAdapter, PublishesOnlyBetweenRoundsAndNeverChangesAPublishedState) {
   };
   copies.push_back(deepCopy(*seen.back()));
   for (int i = 0; i < 8; ++i) {
-    const auto [l, r] = toyFrame(30 + i);
+    const auto [l, r] = test::shiftedPair(30 + i);
     a.offer(l, r);
     a.work();
     const long long steps = a.stats().steps;
@@ -195,7 +183,7 @@ TEST_F(OnlineAdapterFiles, SaveAndResumeRoundTripBitForBitAndResetRestoresTheShi
   OnlineAdapter a(tinyNetwork(), o);
   const PublishedWeights shipped = *a.published();
   for (int i = 0; i < 6; ++i) {
-    const auto [l, r] = toyFrame(40 + i);
+    const auto [l, r] = test::shiftedPair(40 + i);
     a.offer(l, r);
     a.work();
   }
@@ -227,7 +215,7 @@ TEST_F(OnlineAdapterFiles, SaveAndResumeRoundTripBitForBitAndResetRestoresTheShi
 
 TEST(OnlineAdapter, RefusesAFrameOfTwoSizes) {
   OnlineAdapter a(tinyNetwork(), toyOptions());
-  const auto [l, r] = toyFrame(1);
+  const auto [l, r] = test::shiftedPair(1);
   EXPECT_THROW(a.offer(l, r(cv::Rect(0, 0, 64, 64)).clone()), InputError);
   EXPECT_THROW(a.offer(cv::Mat(), cv::Mat()), InputError);
   EXPECT_EQ(a.stats().offered, 0);

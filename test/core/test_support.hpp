@@ -11,6 +11,7 @@
 #include <nlohmann/json.hpp>
 #include <opencv2/imgproc.hpp>
 #include <string>
+#include <utility>
 
 #include "bayes_stereo/lab/adaptation.hpp"
 #include "bayes_stereo/lab/dataset.hpp"
@@ -102,6 +103,18 @@ inline AdaptRunOptions toyAdaptation(const std::string& init, const std::string&
   o.train.crop_height = 32;
   o.progress_bar = false;
   return o;
+}
+
+/// A 128x64 random-texture left view (smoothed a little, as a camera would) and its right view,
+/// the left shifted by `shift` px: disparity `shift` everywhere.
+inline std::pair<cv::Mat, cv::Mat> shiftedPair(int seed, int shift = 4) {
+  cv::Mat l(64, 128, CV_8UC3), r;
+  cv::RNG rng(seed);
+  rng.fill(l, cv::RNG::UNIFORM, 0, 255);
+  cv::GaussianBlur(l, l, cv::Size(3, 3), 0.7);
+  const cv::Mat m = (cv::Mat_<double>(2, 3) << 1, 0, -shift, 0, 1, 0);
+  cv::warpAffine(l, r, m, l.size(), cv::INTER_LINEAR, cv::BORDER_REFLECT);
+  return {l, r};
 }
 
 /// A fresh folder per test (named after `prefix`, the test and the process), removed after it.

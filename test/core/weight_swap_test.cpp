@@ -12,6 +12,7 @@
 #include "bayes_stereo/runtime/estimator.hpp"
 #include "bayes_stereo/runtime/online_adapter.hpp"
 #include "bayes_stereo/runtime/stereo_model.hpp"
+#include "test_support.hpp"
 
 namespace bayes_stereo::core {
 namespace {
@@ -25,16 +26,6 @@ State stateOf(const LoadedNetwork& n) {
   return s;
 }
 
-std::pair<cv::Mat, cv::Mat> pair64x128(int seed) {
-  cv::Mat l(64, 128, CV_8UC3), r;
-  cv::RNG rng(seed);
-  rng.fill(l, cv::RNG::UNIFORM, 0, 255);
-  cv::GaussianBlur(l, l, cv::Size(3, 3), 0.7);
-  const cv::Mat m = (cv::Mat_<double>(2, 3) << 1, 0, -4, 0, 1, 0);
-  cv::warpAffine(l, r, m, l.size(), cv::INTER_LINEAR, cv::BORDER_REFLECT);
-  return {l, r};
-}
-
 double maxAbs(const cv::Mat& a, const cv::Mat& b) { return cv::norm(a, b, cv::NORM_INF); }
 
 TEST(WeightSwap, AFrameAfterASwapIsTheNewWeightsOnlyNeverAMix) {
@@ -44,7 +35,7 @@ TEST(WeightSwap, AFrameAfterASwapIsTheNewWeightsOnlyNeverAMix) {
   SamplerOptions so;
   so.num_samples = 4;
   so.num_workers = 2;
-  const auto [l, r] = pair64x128(1);
+  const auto [l, r] = test::shiftedPair(1);
   auto swapped = StereoModel::load("random:probabilistic:tiny:1");
   StereoEstimator est(swapped, so);
   const cv::Mat before = est.estimate(l, r).disparity.clone();
@@ -72,7 +63,7 @@ TEST(WeightSwap, AStateThatDoesNotFitIsRefusedAndChangesNothing) {
   so.num_samples = 2;
   so.num_workers = 1;
   StereoEstimator est(model, so);
-  const auto [l, r] = pair64x128(2);
+  const auto [l, r] = test::shiftedPair(2);
   const cv::Mat before = est.estimate(l, r).disparity.clone();
   State bad = stateOf(loadNetwork("random:probabilistic:tiny:2"));
   bad.back().second = torch::zeros({3});  // one tensor of another shape, the rest would fit
@@ -95,7 +86,7 @@ TEST(AdaptationLane, DoesOneUnitOfWorkPerPeriodOfProcessedFrames) {
   {
     AdaptationLane lane(adapter, 3, 1);
     for (int i = 0; i < 9; ++i) {
-      const auto [l, r] = pair64x128(10 + i);
+      const auto [l, r] = test::shiftedPair(10 + i);
       adapter->offer(l, r);
       lane.frameProcessed();
     }
