@@ -36,7 +36,8 @@ foreach(target bayes_stereo_ros bayes_stereo_node bayes_stereo_runtime)
 endforeach()
 
 # Tools: rosbag writing (make_bag, from the lab's synthetic sequences), the demo report, bag pairs.
-add_library(bayes_stereo_ros_tools STATIC src/ros_tools/bag_writer.cpp)
+add_library(bayes_stereo_ros_tools STATIC src/ros_tools/bag_writer.cpp
+  src/ros_tools/bag_reader.cpp)
 target_include_directories(bayes_stereo_ros_tools PUBLIC ${BAYES_ROS_INCLUDES}
   ${CMAKE_CURRENT_SOURCE_DIR}/src/ros_tools)
 target_link_libraries(bayes_stereo_ros_tools PUBLIC bayes_stereo_lab ${catkin_LIBRARIES})
@@ -74,3 +75,6 @@ if(CATKIN_ENABLE_TESTING)
       RUNTIME_OUTPUT_DIRECTORY ${BAYES_BIN_DIR})
   endforeach()
 endif()
+
+# adapt reads rosbags directly (--bag) with the ROS tools' bag reader.
+target_link_libraries(bayes_stereo_adapt bayes_stereo_ros_tools)

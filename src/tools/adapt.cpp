@@ -1,8 +1,10 @@
 // adapt: self-supervised fine-tuning of a checkpoint on unlabeled rectified real pairs
 // (photometric reconstruction + SGBM proxy labels + the KL term), resumable.
 
+#include <filesystem>
 #include <iostream>
 
+#include "bag_reader.hpp"  // --bag (the ROS tools' reader: rosbag, image_geometry)
 #include "bayes_stereo/lab/adaptation.hpp"
 #include "bayes_stereo/lab/cli_args.hpp"
 #include "bayes_stereo/lab/distributed.hpp"
@@ -14,7 +16,8 @@ namespace {
 
 void usage() {
   std::cout
-      << "adapt --model IN.pt --out DIR (--pairs LEFT_DIR,RIGHT_DIR | --euroc MAV0_DIR)...\n"
+      << "adapt --model IN.pt --out DIR (--pairs LEFT_DIR,RIGHT_DIR | --euroc MAV0_DIR |\n"
+         "      --bag FILE)... [--bag-ns /stereo] [--bag-every 1] [--bag-max 2000]\n"
          "      [--steps 2000 (adaptation steps)] [--resume] [--lr 1e-4] [--warmup 100]\n"
          "      [--lr-final LR --decay-start N (cosine decay to LR from the run's N-th step)]\n"
          "      [--photometric 1.0] [--proxy 1.0] [--synthetic-every 2 (0 = real pairs only)]\n"
@@ -35,8 +38,10 @@ void usage() {
          "      --resume reads --out on every rank (a shared folder). One machine:\n"
          "      scripts/train_distributed.sh --tool adapt N [adapt flags]; N machines: on each\n"
          "      adapt [flags] --world-size N --rank R --master 10.0.0.1:29500 (distributed.md)\n"
-         "Pairs of a --pairs folder pair are matched by file name. A rosbag with the node's\n"
-         "input topics: extract it first with `rosrun bayes_stereo bag_pairs`.\n"
+         "Pairs of a --pairs folder pair are matched by file name. --bag: the left/right pairs\n"
+         "with equal stamps under --bag-ns: image_rect_color or image_rect (the node's input),\n"
+         "else image_raw + camera_info, rectified as image_proc would (a raw driver's bag);\n"
+         "every --bag-every-th pair, at most --bag-max per bag (held in memory).\n"
          "Ctrl-C writes a checkpoint and exits; --resume continues.\n";
 }
 
@@ -48,8 +53,37 @@ std::pair<double, double> readScaleRange(const CliArgs& a) {
   return {v[0], v[1]};
 }
 
-// The --pairs and --euroc sources into o.pairs and o.data_description (InputError names the one
-// that cannot be read).
+// The pairs of each --bag into o.pairs; their description appended to desc.
+void readBagSources(const CliArgs& a, AdaptRunOptions& o, std::string& desc) {
+  bayes_stereo::BagPairOptions bo;
+  bo.ns = a.str("--bag-ns", "/stereo");
+  bo.every = a.integer("--bag-every", 1, 1, 1'000'000);
+  bo.max_pairs = a.integer("--bag-max", 2000, 1, 1'000'000);
+  for (const auto& path : a.all("--bag")) {
+    std::error_code ec;
+    if (!std::filesystem::is_regular_file(path, ec))
+      throw InputError("--bag '" + path + "' does not exist or is not a file");
+    bayes_stereo::BagTopics used;
+    const auto n = bayes_stereo::forEachBagPair(
+        path, bo,
+        [&](const bayes_stereo::BagStereoPair& p) {
+          if (p.left.size() != p.right.size())
+            throw InputError("--bag '" + path + "': pair " + std::to_string(p.index) +
+                             " has views of different sizes");
+          o.pairs.push_back({path + "/" + std::to_string(p.index), p.left, p.right});
+          return true;
+        },
+        &used);
+    if (n == 0)
+      throw InputError("--bag '" + path + "': no left/right pair with equal stamps on " +
+                       used.left + " and " + used.right);
+    desc += (desc.empty() ? "" : ", ") + path + " (" + std::to_string(n) + " pairs of " +
+            used.left + ", " + used.right + (used.raw ? ", rectified with camera_info" : "") + ")";
+  }
+}
+
+// The --pairs, --euroc and --bag sources into o.pairs and o.data_description (InputError names
+// the one that cannot be read).
 void readSources(const CliArgs& a, AdaptRunOptions& o) {
   const int every = static_cast<int>(a.integer("--euroc-every", 1, 1, 1'000'000));
   std::string desc;
@@ -67,7 +101,8 @@ void readSources(const CliArgs& a, AdaptRunOptions& o) {
             " frames, rectified from sensor.yaml)";
     for (auto& p : pairs) o.pairs.push_back(std::move(p));
   }
-  if (o.pairs.empty()) throw ConfigError("give at least one --pairs or --euroc source");
+  readBagSources(a, o, desc);
+  if (o.pairs.empty()) throw ConfigError("give at least one --pairs, --euroc or --bag source");
   o.data_description = desc;
 }
 
@@ -102,6 +137,10 @@ AdaptRunOptions readOptions(int argc, char** argv) {
                                                  "--pairs",
                                                  "--euroc",
                                                  "--euroc-every",
+                                                 "--bag",
+                                                 "--bag-ns",
+                                                 "--bag-every",
+                                                 "--bag-max",
                                                  "--steps",
                                                  "--lr",
                                                  "--warmup",

@@ -127,6 +127,9 @@ case_ make_bag_size_abc error "--size abc" "$BIN/make_bag" --out "$C/out.bag" --
 case_ make_bag_rate_abc error "--rate" "$BIN/make_bag" --out "$C/out.bag" --synthetic 1 --rate abc
 case_ make_bag_out_unwritable error "--out" "$BIN/make_bag" --out /dev/null/x.bag --synthetic 1
 case_ bag_pairs_bag_missing error "--bag" "$BIN/bag_pairs" --bag "$X.bag" --out "$C/pairs"
+case_ bag_pairs_left_alone error "--left" "$BIN/bag_pairs" --bag "$X.bag" --out "$C/pairs" --left /l
+case_ adapt_bag_missing error "--bag '$X.bag'" "$BIN/adapt" "${A[@]}" --bag "$X.bag"
+case_ adapt_bag_every_0 error "--bag-every 0" "$BIN/adapt" "${A[@]}" --bag "$X.bag" --bag-every 0
 case_ demo_report_input_missing error "--input" "$BIN/demo_report" --input "$X.bag" \
   --recorded "$X.rec.bag" --out "$C/report"
 
