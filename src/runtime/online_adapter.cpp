@@ -106,23 +106,34 @@ GcNet copyOf(const GcNet& net) {
   return out;
 }
 
-/// Mean photometric error and mean |d - SGBM| (px) of `net` (mean weights) over `frames`.
+/// The guard's signals of `net` (mean weights) over `frames`, each a mean over the frames.
+struct GuardSignals {
+  double photometric = 0.0;  ///< photometricLoss()
+  double sgbm_error = 0.0;   ///< mean |d - SGBM| over SGBM's checked pixels (px)
+  double sgbm_nll = 0.0;     ///< Laplace NLL of SGBM's checked disparities (0 without log_var)
+};
+
 template <typename Frames>
-std::pair<double, double> judge(GcNet& net, const Frames& frames, const ModelOptions& model) {
+GuardSignals judge(GcNet& net, const Frames& frames, const ModelOptions& model) {
   torch::NoGradGuard no_grad;
   net->eval();
-  double photometric = 0.0, sgbm = 0.0;
+  GuardSignals g;
   for (const auto& f : frames) {
     const cv::Size s =
         usableSize(f.left.size(), f.left.cols, f.left.rows, static_cast<int>(model.sizeMultiple()));
     const Example e = exampleOf(f.left, f.right, f.hints, cv::Rect({0, 0}, s), model);
     SampleContext ctx;  // mean weights
-    const auto d = net->infer(e.left, e.right, ctx, e.hints).disparity;
-    photometric += photometricLoss(e.left_raw, e.right_raw, d).item<double>();
-    sgbm += maskedL1(d, e.proxy, e.mask).item<double>();
+    const auto out = net->infer(e.left, e.right, ctx, e.hints);
+    g.photometric += photometricLoss(e.left_raw, e.right_raw, out.disparity).item<double>();
+    g.sgbm_error += maskedL1(out.disparity, e.proxy, e.mask).item<double>();
+    if (out.log_var.defined())
+      g.sgbm_nll += kendallLoss(out.disparity, out.log_var, e.proxy, e.mask).item<double>();
   }
-  const double n = std::max<std::size_t>(1, frames.size());
-  return {photometric / n, sgbm / n};
+  const double n = static_cast<double>(std::max<std::size_t>(1, frames.size()));
+  g.photometric /= n;
+  g.sgbm_error /= n;
+  g.sgbm_nll /= n;
+  return g;
 }
 
 /// The counter of `stats` that frames of verdict `v` add to.
@@ -298,8 +309,13 @@ double OnlineAdapter::step() {
   if (options_.photometric_weight > 0)
     loss = loss +
            options_.photometric_weight * photometricLoss(e.left_raw, e.right_raw, out.disparity);
+  // As adapt's default: the Laplace NLL of SGBM's checked disparities where the model predicts
+  // its scale (the scale head learns from the proxy, as the disparity does), else L1.
   if (options_.proxy_weight > 0)
-    loss = loss + options_.proxy_weight * maskedL1(out.disparity, e.proxy, e.mask);
+    loss =
+        loss + options_.proxy_weight *
+                   (out.log_var.defined() ? kendallLoss(out.disparity, out.log_var, e.proxy, e.mask)
+                                          : maskedL1(out.disparity, e.proxy, e.mask));
   if (model.isBayesian()) loss = loss + training_->kl() / options_.kl_denominator;
   optimizer_->zero_grad();
   loss.backward();
@@ -311,12 +327,19 @@ double OnlineAdapter::step() {
 
 GuardDecision OnlineAdapter::guardRound() {
   GuardDecision g;
-  std::tie(g.photometric_in_use, g.sgbm_error_in_use) = judge(in_use_, guard_, shipped_.options);
-  std::tie(g.photometric_candidate, g.sgbm_error_candidate) =
-      judge(training_, guard_, shipped_.options);
+  const GuardSignals now = judge(in_use_, guard_, shipped_.options);
+  const GuardSignals next = judge(training_, guard_, shipped_.options);
+  g.photometric_in_use = now.photometric;
+  g.photometric_candidate = next.photometric;
+  g.sgbm_error_in_use = now.sgbm_error;
+  g.sgbm_error_candidate = next.sgbm_error;
+  g.sgbm_nll_in_use = now.sgbm_nll;
+  g.sgbm_nll_candidate = next.sgbm_nll;
   const double slack = 1.0 + options_.guard_tolerance;
-  g.published = g.photometric_candidate <= slack * g.photometric_in_use &&
-                g.sgbm_error_candidate <= slack * g.sgbm_error_in_use;
+  // The NLL can be negative: "no worse" is candidate <= in use + |in use| x tolerance.
+  g.published = next.photometric <= slack * now.photometric &&
+                next.sgbm_error <= slack * now.sgbm_error &&
+                next.sgbm_nll <= now.sgbm_nll + std::abs(now.sgbm_nll) * options_.guard_tolerance;
   if (g.published) {
     copyState(in_use_, training_);
   } else {

@@ -172,6 +172,32 @@ TEST(OnlineAdapter, PublishesOnlyBetweenRoundsAndNeverChangesAPublishedState) {
   }
 }
 
+TEST(OnlineAdapter, LearnsThePredictedScaleFromTheProxy) {
+  // The proxy term is the Laplace NLL of SGBM's checked disparities under the predicted scale
+  // (as adapt's): on a clean 4 px stream the guard's NLL of the held-back frames falls round
+  // after round, and the guard reports it for both weights.
+  auto o = toyOptions();
+  o.guard_tolerance = 1e9;  // every round publishes: the NLL is followed, not gated
+  o.photometric_weight = 0.0;
+  o.learning_rate = 1e-3;
+  OnlineAdapter a(tinyNetwork(), o);
+  double first = 0.0;
+  for (int i = 0; i < 24; ++i) {
+    const auto [l, r] = test::shiftedPair(60 + i);
+    a.offer(l, r);
+    a.work();
+    if (first == 0.0 && a.stats().rounds == 1) first = a.stats().last_guard.sgbm_nll_in_use;
+  }
+  const auto st = a.stats();
+  ASSERT_GE(st.rounds, 4);
+  ASSERT_NE(first, 0.0) << "no NLL: the tiny probabilistic model has an aleatoric head";
+  RecordProperty("nll_shipped", std::to_string(first));
+  RecordProperty("nll_adapted", std::to_string(st.last_guard.sgbm_nll_candidate));
+  EXPECT_LT(st.last_guard.sgbm_nll_candidate, first - 0.1)
+      << "NLL of the shipped weights " << first << ", after " << st.steps << " steps "
+      << st.last_guard.sgbm_nll_candidate;
+}
+
 class OnlineAdapterFiles : public test::TempDirTest {
  protected:
   OnlineAdapterFiles() : TempDirTest("bayes_online") {}

@@ -24,7 +24,9 @@ struct OnlineAdaptationOptions {
   int round_steps = 25;  ///< adaptation steps between two guard decisions
   double learning_rate = 2e-5;      ///< RMSProp's
   double photometric_weight = 1.0;  ///< MADNet's reconstruction loss of the warped right view
-  double proxy_weight = 1.0;        ///< L1 to SGBM's left-right-checked disparities (px)
+  /// SGBM's left-right-checked disparities as a proxy: their Laplace NLL under the predicted
+  /// scale (models with an aleatoric head, as adapt), else L1 (px).
+  double proxy_weight = 1.0;
   /// KL / this is the ELBO's KL term per step (the lab's default: 20,000 examples of 256x128 px).
   double kl_denominator = 20000.0 * 256 * 128;
   int crop_width = 256;  ///< px at the network's input: each step's random crop (<= the frame)
@@ -39,8 +41,8 @@ struct OnlineAdaptationOptions {
   /// The frame is taken for swapped views when SGBM with the views exchanged checks this much
   /// more of it (share of pixels) than with the views as given.
   double swap_margin = 0.05;
-  /// The guard publishes a candidate whose two signals are each at most (1 + this) times those
-  /// of the weights in use: 0 = no worse.
+  /// The guard publishes a candidate whose signals (photometric, SGBM error, SGBM NLL) are each
+  /// at most (1 + this) times those of the weights in use: 0 = no worse.
   double guard_tolerance = 0.0;
   std::uint64_t seed = 0;  ///< crops and Flipout noise of step k come from (seed, k)
   /// Throws ConfigError naming the field and the value.
@@ -87,6 +89,9 @@ struct GuardDecision {
   bool published = false;
   double photometric_in_use = 0.0, photometric_candidate = 0.0;  ///< photometricLoss()
   double sgbm_error_in_use = 0.0, sgbm_error_candidate = 0.0;    ///< px, mean over SGBM pixels
+  /// Laplace NLL of SGBM's checked disparities under the predicted scale (0: no aleatoric head):
+  /// the guard's check that the published sigma still fits what the robot can see.
+  double sgbm_nll_in_use = 0.0, sgbm_nll_candidate = 0.0;
 };
 
 /// \brief Counters of an OnlineAdapter (a copy).
