@@ -11,7 +11,7 @@ PKGS=(
   libdynamic-reconfigure-config-init-mutex-dev python3-dynamic-reconfigure
   ros-sensor-msgs ros-stereo-msgs python3-sensor-msgs python3-stereo-msgs python3-rosbag rosbash
   libstereo-image-proc-dev ros-stereo-image-proc image-transport-tools libdepth-image-proc-dev
-  libstd-srvs-dev ros-std-srvs
+  libstd-srvs-dev ros-std-srvs python3-std-srvs python3-diagnostic-msgs
   rviz xvfb imagemagick x11-utils libgl1-mesa-dri libglx-mesa0 python3-yaml universal-ctags
 )
 missing=()

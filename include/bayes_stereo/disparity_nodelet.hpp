@@ -21,6 +21,7 @@
 #include <cstdint>
 #include <memory>
 #include <mutex>
+#include <set>
 #include <string>
 #include <vector>
 
@@ -180,8 +181,10 @@ class DisparityNodelet : public nodelet::Nodelet {
   double warm_ms_mc_ = 0.0, warm_ms_propagation_ = 0.0;
 
   std::mutex size_log_mutex_;
-  cv::Size logged_size_;     // guarded by size_log_mutex_: input size of the last size log
-  int frames_at_size_ = 0;   // guarded by size_log_mutex_: frames timed at logged_size_
+  cv::Size logged_size_;    // guarded by size_log_mutex_: input size of the last size log
+  int frames_at_size_ = 0;  // guarded by size_log_mutex_: frames timed at logged_size_
+  // guarded by size_log_mutex_: the input sizes logged so far (each once, at most 8)
+  std::set<std::pair<int, int>> sizes_logged_;
   double ms_at_size_ = 0.0;  // guarded by size_log_mutex_: their summed inference time
 
   boost::recursive_mutex reconfigure_mutex_;  // the server's; updateConfig() locks it itself

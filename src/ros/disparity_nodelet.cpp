@@ -488,6 +488,11 @@ void DisparityNodelet::logFrameSize(const cv::Size& input, double scale, const R
   logged_size_ = input;
   frames_at_size_ = 0;
   ms_at_size_ = 0.0;
+  // Each size once, the first 8 (a stream of many sizes, e.g. a dataset's, would log each frame).
+  if (sizes_logged_.size() >= 8 || !sizes_logged_.insert({input.width, input.height}).second) {
+    frames_at_size_ = 5;  // no timing log either
+    return;
+  }
   const cv::Size net = options_.networkSize(input.width, input.height);
   const bool propagation =
       core::parseUncertaintyMode(rt.uncertainty_mode) == core::UncertaintyMode::kPropagation;
