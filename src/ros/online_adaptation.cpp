@@ -61,9 +61,9 @@ void OnlineAdaptation::diagnose(diagnostic_updater::DiagnosticStatusWrapper& sta
             s.refused_flat, s.refused_frozen, s.refused_swapped, s.refused_unmatched);
   stat.addf("adaptation guard (in use -> candidate)",
             "photometric %.4f -> %.4f, SGBM %.3f -> %.3f px, SGBM NLL %.3f -> %.3f",
-            s.last_guard.photometric_in_use, s.last_guard.photometric_candidate,
-            s.last_guard.sgbm_error_in_use, s.last_guard.sgbm_error_candidate,
-            s.last_guard.sgbm_nll_in_use, s.last_guard.sgbm_nll_candidate);
+            s.last_guard.in_use.photometric, s.last_guard.candidate.photometric,
+            s.last_guard.in_use.sgbm_error, s.last_guard.candidate.sgbm_error,
+            s.last_guard.in_use.sgbm_nll, s.last_guard.candidate.sgbm_nll);
   stat.addf("adaptation CPU share", "%.1f%% of one lane's wall time", 100.0 * lane_->busyShare());
   stat.add("adaptation errors", lane_->errors());
   if (lane_->errors() > 0) stat.add("adaptation last error", lane_->lastError());

@@ -106,13 +106,7 @@ GcNet copyOf(const GcNet& net) {
   return out;
 }
 
-/// The guard's signals of `net` (mean weights) over `frames`, each a mean over the frames.
-struct GuardSignals {
-  double photometric = 0.0;  ///< photometricLoss()
-  double sgbm_error = 0.0;   ///< mean |d - SGBM| over SGBM's checked pixels (px)
-  double sgbm_nll = 0.0;     ///< Laplace NLL of SGBM's checked disparities (0 without log_var)
-};
-
+/// The guard's signals of `net` (mean weights) over `frames`.
 template <typename Frames>
 GuardSignals judge(GcNet& net, const Frames& frames, const ModelOptions& model) {
   torch::NoGradGuard no_grad;
@@ -327,14 +321,9 @@ double OnlineAdapter::step() {
 
 GuardDecision OnlineAdapter::guardRound() {
   GuardDecision g;
-  const GuardSignals now = judge(in_use_, guard_, shipped_.options);
-  const GuardSignals next = judge(training_, guard_, shipped_.options);
-  g.photometric_in_use = now.photometric;
-  g.photometric_candidate = next.photometric;
-  g.sgbm_error_in_use = now.sgbm_error;
-  g.sgbm_error_candidate = next.sgbm_error;
-  g.sgbm_nll_in_use = now.sgbm_nll;
-  g.sgbm_nll_candidate = next.sgbm_nll;
+  g.in_use = judge(in_use_, guard_, shipped_.options);
+  g.candidate = judge(training_, guard_, shipped_.options);
+  const GuardSignals &now = g.in_use, &next = g.candidate;
   const double slack = 1.0 + options_.guard_tolerance;
   // The NLL can be negative: "no worse" is candidate <= in use + |in use| x tolerance.
   g.published = next.photometric <= slack * now.photometric &&

@@ -127,11 +127,11 @@ TEST(OnlineAdapter, RollsBackWhenTheCandidateDoesWorse) {
   const auto st = a.stats();
   EXPECT_EQ(st.accepted, 12);
   ASSERT_GE(st.rounds, 3);
-  EXPECT_EQ(st.rollbacks, st.rounds) << "guard: in use " << st.last_guard.sgbm_error_in_use
-                                     << " px, candidate " << st.last_guard.sgbm_error_candidate;
+  EXPECT_EQ(st.rollbacks, st.rounds) << "guard: in use " << st.last_guard.in_use.sgbm_error
+                                     << " px, candidate " << st.last_guard.candidate.sgbm_error;
   EXPECT_EQ(st.swaps, 0);
-  EXPECT_TRUE(st.last_guard.sgbm_error_candidate > st.last_guard.sgbm_error_in_use ||
-              st.last_guard.photometric_candidate > st.last_guard.photometric_in_use);
+  EXPECT_TRUE(st.last_guard.candidate.sgbm_error > st.last_guard.in_use.sgbm_error ||
+              st.last_guard.candidate.photometric > st.last_guard.in_use.photometric);
   EXPECT_EQ(a.published().get(), shipped.get());
 }
 
@@ -186,16 +186,16 @@ TEST(OnlineAdapter, LearnsThePredictedScaleFromTheProxy) {
     const auto [l, r] = test::shiftedPair(60 + i);
     a.offer(l, r);
     a.work();
-    if (first == 0.0 && a.stats().rounds == 1) first = a.stats().last_guard.sgbm_nll_in_use;
+    if (first == 0.0 && a.stats().rounds == 1) first = a.stats().last_guard.in_use.sgbm_nll;
   }
   const auto st = a.stats();
   ASSERT_GE(st.rounds, 4);
   ASSERT_NE(first, 0.0) << "no NLL: the tiny probabilistic model has an aleatoric head";
   RecordProperty("nll_shipped", std::to_string(first));
-  RecordProperty("nll_adapted", std::to_string(st.last_guard.sgbm_nll_candidate));
-  EXPECT_LT(st.last_guard.sgbm_nll_candidate, first - 0.1)
+  RecordProperty("nll_adapted", std::to_string(st.last_guard.candidate.sgbm_nll));
+  EXPECT_LT(st.last_guard.candidate.sgbm_nll, first - 0.1)
       << "NLL of the shipped weights " << first << ", after " << st.steps << " steps "
-      << st.last_guard.sgbm_nll_candidate;
+      << st.last_guard.candidate.sgbm_nll;
 }
 
 class OnlineAdapterFiles : public test::TempDirTest {

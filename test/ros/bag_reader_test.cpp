@@ -60,17 +60,19 @@ std::string writeNoStereoBag(const std::string& path) {
   return path;
 }
 
-// `n` rectified pairs (distinct random images) written as the node's input topics.
-std::vector<std::pair<cv::Mat, cv::Mat>> writeRectifiedBag(const std::string& path, int n) {
+// `n` rectified pairs of `size` (distinct random images) written as the node's input topics.
+std::vector<std::pair<cv::Mat, cv::Mat>> writeRectifiedBag(const std::string& path, int n,
+                                                           cv::Size size = {40, 24}) {
   std::vector<std::pair<cv::Mat, cv::Mat>> pairs;
   StereoBagWriter w(path, "/stereo", "stereo_optical", 10.0, ros::Time(1e9));
   core::StereoCamera cam;
-  cam.fx = 50;
-  cam.cx = 20;
-  cam.cy = 12;
+  cam.fx = 1.25 * size.width;
+  cam.cx = 0.5 * size.width;
+  cam.cy = 0.5 * size.height;
   cam.baseline = 0.1;
   for (int i = 0; i < n; ++i) {
-    pairs.emplace_back(noise(40, 24, 2 * i), noise(40, 24, 2 * i + 1));
+    pairs.emplace_back(noise(size.width, size.height, 2 * i),
+                       noise(size.width, size.height, 2 * i + 1));
     w.write(pairs.back().first, pairs.back().second, cam);
   }
   w.close();
@@ -222,16 +224,7 @@ TEST(BagReader, RefusesWhatItCannotRead) {
 // shipped model on small crops; the checkpoint's state.json names the pairs it read.
 TEST(BagReader, AdaptReadsRectifiedAndRawBags) {
   const std::string rectified = scratch("adapt_rectified.bag");
-  {
-    StereoBagWriter w(rectified, "/stereo", "stereo_optical", 10.0, ros::Time(1e9));
-    core::StereoCamera cam;
-    cam.fx = 200;
-    cam.cx = 160;
-    cam.cy = 80;
-    cam.baseline = 0.1;
-    for (int i = 0; i < 3; ++i) w.write(noise(320, 160, i), noise(320, 160, 10 + i), cam);
-    w.close();
-  }
+  writeRectifiedBag(rectified, 3, {320, 160});
   const std::string raw = scratch("adapt_euroc_raw.bag");
   ASSERT_EQ(run(std::string(BAYES_STEREO_BIN_DIR) + "/make_bag --euroc " + sharedData() +
                 "/euroc_micro --frames 2 --out " + raw),

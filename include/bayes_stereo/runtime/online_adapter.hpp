@@ -85,13 +85,20 @@ struct PublishedWeights {
 };
 
 /// \brief The guard's figures on the held-back frames, candidate against the weights in use.
+/// \brief The guard's signals of one set of weights (mean weights) on the held-back frames,
+/// each a mean over the frames.
+struct GuardSignals {
+  double photometric = 0.0;  ///< photometricLoss()
+  double sgbm_error = 0.0;   ///< mean |d - SGBM| over SGBM's checked pixels (px)
+  /// Laplace NLL of SGBM's checked disparities under the predicted scale (0: no aleatoric head):
+  /// the check that the published sigma still fits what the robot can see.
+  double sgbm_nll = 0.0;
+};
+
+/// \brief One guard round: the weights in use against the candidate.
 struct GuardDecision {
   bool published = false;
-  double photometric_in_use = 0.0, photometric_candidate = 0.0;  ///< photometricLoss()
-  double sgbm_error_in_use = 0.0, sgbm_error_candidate = 0.0;    ///< px, mean over SGBM pixels
-  /// Laplace NLL of SGBM's checked disparities under the predicted scale (0: no aleatoric head):
-  /// the guard's check that the published sigma still fits what the robot can see.
-  double sgbm_nll_in_use = 0.0, sgbm_nll_candidate = 0.0;
+  GuardSignals in_use, candidate;
 };
 
 /// \brief Counters of an OnlineAdapter (a copy).
