@@ -9,7 +9,7 @@
 #   middlebury  the stream half of the fixed Middlebury 2005/2006 split (13 scenes)
 #   swapped     the stream half with left and right exchanged
 #   black       the stream half with a black right camera
-#   frozen      the stream half's left views, the first scene's right view throughout
+#   frozen      the left views of Art, Books and Dolls (one size), Art's right view throughout
 #   euroc       the raw EuRoC excerpt (make_bag --euroc) through bayes_stereo_raw.launch
 # --off: the same run with online_adaptation false (the cost comparison).
 # Writes DIR/node.log, DIR/adapted_NAME.pt, DIR/snapshots/NAME_SSSSSs.pt, DIR/rss.tsv (s, kB),
@@ -67,19 +67,19 @@ case "$STREAM" in
   euroc) "$BIN/make_bag" --euroc "$DATA/euroc_micro" --out "$BAG" --rate 20 >/dev/null
          LAUNCH=bayes_stereo_raw.launch RATE_SCALE=0.5 ;;  # recorded at 20 Hz, played at 10
   middlebury|swapped|black|frozen)
-    for s in "${STREAM_HALF[@]}"; do
+    SCENES=("${STREAM_HALF[@]}")
+    # frozen: the stream half's scenes of Art's size (one rig, one size), Art's right view throughout
+    [ "$STREAM" = frozen ] && SCENES=(Art Books Dolls)
+    for s in "${SCENES[@]}"; do
       l="$MB/$s/view1.png" r="$MB/$s/view5.png"
       case "$STREAM" in
         swapped) PAIRS+=(--pair "$r" "$l") ;;
         black) black_like "$r" "$TMP/black_$s.png"; PAIRS+=(--pair "$l" "$TMP/black_$s.png") ;;
-        frozen) PAIRS+=(--pair "$l" "$MB/${STREAM_HALF[0]}/view5.png") ;;
+        frozen) PAIRS+=(--pair "$l" "$MB/Art/view5.png") ;;
         *) PAIRS+=(--pair "$l" "$r") ;;
       esac
     done
-    # frozen: every left view at the first scene's size (one rig, one size)
-    RESIZE=()
-    [ "$STREAM" = frozen ] && RESIZE=(--resize 463x370)
-    "$BIN/make_bag" --out "$BAG" --rate 10 "${RESIZE[@]}" "${PAIRS[@]}" >/dev/null
+    "$BIN/make_bag" --out "$BAG" --rate 10 "${PAIRS[@]}" >/dev/null
     RATE_SCALE=1 ;;
   *) echo "$0: unknown stream '$STREAM'" >&2; exit 2 ;;
 esac
