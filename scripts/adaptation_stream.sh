@@ -100,7 +100,8 @@ PIDS+=($!)
 up() { rosservice list 2>/dev/null | grep -q '^/stereo/bayes_stereo/set_parameters$'; }
 for _ in $(seq 240); do up && break; sleep 0.5; done
 up || { echo "adaptation_stream: the node did not start" >&2; tail -20 "$OUT/node.log" >&2; exit 1; }
-NODE_PID="$(pgrep -n -f 'bayes_stereo_node' || true)"
+# The node's process: the standalone node, or the raw launch file's nodelet manager.
+NODE_PID="$(pgrep -n -f 'bayes_stereo_node' || pgrep -n -f '__name:=bayes_stereo_manager' || true)"
 
 # The length of the run: --frames at 10 Hz, else --seconds.
 if [ "$FRAMES" -gt 0 ]; then SECONDS_PLAY=$(( (FRAMES + 9) / 10 )); fi
