@@ -33,7 +33,11 @@ struct OnlineAdaptationOptions {
   int crop_height = 128;
   double min_view_std = 2.0;       ///< grey levels: a flatter view is refused (black, covered)
   double frozen_change = 0.25;     ///< mean |change| (grey levels) below which a view is frozen
-  double min_hint_density = 0.05;  ///< SGBM's checked share below which a frame is refused
+  /// SGBM's checked share below which a frame is refused. At the node's budget the real pairs of
+  /// Middlebury 2005/2006 check 0.69-0.95 and EuRoC's 0.87; another scene's left view beside a
+  /// right view (a frozen right camera) 0.14-0.20, with a match residual that alone does not
+  /// tell it from EuRoC's grey views (0.46 against 0.34-0.39).
+  double min_hint_density = 0.35;
   /// A frame is unmatched when the left view and the right view warped by SGBM's checked
   /// disparities differ by more than this times the left view's contrast (grey std) on average
   /// (SGBM's smoothness finds "consistent" disparities even between unrelated views).
