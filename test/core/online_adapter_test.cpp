@@ -5,6 +5,7 @@
 #include <gtest/gtest.h>
 
 #include <filesystem>
+#include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
 #include "bayes_stereo/runtime/error.hpp"
@@ -93,6 +94,32 @@ TEST(FrameScreen, AcceptsARectifiedPairAndRefusesTheUnlearnableStreams) {
   EXPECT_GT(unrelated.match_residual, 0.5);
   RecordProperty("match_residual_unrelated", std::to_string(unrelated.match_residual));
   EXPECT_THROW(screenFrame(l, r(cv::Rect(0, 0, 64, 64)), {}, {}, 16, o), InputError);
+}
+
+TEST(FrameScreen, RefusesTwoScenesOfOneRigAsAPair) {
+  // Real views at the network's input size of the node's budget (scale 0.67): a scene's own
+  // pair is accepted; another scene's left view with it's right view (a frozen right camera) is
+  // not a pair.
+  const std::string mb = test::sharedData() + "/middlebury_v2/";
+  auto view = [&](const std::string& scene, const char* file) {
+    cv::Mat m = cv::imread(mb + scene + "/" + file, cv::IMREAD_COLOR);
+    EXPECT_FALSE(m.empty()) << scene << "/" << file;
+    cv::resize(m, m, cv::Size(310, 248), 0, 0, cv::INTER_AREA);
+    return m;
+  };
+  const auto o = OnlineAdaptationOptions();
+  const cv::Mat art_right = view("Art", "view5.png");
+  const FrameScreen own = screenFrame(view("Art", "view1.png"), art_right, {}, {}, 96, o);
+  EXPECT_EQ(own.verdict, FrameVerdict::kAccepted) << frameVerdictName(own.verdict);
+  for (const char* other : {"Books", "Dolls"}) {
+    const FrameScreen f = screenFrame(view(other, "view1.png"), art_right, {}, {}, 96, o);
+    RecordProperty(std::string("residual_") + other, std::to_string(f.match_residual));
+    RecordProperty(std::string("density_") + other, std::to_string(f.hint_density));
+    EXPECT_NE(f.verdict, FrameVerdict::kAccepted)
+        << other << ": residual " << f.match_residual << ", density " << f.hint_density;
+  }
+  RecordProperty("residual_Art", std::to_string(own.match_residual));
+  RecordProperty("density_Art", std::to_string(own.hint_density));
 }
 
 TEST(OnlineAdapter, RefusesASwappedViewStreamAndKeepsTheShippedWeights) {
