@@ -91,10 +91,6 @@ int main(int argc, char** argv) {
     const Settings s = readSettings(argc, argv);
     BagTopics used;
     const long long written = writePairs(s, used);
-    if (written == 0)
-      throw core::InputError("--bag '" + s.bag_path +
-                             "': no left/right pair with equal stamps on " + used.left + " and " +
-                             used.right);
     std::cout << "bag_pairs: " << written << " pairs in " << s.out << " from " << used.left
               << " and " << used.right << (used.raw ? " (raw, rectified with camera_info)" : "")
               << "\n";

@@ -165,14 +165,26 @@ BagTopics findBagTopics(rosbag::Bag& bag, const BagPairOptions& o) {
 
 long long forEachBagPair(const std::string& path, const BagPairOptions& o,
                          const std::function<bool(const BagStereoPair&)>& visit, BagTopics* used) {
+  bool visiting = false;  // the visitor's own errors pass unchanged: they name what they mean
+  const auto guarded = [&](const BagStereoPair& p) {
+    visiting = true;
+    const bool go = visit(p);
+    visiting = false;
+    return go;
+  };
   try {
     rosbag::Bag bag(path, rosbag::bagmode::Read);
     const BagTopics t = findBagTopics(bag, o);
     if (used) *used = t;
-    return readPairs(bag, o, t, visit);
+    const long long kept = readPairs(bag, o, t, guarded);
+    if (kept == 0)
+      throw core::InputError("no left/right pair with equal stamps on " + t.left + " and " +
+                             t.right);
+    return kept;
   } catch (const rosbag::BagException& e) {  // a damaged or foreign file: the user's to fix
     throw core::InputError("bag '" + path + "': " + e.what());
   } catch (const core::InputError& e) {
+    if (visiting) throw;
     throw core::InputError("bag '" + path + "': " + e.what());
   }
 }

@@ -42,9 +42,10 @@ BagTopics findBagTopics(rosbag::Bag& bag, const BagPairOptions& o);
 /// pair with equal header stamps, at most o.max_pairs); raw images are debayered or converted to
 /// bgr8 (cv_bridge) and rectified with their side's latest camera_info (image_geometry's
 /// PinholeCameraModel::rectifyImage, bilinear: image_proc's rectify). `visit` returns false to
-/// stop. Returns the pairs kept. Throws core::InputError naming the bag and the problem (a bag
-/// that cannot be read, an encoding with no bgr8 conversion, a camera_info that does not fit its
-/// image, a raw image before any camera_info).
+/// stop. Returns the pairs kept (>= 1). Throws core::InputError naming the bag and the problem
+/// (a bag that cannot be read, no pair with equal stamps, an encoding with no bgr8 conversion, a
+/// camera_info that does not fit its image, raw images without camera_info); an InputError of
+/// `visit` passes unchanged.
 long long forEachBagPair(const std::string& path, const BagPairOptions& o,
                          const std::function<bool(const BagStereoPair&)>& visit,
                          BagTopics* used = nullptr);

@@ -323,12 +323,13 @@ GuardDecision OnlineAdapter::guardRound() {
   GuardDecision g;
   g.in_use = judge(in_use_, guard_, shipped_.options);
   g.candidate = judge(training_, guard_, shipped_.options);
-  const GuardSignals &now = g.in_use, &next = g.candidate;
-  const double slack = 1.0 + options_.guard_tolerance;
-  // The NLL can be negative: "no worse" is candidate <= in use + |in use| x tolerance.
-  g.published = next.photometric <= slack * now.photometric &&
-                next.sgbm_error <= slack * now.sgbm_error &&
-                next.sgbm_nll <= now.sgbm_nll + std::abs(now.sgbm_nll) * options_.guard_tolerance;
+  // "No worse": candidate <= in use + |in use| x tolerance (the NLL can be negative).
+  const auto noWorse = [&](double candidate, double in_use) {
+    return candidate <= in_use + std::abs(in_use) * options_.guard_tolerance;
+  };
+  g.published = noWorse(g.candidate.photometric, g.in_use.photometric) &&
+                noWorse(g.candidate.sgbm_error, g.in_use.sgbm_error) &&
+                noWorse(g.candidate.sgbm_nll, g.in_use.sgbm_nll);
   if (g.published) {
     copyState(in_use_, training_);
   } else {

@@ -74,9 +74,6 @@ void readBagSources(const CliArgs& a, AdaptRunOptions& o, std::string& desc) {
           return true;
         },
         &used);
-    if (n == 0)
-      throw InputError("--bag '" + path + "': no left/right pair with equal stamps on " +
-                       used.left + " and " + used.right);
     desc += (desc.empty() ? "" : ", ") + path + " (" + std::to_string(n) + " pairs of " +
             used.left + ", " + used.right + (used.raw ? ", rectified with camera_info" : "") + ")";
   }

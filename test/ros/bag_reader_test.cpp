@@ -214,6 +214,18 @@ TEST(BagReader, RefusesWhatItCannotRead) {
     w.close();
   }
   EXPECT_NE(inputError(zero_k).find("uncalibrated"), std::string::npos) << inputError(zero_k);
+  // stereo topics whose stamps never match
+  const std::string unmatched = scratch("unmatched_stamps.bag");
+  {
+    rosbag::Bag b(unmatched, rosbag::bagmode::Write);
+    for (const auto& [side, secs] : {std::pair{"left", 1e9}, std::pair{"right", 1e9 + 1}}) {
+      sensor_msgs::Image m = makeImage(noise(8, 8, 2), "x");
+      m.header.stamp = ros::Time(secs);
+      b.write(std::string("/stereo/") + side + "/image_rect", ros::Time(secs), m);
+    }
+  }
+  EXPECT_NE(inputError(unmatched).find("no left/right pair with equal stamps"), std::string::npos)
+      << inputError(unmatched);
   // one explicit topic without the other
   BagPairOptions o;
   o.left_topic = "/stereo/left/image_rect";

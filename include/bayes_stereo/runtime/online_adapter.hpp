@@ -31,8 +31,8 @@ struct OnlineAdaptationOptions {
   double kl_denominator = 20000.0 * 256 * 128;
   int crop_width = 256;  ///< px at the network's input: each step's random crop (<= the frame)
   int crop_height = 128;
-  double min_view_std = 2.0;       ///< grey levels: a flatter view is refused (black, covered)
-  double frozen_change = 0.25;     ///< mean |change| (grey levels) below which a view is frozen
+  double min_view_std = 2.0;    ///< grey levels: a flatter view is refused (black, covered)
+  double frozen_change = 0.25;  ///< mean |change| (grey levels) below which a view is frozen
   /// SGBM's checked share below which a frame is refused. At the node's budget the real pairs of
   /// Middlebury 2005/2006 check 0.69-0.95 and EuRoC's 0.87; another scene's left view beside a
   /// right view (a frozen right camera) 0.14-0.20, with a match residual that alone does not
