@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Regenerates docs/benchmarks.md with `benchmark --write` (the tool refuses a page it did not
 # write): the default model at 320x240 and 640x480, one forward, propagation and MC T=8 on 2
-# workers, SGBM as the anchor, the training step and the peak RSS of T=2 and T=50 at 640x480.
+# workers, SGBM as the anchor, the training step, the peak RSS of T=2 and T=50 at 640x480, and
+# the per-stage profile of each frame row (`--profile`).
 # Run it on a quiet machine; the page names the commit, the date and the CPU.
 #
 # Knobs (environment): BAYES_STEREO_BIN (tool folder), MODEL (default: config/default.yaml's),
@@ -16,5 +17,5 @@ REPEATS="${REPEATS:-5}"
 cd "$ROOT"
 BAYES_STEREO_COMMIT="$(git rev-parse --short HEAD 2>/dev/null || true)" \
   "$BIN/benchmark" --model "${MODEL#"$ROOT/"}" --sizes "$SIZES" --samples 8 --workers 2 \
-  --uncertainty-mode mc,propagation --repeats "$REPEATS" --train-steps 5 \
+  --uncertainty-mode mc,propagation --repeats "$REPEATS" --train-steps 5 --profile \
   --write docs/benchmarks.md

@@ -1,7 +1,9 @@
 #include "bayes_stereo/runtime/cost_regularizer.hpp"
 
+#include <algorithm>
 #include <string>
 
+#include "bayes_stereo/runtime/stage_profile.hpp"
 #include "bayes_stereo/runtime/volume_conv.hpp"
 #include "fused_layers.hpp"
 
@@ -57,7 +59,13 @@ torch::Tensor CostRegularizerImpl::hourglass(const VolumeConv& volume_conv, Samp
   std::vector<torch::Tensor> skip(L + 1);
   size_t ci = 0;
   torch::Tensor x;
+  // The profile's stage names (benchmark --profile); deeper levels share the last name.
+  static const char* const kEncoder[] = {"sample.3d.level0", "sample.3d.level1", "sample.3d.level2",
+                                         "sample.3d.level3", "sample.3d.level4+"};
+  static const char* const kDecoder[] = {"sample.3d.up0", "sample.3d.up1", "sample.3d.up2",
+                                         "sample.3d.up3", "sample.3d.up4+"};
   for (int l = 0; l <= L; ++l) {
+    StageTimer t(kEncoder[std::min(l, 4)]);
     if (l > 0) {
       x = l == 1 ? volume_conv(ci) : convBnRelu(conv_[ci], bn_[ci], x, ctx);
       ++ci;
@@ -69,7 +77,10 @@ torch::Tensor CostRegularizerImpl::hourglass(const VolumeConv& volume_conv, Samp
     skip[l] = y;
   }
   auto z = skip[L];
-  for (int i = 0; i < L; ++i) z = addSkip(bnRelu(deconv_bn_[i], deconv_[i](z)), skip[L - 1 - i]);
+  for (int i = 0; i < L; ++i) {
+    StageTimer t(kDecoder[std::min(L - 1 - i, 4)]);
+    z = addSkip(bnRelu(deconv_bn_[i], deconv_[i](z)), skip[L - 1 - i]);
+  }
   return z;
 }
 

@@ -6,6 +6,7 @@
 #include <opencv2/imgproc.hpp>
 
 #include "bayes_stereo/runtime/error.hpp"
+#include "bayes_stereo/runtime/stage_profile.hpp"
 #include "bayes_stereo/runtime/timing.hpp"
 
 namespace bayes_stereo::core {
@@ -217,6 +218,7 @@ void StereoEstimator::runSamples(const SamplerOptions& opts, StereoEstimate& out
       finished_.erase(it);
       lock.unlock();
       try {
+        StageTimer t("frame.mc_reduce");
         acc.add(slot.disparity, slot.variance);
       } catch (const std::exception& e) {
         reduce_error =
@@ -268,6 +270,7 @@ void StereoEstimator::toInputSize(const SamplerOptions& opts, const cv::Mat& lef
                                   const cv::Mat& left, double scale, StereoEstimate& out) const {
   const double k = source_->outputScale();
   if (scale == 1.0 && k == 1.0) return;
+  StageTimer t("frame.upsample");
   const cv::Point2d ratio(k * left.cols / left_in.cols, k * left.rows / left_in.rows);
   const cv::Mat guide = opts.upsampling == UpsampleMethod::kJointBilateral
                             ? coarseGuide(left, static_cast<int>(std::lround(1.0 / k)))
@@ -296,7 +299,9 @@ StereoEstimate StereoEstimator::estimate(const cv::Mat& left_in, const cv::Mat& 
   cv::Mat left = left_in, right = right_in;
   const double scale =
       budgetScale(left_in.cols, left_in.rows, opts.input_scale, opts.max_input_pixels);
+  StageTimer frame_timer("frame");
   if (scale != 1.0) {
+    StageTimer t("frame.resize");
     const cv::Size scaled = scaledSize(left_in.size(), scale);
     cv::resize(left_in, left, scaled, 0, 0, cv::INTER_AREA);
     cv::resize(right_in, right, scaled, 0, 0, cv::INTER_AREA);
@@ -310,6 +315,7 @@ StereoEstimate StereoEstimator::estimate(const cv::Mat& left_in, const cv::Mat& 
       opts.uncertainty_mode == UncertaintyMode::kPropagation && source_->stochastic();
   setCallerThreads(propagation ? opts.num_workers * opts.threads_per_worker : 1);
   try {
+    StageTimer t("frame.prepare");
     source_->prepare(left, right);
   } catch (const Error&) {
     throw;
@@ -318,10 +324,13 @@ StereoEstimate StereoEstimator::estimate(const cv::Mat& left_in, const cv::Mat& 
   }
 
   StereoEstimate out;
-  if (propagation)
-    runPropagation(out);
-  else
-    runSamples(opts, out);
+  {
+    StageTimer t(propagation ? "frame.propagation" : "frame.mc_samples");
+    if (propagation)
+      runPropagation(out);
+    else
+      runSamples(opts, out);
+  }
   // Post-hoc calibration (sigma_scale^2 of the checkpoint): one factor for both terms, so the
   // published variances are the calibrated ones and their sum stays the total.
   const double vscale = source_->varianceScale();

@@ -95,6 +95,61 @@ __attribute__((target("avx2,fma"))) inline __m256 expNonPositive(__m256 x) {
   return _mm256_mul_ps(y, _mm256_castsi256_ps(e));
 }
 
+// The delta-method variance of softArgminBlock over levels [kb, ke] only: buf holds the
+// exponentials of those levels ([ke - kb + 1, 8 NV], level kb first), inv their sums' inverse
+// and mean the mean level. With kb = 0, ke = levels - 1 it is softArgminBlock's own tail.
+template <int NV>
+__attribute__((target("avx2,fma"))) void softArgminVarianceTail(
+    const float* v, float* var, int64_t plane, int64_t i0, float* buf, const __m256* inv,
+    const __m256* mean, const float* rho, int64_t taps, int64_t kb, int64_t ke) {
+  __m256 acc[NV];
+  _Pragma("GCC unroll 4") for (int j = 0; j < NV; ++j) acc[j] = _mm256_setzero_ps();
+  if (taps > 1) {
+    for (int64_t k = kb; k <= ke; ++k) {
+      const __m256 fk = _mm256_set1_ps(static_cast<float>(k));
+      _Pragma("GCC unroll 4") for (int j = 0; j < NV; ++j) {
+        float* bk = buf + ((k - kb) * NV + j) * 8;
+        const __m256 p = _mm256_mul_ps(_mm256_loadu_ps(bk), inv[j]);
+        const __m256 s = _mm256_sqrt_ps(
+            _mm256_max_ps(_mm256_loadu_ps(v + k * plane + i0 + 8 * j), _mm256_setzero_ps()));
+        _mm256_storeu_ps(bk, _mm256_mul_ps(_mm256_mul_ps(p, _mm256_sub_ps(fk, mean[j])), s));
+      }
+    }
+    for (int64_t k = kb; k <= ke; ++k) {
+      __m256 inner[NV];
+      _Pragma("GCC unroll 4") for (int j = 0; j < NV; ++j) {
+        inner[j] =
+            _mm256_mul_ps(_mm256_set1_ps(rho[0]), _mm256_loadu_ps(buf + ((k - kb) * NV + j) * 8));
+      }
+      for (int64_t t = 1; t < taps && k + t <= ke; ++t) {
+        const __m256 r2 = _mm256_set1_ps(2.0f * rho[t]);
+        _Pragma("GCC unroll 4") for (int j = 0; j < NV; ++j) {
+          inner[j] =
+              _mm256_fmadd_ps(r2, _mm256_loadu_ps(buf + ((k - kb + t) * NV + j) * 8), inner[j]);
+        }
+      }
+      _Pragma("GCC unroll 4") for (int j = 0; j < NV; ++j) {
+        acc[j] = _mm256_fmadd_ps(_mm256_loadu_ps(buf + ((k - kb) * NV + j) * 8), inner[j], acc[j]);
+      }
+    }
+    // A truncated Gaussian correlation need not be positive definite: clamp rounding below 0.
+    _Pragma("GCC unroll 4") for (int j = 0; j < NV; ++j) {
+      _mm256_storeu_ps(var + i0 + 8 * j, _mm256_max_ps(acc[j], _mm256_setzero_ps()));
+    }
+    return;
+  }
+  for (int64_t k = kb; k <= ke; ++k) {
+    const __m256 fk = _mm256_set1_ps(static_cast<float>(k));
+    _Pragma("GCC unroll 4") for (int j = 0; j < NV; ++j) {
+      const __m256 p = _mm256_mul_ps(_mm256_loadu_ps(buf + ((k - kb) * NV + j) * 8), inv[j]);
+      const __m256 g = _mm256_mul_ps(p, _mm256_sub_ps(fk, mean[j]));
+      acc[j] =
+          _mm256_fmadd_ps(_mm256_mul_ps(g, g), _mm256_loadu_ps(v + k * plane + i0 + 8 * j), acc[j]);
+    }
+  }
+  _Pragma("GCC unroll 4") for (int j = 0; j < NV; ++j) _mm256_storeu_ps(var + i0 + 8 * j, acc[j]);
+}
+
 // softArgminMoments from the cost itself for pixels [i0, i0 + 8 NV) of one batch element: the
 // softmax of -cost (shifted by the pixel's least cost), its mean level and, with v, the
 // delta-method variance, in three passes over the levels; buf holds the exponentials
@@ -131,52 +186,69 @@ __attribute__((target("avx2,fma"))) void softArgminBlock(const float* c, const f
     mean[j] = _mm256_mul_ps(first[j], inv[j]);
     _mm256_storeu_ps(d + i0 + 8 * j, mean[j]);
   }
-  if (!v) return;
-  __m256 acc[NV];
-  _Pragma("GCC unroll 4") for (int j = 0; j < NV; ++j) acc[j] = _mm256_setzero_ps();
-  if (taps > 1) {
-    // u_k = p_k (k - d) sqrt(v_k) in place of the exponentials, then its quadratic form.
-    for (int64_t k = 0; k < levels; ++k) {
-      const __m256 fk = _mm256_set1_ps(static_cast<float>(k));
-      _Pragma("GCC unroll 4") for (int j = 0; j < NV; ++j) {
-        float* bk = buf + (k * NV + j) * 8;
-        const __m256 p = _mm256_mul_ps(_mm256_loadu_ps(bk), inv[j]);
-        const __m256 s = _mm256_sqrt_ps(
-            _mm256_max_ps(_mm256_loadu_ps(v + k * plane + i0 + 8 * j), _mm256_setzero_ps()));
-        _mm256_storeu_ps(bk, _mm256_mul_ps(_mm256_mul_ps(p, _mm256_sub_ps(fk, mean[j])), s));
-      }
-    }
-    for (int64_t k = 0; k < levels; ++k) {
-      __m256 inner[NV];
-      _Pragma("GCC unroll 4") for (int j = 0; j < NV; ++j) {
-        inner[j] = _mm256_mul_ps(_mm256_set1_ps(rho[0]), _mm256_loadu_ps(buf + (k * NV + j) * 8));
-      }
-      for (int64_t t = 1; t < taps && k + t < levels; ++t) {
-        const __m256 r2 = _mm256_set1_ps(2.0f * rho[t]);
-        _Pragma("GCC unroll 4") for (int j = 0; j < NV; ++j) {
-          inner[j] = _mm256_fmadd_ps(r2, _mm256_loadu_ps(buf + ((k + t) * NV + j) * 8), inner[j]);
-        }
-      }
-      _Pragma("GCC unroll 4") for (int j = 0; j < NV; ++j) {
-        acc[j] = _mm256_fmadd_ps(_mm256_loadu_ps(buf + (k * NV + j) * 8), inner[j], acc[j]);
-      }
-    }
-    // A truncated Gaussian correlation need not be positive definite: clamp rounding below 0.
+  if (v) softArgminVarianceTail<NV>(v, var, plane, i0, buf, inv, mean, rho, taps, 0, levels - 1);
+}
+
+// softArgminBlock of windowAroundMinimum(c, window) for pixels [i0, i0 + 8 NV) of one batch
+// element without the windowed copy: the least cost and its first level in one pass, then the
+// exponentials of the levels [k0, k1] that some pixel of the block has in its window. A level
+// outside a pixel's window held 1e30 there, whose exponential (the clamp at -87.3) is the
+// constant `e0`: it is added as before, so the mean keeps its bits. The variance reads levels
+// [k0, k1] only: outside them p_k = e0 / sum < 1.2e-38, whose terms were exactly 0 without
+// level correlation (g^2 underflows) and below 1e-28 levels^2 with it.
+template <int NV>
+__attribute__((target("avx2,fma"))) void softArgminWindowBlock(const float* c, const float* v,
+                                                               float* d, float* var, int64_t levels,
+                                                               int64_t plane, int64_t i0,
+                                                               int64_t window, float* buf,
+                                                               const float* rho, int64_t taps) {
+  __m256 lo[NV], best[NV], sum[NV], first[NV];
+  _Pragma("GCC unroll 4") for (int j = 0; j < NV; ++j) {
+    lo[j] = _mm256_loadu_ps(c + i0 + 8 * j);
+    best[j] = _mm256_setzero_ps();
+  }
+  for (int64_t k = 1; k < levels; ++k) {
+    const __m256 fk = _mm256_set1_ps(static_cast<float>(k));
     _Pragma("GCC unroll 4") for (int j = 0; j < NV; ++j) {
-      _mm256_storeu_ps(var + i0 + 8 * j, _mm256_max_ps(acc[j], _mm256_setzero_ps()));
+      const __m256 ck = _mm256_loadu_ps(c + k * plane + i0 + 8 * j);
+      const __m256 less = _mm256_cmp_ps(ck, lo[j], _CMP_LT_OQ);  // the first minimum, as the copy
+      lo[j] = _mm256_blendv_ps(lo[j], ck, less);
+      best[j] = _mm256_blendv_ps(best[j], fk, less);
     }
-    return;
+  }
+  float lanes[8 * NV];
+  _Pragma("GCC unroll 4") for (int j = 0; j < NV; ++j) _mm256_storeu_ps(lanes + 8 * j, best[j]);
+  const auto [bmin, bmax] = std::minmax_element(lanes, lanes + 8 * NV);
+  const int64_t k0 = std::max<int64_t>(0, static_cast<int64_t>(*bmin) - window);
+  const int64_t k1 = std::min<int64_t>(levels - 1, static_cast<int64_t>(*bmax) + window);
+  const __m256 e0 = expNonPositive(_mm256_set1_ps(-1e30f)), w = _mm256_set1_ps(window);
+  _Pragma("GCC unroll 4") for (int j = 0; j < NV; ++j) {
+    sum[j] = _mm256_setzero_ps();
+    first[j] = _mm256_setzero_ps();
   }
   for (int64_t k = 0; k < levels; ++k) {
     const __m256 fk = _mm256_set1_ps(static_cast<float>(k));
     _Pragma("GCC unroll 4") for (int j = 0; j < NV; ++j) {
-      const __m256 p = _mm256_mul_ps(_mm256_loadu_ps(buf + (k * NV + j) * 8), inv[j]);
-      const __m256 g = _mm256_mul_ps(p, _mm256_sub_ps(fk, mean[j]));
-      acc[j] =
-          _mm256_fmadd_ps(_mm256_mul_ps(g, g), _mm256_loadu_ps(v + k * plane + i0 + 8 * j), acc[j]);
+      __m256 e = e0;
+      if (k >= k0 && k <= k1) {
+        const __m256 in = _mm256_and_ps(_mm256_cmp_ps(fk, _mm256_sub_ps(best[j], w), _CMP_GE_OQ),
+                                        _mm256_cmp_ps(fk, _mm256_add_ps(best[j], w), _CMP_LE_OQ));
+        const __m256 ek =
+            expNonPositive(_mm256_sub_ps(lo[j], _mm256_loadu_ps(c + k * plane + i0 + 8 * j)));
+        e = _mm256_blendv_ps(e0, ek, in);
+        if (v) _mm256_storeu_ps(buf + ((k - k0) * NV + j) * 8, e);
+      }
+      sum[j] = _mm256_add_ps(sum[j], e);
+      first[j] = _mm256_fmadd_ps(fk, e, first[j]);
     }
   }
-  _Pragma("GCC unroll 4") for (int j = 0; j < NV; ++j) _mm256_storeu_ps(var + i0 + 8 * j, acc[j]);
+  __m256 inv[NV], mean[NV];
+  _Pragma("GCC unroll 4") for (int j = 0; j < NV; ++j) {
+    inv[j] = _mm256_div_ps(_mm256_set1_ps(1.0f), sum[j]);
+    mean[j] = _mm256_mul_ps(first[j], inv[j]);
+    _mm256_storeu_ps(d + i0 + 8 * j, mean[j]);
+  }
+  if (v) softArgminVarianceTail<NV>(v, var, plane, i0, buf, inv, mean, rho, taps, k0, k1);
 }
 
 // Pixels [begin, end) (multiples of 8) of one batch element, 16 at a time, then 8.
@@ -267,6 +339,47 @@ std::pair<torch::Tensor, torch::Tensor> softArgminMoments(const torch::Tensor& c
 }
 
 torch::Tensor softArgmin(const torch::Tensor& cost) { return softArgminMoments(cost, {}).first; }
+
+std::pair<torch::Tensor, torch::Tensor> windowedSoftArgminMoments(const torch::Tensor& cost,
+                                                                  const torch::Tensor& cost_var,
+                                                                  int64_t window,
+                                                                  double level_correlation) {
+  TORCH_CHECK(cost.dim() == 4, "windowedSoftArgmin: cost must be [B, D, H, W], got ", cost.sizes());
+  TORCH_CHECK(!cost_var.defined() || cost_var.sizes() == cost.sizes(),
+              "windowedSoftArgmin: the cost variance must be ", cost.sizes(), ", got ",
+              cost_var.sizes());
+  const int64_t b = cost.size(0), levels = cost.size(1), plane = cost.size(2) * cost.size(3);
+  const auto& other = cost_var.defined() ? cost_var : cost;
+  if (window <= 0 || !hasAvx2Fma() || !directEligible(cost, other) || !cost.is_contiguous() ||
+      levels < 1 || plane % 8 != 0 || levels > (1 << 24))
+    return softArgminMoments(windowAroundMinimum(cost, window), cost_var, level_correlation);
+  const std::vector<float> rho = levelCorrelationTaps(level_correlation, levels);
+  const auto taps = static_cast<int64_t>(rho.size());
+  const auto v = cost_var.defined() ? cost_var.contiguous() : torch::Tensor();
+  auto d = torch::empty({b, cost.size(2), cost.size(3)}, cost.options());
+  auto var = v.defined() ? torch::empty_like(d) : torch::Tensor();
+  for (int64_t bi = 0; bi < b; ++bi) {
+    const float* cp = cost.data_ptr<float>() + bi * levels * plane;
+    const float* vp = v.defined() ? v.data_ptr<float>() + bi * levels * plane : nullptr;
+    float* dp = d.data_ptr<float>() + bi * plane;
+    float* varp = var.defined() ? var.data_ptr<float>() + bi * plane : nullptr;
+    at::parallel_for(0, plane / 8, 256, [&](int64_t begin, int64_t end) {
+      std::vector<float> buf(vp ? static_cast<size_t>(levels * 16) : 0);
+      int64_t i = begin * 8;
+      for (; i + 16 <= end * 8; i += 16)
+        softArgminWindowBlock<2>(cp, vp, dp, varp, levels, plane, i, window, buf.data(), rho.data(),
+                                 taps);
+      for (; i < end * 8; i += 8)
+        softArgminWindowBlock<1>(cp, vp, dp, varp, levels, plane, i, window, buf.data(), rho.data(),
+                                 taps);
+    });
+  }
+  return {d, var};
+}
+
+torch::Tensor windowedSoftArgmin(const torch::Tensor& cost, int64_t window) {
+  return windowedSoftArgminMoments(cost, {}, window).first;
+}
 
 torch::Tensor lowPassNyquist(const torch::Tensor& t, int64_t dilation) {
   if (!t.defined()) return t;

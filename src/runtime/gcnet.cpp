@@ -4,6 +4,7 @@
 
 #include "bayes_stereo/runtime/conv_dispatch.hpp"
 #include "bayes_stereo/runtime/fast_ops.hpp"
+#include "bayes_stereo/runtime/stage_profile.hpp"
 #include "bayes_stereo/runtime/volume_conv.hpp"
 #include "fused_layers.hpp"
 
@@ -251,7 +252,12 @@ GcNetOutput GcNetImpl::infer(const torch::Tensor& left, const torch::Tensor& rig
               "GcNet::infer: Flipout is for training (use forward())");
   torch::NoGradGuard no_grad;
   checkImages(left, right, options_.sizeMultiple());
-  return inferenceGraph(left, features(left, right, ctx), hints, frame, ctx);
+  torch::Tensor both;
+  {
+    StageTimer t("sample.tower");
+    both = features(left, right, ctx);
+  }
+  return inferenceGraph(left, both, hints, frame, ctx);
 }
 
 torch::Tensor GcNetImpl::features(const torch::Tensor& left, const torch::Tensor& right,
@@ -308,7 +314,18 @@ GcNetOutput GcNetImpl::inferenceGraph(const torch::Tensor& left, const torch::Te
   v.levels = volumeLevels();
   v.modulation = in.modulation;
   v.hint_volume = in.vol_hints;
-  const auto res = refined(left, inferenceHead(regularizer_->infer(v, ctx), ctx), ctx);
+  torch::Tensor z;
+  {
+    StageTimer t("sample.3d");
+    z = regularizer_->infer(v, ctx);
+  }
+  GcNetOutput head;
+  {
+    StageTimer t("sample.head");
+    head = inferenceHead(z, ctx);
+  }
+  StageTimer t("sample.refine_and_resize");
+  const auto res = refined(left, head, ctx);
   return ctx.head_resolution ? res : atInputResolution(left, res);
 }
 
@@ -317,13 +334,21 @@ GcNetOutput GcNetImpl::inferenceHead(const torch::Tensor& z, SampleContext& ctx)
   const double hs = static_cast<double>(options_.headScale());
   if (!options_.hasAleatoric()) {
     const auto cost = head_(z).select(1, 0);
-    res.disparity = softArgmin(windowAroundMinimum(cost, ctx.softargmin_window)) * hs;
+    res.disparity = windowedSoftArgmin(cost, ctx.softargmin_window) * hs;
     return res;
   }
   // Only the log-variance volume's mean over disparity is read: formed without the volume.
   const auto& w = head_->weight();  // [V, 2, 3, 3, 3]
-  const auto cost = convTranspose3dS2(z, w.narrow(1, 0, 1));
-  res.disparity = softArgmin(windowAroundMinimum(cost.select(1, 0), ctx.softargmin_window)) * hs;
+  torch::Tensor cost;
+  {
+    StageTimer t("sample.head.cost");
+    cost = convTranspose3dS2(z, w.narrow(1, 0, 1));
+  }
+  {
+    StageTimer t("sample.head.softargmin");
+    res.disparity = windowedSoftArgmin(cost.select(1, 0), ctx.softargmin_window) * hs;
+  }
+  StageTimer t("sample.head.log_scale");
   res.log_var = convTranspose3dS2DepthMean(z, w.narrow(1, 1, 1)).select(1, 0);
   return res;
 }

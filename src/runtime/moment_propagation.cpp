@@ -2,8 +2,10 @@
 
 #include <algorithm>
 #include <cmath>
+#include <utility>
 
 #include "bayes_stereo/runtime/fast_ops.hpp"
+#include "bayes_stereo/runtime/stage_profile.hpp"
 #include "bayes_stereo/runtime/volume_conv.hpp"
 
 namespace bayes_stereo::core {
@@ -70,8 +72,7 @@ Moments propagateSoftArgmin(const Moments& cost, double level_correlation, int64
   // d = sum_k k p_k, dd/dc_j = -p_j (j - d): first-order (delta-method) variance, the levels'
   // perturbations correlated over level_correlation levels (0: independent; softArgminMoments).
   // Levels outside the window have p_k = 0: neither the mean nor the variance reads them.
-  auto [mean, var] =
-      softArgminMoments(windowAroundMinimum(cost.mean, window), cost.var, level_correlation);
+  auto [mean, var] = windowedSoftArgminMoments(cost.mean, cost.var, window, level_correlation);
   Moments d{mean, var};
   if (!d.var.defined()) d.var = torch::zeros_like(d.mean);
   return d;
@@ -514,16 +515,38 @@ Moments MomentPropagator::run(const torch::Tensor& left, const torch::Tensor& ri
               "MomentPropagator: H and W must be multiples of ", m);
   const int64_t levels = options_.max_disparity / options_.cost_volume_scale;
 
-  const Moments x = tower(left, right, fast);
-  const Moments z = volumeDecoder(volumeEncoder(x, hints, levels, fast), fast);
-  auto d = propagateSoftArgmin(headCost(z, fast), level_correlation, softargmin_window);
+  const Moments x = [&] {
+    StageTimer t("propagation.tower");
+    return tower(left, right, fast);
+  }();
+  auto e = [&] {
+    StageTimer t("propagation.3d_encoder");
+    return volumeEncoder(x, hints, levels, fast);
+  }();
+  const Moments z = [&] {
+    StageTimer t("propagation.3d_decoder");
+    return volumeDecoder(std::move(e), fast);
+  }();
+  const Moments cost = [&] {
+    StageTimer t("propagation.head_cost");
+    return headCost(z, fast);
+  }();
+  auto d = [&] {
+    StageTimer t("propagation.softargmin");
+    return propagateSoftArgmin(cost, level_correlation, softargmin_window);
+  }();
   const double hs = options_.headScale();
   torch::Tensor ls;
-  if ((log_scale || !refine_.empty()) && options_.hasAleatoric())
+  if ((log_scale || !refine_.empty()) && options_.hasAleatoric()) {
+    StageTimer t("propagation.head_log_scale");
     ls = convTranspose3dS2DepthMean(z.mean, head_.w_mean.narrow(1, 1, 1)).select(1, 0);
+  }
   d.mean = d.mean * hs;
   d.var = d.var * (hs * hs);
-  if (!refine_.empty()) d = refine(left, d, ls, fast);
+  if (!refine_.empty()) {
+    StageTimer t("propagation.refine");
+    d = refine(left, d, ls, fast);
+  }
   if (hs > 1 && !head_resolution) {
     auto up = [&](const torch::Tensor& t) {
       return upsampleBilinear(t, left.size(2), left.size(3));

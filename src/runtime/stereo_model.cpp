@@ -14,6 +14,7 @@
 #include "bayes_stereo/runtime/fast_ops.hpp"
 #include "bayes_stereo/runtime/image_tensor.hpp"
 #include "bayes_stereo/runtime/moment_propagation.hpp"
+#include "bayes_stereo/runtime/stage_profile.hpp"
 #include "bayes_stereo/runtime/uncertainty.hpp"
 
 namespace bayes_stereo::core {
@@ -179,9 +180,11 @@ void StereoModel::prepare(const cv::Mat& left, const cv::Mat& right) {
   impl_->left = imageToTensor(left, m);
   impl_->right = imageToTensor(right, m);
   impl_->hints = torch::Tensor();
-  if (hintSource() == HintSource::kSgbm)
+  if (hintSource() == HintSource::kSgbm) {
+    StageTimer t("frame.prepare.sgbm_hints");
     impl_->hints =
         hintsToTensor(computeSgbmHints(left, right, impl_->loaded.options.max_disparity), m);
+  }
   impl_->rows = left.rows;
   impl_->cols = left.cols;
   std::lock_guard<std::mutex> lock(impl_->frame_mutex);
@@ -244,6 +247,7 @@ void StereoModel::Impl::forwardOnce(SampleMode mode, const SampleDraw& draw, cv:
   const FrameInputs* prepared = nullptr;
   {
     std::lock_guard<std::mutex> lock(frame_mutex);
+    StageTimer t("sample.prepare_frame");
     if (!frame) frame = loaded.net->prepareFrame(left, hints);
     prepared = &*frame;
   }
@@ -257,6 +261,7 @@ void StereoModel::Impl::forwardOnce(SampleMode mode, const SampleDraw& draw, cv:
       weights.emplace(draw, std::make_shared<const std::vector<torch::Tensor>>(drawn));
     }
   }
+  StageTimer t("sample.to_maps");
   toMat(out.disparity, outRows(), outCols(), disparity);
   aleatoricToMat(head_resolution ? headLogScaleLowPass(out.log_var) : out.log_var, outRows(),
                  outCols(), variance);
@@ -265,6 +270,7 @@ void StereoModel::Impl::forwardOnce(SampleMode mode, const SampleDraw& draw, cv:
 void StereoModel::predict(const SampleDraw& draw, cv::Mat& disparity, cv::Mat& variance) const {
   if (!impl_->left.defined()) throw InputError("StereoModel::predict called before prepare()");
   c10::InferenceMode guard;
+  StageTimer t("sample");
   impl_->forwardOnce(stochastic() ? SampleMode::kSampled : SampleMode::kMean, draw, disparity,
                      variance);
 }
@@ -300,6 +306,7 @@ void StereoModel::propagate(cv::Mat& disparity, cv::Mat& aleatoric, cv::Mat& epi
   }
   // One pass: its means are the mean-weights forward, so the disparity and the aleatoric head are
   // those of a kMean predict() (up to the folded BatchNorm's rounding).
+  StageTimer t("propagation");
   torch::Tensor log_scale;
   const auto m = prop->forwardFast(impl_->left, impl_->right, impl_->hints, &log_scale,
                                    impl_->loaded.meta.propagation_level_correlation,

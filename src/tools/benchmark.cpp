@@ -28,6 +28,7 @@
 #include "bayes_stereo/runtime/fast_ops.hpp"
 #include "bayes_stereo/runtime/image_tensor.hpp"
 #include "bayes_stereo/runtime/memory_budget.hpp"
+#include "bayes_stereo/runtime/stage_profile.hpp"
 #include "bayes_stereo/runtime/stereo_model.hpp"
 #include "bayes_stereo/runtime/timing.hpp"
 
@@ -109,7 +110,7 @@ void usage() {
       << "benchmark [--model M] [--sizes 256x128,320x240,640x480] [--samples 1,8,50]\n"
          "          [--workers 1,2] [--threads-per-worker N] [--repeats 3]\n"
          "          [--uncertainty-mode mc[,propagation]] [--bf16-3d] [--no-avx512]\n"
-         "          [--train-steps N] [--no-rss]\n"
+         "          [--train-steps N] [--no-rss] [--profile (a per-stage table per frame row)]\n"
          "          [--write FILE.md (refuses a file benchmark did not write)] [--memory-budget-gb "
          "8]\n"
          "          [--propagation-correlation L (head levels; default: the checkpoint's)]\n"
@@ -173,6 +174,7 @@ struct BenchConfig {
   int tpw_flag = 0;                   ///< --threads-per-worker; 0 = cores / workers
   int repeats = 3;                    ///< timed runs per entry
   int train_steps = 0;                ///< timed training steps; 0 = none
+  bool profile = false;               ///< --profile: a per-stage table of each frame row
   double budget = 8e9;                ///< bytes
   std::vector<UncertaintyMode> modes;
   PropagationFlags propagation;  ///< --propagation-correlation, --propagation-variance-scale
@@ -217,6 +219,7 @@ BenchConfig parseConfig(const CliArgs& args) {
   c.tpw_flag = static_cast<int>(args.integer("--threads-per-worker", 0, 0, 64));
   c.repeats = static_cast<int>(args.integer("--repeats", 3, 1, 1000));
   c.train_steps = static_cast<int>(args.integer("--train-steps", 0, 0, 100000));
+  c.profile = args.has("--profile");
   c.budget = args.real("--memory-budget-gb", 8.0, 0.1, 1e4) * 1e9;
   c.propagation = PropagationFlags::read(args);
   c.inference = InferenceFlags::read(args);
@@ -320,10 +323,34 @@ void benchForward(std::ostringstream& md, std::ostringstream* bf16_notes, Stereo
   std::cout << left.cols << "x" << left.rows << " forward " << tf.median << " ms\n";
 }
 
+// --profile: `repeats` more frames of `est` with the stage clock on, as a table of ms per frame
+// (summed over the threads that ran a stage: the workers' "sample" stages add up to W times the
+// wall time they overlap).
+void profileFrames(std::ostringstream& profile, StereoEstimator& est, const cv::Mat& left,
+                   const cv::Mat& right, const std::string& label, int repeats) {
+  resetStageTotals();
+  setStageProfiling(true);
+  for (int i = 0; i < repeats; ++i) est.estimate(left, right);
+  setStageProfiling(false);
+  const auto totals = stageTotals();
+  double frame = 0.0;
+  for (const auto& t : totals)
+    if (t.name == "frame") frame = t.ms / repeats;
+  profile << "\n"
+          << label << " (" << repeats << " frames, " << std::setprecision(1) << frame
+          << " ms per frame):\n\n| stage | ms per frame | calls per frame | share of the frame |\n"
+          << "|---|---|---|---|\n";
+  for (const auto& t : totals)
+    profile << "| " << t.name << " | " << std::setprecision(2) << t.ms / repeats << " | "
+            << std::setprecision(1) << static_cast<double>(t.calls) / repeats << " | "
+            << (frame > 0 ? 100.0 * t.ms / repeats / frame : 0.0) << "% |\n";
+  std::cout << label << " profiled: " << frame << " ms per frame\n";
+}
+
 // The frame rows of `w` workers: propagation, then MC with each T (the modes asked for).
-void benchFrames(std::ostringstream& md, const std::shared_ptr<StereoModel>& model,
-                 const cv::Mat& left, const cv::Mat& right, int w, const Timing& ts,
-                 const BenchConfig& c) {
+void benchFrames(std::ostringstream& md, std::ostringstream& profile,
+                 const std::shared_ptr<StereoModel>& model, const cv::Mat& left,
+                 const cv::Mat& right, int w, const Timing& ts, const BenchConfig& c) {
   const int tpw = c.threadsPerWorker(w);
   const std::string size = std::to_string(left.cols) + "x" + std::to_string(left.rows);
   SamplerOptions so;
@@ -339,6 +366,11 @@ void benchFrames(std::ostringstream& md, const std::shared_ptr<StereoModel>& mod
     md << "| " << size << " | frame propagation | " << w << " x " << tpw << " | " << tt.median
        << " | " << tt.min << " | - | " << ts.median << " | " << tt.median / ts.median << " |\n";
     std::cout << size << " propagation W=" << w << "x" << tpw << " " << tt.median << " ms\n";
+    if (c.profile)
+      profileFrames(
+          profile, est, left, right,
+          size + ", frame propagation, " + std::to_string(w) + " x " + std::to_string(tpw),
+          c.repeats);
   }
   if (!c.runs(UncertaintyMode::kMonteCarlo)) return;
   StereoEstimator est(model, so);
@@ -353,6 +385,11 @@ void benchFrames(std::ostringstream& md, const std::shared_ptr<StereoModel>& mod
        << " | " << tt.median / ts.median << " |\n";
     std::cout << size << " T=" << t << " W=" << w << "x" << tpw << " " << tt.median << " ms ("
               << tt.median / run << " ms/sample)\n";
+    if (c.profile)
+      profileFrames(profile, est, left, right,
+                    size + ", frame T=" + std::to_string(t) + ", " + std::to_string(w) + " x " +
+                        std::to_string(tpw),
+                    reps);
   }
 }
 
@@ -407,14 +444,14 @@ int main(int argc, char** argv) {
   return runToolMain(
       "benchmark", argc, argv, usage,
       [&]() -> int {
-        CliArgs args(
-            argc, argv,
-            unite(
-                {"--model", "--sizes", "--samples", "--workers", "--threads-per-worker",
-                 "--repeats", "--train-steps", "--write", "--memory-budget-gb",
-                 "--uncertainty-mode", "--propagation-correlation", "--propagation-variance-scale"},
-                unite(OutputFlags::names(), InferenceFlags::names())),
-            {"--no-rss", "--rss-probe", "--rss-per-thread-arenas", "--bf16-3d", "--no-avx512"});
+        CliArgs args(argc, argv,
+                     unite({"--model", "--sizes", "--samples", "--workers", "--threads-per-worker",
+                            "--repeats", "--train-steps", "--write", "--memory-budget-gb",
+                            "--uncertainty-mode", "--propagation-correlation",
+                            "--propagation-variance-scale"},
+                           unite(OutputFlags::names(), InferenceFlags::names())),
+                     {"--no-rss", "--rss-probe", "--rss-per-thread-arenas", "--bf16-3d",
+                      "--no-avx512", "--profile"});
         BenchConfig c = parseConfig(args);
         configureCpuRuntime(/*single_arena=*/!args.has("--rss-per-thread-arenas"));
         if (args.has("--no-avx512")) setAvx512Enabled(false);
@@ -443,14 +480,21 @@ int main(int argc, char** argv) {
         std::ostringstream md;
         writeHeader(md, argc, argv, c, opt);
         std::cout << std::fixed << std::setprecision(1);
+        std::ostringstream profile;
+        profile << std::fixed;
 
         for (const auto& size : c.sizes) {
           const auto [left, right] = texturedPair(size, 12, 7);
           const Timing ts = benchSgbm(md, left, right, opt.max_disparity, c.repeats);
           benchForward(md, bf16 ? &bf16_notes : nullptr, *model, left, right, ts, c);
-          for (int w : c.workers) benchFrames(md, model, left, right, w, ts, c);
+          for (int w : c.workers) benchFrames(md, profile, model, left, right, w, ts, c);
         }
 
+        if (c.profile)
+          md << "\nPer stage (`--profile`: the stage clock of `runtime/stage_profile`, on for "
+                "these frames only; a stage's time includes its sub-stages'; `sample.*` are summed "
+                "over the workers):\n"
+             << profile.str();
         if (bf16) md << "\nAll 3D convolutions in bfloat16 (`--bf16-3d`):\n" << bf16_notes.str();
         if (c.train_steps > 0) benchTraining(md, opt, c);
         if (!args.has("--no-rss")) benchRss(md, c);

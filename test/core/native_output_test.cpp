@@ -4,6 +4,8 @@
 
 #include <cmath>
 #include <filesystem>
+#include <tuple>
+#include <vector>
 
 #include "bayes_stereo/runtime/checkpoint.hpp"
 #include "bayes_stereo/runtime/error.hpp"
@@ -53,6 +55,52 @@ TEST(SoftArgminWindow, TiesKeepTheFirstMinimumAndBadInputsAreRefused) {
   EXPECT_FLOAT_EQ(w.index({0, 1, 0, 0}).item<float>(), 0.0f);
   EXPECT_GE(w.index({0, 2, 0, 0}).item<float>(), 1e29f);
   EXPECT_THROW(windowAroundMinimum(torch::zeros({6, 1, 1}), 1), c10::Error);
+}
+
+TEST(SoftArgminWindow, TheFusedLoopHasTheBitsOfTheWindowedCopy) {
+  // windowedSoftArgmin must equal softArgmin(windowAroundMinimum(.)) bit for bit: on volumes of
+  // the head's shape class (smooth along the levels, two modes at some pixels), with ties,
+  // windows reaching past both ends, blocks of 16 and of 8 pixels, and a batch of 2.
+  torch::manual_seed(3);
+  for (const auto& [levels, h, w, window] :
+       std::vector<std::tuple<int64_t, int64_t, int64_t, int64_t>>{
+           {48, 6, 40, 3}, {48, 5, 8, 1}, {12, 4, 24, 2}, {7, 2, 8, 10}, {48, 3, 16, 0}}) {
+    auto cost = torch::randn({2, levels, h, w}) * 3.0;
+    cost = cost + (torch::arange(levels, torch::kFloat).view({1, levels, 1, 1}) -
+                   torch::randint(0, levels, {2, 1, h, w}))
+                          .abs() *
+                      0.5;
+    cost.index_put_({0, torch::indexing::Slice(0, 3), 0, 0}, -50.0f);  // a tie: the first wins
+    const auto want = softArgmin(windowAroundMinimum(cost, window));
+    const auto got = windowedSoftArgmin(cost, window);
+    ASSERT_EQ(got.sizes(), want.sizes());
+    EXPECT_TRUE(torch::equal(got, want))
+        << levels << " levels, window " << window << ": max |diff| "
+        << (got - want).abs().max().item<float>();
+  }
+  // With a cost variance (propagation): the mean has the same bits; the variance too without
+  // level correlation, and within 1e-28 levels^2 of it with the shipped correlation (8 levels).
+  for (const double corr : {0.0, 8.0}) {
+    auto cost =
+        torch::randn({1, 48, 4, 24}) * 2.0 + (torch::arange(48, torch::kFloat).view({1, 48, 1, 1}) -
+                                              torch::randint(0, 48, {1, 1, 4, 24}))
+                                                     .abs() *
+                                                 0.4;
+    const auto var = torch::rand({1, 48, 4, 24}) * 5.0;
+    const auto [wm, wv] = softArgminMoments(windowAroundMinimum(cost, 3), var, corr);
+    const auto [gm, gv] = windowedSoftArgminMoments(cost, var, 3, corr);
+    EXPECT_TRUE(torch::equal(gm, wm)) << corr;
+    if (corr == 0.0)
+      EXPECT_TRUE(torch::equal(gv, wv));
+    else
+      EXPECT_LE((gv - wv).abs().max().item<float>(), 1e-28f);
+    EXPECT_GT(wv.min().item<float>(), 1e-6f);  // variances the comparison can see
+  }
+  // A plane that is not a multiple of 8 takes the two calls, with the same result.
+  const auto odd = torch::randn({1, 10, 3, 5});
+  EXPECT_TRUE(torch::equal(windowedSoftArgmin(odd, 2), softArgmin(windowAroundMinimum(odd, 2))));
+  // It can fail: the plain soft-argmin of a two-mode pixel is not the windowed one.
+  EXPECT_FALSE(torch::equal(windowedSoftArgmin(odd, 1), softArgmin(odd)));
 }
 
 TEST(LowPassNyquist, DilatedByTwoRemovesAFourPeriodPattern) {

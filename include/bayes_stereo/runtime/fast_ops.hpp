@@ -30,6 +30,23 @@ torch::Tensor windowAroundMinimum(const torch::Tensor& cost, int64_t window);
 /// Returns [B, H, W] in volume levels (0..D-1).
 torch::Tensor softArgmin(const torch::Tensor& cost);
 
+/// \brief softArgmin(windowAroundMinimum(cost, window)), bit for bit, in one fused loop for
+/// contiguous float CPU tensors without gradient whose H*W is a multiple of 8 (the inference
+/// head's case): the windowed copy of the volume is never made, and only the levels in some
+/// pixel's window take an exponential. Other tensors take the two calls. [B, D, H, W] ->
+/// [B, H, W] in volume levels.
+torch::Tensor windowedSoftArgmin(const torch::Tensor& cost, int64_t window);
+
+/// \brief softArgminMoments(windowAroundMinimum(cost, window), cost_var, level_correlation) in
+/// the same fused loop (the eligible tensors of windowedSoftArgmin). The mean has the same bits;
+/// the variance reads only the levels in some pixel's window, where the windowed copy's other
+/// levels weigh p < 1.2e-38: the same bits without level correlation, and at most ~1e-28
+/// levels^2 apart with it.
+std::pair<torch::Tensor, torch::Tensor> windowedSoftArgminMoments(const torch::Tensor& cost,
+                                                                  const torch::Tensor& cost_var,
+                                                                  int64_t window,
+                                                                  double level_correlation = 0.0);
+
 /// \brief softArgmin(cost) and, when `cost_var` (the cost's variance, [B, D, H, W]) is defined,
 /// the delta-method variance of the soft-argmin (levels^2; undefined otherwise). With
 /// u_k = p_k (k - d) sqrt(v_k) (p the softmax) it is sum_jk u_j u_k rho(j - k): the levels' cost
