@@ -186,7 +186,7 @@ struct BenchConfig {
   int threadsPerWorker(int w) const { return tpw_flag > 0 ? tpw_flag : std::max(1, cores / w); }
 };
 
-// The line every page this tool writes has (writeHeader): a file without it in its first lines
+// The words every page this tool writes has (writeHeader): a file without them in its first lines
 // is someone else's (a hand-written page) and is not overwritten.
 constexpr const char* kMadeBy = "Made by `benchmark";
 
@@ -195,11 +195,11 @@ void refuseForeignFile(const std::string& path) {
   if (!in) return;  // a new file
   std::string line;
   for (int i = 0; i < 5 && std::getline(in, line); ++i)
-    if (line.rfind(kMadeBy, 0) == 0) return;
+    if (line.find(kMadeBy) != std::string::npos) return;  // after "Measured <date>. "
   throw InputError("--write '" + path +
                    "': refusing to overwrite a file benchmark did not write "
-                   "(no line '" +
-                   std::string(kMadeBy) + "' at its top); write elsewhere");
+                   "(no '" +
+                   std::string(kMadeBy) + "' in its first 5 lines); write elsewhere");
 }
 
 // Every flag but --uncertainty-mode (read after configureCpuRuntime(), as it always was), and

@@ -192,6 +192,10 @@ case_ bench_train_steps_negative 2 "--train-steps" "$B" "${BQ[@]}" --sizes 128x6
 case_ bench_write_unwritable 2 "--write" "$B" "${BQ[@]}" --sizes 128x64 --write /dev/null/x.md
 printf '# Benchmarks\n\nA page written by hand.\n' >"$C/foreign.md"
 case_ bench_write_foreign_page 2 "refusing to overwrite" "$B" "${BQ[@]}" --sizes 128x64 --write "$C/foreign.md"
+# Its own page (the header's "Measured <date>. Made by `benchmark ...") is rewritten.
+rm -f "$C/own.md"
+case_ bench_write_new_page 0 "" "$B" "${BQ[@]}" --sizes 128x64 --write "$C/own.md"
+case_ bench_write_own_page_again 0 "" "$B" "${BQ[@]}" --sizes 128x64 --write "$C/own.md"
 case_ bench_model_missing 2 "does not exist" "$B" "${BQ[@]}" --sizes 128x64 --model "$C/nope.pt"
 
 # --- make_synthetic flags ---
