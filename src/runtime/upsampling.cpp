@@ -1,10 +1,14 @@
 #include "bayes_stereo/runtime/upsampling.hpp"
 
+#include <immintrin.h>
+
 #include <algorithm>
 #include <cmath>
+#include <cstdint>
 #include <opencv2/imgproc.hpp>
 #include <vector>
 
+#include "bayes_stereo/runtime/cpu_features.hpp"
 #include "bayes_stereo/runtime/error.hpp"
 
 namespace bayes_stereo::core {
@@ -98,6 +102,87 @@ cv::Mat minmodSlope(const cv::Mat& d, bool along_x) {
   return s;
 }
 
+// mix()'s columns for the AVX-512 loop, one array per tap i of 4: the coarse x, its spatial
+// weight and its offset (x + 0.5) rx - 0.5 - qx, as the scalar loop computes them.
+struct MixColumns {
+  std::vector<std::int32_t> index[4];
+  std::vector<double> weight[4], offset[4];
+};
+
+// GCC 12 warns (-Wmaybe-uninitialized) inside its own AVX-512 headers, whose intrinsics start
+// from _mm512_undefined_*: a false positive, silenced for these two functions only.
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+__attribute__((target("avx512f"))) inline __m512d widen(__m256 v) { return _mm512_cvtps_pd(v); }
+
+// One output row of mix()'s joint bilateral case (range weights and slopes), 8 pixels at a time
+// in AVX-512 doubles, [x0, x1) with x1 - x0 a multiple of 8: the scalar loop's operations in its
+// order (mul and add, never fused; a zero spatial weight skipped as a masked add), so the same
+// bits. `gf` is the output row's guide as int32 ([width, ch]), `gc` the coarse guide as int32.
+__attribute__((target("avx512f"))) void mixRow512(const DisparityMaps& c, const MixColumns& cols,
+                                                  const std::vector<Taps>& ty, int y, double ry,
+                                                  const std::int32_t* gf, const cv::Mat& gc, int ch,
+                                                  const std::vector<double>& range,
+                                                  const cv::Mat& sx, const cv::Mat& sy,
+                                                  double factor, float* od, float* oa, float* oe,
+                                                  int x0, int x1) {
+  const __m512d zero = _mm512_setzero_pd(), f = _mm512_set1_pd(factor);
+  const __m256i lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7), vch = _mm256_set1_epi32(ch);
+  for (int x = x0; x < x1; x += 8) {
+    __m512d sw = zero, sd = zero, sd2 = zero, sa = zero, se = zero;
+    __m256i g[3];
+    const __m256i gx = _mm256_mullo_epi32(_mm256_add_epi32(_mm256_set1_epi32(x), lanes), vch);
+    for (int k = 0; k < ch; ++k) g[k] = _mm256_i32gather_epi32(gf + k, gx, 4);
+    for (int j = 0; j < 4; ++j) {
+      const double wy_s = ty[y].weight[j];
+      if (wy_s == 0.0) continue;
+      const int qy = ty[y].index[j];
+      const std::int32_t* gq = gc.ptr<std::int32_t>(qy);
+      const float* d = c.disparity.ptr<float>(qy);
+      const float* a = c.aleatoric_variance.ptr<float>(qy);
+      const float* e = c.epistemic_variance.ptr<float>(qy);
+      const float* slx = sx.ptr<float>(qy);
+      const float* sly = sy.ptr<float>(qy);
+      const __m512d wy = _mm512_set1_pd(wy_s), dy = _mm512_set1_pd((y + 0.5) * ry - 0.5 - qy);
+      for (int i = 0; i < 4; ++i) {
+        const __m256i q = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(&cols.index[i][x]));
+        __m512d w = _mm512_mul_pd(wy, _mm512_loadu_pd(&cols.weight[i][x]));
+        const __mmask8 live = _mm512_cmp_pd_mask(w, zero, _CMP_NEQ_UQ);
+        const __m256i qc = _mm256_mullo_epi32(q, vch);
+        __m256i l1 = _mm256_setzero_si256();
+        for (int k = 0; k < ch; ++k)
+          l1 = _mm256_add_epi32(
+              l1, _mm256_abs_epi32(_mm256_sub_epi32(g[k], _mm256_i32gather_epi32(gq + k, qc, 4))));
+        w = _mm512_mul_pd(w, _mm512_i32gather_pd(l1, range.data(), 8));
+        // (d + slx dx) + sly dy, as the scalar expression associates.
+        const __m512d dq =
+            _mm512_add_pd(_mm512_add_pd(widen(_mm256_i32gather_ps(d, q, 4)),
+                                        _mm512_mul_pd(widen(_mm256_i32gather_ps(slx, q, 4)),
+                                                      _mm512_loadu_pd(&cols.offset[i][x]))),
+                          _mm512_mul_pd(widen(_mm256_i32gather_ps(sly, q, 4)), dy));
+        const __m512d wd = _mm512_mul_pd(w, dq);
+        sw = _mm512_mask_add_pd(sw, live, sw, w);
+        sd = _mm512_mask_add_pd(sd, live, sd, wd);
+        sd2 = _mm512_mask_add_pd(sd2, live, sd2, _mm512_mul_pd(wd, dq));
+        sa =
+            _mm512_mask_add_pd(sa, live, sa, _mm512_mul_pd(w, widen(_mm256_i32gather_ps(a, q, 4))));
+        se =
+            _mm512_mask_add_pd(se, live, se, _mm512_mul_pd(w, widen(_mm256_i32gather_ps(e, q, 4))));
+      }
+    }
+    const __m512d md = _mm512_div_pd(sd, sw);
+    // std::max(0.0, v) is (0 < v) ? v : 0, as max_pd(v, 0) (a NaN gives 0 in both).
+    const __m512d spread =
+        _mm512_max_pd(_mm512_sub_pd(_mm512_div_pd(sd2, sw), _mm512_mul_pd(md, md)), zero);
+    const __m512d av = _mm512_add_pd(_mm512_div_pd(sa, sw), spread);
+    _mm256_storeu_ps(od + x, _mm512_cvtpd_ps(_mm512_mul_pd(md, f)));
+    _mm256_storeu_ps(oa + x, _mm512_cvtpd_ps(_mm512_mul_pd(_mm512_mul_pd(av, f), f)));
+    _mm256_storeu_ps(oe + x,
+                     _mm512_cvtpd_ps(_mm512_mul_pd(_mm512_mul_pd(_mm512_div_pd(se, sw), f), f)));
+  }
+}
+#pragma GCC diagnostic pop
+
 // The mixture of `c` with separable spatial taps and, when `range` is non-empty, a range weight
 // range[L1 difference of guide_full at the output pixel and guide_coarse at the neighbour].
 // With slopes (`sx`, `sy` non-empty, coarse px per coarse px), each neighbour's disparity is
@@ -111,13 +196,39 @@ DisparityMaps mix(const DisparityMaps& c, cv::Size full, double factor, const st
   out.aleatoric_variance.create(full, CV_32FC1);
   out.epistemic_variance.create(full, CV_32FC1);
   const int ch = range.empty() ? 0 : gf.channels();
+  // The joint bilateral case in AVX-512 where the CPU has it (the same bits); the rest scalar.
+  const bool wide = ch > 0 && !sx.empty() && avx512Active() && full.width >= 8;
+  MixColumns cols;
+  cv::Mat gc32;
+  if (wide) {
+    for (int i = 0; i < 4; ++i) {
+      cols.index[i].resize(full.width);
+      cols.weight[i].resize(full.width);
+      cols.offset[i].resize(full.width);
+      for (int x = 0; x < full.width; ++x) {
+        const int qx = tx[x].index[i];
+        cols.index[i][x] = qx;
+        cols.weight[i][x] = tx[x].weight[i];
+        cols.offset[i][x] = (x + 0.5) * rx - 0.5 - qx;
+      }
+    }
+    gc.convertTo(gc32, CV_32S);
+  }
   cv::parallel_for_(cv::Range(0, full.height), [&](const cv::Range& rows) {
+    std::vector<std::int32_t> row32(wide ? static_cast<size_t>(full.width * ch) : 0);
     for (int y = rows.start; y < rows.end; ++y) {
       const std::uint8_t* g = ch ? gf.ptr<std::uint8_t>(y) : nullptr;
       float* od = out.disparity.ptr<float>(y);
       float* oa = out.aleatoric_variance.ptr<float>(y);
       float* oe = out.epistemic_variance.ptr<float>(y);
-      for (int x = 0; x < full.width; ++x) {
+      int x = 0;
+      if (wide) {
+        std::copy(g, g + full.width * ch, row32.begin());
+        x = full.width / 8 * 8;
+        mixRow512(c, cols, ty, y, ry, row32.data(), gc32, ch, range, sx, sy, factor, od, oa, oe, 0,
+                  x);
+      }
+      for (; x < full.width; ++x) {
         double sw = 0, sd = 0, sd2 = 0, sa = 0, se = 0;
         for (int j = 0; j < 4; ++j) {
           const double wy = ty[y].weight[j];

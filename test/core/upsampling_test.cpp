@@ -2,10 +2,12 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <random>
 #include <vector>
 
+#include "bayes_stereo/runtime/cpu_features.hpp"
 #include "bayes_stereo/runtime/error.hpp"
 #include "bayes_stereo/runtime/estimator.hpp"
 
@@ -138,6 +140,40 @@ TEST(UpsampleMixture, JointBilateralVarianceIsTheMixtureVarianceOfMonteCarloDraw
     // Four Monte-Carlo standard errors of the mean (x the factor 2).
     EXPECT_NEAR(u.disparity.at<float>(p), 2.0 * mean, 2.0 * 4.0 * std::sqrt(var / 400000)) << p;
     EXPECT_NEAR(total, 4.0 * var, 0.02 * 4.0 * var) << p;
+  }
+}
+
+// The AVX-512 loop of the joint bilateral case must give the scalar loop's bits: grey and colour
+// guides, widths with and without a tail of < 8 pixels, ratios of the head grid (x2) and of a
+// budget scale, and a pixel-level NaN check (the maps are compared as bytes).
+TEST(UpsampleMixture, JointBilateralAvx512LoopHasTheScalarLoopsBits) {
+  if (!hasAvx512()) GTEST_SKIP() << "no AVX-512F on this CPU";
+  auto bytesEqual = [](const cv::Mat& a, const cv::Mat& b) {
+    return a.size() == b.size() && a.type() == b.type() &&
+           std::equal(a.datastart, a.dataend, b.datastart);
+  };
+  for (const int ch : {1, 3}) {
+    for (const cv::Size full : {cv::Size(64, 20), cv::Size(61, 17), cv::Size(150, 37)}) {
+      const cv::Size cs((full.width + 1) / 2, (full.height + 1) / 2);
+      const DisparityMaps c = randomMaps(cs, 7 + ch);
+      cv::Mat gf(full, CV_8UC(ch)), gc;
+      cv::RNG rng(11);
+      rng.fill(gf, cv::RNG::UNIFORM, 0, 256);
+      gc = coarseGuide(gf, 2)(cv::Rect(0, 0, cs.width, cs.height)).clone();
+      JointBilateralOptions o;
+      for (const double ratio : {0.5, 0.43}) {
+        const cv::Point2d r(ratio, ratio);
+        setAvx512Enabled(false);
+        const DisparityMaps want =
+            upsampleMixture(c, full, 1.7, UpsampleMethod::kJointBilateral, gf, gc, o, r);
+        setAvx512Enabled(true);
+        const DisparityMaps got =
+            upsampleMixture(c, full, 1.7, UpsampleMethod::kJointBilateral, gf, gc, o, r);
+        EXPECT_TRUE(bytesEqual(got.disparity, want.disparity)) << ch << " " << full << " " << ratio;
+        EXPECT_TRUE(bytesEqual(got.aleatoric_variance, want.aleatoric_variance)) << ch << full;
+        EXPECT_TRUE(bytesEqual(got.epistemic_variance, want.epistemic_variance)) << ch << full;
+      }
+    }
   }
 }
 
