@@ -21,6 +21,7 @@
 #include <cstdint>
 #include <memory>
 #include <mutex>
+#include <optional>
 #include <set>
 #include <string>
 #include <vector>
@@ -30,6 +31,7 @@
 #include "bayes_stereo/nodelet_diagnostics.hpp"
 #include "bayes_stereo/online_adaptation.hpp"
 #include "bayes_stereo/runtime/estimator.hpp"
+#include "bayes_stereo/runtime/frame_time_model.hpp"
 #include "bayes_stereo/runtime/input_accounting.hpp"
 #include "bayes_stereo/runtime/log_throttle.hpp"
 #include "bayes_stereo/runtime/ordered_lanes.hpp"
@@ -92,8 +94,8 @@ class DisparityNodelet : public nodelet::Nodelet {
   /// size, so that the workers' buffers and malloc arenas exist before the first input. Before
   /// the lanes' threads start.
   void warmUpPipeline();
-  /// Times a second warm-up frame in each mode the model has (warm_ms_*): the base of the
-  /// frame-time estimate of logFrameSize().
+  /// Fits a frame-time model (core::measureFrameTimeModel: the pair and its half size) in each
+  /// mode the model has (warm_mc_, warm_propagation_): the base of logFrameSize()'s estimate.
   void timeWarmFrames(const cv::Mat& left, const cv::Mat& right, const core::SamplerOptions& so);
   void connectCb();
   /// image_topic auto: whether left/image_rect_color (as remapped) is advertised on the master.
@@ -174,11 +176,9 @@ class DisparityNodelet : public nodelet::Nodelet {
   DisparityPublisher publisher_;    // advertised under connect_mutex_; publish() in turn only
   PublishContext publish_context_;  // set in init(), read-only after; each frame copies it
 
-  // The warm-up frames' timings, the base of the frame-time estimate logged for each new input
-  // size (written in init() before the workers start, read-only after; 0 ms = not timed).
-  cv::Size warm_net_;
-  int warm_samples_ = 0;
-  double warm_ms_mc_ = 0.0, warm_ms_propagation_ = 0.0;
+  // The warm-up frames' time models, the base of the frame-time estimate logged for each new
+  // input size (written in init() before the workers start, read-only after; empty: not timed).
+  std::optional<core::FrameTimeModel> warm_mc_, warm_propagation_;
 
   std::mutex size_log_mutex_;
   cv::Size logged_size_;    // guarded by size_log_mutex_: input size of the last size log

@@ -110,13 +110,6 @@ struct NodeOptions {
   /// ceil(T / workers) rounds of one forward, each kMsPerMegapixelForward ms per Mpx (measured,
   /// docs/history/2026-12-online-budget.md). A guide for the startup log, not a promise.
   static double expectedFrameMs(const cv::Size& net, int samples, int workers);
-  /// \brief Expected ms per frame at network size `net` with T = `samples` on `workers` workers,
-  /// scaled from a frame measured on this machine (`measured_ms` at `measured_net` with
-  /// `measured_samples`): by the network pixels and, in MC mode, by the rounds
-  /// ceil(T / workers); a propagation frame is one pass whatever T.
-  static double scaledFrameMs(double measured_ms, const cv::Size& measured_net,
-                              int measured_samples, const cv::Size& net, int samples, int workers,
-                              bool propagation);
   /// ms of one `fast` forward per network megapixel on one core of the reference machine.
   static constexpr double kMsPerMegapixelForward = 890.0;
 };

@@ -263,36 +263,33 @@ void DisparityNodelet::warmUpPipeline() {
 
 void DisparityNodelet::timeWarmFrames(const cv::Mat& left, const cv::Mat& right,
                                       const core::SamplerOptions& so) {
-  // The first frame of an estimator pays one-time costs (oneDNN primitives, allocations): the
-  // timing is a second frame, in each mode the model has, on lane 0.
-  warm_net_ = options_.networkSize(left.cols, left.rows);
-  warm_samples_ = so.num_samples;
-  auto time = [&](core::StereoEstimator& est) {
-    const auto t0 = Clock::now();
-    est.estimate(left, right);
-    return msSince(t0);
-  };
+  // Each mode the model has, on lane 0: the pair and its half size, each a second frame (the
+  // first pays one-time costs), fitted as fixed + per network px + per output px.
   try {
     Lane& lane = *lanes_.front();
     const bool propagation = so.uncertainty_mode == core::UncertaintyMode::kPropagation;
-    (propagation ? warm_ms_propagation_ : warm_ms_mc_) = time(*lane.estimator);
+    (propagation ? warm_propagation_ : warm_mc_) =
+        core::measureFrameTimeModel(*lane.estimator, left, right);
     if (lane.model->stochastic()) {
       core::SamplerOptions other = so;
       other.uncertainty_mode =
           propagation ? core::UncertaintyMode::kMonteCarlo : core::UncertaintyMode::kPropagation;
       core::StereoEstimator est(lane.model, other);
-      est.estimate(left, right);
-      (propagation ? warm_ms_mc_ : warm_ms_propagation_) = time(est);
+      (propagation ? warm_mc_ : warm_propagation_) = core::measureFrameTimeModel(est, left, right);
     }
   } catch (const std::exception& e) {
     NODELET_WARN("bayes_stereo: warm-up timing skipped: %s", e.what());
     return;
   }
+  const cv::Size net = options_.networkSize(left.cols, left.rows);
+  auto ms = [&](const std::optional<core::FrameTimeModel>& m) {
+    return m ? m->predict(net, left.size(), so.num_samples, options_.num_workers) : 0.0;
+  };
   NODELET_INFO(
       "bayes_stereo: warm-up timing at network %dx%d: %.0f ms per frame in mc mode (T = %d, %d "
       "worker(s)), %.0f ms in propagation mode%s",
-      warm_net_.width, warm_net_.height, warm_ms_mc_, warm_samples_, options_.num_workers,
-      warm_ms_propagation_, warm_ms_propagation_ > 0 ? "" : " (not timed: a deterministic model)");
+      net.width, net.height, ms(warm_mc_), so.num_samples, options_.num_workers,
+      ms(warm_propagation_), warm_propagation_ ? "" : " (not timed: a deterministic model)");
 }
 
 core::SamplerOptions DisparityNodelet::laneOptions(const RuntimeOptions& rt, double scale) const {
@@ -496,19 +493,18 @@ void DisparityNodelet::logFrameSize(const cv::Size& input, double scale, const R
   const cv::Size net = options_.networkSize(input.width, input.height);
   const bool propagation =
       core::parseUncertaintyMode(rt.uncertainty_mode) == core::UncertaintyMode::kPropagation;
-  const double warm = propagation ? warm_ms_propagation_ : warm_ms_mc_;
+  const auto& warm = propagation ? warm_propagation_ : warm_mc_;
   const double expected =
-      warm > 0 ? NodeOptions::scaledFrameMs(warm, warm_net_, warm_samples_, net, rt.num_samples,
-                                            options_.num_workers, propagation)
-               : NodeOptions::expectedFrameMs(net, rt.num_samples, options_.num_workers);
+      warm ? warm->predict(net, input, rt.num_samples, options_.num_workers)
+           : NodeOptions::expectedFrameMs(net, rt.num_samples, options_.num_workers);
   NODELET_INFO(
       "bayes_stereo: input %dx%d -> network %dx%d (scale %.3f; input_scale %g, "
       "max_input_pixels %d), %s mode, T = %d, %d worker(s): expected ~%.0f ms per frame (%s)",
       input.width, input.height, net.width, net.height, scale, options_.input_scale,
       options_.max_input_pixels, rt.uncertainty_mode.c_str(), rt.num_samples, options_.num_workers,
       expected,
-      warm > 0 ? "scaled from this machine's warm-up frame"
-               : "no warm-up timing: the 2-core reference machine's constant, docs/node.md");
+      warm ? "from this machine's warm-up frames"
+           : "no warm-up timing: the 2-core reference machine's constant, docs/node.md");
 }
 
 void DisparityNodelet::logFrameTime(double ms) {

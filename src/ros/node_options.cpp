@@ -144,17 +144,6 @@ cv::Size NodeOptions::networkSize(int width, int height) const {
   return core::scaledSize({width, height}, scaleFor(width, height));
 }
 
-double NodeOptions::scaledFrameMs(double measured_ms, const cv::Size& measured_net,
-                                  int measured_samples, const cv::Size& net, int samples,
-                                  int workers, bool propagation) {
-  const double pixels = static_cast<double>(net.area()) / std::max(1, measured_net.area());
-  if (propagation) return measured_ms * pixels;
-  auto rounds = [&](int t) {
-    return (std::max(1, t) + std::max(1, workers) - 1) / std::max(1, workers);
-  };
-  return measured_ms * pixels * rounds(samples) / rounds(measured_samples);
-}
-
 double NodeOptions::expectedFrameMs(const cv::Size& net, int samples, int workers) {
   const int rounds = (std::max(1, samples) + std::max(1, workers) - 1) / std::max(1, workers);
   return rounds * kMsPerMegapixelForward * net.area() / 1e6;

@@ -271,6 +271,7 @@ void StereoEstimator::toInputSize(const SamplerOptions& opts, const cv::Mat& lef
   const double k = source_->outputScale();
   if (scale == 1.0 && k == 1.0) return;
   StageTimer t("frame.upsample");
+  const auto t0 = std::chrono::steady_clock::now();
   const cv::Point2d ratio(k * left.cols / left_in.cols, k * left.rows / left_in.rows);
   const cv::Mat guide = opts.upsampling == UpsampleMethod::kJointBilateral
                             ? coarseGuide(left, static_cast<int>(std::lround(1.0 / k)))
@@ -285,6 +286,7 @@ void StereoEstimator::toInputSize(const SamplerOptions& opts, const cv::Mat& lef
   out.aleatoric_variance = m.aleatoric_variance;
   out.epistemic_variance = m.epistemic_variance;
   out.variance = out.aleatoric_variance + out.epistemic_variance;
+  out.upsample_ms = msSince(t0);
 }
 
 StereoEstimate StereoEstimator::estimate(const cv::Mat& left_in, const cv::Mat& right_in) {

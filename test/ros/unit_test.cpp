@@ -279,18 +279,6 @@ TEST(NodeOptions, DefaultBudgetKeepsTheNodeOnline) {
               NodeOptions::expectedFrameMs({320, 240}, 8, 2), 1e-9);
 }
 
-TEST(NodeOptions, FrameTimeIsScaledFromTheMeasuredWarmUpFrame) {
-  // 100 ms measured at 320x240 with T = 8 on 2 workers (4 rounds).
-  const cv::Size warm(320, 240);
-  EXPECT_NEAR(NodeOptions::scaledFrameMs(100, warm, 8, warm, 8, 2, false), 100.0, 1e-9);
-  EXPECT_NEAR(NodeOptions::scaledFrameMs(100, warm, 8, {640, 480}, 8, 2, false), 400.0, 1e-9);
-  EXPECT_NEAR(NodeOptions::scaledFrameMs(100, warm, 8, warm, 16, 2, false), 200.0, 1e-9);
-  EXPECT_NEAR(NodeOptions::scaledFrameMs(100, warm, 8, warm, 7, 2, false), 100.0, 1e-9);
-  EXPECT_NEAR(NodeOptions::scaledFrameMs(100, warm, 8, warm, 1, 2, false), 25.0, 1e-9);
-  // Propagation: one pass whatever T.
-  EXPECT_NEAR(NodeOptions::scaledFrameMs(40, warm, 8, {640, 480}, 50, 2, true), 160.0, 1e-9);
-}
-
 TEST(Converter, EncodingMatrix) {
   namespace enc = sensor_msgs::image_encodings;
   // mono8

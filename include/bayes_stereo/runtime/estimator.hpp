@@ -71,6 +71,7 @@ struct StereoEstimate {
   double scale = 1.0;  ///< the scale the pair had in the network (budgetScale())
   double total_ms = 0.0;       ///< wall time of estimate(), ms
   double ms_per_sample = 0.0;  ///< total_ms / samples
+  double upsample_ms = 0.0;    ///< of total_ms, the upsampling to the input size (0: none)
 };
 
 /// \brief Streaming Monte-Carlo moments (Welford) of per-sample disparity and variance maps.

@@ -1,0 +1,46 @@
+#pragma once
+
+#include <opencv2/core.hpp>
+
+#include "bayes_stereo/runtime/estimator.hpp"
+
+namespace bayes_stereo::core {
+
+/// \brief A frame's wall time on this machine as a fixed part, a part per network pixel and a
+/// part per output pixel (the upsampling to the input size), fitted from frames timed at two
+/// network sizes. In MC mode the network parts scale with the rounds ceil(T / workers); a
+/// propagation frame is one pass whatever T.
+struct FrameTimeModel {
+  double fixed_ms = 0.0;           ///< per frame, ms (>= 0)
+  double ms_per_network_px = 0.0;  ///< ms per network pixel (>= 0)
+  double ms_per_output_px = 0.0;   ///< upsampling, ms per output pixel (>= 0)
+  int samples = 1, workers = 1;    ///< the T and W the frames were timed with
+  bool propagation = false;
+
+  /// \brief ms of a frame whose network input is `net` and whose outputs are upsampled to
+  /// `output` (empty: not upsampled), with T = `samples` on `workers` workers.
+  double predict(const cv::Size& net, const cv::Size& output, int samples, int workers) const;
+};
+
+/// \brief One timed frame: what fitFrameTimeModel() reads.
+struct TimedFrame {
+  cv::Size net;            ///< the network input, px
+  cv::Size output;         ///< the upsampled output, px (empty when not upsampled)
+  double total_ms = 0;     ///< StereoEstimate::total_ms
+  double upsample_ms = 0;  ///< StereoEstimate::upsample_ms
+};
+
+/// \brief The model through two frames of different network sizes (a line in the network
+/// pixels, its intercept clamped to [0, the larger frame's network time]) and the larger frame's
+/// upsampling per output pixel. Throws ConfigError unless the sizes differ and the times are
+/// finite and >= 0.
+FrameTimeModel fitFrameTimeModel(const TimedFrame& large, const TimedFrame& small, int samples,
+                                 int workers, bool propagation);
+
+/// \brief Times `est` on `left`/`right` and on the pair at half width and height (INTER_AREA),
+/// each after one untimed frame of its size, and fits the model with `est`'s T, workers and mode.
+/// Not thread-safe for `est` (one caller, as estimate()).
+FrameTimeModel measureFrameTimeModel(StereoEstimator& est, const cv::Mat& left,
+                                     const cv::Mat& right);
+
+}  // namespace bayes_stereo::core

@@ -1,0 +1,85 @@
+// The startup estimate's model: a fixed part, a part per network pixel and a part per output
+// pixel, fitted from frames at two sizes, by hand; its clamps on noisy timings; its refusals.
+#include "bayes_stereo/runtime/frame_time_model.hpp"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <limits>
+
+#include "bayes_stereo/runtime/error.hpp"
+#include "bayes_stereo/runtime/stereo_model.hpp"
+
+namespace bayes_stereo::core {
+namespace {
+
+TimedFrame frame(cv::Size net, cv::Size out, double total, double up) {
+  return {net, out, total, up};
+}
+
+TEST(FrameTimeModel, FitsTheFixedAndPerPixelPartsByHand) {
+  // Network parts 100 ms at 320x240 and 32 ms at 160x120: 68 ms per 57,600 px, and
+  // 100 - 68 / 57600 * 76800 = 9.33 ms fixed; upsampling 10 ms over 76,800 output px.
+  const auto m = fitFrameTimeModel(frame({320, 240}, {320, 240}, 110, 10),
+                                   frame({160, 120}, {160, 120}, 35, 3), 8, 2, false);
+  const double slope = 68.0 / 57600.0, fixed = 100.0 - slope * 76800.0;
+  EXPECT_NEAR(m.fixed_ms, fixed, 1e-9);
+  EXPECT_NEAR(m.ms_per_network_px, slope, 1e-12);
+  EXPECT_NEAR(m.ms_per_output_px, 10.0 / 76800.0, 1e-12);
+  // Its own frame back, then 640x480 in and out: 9.33 + 362.67 + 40 ms.
+  EXPECT_NEAR(m.predict({320, 240}, {320, 240}, 8, 2), 110.0, 1e-9);
+  EXPECT_NEAR(m.predict({640, 480}, {640, 480}, 8, 2), fixed + slope * 307200 + 40.0, 1e-9);
+  // A network smaller than the camera: the upsampling is the camera's, not the network's.
+  EXPECT_NEAR(m.predict({347, 221}, {752, 480}, 8, 2),
+              fixed + slope * 347 * 221 + 10.0 / 76800.0 * 752 * 480, 1e-9);
+  // MC: the network part scales with the rounds ceil(T / W): T = 16 doubles it, T = 7 does not.
+  EXPECT_NEAR(m.predict({320, 240}, {}, 16, 2), 200.0, 1e-9);
+  EXPECT_NEAR(m.predict({320, 240}, {}, 7, 2), 100.0, 1e-9);
+  // Propagation: one pass whatever T.
+  const auto p =
+      fitFrameTimeModel(frame({320, 240}, {}, 40, 0), frame({160, 120}, {}, 12, 0), 8, 2, true);
+  EXPECT_NEAR(p.predict({320, 240}, {}, 50, 2), 40.0, 1e-9);
+  EXPECT_EQ(p.ms_per_output_px, 0.0);
+}
+
+TEST(FrameTimeModel, NoisyTimingsNeverGiveANegativePart) {
+  // The small frame slower than the large one: all fixed, nothing per pixel.
+  auto m =
+      fitFrameTimeModel(frame({320, 240}, {}, 50, 0), frame({160, 120}, {}, 60, 0), 8, 2, false);
+  EXPECT_NEAR(m.fixed_ms, 50.0, 1e-9);
+  EXPECT_EQ(m.ms_per_network_px, 0.0);
+  // The small frame nearly free: no fixed part, the large frame's time per pixel.
+  m = fitFrameTimeModel(frame({320, 240}, {}, 50, 0), frame({160, 120}, {}, 1, 0), 8, 2, false);
+  EXPECT_EQ(m.fixed_ms, 0.0);
+  EXPECT_NEAR(m.ms_per_network_px, 50.0 / 76800.0, 1e-12);
+}
+
+TEST(FrameTimeModel, RefusesFramesItCannotFit) {
+  const auto ok = frame({320, 240}, {}, 50, 0);
+  EXPECT_THROW(fitFrameTimeModel(ok, ok, 8, 2, false), ConfigError);  // one size
+  EXPECT_THROW(fitFrameTimeModel(frame({160, 120}, {}, 9, 0), ok, 8, 2, false), ConfigError);
+  const double nan = std::numeric_limits<double>::quiet_NaN();
+  EXPECT_THROW(fitFrameTimeModel(ok, frame({160, 120}, {}, nan, 0), 8, 2, false), ConfigError);
+  EXPECT_THROW(fitFrameTimeModel(ok, frame({160, 120}, {}, 5, 6), 8, 2, false), ConfigError);
+}
+
+TEST(FrameTimeModel, MeasuredOnAnEstimatorKeepsItsSettings) {
+  auto model = StereoModel::load("random:probabilistic:tiny");
+  SamplerOptions so;
+  so.num_samples = 3;
+  so.num_workers = 1;
+  StereoEstimator est(model, so);
+  cv::Mat left(32, 128, CV_8UC3), right;
+  cv::randu(left, 0, 255);
+  right = left.clone();
+  const FrameTimeModel m = measureFrameTimeModel(est, left, right);
+  EXPECT_EQ(m.samples, 3);
+  EXPECT_EQ(m.workers, 1);
+  EXPECT_FALSE(m.propagation);
+  for (const double v : {m.fixed_ms, m.ms_per_network_px, m.ms_per_output_px})
+    EXPECT_TRUE(std::isfinite(v) && v >= 0.0) << v;
+  EXPECT_GT(m.predict({128, 32}, {}, 3, 1), 0.0);
+}
+
+}  // namespace
+}  // namespace bayes_stereo::core
