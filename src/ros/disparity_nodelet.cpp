@@ -505,6 +505,14 @@ void DisparityNodelet::logFrameSize(const cv::Size& input, double scale, const R
       expected,
       warm ? "from this machine's warm-up frames"
            : "no warm-up timing: the 2-core reference machine's constant, docs/node.md");
+  if (warm && expected > 100.0)  // what this machine holds at this camera size
+    NODELET_INFO(
+        "bayes_stereo: %dx%d on this machine: max_input_pixels <= %.0f holds 10 Hz, "
+        "<= %.0f holds 5 Hz (%s mode, T = %d)",
+        input.width, input.height,
+        warm->networkPixelsFor(100.0, input, rt.num_samples, options_.num_workers),
+        warm->networkPixelsFor(200.0, input, rt.num_samples, options_.num_workers),
+        rt.uncertainty_mode.c_str(), rt.num_samples);
 }
 
 void DisparityNodelet::logFrameTime(double ms) {

@@ -21,6 +21,13 @@ double FrameTimeModel::predict(const cv::Size& net, const cv::Size& output, int 
   return k * (fixed_ms + ms_per_network_px * net.area()) + ms_per_output_px * output.area();
 }
 
+double FrameTimeModel::networkPixelsFor(double ms, const cv::Size& output, int t, int w) const {
+  const double k = propagation ? 1.0 : static_cast<double>(rounds(t, w)) / rounds(samples, workers);
+  const double left = (ms - ms_per_output_px * output.area()) / k - fixed_ms;
+  if (!(left > 0.0)) return 0.0;
+  return ms_per_network_px > 0.0 ? left / ms_per_network_px : 1e12;
+}
+
 FrameTimeModel fitFrameTimeModel(const TimedFrame& large, const TimedFrame& small, int samples,
                                  int workers, bool propagation) {
   for (const TimedFrame* f : {&large, &small})

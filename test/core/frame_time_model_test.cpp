@@ -42,6 +42,19 @@ TEST(FrameTimeModel, FitsTheFixedAndPerPixelPartsByHand) {
   EXPECT_EQ(p.ms_per_output_px, 0.0);
 }
 
+TEST(FrameTimeModel, TheBudgetForARateInvertsThePrediction) {
+  const auto m = fitFrameTimeModel(frame({320, 240}, {320, 240}, 110, 10),
+                                   frame({160, 120}, {160, 120}, 35, 3), 8, 2, false);
+  // The pixels that take 200 ms at a 752x480 camera: predict() of them gives 200 back.
+  const double px = m.networkPixelsFor(200.0, {752, 480}, 8, 2);
+  const double slope = 68.0 / 57600.0, fixed = 100.0 - slope * 76800.0;
+  EXPECT_NEAR(px, (200.0 - 10.0 / 76800.0 * 752 * 480 - fixed) / slope, 1e-6);
+  // T = 16: twice the rounds, fewer pixels for the same time.
+  EXPECT_LT(m.networkPixelsFor(200.0, {752, 480}, 16, 2), px / 2);
+  // A time below the fixed part and the upsampling: no budget holds it.
+  EXPECT_EQ(m.networkPixelsFor(5.0, {752, 480}, 8, 2), 0.0);
+}
+
 TEST(FrameTimeModel, NoisyTimingsNeverGiveANegativePart) {
   // The small frame slower than the large one: all fixed, nothing per pixel.
   auto m =

@@ -20,6 +20,11 @@ struct FrameTimeModel {
   /// \brief ms of a frame whose network input is `net` and whose outputs are upsampled to
   /// `output` (empty: not upsampled), with T = `samples` on `workers` workers.
   double predict(const cv::Size& net, const cv::Size& output, int samples, int workers) const;
+
+  /// \brief The most network pixels a frame may have to take at most `ms` (its outputs
+  /// upsampled to `output`), with T = `samples` on `workers` workers: the budget that holds a
+  /// rate on this machine. 0 when even a frame without network pixels takes longer.
+  double networkPixelsFor(double ms, const cv::Size& output, int samples, int workers) const;
 };
 
 /// \brief One timed frame: what fitFrameTimeModel() reads.
