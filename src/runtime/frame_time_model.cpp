@@ -54,7 +54,9 @@ FrameTimeModel measureFrameTimeModel(StereoEstimator& est, const cv::Mat& left,
   const SamplerOptions so = est.options();
   auto timed = [&](const cv::Mat& l, const cv::Mat& r) {
     est.estimate(l, r);  // the size's one-time costs (allocations, oneDNN primitives)
-    const StereoEstimate e = est.estimate(l, r);
+    // The faster of two: a shared host's slow moment lasts longer than one frame.
+    StereoEstimate e = est.estimate(l, r);
+    if (StereoEstimate again = est.estimate(l, r); again.total_ms < e.total_ms) e = again;
     TimedFrame f;
     f.net = scaledSize(l.size(), e.scale);
     f.output = e.upsample_ms > 0 ? l.size() : cv::Size();

@@ -43,7 +43,8 @@ FrameTimeModel fitFrameTimeModel(const TimedFrame& large, const TimedFrame& smal
                                  int workers, bool propagation);
 
 /// \brief Times `est` on `left`/`right` and on the pair at half width and height (INTER_AREA),
-/// each after one untimed frame of its size, and fits the model with `est`'s T, workers and mode.
+/// each the faster of two frames after one untimed frame of its size, and fits the model with
+/// `est`'s T, workers and mode.
 /// Not thread-safe for `est` (one caller, as estimate()).
 FrameTimeModel measureFrameTimeModel(StereoEstimator& est, const cv::Mat& left,
                                      const cv::Mat& right);
