@@ -31,10 +31,7 @@ const std::string kSharedData = [] {
 }();
 constexpr float kInf = std::numeric_limits<float>::infinity();
 
-bool sameBytes(const cv::Mat& a, const cv::Mat& b) {
-  return a.type() == b.type() && a.size() == b.size() &&
-         std::equal(a.datastart, a.dataend, b.datastart);
-}
+using test::sameBytes;
 
 // A fresh temp folder per test, removed at the end.
 class DatasetFixture : public ::testing::Test {

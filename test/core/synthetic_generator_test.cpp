@@ -13,6 +13,7 @@
 
 #include "bayes_stereo/lab/dataset.hpp"
 #include "bayes_stereo/runtime/error.hpp"
+#include "test_support.hpp"
 
 namespace bayes_stereo::core {
 namespace {
@@ -52,10 +53,7 @@ SyntheticOptions cleanOptions(int width = 160, int height = 120, float max_dispa
   return o;
 }
 
-bool sameBytes(const cv::Mat& a, const cv::Mat& b) {
-  return a.type() == b.type() && a.size() == b.size() &&
-         std::equal(a.datastart, a.dataend, b.datastart);
-}
+using test::sameBytes;
 
 fs::path tempDir(const std::string& tag) {
   const auto* info = ::testing::UnitTest::GetInstance()->current_test_info();

@@ -5,6 +5,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
@@ -103,6 +104,12 @@ inline AdaptRunOptions toyAdaptation(const std::string& init, const std::string&
   o.train.crop_height = 32;
   o.progress_bar = false;
   return o;
+}
+
+/// Whether two maps have one type, one size and the same bytes (a NaN equals itself).
+inline bool sameBytes(const cv::Mat& a, const cv::Mat& b) {
+  return a.type() == b.type() && a.size() == b.size() &&
+         std::equal(a.datastart, a.dataend, b.datastart);
 }
 
 /// A 128x64 random-texture left view (smoothed a little, as a camera would) and its right view,

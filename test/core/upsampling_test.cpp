@@ -10,6 +10,7 @@
 #include "bayes_stereo/runtime/cpu_features.hpp"
 #include "bayes_stereo/runtime/error.hpp"
 #include "bayes_stereo/runtime/estimator.hpp"
+#include "test_support.hpp"
 
 namespace bayes_stereo::core {
 namespace {
@@ -147,11 +148,10 @@ TEST(UpsampleMixture, JointBilateralVarianceIsTheMixtureVarianceOfMonteCarloDraw
 // guides, widths with and without a tail of < 8 pixels, ratios of the head grid (x2) and of a
 // budget scale, and a pixel-level NaN check (the maps are compared as bytes).
 TEST(UpsampleMixture, JointBilateralAvx512LoopHasTheScalarLoopsBits) {
-  if (!hasAvx512()) GTEST_SKIP() << "no AVX-512F on this CPU";
-  auto bytesEqual = [](const cv::Mat& a, const cv::Mat& b) {
-    return a.size() == b.size() && a.type() == b.type() &&
-           std::equal(a.datastart, a.dataend, b.datastart);
-  };
+  // Where the CPU has AVX-512F the second call of each pair runs mixRow512; without it both run
+  // the scalar loop (which the other joint bilateral tests check against their own arithmetic).
+  setAvx512Enabled(true);
+  EXPECT_EQ(avx512Active(), hasAvx512());
   for (const int ch : {1, 3}) {
     for (const cv::Size full : {cv::Size(64, 20), cv::Size(61, 17), cv::Size(150, 37)}) {
       const cv::Size cs((full.width + 1) / 2, (full.height + 1) / 2);
@@ -169,9 +169,10 @@ TEST(UpsampleMixture, JointBilateralAvx512LoopHasTheScalarLoopsBits) {
         setAvx512Enabled(true);
         const DisparityMaps got =
             upsampleMixture(c, full, 1.7, UpsampleMethod::kJointBilateral, gf, gc, o, r);
-        EXPECT_TRUE(bytesEqual(got.disparity, want.disparity)) << ch << " " << full << " " << ratio;
-        EXPECT_TRUE(bytesEqual(got.aleatoric_variance, want.aleatoric_variance)) << ch << full;
-        EXPECT_TRUE(bytesEqual(got.epistemic_variance, want.epistemic_variance)) << ch << full;
+        EXPECT_TRUE(test::sameBytes(got.disparity, want.disparity))
+            << ch << " " << full << " " << ratio;
+        EXPECT_TRUE(test::sameBytes(got.aleatoric_variance, want.aleatoric_variance)) << ch << full;
+        EXPECT_TRUE(test::sameBytes(got.epistemic_variance, want.epistemic_variance)) << ch << full;
       }
     }
   }
