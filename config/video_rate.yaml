@@ -7,3 +7,6 @@
 uncertainty_mode: propagation
 frames_in_flight: 2
 num_workers: 1
+# The network at up to 320x240-class sizes (752x480 -> 347x221): the default budget's larger
+# input (config/default.yaml) is sized for 5 Hz in MC mode, not for video rate.
+max_input_pixels: 76800

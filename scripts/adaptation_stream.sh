@@ -4,7 +4,8 @@
 # wall-clock time or number of frames, saving the adapted model every SNAP seconds, and logs the
 # node's RSS and the adaptation's diagnostics over time.
 #   scripts/adaptation_stream.sh --stream NAME --out DIR [--seconds 600 | --frames N]
-#                                [--snapshot-every 300] [--off] [NAME:=VALUE ...]
+#                                [--snapshot-every 300] [--diagnostics-every 30] [--off]
+#                                [NAME:=VALUE ...]
 # Streams (images only: no ground truth is read):
 #   middlebury  the stream half of the fixed Middlebury 2005/2006 split (13 scenes)
 #   swapped     the stream half with left and right exchanged
@@ -13,12 +14,14 @@
 #   euroc       the raw EuRoC excerpt (make_bag --euroc) through bayes_stereo_raw.launch
 # --off: the same run with online_adaptation false (the cost comparison).
 # Writes DIR/node.log, DIR/adapted_NAME.pt, DIR/snapshots/NAME_SSSSSs.pt, DIR/rss.tsv (s, kB),
-# DIR/adaptation.tsv (s, the save service's answer: version, steps, swaps, rollbacks) and
-# DIR/summary.txt.
+# DIR/adaptation.tsv (s, the save service's answer: version, steps, swaps, rollbacks),
+# DIR/diagnostics.tsv (every DIAG s, default 30: the adaptation's /diagnostics values: steps,
+# the last step's loss, swaps, rollbacks, the last guard's photometric error and SGBM error of
+# the weights in use and the candidate) and DIR/summary.txt.
 set -euo pipefail
 ROOT="$(cd "$(dirname "$0")/.." && pwd)"
 export PATH="/usr/bin:$PATH"
-STREAM="" OUT="" SECONDS_PLAY=600 FRAMES=0 SNAP=300 ADAPT=true ARGS=()
+STREAM="" OUT="" SECONDS_PLAY=600 FRAMES=0 SNAP=300 ADAPT=true ARGS=() DIAG=30
 while [ $# -gt 0 ]; do
   case "$1" in
     --stream) STREAM="$2"; shift 2 ;;
@@ -26,9 +29,10 @@ while [ $# -gt 0 ]; do
     --seconds) SECONDS_PLAY="$2"; shift 2 ;;
     --frames) FRAMES="$2"; shift 2 ;;
     --snapshot-every) SNAP="$2"; shift 2 ;;
+    --diagnostics-every) DIAG="$2"; shift 2 ;;
     --off) ADAPT=false; shift ;;
     *:=*) ARGS+=("$1"); shift ;;
-    *) echo "usage: $0 --stream middlebury|swapped|black|frozen|euroc --out DIR [--seconds S | --frames N] [--snapshot-every S] [--off] [NAME:=VALUE ...]" >&2; exit 2 ;;
+    *) echo "usage: $0 --stream middlebury|swapped|black|frozen|euroc --out DIR [--seconds S | --frames N] [--snapshot-every S] [--diagnostics-every S] [--off] [NAME:=VALUE ...]" >&2; exit 2 ;;
   esac
 done
 [ -n "$STREAM" ] && [ -n "$OUT" ] || { echo "$0: --stream and --out are required" >&2; exit 2; }
@@ -84,6 +88,18 @@ case "$STREAM" in
   *) echo "$0: unknown stream '$STREAM'" >&2; exit 2 ;;
 esac
 
+# One /diagnostics message's adaptation values (rostopic echo's key/value lines) as one row:
+# steps, loss, swaps, rollbacks, then the guard's "photometric A -> B, SGBM C -> D px" figures.
+diag_row() {
+  awk -F'"' '/key: "adaptation (steps|loss|swaps|rollbacks|guard)/ {k = $2; getline; v[k] = $2}
+    END {
+      g = v["adaptation guard (in use -> candidate)"]
+      n = split(g, f, /[ ,]+/)
+      printf "%s\t%s\t%s\t%s\t%s\t%s\t%s\t%s\n", v["adaptation steps"], v["adaptation loss"],
+        v["adaptation swaps"], v["adaptation rollbacks"], f[2], f[4], f[6], f[8]
+    }'
+}
+
 # "S ANSWER" (the save service's answer, over several lines) -> "S<TAB>weights version ..."
 saved_line() {
   tr '\n' ' ' | sed -E 's/\\ +/ /g; s/ +/ /g; s/^([0-9]+) .*(weights version[^)]*).*/\1\t\2/'
@@ -110,7 +126,9 @@ PLAY_PID=$!
 PIDS+=($PLAY_PID)
 printf "s\tkB\n" >"$OUT/rss.tsv"
 printf "s\tsaved\n" >"$OUT/adaptation.tsv"
-t0=$SECONDS next_snap=$SNAP
+printf "s\tsteps\tloss\tswaps\trollbacks\tguard_photometric_in_use\tguard_photometric_candidate\tguard_sgbm_px_in_use\tguard_sgbm_px_candidate\n" \
+  >"$OUT/diagnostics.tsv"
+t0=$SECONDS next_snap=$SNAP next_diag=$DIAG
 while [ $((SECONDS - t0)) -lt "$SECONDS_PLAY" ]; do
   sleep 5
   el=$((SECONDS - t0))
@@ -123,6 +141,12 @@ while [ $((SECONDS - t0)) -lt "$SECONDS_PLAY" ]; do
       echo "$el $msg" | saved_line >>"$OUT/adaptation.tsv"
     fi
     next_snap=$((next_snap + SNAP))
+  fi
+  if [ "$ADAPT" = true ] && [ "$el" -ge "$next_diag" ]; then
+    if d="$(timeout 10 rostopic echo -n 1 /diagnostics 2>/dev/null | diag_row)"; then
+      printf "%d\t%s\n" "$el" "$d" >>"$OUT/diagnostics.tsv"
+    fi
+    next_diag=$((next_diag + DIAG))
   fi
 done
 kill -INT "$PLAY_PID" 2>/dev/null || true

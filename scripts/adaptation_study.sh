@@ -63,8 +63,10 @@ split_dir "$OUT/split/evaluation" Laundry Moebius Reindeer Aloe Bowling1 Bowling
   Monopoly Rocks1 Rocks2 Wood1 Wood2
 split_dir "$OUT/split/stream" Art Books Dolls Baby1 Baby2 Baby3 Cloth1 Cloth2 Cloth3 Cloth4 \
   Flowerpots Lampshade1 Lampshade2
-EVAL=(--samples 8 --workers 2 --threads-per-worker 1 --panels 0 --max-input-pixels 76800
-  --upsampling joint_bilateral)  # what the node publishes
+# What the node publishes: its default budget (config/default.yaml; the recorded study of
+# docs/online_adaptation.md ran at the earlier default, 76800).
+EVAL=(--samples 8 --workers 2 --threads-per-worker 1 --panels 0 --max-input-pixels 130000
+  --upsampling joint_bilateral)
 models() {  # the starting model, then every existing file given
   local m=(--model "$MODEL") f
   for f in "$@"; do [ -f "$f" ] && m+=(--model "$f"); done

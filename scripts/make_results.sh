@@ -57,7 +57,7 @@ run synthetic_test synthetic "$TMP/synthetic_test"
 # What the node publishes: the default model at the node's default pixel budget and at the
 # pair's native size, scored at the pair's resolution with SGBM at native size; the previous
 # default (no soft-argmin window, bilinear) beside it.
-BUDGET="${BUDGET:-76800}"
+BUDGET="${BUDGET:-130000}"
 native() {  # name model upsampling kind root [extra flags...]
   local name="$1" model="$2" up="$3" kind="$4" root="$5"
   shift 5

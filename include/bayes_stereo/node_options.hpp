@@ -71,7 +71,7 @@ struct NodeOptions {
   double max_stamp_skew = 0.5;
   int max_pending = 1;           ///< frames waiting for the worker, >= 1 (newest replaces oldest)
   double input_scale = 1.0;      ///< (0, 1]: pair scale before the network
-  int max_input_pixels = 76800;  ///< px budget; larger pairs are scaled down to fit (0 = none)
+  int max_input_pixels = 130000;  ///< px budget; larger pairs are scaled down to fit (0 = none)
   /// How the outputs reach the input size: "joint_bilateral" (from the network's own output
   /// grid, guided by the full-size left image) or "bilinear" (as trained, then resized).
   std::string upsampling = "joint_bilateral";
@@ -107,11 +107,12 @@ struct NodeOptions {
   cv::Size networkSize(int width, int height) const;
   /// \brief Expected ms per frame of the default (`fast`) model at network size `net` with T
   /// samples on `workers` single-thread workers of the project's 2-core reference machine:
-  /// ceil(T / workers) rounds of one forward, each kMsPerMegapixelForward ms per Mpx (measured,
-  /// docs/history/2026-12-online-budget.md). A guide for the startup log, not a promise.
+  /// ceil(T / workers) rounds of one forward, each kMsPerMegapixelForward ms per Mpx (the MC
+  /// T = 8 frames of docs/benchmarks.md over their 4 rounds). Only when no warm-up timing
+  /// exists; a guide for the startup log, not a promise.
   static double expectedFrameMs(const cv::Size& net, int samples, int workers);
   /// ms of one `fast` forward per network megapixel on one core of the reference machine.
-  static constexpr double kMsPerMegapixelForward = 890.0;
+  static constexpr double kMsPerMegapixelForward = 340.0;
 };
 
 /// \brief Reads NodeOptions from `private_nh` (absent parameters keep their defaults), then

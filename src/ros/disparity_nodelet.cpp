@@ -232,7 +232,7 @@ void DisparityNodelet::setUpSynchroniser() {
 }
 
 void DisparityNodelet::warmUpPipeline() {
-  // A 4:3 pair of the budget (320x240 for the default 76,800 px; 320x240 without a budget),
+  // A 4:3 pair of the budget (416x312 for the default 130,000 px; 320x240 without a budget),
   // textured, 4 px apart.
   const int budget = options_.max_input_pixels > 0 ? options_.max_input_pixels : 320 * 240;
   const int w = std::max(16, static_cast<int>(std::sqrt(budget * 4.0 / 3.0)));

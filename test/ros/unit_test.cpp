@@ -258,19 +258,21 @@ TEST(NodeOptions, ScaleKeepsThePixelBudget) {
 }
 
 // Online by default: the default budget puts every input from 320x240 to 1280x720 at
-// <= 320x240 network pixels, i.e. ~274 ms per frame at T = 8 on 2 workers (>= 3 Hz).
+// <= 130,000 network pixels, i.e. <= ~177 ms per frame at T = 8 on 2 workers (>= 5 Hz) by the
+// reference machine's constant.
 TEST(NodeOptions, DefaultBudgetKeepsTheNodeOnline) {
   const NodeOptions o;
-  EXPECT_EQ(o.max_input_pixels, 320 * 240);
+  EXPECT_EQ(o.max_input_pixels, 130000);
   EXPECT_EQ(o.networkSize(320, 240), cv::Size(320, 240));
-  EXPECT_EQ(o.networkSize(752, 480), cv::Size(347, 221));
-  EXPECT_EQ(o.networkSize(1280, 720), cv::Size(370, 208));
+  EXPECT_EQ(o.networkSize(640, 480), cv::Size(416, 312));
+  EXPECT_EQ(o.networkSize(752, 480), cv::Size(451, 288));
+  EXPECT_EQ(o.networkSize(1280, 720), cv::Size(481, 270));
   for (const cv::Size in :
        {cv::Size(320, 240), cv::Size(640, 480), cv::Size(752, 480), cv::Size(1280, 720)}) {
     const cv::Size net = o.networkSize(in.width, in.height);
-    EXPECT_LE(net.area(), 320 * 240 + 400) << in;
+    EXPECT_LE(net.area(), 130000 + 500) << in;
     const double ms = NodeOptions::expectedFrameMs(net, 8, 2);
-    EXPECT_LT(ms, 1000.0 / 3.0) << in;
+    EXPECT_LT(ms, 1000.0 / 5.0) << in;
   }
   // ceil(T / W) rounds of one forward: 8 samples on 2 workers = 4 rounds of 0.0768 Mpx.
   EXPECT_NEAR(NodeOptions::expectedFrameMs({320, 240}, 8, 2),
