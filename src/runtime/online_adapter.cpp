@@ -241,6 +241,25 @@ OnlineAdapter::OnlineAdapter(const LoadedNetwork& shipped, const OnlineAdaptatio
   optimizer_ = std::make_unique<torch::optim::RMSprop>(
       training_->parameters(), torch::optim::RMSpropOptions(options_.learning_rate));
   published_ = snapshot(in_use_, 0);
+  if (options_.anchor_to_shipped) {
+    // The two copies have one architecture: their modules pair up in order.
+    const auto ours = training_->modules(false), theirs = shipped_.net->modules(false);
+    for (std::size_t i = 0; i < ours.size() && i < theirs.size(); ++i) {
+      auto layer = std::dynamic_pointer_cast<BayesConvImpl>(ours[i]);
+      const auto from = std::dynamic_pointer_cast<BayesConvImpl>(theirs[i]);
+      if (!layer || !from || !layer->bayesian()) continue;
+      torch::NoGradGuard no_grad;
+      anchors_.push_back({layer, from->weightMean().detach().clone(), from->sigma().detach()});
+    }
+  }
+}
+
+torch::Tensor OnlineAdapter::klTerm() const {
+  if (!options_.anchor_to_shipped) return training_->kl();
+  auto total = torch::zeros({});
+  for (const auto& a : anchors_)
+    total = total + gaussianKlTo(a.layer->weightMean(), a.layer->sigma(), a.mu, a.sigma);
+  return total;
 }
 
 OnlineAdapter::~OnlineAdapter() = default;
@@ -294,6 +313,11 @@ double OnlineAdapter::step() {
   const int y0 = static_cast<int>(rng() % static_cast<std::uint64_t>(f.left.rows - s.height + 1));
   const Example e = exampleOf(f.left, f.right, f.hints, cv::Rect({x0, y0}, s), model);
   training_->train();
+  if (options_.freeze_batch_norm)
+    for (const auto& m : training_->modules(false))
+      if (dynamic_cast<torch::nn::BatchNorm2dImpl*>(m.get()) ||
+          dynamic_cast<torch::nn::BatchNorm3dImpl*>(m.get()))
+        m->eval();
   SampleContext ctx;
   ctx.mode = model.isBayesian() ? SampleMode::kFlipout : SampleMode::kMean;
   ctx.generator = at::make_generator<at::CPUGeneratorImpl>(
@@ -310,7 +334,7 @@ double OnlineAdapter::step() {
         loss + options_.proxy_weight *
                    (out.log_var.defined() ? kendallLoss(out.disparity, out.log_var, e.proxy, e.mask)
                                           : maskedL1(out.disparity, e.proxy, e.mask));
-  if (model.isBayesian()) loss = loss + training_->kl() / options_.kl_denominator;
+  if (model.isBayesian()) loss = loss + klTerm() / options_.kl_denominator;
   optimizer_->zero_grad();
   loss.backward();
   optimizer_->step();

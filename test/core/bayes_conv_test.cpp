@@ -16,6 +16,19 @@ TEST(BayesConv, KlMatchesClosedFormByHand) {
   EXPECT_NEAR(gaussianKl(torch::zeros({3}), torch::full({3}, 0.3), 0.3).item<double>(), 0.0, 1e-6);
 }
 
+TEST(BayesConv, KlToAnotherPosteriorMatchesClosedFormByHand) {
+  // One weight: N(0.5, 0.2^2) against N(0.3, 0.4^2):
+  // KL = log(0.4/0.2) + (0.04 + 0.04)/(2 * 0.16) - 0.5 = 0.6931472 + 0.25 - 0.5 = 0.4431472
+  auto kl = gaussianKlTo(torch::tensor({0.5}), torch::tensor({0.2}), torch::tensor({0.3}),
+                         torch::tensor({0.4}));
+  EXPECT_NEAR(kl.item<double>(), 0.4431472, 1e-6);
+  // A zero-mean reference is the prior's KL; a posterior against itself has none.
+  const auto mu = torch::tensor({0.5, -0.2, 0.1}), sigma = torch::tensor({0.2, 0.05, 0.3});
+  EXPECT_NEAR(gaussianKlTo(mu, sigma, torch::zeros({3}), torch::full({3}, 0.7)).item<double>(),
+              gaussianKl(mu, sigma, 0.7).item<double>(), 1e-6);
+  EXPECT_NEAR(gaussianKlTo(mu, sigma, mu, sigma).item<double>(), 0.0, 1e-6);
+}
+
 TEST(BayesConv, LayerKlSumsOverWeights) {
   torch::manual_seed(0);
   BayesConv c(2, 2, 3, 3, 1, true, 0.05);

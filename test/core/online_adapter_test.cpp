@@ -199,6 +199,66 @@ TEST(OnlineAdapter, PublishesOnlyBetweenRoundsAndNeverChangesAPublishedState) {
   }
 }
 
+/// The published state's entries whose name contains `part`, flattened into one tensor.
+torch::Tensor entries(const PublishedWeights& w, const std::string& part) {
+  std::vector<torch::Tensor> out;
+  for (const auto& [n, t] : w.state)
+    if (n.find(part) != std::string::npos) out.push_back(t.flatten().to(torch::kDouble));
+  return out.empty() ? torch::zeros({0}, torch::kDouble) : torch::cat(out);
+}
+
+TEST(OnlineAdapter, FrozenBatchNormKeepsTheShippedRunningStatistics) {
+  // With freeze_batch_norm the steps learn every weight (BN's scale and shift too) but leave the
+  // running statistics as shipped; without it one rig's crops move them.
+  for (const bool freeze : {true, false}) {
+    auto o = toyOptions();
+    o.guard_tolerance = 1e9;  // every round publishes
+    o.freeze_batch_norm = freeze;
+    OnlineAdapter a(tinyNetwork(), o);
+    const auto shipped = a.published();
+    for (int i = 0; i < 8; ++i) {
+      const auto [l, r] = test::shiftedPair(90 + i);
+      a.offer(l, r);
+      a.work();
+    }
+    ASSERT_GE(a.published()->version, 1) << "freeze " << freeze;
+    const auto& now = *a.published();
+    const double moved_stats =
+        (entries(now, "running_") - entries(*shipped, "running_")).abs().max().item<double>();
+    const double moved_weights =
+        (entries(now, "weight") - entries(*shipped, "weight")).abs().max().item<double>();
+    ASSERT_GT(entries(now, "running_").numel(), 0) << "the tiny model has batch norms";
+    EXPECT_GT(moved_weights, 0.0) << "freeze " << freeze;
+    if (freeze) {
+      EXPECT_EQ(moved_stats, 0.0);
+    } else {
+      EXPECT_GT(moved_stats, 1e-4);
+    }
+  }
+}
+
+TEST(OnlineAdapter, AnchorsTheKlToTheShippedPosterior) {
+  // The first step runs at the shipped weights, where KL(q || q_shipped) = 0: its loss is the
+  // prior-KL run's less exactly KL(q || prior) / kl_denominator, the same crop and noise.
+  const LoadedNetwork net = tinyNetwork();
+  double loss[2] = {0.0, 0.0};
+  for (const bool anchor : {true, false}) {
+    auto o = toyOptions();
+    o.anchor_to_shipped = anchor;
+    OnlineAdapter a(net, o);
+    for (int i = 0; a.stats().steps == 0 && i < 8; ++i) {
+      const auto [l, r] = test::shiftedPair(120 + i);
+      a.offer(l, r);
+      a.work();
+    }
+    ASSERT_EQ(a.stats().steps, 1) << "anchor " << anchor;
+    loss[anchor ? 0 : 1] = a.stats().last_loss;
+  }
+  const double prior_kl = net.net->kl().item<double>() / toyOptions().kl_denominator;
+  ASSERT_GT(prior_kl, 1e-5);
+  EXPECT_NEAR(loss[1] - loss[0], prior_kl, 1e-3 * prior_kl + 1e-6);
+}
+
 TEST(OnlineAdapter, LearnsThePredictedScaleFromTheProxy) {
   // The proxy term is the Laplace NLL of SGBM's checked disparities under the predicted scale
   // (as adapt's): on a clean 4 px stream the guard's NLL of the held-back frames falls round

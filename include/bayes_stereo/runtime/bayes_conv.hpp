@@ -73,5 +73,8 @@ TORCH_MODULE(BayesConv);
 
 /// \brief Closed-form KL(N(mu, sigma^2) || N(0, prior^2)), summed (tensors of one shape).
 torch::Tensor gaussianKl(const torch::Tensor& mu, const torch::Tensor& sigma, double prior);
+/// \brief Closed-form KL(N(mu, sigma^2) || N(mu0, sigma0^2)), summed (tensors of one shape).
+torch::Tensor gaussianKlTo(const torch::Tensor& mu, const torch::Tensor& sigma,
+                           const torch::Tensor& mu0, const torch::Tensor& sigma0);
 
 }  // namespace bayes_stereo::core

@@ -29,6 +29,14 @@ struct OnlineAdaptationOptions {
   double proxy_weight = 1.0;
   /// KL / this is the ELBO's KL term per step (the lab's default: 20,000 examples of 256x128 px).
   double kl_denominator = 20000.0 * 256 * 128;
+  /// The KL term is to the shipped posterior, KL(q || q_shipped), instead of to the N(0, s^2)
+  /// prior of training: the posterior the model shipped with is the prior of its adaptation
+  /// (variational continual learning, Nguyen et al. 2018), so a weight moves from where it
+  /// was in proportion to how unsure the shipped posterior was of it.
+  bool anchor_to_shipped = true;
+  /// Batch-norm layers keep the shipped running statistics during the steps (eval-mode batch
+  /// norm; its scale and shift still learn): one rig's crops would otherwise replace them.
+  bool freeze_batch_norm = true;
   int crop_width = 256;  ///< px at the network's input: each step's random crop (<= the frame)
   int crop_height = 128;
   double min_view_std = 2.0;    ///< grey levels: a flatter view is refused (black, covered)
@@ -166,6 +174,13 @@ class OnlineAdapter {
   OnlineAdaptationStats stats_;
   std::mutex work_mutex_;  // guards everything below
   GcNet training_{nullptr}, in_use_{nullptr};
+  /// anchor_to_shipped: each Bayesian layer of training_ with the shipped (mu, sigma), detached.
+  struct Anchor {
+    std::shared_ptr<BayesConvImpl> layer;
+    torch::Tensor mu, sigma;
+  };
+  std::vector<Anchor> anchors_;
+  torch::Tensor klTerm() const;
   std::unique_ptr<torch::optim::RMSprop> optimizer_;
   std::deque<Frame> ring_, guard_;
   cv::Mat previous_left_, previous_right_;
