@@ -42,7 +42,8 @@ input_scale: 1.0        # (0, 1]: the pair is scaled by this before the network 
 # Pixel budget of the network input (px; 0 = none): larger pairs are scaled to fit (640x480 ->
 # 416x312, 752x480 -> 451x288, 1280x720 -> 481x270 at 130000), which keeps the default model at
 # >= 5 Hz in MC mode (T = 8) on a 2-core AVX-512 CPU (docs/benchmarks.md, docs/node.md). The node
-# logs the budget that holds 10 Hz and 5 Hz on its own CPU: lower it on a slower one (AVX2 only).
+# logs the budget that holds 10 Hz and 5 Hz on its own CPU: lower it on a slower one (AVX2 only:
+# ~105000).
 max_input_pixels: 130000
 # How the outputs reach the input size: joint_bilateral (from the network's own output grid, half
 # its input size, guided by the full-size left image; variances as the mixture's) or bilinear (the
