@@ -69,9 +69,10 @@ struct NodeOptions {
   /// s, >= 0: under approximate_sync, a left/right set whose stamps differ by more is dropped
   /// (unsynchronised) instead of processed; 0 = no limit. Exact sync needs equal stamps anyway.
   double max_stamp_skew = 0.5;
-  int max_pending = 1;           ///< frames waiting for the worker, >= 1 (newest replaces oldest)
-  double input_scale = 1.0;      ///< (0, 1]: pair scale before the network
-  int max_input_pixels = 130000;  ///< px budget; larger pairs are scaled down to fit (0 = none)
+  int max_pending = 1;       ///< frames waiting for the worker, >= 1 (newest replaces oldest)
+  double input_scale = 1.0;  ///< (0, 1]: pair scale before the network
+  /// px budget; larger pairs are scaled down to fit (0 = none)
+  int max_input_pixels = core::kDefaultMaxInputPixels;
   /// How the outputs reach the input size: "joint_bilateral" (from the network's own output
   /// grid, guided by the full-size left image) or "bilinear" (as trained, then resized).
   std::string upsampling = "joint_bilateral";

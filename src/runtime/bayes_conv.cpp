@@ -101,8 +101,8 @@ torch::Tensor gaussianKlTo(const torch::Tensor& mu, const torch::Tensor& sigma,
                            const torch::Tensor& mu0, const torch::Tensor& sigma0) {
   // KL(N(m, s^2) || N(m0, s0^2)) = log(s0/s) + (s^2 + (m - m0)^2) / (2 s0^2) - 1/2
   const auto d = mu - mu0;
-  return (torch::log(sigma0) - torch::log(sigma) + (sigma * sigma + d * d) / (2.0 * sigma0 * sigma0) -
-          0.5)
+  return (torch::log(sigma0) - torch::log(sigma) +
+          (sigma * sigma + d * d) / (2.0 * sigma0 * sigma0) - 0.5)
       .sum();
 }
 

@@ -47,7 +47,9 @@ void usage() {
          "  --max-input-pixels N: each pair is scaled for the network as the node scales it\n"
          "     (min(S, sqrt(N / pixels))), its outputs upsampled to the pair's own size as the\n"
          "     node does (--upsampling) and scored against the GT at that size; SGBM runs at the\n"
-         "     pair's full size (S). 130000 is the node's default\n"
+         "     pair's full size (S). "
+      << kDefaultMaxInputPixels
+      << " is the node's default\n"
          "  D: evaluate only GT < D px (default: the smallest model range / S)\n"
          "  --shifts: also evaluate every pair under these controlled domain shifts (noise: "
          "Gaussian,\n"

@@ -66,6 +66,9 @@ cv::Mat coarseGuide(const cv::Mat& image, int k);
 /// max_input_pixels > 0 and the pair at input_scale exceeds it. The node's pixel budget rule,
 /// shared with evaluate and infer.
 double budgetScale(int width, int height, double input_scale, long long max_input_pixels);
+/// The node's default pixel budget (its `max_input_pixels`; `evaluate --max-input-pixels` names
+/// it): the MC T = 8 frame within 200 ms on the 2-core reference machine (docs/node.md).
+constexpr int kDefaultMaxInputPixels = 130000;
 
 /// \brief The size of a `size` pair scaled by `scale` as the estimator resizes it (each side
 /// rounded, at least 1 px).
