@@ -52,6 +52,13 @@ upsampling: joint_bilateral
 # Head levels the inference soft-argmin averages around each pixel's most probable level (a
 # mode, not the mean of two modes at an edge): -1 = the checkpoint's softargmin_window, 0 = all.
 softargmin_window: -1
+# Fuse the outputs with SGBM's left-right-checked disparity of the pair at its own size: where a
+# checked pixel lies within 3 sigma (and 6 px) of the network's, it updates the network's Gaussian
+# (a Kalman update: sub-pixel precision from the full-size images, a smaller variance). Costs one
+# SGBM of the full-size pair per frame.
+sgbm_fusion: true
+# px^2: the variance assumed of a checked SGBM disparity in that update (0, 100].
+fusion_measurement_variance: 1.0
 
 # Outputs (dynamic_reconfigure: max_sigma, viz_*).
 # Outgoing queue per output topic (messages): when a subscriber falls behind, roscpp drops the

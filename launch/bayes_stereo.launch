@@ -29,6 +29,8 @@
   <arg name="max_input_pixels" default="" doc="pixel budget of the network input (0 = none) (empty: params_file / config/default.yaml)"/>
   <arg name="upsampling" default="" doc="joint_bilateral or bilinear: how the outputs reach the input size (empty: params_file / config/default.yaml)"/>
   <arg name="softargmin_window" default="" doc="head levels of the inference soft-argmin window (-1 = the checkpoint's, 0 = off) (empty: params_file / config/default.yaml)"/>
+  <arg name="sgbm_fusion" default="" doc="true or false: fuse the outputs with SGBM's checked disparity at the input's size (empty: params_file / config/default.yaml)"/>
+  <arg name="fusion_measurement_variance" default="" doc="px^2 of SGBM's checked disparity in the fusion (empty: params_file / config/default.yaml)"/>
   <arg name="max_sigma" default="" doc="px: the confident outputs drop pixels whose sigma exceeds this (empty: params_file / config/default.yaml)"/>
   <arg name="viz_auto_range" default="" doc="viz/*: running-percentile colour ranges instead of the fixed ones (empty: params_file / config/default.yaml)"/>
   <arg name="viz_disparity_min" default="" doc="px (empty: params_file / config/default.yaml)"/>
@@ -75,6 +77,8 @@
     <param if="$(eval max_input_pixels != '')" name="bayes_stereo/max_input_pixels" type="int" value="$(arg max_input_pixels)"/>
     <param if="$(eval upsampling != '')" name="bayes_stereo/upsampling" type="str" value="$(arg upsampling)"/>
     <param if="$(eval softargmin_window != '')" name="bayes_stereo/softargmin_window" type="int" value="$(arg softargmin_window)"/>
+    <param if="$(eval sgbm_fusion != '')" name="bayes_stereo/sgbm_fusion" type="bool" value="$(arg sgbm_fusion)"/>
+    <param if="$(eval fusion_measurement_variance != '')" name="bayes_stereo/fusion_measurement_variance" type="double" value="$(arg fusion_measurement_variance)"/>
     <param if="$(eval max_sigma != '')" name="bayes_stereo/max_sigma" type="double" value="$(arg max_sigma)"/>
     <param if="$(eval viz_auto_range != '')" name="bayes_stereo/viz_auto_range" type="bool" value="$(arg viz_auto_range)"/>
     <param if="$(eval viz_disparity_min != '')" name="bayes_stereo/viz_disparity_min" type="double" value="$(arg viz_disparity_min)"/>

@@ -28,6 +28,8 @@
   <arg name="max_input_pixels" default="" doc="pixel budget of the network input (0 = none)"/>
   <arg name="upsampling" default="" doc="joint_bilateral or bilinear: how the outputs reach the input size"/>
   <arg name="softargmin_window" default="" doc="head levels of the inference soft-argmin window (-1 = the checkpoint's, 0 = off)"/>
+  <arg name="sgbm_fusion" default="" doc="true or false: fuse the outputs with SGBM's checked disparity at the input's size"/>
+  <arg name="fusion_measurement_variance" default="" doc="px^2 of SGBM's checked disparity in the fusion"/>
   <arg name="max_sigma" default="" doc="px: the confident outputs drop pixels whose sigma exceeds this"/>
   <arg name="viz_auto_range" default="" doc="viz/*: running-percentile colour ranges instead of the fixed ones"/>
   <arg name="viz_disparity_min" default="" doc="px"/>
@@ -119,6 +121,8 @@
     <arg name="max_input_pixels" value="$(arg max_input_pixels)"/>
     <arg name="upsampling" value="$(arg upsampling)"/>
     <arg name="softargmin_window" value="$(arg softargmin_window)"/>
+    <arg name="sgbm_fusion" value="$(arg sgbm_fusion)"/>
+    <arg name="fusion_measurement_variance" value="$(arg fusion_measurement_variance)"/>
     <arg name="max_sigma" value="$(arg max_sigma)"/>
     <arg name="viz_auto_range" value="$(arg viz_auto_range)"/>
     <arg name="viz_disparity_min" value="$(arg viz_disparity_min)"/>

@@ -73,8 +73,9 @@ def parameters():
 def results_table():
     text = read("docs/results.md")
     commit = re.search(r"\(commit (\w+)\)", text).group(1)
-    default = yaml.safe_load(read("config/default.yaml"))["model"]
-    name = os.path.splitext(os.path.basename(default))[0]
+    config = yaml.safe_load(read("config/default.yaml"))
+    name = os.path.splitext(os.path.basename(config["model"]))[0]
+    fused = bool(config.get("sgbm_fusion", False))  # the rows as the node runs by default
     section = text.split("## What the node publishes", 1)[1].split("\n## ", 1)[0]
     pairs = {"Middlebury 2001-2006": re.search(r"of (\d+) pairs", text).group(1),
              "KITTI 2012": re.search(r"## KITTI 2012 \((\d+) training pairs\)", text).group(1)}
@@ -82,15 +83,15 @@ def results_table():
             "| SGBM at native size: >1 / >3 px %, MAE |", "|---|---|---|---|---|---|---|"]
     for line in section.splitlines():
         cells = [c.strip() for c in line.strip().strip("|").split("|")]
-        if len(cells) < 13 or cells[2] != "`%s`" % name:
+        if len(cells) < 13 or cells[2] != "`%s`" % name or ("SGBM fusion" in cells[3]) != fused:
             continue
         rows.append("| %s (%s) | %s | %s | %s | %s | %s | %s |" % (
             cells[0], pairs.get(cells[0], "?"), cells[1], cells[5], cells[6], cells[7], cells[8],
             cells[12]))
     if len(rows) < 4:
         raise SystemExit("make_readme: docs/results.md has no rows of the default model " + name)
-    return ("`docs/results.md` at commit `%s`, T = 8, MC mode, `%s`; errors at the pair's own "
-            "resolution, GT < 96 px:\n\n" % (commit, name)) + "\n".join(rows) + "\n"
+    return ("`docs/results.md` at commit `%s`, T = 8, MC mode, `%s`%s; errors at the pair's own "
+            "resolution, GT < 96 px:\n\n" % (commit, name, " with `sgbm_fusion`" if fused else "")) + "\n".join(rows) + "\n"
 
 
 def speed_table():

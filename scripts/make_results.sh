@@ -37,7 +37,8 @@ done
 
 "$BIN/make_synthetic" --out "$TMP/synthetic_test" --count "$SYNTH_COUNT" --split test >/dev/null
 
-# The outputs as the node publishes them (config/default.yaml: upsampling joint_bilateral).
+# The networks compared (config/default.yaml's upsampling joint_bilateral; without the node's
+# SGBM fusion, so that these rows compare the networks themselves).
 common=(--samples "$SAMPLES" --workers "$WORKERS" --threads-per-worker "$THREADS" --panels 1
         --panel-width 640 --upsampling joint_bilateral)
 run() {  # name kind root [extra flags...]
@@ -58,22 +59,29 @@ run synthetic_test synthetic "$TMP/synthetic_test"
 # pair's native size, scored at the pair's resolution with SGBM at native size; the previous
 # default (no soft-argmin window, bilinear) beside it.
 BUDGET="${BUDGET:-130000}"
-native() {  # name model upsampling kind root [extra flags...]
-  local name="$1" model="$2" up="$3" kind="$4" root="$5"
-  shift 5
+native() {  # name model upsampling fusion kind root [extra flags...]
+  local name="$1" model="$2" up="$3" fusion="$4" kind="$5" root="$6"
+  shift 6
   echo "make_results: $name" >&2
   "$BIN/evaluate" --dataset "$kind" --root "$root" --model "$TMP/$model.pt" --samples "$SAMPLES" \
     --workers "$WORKERS" --threads-per-worker "$THREADS" --panels 0 --upsampling "$up" --scale 1 \
-    --out "$TMP/native/$name" "$@" 2>"$TMP/$name.log"
+    --fusion "$fusion" --out "$TMP/native/$name" "$@" 2>"$TMP/$name.log"
 }
-for m in fast_probabilistic_guided_window3:joint_bilateral fast_probabilistic_guided:bilinear; do
-  mod="${m%%:*}" up="${m##*:}"
+# The default as the node runs it (config/default.yaml: joint_bilateral, sgbm_fusion with its
+# default measurement variance, the fusion's defaults), the same without the fusion, and the
+# previous default.
+for m in fast_probabilistic_guided_window3:joint_bilateral:sgbm \
+  fast_probabilistic_guided_window3:joint_bilateral:none fast_probabilistic_guided:bilinear:none; do
+  IFS=: read -r mod up fusion <<<"$m"
   [ -f "$TMP/$mod.pt" ] || continue
-  native "middlebury2001_budget_$mod" "$mod" "$up" middlebury2001 "$DATA/middlebury_v2" \
+  tag="$mod"
+  [ "$fusion" = none ] || tag="${mod}+fusion"
+  native "middlebury2001_budget_$tag" "$mod" "$up" "$fusion" middlebury2001 \
+    "$DATA/middlebury_v2" --max-input-pixels "$BUDGET"
+  native "middlebury2001_full_$tag" "$mod" "$up" "$fusion" middlebury2001 "$DATA/middlebury_v2"
+  native "kitti2012_budget_$tag" "$mod" "$up" "$fusion" kitti2012 "$DATA/kitti2012" \
     --max-input-pixels "$BUDGET"
-  native "middlebury2001_full_$mod" "$mod" "$up" middlebury2001 "$DATA/middlebury_v2"
-  native "kitti2012_budget_$mod" "$mod" "$up" kitti2012 "$DATA/kitti2012" --max-input-pixels "$BUDGET"
-  native "kitti2012_full_$mod" "$mod" "$up" kitti2012 "$DATA/kitti2012"
+  native "kitti2012_full_$tag" "$mod" "$up" "$fusion" kitti2012 "$DATA/kitti2012"
 done
 
 rm -rf "$OUT_PNG"
@@ -121,7 +129,9 @@ L += ["## What the node publishes, at the pair's own resolution\n",
       "default budget; or the pair at native size), the outputs brought back to the pair's size "
       "as the node does (`--upsampling`) and scored there, GT < 96 px; SGBM dense at native size "
       "in the same run. T = %s. Grid: the power ratio at the 2, 4 and 8 network-px periods of each "
-      "map, the largest (~1 = none; disparity / aleatoric sigma / epistemic sigma). The previous default is "
+      "map, the largest (~1 = none; disparity / aleatoric sigma / epistemic sigma). \"SGBM fusion\": "
+      "the node's default `sgbm_fusion` (`docs/design.md`, \"Fusion with SGBM at the input's size\"); "
+      "the rows without it show the network alone. The previous default is "
       "`fast_probabilistic_guided` (no soft-argmin window) with the bilinear upsampling it "
       "shipped with.\n" % (budget, samples),
       "| set | network input | model | upsampling | mean scale | >1 px % | >3 px % | MAE px | "
@@ -138,7 +148,9 @@ for d in sorted(glob.glob(os.path.join(native, "*"))):
         L.append("| %s | %s | `%s` | %s | %.3f | %.2f | %.2f | %.3f | %.1f / %.1f | %.2f | %s / %s / %s "
                  "| %.0f | %.2f / %.2f, %.3f |" % (
                      titles.get(sset, sset).split(" (")[0], "budget %s px" % budget if where == "budget"
-                     else "native size", k, n["upsampling"], m["mean_network_scale"],
+                     else "native size", k,
+                     n["upsampling"] + (" + SGBM fusion" if n.get("sgbm_fusion") else ""),
+                     m["mean_network_scale"],
                      m["bad1_percent"], m["bad3_percent"], m["mae_px"],
                      100 * cc["coverage_1sigma"], 100 * cc["coverage_2sigma"],
                      m["bad3_at_sgbm_density_percent"], g(m["grid"]["disparity"]),

@@ -79,6 +79,10 @@ struct NodeOptions {
   /// Head levels the inference soft-argmin averages around each pixel's most probable level;
   /// -1 = the checkpoint's (its softargmin_window), 0 = every level.
   int softargmin_window = -1;
+  /// Fuse the upsampled maps with SGBM's left-right-checked disparity of the pair at its own
+  /// size (core::fuseCheckedDisparity(): a gated Kalman update, measurement variance below).
+  bool sgbm_fusion = true;
+  double fusion_measurement_variance = 1.0;  ///< px^2 of SGBM's checked disparity, (0, 100]
   /// Online self-supervised adaptation (core::OnlineAdapter): a background lane adapts a copy
   /// of the weights to the frames it sees and the inference lanes take a version only when a
   /// guard on held-back frames finds it no worse. Off by default.

@@ -63,6 +63,15 @@ OutputFlags OutputFlags::read(const CliArgs& a) {
       a.real("--jbu-sigma-colour", f.joint_bilateral.sigma_colour, 1e-3, 1000.0);
   f.joint_bilateral.sigma_space =
       a.real("--jbu-sigma-space", f.joint_bilateral.sigma_space, 1e-3, 16.0);
+  const std::string fusion = a.str("--fusion", "none");
+  if (fusion != "none" && fusion != "sgbm")
+    throw ConfigError("--fusion " + fusion + ": expected none or sgbm");
+  SgbmFusionOptions& fu = f.sgbm_fusion;
+  fu.enabled = fusion == "sgbm";
+  fu.measurement_variance =
+      a.real("--fusion-measurement-variance", fu.measurement_variance, 1e-6, 100.0);
+  fu.gate = a.real("--fusion-gate", fu.gate, 1e-3, 10.0);
+  fu.max_innovation = a.real("--fusion-max-innovation", fu.max_innovation, 1e-3, 64.0);
   if (a.has("--softargmin-window"))
     f.softargmin_window =
         static_cast<int>(a.integer("--softargmin-window", 0, 0, kMaxSoftArgminWindow));
@@ -70,14 +79,22 @@ OutputFlags OutputFlags::read(const CliArgs& a) {
 }
 
 std::set<std::string> OutputFlags::names() {
-  return {"--max-input-pixels", "--upsampling", "--jbu-sigma-colour", "--jbu-sigma-space",
-          "--softargmin-window"};
+  return {"--max-input-pixels",
+          "--upsampling",
+          "--jbu-sigma-colour",
+          "--jbu-sigma-space",
+          "--softargmin-window",
+          "--fusion",
+          "--fusion-measurement-variance",
+          "--fusion-gate",
+          "--fusion-max-innovation"};
 }
 
 void OutputFlags::applyTo(SamplerOptions& so) const {
   so.max_input_pixels = max_input_pixels;
   so.upsampling = upsampling;
   so.joint_bilateral = joint_bilateral;
+  so.sgbm_fusion = sgbm_fusion;
 }
 
 void OutputFlags::applyTo(StereoModel& model) const {

@@ -45,6 +45,11 @@ nlohmann::json summaryJson(const EvaluationOptions& c, const PassTotals& p, doub
   j["scale"] = c.so.input_scale;
   j["max_input_pixels"] = c.so.max_input_pixels;
   j["upsampling"] = upsampleMethodName(c.so.upsampling);
+  j["sgbm_fusion"] = nlohmann::json::object();
+  if (c.so.sgbm_fusion.enabled)
+    j["sgbm_fusion"] = {{"measurement_variance_px2", c.so.sgbm_fusion.measurement_variance},
+                        {"gate_sigmas", c.so.sgbm_fusion.gate},
+                        {"max_innovation_px", c.so.sgbm_fusion.max_innovation}};
   j["sgbm_scale"] = c.so.input_scale;  // SGBM runs at --scale, never at the budget
   j["max_disparity_px"] = max_disp;
   j["samples"] = c.so.num_samples;
@@ -95,6 +100,11 @@ void writePreface(Report& rep, const EvaluationOptions& c, const std::vector<Mod
          << "; errors pooled over all pixels of all pairs (not per-image means)\n"
          << "- SGBM: OpenCV StereoSGBM MODE_SGBM_3WAY, blockSize 5, numDisparities "
          << sgbm_opt.num_disparities << ", P1 = 600, P2 = 2400, run in this evaluation\n";
+  if (c.so.sgbm_fusion.enabled)
+    rep.md << "- the network's outputs fused with SGBM's left-right-checked disparity of the pair "
+              "at its own size (gated Kalman update: measurement variance "
+           << c.so.sgbm_fusion.measurement_variance << " px^2, gate " << c.so.sgbm_fusion.gate
+           << " sigma, at most " << c.so.sgbm_fusion.max_innovation << " px)\n";
   for (const auto& r : runs) {
     const auto& m = r.model->meta();
     rep.md << "- model `" << r.label << "`: " << variantName(r.model->options().variant) << ", "

@@ -106,6 +106,10 @@ void NodeOptions::validate() const {
   require(softargmin_window >= -1 && softargmin_window <= core::kMaxSoftArgminWindow,
           "softargmin_window", std::to_string(softargmin_window),
           "must be -1 (the checkpoint's), 0 (off) or up to 1024 head levels");
+  require(std::isfinite(fusion_measurement_variance) && fusion_measurement_variance > 0.0 &&
+              fusion_measurement_variance <= 100.0,
+          "fusion_measurement_variance", num(fusion_measurement_variance),
+          "must be in (0, 100] px^2");
   require(adaptation_period >= 1 && adaptation_period <= 1'000'000, "adaptation_period",
           std::to_string(adaptation_period), "must be in [1, 1000000] frames per step");
   require(adapted_model_path.size() <= 4096, "adapted_model_path", "(a long path)",
@@ -128,6 +132,8 @@ core::SamplerOptions NodeOptions::samplerOptions() const {
   s.antithetic = mc_sampling == "antithetic";
   s.input_scale = input_scale;
   s.upsampling = core::parseUpsampleMethod(upsampling);
+  s.sgbm_fusion.enabled = sgbm_fusion;
+  s.sgbm_fusion.measurement_variance = fusion_measurement_variance;
   return s;
 }
 
@@ -253,6 +259,8 @@ NodeOptions nodeOptionsFromParams(const XmlRpc::XmlRpcValue& params, const std::
   r.read("max_input_pixels", o.max_input_pixels);
   r.read("upsampling", o.upsampling);
   r.read("softargmin_window", o.softargmin_window);
+  r.read("sgbm_fusion", o.sgbm_fusion);
+  r.read("fusion_measurement_variance", o.fusion_measurement_variance);
   r.read("online_adaptation", o.online_adaptation);
   r.read("adaptation_period", o.adaptation_period);
   r.read("adapted_model_path", o.adapted_model_path);

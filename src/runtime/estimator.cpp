@@ -1,8 +1,10 @@
 #include "bayes_stereo/runtime/estimator.hpp"
 
 #include <algorithm>
+#include <atomic>
 #include <chrono>
 #include <cmath>
+#include <future>
 #include <opencv2/imgproc.hpp>
 
 #include "bayes_stereo/runtime/error.hpp"
@@ -38,6 +40,7 @@ void SamplerOptions::validate() const {
     throw ConfigError("SamplerOptions.max_input_pixels = " + std::to_string(max_input_pixels) +
                       ": must be 0 (no budget) or in [1024, 1e8] px");
   joint_bilateral.validate();
+  sgbm_fusion.validate();
 }
 
 std::uint64_t sampleSeed(std::uint64_t seed, std::uint64_t index) {
@@ -289,6 +292,23 @@ void StereoEstimator::toInputSize(const SamplerOptions& opts, const cv::Mat& lef
   out.upsample_ms = msSince(t0);
 }
 
+int StereoEstimator::fusionRange(double scale) const {
+  // SGBM searches the range the network covers at the input's size (its range / the scale); a
+  // source that does not say searches the largest range SGBM takes.
+  const int range = source_->disparityRange();
+  if (range <= 0) return 1024;
+  return std::clamp(static_cast<int>(std::ceil(range / scale)), 16, 1024);
+}
+
+void StereoEstimator::fuseWithSgbm(const SamplerOptions& opts, const cv::Mat& measured,
+                                   StereoEstimate& out) const {
+  StageTimer t("frame.sgbm_fusion");
+  DisparityMaps m{out.disparity, out.aleatoric_variance, out.epistemic_variance};
+  const SgbmFusionStats s = fuseCheckedDisparity(m, measured, opts.sgbm_fusion);
+  out.variance = out.aleatoric_variance + out.epistemic_variance;
+  out.fused_fraction = s.pixels > 0 ? static_cast<double>(s.fused) / s.pixels : 0.0;
+}
+
 StereoEstimate StereoEstimator::estimate(const cv::Mat& left_in, const cv::Mat& right_in) {
   const auto t0 = std::chrono::steady_clock::now();
   checkImage(left_in, "left");
@@ -325,6 +345,21 @@ StereoEstimate StereoEstimator::estimate(const cv::Mat& left_in, const cv::Mat& 
     throw InputError("cannot prepare the pair: " + firstLine(e.what()));
   }
 
+  // The fusion's SGBM needs only the input pair: it runs beside the network's samples (their
+  // workers hold the cores, but SGBM's single thread fills their idle moments and the rounds'
+  // stragglers), and is joined before the fusion.
+  std::future<cv::Mat> fusion_sgbm;
+  std::atomic<double> fusion_sgbm_ms{0.0};
+  if (opts.sgbm_fusion.enabled) {
+    const int range = fusionRange(scale);
+    fusion_sgbm = std::async(std::launch::async, [&left_in, &right_in, range, &fusion_sgbm_ms] {
+      StageTimer t("frame.sgbm_fusion.sgbm");
+      const auto t1 = std::chrono::steady_clock::now();
+      cv::Mat m = checkedSgbmDisparity(left_in, right_in, range);
+      fusion_sgbm_ms = msSince(t1);
+      return m;
+    });
+  }
   StereoEstimate out;
   {
     StageTimer t(propagation ? "frame.propagation" : "frame.mc_samples");
@@ -342,6 +377,20 @@ StereoEstimate StereoEstimator::estimate(const cv::Mat& left_in, const cv::Mat& 
     out.variance = out.aleatoric_variance + out.epistemic_variance;
   }
   toInputSize(opts, left_in, left, scale, out);
+  if (fusion_sgbm.valid()) {
+    const auto t1 = std::chrono::steady_clock::now();
+    cv::Mat measured;
+    try {
+      measured = fusion_sgbm.get();
+    } catch (const Error&) {
+      throw;
+    } catch (const std::exception& e) {
+      throw InputError("the fusion's SGBM failed on the pair: " + firstLine(e.what()));
+    }
+    fuseWithSgbm(opts, measured, out);
+    out.fusion_wait_ms = msSince(t1);
+    out.fusion_sgbm_ms = fusion_sgbm_ms;
+  }
   out.scale = scale;
   out.total_ms = msSince(t0);
   out.ms_per_sample = out.total_ms / out.samples;

@@ -175,6 +175,8 @@ const InferenceOptions& StereoModel::inferenceOptions() const { return impl_->in
 
 double StereoModel::outputScale() const { return 1.0 / impl_->outputDivisor(); }
 
+int StereoModel::disparityRange() const { return options().max_disparity; }
+
 void StereoModel::prepare(const cv::Mat& left, const cv::Mat& right) {
   const int64_t m = impl_->loaded.options.sizeMultiple();
   impl_->left = imageToTensor(left, m);

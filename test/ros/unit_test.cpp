@@ -112,6 +112,8 @@ TEST(NodeOptions, DefaultsEqualConfigDefaultYaml) {
   EXPECT_EQ(num("max_input_pixels"), o.max_input_pixels);
   EXPECT_EQ(yaml.at("upsampling"), o.upsampling);
   EXPECT_EQ(num("softargmin_window"), o.softargmin_window);
+  EXPECT_EQ(yaml.at("sgbm_fusion") == "true", o.sgbm_fusion);
+  EXPECT_EQ(num("fusion_measurement_variance"), o.fusion_measurement_variance);
   EXPECT_EQ(num("max_sigma"), o.runtime.max_sigma);
   EXPECT_EQ(yaml.at("viz_auto_range") == "true", o.runtime.viz_auto_range);
   EXPECT_EQ(num("viz_disparity_min"), o.runtime.viz_disparity_min);
@@ -220,6 +222,10 @@ TEST(NodeOptions, EveryBadValueNamesTheParameter) {
   EXPECT_NE(bad([](auto& o) { o.max_input_pixels = 10; }).find("~max_input_pixels = 10"),
             std::string::npos);
   EXPECT_NE(bad([](auto& o) { o.upsampling = "cubic"; }).find("~upsampling = 'cubic'"),
+            std::string::npos);
+  EXPECT_NE(bad([](auto& o) {
+              o.fusion_measurement_variance = 0.0;
+            }).find("~fusion_measurement_variance = 0"),
             std::string::npos);
   EXPECT_NE(bad([](auto& o) { o.softargmin_window = -2; }).find("~softargmin_window = -2"),
             std::string::npos);

@@ -97,6 +97,9 @@ struct OutputFlags {
   long long max_input_pixels = 0;
   UpsampleMethod upsampling = UpsampleMethod::kBilinear;
   JointBilateralOptions joint_bilateral;
+  /// `--fusion none|sgbm`, `--fusion-measurement-variance R` (px^2), `--fusion-gate G`
+  /// (sigmas), `--fusion-max-innovation P` (px).
+  SgbmFusionOptions sgbm_fusion;
   int softargmin_window = -1;  ///< < 0: absent
   static OutputFlags read(const CliArgs& a);
   /// The value flags it reads, for a tool's CliArgs.

@@ -10,6 +10,7 @@
 #include <vector>
 
 #include "bayes_stereo/runtime/sample_source.hpp"
+#include "bayes_stereo/runtime/sgbm_fusion.hpp"
 #include "bayes_stereo/runtime/upsampling.hpp"
 
 namespace bayes_stereo::core {
@@ -41,6 +42,10 @@ struct SamplerOptions {
   /// How the outputs return to the input size when the pair was scaled (upsampleMixture()).
   UpsampleMethod upsampling = UpsampleMethod::kBilinear;
   JointBilateralOptions joint_bilateral;  ///< kJointBilateral's settings
+  /// After the upsampling, whatever the scale: the maps fused with SGBM's checked disparity of
+  /// the input pair at its own size, over the network's range at that size
+  /// (fuseCheckedDisparity(); off unless enabled).
+  SgbmFusionOptions sgbm_fusion;
   /// kPropagation: one pass on the calling thread with num_workers * threads_per_worker intra-op
   /// threads (set on that thread); num_samples and seed are then unused.
   UncertaintyMode uncertainty_mode = UncertaintyMode::kMonteCarlo;
@@ -72,6 +77,11 @@ struct StereoEstimate {
   double total_ms = 0.0;       ///< wall time of estimate(), ms
   double ms_per_sample = 0.0;  ///< total_ms / samples
   double upsample_ms = 0.0;    ///< of total_ms, the upsampling to the input size (0: none)
+  /// The fusion (0: off): the SGBM of the input pair (run beside the samples, so not all of it
+  /// is in total_ms), and the wait for it and the update after the samples (in total_ms).
+  double fusion_sgbm_ms = 0.0;
+  double fusion_wait_ms = 0.0;
+  double fused_fraction = 0.0;  ///< share of the pixels the fusion updated (0: off)
 };
 
 /// \brief Streaming Monte-Carlo moments (Welford) of per-sample disparity and variance maps.
@@ -124,6 +134,10 @@ class StereoEstimator {
   /// 1/scale, variances as the interpolation mixture's. left: the pair as prepared.
   void toInputSize(const SamplerOptions& opts, const cv::Mat& left_in, const cv::Mat& left,
                    double scale, StereoEstimate& out) const;
+  // SGBM's range for the fusion at the input's size: the source's range / scale, in [16, 1024].
+  int fusionRange(double scale) const;
+  // SamplerOptions::sgbm_fusion of the upsampled maps with `measured` (SGBM of the input pair).
+  void fuseWithSgbm(const SamplerOptions& opts, const cv::Mat& measured, StereoEstimate& out) const;
   void setCallerThreads(int threads);  // the calling thread's intra-op threads
 
   std::shared_ptr<SampleSource> source_;

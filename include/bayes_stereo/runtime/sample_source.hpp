@@ -43,6 +43,8 @@ class SampleSource {
   /// px, map pixel (i, j) centred on prepared pixel (k i + (k - 1) / 2, k j + (k - 1) / 2) (the
   /// k x k block it covers). The estimator upsamples from that grid to the input size.
   virtual double outputScale() const { return 1.0; }
+  /// The disparities predictions cover at the prepared size, [0, range) px; 0 = not said.
+  virtual int disparityRange() const { return 0; }
   /// Post-hoc calibration factor (> 0) the estimator multiplies both the aleatoric and the
   /// epistemic variance of every frame by (a checkpoint's sigma_scale^2); 1 = uncalibrated.
   virtual double varianceScale() const { return 1.0; }

@@ -158,6 +158,8 @@ class StereoModel : public SampleSource {
   void setInferenceOptions(const InferenceOptions& options);
   const InferenceOptions& inferenceOptions() const;
   double outputScale() const override;
+  /// options().max_disparity.
+  int disparityRange() const override;
   void initWorkerThread(int threads) const override;
 
  private:
