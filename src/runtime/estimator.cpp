@@ -309,6 +309,22 @@ void StereoEstimator::fuseWithSgbm(const SamplerOptions& opts, const cv::Mat& me
   out.fused_fraction = s.pixels > 0 ? static_cast<double>(s.fused) / s.pixels : 0.0;
 }
 
+std::future<cv::Mat> StereoEstimator::startFusionSgbm(const cv::Mat& left_in,
+                                                      const cv::Mat& right_in, double scale,
+                                                      std::atomic<double>& ms) const {
+  // The fusion's SGBM needs only the input pair: it runs beside the network's samples (their
+  // workers hold the cores, but SGBM's single thread fills their idle moments and the rounds'
+  // stragglers), and is joined before the fusion.
+  const int range = fusionRange(scale);
+  return std::async(std::launch::async, [&left_in, &right_in, range, &ms] {
+    StageTimer t("frame.sgbm_fusion.sgbm");
+    const auto t1 = std::chrono::steady_clock::now();
+    cv::Mat m = checkedSgbmDisparity(left_in, right_in, range);
+    ms = msSince(t1);
+    return m;
+  });
+}
+
 StereoEstimate StereoEstimator::estimate(const cv::Mat& left_in, const cv::Mat& right_in) {
   const auto t0 = std::chrono::steady_clock::now();
   checkImage(left_in, "left");
@@ -345,21 +361,10 @@ StereoEstimate StereoEstimator::estimate(const cv::Mat& left_in, const cv::Mat& 
     throw InputError("cannot prepare the pair: " + firstLine(e.what()));
   }
 
-  // The fusion's SGBM needs only the input pair: it runs beside the network's samples (their
-  // workers hold the cores, but SGBM's single thread fills their idle moments and the rounds'
-  // stragglers), and is joined before the fusion.
-  std::future<cv::Mat> fusion_sgbm;
   std::atomic<double> fusion_sgbm_ms{0.0};
-  if (opts.sgbm_fusion.enabled) {
-    const int range = fusionRange(scale);
-    fusion_sgbm = std::async(std::launch::async, [&left_in, &right_in, range, &fusion_sgbm_ms] {
-      StageTimer t("frame.sgbm_fusion.sgbm");
-      const auto t1 = std::chrono::steady_clock::now();
-      cv::Mat m = checkedSgbmDisparity(left_in, right_in, range);
-      fusion_sgbm_ms = msSince(t1);
-      return m;
-    });
-  }
+  std::future<cv::Mat> fusion_sgbm = opts.sgbm_fusion.enabled
+                                         ? startFusionSgbm(left_in, right_in, scale, fusion_sgbm_ms)
+                                         : std::future<cv::Mat>();
   StereoEstimate out;
   {
     StageTimer t(propagation ? "frame.propagation" : "frame.mc_samples");

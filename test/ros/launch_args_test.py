@@ -106,7 +106,7 @@ class LaunchArgs(unittest.TestCase):
 
     def test_every_parameter_is_an_argument(self):
         wanted = {k: non_default(k, v) for k, v in DEFAULTS.items()}
-        self.assertEqual(len(wanted), 31, "a key of config/default.yaml is not covered")
+        self.assertEqual(len(wanted), 33, "a key of config/default.yaml is not covered")
         for name, launch in LAUNCH.items():
             with self.subTest(launch=name):
                 got = node_params(load(launch, wanted), "/stereo")

@@ -1,7 +1,9 @@
 #pragma once
 
+#include <atomic>
 #include <condition_variable>
 #include <cstdint>
+#include <future>
 #include <memory>
 #include <mutex>
 #include <opencv2/core.hpp>
@@ -134,6 +136,9 @@ class StereoEstimator {
   /// 1/scale, variances as the interpolation mixture's. left: the pair as prepared.
   void toInputSize(const SamplerOptions& opts, const cv::Mat& left_in, const cv::Mat& left,
                    double scale, StereoEstimate& out) const;
+  // The fusion's SGBM of the input pair on its own thread; writes its wall time to `ms`.
+  std::future<cv::Mat> startFusionSgbm(const cv::Mat& left_in, const cv::Mat& right_in,
+                                       double scale, std::atomic<double>& ms) const;
   // SGBM's range for the fusion at the input's size: the source's range / scale, in [16, 1024].
   int fusionRange(double scale) const;
   // SamplerOptions::sgbm_fusion of the upsampled maps with `measured` (SGBM of the input pair).
