@@ -135,6 +135,11 @@ void StereoEstimator::setNumSamples(int num_samples) {
   options_.num_samples = num_samples;
 }
 
+void StereoEstimator::setSgbmFusion(bool enabled) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  options_.sgbm_fusion.enabled = enabled;
+}
+
 void StereoEstimator::setUncertaintyMode(UncertaintyMode mode) {
   if (mode == UncertaintyMode::kPropagation && !source_->supportsPropagation())
     throw ConfigError("uncertainty_mode = propagation: the sample source does not support it");
@@ -395,6 +400,7 @@ StereoEstimate StereoEstimator::estimate(const cv::Mat& left_in, const cv::Mat& 
     fuseWithSgbm(opts, measured, out);
     out.fusion_wait_ms = msSince(t1);
     out.fusion_sgbm_ms = fusion_sgbm_ms;
+    out.fusion_levels = fusionRange(scale);
   }
   out.scale = scale;
   out.total_ms = msSince(t0);

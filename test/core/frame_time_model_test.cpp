@@ -14,7 +14,12 @@ namespace bayes_stereo::core {
 namespace {
 
 TimedFrame frame(cv::Size net, cv::Size out, double total, double up) {
-  return {net, out, total, up};
+  TimedFrame f;
+  f.net = net;
+  f.output = out;
+  f.total_ms = total;
+  f.upsample_ms = up;
+  return f;
 }
 
 TEST(FrameTimeModel, FitsTheFixedAndPerPixelPartsByHand) {
@@ -53,6 +58,34 @@ TEST(FrameTimeModel, TheBudgetForARateInvertsThePrediction) {
   EXPECT_LT(m.networkPixelsFor(200.0, {752, 480}, 16, 2), px / 2);
   // A time below the fixed part and the upsampling: no budget holds it.
   EXPECT_EQ(m.networkPixelsFor(5.0, {752, 480}, 8, 2), 0.0);
+}
+
+TEST(FrameTimeModel, TheFusionScalesWithInputPixelsAndSgbmLevels) {
+  // The warm-up pair at 320x240 in the network and at the input (scale 1): the fusion added
+  // 30 ms with SGBM over 96 levels.
+  TimedFrame large = frame({320, 240}, {320, 240}, 110, 10);
+  large.fusion_ms = 30.0;
+  large.fusion_levels = 96;
+  const auto m = fitFrameTimeModel(large, frame({160, 120}, {160, 120}, 35, 3), 8, 2, false);
+  EXPECT_NEAR(m.ms_per_fusion_px_level, 30.0 / (76800.0 * 96), 1e-15);
+  EXPECT_NEAR(m.fusion_levels_at_scale_1, 96.0, 1e-12);
+  // The same pair: 30 ms more than without the fusion.
+  const auto off = fitFrameTimeModel(frame({320, 240}, {320, 240}, 110, 10),
+                                     frame({160, 120}, {160, 120}, 35, 3), 8, 2, false);
+  EXPECT_NEAR(m.predict({320, 240}, {320, 240}, 8, 2) - off.predict({320, 240}, {320, 240}, 8, 2),
+              30.0, 1e-9);
+  // A 640x480 camera with the network at 320x240: 4x the pixels, SGBM over 192 levels.
+  EXPECT_NEAR(m.fusionMs(76800.0, {640, 480}), 30.0 * 4 * 2, 1e-9);
+  // The T samples' rounds do not scale it.
+  EXPECT_NEAR(m.predict({320, 240}, {640, 480}, 16, 2) - off.predict({320, 240}, {640, 480}, 16, 2),
+              240.0, 1e-9);
+  // The budget for a rate still inverts the prediction, fusion included.
+  const double px = m.networkPixelsFor(400.0, {640, 480}, 8, 2);
+  const double w = std::sqrt(px * 4.0 / 3.0);
+  EXPECT_NEAR(
+      m.predict(cv::Size(static_cast<int>(w), static_cast<int>(w * 0.75)), {640, 480}, 8, 2), 400.0,
+      2.0);
+  EXPECT_LT(px, off.networkPixelsFor(400.0, {640, 480}, 8, 2));
 }
 
 TEST(FrameTimeModel, NoisyTimingsNeverGiveANegativePart) {

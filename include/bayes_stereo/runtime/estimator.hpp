@@ -83,6 +83,7 @@ struct StereoEstimate {
   /// is in total_ms), and the wait for it and the update after the samples (in total_ms).
   double fusion_sgbm_ms = 0.0;
   double fusion_wait_ms = 0.0;
+  int fusion_levels = 0;  ///< the disparities the fusion's SGBM searched, [0, levels) px; 0: off
   double fused_fraction = 0.0;  ///< share of the pixels the fusion updated (0: off)
 };
 
@@ -126,6 +127,8 @@ class StereoEstimator {
   /// Changes the uncertainty mode from the next frame on. ConfigError for kPropagation when the
   /// source does not support it.
   void setUncertaintyMode(UncertaintyMode mode);
+  /// Turns SamplerOptions::sgbm_fusion on or off from the next frame on (its settings kept).
+  void setSgbmFusion(bool enabled);
   SamplerOptions options() const;
 
  private:

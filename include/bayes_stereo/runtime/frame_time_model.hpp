@@ -14,8 +14,16 @@ struct FrameTimeModel {
   double fixed_ms = 0.0;           ///< per frame, ms (>= 0)
   double ms_per_network_px = 0.0;  ///< ms per network pixel (>= 0)
   double ms_per_output_px = 0.0;   ///< upsampling, ms per output pixel (>= 0)
-  int samples = 1, workers = 1;    ///< the T and W the frames were timed with
+  /// The SGBM fusion (SamplerOptions::sgbm_fusion; 0: off): ms per input pixel and SGBM level.
+  /// SGBM searches fusion_levels_at_scale_1 / scale levels, scale = the network's / the input's.
+  double ms_per_fusion_px_level = 0.0;
+  double fusion_levels_at_scale_1 = 0.0;
+  int samples = 1, workers = 1;  ///< the T and W the frames were timed with
   bool propagation = false;
+
+  /// \brief ms the fusion adds to a frame of `net_px` network pixels whose input is `output`
+  /// (empty: the network's own size).
+  double fusionMs(double net_px, const cv::Size& output) const;
 
   /// \brief ms of a frame whose network input is `net` and whose outputs are upsampled to
   /// `output` (empty: not upsampled), with T = `samples` on `workers` workers.
@@ -33,18 +41,23 @@ struct TimedFrame {
   cv::Size output;         ///< the upsampled output, px (empty when not upsampled)
   double total_ms = 0;     ///< StereoEstimate::total_ms
   double upsample_ms = 0;  ///< StereoEstimate::upsample_ms
+  /// What the fusion added to the frame (the same frame with it minus without), ms; 0: off.
+  double fusion_ms = 0;
+  int fusion_levels = 0;  ///< StereoEstimate::fusion_levels of the frame with the fusion
 };
 
 /// \brief The model through two frames of different network sizes (a line in the network
-/// pixels, its intercept clamped to [0, the larger frame's network time]) and the larger frame's
-/// upsampling per output pixel. Throws ConfigError unless the sizes differ and the times are
-/// finite and >= 0.
+/// pixels, its intercept clamped to [0, the larger frame's network time]), the larger frame's
+/// upsampling per output pixel and its fusion per input pixel and SGBM level. Throws ConfigError
+/// unless the sizes differ and the times are finite and >= 0.
 FrameTimeModel fitFrameTimeModel(const TimedFrame& large, const TimedFrame& small, int samples,
                                  int workers, bool propagation);
 
 /// \brief Times `est` on `left`/`right` and on the pair at half width and height (INTER_AREA),
 /// each the faster of two frames after one untimed frame of its size, and fits the model with
-/// `est`'s T, workers and mode.
+/// `est`'s T, workers and mode. With the SGBM fusion on, both are timed without it and the
+/// larger pair with it as well (the difference is the fusion's part); the fusion is on again
+/// after.
 /// Not thread-safe for `est` (one caller, as estimate()).
 FrameTimeModel measureFrameTimeModel(StereoEstimator& est, const cv::Mat& left,
                                      const cv::Mat& right);
