@@ -1,7 +1,6 @@
 #include "bayes_stereo/runtime/estimator.hpp"
 
 #include <algorithm>
-#include <atomic>
 #include <chrono>
 #include <cmath>
 #include <future>
@@ -315,18 +314,13 @@ void StereoEstimator::fuseWithSgbm(const SamplerOptions& opts, const cv::Mat& me
 }
 
 std::future<cv::Mat> StereoEstimator::startFusionSgbm(const cv::Mat& left_in,
-                                                      const cv::Mat& right_in, double scale,
-                                                      std::atomic<double>& ms) const {
+                                                      const cv::Mat& right_in, int range) const {
   // The fusion's SGBM needs only the input pair: it runs beside the network's samples (their
   // workers hold the cores, but SGBM's single thread fills their idle moments and the rounds'
   // stragglers), and is joined before the fusion.
-  const int range = fusionRange(scale);
-  return std::async(std::launch::async, [&left_in, &right_in, range, &ms] {
+  return std::async(std::launch::async, [&left_in, &right_in, range] {
     StageTimer t("frame.sgbm_fusion.sgbm");
-    const auto t1 = std::chrono::steady_clock::now();
-    cv::Mat m = checkedSgbmDisparity(left_in, right_in, range);
-    ms = msSince(t1);
-    return m;
+    return checkedSgbmDisparity(left_in, right_in, range);
   });
 }
 
@@ -366,9 +360,9 @@ StereoEstimate StereoEstimator::estimate(const cv::Mat& left_in, const cv::Mat& 
     throw InputError("cannot prepare the pair: " + firstLine(e.what()));
   }
 
-  std::atomic<double> fusion_sgbm_ms{0.0};
+  const int fusion_levels = opts.sgbm_fusion.enabled ? fusionRange(scale) : 0;
   std::future<cv::Mat> fusion_sgbm = opts.sgbm_fusion.enabled
-                                         ? startFusionSgbm(left_in, right_in, scale, fusion_sgbm_ms)
+                                         ? startFusionSgbm(left_in, right_in, fusion_levels)
                                          : std::future<cv::Mat>();
   StereoEstimate out;
   {
@@ -388,7 +382,6 @@ StereoEstimate StereoEstimator::estimate(const cv::Mat& left_in, const cv::Mat& 
   }
   toInputSize(opts, left_in, left, scale, out);
   if (fusion_sgbm.valid()) {
-    const auto t1 = std::chrono::steady_clock::now();
     cv::Mat measured;
     try {
       measured = fusion_sgbm.get();
@@ -398,9 +391,7 @@ StereoEstimate StereoEstimator::estimate(const cv::Mat& left_in, const cv::Mat& 
       throw InputError("the fusion's SGBM failed on the pair: " + firstLine(e.what()));
     }
     fuseWithSgbm(opts, measured, out);
-    out.fusion_wait_ms = msSince(t1);
-    out.fusion_sgbm_ms = fusion_sgbm_ms;
-    out.fusion_levels = fusionRange(scale);
+    out.fusion_levels = fusion_levels;
   }
   out.scale = scale;
   out.total_ms = msSince(t0);

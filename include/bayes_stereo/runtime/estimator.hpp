@@ -1,6 +1,5 @@
 #pragma once
 
-#include <atomic>
 #include <condition_variable>
 #include <cstdint>
 #include <future>
@@ -79,10 +78,6 @@ struct StereoEstimate {
   double total_ms = 0.0;       ///< wall time of estimate(), ms
   double ms_per_sample = 0.0;  ///< total_ms / samples
   double upsample_ms = 0.0;    ///< of total_ms, the upsampling to the input size (0: none)
-  /// The fusion (0: off): the SGBM of the input pair (run beside the samples, so not all of it
-  /// is in total_ms), and the wait for it and the update after the samples (in total_ms).
-  double fusion_sgbm_ms = 0.0;
-  double fusion_wait_ms = 0.0;
   int fusion_levels = 0;  ///< the disparities the fusion's SGBM searched, [0, levels) px; 0: off
   double fused_fraction = 0.0;  ///< share of the pixels the fusion updated (0: off)
 };
@@ -139,9 +134,9 @@ class StereoEstimator {
   /// 1/scale, variances as the interpolation mixture's. left: the pair as prepared.
   void toInputSize(const SamplerOptions& opts, const cv::Mat& left_in, const cv::Mat& left,
                    double scale, StereoEstimate& out) const;
-  // The fusion's SGBM of the input pair on its own thread; writes its wall time to `ms`.
+  // The fusion's SGBM of the input pair over [0, range) px, on its own thread.
   std::future<cv::Mat> startFusionSgbm(const cv::Mat& left_in, const cv::Mat& right_in,
-                                       double scale, std::atomic<double>& ms) const;
+                                       int range) const;
   // SGBM's range for the fusion at the input's size: the source's range / scale, in [16, 1024].
   int fusionRange(double scale) const;
   // SamplerOptions::sgbm_fusion of the upsampled maps with `measured` (SGBM of the input pair).
