@@ -18,9 +18,11 @@ if [ ! -f "$MODEL" ]; then
   MODEL="random:probabilistic:fast"
 fi
 # aloe is 1282x1110 with disparities up to ~210 px: run the network at 1/4 scale (~320x278,
-# within the fast preset's 96 px range); outputs come back at full size in full-size px.
+# within the fast preset's 96 px range); outputs come back at full size in full-size px, fused
+# with SGBM's checked disparity of the full-size pair as the node's default does (sgbm_fusion).
 "$BIN/infer" --left "$DATA/aloeL.jpg" --right "$DATA/aloeR.jpg" --model "$MODEL" \
-  --samples 8 --workers 2 --scale 0.25 --upsampling joint_bilateral --gt "$DATA/aloeGT.png" --out "$OUT/aloe" \
+  --samples 8 --workers 2 --scale 0.25 --upsampling joint_bilateral --fusion sgbm \
+  --gt "$DATA/aloeGT.png" --out "$OUT/aloe" \
   | tee "$OUT/summary.txt"
 echo "demo: outputs in $OUT/aloe (disparity.png, aleatoric_std.png, epistemic_std.png, *.pfm, summary.json)" \
   | tee -a "$OUT/summary.txt"

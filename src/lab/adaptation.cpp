@@ -23,6 +23,7 @@
 #include "bayes_stereo/runtime/estimator.hpp"
 #include "bayes_stereo/runtime/hints.hpp"
 #include "bayes_stereo/runtime/image_tensor.hpp"
+#include "bayes_stereo/runtime/posterior_anchor.hpp"
 #include "bayes_stereo/runtime/stereo_model.hpp"
 
 namespace bayes_stereo::core {
@@ -152,6 +153,10 @@ void AdaptRunOptions::validate() const {
   if (refine_blocks < 0 || refine_blocks > 8)
     throw ConfigError("adapt: refine_blocks = " + std::to_string(refine_blocks) +
                       ": must be in [0, 8]");
+  if (anchor_to_start && refine_blocks > 0)
+    throw ConfigError(
+        "adapt: --anchor-to-start with --refine-blocks: a fresh refinement has no starting "
+        "posterior to anchor to");
   if (batch < 1 || batch > 4096)
     throw ConfigError("adapt: batch = " + std::to_string(batch) + ": must be in [1, 4096]");
   distributed.validate();
@@ -297,6 +302,8 @@ void saveAdaptation(const AdaptRunOptions& o, const fs::path& dir, const AdaptSt
   j["proxy_weight"] = o.proxy_weight;
   j["proxy_l1"] = o.proxy_l1;
   j["synthetic_every"] = o.synthetic_every;
+  j["anchor_to_start"] = o.anchor_to_start;
+  j["freeze_batch_norm"] = o.train.freeze_batch_norm;
   if (world > 1 || o.batch > 1) {
     j["world_size"] = world;
     j["batch_per_rank"] = o.batch;
@@ -385,6 +392,10 @@ long long runAdaptation(const AdaptRunOptions& o, const std::atomic<bool>* stop)
   topt.decay_start = start.start_step + o.train.decay_start;  // relative to the adaptation's start
   Trainer trainer(net, topt);
   trainer.setSteps(start.steps);
+  // The anchor is the starting checkpoint's posterior, also on a resume (not the resumed one).
+  const PosteriorAnchor anchor =
+      o.anchor_to_start ? PosteriorAnchor(net, loadCheckpoint(o.init).net) : PosteriorAnchor();
+  if (o.anchor_to_start) trainer.setKlTerm([&anchor] { return anchor.kl(); });
   if (start.resuming && fs::exists(dir / "optimizer.pt"))
     trainer.loadOptimizer((dir / "optimizer.pt").string());
   const SyntheticGenerator gen(trainingSceneOptions(o.train, model.max_disparity));

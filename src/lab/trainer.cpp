@@ -5,6 +5,7 @@
 
 #include "bayes_stereo/runtime/error.hpp"
 #include "bayes_stereo/runtime/estimator.hpp"
+#include "bayes_stereo/runtime/posterior_anchor.hpp"
 
 namespace bayes_stereo::core {
 
@@ -89,9 +90,10 @@ Trainer::Trainer(GcNet net, const TrainOptions& options)
 
 void Trainer::setTrainMode() {
   net_->train();
-  if (!options_.refine_only) return;
-  for (auto& c : net_->named_children())
-    if (c.key() != "refine") c.value()->eval();
+  if (options_.refine_only)
+    for (auto& c : net_->named_children())
+      if (c.key() != "refine") c.value()->eval();
+  if (options_.freeze_batch_norm) keepBatchNormStatistics(*net_);
 }
 
 TrainStepStats Trainer::lossOf(const GcNetOutput& out, const torch::Tensor& gt,
@@ -102,7 +104,7 @@ TrainStepStats Trainer::lossOf(const GcNetOutput& out, const torch::Tensor& gt,
                         : maskedL1(out.disparity, gt, mask);
   auto loss = data;
   if (with_kl && net_->options().isBayesian()) {
-    auto kl = net_->kl() / options_.klDenominator();
+    auto kl = klTerm() / options_.klDenominator();
     st.kl = kl.item<double>();
     loss = loss + kl;
   }
@@ -138,7 +140,7 @@ TrainStepStats Trainer::stepWithBatch(const std::vector<UnlabeledExample>& examp
     auto loss = data;
     double kl = 0.0;
     if (net_->options().isBayesian()) {
-      auto kl_term = net_->kl() / options_.klDenominator();
+      auto kl_term = klTerm() / options_.klDenominator();
       kl = kl_term.item<double>();
       loss = loss + kl_term;
     }

@@ -241,25 +241,11 @@ OnlineAdapter::OnlineAdapter(const LoadedNetwork& shipped, const OnlineAdaptatio
   optimizer_ = std::make_unique<torch::optim::RMSprop>(
       training_->parameters(), torch::optim::RMSpropOptions(options_.learning_rate));
   published_ = snapshot(in_use_, 0);
-  if (options_.anchor_to_shipped) {
-    // The two copies have one architecture: their modules pair up in order.
-    const auto ours = training_->modules(false), theirs = shipped_.net->modules(false);
-    for (std::size_t i = 0; i < ours.size() && i < theirs.size(); ++i) {
-      auto layer = std::dynamic_pointer_cast<BayesConvImpl>(ours[i]);
-      const auto from = std::dynamic_pointer_cast<BayesConvImpl>(theirs[i]);
-      if (!layer || !from || !layer->bayesian()) continue;
-      torch::NoGradGuard no_grad;
-      anchors_.push_back({layer, from->weightMean().detach().clone(), from->sigma().detach()});
-    }
-  }
+  if (options_.anchor_to_shipped) anchor_ = PosteriorAnchor(training_, shipped_.net);
 }
 
 torch::Tensor OnlineAdapter::klTerm() const {
-  if (!options_.anchor_to_shipped) return training_->kl();
-  auto total = torch::zeros({});
-  for (const auto& a : anchors_)
-    total = total + gaussianKlTo(a.layer->weightMean(), a.layer->sigma(), a.mu, a.sigma);
-  return total;
+  return options_.anchor_to_shipped ? anchor_.kl() : training_->kl();
 }
 
 OnlineAdapter::~OnlineAdapter() = default;
@@ -313,11 +299,7 @@ double OnlineAdapter::step() {
   const int y0 = static_cast<int>(rng() % static_cast<std::uint64_t>(f.left.rows - s.height + 1));
   const Example e = exampleOf(f.left, f.right, f.hints, cv::Rect({x0, y0}, s), model);
   training_->train();
-  if (options_.freeze_batch_norm)
-    for (const auto& m : training_->modules(false))
-      if (dynamic_cast<torch::nn::BatchNorm2dImpl*>(m.get()) ||
-          dynamic_cast<torch::nn::BatchNorm3dImpl*>(m.get()))
-        m->eval();
+  if (options_.freeze_batch_norm) keepBatchNormStatistics(*training_);
   SampleContext ctx;
   ctx.mode = model.isBayesian() ? SampleMode::kFlipout : SampleMode::kMean;
   ctx.generator = at::make_generator<at::CPUGeneratorImpl>(

@@ -30,6 +30,8 @@ void usage() {
          "      [--threads N] [--no-progress]\n"
          "      [--refine-blocks N (add a fresh residual refinement of N blocks, 1-8)]\n"
          "      [--refine-only (train the refinement alone; the rest stays frozen)]\n"
+         "      [--anchor-to-start (KL to the --model's posterior, not to N(0, s^2))]\n"
+         "      [--freeze-batch-norm (batch norms keep their running statistics)]\n"
          "  Data-parallel (c10d over Gloo, CPU): [--batch 1 (examples per step and rank)]\n"
          "      [--world-size N] [--rank R] [--master HOST:PORT (rank 0's address)]\n"
          "      [--dist-timeout 60 (s: a rank that dies or never joins stops the others)]\n"
@@ -122,6 +124,7 @@ void readTrainFlags(const CliArgs& a, AdaptRunOptions& o) {
   o.train.crop_width = crop.width;
   o.train.crop_height = crop.height;
   o.train.refine_only = a.has("--refine-only");
+  o.train.freeze_batch_norm = a.has("--freeze-batch-norm");
 }
 
 // Every flag is read and checked here, before any work: ConfigError names the flag, InputError
@@ -162,7 +165,8 @@ AdaptRunOptions readOptions(int argc, char** argv) {
                                                  "--threads",
                                                  "--refine-blocks",
                                                  "--batch"}),
-                  {"--resume", "--no-progress", "--refine-only", "--proxy-l1"});
+                  {"--resume", "--no-progress", "--refine-only", "--proxy-l1", "--anchor-to-start",
+                   "--freeze-batch-norm"});
   o.init = a.str("--model");
   o.out_dir = a.str("--out");
   o.steps = a.integer("--steps", 2000);
@@ -171,6 +175,7 @@ AdaptRunOptions readOptions(int argc, char** argv) {
   o.photometric_weight = a.real("--photometric", 1.0);
   o.proxy_weight = a.real("--proxy", 1.0);
   o.proxy_l1 = a.has("--proxy-l1");
+  o.anchor_to_start = a.has("--anchor-to-start");
   o.synthetic_every = static_cast<int>(a.integer("--synthetic-every", 2));
   std::tie(o.min_scale, o.max_scale) = readScaleRange(a);
   o.checkpoint_minutes = a.real("--checkpoint-minutes", 5.0);

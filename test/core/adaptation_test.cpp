@@ -113,6 +113,83 @@ TEST(Adaptation, AdaptsATinyModelAndRecordsTheData) {
   fs::remove_all(root);
 }
 
+/// The kl column of an adapt_log.csv, one value per logged step.
+std::vector<double> loggedKl(const std::string& dir) {
+  std::ifstream log(dir + "/adapt_log.csv");
+  std::string line;
+  std::vector<double> out;
+  std::getline(log, line);  // header
+  while (std::getline(log, line)) {
+    std::vector<std::string> f;
+    std::stringstream ss(line);
+    for (std::string c; std::getline(ss, c, ',');) f.push_back(c);
+    if (f.size() == 9u) out.push_back(std::stod(f[5]));
+  }
+  return out;
+}
+
+/// Every running statistic of a checkpoint's batch norms, flattened.
+torch::Tensor runningStatistics(const std::string& path) {
+  std::vector<torch::Tensor> out;
+  for (const auto& b : loadCheckpoint(path).net->named_buffers())
+    if (b.key().find("running_") != std::string::npos) out.push_back(b.value().flatten());
+  return torch::cat(out);
+}
+
+TEST(Adaptation, AnchorsToTheStartingPosteriorAndKeepsBatchNormStatistics) {
+  const auto root = fs::temp_directory_path() / ("bayes_adapt_anchor_" + std::to_string(getpid()));
+  fs::create_directories(root);
+  const std::string init = test::trainTinyCheckpoint((root / "base").string());
+  double first_kl[2] = {0.0, 0.0};
+  for (const bool anchored : {true, false}) {
+    const std::string out = (root / (anchored ? "anchored" : "prior")).string();
+    auto o = test::toyAdaptation(init, out);
+    o.steps = 2;
+    o.synthetic_every = 0;
+    o.anchor_to_start = anchored;
+    o.train.freeze_batch_norm = anchored;
+    EXPECT_EQ(runAdaptation(o), 3);
+    const auto kl = loggedKl(out);
+    ASSERT_EQ(kl.size(), 2u);
+    first_kl[anchored ? 0 : 1] = kl[0];
+    const double moved = (runningStatistics(out + "/checkpoint.pt") - runningStatistics(init))
+                             .abs()
+                             .max()
+                             .item<double>();
+    if (anchored) {
+      EXPECT_EQ(moved, 0.0);  // the batch norms kept the starting statistics
+      // A resume keeps the starting checkpoint as the anchor (not the resumed one, whose KL
+      // would start again at 0): 2 steps and a resume to 3 log what 3 steps in one run log.
+      o.resume = true;
+      o.steps = 3;
+      EXPECT_EQ(runAdaptation(o), 4);
+      auto straight = test::toyAdaptation(init, (root / "straight").string());
+      straight.steps = 3;
+      straight.synthetic_every = 0;
+      straight.anchor_to_start = true;
+      straight.train.freeze_batch_norm = true;
+      EXPECT_EQ(runAdaptation(straight), 4);
+      const auto resumed = loggedKl(out), whole = loggedKl(straight.out_dir);
+      ASSERT_EQ(resumed.size(), 3u);
+      ASSERT_EQ(whole.size(), 3u);
+      EXPECT_GT(resumed[2], 0.0);
+      EXPECT_EQ(resumed[2], whole[2]);
+    } else {
+      EXPECT_GT(moved, 0.0);
+    }
+  }
+  // The first step runs at the starting weights: KL(q || q_start) = 0 there, KL(q || N(0, s^2))
+  // is not.
+  EXPECT_EQ(first_kl[0], 0.0);
+  EXPECT_GT(first_kl[1], 0.0);
+  // A fresh refinement has no starting posterior: refused before any work.
+  auto o = test::toyAdaptation(init, (root / "refined").string());
+  o.anchor_to_start = true;
+  o.refine_blocks = 1;
+  EXPECT_THROW(runAdaptation(o), ConfigError);
+  fs::remove_all(root);
+}
+
 TEST(ProxyL1, RealStepsLeaveTheAleatoricHeadAlone) {
   // Real steps only, proxy term only: with proxy_l1 no gradient reaches the log-variance output
   // channel of the (deterministic) head, so its weights stay exactly as loaded; with Kendall's
@@ -159,7 +236,8 @@ TEST(TrainRecipe, LearningRateScheduleWarmsUpAndDecays) {
   EXPECT_DOUBLE_EQ(t.learningRateAt(0, 200), 1e-3);
   EXPECT_DOUBLE_EQ(t.learningRateAt(50, 200), 1e-4);  // 1/10 of the way through the warm-up
   EXPECT_DOUBLE_EQ(t.learningRateAt(59, 200), 1e-3);
-  EXPECT_NEAR(t.learningRateAt(150, 200), 1e-5 + 0.5 * (1e-3 - 1e-5), 1e-12);  // cosine midpoint
+  EXPECT_NEAR(t.learningRateAt(150, 200), 1e-5 + 0.5 * (1e-3 - 1e-5),
+              1e-12);  // cosine midpoint
   EXPECT_NEAR(t.learningRateAt(200, 200), 1e-5, 1e-12);
   t.lr_final = 0;
   EXPECT_DOUBLE_EQ(t.learningRateAt(199, 200), 1e-3);  // constant
@@ -209,7 +287,8 @@ TEST(TrainSceneMix, DefaultsAreTheGeneratorsAndBadValuesAreNamed) {
 
 TEST(HintCorruption, OneEllipseOfHintsMovesByOneOffsetAndTheRestStays) {
   // Hints of 40 px everywhere except a hint-less stripe: per seed, the moved hints form one
-  // ellipse (a convex region per row), all by the same offset of 3-16 px, and nothing else moves.
+  // ellipse (a convex region per row), all by the same offset of 3-16 px, and nothing else
+  // moves.
   cv::Mat base(128, 256, CV_32FC1, cv::Scalar(40.0f));
   base.colRange(100, 110).setTo(0.0f);
   int moved_seeds = 0, negative = 0, positive = 0;

@@ -59,7 +59,10 @@ struct AdaptRunOptions {
   /// with this the aleatoric head learns from the synthetic steps (true GT) only.
   bool proxy_l1 = false;
   int synthetic_every = 2;  ///< every n-th step is a synthetic GT step (0 = none)
-  double min_scale = 0.5;   ///< each step resizes its pair by a factor in [min, max]
+  /// The KL term is to the starting checkpoint's posterior (PosteriorAnchor; `init` also when
+  /// resuming) instead of to the N(0, s^2) prior of training, as the node's online adaptation.
+  bool anchor_to_start = false;
+  double min_scale = 0.5;  ///< each step resizes its pair by a factor in [min, max]
   double max_scale = 1.0;
   /// > 0: the init checkpoint (which has no refinement) gets a fresh one of this many blocks
   /// (ModelOptions::refine_blocks) before the first step; a refined init must have this many.

@@ -54,6 +54,9 @@ struct TrainOptions {
   /// Train the refinement only (ModelOptions::refine_blocks > 0): every other parameter is
   /// frozen (not in the optimiser, no gradient) and its BatchNorms stay in eval mode.
   bool refine_only = false;
+  /// Every BatchNorm keeps its running statistics during the steps (eval-mode batch norm; its
+  /// scale and shift still learn): an adaptation's few scenes would otherwise replace them.
+  bool freeze_batch_norm = false;
 
   void validate() const;
   double klDenominator() const;
@@ -121,6 +124,9 @@ class Trainer {
   /// update. Stats are the means.
   TrainStepStats stepWithBatch(const std::vector<UnlabeledExample>& examples,
                                const std::vector<long long>& keys);
+  /// The KL term of every step before its division by the KL denominator (a scalar with
+  /// gradient): e.g. PosteriorAnchor::kl(). Empty = the network's KL to its N(0, s^2) prior.
+  void setKlTerm(std::function<torch::Tensor()> kl) { kl_term_ = std::move(kl); }
   /// Sets the learning rate of every parameter group from the next step on.
   void setLearningRate(double lr);
   long long steps() const { return steps_; }
@@ -131,8 +137,10 @@ class Trainer {
   void loadOptimizer(const std::string& path);
 
  private:
-  /// net_->train(), then the frozen part back to eval mode when refine_only.
+  /// net_->train(), then the frozen part back to eval mode when refine_only and the batch norms
+  /// when freeze_batch_norm.
   void setTrainMode();
+  torch::Tensor klTerm() const { return kl_term_ ? kl_term_() : net_->kl(); }
   TrainStepStats lossOf(const GcNetOutput& out, const torch::Tensor& gt, const torch::Tensor& mask,
                         bool with_kl, torch::Tensor* total);
   GcNet net_;
@@ -140,6 +148,7 @@ class Trainer {
   torch::optim::RMSprop optimizer_;
   long long steps_ = 0;
   std::function<void(TrainStepStats&)> hook_;
+  std::function<torch::Tensor()> kl_term_;
 };
 
 }  // namespace bayes_stereo::core

@@ -12,6 +12,7 @@
 #include <vector>
 
 #include "bayes_stereo/runtime/checkpoint.hpp"
+#include "bayes_stereo/runtime/posterior_anchor.hpp"
 
 namespace bayes_stereo::core {
 
@@ -175,11 +176,7 @@ class OnlineAdapter {
   std::mutex work_mutex_;  // guards everything below
   GcNet training_{nullptr}, in_use_{nullptr};
   /// anchor_to_shipped: each Bayesian layer of training_ with the shipped (mu, sigma), detached.
-  struct Anchor {
-    std::shared_ptr<BayesConvImpl> layer;
-    torch::Tensor mu, sigma;
-  };
-  std::vector<Anchor> anchors_;
+  PosteriorAnchor anchor_;
   torch::Tensor klTerm() const;
   std::unique_ptr<torch::optim::RMSprop> optimizer_;
   std::deque<Frame> ring_, guard_;
