@@ -153,6 +153,9 @@ void AdaptRunOptions::validate() const {
   if (refine_blocks < 0 || refine_blocks > 8)
     throw ConfigError("adapt: refine_blocks = " + std::to_string(refine_blocks) +
                       ": must be in [0, 8]");
+  if (!(proxy_agreement >= 0.0 && proxy_agreement <= 64.0))
+    throw ConfigError("adapt: proxy_agreement = " + std::to_string(proxy_agreement) +
+                      ": must be in [0, 64] px");
   if (anchor_to_start && refine_blocks > 0)
     throw ConfigError(
         "adapt: --anchor-to-start with --refine-blocks: a fresh refinement has no starting "
@@ -216,9 +219,14 @@ UnlabeledExample realExample(const AdaptRunOptions& o, const ModelOptions& model
       total = total + o.photometric_weight * ph;
     }
     if (o.proxy_weight > 0) {
+      const auto mask =
+          o.proxy_agreement > 0
+              ? proxy_mask *
+                    ((out.disparity.detach() - proxy).abs() <= o.proxy_agreement).to(torch::kFloat)
+              : proxy_mask;
       auto px = model.hasAleatoric() && !o.proxy_l1
-                    ? kendallLoss(out.disparity, out.log_var, proxy, proxy_mask)
-                    : maskedL1(out.disparity, proxy, proxy_mask);
+                    ? kendallLoss(out.disparity, out.log_var, proxy, mask)
+                    : maskedL1(out.disparity, proxy, mask);
       losses.proxy += px.item<double>() / n;
       total = total + o.proxy_weight * px;
     }
@@ -301,6 +309,7 @@ void saveAdaptation(const AdaptRunOptions& o, const fs::path& dir, const AdaptSt
   j["photometric_weight"] = o.photometric_weight;
   j["proxy_weight"] = o.proxy_weight;
   j["proxy_l1"] = o.proxy_l1;
+  j["proxy_agreement_px"] = o.proxy_agreement;
   j["synthetic_every"] = o.synthetic_every;
   j["anchor_to_start"] = o.anchor_to_start;
   j["freeze_batch_norm"] = o.train.freeze_batch_norm;

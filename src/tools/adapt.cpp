@@ -22,6 +22,8 @@ void usage() {
          "      [--lr-final LR --decay-start N (cosine decay to LR from the run's N-th step)]\n"
          "      [--photometric 1.0] [--proxy 1.0] [--synthetic-every 2 (0 = real pairs only)]\n"
          "      [--proxy-l1 (proxy term on the disparity only; sigma from the synthetic steps)]\n"
+         "      [--proxy-agree PX (proxy term only where it is within PX of the network; 0 = "
+         "all)]\n"
          "      [--scale-range 0.5,1.0] [--crop 256x128] [--euroc-every 1] [--seed 0]\n"
          "      [--planned-examples 20000] [--kl-scale pixel|image] [--hint-dropout 0.2]\n"
          "      [--hint-corruption 0 (synthetic steps: chance of one region of wrong hints)]\n"
@@ -164,7 +166,8 @@ AdaptRunOptions readOptions(int argc, char** argv) {
                                                  "--log-every",
                                                  "--threads",
                                                  "--refine-blocks",
-                                                 "--batch"}),
+                                                 "--batch",
+                                                 "--proxy-agree"}),
                   {"--resume", "--no-progress", "--refine-only", "--proxy-l1", "--anchor-to-start",
                    "--freeze-batch-norm"});
   o.init = a.str("--model");
@@ -176,6 +179,7 @@ AdaptRunOptions readOptions(int argc, char** argv) {
   o.proxy_weight = a.real("--proxy", 1.0);
   o.proxy_l1 = a.has("--proxy-l1");
   o.anchor_to_start = a.has("--anchor-to-start");
+  o.proxy_agreement = a.real("--proxy-agree", 0.0);
   o.synthetic_every = static_cast<int>(a.integer("--synthetic-every", 2));
   std::tie(o.min_scale, o.max_scale) = readScaleRange(a);
   o.checkpoint_minutes = a.real("--checkpoint-minutes", 5.0);

@@ -113,8 +113,8 @@ TEST(Adaptation, AdaptsATinyModelAndRecordsTheData) {
   fs::remove_all(root);
 }
 
-/// The kl column of an adapt_log.csv, one value per logged step.
-std::vector<double> loggedKl(const std::string& dir) {
+/// Column `column` of an adapt_log.csv (4 proxy, 5 kl), one value per logged step.
+std::vector<double> loggedColumn(const std::string& dir, int column) {
   std::ifstream log(dir + "/adapt_log.csv");
   std::string line;
   std::vector<double> out;
@@ -123,7 +123,7 @@ std::vector<double> loggedKl(const std::string& dir) {
     std::vector<std::string> f;
     std::stringstream ss(line);
     for (std::string c; std::getline(ss, c, ',');) f.push_back(c);
-    if (f.size() == 9u) out.push_back(std::stod(f[5]));
+    if (f.size() == 9u) out.push_back(std::stod(f[column]));
   }
   return out;
 }
@@ -149,7 +149,7 @@ TEST(Adaptation, AnchorsToTheStartingPosteriorAndKeepsBatchNormStatistics) {
     o.anchor_to_start = anchored;
     o.train.freeze_batch_norm = anchored;
     EXPECT_EQ(runAdaptation(o), 3);
-    const auto kl = loggedKl(out);
+    const auto kl = loggedColumn(out, 5);
     ASSERT_EQ(kl.size(), 2u);
     first_kl[anchored ? 0 : 1] = kl[0];
     const double moved = (runningStatistics(out + "/checkpoint.pt") - runningStatistics(init))
@@ -169,7 +169,7 @@ TEST(Adaptation, AnchorsToTheStartingPosteriorAndKeepsBatchNormStatistics) {
       straight.anchor_to_start = true;
       straight.train.freeze_batch_norm = true;
       EXPECT_EQ(runAdaptation(straight), 4);
-      const auto resumed = loggedKl(out), whole = loggedKl(straight.out_dir);
+      const auto resumed = loggedColumn(out, 5), whole = loggedColumn(straight.out_dir, 5);
       ASSERT_EQ(resumed.size(), 3u);
       ASSERT_EQ(whole.size(), 3u);
       EXPECT_GT(resumed[2], 0.0);
@@ -187,6 +187,36 @@ TEST(Adaptation, AnchorsToTheStartingPosteriorAndKeepsBatchNormStatistics) {
   o.anchor_to_start = true;
   o.refine_blocks = 1;
   EXPECT_THROW(runAdaptation(o), ConfigError);
+  fs::remove_all(root);
+}
+
+TEST(Adaptation, ProxyAgreementKeepsOnlyTheLabelsNearTheNetwork) {
+  // The proxy term (L1 here) over the labels within PX of the network's disparity: with a PX no
+  // label meets it is 0; with one every label meets it is the unmasked term, bit for bit.
+  const auto root = fs::temp_directory_path() / ("bayes_adapt_agree_" + std::to_string(getpid()));
+  fs::create_directories(root);
+  const std::string init = test::trainTinyCheckpoint((root / "base").string());
+  double proxy[3] = {0.0, 0.0, 0.0};
+  const double agreement[3] = {0.0, 1e-6, 64.0};
+  for (int i = 0; i < 3; ++i) {
+    const std::string out = (root / ("run" + std::to_string(i))).string();
+    auto o = test::toyAdaptation(init, out);
+    o.steps = 1;
+    o.synthetic_every = 0;
+    o.photometric_weight = 0.0;
+    o.proxy_l1 = true;
+    o.proxy_agreement = agreement[i];
+    EXPECT_EQ(runAdaptation(o), 2);
+    const auto logged = loggedColumn(out, 4);
+    ASSERT_EQ(logged.size(), 1u);
+    proxy[i] = logged[0];
+  }
+  EXPECT_GT(proxy[0], 0.1);  // the untrained tiny model is px away from the 4 px labels
+  EXPECT_EQ(proxy[1], 0.0);
+  EXPECT_EQ(proxy[2], proxy[0]);
+  auto bad = test::toyAdaptation(init, (root / "bad").string());
+  bad.proxy_agreement = -1.0;
+  EXPECT_THROW(runAdaptation(bad), ConfigError);
   fs::remove_all(root);
 }
 

@@ -58,6 +58,9 @@ struct AdaptRunOptions {
   /// hints the model is fed, so Kendall's loss on them cannot tell a wrong hint from a right one;
   /// with this the aleatoric head learns from the synthetic steps (true GT) only.
   bool proxy_l1 = false;
+  /// > 0: the proxy term only on the labels within this many px of the network's own disparity
+  /// (detached): it learns precision where the two agree, not SGBM's gross errors. 0 = all labels.
+  double proxy_agreement = 0.0;
   int synthetic_every = 2;  ///< every n-th step is a synthetic GT step (0 = none)
   /// The KL term is to the starting checkpoint's posterior (PosteriorAnchor; `init` also when
   /// resuming) instead of to the N(0, s^2) prior of training, as the node's online adaptation.
