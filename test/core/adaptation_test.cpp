@@ -136,14 +136,22 @@ torch::Tensor runningStatistics(const std::string& path) {
   return torch::cat(out);
 }
 
-TEST(Adaptation, AnchorsToTheStartingPosteriorAndKeepsBatchNormStatistics) {
-  const auto root = fs::temp_directory_path() / ("bayes_adapt_anchor_" + std::to_string(getpid()));
-  fs::create_directories(root);
-  const std::string init = test::trainTinyCheckpoint((root / "base").string());
+/// A fresh folder with a tiny probabilistic checkpoint (`init_`) to adapt.
+class TinyAdaptation : public test::TempDirTest {
+ protected:
+  TinyAdaptation() : TempDirTest("bayes_adapt") {}
+  void SetUp() override {
+    TempDirTest::SetUp();
+    init_ = test::trainTinyCheckpoint(p("base"));
+  }
+  std::string init_;
+};
+
+TEST_F(TinyAdaptation, AnchorsToTheStartingPosteriorAndKeepsBatchNormStatistics) {
   double first_kl[2] = {0.0, 0.0};
   for (const bool anchored : {true, false}) {
-    const std::string out = (root / (anchored ? "anchored" : "prior")).string();
-    auto o = test::toyAdaptation(init, out);
+    const std::string out = p(anchored ? "anchored" : "prior");
+    auto o = test::toyAdaptation(init_, out);
     o.steps = 2;
     o.synthetic_every = 0;
     o.anchor_to_start = anchored;
@@ -152,7 +160,7 @@ TEST(Adaptation, AnchorsToTheStartingPosteriorAndKeepsBatchNormStatistics) {
     const auto kl = loggedColumn(out, 5);
     ASSERT_EQ(kl.size(), 2u);
     first_kl[anchored ? 0 : 1] = kl[0];
-    const double moved = (runningStatistics(out + "/checkpoint.pt") - runningStatistics(init))
+    const double moved = (runningStatistics(out + "/checkpoint.pt") - runningStatistics(init_))
                              .abs()
                              .max()
                              .item<double>();
@@ -163,7 +171,7 @@ TEST(Adaptation, AnchorsToTheStartingPosteriorAndKeepsBatchNormStatistics) {
       o.resume = true;
       o.steps = 3;
       EXPECT_EQ(runAdaptation(o), 4);
-      auto straight = test::toyAdaptation(init, (root / "straight").string());
+      auto straight = test::toyAdaptation(init_, p("straight"));
       straight.steps = 3;
       straight.synthetic_every = 0;
       straight.anchor_to_start = true;
@@ -183,24 +191,20 @@ TEST(Adaptation, AnchorsToTheStartingPosteriorAndKeepsBatchNormStatistics) {
   EXPECT_EQ(first_kl[0], 0.0);
   EXPECT_GT(first_kl[1], 0.0);
   // A fresh refinement has no starting posterior: refused before any work.
-  auto o = test::toyAdaptation(init, (root / "refined").string());
+  auto o = test::toyAdaptation(init_, p("refined"));
   o.anchor_to_start = true;
   o.refine_blocks = 1;
   EXPECT_THROW(runAdaptation(o), ConfigError);
-  fs::remove_all(root);
 }
 
-TEST(Adaptation, ProxyAgreementKeepsOnlyTheLabelsNearTheNetwork) {
+TEST_F(TinyAdaptation, ProxyAgreementKeepsOnlyTheLabelsNearTheNetwork) {
   // The proxy term (L1 here) over the labels within PX of the network's disparity: with a PX no
   // label meets it is 0; with one every label meets it is the unmasked term, bit for bit.
-  const auto root = fs::temp_directory_path() / ("bayes_adapt_agree_" + std::to_string(getpid()));
-  fs::create_directories(root);
-  const std::string init = test::trainTinyCheckpoint((root / "base").string());
   double proxy[3] = {0.0, 0.0, 0.0};
   const double agreement[3] = {0.0, 1e-6, 64.0};
   for (int i = 0; i < 3; ++i) {
-    const std::string out = (root / ("run" + std::to_string(i))).string();
-    auto o = test::toyAdaptation(init, out);
+    const std::string out = p("run" + std::to_string(i));
+    auto o = test::toyAdaptation(init_, out);
     o.steps = 1;
     o.synthetic_every = 0;
     o.photometric_weight = 0.0;
@@ -214,10 +218,9 @@ TEST(Adaptation, ProxyAgreementKeepsOnlyTheLabelsNearTheNetwork) {
   EXPECT_GT(proxy[0], 0.1);  // the untrained tiny model is px away from the 4 px labels
   EXPECT_EQ(proxy[1], 0.0);
   EXPECT_EQ(proxy[2], proxy[0]);
-  auto bad = test::toyAdaptation(init, (root / "bad").string());
+  auto bad = test::toyAdaptation(init_, p("bad"));
   bad.proxy_agreement = -1.0;
   EXPECT_THROW(runAdaptation(bad), ConfigError);
-  fs::remove_all(root);
 }
 
 TEST(ProxyL1, RealStepsLeaveTheAleatoricHeadAlone) {
