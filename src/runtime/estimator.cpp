@@ -139,6 +139,11 @@ void StereoEstimator::setSgbmFusion(bool enabled) {
   options_.sgbm_fusion.enabled = enabled;
 }
 
+void StereoEstimator::setSgbmFusionReuse(bool reuse) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  options_.sgbm_fusion.reuse_prepared_sgbm = reuse;
+}
+
 void StereoEstimator::setUncertaintyMode(UncertaintyMode mode) {
   if (mode == UncertaintyMode::kPropagation && !source_->supportsPropagation())
     throw ConfigError("uncertainty_mode = propagation: the sample source does not support it");
@@ -314,13 +319,17 @@ void StereoEstimator::fuseWithSgbm(const SamplerOptions& opts, const cv::Mat& me
 }
 
 std::future<cv::Mat> StereoEstimator::startFusionSgbm(const cv::Mat& left_in,
-                                                      const cv::Mat& right_in, int range) const {
+                                                      const cv::Mat& right_in, int range,
+                                                      double* sgbm_ms) const {
   // The fusion's SGBM needs only the input pair: it runs beside the network's samples (their
   // workers hold the cores, but SGBM's single thread fills their idle moments and the rounds'
   // stragglers), and is joined before the fusion.
-  return std::async(std::launch::async, [&left_in, &right_in, range] {
+  return std::async(std::launch::async, [&left_in, &right_in, range, sgbm_ms] {
     StageTimer t("frame.sgbm_fusion.sgbm");
-    return checkedSgbmDisparity(left_in, right_in, range);
+    const auto t0 = std::chrono::steady_clock::now();
+    cv::Mat m = checkedSgbmDisparity(left_in, right_in, range);
+    *sgbm_ms = msSince(t0);
+    return m;
   });
 }
 
@@ -361,9 +370,19 @@ StereoEstimate StereoEstimator::estimate(const cv::Mat& left_in, const cv::Mat& 
   }
 
   const int fusion_levels = opts.sgbm_fusion.enabled ? fusionRange(scale) : 0;
-  std::future<cv::Mat> fusion_sgbm = opts.sgbm_fusion.enabled
-                                         ? startFusionSgbm(left_in, right_in, fusion_levels)
-                                         : std::future<cv::Mat>();
+  // At the input's own size the fusion's SGBM is the guided network's hints' (the same function
+  // of the same pair over the same range): taken from prepare() rather than run twice. A BGRA
+  // pair is not: the fusion converts it, prepare() does not.
+  cv::Mat measured;
+  if (opts.sgbm_fusion.enabled && opts.sgbm_fusion.reuse_prepared_sgbm && scale == 1.0 &&
+      left_in.channels() != 4)
+    measured = source_->preparedCheckedSgbm(fusion_levels);
+  const bool reused = !measured.empty();
+  double fusion_sgbm_ms = 0.0;  // written by the fusion's thread, read after its future
+  std::future<cv::Mat> fusion_sgbm =
+      opts.sgbm_fusion.enabled && measured.empty()
+          ? startFusionSgbm(left_in, right_in, fusion_levels, &fusion_sgbm_ms)
+          : std::future<cv::Mat>();
   StereoEstimate out;
   {
     StageTimer t(propagation ? "frame.propagation" : "frame.mc_samples");
@@ -382,7 +401,6 @@ StereoEstimate StereoEstimator::estimate(const cv::Mat& left_in, const cv::Mat& 
   }
   toInputSize(opts, left_in, left, scale, out);
   if (fusion_sgbm.valid()) {
-    cv::Mat measured;
     try {
       measured = fusion_sgbm.get();
     } catch (const Error&) {
@@ -390,8 +408,12 @@ StereoEstimate StereoEstimator::estimate(const cv::Mat& left_in, const cv::Mat& 
     } catch (const std::exception& e) {
       throw InputError("the fusion's SGBM failed on the pair: " + firstLine(e.what()));
     }
+  }
+  if (opts.sgbm_fusion.enabled) {
     fuseWithSgbm(opts, measured, out);
     out.fusion_levels = fusion_levels;
+    out.fusion_reused_sgbm = reused;
+    out.fusion_sgbm_ms = fusion_sgbm_ms;
   }
   out.scale = scale;
   out.total_ms = msSince(t0);

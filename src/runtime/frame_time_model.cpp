@@ -4,6 +4,7 @@
 #include <cmath>
 #include <opencv2/imgproc.hpp>
 #include <string>
+#include <vector>
 
 #include "bayes_stereo/runtime/error.hpp"
 #include "bayes_stereo/runtime/upsampling.hpp"
@@ -18,6 +19,7 @@ int rounds(int samples, int workers) {
 
 double FrameTimeModel::fusionMs(double net_px, const cv::Size& output) const {
   if (ms_per_fusion_px_level <= 0.0 || net_px <= 0.0) return 0.0;
+  if (fusion_free_at_scale_1 && (output.area() <= 0 || net_px >= output.area())) return 0.0;
   if (output.area() <= 0) return ms_per_fusion_px_level * net_px * fusion_levels_at_scale_1;
   const double scale = std::min(1.0, std::sqrt(net_px / output.area()));
   return ms_per_fusion_px_level * output.area() * fusion_levels_at_scale_1 / scale;
@@ -66,28 +68,45 @@ FrameTimeModel fitFrameTimeModel(const TimedFrame& large, const TimedFrame& smal
     const cv::Size in = large.output.area() > 0 ? large.output : large.net;
     const double scale =
         std::min(1.0, std::sqrt(static_cast<double>(large.net.area()) / in.area()));
-    m.ms_per_fusion_px_level =
-        large.fusion_ms / (static_cast<double>(in.area()) * large.fusion_levels);
+    // A slow moment in the frame with the fusion (or a fast one without) must not pass for
+    // fusion: it cannot add more than its SGBM thread took.
+    const double part = large.fusion_sgbm_ms > 0.0 && std::isfinite(large.fusion_sgbm_ms)
+                            ? std::min(large.fusion_ms, large.fusion_sgbm_ms)
+                            : large.fusion_ms;
+    m.ms_per_fusion_px_level = part / (static_cast<double>(in.area()) * large.fusion_levels);
     m.fusion_levels_at_scale_1 = large.fusion_levels * scale;
+    m.fusion_free_at_scale_1 = large.fusion_reused;
   }
   return m;
 }
 
+namespace {
+
+TimedFrame timedFrame(const cv::Mat& l, const StereoEstimate& e) {
+  TimedFrame f;
+  f.net = scaledSize(l.size(), e.scale);
+  f.output = e.upsample_ms > 0 ? l.size() : cv::Size();
+  f.total_ms = e.total_ms;
+  f.upsample_ms = e.upsample_ms;
+  return f;
+}
+
+double median3(std::vector<double> v) {
+  std::sort(v.begin(), v.end());
+  return v[v.size() / 2];
+}
+
+}  // namespace
+
 FrameTimeModel measureFrameTimeModel(StereoEstimator& est, const cv::Mat& left,
                                      const cv::Mat& right) {
   const SamplerOptions so = est.options();
-  auto timed = [&](const cv::Mat& l, const cv::Mat& r, StereoEstimate* kept) {
+  auto timed = [&](const cv::Mat& l, const cv::Mat& r) {
     est.estimate(l, r);  // the size's one-time costs (allocations, oneDNN primitives)
     // The faster of two: a shared host's slow moment lasts longer than one frame.
     StereoEstimate e = est.estimate(l, r);
     if (StereoEstimate again = est.estimate(l, r); again.total_ms < e.total_ms) e = again;
-    if (kept) *kept = e;
-    TimedFrame f;
-    f.net = scaledSize(l.size(), e.scale);
-    f.output = e.upsample_ms > 0 ? l.size() : cv::Size();
-    f.total_ms = e.total_ms;
-    f.upsample_ms = e.upsample_ms;
-    return f;
+    return timedFrame(l, e);
   };
   cv::Mat ls, rs;
   const cv::Size half(std::max(16, left.cols / 2), std::max(16, left.rows / 2));
@@ -95,22 +114,48 @@ FrameTimeModel measureFrameTimeModel(StereoEstimator& est, const cv::Mat& left,
   cv::resize(right, rs, half, 0, 0, cv::INTER_AREA);
   TimedFrame large, small;
   if (so.sgbm_fusion.enabled) {
-    StereoEstimate fused;
-    const TimedFrame with = timed(left, right, &fused);
-    est.setSgbmFusion(false);
-    try {
-      large = timed(left, right, nullptr);
-      small = timed(ls, rs, nullptr);
-    } catch (...) {
+    std::vector<double> part, sgbm;
+    int levels = 0;
+    bool reused = false;
+    auto restore = [&] {
       est.setSgbmFusion(true);
+      est.setSgbmFusionReuse(so.sgbm_fusion.reuse_prepared_sgbm);
+    };
+    try {
+      // The fusion's own SGBM, as frames at any scale but 1 run it. One untimed frame each way,
+      // then three pairs with and without it: the fusion's part is the median difference (a
+      // slow moment of the shared host moves both frames of a pair, and one pair's outlier
+      // does not carry), the frame without it the fastest of the three.
+      est.setSgbmFusionReuse(false);
+      est.estimate(left, right);
+      est.setSgbmFusion(false);
+      est.estimate(left, right);
+      StereoEstimate without;
+      for (int i = 0; i < 3; ++i) {
+        est.setSgbmFusion(true);
+        const StereoEstimate w = est.estimate(left, right);
+        est.setSgbmFusion(false);
+        const StereoEstimate o = est.estimate(left, right);
+        part.push_back(w.total_ms - o.total_ms);
+        sgbm.push_back(w.fusion_sgbm_ms);
+        levels = w.fusion_levels;
+        if (i == 0 || o.total_ms < without.total_ms) without = o;
+      }
+      large = timedFrame(left, without);
+      small = timed(ls, rs);
+      restore();
+      reused = est.estimate(left, right).fusion_reused_sgbm;  // what frames at scale 1 do
+    } catch (...) {
+      restore();
       throw;
     }
-    est.setSgbmFusion(true);
-    large.fusion_ms = std::max(0.0, with.total_ms - large.total_ms);
-    large.fusion_levels = fused.fusion_levels;
+    large.fusion_ms = std::max(0.0, median3(part));
+    large.fusion_levels = levels;
+    large.fusion_reused = reused;
+    large.fusion_sgbm_ms = median3(sgbm);
   } else {
-    large = timed(left, right, nullptr);
-    small = timed(ls, rs, nullptr);
+    large = timed(left, right);
+    small = timed(ls, rs);
   }
   const bool propagation = so.uncertainty_mode == UncertaintyMode::kPropagation;
   return fitFrameTimeModel(large, small, so.num_samples, so.num_workers, propagation);

@@ -23,7 +23,8 @@ struct StereoModel::Impl {
   LoadedNetwork loaded;
   HintSource hint_source = HintSource::kSgbm;
   torch::Tensor left, right, hints;
-  int rows = 0, cols = 0;        // the prepared pair's size
+  cv::Mat sgbm_hints;      // the hints' SGBM map of the prepared pair (empty without SGBM hints)
+  int rows = 0, cols = 0;  // the prepared pair's size
   bool head_resolution = false;  // setHeadResolutionOutput()
   InferenceOptions inference;    // setInferenceOptions()
   /// The output grid's divisor: headScale() with head_resolution, else 1.
@@ -182,15 +183,21 @@ void StereoModel::prepare(const cv::Mat& left, const cv::Mat& right) {
   impl_->left = imageToTensor(left, m);
   impl_->right = imageToTensor(right, m);
   impl_->hints = torch::Tensor();
+  impl_->sgbm_hints.release();
   if (hintSource() == HintSource::kSgbm) {
     StageTimer t("frame.prepare.sgbm_hints");
-    impl_->hints =
-        hintsToTensor(computeSgbmHints(left, right, impl_->loaded.options.max_disparity), m);
+    impl_->sgbm_hints = computeSgbmHints(left, right, impl_->loaded.options.max_disparity);
+    impl_->hints = hintsToTensor(impl_->sgbm_hints, m);
   }
   impl_->rows = left.rows;
   impl_->cols = left.cols;
   std::lock_guard<std::mutex> lock(impl_->frame_mutex);
   impl_->frame.reset();
+}
+
+cv::Mat StereoModel::preparedCheckedSgbm(int range) const {
+  if (range != impl_->loaded.options.max_disparity) return {};
+  return impl_->sgbm_hints;
 }
 
 namespace {

@@ -202,6 +202,67 @@ TEST(Estimator, CallerKeepsOneIntraOpThreadInMcModeAndAllOfThemInPropagation) {
   EXPECT_NEAR(r.disparity.at<float>(0, 0), 2.5f, 1e-6);  // the four samples' mean
 }
 
+// StubSource whose prepare() "computed" SGBM hints over 32 px: a planted 5 px map where SGBM
+// of the flat test pairs itself checks no pixel, so a fused 5 px can only come from it.
+class PreparedSgbmSource : public StubSource {
+ public:
+  PreparedSgbmSource() : StubSource({4.0f}, {1.0f}, 0) {}
+  void prepare(const cv::Mat& l, const cv::Mat& r) override {
+    StubSource::prepare(l, r);
+    planted_ = cv::Mat(l.size(), CV_32FC1, cv::Scalar(5.0f));
+  }
+  int disparityRange() const override { return 32; }
+  cv::Mat preparedCheckedSgbm(int range) const override {
+    asked.push_back(range);
+    return range == 32 ? planted_ : cv::Mat();
+  }
+  mutable std::vector<int> asked;
+
+ private:
+  cv::Mat planted_;
+};
+
+TEST(Estimator, FusionAtTheInputsOwnSizeTakesThePreparedSgbmInsteadOfRunningItAgain) {
+  auto src = std::make_shared<PreparedSgbmSource>();
+  SamplerOptions so;
+  so.num_samples = 1;
+  so.sgbm_fusion.enabled = true;
+  so.sgbm_fusion.measurement_variance = 0.25;
+  StereoEstimator est(src, so);
+  // At the input's size: every pixel is the Kalman update of N(4, 1) by the planted 5 px.
+  const auto r = est.estimate(grey(64, 48), grey(64, 48));
+  EXPECT_EQ(src->asked, std::vector<int>({32}));
+  EXPECT_TRUE(r.fusion_reused_sgbm);
+  EXPECT_EQ(r.fusion_sgbm_ms, 0.0);
+  EXPECT_DOUBLE_EQ(r.fused_fraction, 1.0);
+  EXPECT_EQ(r.fusion_levels, 32);
+  const float k = 1.0f / 1.25f;
+  EXPECT_FLOAT_EQ(r.disparity.at<float>(10, 20), 4.0f + k);
+  EXPECT_FLOAT_EQ(r.aleatoric_variance.at<float>(47, 63), 1.0f - k);
+  // Scaled by the budget, the fusion's SGBM is of the full-size pair, not the prepared one: it
+  // runs (and finds nothing to check on a flat pair), and the source is not asked.
+  auto budget = so;
+  budget.max_input_pixels = 1536;
+  const auto scaled = StereoEstimator(src, budget).estimate(grey(64, 48), grey(64, 48));
+  EXPECT_EQ(src->asked, std::vector<int>({32}));
+  EXPECT_LT(scaled.scale, 1.0);
+  EXPECT_DOUBLE_EQ(scaled.fused_fraction, 0.0);
+  EXPECT_GT(scaled.fusion_sgbm_ms, 0.0);
+  EXPECT_LE(scaled.fusion_sgbm_ms, scaled.total_ms);
+  // A BGRA pair is converted by the fusion, not by prepare(): not taken either.
+  const cv::Mat bgra(48, 64, CV_8UC4, cv::Scalar(128, 128, 128, 255));
+  const auto four = est.estimate(bgra, bgra);
+  EXPECT_EQ(src->asked, std::vector<int>({32}));
+  EXPECT_DOUBLE_EQ(four.fused_fraction, 0.0);
+  EXPECT_FALSE(four.fusion_reused_sgbm);
+  // With the reuse off the fusion runs its own SGBM at the input's size too.
+  est.setSgbmFusionReuse(false);
+  const auto own = est.estimate(grey(64, 48), grey(64, 48));
+  EXPECT_EQ(src->asked, std::vector<int>({32}));
+  EXPECT_FALSE(own.fusion_reused_sgbm);
+  EXPECT_DOUBLE_EQ(own.fused_fraction, 0.0);
+}
+
 TEST(Estimator, SampleSeedsAreDistinct) {
   std::set<std::uint64_t> s;
   for (std::uint64_t seed = 0; seed < 4; ++seed)

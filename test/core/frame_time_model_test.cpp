@@ -7,8 +7,11 @@
 #include <cmath>
 #include <limits>
 
+#include "bayes_stereo/runtime/checkpoint.hpp"
 #include "bayes_stereo/runtime/error.hpp"
+#include "bayes_stereo/runtime/gcnet.hpp"
 #include "bayes_stereo/runtime/stereo_model.hpp"
+#include "test_support.hpp"
 
 namespace bayes_stereo::core {
 namespace {
@@ -86,6 +89,33 @@ TEST(FrameTimeModel, TheFusionScalesWithInputPixelsAndSgbmLevels) {
       m.predict(cv::Size(static_cast<int>(w), static_cast<int>(w * 0.75)), {640, 480}, 8, 2), 400.0,
       2.0);
   EXPECT_LT(px, off.networkPixelsFor(400.0, {640, 480}, 8, 2));
+  // A difference larger than the fusion's SGBM took on its own thread is noise: the part is
+  // that SGBM's wall time. One within it is kept.
+  large.fusion_sgbm_ms = 12.0;
+  const auto bounded = fitFrameTimeModel(large, frame({160, 120}, {160, 120}, 35, 3), 8, 2, false);
+  EXPECT_NEAR(bounded.ms_per_fusion_px_level, 12.0 / (76800.0 * 96), 1e-15);
+  large.fusion_sgbm_ms = 45.0;
+  EXPECT_NEAR(fitFrameTimeModel(large, frame({160, 120}, {160, 120}, 35, 3), 8, 2, false)
+                  .ms_per_fusion_px_level,
+              30.0 / (76800.0 * 96), 1e-15);
+}
+
+TEST(FrameTimeModel, AFusionThatReusesTheHintsSgbmIsFreeAtScale1Only) {
+  TimedFrame large = frame({320, 240}, {320, 240}, 110, 10);
+  large.fusion_ms = 30.0;
+  large.fusion_levels = 96;
+  large.fusion_reused = true;
+  const auto m = fitFrameTimeModel(large, frame({160, 120}, {160, 120}, 35, 3), 8, 2, false);
+  EXPECT_TRUE(m.fusion_free_at_scale_1);
+  const auto off = fitFrameTimeModel(frame({320, 240}, {320, 240}, 110, 10),
+                                     frame({160, 120}, {160, 120}, 35, 3), 8, 2, false);
+  // At the input's own size (a 752x480 camera, no budget) nothing is added ...
+  EXPECT_EQ(m.fusionMs(752.0 * 480.0, {752, 480}), 0.0);
+  EXPECT_EQ(m.fusionMs(76800.0, {}), 0.0);
+  EXPECT_NEAR(m.predict({752, 480}, {752, 480}, 8, 2), off.predict({752, 480}, {752, 480}, 8, 2),
+              1e-9);
+  // ... while under a budget the fusion's own SGBM runs on the camera's pixels, as before.
+  EXPECT_NEAR(m.fusionMs(76800.0, {640, 480}), 30.0 * 4 * 2, 1e-9);
 }
 
 TEST(FrameTimeModel, NoisyTimingsNeverGiveANegativePart) {
@@ -125,6 +155,44 @@ TEST(FrameTimeModel, MeasuredOnAnEstimatorKeepsItsSettings) {
   for (const double v : {m.fixed_ms, m.ms_per_network_px, m.ms_per_output_px})
     EXPECT_TRUE(std::isfinite(v) && v >= 0.0) << v;
   EXPECT_GT(m.predict({128, 32}, {}, 3, 1), 0.0);
+  // With the fusion on: timed running its own SGBM, then on again as it was. The unguided
+  // network computes no hints, so nothing is reused at scale 1.
+  est.setSgbmFusion(true);
+  const FrameTimeModel fused = measureFrameTimeModel(est, left, right);
+  EXPECT_FALSE(fused.fusion_free_at_scale_1);
+  EXPECT_TRUE(est.options().sgbm_fusion.enabled);
+  EXPECT_TRUE(est.options().sgbm_fusion.reuse_prepared_sgbm);
+}
+
+class GuidedFrameTime : public test::TempDirTest {
+ protected:
+  GuidedFrameTime() : TempDirTest("bayes_stereo_guided_frame_time") {}
+};
+
+TEST_F(GuidedFrameTime, AGuidedNetworksFusionAtScale1IsTimedAsReused) {
+  auto o = ModelOptions::tiny(Variant::kProbabilistic);
+  o.hints = true;
+  torch::manual_seed(2);
+  GcNet net(o);
+  CheckpointMeta meta;
+  meta.name = "hinted";
+  saveCheckpoint(p("hinted.pt"), net, meta);
+  SamplerOptions so;
+  so.num_samples = 2;
+  so.num_workers = 1;
+  so.sgbm_fusion.enabled = true;
+  StereoEstimator est(StereoModel::load(p("hinted.pt")), so);
+  cv::Mat left(32, 128, CV_8UC3), right;
+  cv::randu(left, 0, 255);
+  right = left.clone();
+  EXPECT_TRUE(est.estimate(left, right).fusion_reused_sgbm);
+  const FrameTimeModel m = measureFrameTimeModel(est, left, right);
+  EXPECT_TRUE(m.fusion_free_at_scale_1);
+  EXPECT_TRUE(est.options().sgbm_fusion.reuse_prepared_sgbm);
+  EXPECT_TRUE(est.estimate(left, right).fusion_reused_sgbm);
+  // Turned off, the fusion runs its own SGBM at scale 1 too.
+  est.setSgbmFusionReuse(false);
+  EXPECT_FALSE(est.estimate(left, right).fusion_reused_sgbm);
 }
 
 }  // namespace

@@ -10,6 +10,9 @@
 #include "bayes_stereo/runtime/checkpoint.hpp"
 #include "bayes_stereo/runtime/error.hpp"
 #include "bayes_stereo/runtime/gcnet.hpp"
+#include "bayes_stereo/runtime/sgbm_fusion.hpp"
+#include "bayes_stereo/runtime/stereo_model.hpp"
+#include "test_support.hpp"
 
 namespace bayes_stereo::core {
 namespace {
@@ -128,6 +131,42 @@ TEST(Hints, WarmStartIntoAHintedNetworkKeepsItsOutputWithoutHints) {
   other.features = 8;
   GcNet wrong(other);
   EXPECT_THROW(warmStart(wrong, from), ModelLoadError);
+}
+
+class PreparedHints : public test::TempDirTest {
+ protected:
+  PreparedHints() : TempDirTest("bayes_stereo_prepared_hints") {}
+};
+
+TEST_F(PreparedHints, AGuidedModelHandsOutItsHintsSgbmForItsOwnRangeOnly) {
+  // What the estimator's fusion takes at the input's size instead of its own SGBM: it must be
+  // the fusion's checked SGBM of the same pair over the same range, bit for bit.
+  auto o = ModelOptions::tiny(Variant::kProbabilistic);
+  o.hints = true;
+  torch::manual_seed(3);
+  GcNet net(o);
+  CheckpointMeta meta;
+  meta.name = "hinted";
+  saveCheckpoint(p("hinted.pt"), net, meta);
+  auto model = StereoModel::load(p("hinted.pt"));
+  const auto [left, right] = shiftedTexture(48, 96, 9, 5);
+  model->prepare(left, right);
+  const cv::Mat sgbm = model->preparedCheckedSgbm(o.max_disparity);
+  const cv::Mat fusion = checkedSgbmDisparity(left, right, o.max_disparity);
+  ASSERT_FALSE(sgbm.empty());
+  EXPECT_GT(cv::countNonZero(sgbm > 0.0f), 48 * 96 / 4);
+  EXPECT_TRUE(test::sameBytes(sgbm, fusion));
+  EXPECT_TRUE(model->preparedCheckedSgbm(2 * o.max_disparity).empty());
+  // Without SGBM hints the next prepare() computes none, and hands out none.
+  model->setHintSource(HintSource::kNone);
+  model->prepare(left, right);
+  EXPECT_TRUE(model->preparedCheckedSgbm(o.max_disparity).empty());
+  // An unguided model computes no hints.
+  GcNet plain(ModelOptions::tiny(Variant::kProbabilistic));
+  saveCheckpoint(p("plain.pt"), plain, meta);
+  auto unguided = StereoModel::load(p("plain.pt"));
+  unguided->prepare(left, right);
+  EXPECT_TRUE(unguided->preparedCheckedSgbm(o.max_disparity).empty());
 }
 
 TEST(Hints, OptionsRoundTripAndOldJsonMeansNoHints) {

@@ -80,6 +80,10 @@ struct StereoEstimate {
   double upsample_ms = 0.0;    ///< of total_ms, the upsampling to the input size (0: none)
   int fusion_levels = 0;  ///< the disparities the fusion's SGBM searched, [0, levels) px; 0: off
   double fused_fraction = 0.0;  ///< share of the pixels the fusion updated (0: off)
+  /// The fusion took the source's prepared SGBM (SampleSource::preparedCheckedSgbm) instead of
+  /// running its own.
+  bool fusion_reused_sgbm = false;
+  double fusion_sgbm_ms = 0.0;  ///< wall time of the fusion's own SGBM thread (0: reused or off)
 };
 
 /// \brief Streaming Monte-Carlo moments (Welford) of per-sample disparity and variance maps.
@@ -124,6 +128,8 @@ class StereoEstimator {
   void setUncertaintyMode(UncertaintyMode mode);
   /// Turns SamplerOptions::sgbm_fusion on or off from the next frame on (its settings kept).
   void setSgbmFusion(bool enabled);
+  /// Sets SamplerOptions::sgbm_fusion.reuse_prepared_sgbm from the next frame on.
+  void setSgbmFusionReuse(bool reuse);
   SamplerOptions options() const;
 
  private:
@@ -134,9 +140,10 @@ class StereoEstimator {
   /// 1/scale, variances as the interpolation mixture's. left: the pair as prepared.
   void toInputSize(const SamplerOptions& opts, const cv::Mat& left_in, const cv::Mat& left,
                    double scale, StereoEstimate& out) const;
-  // The fusion's SGBM of the input pair over [0, range) px, on its own thread.
-  std::future<cv::Mat> startFusionSgbm(const cv::Mat& left_in, const cv::Mat& right_in,
-                                       int range) const;
+  // The fusion's SGBM of the input pair over [0, range) px, on its own thread; its wall time
+  // (ms) is written to *sgbm_ms before the future is ready.
+  std::future<cv::Mat> startFusionSgbm(const cv::Mat& left_in, const cv::Mat& right_in, int range,
+                                       double* sgbm_ms) const;
   // SGBM's range for the fusion at the input's size: the source's range / scale, in [16, 1024].
   int fusionRange(double scale) const;
   // SamplerOptions::sgbm_fusion of the upsampled maps with `measured` (SGBM of the input pair).

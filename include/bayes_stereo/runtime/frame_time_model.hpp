@@ -18,6 +18,9 @@ struct FrameTimeModel {
   /// SGBM searches fusion_levels_at_scale_1 / scale levels, scale = the network's / the input's.
   double ms_per_fusion_px_level = 0.0;
   double fusion_levels_at_scale_1 = 0.0;
+  /// A frame at its input's own size reuses the guided network's hints' SGBM for the fusion
+  /// (StereoEstimate::fusion_reused_sgbm): its fusion costs next to nothing.
+  bool fusion_free_at_scale_1 = false;
   int samples = 1, workers = 1;  ///< the T and W the frames were timed with
   bool propagation = false;
 
@@ -43,21 +46,28 @@ struct TimedFrame {
   double upsample_ms = 0;  ///< StereoEstimate::upsample_ms
   /// What the fusion added to the frame (the same frame with it minus without), ms; 0: off.
   double fusion_ms = 0;
-  int fusion_levels = 0;  ///< StereoEstimate::fusion_levels of the frame with the fusion
+  int fusion_levels = 0;       ///< StereoEstimate::fusion_levels of the frame with the fusion
+  bool fusion_reused = false;  ///< the fusion at this size reused the hints' SGBM
+  /// The fusion's own SGBM's wall time in that frame, ms (0: not timed): the most its part can
+  /// be (it runs on its own thread), which bounds a difference of two noisy frame times.
+  double fusion_sgbm_ms = 0;
 };
 
 /// \brief The model through two frames of different network sizes (a line in the network
 /// pixels, its intercept clamped to [0, the larger frame's network time]), the larger frame's
-/// upsampling per output pixel and its fusion per input pixel and SGBM level. Throws ConfigError
+/// upsampling per output pixel and its fusion per input pixel and SGBM level (at most its SGBM's
+/// own wall time when timed). Throws ConfigError
 /// unless the sizes differ and the times are finite and >= 0.
 FrameTimeModel fitFrameTimeModel(const TimedFrame& large, const TimedFrame& small, int samples,
                                  int workers, bool propagation);
 
 /// \brief Times `est` on `left`/`right` and on the pair at half width and height (INTER_AREA),
 /// each the faster of two frames after one untimed frame of its size, and fits the model with
-/// `est`'s T, workers and mode. With the SGBM fusion on, both are timed without it and the
-/// larger pair with it as well (the difference is the fusion's part); the fusion is on again
-/// after.
+/// `est`'s T, workers and mode. With the SGBM fusion on, the larger pair is timed in three
+/// pairs of frames with and without it (running its own SGBM), after one untimed frame each:
+/// the median difference is the fusion's part at any scale but 1, the fastest frame without it
+/// the larger pair's time; a last frame tells whether the fusion at the input's own size reuses
+/// the hints' SGBM. The fusion's settings are restored after.
 /// Not thread-safe for `est` (one caller, as estimate()).
 FrameTimeModel measureFrameTimeModel(StereoEstimator& est, const cv::Mat& left,
                                      const cv::Mat& right);

@@ -48,6 +48,14 @@ class SampleSource {
   /// Post-hoc calibration factor (> 0) the estimator multiplies both the aleatoric and the
   /// epistemic variance of every frame by (a checkpoint's sigma_scale^2); 1 = uncalibrated.
   virtual double varianceScale() const { return 1.0; }
+  /// The left-right-checked SGBM disparity of the prepared pair (computeSgbmHints over `range`
+  /// px, CV_32FC1 at the prepared size) when the last prepare() computed exactly that for itself
+  /// (a guided network's hints), else an empty Mat. The estimator's SGBM fusion at the prepared
+  /// size takes it instead of running the same SGBM again. Not thread-safe, as prepare().
+  virtual cv::Mat preparedCheckedSgbm(int range) const {
+    (void)range;
+    return {};
+  }
   /// Sets the calling thread's intra-op thread count: once on each worker thread when it starts,
   /// and on the estimator's calling thread whenever its count must change (one in MC mode, the
   /// workers' total in propagation mode).

@@ -23,6 +23,10 @@ struct SgbmFusionOptions {
   /// The gate: |m - d| <= gate * sqrt(variance + measurement_variance), in sigmas, (0, 10]
   double gate = 3.0;
   double max_innovation = 6.0;  ///< px at the input's size: a larger |m - d| is refused, (0, 64]
+  /// At the input's own size the fusion's SGBM is the guided network's hints' (the same map):
+  /// the estimator takes it from the source instead of running it again. false: the fusion runs
+  /// its own whatever the scale (what the start-up timing of its cost needs).
+  bool reuse_prepared_sgbm = true;
   /// Throws ConfigError naming the field and the value.
   void validate() const;
 };

@@ -122,6 +122,9 @@ class StereoModel : public SampleSource {
   HintSource hintSource() const;
 
   void prepare(const cv::Mat& left, const cv::Mat& right) override;
+  /// The hints' SGBM map of the last prepare() when `range` is the model's max_disparity (the
+  /// range the hints searched) and the hint source is kSgbm; else an empty Mat.
+  cv::Mat preparedCheckedSgbm(int range) const override;
   /// Disparity (px) and the aleatoric variance (px^2) aleatoricVarianceFromLogScale(s) of the
   /// head's log Laplace scale s (0 for models without the head); uncalibrated (see varianceScale).
   void predict(const SampleDraw& draw, cv::Mat& disparity, cv::Mat& variance) const override;
