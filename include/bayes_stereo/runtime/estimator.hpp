@@ -140,10 +140,11 @@ class StereoEstimator {
   /// 1/scale, variances as the interpolation mixture's. left: the pair as prepared.
   void toInputSize(const SamplerOptions& opts, const cv::Mat& left_in, const cv::Mat& left,
                    double scale, StereoEstimate& out) const;
-  // The fusion's SGBM of the input pair over [0, range) px, on its own thread; its wall time
-  // (ms) is written to *sgbm_ms before the future is ready.
+  // The fusion's SGBM of the input pair over [0, range) px: on its own thread when `beside`,
+  // else when the future is joined; its wall time (ms) is written to *sgbm_ms before the future
+  // is ready.
   std::future<cv::Mat> startFusionSgbm(const cv::Mat& left_in, const cv::Mat& right_in, int range,
-                                       double* sgbm_ms) const;
+                                       bool beside, double* sgbm_ms) const;
   // SGBM's range for the fusion at the input's size: the source's range / scale, in [16, 1024].
   int fusionRange(double scale) const;
   // SamplerOptions::sgbm_fusion of the upsampled maps with `measured` (SGBM of the input pair).
