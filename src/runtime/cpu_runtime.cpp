@@ -3,6 +3,7 @@
 #include <dlfcn.h>
 #include <malloc.h>
 
+#include <cctype>
 #include <cstdlib>
 #include <mutex>
 
@@ -65,6 +66,13 @@ std::string bf16Warning(Bf16Support support) {
 std::string requestBf16Conv3d(bool enabled) {
   const auto support = configureBf16Conv3d(enabled);
   return enabled ? bf16Warning(support) : std::string();
+}
+
+bool ompWaitIsPassive(const char* policy) {
+  if (policy == nullptr) return false;
+  std::string p(policy);
+  for (char& c : p) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+  return p == "passive";
 }
 
 std::string cpuLoopsSummary() {

@@ -6,6 +6,7 @@
 #include <future>
 #include <opencv2/imgproc.hpp>
 
+#include "bayes_stereo/runtime/cpu_runtime.hpp"
 #include "bayes_stereo/runtime/error.hpp"
 #include "bayes_stereo/runtime/stage_profile.hpp"
 #include "bayes_stereo/runtime/timing.hpp"
@@ -324,9 +325,10 @@ std::future<cv::Mat> StereoEstimator::startFusionSgbm(const cv::Mat& left_in,
   // The fusion's SGBM needs only the input pair. In MC mode it runs beside the network's samples
   // (their workers hold the cores, but SGBM fills their idle moments and the rounds'
   // stragglers), and is joined before the fusion. A propagation pass holds both cores with
-  // intra-op threads that meet at every layer's barrier: an SGBM beside it slows each barrier,
-  // so there it runs when joined, after the pass (640x480 under the default budget: 156-177 ms
-  // beside, 123 ms after; docs/history/2026-12-25-fusion-reuses-the-hints.md).
+  // intra-op threads that meet at every layer's barrier: while they spin there, an SGBM beside
+  // them slows each barrier, so then it runs when joined, after the pass; with a passive wait
+  // policy (the node's launch files) they sleep and it fills those moments
+  // (docs/history/2026-12-25-fusion-reuses-the-hints.md).
   const auto policy = beside ? std::launch::async : std::launch::deferred;
   return std::async(policy, [&left_in, &right_in, range, sgbm_ms] {
     StageTimer t("frame.sgbm_fusion.sgbm");
@@ -385,7 +387,8 @@ StereoEstimate StereoEstimator::estimate(const cv::Mat& left_in, const cv::Mat& 
   double fusion_sgbm_ms = 0.0;  // written by the fusion's thread, read after its future
   std::future<cv::Mat> fusion_sgbm =
       opts.sgbm_fusion.enabled && measured.empty()
-          ? startFusionSgbm(left_in, right_in, fusion_levels, !propagation, &fusion_sgbm_ms)
+          ? startFusionSgbm(left_in, right_in, fusion_levels, !propagation || passive_wait_,
+                            &fusion_sgbm_ms)
           : std::future<cv::Mat>();
   StereoEstimate out;
   {

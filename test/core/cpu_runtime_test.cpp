@@ -86,5 +86,14 @@ TEST(CpuRuntime, LoopsSummaryNamesTheLoopsAndTheWaitPolicy) {
   EXPECT_EQ(prefix == "AVX-512 loops", hasAvx512());
 }
 
+TEST(CpuRuntime, OnlyAPassiveWaitPolicyCountsAsPassive) {
+  EXPECT_TRUE(ompWaitIsPassive("passive"));
+  EXPECT_TRUE(ompWaitIsPassive("PASSIVE"));
+  EXPECT_FALSE(ompWaitIsPassive("active"));
+  EXPECT_FALSE(ompWaitIsPassive("passive "));
+  EXPECT_FALSE(ompWaitIsPassive(""));
+  EXPECT_FALSE(ompWaitIsPassive(nullptr));
+}
+
 }  // namespace
 }  // namespace bayes_stereo::core

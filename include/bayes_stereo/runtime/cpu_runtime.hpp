@@ -1,5 +1,6 @@
 #pragma once
 
+#include <cstdlib>
 #include <string>
 
 namespace bayes_stereo::core {
@@ -39,5 +40,10 @@ std::string requestBf16Conv3d(bool enabled);
 /// hasAvx2Fma()), then "; OMP_WAIT_POLICY <value>" or "; OMP_WAIT_POLICY unset (spin, then sleep)"
 /// (libgomp's default).
 std::string cpuLoopsSummary();
+
+/// \brief True when OMP_WAIT_POLICY is passive (any case): OpenMP threads waiting at a barrier
+/// sleep instead of spinning, so another thread may use their core meanwhile (the launch files
+/// set it for the node).
+bool ompWaitIsPassive(const char* policy = std::getenv("OMP_WAIT_POLICY"));
 
 }  // namespace bayes_stereo::core

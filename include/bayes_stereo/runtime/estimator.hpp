@@ -10,6 +10,7 @@
 #include <thread>
 #include <vector>
 
+#include "bayes_stereo/runtime/cpu_runtime.hpp"
 #include "bayes_stereo/runtime/sample_source.hpp"
 #include "bayes_stereo/runtime/sgbm_fusion.hpp"
 #include "bayes_stereo/runtime/upsampling.hpp"
@@ -153,6 +154,9 @@ class StereoEstimator {
 
   std::shared_ptr<SampleSource> source_;
   SamplerOptions options_;  // guarded by mutex_ for num_samples
+  // OMP_WAIT_POLICY is passive (read at construction, as libgomp reads it at start): a
+  // propagation pass's idle threads sleep, and the fusion's SGBM runs beside it.
+  const bool passive_wait_ = ompWaitIsPassive();
   std::vector<std::thread> workers_;
   mutable std::mutex mutex_;
   std::condition_variable work_cv_;
