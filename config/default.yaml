@@ -55,7 +55,7 @@ softargmin_window: -1
 # Fuse the outputs with SGBM's left-right-checked disparity of the pair at its own size: where a
 # checked pixel lies within 3 sigma (and 6 px) of the network's, it updates the network's Gaussian
 # (a Kalman update: sub-pixel precision from the full-size images, a smaller variance). Costs one
-# SGBM of the full-size pair per frame.
+# SGBM of the full-size pair per frame (none without budget scaling: the hints' SGBM is reused).
 sgbm_fusion: true
 # px^2: the variance assumed of a checked SGBM disparity in that update (0, 100].
 fusion_measurement_variance: 1.0

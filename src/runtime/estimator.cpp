@@ -339,6 +339,39 @@ std::future<cv::Mat> StereoEstimator::startFusionSgbm(const cv::Mat& left_in,
   });
 }
 
+void StereoEstimator::startFusion(const SamplerOptions& opts, const cv::Mat& left_in,
+                                  const cv::Mat& right_in, double scale, bool propagation,
+                                  FusionJob& job) const {
+  if (!opts.sgbm_fusion.enabled) return;
+  job.levels = fusionRange(scale);
+  // At the input's own size the fusion's SGBM is the guided network's hints' (the same function
+  // of the same pair over the same range): taken from prepare() rather than run twice. A BGRA
+  // pair is not: the fusion converts it, prepare() does not.
+  if (opts.sgbm_fusion.reuse_prepared_sgbm && scale == 1.0 && left_in.channels() != 4)
+    job.measured = source_->preparedCheckedSgbm(job.levels);
+  job.reused = !job.measured.empty();
+  if (!job.reused)
+    job.pending =
+        startFusionSgbm(left_in, right_in, job.levels, !propagation || passive_wait_, &job.sgbm_ms);
+}
+
+void StereoEstimator::finishFusion(const SamplerOptions& opts, FusionJob& job,
+                                   StereoEstimate& out) const {
+  if (job.pending.valid()) {
+    try {
+      job.measured = job.pending.get();
+    } catch (const Error&) {
+      throw;
+    } catch (const std::exception& e) {
+      throw InputError("the fusion's SGBM failed on the pair: " + firstLine(e.what()));
+    }
+  }
+  fuseWithSgbm(opts, job.measured, out);
+  out.fusion_levels = job.levels;
+  out.fusion_reused_sgbm = job.reused;
+  out.fusion_sgbm_ms = job.sgbm_ms;
+}
+
 StereoEstimate StereoEstimator::estimate(const cv::Mat& left_in, const cv::Mat& right_in) {
   const auto t0 = std::chrono::steady_clock::now();
   checkImage(left_in, "left");
@@ -375,21 +408,8 @@ StereoEstimate StereoEstimator::estimate(const cv::Mat& left_in, const cv::Mat& 
     throw InputError("cannot prepare the pair: " + firstLine(e.what()));
   }
 
-  const int fusion_levels = opts.sgbm_fusion.enabled ? fusionRange(scale) : 0;
-  // At the input's own size the fusion's SGBM is the guided network's hints' (the same function
-  // of the same pair over the same range): taken from prepare() rather than run twice. A BGRA
-  // pair is not: the fusion converts it, prepare() does not.
-  cv::Mat measured;
-  if (opts.sgbm_fusion.enabled && opts.sgbm_fusion.reuse_prepared_sgbm && scale == 1.0 &&
-      left_in.channels() != 4)
-    measured = source_->preparedCheckedSgbm(fusion_levels);
-  const bool reused = !measured.empty();
-  double fusion_sgbm_ms = 0.0;  // written by the fusion's thread, read after its future
-  std::future<cv::Mat> fusion_sgbm =
-      opts.sgbm_fusion.enabled && measured.empty()
-          ? startFusionSgbm(left_in, right_in, fusion_levels, !propagation || passive_wait_,
-                            &fusion_sgbm_ms)
-          : std::future<cv::Mat>();
+  FusionJob fusion;
+  startFusion(opts, left_in, right_in, scale, propagation, fusion);
   StereoEstimate out;
   {
     StageTimer t(propagation ? "frame.propagation" : "frame.mc_samples");
@@ -407,21 +427,7 @@ StereoEstimate StereoEstimator::estimate(const cv::Mat& left_in, const cv::Mat& 
     out.variance = out.aleatoric_variance + out.epistemic_variance;
   }
   toInputSize(opts, left_in, left, scale, out);
-  if (fusion_sgbm.valid()) {
-    try {
-      measured = fusion_sgbm.get();
-    } catch (const Error&) {
-      throw;
-    } catch (const std::exception& e) {
-      throw InputError("the fusion's SGBM failed on the pair: " + firstLine(e.what()));
-    }
-  }
-  if (opts.sgbm_fusion.enabled) {
-    fuseWithSgbm(opts, measured, out);
-    out.fusion_levels = fusion_levels;
-    out.fusion_reused_sgbm = reused;
-    out.fusion_sgbm_ms = fusion_sgbm_ms;
-  }
+  if (opts.sgbm_fusion.enabled) finishFusion(opts, fusion, out);
   out.scale = scale;
   out.total_ms = msSince(t0);
   out.ms_per_sample = out.total_ms / out.samples;

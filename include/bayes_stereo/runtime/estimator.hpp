@@ -146,6 +146,20 @@ class StereoEstimator {
   // is ready.
   std::future<cv::Mat> startFusionSgbm(const cv::Mat& left_in, const cv::Mat& right_in, int range,
                                        bool beside, double* sgbm_ms) const;
+  // One frame's fusion map: the source's prepared SGBM, or the frame's own SGBM, pending.
+  struct FusionJob {
+    int levels = 0;  // the SGBM's range, [0, levels) px
+    bool reused = false;
+    cv::Mat measured;
+    double sgbm_ms = 0.0;  // written by the SGBM before `pending` is ready (declared first)
+    std::future<cv::Mat> pending;
+  };
+  // Starts the frame's fusion map in `job` (nothing when the fusion is off); `job` must outlive
+  // its future, and left_in / right_in too.
+  void startFusion(const SamplerOptions& opts, const cv::Mat& left_in, const cv::Mat& right_in,
+                   double scale, bool propagation, FusionJob& job) const;
+  // Joins `job` and fuses `out` with its map (the fusion on).
+  void finishFusion(const SamplerOptions& opts, FusionJob& job, StereoEstimate& out) const;
   // SGBM's range for the fusion at the input's size: the source's range / scale, in [16, 1024].
   int fusionRange(double scale) const;
   // SamplerOptions::sgbm_fusion of the upsampled maps with `measured` (SGBM of the input pair).
