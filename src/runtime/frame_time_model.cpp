@@ -75,8 +75,9 @@ FrameTimeModel fitFrameTimeModel(const TimedFrame& large, const TimedFrame& smal
                             : large.fusion_ms;
     m.ms_per_fusion_px_level = part / (static_cast<double>(in.area()) * large.fusion_levels);
     m.fusion_levels_at_scale_1 = large.fusion_levels * scale;
-    m.fusion_free_at_scale_1 = large.fusion_reused;
   }
+  // Known even when the timed part came out 0 (a noisy pair of frames, or a cheap SGBM).
+  m.fusion_free_at_scale_1 = large.fusion_reused;
   return m;
 }
 

@@ -116,6 +116,10 @@ TEST(FrameTimeModel, AFusionThatReusesTheHintsSgbmIsFreeAtScale1Only) {
               1e-9);
   // ... while under a budget the fusion's own SGBM runs on the camera's pixels, as before.
   EXPECT_NEAR(m.fusionMs(76800.0, {640, 480}), 30.0 * 4 * 2, 1e-9);
+  // A timed part of 0 (noise) still records the reuse.
+  large.fusion_ms = 0.0;
+  EXPECT_TRUE(fitFrameTimeModel(large, frame({160, 120}, {160, 120}, 35, 3), 8, 2, false)
+                  .fusion_free_at_scale_1);
 }
 
 TEST(FrameTimeModel, NoisyTimingsNeverGiveANegativePart) {
@@ -170,13 +174,7 @@ class GuidedFrameTime : public test::TempDirTest {
 };
 
 TEST_F(GuidedFrameTime, AGuidedNetworksFusionAtScale1IsTimedAsReused) {
-  auto o = ModelOptions::tiny(Variant::kProbabilistic);
-  o.hints = true;
-  torch::manual_seed(2);
-  GcNet net(o);
-  CheckpointMeta meta;
-  meta.name = "hinted";
-  saveCheckpoint(p("hinted.pt"), net, meta);
+  test::saveTinyHintedCheckpoint(p("hinted.pt"), 2);
   SamplerOptions so;
   so.num_samples = 2;
   so.num_workers = 1;

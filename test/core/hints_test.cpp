@@ -141,13 +141,8 @@ class PreparedHints : public test::TempDirTest {
 TEST_F(PreparedHints, AGuidedModelHandsOutItsHintsSgbmForItsOwnRangeOnly) {
   // What the estimator's fusion takes at the input's size instead of its own SGBM: it must be
   // the fusion's checked SGBM of the same pair over the same range, bit for bit.
-  auto o = ModelOptions::tiny(Variant::kProbabilistic);
-  o.hints = true;
-  torch::manual_seed(3);
-  GcNet net(o);
-  CheckpointMeta meta;
-  meta.name = "hinted";
-  saveCheckpoint(p("hinted.pt"), net, meta);
+  test::saveTinyHintedCheckpoint(p("hinted.pt"), 3);
+  const ModelOptions o = ModelOptions::tiny(Variant::kProbabilistic);
   auto model = StereoModel::load(p("hinted.pt"));
   const auto [left, right] = shiftedTexture(48, 96, 9, 5);
   model->prepare(left, right);
@@ -162,7 +157,9 @@ TEST_F(PreparedHints, AGuidedModelHandsOutItsHintsSgbmForItsOwnRangeOnly) {
   model->prepare(left, right);
   EXPECT_TRUE(model->preparedCheckedSgbm(o.max_disparity).empty());
   // An unguided model computes no hints.
-  GcNet plain(ModelOptions::tiny(Variant::kProbabilistic));
+  GcNet plain(o);
+  CheckpointMeta meta;
+  meta.name = "plain";
   saveCheckpoint(p("plain.pt"), plain, meta);
   auto unguided = StereoModel::load(p("plain.pt"));
   unguided->prepare(left, right);

@@ -18,6 +18,7 @@
 #include "bayes_stereo/lab/dataset.hpp"
 #include "bayes_stereo/lab/synthetic_generator.hpp"
 #include "bayes_stereo/lab/training_session.hpp"
+#include "bayes_stereo/runtime/checkpoint.hpp"
 #include "bayes_stereo/runtime/error.hpp"
 #include "bayes_stereo/runtime/gcnet.hpp"
 
@@ -31,6 +32,17 @@ inline std::string sharedData() {
   const fs::path beside = fs::path(BAYES_STEREO_SOURCE_DIR) / ".." / "shared" / "data";
   if (fs::exists(beside)) return beside.string();
   return "/work/shared/data";
+}
+
+/// Writes a tiny probabilistic network with SGBM hint channels (torch seed `seed`) to `path`.
+inline void saveTinyHintedCheckpoint(const std::string& path, std::uint64_t seed) {
+  auto o = ModelOptions::tiny(Variant::kProbabilistic);
+  o.hints = true;
+  torch::manual_seed(seed);
+  GcNet net(o);
+  CheckpointMeta meta;
+  meta.name = "hinted";
+  saveCheckpoint(path, net, meta);
 }
 
 /// Writes `net` to `path` as a checkpoint whose metadata holds only the keys of the first format
