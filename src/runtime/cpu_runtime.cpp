@@ -2,8 +2,8 @@
 
 #include <dlfcn.h>
 #include <malloc.h>
+#include <strings.h>
 
-#include <cctype>
 #include <cstdlib>
 #include <mutex>
 
@@ -69,10 +69,7 @@ std::string requestBf16Conv3d(bool enabled) {
 }
 
 bool ompWaitIsPassive(const char* policy) {
-  if (policy == nullptr) return false;
-  std::string p(policy);
-  for (char& c : p) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
-  return p == "passive";
+  return policy != nullptr && strcasecmp(policy, "passive") == 0;
 }
 
 std::string cpuLoopsSummary() {

@@ -92,7 +92,7 @@ TimedFrame timedFrame(const cv::Mat& l, const StereoEstimate& e) {
   return f;
 }
 
-double median3(std::vector<double> v) {
+double median(std::vector<double> v) {
   std::sort(v.begin(), v.end());
   return v[v.size() / 2];
 }
@@ -150,10 +150,10 @@ FrameTimeModel measureFrameTimeModel(StereoEstimator& est, const cv::Mat& left,
       restore();
       throw;
     }
-    large.fusion_ms = std::max(0.0, median3(part));
+    large.fusion_ms = std::max(0.0, median(part));
     large.fusion_levels = levels;
     large.fusion_reused = reused;
-    large.fusion_sgbm_ms = median3(sgbm);
+    large.fusion_sgbm_ms = median(sgbm);
   } else {
     large = timed(left, right);
     small = timed(ls, rs);
