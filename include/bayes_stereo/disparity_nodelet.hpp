@@ -22,7 +22,6 @@
 #include <memory>
 #include <mutex>
 #include <optional>
-#include <set>
 #include <string>
 #include <vector>
 
@@ -31,6 +30,7 @@
 #include "bayes_stereo/nodelet_diagnostics.hpp"
 #include "bayes_stereo/online_adaptation.hpp"
 #include "bayes_stereo/runtime/estimator.hpp"
+#include "bayes_stereo/runtime/frame_time_log.hpp"
 #include "bayes_stereo/runtime/frame_time_model.hpp"
 #include "bayes_stereo/runtime/input_accounting.hpp"
 #include "bayes_stereo/runtime/log_throttle.hpp"
@@ -95,7 +95,7 @@ class DisparityNodelet : public nodelet::Nodelet {
   /// the lanes' threads start.
   void warmUpPipeline();
   /// Fits a frame-time model (core::measureFrameTimeModel: the pair and its half size) in each
-  /// mode the model has (warm_mc_, warm_propagation_): the base of logFrameSize()'s estimate.
+  /// mode the model has (warm_): the base of frameSizeLog()'s estimate.
   void timeWarmFrames(const cv::Mat& left, const cv::Mat& right, const core::SamplerOptions& so);
   void connectCb();
   /// image_topic auto: whether left/image_rect_color (as remapped) is advertised on the master.
@@ -132,8 +132,9 @@ class DisparityNodelet : public nodelet::Nodelet {
   /// A frame's estimate and what its publication needs, from its lane to its turn.
   struct Estimated {
     core::StereoEstimate estimate;
-    RuntimeOptions rt;       // the runtime options it was estimated under
-    PublishContext context;  // publish_context_ with this frame's scale, queue time and mode
+    RuntimeOptions rt;          // the runtime options it was estimated under
+    PublishContext context;     // publish_context_ with this frame's scale, queue time and mode
+    bool timing_frame = false;  // the first input size's timed frame (time_log_)
   };
   using Pipeline = core::OrderedLanes<Frame, Estimated>;
   /// A lane estimator's sampler options under `rt` for pairs scaled by `scale` (scaleFor()).
@@ -143,9 +144,6 @@ class DisparityNodelet : public nodelet::Nodelet {
   Estimated estimate(std::size_t lane, Frame& frame);
   /// The pipeline's in-turn stage (arrival order): publishes `frame`'s outputs and records it.
   void publish(const Frame& frame, const Estimated& estimated);
-  /// The startup-style log of a new input size, and of the mean time of its first 5 frames.
-  void logFrameSize(const cv::Size& input, double scale, const RuntimeOptions& rt);
-  void logFrameTime(double ms);
   void configCb(BayesStereoConfig& config, uint32_t level);
   void diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat);
   void logDropped(core::DropReason reason, const std::string& what);
@@ -178,14 +176,9 @@ class DisparityNodelet : public nodelet::Nodelet {
 
   // The warm-up frames' time models, the base of the frame-time estimate logged for each new
   // input size (written in init() before the workers start, read-only after; empty: not timed).
-  std::optional<core::FrameTimeModel> warm_mc_, warm_propagation_;
+  WarmTimings warm_;
 
-  std::mutex size_log_mutex_;
-  cv::Size logged_size_;    // guarded by size_log_mutex_: input size of the last size log
-  int frames_at_size_ = 0;  // guarded by size_log_mutex_: frames timed at logged_size_
-  // guarded by size_log_mutex_: the input sizes logged so far (each once, at most 8)
-  std::set<std::pair<int, int>> sizes_logged_;
-  double ms_at_size_ = 0.0;  // guarded by size_log_mutex_: their summed inference time
+  core::FrameTimeLog time_log_;  // thread-safe: each input size's start-up and measured times
 
   boost::recursive_mutex reconfigure_mutex_;  // the server's; updateConfig() locks it itself
   std::shared_ptr<dynamic_reconfigure::Server<BayesStereoConfig>> reconfigure_;

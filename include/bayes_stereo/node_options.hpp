@@ -2,10 +2,12 @@
 
 #include <cstdint>
 #include <opencv2/core/types.hpp>
+#include <optional>
 #include <string>
 #include <vector>
 
 #include "bayes_stereo/runtime/estimator.hpp"
+#include "bayes_stereo/runtime/frame_time_model.hpp"
 
 namespace ros {
 class NodeHandle;
@@ -136,5 +138,26 @@ NodeOptions nodeOptionsFromParams(const XmlRpc::XmlRpcValue& params, const std::
 /// \brief `model` made loadable: "random:..." and absolute paths unchanged, a relative path
 /// resolved against the bayes_stereo package directory (ros::package::getPath).
 std::string resolveModelSpec(const std::string& model);
+
+/// \brief The start-up estimate of the first input size, timed on its first frame.
+struct FrameSizeTiming {
+  double own_ms = 0.0;    ///< the frame's mode: the mean of its timed frames, ms (0: not timed)
+  double other_ms = 0.0;  ///< the other uncertainty mode's timed frame, ms (0: not timed)
+};
+
+/// \brief The warm-up timings the estimate for a new input size comes from (empty: not timed).
+struct WarmTimings {
+  std::optional<core::FrameTimeModel> mc, propagation;
+};
+
+/// \brief The lines the node logs (INFO) at the first frame of a new input size `input` seen at
+/// `scale` (NodeOptions::scaleFor) under `rt`: the network size and the expected ms per frame
+/// (`timed` when timed, else the warm-up model's figure, else NodeOptions::expectedFrameMs),
+/// then, when a warm-up model exists and a frame takes over 100 ms, the max_input_pixels that
+/// hold 10 Hz and 5 Hz at this camera size: the warm-up model's answer, its times first scaled
+/// by timed / modelled when the size was timed (the model's error at this very size).
+std::vector<std::string> frameSizeLog(const NodeOptions& options, const RuntimeOptions& rt,
+                                      const cv::Size& input, double scale, const WarmTimings& warm,
+                                      const FrameSizeTiming& timed);
 
 }  // namespace bayes_stereo

@@ -268,14 +268,14 @@ void DisparityNodelet::timeWarmFrames(const cv::Mat& left, const cv::Mat& right,
   try {
     Lane& lane = *lanes_.front();
     const bool propagation = so.uncertainty_mode == core::UncertaintyMode::kPropagation;
-    (propagation ? warm_propagation_ : warm_mc_) =
+    (propagation ? warm_.propagation : warm_.mc) =
         core::measureFrameTimeModel(*lane.estimator, left, right);
     if (lane.model->stochastic()) {
       core::SamplerOptions other = so;
       other.uncertainty_mode =
           propagation ? core::UncertaintyMode::kMonteCarlo : core::UncertaintyMode::kPropagation;
       core::StereoEstimator est(lane.model, other);
-      (propagation ? warm_mc_ : warm_propagation_) = core::measureFrameTimeModel(est, left, right);
+      (propagation ? warm_.mc : warm_.propagation) = core::measureFrameTimeModel(est, left, right);
     }
   } catch (const std::exception& e) {
     NODELET_WARN("bayes_stereo: warm-up timing skipped: %s", e.what());
@@ -288,8 +288,8 @@ void DisparityNodelet::timeWarmFrames(const cv::Mat& left, const cv::Mat& right,
   NODELET_INFO(
       "bayes_stereo: warm-up timing at network %dx%d: %.0f ms per frame in mc mode (T = %d, %d "
       "worker(s)), %.0f ms in propagation mode%s",
-      net.width, net.height, ms(warm_mc_), so.num_samples, options_.num_workers,
-      ms(warm_propagation_), warm_propagation_ ? "" : " (not timed: a deterministic model)");
+      net.width, net.height, ms(warm_.mc), so.num_samples, options_.num_workers,
+      ms(warm_.propagation), warm_.propagation ? "" : " (not timed: a deterministic model)");
 }
 
 core::SamplerOptions DisparityNodelet::laneOptions(const RuntimeOptions& rt, double scale) const {
@@ -479,52 +479,6 @@ void DisparityNodelet::configCb(BayesStereoConfig& config, uint32_t /*level*/) {
   runtime_ = next;
 }
 
-void DisparityNodelet::logFrameSize(const cv::Size& input, double scale, const RuntimeOptions& rt) {
-  std::lock_guard<std::mutex> lock(size_log_mutex_);
-  if (input == logged_size_) return;
-  logged_size_ = input;
-  frames_at_size_ = 0;
-  ms_at_size_ = 0.0;
-  // Each size once, the first 8 (a stream of many sizes, e.g. a dataset's, would log each frame).
-  if (sizes_logged_.size() >= 8 || !sizes_logged_.insert({input.width, input.height}).second) {
-    frames_at_size_ = 5;  // no timing log either
-    return;
-  }
-  const cv::Size net = options_.networkSize(input.width, input.height);
-  const bool propagation =
-      core::parseUncertaintyMode(rt.uncertainty_mode) == core::UncertaintyMode::kPropagation;
-  const auto& warm = propagation ? warm_propagation_ : warm_mc_;
-  const double expected =
-      warm ? warm->predict(net, input, rt.num_samples, options_.num_workers)
-           : NodeOptions::expectedFrameMs(net, rt.num_samples, options_.num_workers);
-  NODELET_INFO(
-      "bayes_stereo: input %dx%d -> network %dx%d (scale %.3f; input_scale %g, "
-      "max_input_pixels %d), %s mode, T = %d, %d worker(s): expected ~%.0f ms per frame (%s)",
-      input.width, input.height, net.width, net.height, scale, options_.input_scale,
-      options_.max_input_pixels, rt.uncertainty_mode.c_str(), rt.num_samples, options_.num_workers,
-      expected,
-      warm ? "from this machine's warm-up frames"
-           : "no warm-up timing: the 2-core reference machine's constant, docs/node.md");
-  if (warm && expected > 100.0)  // what this machine holds at this camera size
-    NODELET_INFO(
-        "bayes_stereo: %dx%d on this machine: max_input_pixels <= %.0f holds 10 Hz, "
-        "<= %.0f holds 5 Hz (%s mode, T = %d)",
-        input.width, input.height,
-        warm->networkPixelsFor(100.0, input, rt.num_samples, options_.num_workers),
-        warm->networkPixelsFor(200.0, input, rt.num_samples, options_.num_workers),
-        rt.uncertainty_mode.c_str(), rt.num_samples);
-}
-
-void DisparityNodelet::logFrameTime(double ms) {
-  std::lock_guard<std::mutex> lock(size_log_mutex_);
-  if (frames_at_size_ >= 5) return;
-  ++frames_at_size_;
-  ms_at_size_ += ms;
-  if (frames_at_size_ == 5)
-    NODELET_INFO("bayes_stereo: %dx%d: measured %.0f ms per frame (mean of the first 5)",
-                 logged_size_.width, logged_size_.height, ms_at_size_ / frames_at_size_);
-}
-
 DisparityNodelet::Estimated DisparityNodelet::estimate(std::size_t lane_index, Frame& frame) {
   Lane& lane = *lanes_[lane_index];
   Estimated out;
@@ -544,13 +498,30 @@ DisparityNodelet::Estimated DisparityNodelet::estimate(std::size_t lane_index, F
     lane.estimator = std::make_unique<core::StereoEstimator>(lane.model, laneOptions(rt, scale));
     lane.estimator_scale = scale;
   }
-  logFrameSize(frame.left.size(), scale, rt);
   if (lane.estimator->options().num_samples != rt.num_samples)
     lane.estimator->setNumSamples(rt.num_samples);
   if (const auto mode = core::parseUncertaintyMode(rt.uncertainty_mode);
       lane.estimator->options().uncertainty_mode != mode)
     lane.estimator->setUncertaintyMode(mode);
+  const auto start = time_log_.begin(frame.left.size());
+  out.timing_frame = start == core::FrameTimeLog::Start::kTimeHere;
+  FrameSizeTiming timed;  // the start-up estimate: this frame's own, warm at its size
+  if (out.timing_frame) {
+    try {
+      const core::PrimedTimes p =
+          core::primeInputSize(*lane.estimator, frame.left, frame.right, lane.model->stochastic());
+      timed.other_ms = p.other_ms;
+      timed.own_ms = p.own_ms;
+    } catch (const std::exception& e) {  // the frame's own estimate still runs
+      NODELET_WARN("bayes_stereo: timing the first frame at its own size skipped: %s", e.what());
+    }
+  }
   out.estimate = lane.estimator->estimate(frame.left, frame.right);
+  if (timed.own_ms > 0.0) timed.own_ms = (timed.own_ms + out.estimate.total_ms) / 2.0;
+  if (start != core::FrameTimeLog::Start::kKnown)
+    for (const std::string& line :
+         frameSizeLog(options_, rt, frame.left.size(), scale, warm_, timed))
+      NODELET_INFO("bayes_stereo: %s", line.c_str());
   out.context.scale = scale;
   if (adaptation_) offerToAdaptation(frame, scale);
   // The mode this frame was estimated in, for its bundle.
@@ -563,7 +534,10 @@ void DisparityNodelet::publish(const Frame& frame, const Estimated& e) {
   const double latency_ms = publisher_.publish(frame, e.estimate, e.rt, e.context);
   diagnostics_.recordFrame(msSince(frame.received), latency_ms, e.estimate.total_ms,
                            e.estimate.samples);
-  logFrameTime(e.estimate.total_ms);
+  if (const auto m = time_log_.frameDone(frame.left.size(), e.estimate.total_ms, e.timing_frame))
+    NODELET_INFO("bayes_stereo: %dx%d: measured %.0f ms per frame (mean of the first %d%s)",
+                 frame.left.cols, frame.left.rows, m->mean_ms, core::FrameTimeLog::kFramesMeasured,
+                 m->after_timed_frame ? " after the timed one" : "");
 }
 
 void DisparityNodelet::diagnose(diagnostic_updater::DiagnosticStatusWrapper& stat) {

@@ -7,6 +7,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <set>
 #include <sstream>
 
@@ -294,6 +295,73 @@ std::string resolveModelSpec(const std::string& model) {
   const std::string pkg = ros::package::getPath("bayes_stereo");
   if (pkg.empty()) return model;  // not in a ROS environment: relative to the working directory
   return pkg + "/" + model;
+}
+
+namespace {
+
+template <typename... Args>
+std::string format(const char* f, Args... args) {
+  char buf[512];
+  std::snprintf(buf, sizeof buf, f, args...);
+  return buf;
+}
+
+}  // namespace
+
+std::vector<std::string> frameSizeLog(const NodeOptions& options, const RuntimeOptions& rt,
+                                      const cv::Size& input, double scale,
+                                      const WarmTimings& warm_timings,
+                                      const FrameSizeTiming& timed) {
+  const cv::Size net = options.networkSize(input.width, input.height);
+  const bool propagation =
+      core::parseUncertaintyMode(rt.uncertainty_mode) == core::UncertaintyMode::kPropagation;
+  const auto& warm = propagation ? warm_timings.propagation : warm_timings.mc;
+  const int t = rt.num_samples, w = options.num_workers;
+  const double modelled =
+      warm ? warm->predict(net, input, t, w) : NodeOptions::expectedFrameMs(net, t, w);
+  std::string how = timed.own_ms > 0.0 ? "timed on this frame at its own size"
+                    : warm             ? "from this machine's warm-up frames"
+                           : "no warm-up timing: the 2-core reference machine's constant";
+  if (timed.own_ms > 0.0 && timed.other_ms > 0.0)
+    how += format("; %s mode: %.0f ms", propagation ? "mc" : "propagation", timed.other_ms);
+  const double expected = timed.own_ms > 0.0 ? timed.own_ms : modelled;
+  std::vector<std::string> lines{
+      format("input %dx%d -> network %dx%d (scale %.3f; input_scale %g, max_input_pixels %d), %s "
+             "mode, T = %d, %d worker(s): expected ~%.0f ms per frame (%s)",
+             input.width, input.height, net.width, net.height, scale, options.input_scale,
+             options.max_input_pixels, rt.uncertainty_mode.c_str(), t, w, expected, how.c_str())};
+  if (!warm || expected <= 100.0) return lines;
+  // The model's times are this machine's warm-up; where this size was timed, its error here
+  // (modelled / timed) carries to the budgets.
+  const double k = timed.own_ms > 0.0 && modelled > 0.0 ? modelled / timed.own_ms : 1.0;
+  const std::string note =
+      timed.own_ms > 0.0 ? format(", which said %.0f ms here, scaled to the timed frame", modelled)
+                         : std::string();
+  const double px10 = warm->networkPixelsFor(100.0 * k, input, t, w);
+  const double px5 = warm->networkPixelsFor(200.0 * k, input, t, w);
+  if (px5 > 0.0) {
+    lines.push_back(
+        format("%dx%d on this machine: max_input_pixels <= %.0f holds 10 Hz, <= %.0f holds 5 Hz "
+               "(%s mode, T = %d; the warm-up model%s)",
+               input.width, input.height, px10, px5, rt.uncertainty_mode.c_str(), t, note.c_str()));
+  } else {
+    // No budget does. With the fusion, its SGBM searches more levels as the network shrinks
+    // (its range is the network's over the scale): its part grows as the rest falls.
+    const double fusion = warm->fusionMs(net.area(), input) / k;
+    const std::string why =
+        fusion > 0.0
+            ? format(" (the SGBM fusion ~%.0f ms of it at this budget, more at smaller ones)",
+                     fusion)
+            : std::string();
+    lines.push_back(format(
+        "%dx%d on this machine: no max_input_pixels holds 5 Hz in %s mode, T = %d, by the "
+        "warm-up model%s%s; %s",
+        input.width, input.height, rt.uncertainty_mode.c_str(), t, note.c_str(), why.c_str(),
+        propagation ? "sgbm_fusion: false runs faster"
+                    : "sgbm_fusion: false, a lower num_samples or uncertainty_mode: propagation "
+                      "run faster"));
+  }
+  return lines;
 }
 
 }  // namespace bayes_stereo

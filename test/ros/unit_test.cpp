@@ -7,6 +7,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <cstring>
 #include <fstream>
 #include <map>
@@ -619,4 +620,92 @@ TEST(Converter, ColorizeAndAutoRange) {
 int main(int argc, char** argv) {
   testing::InitGoogleTest(&argc, argv);
   return RUN_ALL_TESTS();
+}
+
+namespace {
+
+// A warm-up model of 1 ms per 1,000 network px and nothing else, T = 8 on 2 workers.
+core::FrameTimeModel linearModel() {
+  core::FrameTimeModel m;
+  m.ms_per_network_px = 1e-3;
+  m.samples = 8;
+  m.workers = 2;
+  return m;
+}
+
+}  // namespace
+
+TEST(FrameSizeLog, TheFirstSizeReportsItsTimedFramesAndBothModes) {
+  NodeOptions o;
+  o.max_input_pixels = 130000;
+  RuntimeOptions rt;
+  WarmTimings warm;
+  warm.mc = linearModel();
+  FrameSizeTiming timed;
+  timed.own_ms = 250.0;
+  timed.other_ms = 120.0;
+  const auto lines = frameSizeLog(o, rt, {752, 480}, o.scaleFor(752, 480), warm, timed);
+  ASSERT_EQ(lines.size(), 2u);
+  const cv::Size net = o.networkSize(752, 480);
+  EXPECT_NE(lines[0].find("input 752x480 -> network " + std::to_string(net.width) + "x" +
+                          std::to_string(net.height)),
+            std::string::npos)
+      << lines[0];
+  EXPECT_NE(lines[0].find("expected ~250 ms per frame (timed on this frame at its own size; "
+                          "propagation mode: 120 ms)"),
+            std::string::npos)
+      << lines[0];
+}
+
+TEST(FrameSizeLog, TheBudgetsThatHoldARateCarryTheWarmUpModelsErrorAtTheTimedSize) {
+  NodeOptions o;
+  o.max_input_pixels = 130000;
+  RuntimeOptions rt;
+  WarmTimings warm;
+  warm.mc = linearModel();
+  const cv::Size in(752, 480), net = o.networkSize(752, 480);
+  const double modelled = warm.mc->predict(net, in, 8, 2);  // ~130 ms
+  FrameSizeTiming timed;
+  timed.own_ms = modelled / 2.0;  // the machine is twice as fast as the model says here...
+  auto lines = frameSizeLog(o, rt, in, o.scaleFor(752, 480), warm, timed);
+  ASSERT_EQ(lines.size(), 1u);    // ... and a frame takes under 100 ms: no budget line
+  timed.own_ms = modelled * 2.0;  // twice as slow: 10 Hz needs half the model's pixels
+  lines = frameSizeLog(o, rt, in, o.scaleFor(752, 480), warm, timed);
+  ASSERT_EQ(lines.size(), 2u);
+  char want[160];
+  std::snprintf(want, sizeof want, "max_input_pixels <= %.0f holds 10 Hz, <= %.0f holds 5 Hz",
+                warm.mc->networkPixelsFor(50.0, in, 8, 2),
+                warm.mc->networkPixelsFor(100.0, in, 8, 2));
+  EXPECT_NE(lines[1].find(want), std::string::npos) << lines[1] << "\nwant: " << want;
+  EXPECT_NEAR(warm.mc->networkPixelsFor(50.0, in, 8, 2), 50000.0, 1e-6);
+  // Not timed (a later size): the model's own figure and budgets.
+  lines = frameSizeLog(o, rt, {1280, 720}, o.scaleFor(1280, 720), warm, {});
+  ASSERT_EQ(lines.size(), 2u);
+  EXPECT_NE(lines[0].find("(from this machine's warm-up frames)"), std::string::npos) << lines[0];
+  EXPECT_NE(lines[1].find("<= 100000 holds 10 Hz, <= 200000 holds 5 Hz"), std::string::npos)
+      << lines[1];
+}
+
+TEST(FrameSizeLog, WhenNoBudgetHoldsFiveHertzItSaysSoAndWhatRunsFaster) {
+  NodeOptions o;
+  o.max_input_pixels = 130000;
+  RuntimeOptions rt;
+  WarmTimings warm;
+  warm.mc = linearModel();
+  warm.mc->fixed_ms = 250.0;  // more than a 5 Hz frame before any network pixel
+  const auto lines = frameSizeLog(o, rt, {752, 480}, o.scaleFor(752, 480), warm, {});
+  ASSERT_EQ(lines.size(), 2u);
+  EXPECT_NE(lines[1].find("no max_input_pixels holds 5 Hz in mc mode, T = 8"), std::string::npos)
+      << lines[1];
+  EXPECT_EQ(lines[1].find("SGBM fusion"), std::string::npos) << lines[1];  // it has none
+  EXPECT_EQ(lines[1].find("<= 0"), std::string::npos) << lines[1];
+  EXPECT_NE(lines[1].find("uncertainty_mode: propagation run faster"), std::string::npos);
+  // In propagation mode it does not suggest the mode it is in.
+  rt.uncertainty_mode = "propagation";
+  warm.propagation = warm.mc;
+  warm.propagation->propagation = true;
+  const auto prop = frameSizeLog(o, rt, {752, 480}, o.scaleFor(752, 480), warm, {});
+  ASSERT_EQ(prop.size(), 2u);
+  EXPECT_NE(prop[1].find("in propagation mode"), std::string::npos) << prop[1];
+  EXPECT_NE(prop[1].find("sgbm_fusion: false runs faster"), std::string::npos) << prop[1];
 }
