@@ -11,8 +11,8 @@ check_structure.py [DEVEL_LIB_DIR]   (DEVEL_LIB_DIR: build/.ws/devel/lib; skips 
    runtime library itself do not load libbayes_stereo_lab.so (ldd).
 4. Neither core library includes a ROS header (the build refuses it too).
 5. No line of what a user reads (README.md, docs/ outside docs/history/, src, include, test,
-   config, launch, msg, cfg, scripts, models/README.md) names a working session or an issue by
-   its number: those pages say what is; dated records live in docs/history/.
+   config, launch, msg, cfg, scripts, models/README.md and each model's command.txt) names a
+   working session or an issue by its number: those pages say what is; dated records live in docs/history/.
 6. No .cpp in src/ is longer than MAX_FILE_LINES lines: a file that grows past it holds more than
    one concern and is split by concern.
 7. The ROS folders hold ROS code only: every .cpp and .hpp in src/ros/, src/ros_tools/ and
@@ -23,6 +23,7 @@ check_structure.py [DEVEL_LIB_DIR]   (DEVEL_LIB_DIR: build/.ws/devel/lib; skips 
 Prints every violation and "structure: N checks, M violations"; exits 1 on any violation.
 """
 import collections
+import glob
 import json
 import os
 import re
@@ -129,8 +130,9 @@ for top in ("src/runtime", "src/lab", "include/bayes_stereo/runtime", "include/b
 
 # 5. no session or issue numbers outside docs/history/ (the pattern is built from pieces so that
 # this file does not match it)
-numbered = re.compile("(" + "sess" + "ion|" + "iss" + "ue) ?#?[0-9]", re.IGNORECASE)
+numbered = re.compile("(" + "sess" + "ion|" + "iss" + "ue)[ -]?#?[0-9]", re.IGNORECASE)
 user_files = [os.path.join(ROOT, "README.md"), os.path.join(ROOT, "models", "README.md")]
+user_files += sorted(glob.glob(os.path.join(ROOT, "models", "*", "command.txt")))
 for top in ("docs", "src", "include", "test", "config", "launch", "msg", "cfg", "scripts"):
     user_files += [p for p in sources(top, "")
                    if not rel(p).startswith(os.path.join("docs", "history") + os.sep)]

@@ -6,7 +6,7 @@
 # Prints RSS at frame 100 and at the last frame, their ratio, and the node's counters
 # (received = processed + dropped). The node runs on the bag's clock (--clock, /use_sim_time), so
 # its stamp->publish latency is in bag time: the wall-clock latency times --speed.
-# Also the issue-10 rate check: --speed 1 --mode propagation plays the bag at its own 10 Hz.
+# Also the rate check: --speed 1 --mode propagation plays the bag at its own 10 Hz.
 #   scripts/soak.sh [--frames 1000] [--speed 10] [--mode mc|propagation] [--bf16]
 #                   [--in-flight N] [--workers W]
 # --bf16: the node's bf16_3d parameter (3D convolutions in bfloat16). --in-flight: the node's
