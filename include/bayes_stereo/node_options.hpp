@@ -143,6 +143,9 @@ std::string resolveModelSpec(const std::string& model);
 struct FrameSizeTiming {
   double own_ms = 0.0;    ///< the frame's mode: the mean of its timed frames, ms (0: not timed)
   double other_ms = 0.0;  ///< the other uncertainty mode's timed frame, ms (0: not timed)
+  /// What the SGBM fusion's own SGBM added to the frame, ms (own_ms minus a frame without it);
+  /// < 0: not measured (the fusion off, or at the input's own size, where it reuses the hints').
+  double fusion_ms = -1.0;
 };
 
 /// \brief The warm-up timings the estimate for a new input size comes from (empty: not timed).
@@ -154,8 +157,10 @@ struct WarmTimings {
 /// `scale` (NodeOptions::scaleFor) under `rt`: the network size and the expected ms per frame
 /// (`timed` when timed, else the warm-up model's figure, else NodeOptions::expectedFrameMs),
 /// then, when a warm-up model exists and a frame takes over 100 ms, the max_input_pixels that
-/// hold 10 Hz and 5 Hz at this camera size: the warm-up model's answer, its times first scaled
-/// by timed / modelled when the size was timed (the model's error at this very size).
+/// hold 10 Hz and 5 Hz at this camera size. Where the size was timed with the fusion's part
+/// measured: the warm-up model's frame without its fusion part, scaled to the timed frame without
+/// it, plus the measured part, its SGBM levels growing as 1 / scale; where only the frame was
+/// timed: the warm-up model's times scaled by modelled / timed; else the model as it is.
 std::vector<std::string> frameSizeLog(const NodeOptions& options, const RuntimeOptions& rt,
                                       const cv::Size& input, double scale, const WarmTimings& warm,
                                       const FrameSizeTiming& timed);

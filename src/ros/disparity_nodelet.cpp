@@ -506,18 +506,21 @@ DisparityNodelet::Estimated DisparityNodelet::estimate(std::size_t lane_index, F
   const auto start = time_log_.begin(frame.left.size());
   out.timing_frame = start == core::FrameTimeLog::Start::kTimeHere;
   FrameSizeTiming timed;  // the start-up estimate: this frame's own, warm at its size
+  double without_fusion_ms = 0.0;
   if (out.timing_frame) {
     try {
       const core::PrimedTimes p =
           core::primeInputSize(*lane.estimator, frame.left, frame.right, lane.model->stochastic());
       timed.other_ms = p.other_ms;
       timed.own_ms = p.own_ms;
+      without_fusion_ms = p.without_fusion_ms;
     } catch (const std::exception& e) {  // the frame's own estimate still runs
       NODELET_WARN("bayes_stereo: timing the first frame at its own size skipped: %s", e.what());
     }
   }
   out.estimate = lane.estimator->estimate(frame.left, frame.right);
   if (timed.own_ms > 0.0) timed.own_ms = (timed.own_ms + out.estimate.total_ms) / 2.0;
+  if (without_fusion_ms > 0.0) timed.fusion_ms = std::max(0.0, timed.own_ms - without_fusion_ms);
   if (start != core::FrameTimeLog::Start::kKnown)
     for (const std::string& line :
          frameSizeLog(options_, rt, frame.left.size(), scale, warm_, timed))

@@ -306,6 +306,44 @@ std::string format(const char* f, Args... args) {
   return buf;
 }
 
+/// A frame's ms at a network of `px` pixels for one camera size: the warm-up model's frame
+/// without its fusion part, scaled to the timed frame without the fusion, plus the fusion's part
+/// as timed, its SGBM levels (the network's range over the scale) growing as 1 / scale.
+class FusedFrameTime {
+ public:
+  FusedFrameTime(const core::FrameTimeModel& m, const cv::Size& input, const cv::Size& net, int t,
+                 int w, const FrameSizeTiming& timed)
+      : m_(m), input_(input), net_px_(net.area()), t_(t), w_(w), fusion_ms_(timed.fusion_ms) {
+    const double rest_model = rest(net_px_);
+    rest_k_ = rest_model > 0.0 ? std::max(1.0, timed.own_ms - fusion_ms_) / rest_model : 1.0;
+  }
+  double ms(double px) const {
+    const bool native = px >= input_.area();
+    const double fusion = native ? (m_.fusion_free_at_scale_1 ? 0.0 : fusion_ms_)
+                                 : fusion_ms_ * std::sqrt(net_px_ / px);
+    return rest_k_ * rest(px) + fusion;
+  }
+  /// The most pixels (at most the input's) whose frame takes at most `ms`; 0: none from 1,000.
+  double largestPixelsWithin(double target_ms) const {
+    for (double px = input_.area(); px >= 1000.0; px *= 0.98)
+      if (ms(px) <= target_ms) return std::floor(px);
+    return 0.0;
+  }
+
+ private:
+  double rest(double px) const {
+    const double s = std::min(1.0, std::sqrt(px / input_.area()));
+    const cv::Size n(std::max(1, static_cast<int>(std::lround(input_.width * s))),
+                     std::max(1, static_cast<int>(std::lround(input_.height * s))));
+    return m_.predict(n, input_, t_, w_) - m_.fusionMs(n.area(), input_);
+  }
+  const core::FrameTimeModel& m_;
+  cv::Size input_;
+  double net_px_;
+  int t_, w_;
+  double fusion_ms_, rest_k_ = 1.0;
+};
+
 }  // namespace
 
 std::vector<std::string> frameSizeLog(const NodeOptions& options, const RuntimeOptions& rt,
@@ -334,20 +372,32 @@ std::vector<std::string> frameSizeLog(const NodeOptions& options, const RuntimeO
   // The model's times are this machine's warm-up; where this size was timed, its error here
   // (modelled / timed) carries to the budgets.
   const double k = timed.own_ms > 0.0 && modelled > 0.0 ? modelled / timed.own_ms : 1.0;
-  const std::string note =
-      timed.own_ms > 0.0 ? format(", which said %.0f ms here, scaled to the timed frame", modelled)
+  std::string note = timed.own_ms > 0.0
+                         ? format(", which said %.0f ms here, scaled to the timed frame", modelled)
                          : std::string();
-  const double px10 = warm->networkPixelsFor(100.0 * k, input, t, w);
-  const double px5 = warm->networkPixelsFor(200.0 * k, input, t, w);
+  double px10 = warm->networkPixelsFor(100.0 * k, input, t, w);
+  double px5 = warm->networkPixelsFor(200.0 * k, input, t, w);
+  if (timed.own_ms > 0.0 && timed.fusion_ms >= 0.0) {
+    note = format(
+        ", which said %.0f ms here, scaled to the timed frame without the fusion; the "
+        "fusion as timed here, %.0f ms, over the scale",
+        modelled, timed.fusion_ms);
+    const FusedFrameTime f(*warm, input, net, t, w, timed);
+    px10 = f.largestPixelsWithin(100.0);
+    px5 = f.largestPixelsWithin(200.0);
+  }
   if (px5 > 0.0) {
-    lines.push_back(
-        format("%dx%d on this machine: max_input_pixels <= %.0f holds 10 Hz, <= %.0f holds 5 Hz "
-               "(%s mode, T = %d; the warm-up model%s)",
-               input.width, input.height, px10, px5, rt.uncertainty_mode.c_str(), t, note.c_str()));
+    const std::string ten = px10 > 0.0 ? format("max_input_pixels <= %.0f holds 10 Hz", px10)
+                                       : std::string("none holds 10 Hz");
+    lines.push_back(format(
+        "%dx%d on this machine: %s, max_input_pixels <= %.0f holds 5 Hz (%s mode, T = %d; the "
+        "warm-up model%s)",
+        input.width, input.height, ten.c_str(), px5, rt.uncertainty_mode.c_str(), t, note.c_str()));
   } else {
     // No budget does. With the fusion, its SGBM searches more levels as the network shrinks
     // (its range is the network's over the scale): its part grows as the rest falls.
-    const double fusion = warm->fusionMs(net.area(), input) / k;
+    const double fusion =
+        timed.fusion_ms >= 0.0 ? timed.fusion_ms : warm->fusionMs(net.area(), input) / k;
     const std::string why =
         fusion > 0.0
             ? format(" (the SGBM fusion ~%.0f ms of it at this budget, more at smaller ones)",

@@ -44,8 +44,20 @@ PrimedTimes primeInputSize(StereoEstimator& est, const cv::Mat& left, const cv::
     }
     est.setUncertaintyMode(mode);
   }
-  // Last, so that the caller's estimate follows frames of its own mode and size.
-  est.estimate(left, right);
+  // Then its own mode: one untimed frame (the size's one-time costs), one without the fusion
+  // when it runs its own SGBM here, and last one timed, so that the caller's estimate follows
+  // frames of its own mode and size.
+  const StereoEstimate first = est.estimate(left, right);
+  if (first.fusion_levels > 0 && !first.fusion_reused_sgbm) {
+    try {
+      est.setSgbmFusion(false);
+      t.without_fusion_ms = est.estimate(left, right).total_ms;
+    } catch (...) {
+      est.setSgbmFusion(true);
+      throw;
+    }
+    est.setSgbmFusion(true);
+  }
   t.own_ms = est.estimate(left, right).total_ms;
   return t;
 }

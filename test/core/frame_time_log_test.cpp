@@ -6,6 +6,7 @@
 
 #include "bayes_stereo/runtime/error.hpp"
 #include "bayes_stereo/runtime/stereo_model.hpp"
+#include "test_support.hpp"
 
 namespace bayes_stereo::core {
 namespace {
@@ -87,6 +88,34 @@ TEST(PrimeInputSize, TimesTheOtherModeAndRestoresTheEstimatorsOwn) {
   const cv::Mat narrow = right.colRange(0, 64).clone();
   EXPECT_THROW(primeInputSize(est, left, narrow, true), InputError);
   EXPECT_EQ(est.options().uncertainty_mode, UncertaintyMode::kMonteCarlo);
+}
+
+class PrimeGuided : public test::TempDirTest {
+ protected:
+  PrimeGuided() : TempDirTest("bayes_stereo_prime_guided") {}
+};
+
+TEST_F(PrimeGuided, TimesAFrameWithoutTheFusionOnlyWhereItRunsItsOwnSgbm) {
+  test::saveTinyHintedCheckpoint(p("hinted.pt"), 3);
+  SamplerOptions so;
+  so.num_samples = 2;
+  so.num_workers = 1;
+  so.sgbm_fusion.enabled = true;
+  cv::Mat left(64, 256, CV_8UC3), right;
+  cv::randu(left, 0, 255);
+  right = left.clone();
+  // At the input's own size the fusion takes the hints' map: nothing to time without it.
+  StereoEstimator native(StereoModel::load(p("hinted.pt")), so);
+  EXPECT_EQ(primeInputSize(native, left, right, false).without_fusion_ms, 0.0);
+  // Under a budget it runs its own SGBM: timed without it, and on again after.
+  so.input_scale = 0.5;
+  StereoEstimator budget(StereoModel::load(p("hinted.pt")), so);
+  const PrimedTimes t = primeInputSize(budget, left, right, false);
+  EXPECT_GT(t.without_fusion_ms, 0.0);
+  EXPECT_TRUE(budget.options().sgbm_fusion.enabled);
+  const StereoEstimate after = budget.estimate(left, right);
+  EXPECT_GT(after.fusion_levels, 0);
+  EXPECT_FALSE(after.fusion_reused_sgbm);
 }
 
 }  // namespace

@@ -673,7 +673,8 @@ TEST(FrameSizeLog, TheBudgetsThatHoldARateCarryTheWarmUpModelsErrorAtTheTimedSiz
   lines = frameSizeLog(o, rt, in, o.scaleFor(752, 480), warm, timed);
   ASSERT_EQ(lines.size(), 2u);
   char want[160];
-  std::snprintf(want, sizeof want, "max_input_pixels <= %.0f holds 10 Hz, <= %.0f holds 5 Hz",
+  std::snprintf(want, sizeof want,
+                "max_input_pixels <= %.0f holds 10 Hz, max_input_pixels <= %.0f holds 5 Hz",
                 warm.mc->networkPixelsFor(50.0, in, 8, 2),
                 warm.mc->networkPixelsFor(100.0, in, 8, 2));
   EXPECT_NE(lines[1].find(want), std::string::npos) << lines[1] << "\nwant: " << want;
@@ -682,7 +683,8 @@ TEST(FrameSizeLog, TheBudgetsThatHoldARateCarryTheWarmUpModelsErrorAtTheTimedSiz
   lines = frameSizeLog(o, rt, {1280, 720}, o.scaleFor(1280, 720), warm, {});
   ASSERT_EQ(lines.size(), 2u);
   EXPECT_NE(lines[0].find("(from this machine's warm-up frames)"), std::string::npos) << lines[0];
-  EXPECT_NE(lines[1].find("<= 100000 holds 10 Hz, <= 200000 holds 5 Hz"), std::string::npos)
+  EXPECT_NE(lines[1].find("<= 100000 holds 10 Hz, max_input_pixels <= 200000 holds 5 Hz"),
+            std::string::npos)
       << lines[1];
 }
 
@@ -708,4 +710,46 @@ TEST(FrameSizeLog, WhenNoBudgetHoldsFiveHertzItSaysSoAndWhatRunsFaster) {
   ASSERT_EQ(prop.size(), 2u);
   EXPECT_NE(prop[1].find("in propagation mode"), std::string::npos) << prop[1];
   EXPECT_NE(prop[1].find("sgbm_fusion: false runs faster"), std::string::npos) << prop[1];
+}
+
+TEST(FrameSizeLog, WithTheFusionTimedTheBudgetsAddItsPartGrowingAsTheScaleFalls) {
+  NodeOptions o;
+  o.max_input_pixels = 130000;
+  RuntimeOptions rt;
+  WarmTimings warm;
+  warm.mc = linearModel();  // no fusion part of its own: 1 ms per 1,000 network px
+  const cv::Size in(752, 480), net = o.networkSize(752, 480);
+  const double p0 = net.area();
+  FrameSizeTiming timed;
+  timed.own_ms = 300.0;
+  timed.fusion_ms = 60.0;
+  // The frame without the fusion is 240 ms where the model says p0 / 1000 ms, so the model's
+  // network part is scaled by 240 / (p0 / 1000); the fusion's 60 ms grow as sqrt(p0 / px).
+  auto frame_ms = [&](double px) { return 240.0 / p0 * px + 60.0 * std::sqrt(p0 / px); };
+  auto solve = [&](double target) {  // bisection: the largest px with frame_ms(px) <= target
+    double lo = 1000.0, hi = p0;     // frame_ms falls, then rises; its minimum is below p0 here
+    for (int i = 0; i < 200; ++i) {
+      const double mid = 0.5 * (lo + hi);
+      (frame_ms(mid) <= target ? lo : hi) = mid;
+    }
+    return lo;
+  };
+  const auto lines = frameSizeLog(o, rt, in, o.scaleFor(752, 480), warm, timed);
+  ASSERT_EQ(lines.size(), 2u);
+  // By hand: frame_ms is least at px = p0 / 4 (240 / p0 = 30 p0^0.5 px^-1.5), 60 + 120 = 180 ms:
+  // no budget holds 10 Hz, and 5 Hz holds up to the larger root of frame_ms = 200.
+  EXPECT_NE(lines[1].find("none holds 10 Hz"), std::string::npos) << lines[1];
+  double px5 = 0;
+  const auto at = lines[1].find("max_input_pixels <= ");
+  ASSERT_NE(at, std::string::npos) << lines[1];
+  ASSERT_EQ(std::sscanf(lines[1].c_str() + at, "max_input_pixels <= %lf holds 5 Hz", &px5), 1)
+      << lines[1];
+  // The scan steps by 2%: within 3% below the exact budget, never above it.
+  EXPECT_LE(px5, solve(200.0));
+  EXPECT_GE(px5, 0.97 * solve(200.0));
+  EXPECT_GT(solve(200.0), p0 / 4);
+  EXPECT_NE(lines[1].find("the fusion as timed here, 60 ms"), std::string::npos) << lines[1];
+  // Without the fusion's growth (the model's own scaling by 300 / modelled) 5 Hz would hold at
+  // 2/3 of p0; with it, fewer pixels.
+  EXPECT_LT(px5, 200.0 / 300.0 * p0);
 }

@@ -58,13 +58,18 @@ class FrameTimeLog {
 struct PrimedTimes {
   double own_ms = 0.0;    ///< in the estimator's own mode
   double other_ms = 0.0;  ///< in the other uncertainty mode
+  /// In the own mode with the SGBM fusion off, when the own frame ran the fusion's own SGBM
+  /// (not the hints' map): the fusion's part of a frame is own_ms minus this.
+  double without_fusion_ms = 0.0;
 };
 
 /// \brief What a frame at the first input size runs before its own estimate, so that its own
 /// estimate is a warm frame of that size: when `time_other_mode`, one untimed and one timed
 /// frame in the other uncertainty mode (`est`'s mode restored after, also on a throw), then one
-/// untimed frame in `est`'s mode (the size's one-time costs: allocations, oneDNN primitives) and
-/// one timed. The node's start-up estimate is the mean of that timed frame and the frame's own.
+/// untimed frame in `est`'s mode (the size's one-time costs: allocations, oneDNN primitives),
+/// when that one ran the fusion's own SGBM one timed with the fusion off (on again after, also
+/// on a throw), and last one timed. The node's start-up estimate is the mean of that last frame
+/// and the frame's own.
 /// Not thread-safe for `est` (one caller, as estimate()).
 PrimedTimes primeInputSize(StereoEstimator& est, const cv::Mat& left, const cv::Mat& right,
                            bool time_other_mode);
