@@ -64,14 +64,8 @@ TEST(FrameTimeLog, AStreamOfManySizesLogsTheFirstEightOnly) {
 }
 
 TEST(PrimeInputSize, TimesTheOtherModeAndRestoresTheEstimatorsOwn) {
-  auto model = StereoModel::load("random:probabilistic:tiny");
-  SamplerOptions so;
-  so.num_samples = 3;
-  so.num_workers = 1;
-  StereoEstimator est(model, so);
-  cv::Mat left(32, 128, CV_8UC3), right;
-  cv::randu(left, 0, 255);
-  right = left.clone();
+  StereoEstimator est(StereoModel::load("random:probabilistic:tiny"), test::tinyOptions(3));
+  const auto [left, right] = test::identicalRandomPair({128, 32});
   const PrimedTimes own = primeInputSize(est, left, right, false);
   EXPECT_EQ(own.other_ms, 0.0);
   EXPECT_GT(own.own_ms, 0.0);
@@ -97,13 +91,8 @@ class PrimeGuided : public test::TempDirTest {
 
 TEST_F(PrimeGuided, TimesAFrameWithoutTheFusionOnlyWhereItRunsItsOwnSgbm) {
   test::saveTinyHintedCheckpoint(p("hinted.pt"), 3);
-  SamplerOptions so;
-  so.num_samples = 2;
-  so.num_workers = 1;
-  so.sgbm_fusion.enabled = true;
-  cv::Mat left(64, 256, CV_8UC3), right;
-  cv::randu(left, 0, 255);
-  right = left.clone();
+  SamplerOptions so = test::tinyFusedOptions();
+  const auto [left, right] = test::identicalRandomPair({256, 64});
   // At the input's own size the fusion takes the hints' map: nothing to time without it.
   StereoEstimator native(StereoModel::load(p("hinted.pt")), so);
   EXPECT_EQ(primeInputSize(native, left, right, false).without_fusion_ms, 0.0);

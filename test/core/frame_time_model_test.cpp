@@ -144,14 +144,8 @@ TEST(FrameTimeModel, RefusesFramesItCannotFit) {
 }
 
 TEST(FrameTimeModel, MeasuredOnAnEstimatorKeepsItsSettings) {
-  auto model = StereoModel::load("random:probabilistic:tiny");
-  SamplerOptions so;
-  so.num_samples = 3;
-  so.num_workers = 1;
-  StereoEstimator est(model, so);
-  cv::Mat left(32, 128, CV_8UC3), right;
-  cv::randu(left, 0, 255);
-  right = left.clone();
+  StereoEstimator est(StereoModel::load("random:probabilistic:tiny"), test::tinyOptions(3));
+  const auto [left, right] = test::identicalRandomPair({128, 32});
   const FrameTimeModel m = measureFrameTimeModel(est, left, right);
   EXPECT_EQ(m.samples, 3);
   EXPECT_EQ(m.workers, 1);
@@ -175,14 +169,8 @@ class GuidedFrameTime : public test::TempDirTest {
 
 TEST_F(GuidedFrameTime, AGuidedNetworksFusionAtScale1IsTimedAsReused) {
   test::saveTinyHintedCheckpoint(p("hinted.pt"), 2);
-  SamplerOptions so;
-  so.num_samples = 2;
-  so.num_workers = 1;
-  so.sgbm_fusion.enabled = true;
-  StereoEstimator est(StereoModel::load(p("hinted.pt")), so);
-  cv::Mat left(32, 128, CV_8UC3), right;
-  cv::randu(left, 0, 255);
-  right = left.clone();
+  StereoEstimator est(StereoModel::load(p("hinted.pt")), test::tinyFusedOptions());
+  const auto [left, right] = test::identicalRandomPair({128, 32});
   EXPECT_TRUE(est.estimate(left, right).fusion_reused_sgbm);
   const FrameTimeModel m = measureFrameTimeModel(est, left, right);
   EXPECT_TRUE(m.fusion_free_at_scale_1);

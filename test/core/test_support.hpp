@@ -20,6 +20,7 @@
 #include "bayes_stereo/lab/training_session.hpp"
 #include "bayes_stereo/runtime/checkpoint.hpp"
 #include "bayes_stereo/runtime/error.hpp"
+#include "bayes_stereo/runtime/estimator.hpp"
 #include "bayes_stereo/runtime/gcnet.hpp"
 
 namespace bayes_stereo::core::test {
@@ -43,6 +44,28 @@ inline void saveTinyHintedCheckpoint(const std::string& path, std::uint64_t seed
   CheckpointMeta meta;
   meta.name = "hinted";
   saveCheckpoint(path, net, meta);
+}
+
+/// T = `samples` on one worker: a tiny network's estimator settings.
+inline SamplerOptions tinyOptions(int samples) {
+  SamplerOptions so;
+  so.num_samples = samples;
+  so.num_workers = 1;
+  return so;
+}
+
+/// T = 2 on one worker with the SGBM fusion on: a tiny guided network's estimator settings.
+inline SamplerOptions tinyFusedOptions() {
+  SamplerOptions so = tinyOptions(2);
+  so.sgbm_fusion.enabled = true;
+  return so;
+}
+
+/// A random-texture colour pair of `size` whose right view is the left one (disparity 0).
+inline std::pair<cv::Mat, cv::Mat> identicalRandomPair(cv::Size size) {
+  cv::Mat left(size, CV_8UC3);
+  cv::randu(left, 0, 255);
+  return {left, left.clone()};
 }
 
 /// Writes `net` to `path` as a checkpoint whose metadata holds only the keys of the first format

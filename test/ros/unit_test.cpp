@@ -633,20 +633,30 @@ core::FrameTimeModel linearModel() {
   return m;
 }
 
+// The node's defaults with a 130,000 px budget and that warm-up model for MC mode.
+struct FrameSizeLogCase {
+  NodeOptions o;
+  RuntimeOptions rt;
+  WarmTimings warm;
+  FrameSizeLogCase() {
+    o.max_input_pixels = 130000;
+    warm.mc = linearModel();
+  }
+  std::vector<std::string> lines(const cv::Size& in, const FrameSizeTiming& timed) const {
+    return frameSizeLog(o, rt, in, o.scaleFor(in.width, in.height), warm, timed);
+  }
+};
+
 }  // namespace
 
 TEST(FrameSizeLog, TheFirstSizeReportsItsTimedFramesAndBothModes) {
-  NodeOptions o;
-  o.max_input_pixels = 130000;
-  RuntimeOptions rt;
-  WarmTimings warm;
-  warm.mc = linearModel();
+  FrameSizeLogCase c;
   FrameSizeTiming timed;
   timed.own_ms = 250.0;
   timed.other_ms = 120.0;
-  const auto lines = frameSizeLog(o, rt, {752, 480}, o.scaleFor(752, 480), warm, timed);
+  const auto lines = c.lines({752, 480}, timed);
   ASSERT_EQ(lines.size(), 2u);
-  const cv::Size net = o.networkSize(752, 480);
+  const cv::Size net = c.o.networkSize(752, 480);
   EXPECT_NE(lines[0].find("input 752x480 -> network " + std::to_string(net.width) + "x" +
                           std::to_string(net.height)),
             std::string::npos)
@@ -658,29 +668,25 @@ TEST(FrameSizeLog, TheFirstSizeReportsItsTimedFramesAndBothModes) {
 }
 
 TEST(FrameSizeLog, TheBudgetsThatHoldARateCarryTheWarmUpModelsErrorAtTheTimedSize) {
-  NodeOptions o;
-  o.max_input_pixels = 130000;
-  RuntimeOptions rt;
-  WarmTimings warm;
-  warm.mc = linearModel();
-  const cv::Size in(752, 480), net = o.networkSize(752, 480);
-  const double modelled = warm.mc->predict(net, in, 8, 2);  // ~130 ms
+  FrameSizeLogCase c;
+  const cv::Size in(752, 480), net = c.o.networkSize(752, 480);
+  const double modelled = c.warm.mc->predict(net, in, 8, 2);  // ~130 ms
   FrameSizeTiming timed;
   timed.own_ms = modelled / 2.0;  // the machine is twice as fast as the model says here...
-  auto lines = frameSizeLog(o, rt, in, o.scaleFor(752, 480), warm, timed);
+  auto lines = c.lines(in, timed);
   ASSERT_EQ(lines.size(), 1u);    // ... and a frame takes under 100 ms: no budget line
   timed.own_ms = modelled * 2.0;  // twice as slow: 10 Hz needs half the model's pixels
-  lines = frameSizeLog(o, rt, in, o.scaleFor(752, 480), warm, timed);
+  lines = c.lines(in, timed);
   ASSERT_EQ(lines.size(), 2u);
   char want[160];
   std::snprintf(want, sizeof want,
                 "max_input_pixels <= %.0f holds 10 Hz, max_input_pixels <= %.0f holds 5 Hz",
-                warm.mc->networkPixelsFor(50.0, in, 8, 2),
-                warm.mc->networkPixelsFor(100.0, in, 8, 2));
+                c.warm.mc->networkPixelsFor(50.0, in, 8, 2),
+                c.warm.mc->networkPixelsFor(100.0, in, 8, 2));
   EXPECT_NE(lines[1].find(want), std::string::npos) << lines[1] << "\nwant: " << want;
-  EXPECT_NEAR(warm.mc->networkPixelsFor(50.0, in, 8, 2), 50000.0, 1e-6);
+  EXPECT_NEAR(c.warm.mc->networkPixelsFor(50.0, in, 8, 2), 50000.0, 1e-6);
   // Not timed (a later size): the model's own figure and budgets.
-  lines = frameSizeLog(o, rt, {1280, 720}, o.scaleFor(1280, 720), warm, {});
+  lines = c.lines({1280, 720}, {});
   ASSERT_EQ(lines.size(), 2u);
   EXPECT_NE(lines[0].find("(from this machine's warm-up frames)"), std::string::npos) << lines[0];
   EXPECT_NE(lines[1].find("<= 100000 holds 10 Hz, max_input_pixels <= 200000 holds 5 Hz"),
@@ -689,13 +695,9 @@ TEST(FrameSizeLog, TheBudgetsThatHoldARateCarryTheWarmUpModelsErrorAtTheTimedSiz
 }
 
 TEST(FrameSizeLog, WhenNoBudgetHoldsFiveHertzItSaysSoAndWhatRunsFaster) {
-  NodeOptions o;
-  o.max_input_pixels = 130000;
-  RuntimeOptions rt;
-  WarmTimings warm;
-  warm.mc = linearModel();
-  warm.mc->fixed_ms = 250.0;  // more than a 5 Hz frame before any network pixel
-  const auto lines = frameSizeLog(o, rt, {752, 480}, o.scaleFor(752, 480), warm, {});
+  FrameSizeLogCase c;
+  c.warm.mc->fixed_ms = 250.0;  // more than a 5 Hz frame before any network pixel
+  const auto lines = c.lines({752, 480}, {});
   ASSERT_EQ(lines.size(), 2u);
   EXPECT_NE(lines[1].find("no max_input_pixels holds 5 Hz in mc mode, T = 8"), std::string::npos)
       << lines[1];
@@ -703,22 +705,18 @@ TEST(FrameSizeLog, WhenNoBudgetHoldsFiveHertzItSaysSoAndWhatRunsFaster) {
   EXPECT_EQ(lines[1].find("<= 0"), std::string::npos) << lines[1];
   EXPECT_NE(lines[1].find("uncertainty_mode: propagation run faster"), std::string::npos);
   // In propagation mode it does not suggest the mode it is in.
-  rt.uncertainty_mode = "propagation";
-  warm.propagation = warm.mc;
-  warm.propagation->propagation = true;
-  const auto prop = frameSizeLog(o, rt, {752, 480}, o.scaleFor(752, 480), warm, {});
+  c.rt.uncertainty_mode = "propagation";
+  c.warm.propagation = c.warm.mc;
+  c.warm.propagation->propagation = true;
+  const auto prop = c.lines({752, 480}, {});
   ASSERT_EQ(prop.size(), 2u);
   EXPECT_NE(prop[1].find("in propagation mode"), std::string::npos) << prop[1];
   EXPECT_NE(prop[1].find("sgbm_fusion: false runs faster"), std::string::npos) << prop[1];
 }
 
 TEST(FrameSizeLog, WithTheFusionTimedTheBudgetsAddItsPartGrowingAsTheScaleFalls) {
-  NodeOptions o;
-  o.max_input_pixels = 130000;
-  RuntimeOptions rt;
-  WarmTimings warm;
-  warm.mc = linearModel();  // no fusion part of its own: 1 ms per 1,000 network px
-  const cv::Size in(752, 480), net = o.networkSize(752, 480);
+  const FrameSizeLogCase c;  // the warm-up model has no fusion part of its own
+  const cv::Size in(752, 480), net = c.o.networkSize(752, 480);
   const double p0 = net.area();
   FrameSizeTiming timed;
   timed.own_ms = 300.0;
@@ -734,7 +732,7 @@ TEST(FrameSizeLog, WithTheFusionTimedTheBudgetsAddItsPartGrowingAsTheScaleFalls)
     }
     return lo;
   };
-  const auto lines = frameSizeLog(o, rt, in, o.scaleFor(752, 480), warm, timed);
+  const auto lines = c.lines(in, timed);
   ASSERT_EQ(lines.size(), 2u);
   // By hand: frame_ms is least at px = p0 / 4 (240 / p0 = 30 p0^0.5 px^-1.5), 60 + 120 = 180 ms:
   // no budget holds 10 Hz, and 5 Hz holds up to the larger root of frame_ms = 200.
