@@ -299,11 +299,14 @@ std::string resolveModelSpec(const std::string& model) {
 
 namespace {
 
+// printf into a string of whatever length the line needs.
 template <typename... Args>
 std::string format(const char* f, Args... args) {
-  char buf[512];
-  std::snprintf(buf, sizeof buf, f, args...);
-  return buf;
+  const int n = std::snprintf(nullptr, 0, f, args...);
+  if (n <= 0) return std::string();
+  std::string out(static_cast<std::size_t>(n), '\0');
+  std::snprintf(out.data(), out.size() + 1, f, args...);
+  return out;
 }
 
 /// A frame's ms at a network of `px` pixels for one camera size: the warm-up model's frame
