@@ -7,6 +7,7 @@
 #include <vector>
 
 #include "bayes_stereo/runtime/estimator.hpp"
+#include "bayes_stereo/runtime/frame_time_log.hpp"
 #include "bayes_stereo/runtime/frame_time_model.hpp"
 
 namespace ros {
@@ -147,6 +148,12 @@ struct FrameSizeTiming {
   /// < 0: not measured (the fusion off, or at the input's own size, where it reuses the hints').
   double fusion_ms = -1.0;
 };
+
+/// \brief The first size's timing from core::primeInputSize's frames and the frame's own
+/// estimate (`frame_ms`): own_ms the mean of the primed own-mode frame and that one, other_ms
+/// the primed other mode's, fusion_ms own_ms minus the primed frame without the fusion (>= 0;
+/// unmeasured when that frame was not run). Empty (not timed) when `primed` timed nothing.
+FrameSizeTiming startupTiming(const core::PrimedTimes& primed, double frame_ms);
 
 /// \brief The warm-up timings the estimate for a new input size comes from (empty: not timed).
 struct WarmTimings {

@@ -505,25 +505,19 @@ DisparityNodelet::Estimated DisparityNodelet::estimate(std::size_t lane_index, F
     lane.estimator->setUncertaintyMode(mode);
   const auto start = time_log_.begin(frame.left.size());
   out.timing_frame = start == core::FrameTimeLog::Start::kTimeHere;
-  FrameSizeTiming timed;  // the start-up estimate: this frame's own, warm at its size
-  double without_fusion_ms = 0.0;
+  core::PrimedTimes primed;  // the start-up estimate's frames, warm at this size
   if (out.timing_frame) {
     try {
-      const core::PrimedTimes p =
+      primed =
           core::primeInputSize(*lane.estimator, frame.left, frame.right, lane.model->stochastic());
-      timed.other_ms = p.other_ms;
-      timed.own_ms = p.own_ms;
-      without_fusion_ms = p.without_fusion_ms;
     } catch (const std::exception& e) {  // the frame's own estimate still runs
       NODELET_WARN("bayes_stereo: timing the first frame at its own size skipped: %s", e.what());
     }
   }
   out.estimate = lane.estimator->estimate(frame.left, frame.right);
-  if (timed.own_ms > 0.0) timed.own_ms = (timed.own_ms + out.estimate.total_ms) / 2.0;
-  if (without_fusion_ms > 0.0) timed.fusion_ms = std::max(0.0, timed.own_ms - without_fusion_ms);
   if (start != core::FrameTimeLog::Start::kKnown)
-    for (const std::string& line :
-         frameSizeLog(options_, rt, frame.left.size(), scale, warm_, timed))
+    for (const std::string& line : frameSizeLog(options_, rt, frame.left.size(), scale, warm_,
+                                                startupTiming(primed, out.estimate.total_ms)))
       NODELET_INFO("bayes_stereo: %s", line.c_str());
   out.context.scale = scale;
   if (adaptation_) offerToAdaptation(frame, scale);

@@ -335,9 +335,7 @@ class FusedFrameTime {
 
  private:
   double rest(double px) const {
-    const double s = std::min(1.0, std::sqrt(px / input_.area()));
-    const cv::Size n(std::max(1, static_cast<int>(std::lround(input_.width * s))),
-                     std::max(1, static_cast<int>(std::lround(input_.height * s))));
+    const cv::Size n = core::scaledSize(input_, std::min(1.0, std::sqrt(px / input_.area())));
     return m_.predict(n, input_, t_, w_) - m_.fusionMs(n.area(), input_);
   }
   const core::FrameTimeModel& m_;
@@ -348,6 +346,16 @@ class FusedFrameTime {
 };
 
 }  // namespace
+
+FrameSizeTiming startupTiming(const core::PrimedTimes& primed, double frame_ms) {
+  FrameSizeTiming t;
+  if (primed.own_ms <= 0.0) return t;  // not primed: the warm-up model's figures
+  t.own_ms = (primed.own_ms + frame_ms) / 2.0;
+  t.other_ms = primed.other_ms;
+  if (primed.without_fusion_ms > 0.0)
+    t.fusion_ms = std::max(0.0, t.own_ms - primed.without_fusion_ms);
+  return t;
+}
 
 std::vector<std::string> frameSizeLog(const NodeOptions& options, const RuntimeOptions& rt,
                                       const cv::Size& input, double scale,

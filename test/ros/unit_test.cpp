@@ -751,3 +751,18 @@ TEST(FrameSizeLog, WithTheFusionTimedTheBudgetsAddItsPartGrowingAsTheScaleFalls)
   // 2/3 of p0; with it, fewer pixels.
   EXPECT_LT(px5, 200.0 / 300.0 * p0);
 }
+
+TEST(FrameSizeLog, TheStartupTimingIsTheMeanOfTheTwoTimedFramesAndTheFusionTheirExcess) {
+  core::PrimedTimes primed;
+  EXPECT_EQ(startupTiming(primed, 300.0).own_ms, 0.0);  // not primed: nothing timed
+  primed.own_ms = 280.0;
+  primed.other_ms = 130.0;
+  FrameSizeTiming t = startupTiming(primed, 320.0);
+  EXPECT_DOUBLE_EQ(t.own_ms, 300.0);
+  EXPECT_DOUBLE_EQ(t.other_ms, 130.0);
+  EXPECT_LT(t.fusion_ms, 0.0);  // no frame without the fusion: not measured
+  primed.without_fusion_ms = 240.0;
+  EXPECT_DOUBLE_EQ(startupTiming(primed, 320.0).fusion_ms, 60.0);
+  primed.without_fusion_ms = 350.0;  // a noisy frame without it: a part of 0, never below
+  EXPECT_DOUBLE_EQ(startupTiming(primed, 320.0).fusion_ms, 0.0);
+}
